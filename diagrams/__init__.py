@@ -1,0 +1,1 @@
+"""Functions that wire the blocks of :mod:`systems` into Drake diagrams."""
