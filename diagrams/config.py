@@ -1,0 +1,245 @@
+"""Scenario configuration: frozen, validated dataclasses nested by block, with JSON round trip.
+
+A JSON file holds any subset of the fields, nested by block, with the dataclass field names as
+keys, e.g. ``{"environment": {"Ke": 0.8}, "learner": {"gamma": 0.999}}``. Unknown keys raise an
+error naming the key. :func:`config_to_dict` gives every effective parameter (for metrics.json).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from systems.arm import ArmParameters
+from systems.environment import ConstantProfile, Profile, SinusoidProfile, StepProfile
+from systems.exosystem import ExosystemConfig
+from systems.qlearning import ExplorationConfig, LearnerConfig
+from systems.validation import require_choice, require_finite, require_nonnegative, require_positive
+
+PAPER_PERIOD_STEPS = 2.0 * math.pi / 5e-4  # eq. (69): one period of Ce(k), in samples
+
+
+@dataclass(frozen=True)
+class EnvironmentConfig:
+    """Environment profile (eq. 1, 69) and frame.
+
+    ``kind``: ``"sinusoid"`` (eq. 69: Ce(k) = Ce_offset + Ce_amplitude sin(Ce_rate k), Ce_rate in rad
+    per sample), ``"constant"`` (Ce = Ce_offset) or ``"step"`` (Ce_offset, Ke -> Ce_after, Ke_after
+    at sample ``step_k``). ``p_rest``: the environment's rest point in world x-y [m]; ``None`` means
+    the arm's tip at q(0) (SPEC 1-2). ``x0``: initial environment coordinate [m].
+    """
+
+    kind: str = "sinusoid"
+    Ke: float = 0.4
+    Ce_offset: float = 0.11
+    Ce_amplitude: float = 0.1
+    Ce_rate: float = 5e-4
+    step_k: int = 12566
+    Ce_after: float = 0.11
+    Ke_after: float = 1.2
+    p_rest: tuple | None = None
+    x0: tuple = (0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        require_choice("environment.kind", self.kind, ("sinusoid", "constant", "step"))
+        require_finite("environment.x0", self.x0)
+        if self.p_rest is not None:
+            p = require_finite("environment.p_rest", self.p_rest)
+            if p.shape != (2,):
+                raise ValueError(f"environment.p_rest must have shape (2,), got shape {p.shape}")
+        self.profile()  # validates the profile's own parameters
+
+    def profile(self) -> Profile:
+        if self.kind == "sinusoid":
+            return SinusoidProfile(self.Ce_offset, self.Ce_amplitude, self.Ce_rate, self.Ke)
+        if self.kind == "constant":
+            return ConstantProfile(self.Ce_offset, self.Ke)
+        return StepProfile(self.step_k, self.Ce_offset, self.Ke, self.Ce_after, self.Ke_after)
+
+
+@dataclass(frozen=True)
+class DobConfig:
+    """Joint-space controller design (SPEC 6, 7).
+
+    ``preset``: ``"arm"`` (ZOH of the nominal arm, default disturbance model Wf = I, Uf = Gamma_hat).
+    The paper's printed matrices and gains (``systems.nominal_model.paper_preset``) describe no arm
+    (errata E9, E10); ``scripts/solve_lmi.py`` analyses them, the closed loop does not use them.
+    ``tau_max`` [N m] per-joint saturation of the feedback part. ``wbar`` [N m], ``dbar`` [N m]:
+    bounds on the lumped disturbance w and on its change per sample; ``None`` (default) = measured
+    on a calibration run of the scenario and inflated by ``margin`` (the bound is only as honest
+    as they are, SPEC 7). ``observer_pole``: Wf + K3 Uf = observer_pole I.
+    """
+
+    preset: str = "arm"
+    tau_max: float = 5.0
+    wbar: float | None = None
+    dbar: float | None = None
+    margin: float = 1.25
+    observer_pole: float = 0.5
+    solver: str = "clarabel"
+    calibration_duration: float | None = None
+
+    def __post_init__(self) -> None:
+        require_choice("dob.preset", self.preset, ("arm",))
+        require_positive("dob.tau_max", self.tau_max)
+        if self.wbar is not None:
+            require_positive("dob.wbar", self.wbar)
+        if self.dbar is not None:
+            require_nonnegative("dob.dbar", self.dbar)
+        if not float(self.margin) >= 1.0:
+            raise ValueError(f"dob.margin must be >= 1 (it inflates measured bounds), got {self.margin}")
+        if not 0.0 <= float(self.observer_pole) < 1.0:
+            raise ValueError(f"dob.observer_pole must be in [0, 1), got {self.observer_pole}")
+        require_choice("dob.solver", self.solver, ("clarabel", "csdp", "scs"))
+        if self.calibration_duration is not None:
+            require_positive("dob.calibration_duration", self.calibration_duration)
+
+
+@dataclass(frozen=True)
+class DisturbanceConfig:
+    """External joint torque d(t) = offset + amplitude sin(2 pi frequency t) [N m] per joint,
+    added on the plant's applied-generalized-force port (unknown to the controller)."""
+
+    offset: tuple = (0.05, 0.02)
+    amplitude: tuple = (0.1, 0.05)
+    frequency_hz: float = 0.2
+
+    def __post_init__(self) -> None:
+        offset = require_finite("disturbance.offset", self.offset)
+        amplitude = require_nonnegative("disturbance.amplitude", self.amplitude)
+        if offset.shape != amplitude.shape or offset.ndim != 1:
+            raise ValueError(f"disturbance.offset and disturbance.amplitude must be vectors of one entry per "
+                             f"joint, got shapes {offset.shape} and {amplitude.shape}")
+        require_nonnegative("disturbance.frequency_hz", self.frequency_hz)
+
+
+@dataclass(frozen=True)
+class PdConfig:
+    """PD + nominal-gravity baseline gains (SPEC 6: stable when sampled at 100 Hz)."""
+
+    Kp: tuple = (80.0, 25.0)
+    Kd: tuple = (3.0, 0.9)
+
+    def __post_init__(self) -> None:
+        require_positive("pd.Kp", self.Kp)
+        require_nonnegative("pd.Kd", self.Kd)
+
+
+def _true_arm() -> ArmParameters:
+    """Default true arm: link 2 mass and inertia +20 % against the nominal Table 2 arm."""
+    return ArmParameters().scaled(1, mass_scale=1.2, inertia_scale=1.2)
+
+
+@dataclass(frozen=True)
+class ScenarioConfig:
+    """A whole scenario. ``T`` [s] sample period; ``duration`` [s] simulated time (default: two
+    periods of eq. 69, 251.4 s). The Cartesian loop uses ``environment``, ``exosystem``, ``learner``,
+    ``exploration``; the joint-space loop adds ``arm`` (the simulated, true arm), ``nominal_arm``
+    (the controller's model), ``dob``, ``disturbance``, ``pd``."""
+
+    T: float = 0.01
+    duration: float = 251.4   # two periods of eq. (69) (2 x 125.66 s), rounded up
+    environment: EnvironmentConfig = field(default_factory=EnvironmentConfig)
+    exosystem: ExosystemConfig = field(default_factory=ExosystemConfig)
+    learner: LearnerConfig = field(default_factory=LearnerConfig)
+    exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
+    arm: ArmParameters = field(default_factory=_true_arm)
+    nominal_arm: ArmParameters = field(default_factory=ArmParameters)
+    dob: DobConfig = field(default_factory=DobConfig)
+    disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
+    pd: PdConfig = field(default_factory=PdConfig)
+    integrator_accuracy: float = 1e-6
+    reference_filter_hz: float | None = 2.0
+
+    def __post_init__(self) -> None:
+        require_positive("T", self.T)
+        if self.reference_filter_hz is not None:
+            require_positive("reference_filter_hz", self.reference_filter_hz)
+        require_positive("duration", self.duration)
+        require_positive("integrator_accuracy", self.integrator_accuracy)
+        n_axes = len(self.environment.x0)
+        if self.exosystem.n_axes != n_axes:
+            raise ValueError(f"exosystem.sigma0 must have one row per environment axis ({n_axes}), "
+                             f"got {self.exosystem.n_axes}")
+        n = self.arm.n_joints
+        if self.nominal_arm.n_joints != n:
+            raise ValueError(f"nominal_arm must have as many joints as arm ({n}), got {self.nominal_arm.n_joints}")
+        if len(self.disturbance.offset) != n:
+            raise ValueError(f"disturbance.offset must have one entry per joint ({n}), got {len(self.disturbance.offset)}")
+        if len(self.pd.Kp) != n or len(self.pd.Kd) != n:
+            raise ValueError(f"pd.Kp and pd.Kd must have one entry per joint ({n})")
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.duration / self.T))
+
+    @property
+    def p_rest(self) -> tuple[float, float]:
+        """World position of the environment's rest point (default: the nominal tip at q(0))."""
+        if self.environment.p_rest is not None:
+            return tuple(float(v) for v in self.environment.p_rest)
+        from systems.arm import forward_kinematics
+
+        return tuple(float(v) for v in forward_kinematics(self.nominal_arm.q0, self.nominal_arm.lengths))
+
+
+CartesianConfig = ScenarioConfig  # the Cartesian loop reads a subset of the scenario
+
+
+# ----------------------------------------------------------------------------------------------
+# dict / JSON round trip
+# ----------------------------------------------------------------------------------------------
+def _to_plain(value: Any) -> Any:
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: _to_plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, (tuple, list)):
+        return [_to_plain(v) for v in value]
+    if isinstance(value, Profile):
+        return value.describe()
+    return value
+
+
+def config_to_dict(config: Any) -> dict:
+    """Every field of a (nested) config dataclass as plain JSON-serialisable values."""
+    return _to_plain(config)
+
+
+def _tupled(value: Any) -> Any:
+    return tuple(_tupled(v) for v in value) if isinstance(value, list) else value
+
+
+def config_from_dict(cls: type, data: dict, *, base: Any = None, prefix: str = "") -> Any:
+    """Build ``cls`` from a nested dict, starting from ``base`` (default: ``cls()``)."""
+    if not isinstance(data, dict):
+        raise TypeError(f"{prefix or cls.__name__} must be a JSON object, got {type(data).__name__}")
+    base = base if base is not None else cls()
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    changes = {}
+    for key, value in data.items():
+        if key not in names:
+            raise ValueError(f"unknown configuration key {prefix}{key!r}; expected one of {sorted(names)}")
+        current = getattr(base, key)
+        hint = hints.get(key)
+        if dataclasses.is_dataclass(current) and isinstance(value, dict):
+            changes[key] = config_from_dict(type(current), value, base=current, prefix=f"{prefix}{key}.")
+        elif dataclasses.is_dataclass(hint) and isinstance(value, dict):
+            changes[key] = config_from_dict(hint, value, prefix=f"{prefix}{key}.")
+        else:
+            changes[key] = _tupled(value)
+    return dataclasses.replace(base, **changes)
+
+
+def load_config(cls: type, path: str | Path | None = None, overrides: dict | None = None) -> Any:
+    """``cls`` from an optional JSON file, then optional overrides (same nested form)."""
+    config = cls()
+    if path is not None:
+        with open(path, encoding="utf-8") as handle:
+            config = config_from_dict(cls, json.load(handle), base=config)
+    if overrides:
+        config = config_from_dict(cls, overrides, base=config)
+    return config

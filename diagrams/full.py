@@ -1,0 +1,163 @@
+"""The full cascade: Cartesian impedance learning -> joint reference -> DOB -> continuous arm.
+
+Data flow of one tick k (SPEC 8): environment x(k) -> Q-learning fe(k) -> environment x(k+1)
+(feedthrough) -> IK -> q_bar_r(k), q_bar_r(k+1) -> DOB controller (reads the plant state at kT)
+-> torque held on [kT, (k+1)T) -> continuous MultibodyPlant (true parameters, RK3 with max step
+T), which also receives tau_e = J(q)^T fe plus an external disturbance torque d(t) on its
+applied-generalized-force port.
+
+Baselines live in the same builder, each with its own copy of the true plant, all driven by the
+same learned reference: ``no_dob`` (the same controller with F_hat = 0) and ``pd`` (PD + nominal
+gravity + interaction feed-forward).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import Adder, ConstantVectorSource, LogVectorOutput, Sine, VectorLogSink
+
+from diagrams.cartesian import CartesianLoop, add_cartesian_loop, add_exosystem
+from diagrams.config import ScenarioConfig
+from systems.arm import add_arm_to_builder, build_arm_plant
+from systems.dob import DobController, PdGravityController
+from systems.exosystem import ReferenceExosystem
+from systems.lmi import DobDesign, default_disturbance_model, design_dob_gains
+from systems.nominal_model import NominalModel, nominal_model_from_arm
+from systems.reference import InteractionTorque, JointReference, ReferenceSmoother
+
+CONTROLLERS = ("dob", "no_dob", "pd")
+
+
+@dataclass
+class JointLoop:
+    """Handles of one joint-space loop (controller + its own true plant) and its loggers."""
+
+    name: str
+    plant: MultibodyPlant
+    controller: DobController | PdGravityController
+    interaction: InteractionTorque
+    state_log: VectorLogSink
+    torque_log: VectorLogSink
+    disturbance_estimate_log: VectorLogSink
+    saturation_log: VectorLogSink
+    interaction_log: VectorLogSink
+
+
+@dataclass
+class FullHandles:
+    exosystem: ReferenceExosystem
+    sigma_log: VectorLogSink
+    learned: CartesianLoop
+    lqr: CartesianLoop | None
+    reference: JointReference
+    reference_log: VectorLogSink
+    loops: dict[str, JointLoop] = field(default_factory=dict)
+    scene_graph: object = None
+    nominal: NominalModel | None = None
+    design: DobDesign | None = None
+
+
+def nominal_model(config: ScenarioConfig) -> NominalModel:
+    """The controller's model: ZOH of the nominal arm, linearised at q(0) (SPEC 6, eq. 43)."""
+    return nominal_model_from_arm(config.nominal_arm, config.T, config.nominal_arm.q0)
+
+
+def design_controller(config: ScenarioConfig, model: NominalModel, wbar: float, dbar: float) -> DobDesign:
+    """Certified LMI design of K1, V1 (K3 by pole placement) for the scenario's disturbance model."""
+    Wf, Uf, K2, V2, K3 = default_disturbance_model(model.Gamma, config.dob.observer_pole)
+    return design_dob_gains(model.Phi, model.Gamma, Wf, Uf, K2, V2, tau_max=config.dob.tau_max,
+                            wbar=wbar, dbar=dbar, solver=config.dob.solver, K3=K3)
+
+
+def add_joint_disturbance(builder: DiagramBuilder, config: ScenarioConfig):
+    """d(t) = offset + amplitude sin(2 pi f t), from Drake's own sources (no Python in the loop)."""
+    d = config.disturbance
+    n = len(d.offset)
+    sine = builder.AddNamedSystem("disturbance_sine", Sine(np.asarray(d.amplitude, float),
+                                                           np.full(n, 2.0 * np.pi * d.frequency_hz),
+                                                           np.zeros(n)))
+    offset = builder.AddNamedSystem("disturbance_offset", ConstantVectorSource(np.asarray(d.offset, float)))
+    total = builder.AddNamedSystem("disturbance_torque", Adder(2, n))
+    builder.Connect(sine.get_output_port(0), total.get_input_port(0))
+    builder.Connect(offset.get_output_port(), total.get_input_port(1))
+    return total
+
+
+def _add_joint_loop(builder: DiagramBuilder, config: ScenarioConfig, name: str, controller,
+                    reference: JointReference, learned: CartesianLoop, disturbance, visual: bool):
+    T = config.T
+    if visual:
+        plant, scene_graph = add_arm_to_builder(builder, config.arm, 0.0)
+        plant.set_name(f"plant_{name}")
+    else:
+        plant = builder.AddNamedSystem(f"plant_{name}", build_arm_plant(config.arm, 0.0))
+        scene_graph = None
+    plant.SetDefaultPositions(np.asarray(config.arm.q0, dtype=float))   # q(0), at rest
+    n = plant.num_velocities()
+    controller = builder.AddNamedSystem(f"controller_{name}", controller)
+    interaction = builder.AddNamedSystem(f"interaction_torque_{name}", InteractionTorque(config.arm.lengths))
+    applied = builder.AddNamedSystem(f"applied_torque_{name}", Adder(2, n))
+    builder.Connect(plant.get_state_output_port(), interaction.GetInputPort("state"))
+    builder.Connect(learned.impedance.GetOutputPort("interaction_force"), interaction.GetInputPort("interaction_force"))
+    builder.Connect(interaction.GetOutputPort("generalized_force"), applied.get_input_port(0))
+    builder.Connect(disturbance.get_output_port(0), applied.get_input_port(1))
+    builder.Connect(applied.get_output_port(0), plant.get_applied_generalized_force_input_port())
+    builder.Connect(plant.get_state_output_port(), controller.GetInputPort("state"))
+    builder.Connect(reference.GetOutputPort("reference"), controller.GetInputPort("reference"))
+    builder.Connect(reference.GetOutputPort("next_reference"), controller.GetInputPort("next_reference"))
+    builder.Connect(interaction.GetOutputPort("generalized_force"), controller.GetInputPort("interaction_torque"))
+    builder.Connect(controller.GetOutputPort("torque"), plant.get_actuation_input_port())
+    loop = JointLoop(
+        name=name, plant=plant, controller=controller, interaction=interaction,
+        state_log=LogVectorOutput(plant.get_state_output_port(), builder, T),
+        torque_log=LogVectorOutput(controller.GetOutputPort("torque"), builder, T),
+        disturbance_estimate_log=LogVectorOutput(controller.GetOutputPort("disturbance_estimate"), builder, T),
+        saturation_log=LogVectorOutput(controller.GetOutputPort("saturation_active"), builder, T),
+        interaction_log=LogVectorOutput(interaction.GetOutputPort("generalized_force"), builder, T),
+    )
+    return loop, scene_graph
+
+
+def build_full_diagram(config: ScenarioConfig, design: DobDesign, model: NominalModel,
+                       controllers: tuple[str, ...] = CONTROLLERS, include_lqr: bool = True
+                       ) -> tuple[Diagram, FullHandles]:
+    """Cartesian loop (+ LQR twin) + joint reference + one true plant per controller in ``controllers``
+    (``"dob"``, ``"no_dob"``, ``"pd"``). The DOB gains come from ``design`` (see
+    :func:`design_controller`), the controllers' model from ``model``."""
+    for name in controllers:
+        if name not in CONTROLLERS:
+            raise ValueError(f"controllers must be a subset of {CONTROLLERS}, got {name!r}")
+    builder = DiagramBuilder()
+    exosystem, sigma_log = add_exosystem(builder, config)
+    learned = add_cartesian_loop(builder, config, exosystem, "learned")
+    lqr = add_cartesian_loop(builder, config, exosystem, "lqr") if include_lqr else None
+    reference = builder.AddNamedSystem(
+        "joint_reference", JointReference(config.p_rest, config.nominal_arm.lengths, config.nominal_arm.q0, config.T))
+    source = learned.environment
+    if config.reference_filter_hz is not None:
+        source = builder.AddNamedSystem("reference_smoother", ReferenceSmoother(
+            config.reference_filter_hz, config.T, config.environment.x0))
+        builder.Connect(learned.environment.GetOutputPort("position"), source.GetInputPort("position"))
+        builder.Connect(learned.environment.GetOutputPort("next_position"), source.GetInputPort("next_position"))
+    builder.Connect(source.GetOutputPort("position"), reference.GetInputPort("position"))
+    builder.Connect(source.GetOutputPort("next_position"), reference.GetInputPort("next_position"))
+    disturbance = add_joint_disturbance(builder, config)
+    handles = FullHandles(exosystem, sigma_log, learned, lqr, reference,
+                          LogVectorOutput(reference.GetOutputPort("reference"), builder, config.T),
+                          nominal=model, design=design)
+    for index, name in enumerate(controllers):
+        if name == "pd":
+            controller = PdGravityController(model.gravity_torque, config.T, config.pd.Kp, config.pd.Kd)
+        else:
+            controller = DobController.from_design(design, model, T=config.T, use_observer=(name == "dob"))
+        loop, scene_graph = _add_joint_loop(builder, config, name, controller, reference, learned, disturbance,
+                                            visual=(index == 0))
+        handles.loops[name] = loop
+        if scene_graph is not None:
+            handles.scene_graph = scene_graph
+    diagram = builder.Build()
+    diagram.set_name("impedance_learning_with_dob")
+    return diagram, handles

@@ -1,0 +1,95 @@
+"""Desired-trajectory exosystem, eq. (7): ``sigma(k+1) = Wd sigma(k)``, ``xd(k) = Ud sigma(k)``.
+
+One exosystem of dimension m per Cartesian axis (the same ``Wd``, ``Ud`` on every axis, its own
+``sigma(0)``). The paper's default is ``Wd = Ud = 1`` (a constant set point); a 2x2 rotation gives
+a sine. ``sigma(0)`` must be nonzero on every learned axis: with ``sigma_i = 0`` the regressors of
+that axis vanish and the learner's statistics become singular (SPEC 3).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
+
+from systems.validation import as_tuple, require_finite, require_positive, require_square
+
+
+@dataclass(frozen=True)
+class ExosystemConfig:
+    """``Wd`` (m x m), ``Ud`` (1 x m), ``sigma0`` (n_axes x m) [m]. Paper default: m = 1."""
+
+    Wd: tuple = ((1.0,),)
+    Ud: tuple = ((1.0,),)
+    sigma0: tuple = ((0.05,), (0.05,))
+
+    def __post_init__(self) -> None:
+        Wd = require_square("exosystem.Wd", np.atleast_2d(np.asarray(self.Wd, dtype=float)))
+        m = Wd.shape[0]
+        Ud = require_finite("exosystem.Ud", np.atleast_2d(np.asarray(self.Ud, dtype=float)))
+        if Ud.shape != (1, m):
+            raise ValueError(f"exosystem.Ud must have shape (1, {m}) to match Wd, got shape {Ud.shape}")
+        sigma0 = require_finite("exosystem.sigma0", np.atleast_2d(np.asarray(self.sigma0, dtype=float)))
+        if sigma0.shape[1] != m:
+            raise ValueError(f"exosystem.sigma0 must have shape (n_axes, {m}), got shape {sigma0.shape}")
+        if np.any(np.all(sigma0 == 0.0, axis=1)):
+            raise ValueError(f"exosystem.sigma0 must be nonzero on every axis (zero set point makes the "
+                             f"learner's regressors vanish), got {sigma0.tolist()}")
+        if np.max(np.abs(np.linalg.eigvals(Wd))) > 1.0 + 1e-9:
+            raise ValueError("exosystem.Wd must not be unstable (spectral radius <= 1: the desired trajectory is "
+                             f"bounded, Assumption 3.2), got spectral radius {np.max(np.abs(np.linalg.eigvals(Wd))):.4g}")
+        object.__setattr__(self, "Wd", as_tuple(Wd))
+        object.__setattr__(self, "Ud", as_tuple(Ud))
+        object.__setattr__(self, "sigma0", as_tuple(sigma0))
+
+    @property
+    def m(self) -> int:
+        return len(self.Wd)
+
+    @property
+    def n_axes(self) -> int:
+        return len(self.sigma0)
+
+    @property
+    def Wd_matrix(self) -> np.ndarray:
+        return np.array(self.Wd, dtype=float)
+
+    @property
+    def Ud_matrix(self) -> np.ndarray:
+        return np.array(self.Ud, dtype=float)
+
+    @staticmethod
+    def sine(amplitude: float, frequency_hz: float, T: float, offset: float, n_axes: int = 2) -> "ExosystemConfig":
+        """``xd(k) = offset + amplitude sin(2 pi f k T)`` on every axis (m = 3: rotation + constant)."""
+        require_positive("frequency_hz", frequency_hz)
+        w = 2.0 * np.pi * frequency_hz * T
+        Wd = np.array([[np.cos(w), np.sin(w), 0.0], [-np.sin(w), np.cos(w), 0.0], [0.0, 0.0, 1.0]])
+        return ExosystemConfig(Wd=as_tuple(Wd), Ud=((1.0, 0.0, 1.0),),
+                               sigma0=tuple((0.0, float(amplitude), float(offset)) for _ in range(n_axes)))
+
+
+class ReferenceExosystem(LeafSystem):
+    """Discrete exosystem block (period ``T``). Outputs ``sigma`` (n_axes m, state) and
+    ``desired_position`` xd = Ud sigma per axis (n_axes)."""
+
+    def __init__(self, config: ExosystemConfig | None = None, T: float = 0.01):
+        super().__init__()
+        self.config = config if config is not None else ExosystemConfig()
+        self.T = float(require_positive("T", T))
+        self._Wd = self.config.Wd_matrix
+        self._Ud = self.config.Ud_matrix
+        n, m = self.config.n_axes, self.config.m
+        self.n_axes, self.m = n, m
+        state = self.DeclareDiscreteState(np.array(self.config.sigma0, dtype=float).reshape(-1))
+        self.DeclarePeriodicDiscreteUpdateEvent(self.T, 0.0, self._update)
+        self.DeclareStateOutputPort("sigma", state)
+        self.DeclareVectorOutputPort("desired_position", n, self._calc_desired,
+                                     prerequisites_of_calc={self.xd_ticket()})
+
+    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        sigma = context.get_discrete_state_vector().value().reshape(self.n_axes, self.m)
+        discrete_state.set_value((sigma @ self._Wd.T).reshape(-1))
+
+    def _calc_desired(self, context: Context, output: BasicVector) -> None:
+        sigma = context.get_discrete_state_vector().value().reshape(self.n_axes, self.m)
+        output.SetFromVector(sigma @ self._Ud[0])

@@ -1,0 +1,238 @@
+"""Impedance adaptation blocks: Q-learning (model-free) and its LQR twin (knows the environment).
+
+Both blocks see, per Cartesian axis i, the augmented state ``eta_i(k) = [x_i(k); sigma_i(k)]``
+(eq. 12) and command the interaction force ``fe_i(k) = -Lbar_i eta_i(k) + e_i(k)`` (eq. 16, 39),
+where ``e_i(k) = a_i(k) w_i(k)`` is exploration: ``w`` comes from one seeded
+:class:`~systems.qlearning.ExplorationSignal` shared by both blocks, ``a`` from each block's own
+:class:`~systems.qlearning.ExplorationScheduler` (fit on that loop's own measurements). Built the
+same way, the two loops can run side by side on the same environment profile and exploration.
+
+The blocks are thin: learning is :class:`~systems.qlearning.AxisLearner`, the DARE is
+:func:`~systems.qlearning.discounted_lqr_gain`. Memory is one flat discrete-state vector per
+block, updated at period ``T``; per axis it holds ``[learner | scheduler | eta(k-1) | fe(k-1) | valid]``.
+
+Ports (n = number of axes, m = exosystem dimension):
+- inputs ``position`` x(k) (n), ``sigma`` (n m), and for :class:`LqrImpedance` ``oracle``
+  [Ae..., Be...] (2n);
+- outputs ``interaction_force`` fe(k) (n; direct feedthrough from ``position``), ``gain`` (n (1+m),
+  Lbar per axis), ``cost_to_go`` (n; z'Hz of Fig. 5, eta'P eta for LQR).
+"""
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
+
+from systems.environment import sample_index
+from systems.exosystem import ExosystemConfig
+from systems.qlearning import (
+    AxisLearner,
+    ExplorationConfig,
+    ExplorationScheduler,
+    ExplorationSignal,
+    LearnerConfig,
+    augmented_system,
+    augmented_weights,
+    discounted_lqr_gain,
+)
+from systems.validation import require_positive
+
+
+class LearnerDivergedError(RuntimeError):
+    """Raised when a learner's memory becomes unusable (non-finite, or H_uu never positive)."""
+
+
+class _ImpedanceBlock(LeafSystem):
+    """Shared ports, exploration and transition memory of the two impedance blocks."""
+
+    def __init__(self, exosystem: ExosystemConfig, exploration: ExplorationConfig, learner: LearnerConfig,
+                 T: float, learner_state_size: int, initial_learner_state):
+        super().__init__()
+        self.T = float(require_positive("T", T))
+        self.exosystem = exosystem
+        self.exploration = exploration
+        self.learner_config = learner
+        self.n_axes = n = exosystem.n_axes
+        self.m = m = exosystem.m
+        self.eta_size = 1 + m
+        self._Wd = exosystem.Wd_matrix
+        self._Ud = exosystem.Ud_matrix
+        self._signal = ExplorationSignal(exploration, n)
+        self._scheduler = ExplorationScheduler(exploration)
+        self._learner_size = learner_state_size
+        self._sched_size = self._scheduler.state_size
+        self._axis_size = learner_state_size + self._sched_size + self.eta_size + 2
+        axis_state = []
+        for _ in range(n):
+            axis_state.append(np.concatenate([
+                np.asarray(initial_learner_state(), dtype=float),
+                self._scheduler.initial_state(),
+                np.zeros(self.eta_size), [0.0, 0.0]]))
+        self._position = self.DeclareVectorInputPort("position", n)
+        self._sigma = self.DeclareVectorInputPort("sigma", n * m)
+        self.DeclareDiscreteState(np.concatenate(axis_state))
+        self.DeclarePeriodicDiscreteUpdateEvent(self.T, 0.0, self._update)
+        self._declare_extra_inputs()
+        self.DeclareVectorOutputPort(
+            "interaction_force", n, self._calc_force,
+            prerequisites_of_calc={self.xd_ticket(), self.time_ticket(), self._position.ticket(),
+                                   self._sigma.ticket(), *self._extra_tickets()})
+        self.DeclareVectorOutputPort("gain", n * self.eta_size, self._calc_gain,
+                                     prerequisites_of_calc={self.xd_ticket(), self.time_ticket(),
+                                                            *self._extra_tickets()})
+        self.DeclareVectorOutputPort(
+            "cost_to_go", n, self._calc_cost_to_go,
+            prerequisites_of_calc={self.xd_ticket(), self.time_ticket(), self._position.ticket(),
+                                   self._sigma.ticket(), *self._extra_tickets()})
+
+    # -- hooks ------------------------------------------------------------------------------------
+    def _declare_extra_inputs(self) -> None:
+        """Subclasses declare further input ports here (before the output ports)."""
+
+    def _extra_tickets(self) -> tuple:
+        return ()
+
+    def _axis_gain(self, context: Context, axis: int, learner_state: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def _axis_cost_to_go(self, context: Context, axis: int, learner_state: np.ndarray,
+                         eta: np.ndarray, fe: float) -> float:
+        raise NotImplementedError
+
+    def _axis_learn(self, context: Context, axis: int, learner_state: np.ndarray, eta_prev: np.ndarray,
+                    fe_prev: float, eta: np.ndarray) -> np.ndarray:
+        return learner_state
+
+    # -- shared math ------------------------------------------------------------------------------
+    def _slices(self, axis: int) -> tuple[slice, slice, slice, int]:
+        base = axis * self._axis_size
+        learner = slice(base, base + self._learner_size)
+        sched = slice(learner.stop, learner.stop + self._sched_size)
+        eta = slice(sched.stop, sched.stop + self.eta_size)
+        return learner, sched, eta, eta.stop
+
+    def _etas(self, context: Context) -> list[np.ndarray]:
+        x = self._position.Eval(context)
+        sigma = self._sigma.Eval(context).reshape(self.n_axes, self.m)
+        return [np.concatenate(([x[i]], sigma[i])) for i in range(self.n_axes)]
+
+    def _forces(self, context: Context) -> tuple[list[float], list[np.ndarray], list[np.ndarray]]:
+        """fe_i(k) = -Lbar_i eta_i(k) + a_i(k) w_i(k) for every axis (eq. 16 plus exploration)."""
+        state = context.get_discrete_state_vector().value()
+        k = sample_index(context.get_time(), self.T)
+        w = self._signal.unit(k)
+        etas = self._etas(context)
+        forces, gains = [], []
+        for i in range(self.n_axes):
+            learner, sched, _, _ = self._slices(i)
+            L = self._axis_gain(context, i, state[learner])
+            amplitude = self._scheduler.amplitude(state[sched])
+            forces.append(float(-L @ etas[i] + amplitude * w[i]))
+            gains.append(L)
+        return forces, gains, etas
+
+    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        state = context.get_discrete_state_vector().value()
+        new_state = state.copy()
+        forces, _, etas = self._forces(context)
+        for i in range(self.n_axes):
+            learner, sched, eta_slice, fe_index = self._slices(i)
+            eta = etas[i]
+            if state[fe_index + 1] > 0.5:  # a previous transition exists
+                eta_prev = state[eta_slice]
+                fe_prev = state[fe_index]
+                new_state[learner] = self._axis_learn(context, i, state[learner], eta_prev, fe_prev, eta)
+                new_state[sched] = self._scheduler.update(state[sched], eta_prev[0], fe_prev, eta[0])
+            new_state[eta_slice] = eta
+            new_state[fe_index] = forces[i]
+            new_state[fe_index + 1] = 1.0
+        if not np.all(np.isfinite(new_state)):
+            raise LearnerDivergedError(
+                f"{type(self).__name__}: non-finite memory at t = {context.get_time():.2f} s "
+                f"(sample {sample_index(context.get_time(), self.T)})")
+        discrete_state.set_value(new_state)
+
+    def _calc_force(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(np.array(self._forces(context)[0]))
+
+    def _calc_gain(self, context: Context, output: BasicVector) -> None:
+        state = context.get_discrete_state_vector().value()
+        gains = [self._axis_gain(context, i, state[self._slices(i)[0]]) for i in range(self.n_axes)]
+        output.SetFromVector(np.concatenate(gains))
+
+    def _calc_cost_to_go(self, context: Context, output: BasicVector) -> None:
+        state = context.get_discrete_state_vector().value()
+        forces, _, etas = self._forces(context)
+        values = [self._axis_cost_to_go(context, i, state[self._slices(i)[0]], etas[i], forces[i])
+                  for i in range(self.n_axes)]
+        output.SetFromVector(np.array(values))
+
+    def learner_states(self, context: Context) -> list[np.ndarray]:
+        """Per-axis learner memory (views of the block's discrete state in ``context``)."""
+        state = context.get_discrete_state_vector().value()
+        return [state[self._slices(i)[0]] for i in range(self.n_axes)]
+
+
+class QLearningImpedance(_ImpedanceBlock):
+    """Model-free impedance adaptation (Section 3.2): one :class:`AxisLearner` per Cartesian axis."""
+
+    def __init__(self, exosystem: ExosystemConfig | None = None, learner: LearnerConfig | None = None,
+                 exploration: ExplorationConfig | None = None, T: float = 0.01):
+        exosystem = exosystem if exosystem is not None else ExosystemConfig()
+        learner = learner if learner is not None else LearnerConfig()
+        exploration = exploration if exploration is not None else ExplorationConfig()
+        self.learner = AxisLearner(learner, exosystem.Wd_matrix, exosystem.Ud_matrix)
+        super().__init__(exosystem, exploration, learner, T, self.learner.state_size, self.learner.initial_state)
+
+    def _axis_gain(self, context, axis, learner_state):
+        return self.learner.gain(learner_state)
+
+    def _axis_cost_to_go(self, context, axis, learner_state, eta, fe):
+        return self.learner.cost_to_go(learner_state, eta, fe)
+
+    def _axis_learn(self, context, axis, learner_state, eta_prev, fe_prev, eta):
+        new = self.learner.update(learner_state, eta_prev, fe_prev, eta)
+        problem = self.learner.diverged(new)
+        if problem:
+            raise LearnerDivergedError(
+                f"QLearningImpedance axis {axis} at t = {context.get_time():.2f} s: {problem}")
+        return new
+
+
+class LqrImpedance(_ImpedanceBlock):
+    """Baseline that knows the environment: reads ``oracle`` (Ae(k), Be(k)) and solves the discounted
+    DARE (19) on (sqrt(gamma) A, sqrt(gamma) B) at every sample (eq. 20)."""
+
+    def __init__(self, exosystem: ExosystemConfig | None = None, learner: LearnerConfig | None = None,
+                 exploration: ExplorationConfig | None = None, T: float = 0.01):
+        exosystem = exosystem if exosystem is not None else ExosystemConfig()
+        learner = learner if learner is not None else LearnerConfig()
+        exploration = exploration if exploration is not None else ExplorationConfig()
+        self._Sbar, self._R = augmented_weights(learner.S, learner.R, exosystem.Ud_matrix)
+        self._memo: dict[tuple[float, float], tuple[np.ndarray, np.ndarray]] = {}
+        super().__init__(exosystem, exploration, learner, T, 0, lambda: np.zeros(0))
+
+    def _declare_extra_inputs(self) -> None:
+        self._oracle = self.DeclareVectorInputPort("oracle", 2 * self.n_axes)
+
+    def _extra_tickets(self) -> tuple:
+        return (self._oracle.ticket(),)
+
+    def lqr(self, Ae: float, Be: float) -> tuple[np.ndarray, np.ndarray]:
+        """Frozen-time discounted LQR gain and value matrix for one axis (memoised on (Ae, Be))."""
+        key = (Ae, Be)
+        value = self._memo.get(key)
+        if value is None:
+            if len(self._memo) > 64:
+                self._memo.clear()
+            A, B = augmented_system(Ae, Be, self._Wd)
+            value = self._memo[key] = discounted_lqr_gain(A, B, self._Sbar, self._R, self.learner_config.gamma)
+        return value
+
+    def _axis_gain(self, context, axis, learner_state):
+        oracle = self._oracle.Eval(context)
+        return np.asarray(self.lqr(float(oracle[axis]), float(oracle[self.n_axes + axis]))[0]).reshape(-1)
+
+    def _axis_cost_to_go(self, context, axis, learner_state, eta, fe):
+        oracle = self._oracle.Eval(context)
+        P = self.lqr(float(oracle[axis]), float(oracle[self.n_axes + axis]))[1]
+        return float(eta @ P @ eta)
