@@ -10,6 +10,8 @@ import dataclasses
 import json
 import math
 import typing
+
+import numpy as np
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -172,6 +174,24 @@ class ScenarioConfig:
             raise ValueError(f"disturbance.offset must have one entry per joint ({n}), got {len(self.disturbance.offset)}")
         if len(self.pd.Kp) != n or len(self.pd.Kd) != n:
             raise ValueError(f"pd.Kp and pd.Kd must have one entry per joint ({n})")
+        self._check_reachable()
+
+    def _check_reachable(self) -> None:
+        """The initial reference p_rest + x0 and the set point p_rest + Ud sigma0 must be inside the
+        nominal arm's workspace (2-link annulus), or the joint reference cannot exist."""
+        if self.nominal_arm.n_joints != 2 or len(self.environment.x0) != 2:
+            return
+        l1, l2 = self.nominal_arm.lengths
+        inner, outer = abs(l1 - l2), l1 + l2
+        p_rest = np.asarray(self.p_rest)
+        set_point = np.array(self.exosystem.sigma0) @ np.array(self.exosystem.Ud[0])
+        for name, offset in (("environment.x0 (initial reference)", np.asarray(self.environment.x0, float)),
+                             ("exosystem set point Ud sigma0", set_point)):
+            radius = float(np.linalg.norm(p_rest + offset))
+            if not inner < radius < outer:
+                raise ValueError(f"{name}: target p_rest + {np.round(offset, 6).tolist()} = "
+                                 f"{np.round(p_rest + offset, 6).tolist()} m is at distance {radius:.4g} m from the "
+                                 f"base, outside the reachable annulus ({inner:.4g}, {outer:.4g}) m of nominal_arm")
 
     @property
     def n_steps(self) -> int:

@@ -98,3 +98,48 @@ def gain_error_figure(result: CartesianResult, path: str | Path) -> Path:
     ax.legend(loc="upper right")
     ax.grid(alpha=0.3)
     return _save(fig, path)
+
+
+def fig6_joint_positions(result, path: str | Path) -> Path:
+    """Fig. 6: joint angles q of the DOB loop against the virtual reference q_r."""
+    t = result.cartesian.t
+    n = result.reference.shape[1] // 2
+    log = result.loops["dob"]
+    fig, axes = plt.subplots(n, 1, figsize=(8, 2.6 * n), sharex=True, squeeze=False)
+    for j in range(n):
+        ax = axes[j][0]
+        ax.plot(t, result.reference[:, j], "k--", lw=1.2, label=f"$q_{{r{j + 1}}}$ (reference)")
+        ax.plot(t, log.q[:, j], lw=0.9, label=f"$q_{j + 1}$ (DOB)")
+        ax.set_ylabel(f"$q_{j + 1}$ [rad]")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best")
+    axes[0][0].set_title("Joint positions: bounded DOB tracking the learned virtual reference")
+    axes[-1][0].set_xlabel("t [s]")
+    return _save(fig, path)
+
+
+def fig7_joint_errors(result, path: str | Path) -> Path:
+    """Fig. 7: joint tracking errors e = q - q_r of the DOB loop and the baselines, and |e| with the
+    certified bound."""
+    t = result.cartesian.t
+    n = result.reference.shape[1] // 2
+    labels = {"dob": "bounded DOB", "no_dob": "same, DOB off", "pd": "PD + nominal gravity"}
+    fig, axes = plt.subplots(n + 1, 1, figsize=(8, 2.5 * (n + 1)), sharex=True, squeeze=False)
+    for name, log in result.loops.items():
+        error = log.q - result.reference[:, :n]
+        for j in range(n):
+            axes[j][0].plot(t, error[:, j], lw=0.7, label=labels.get(name, name))
+        axes[n][0].semilogy(t, np.maximum(np.linalg.norm(error, axis=1), 1e-9), lw=0.7, label=labels.get(name, name))
+    for j in range(n):
+        axes[j][0].set_ylabel(f"$e_{j + 1}$ [rad]")
+        axes[j][0].grid(alpha=0.3)
+    if result.design is not None:
+        axes[n][0].axhline(result.design.bound, color="r", ls="--", lw=1, label="certified bound")
+    axes[n][0].axvline(5.0, color="gray", ls=":", lw=1)
+    axes[n][0].set_ylabel("|e| [rad]")
+    axes[n][0].set_xlabel("t [s]")
+    axes[n][0].grid(alpha=0.3)
+    axes[0][0].legend(loc="best")
+    axes[n][0].legend(loc="best")
+    axes[0][0].set_title("Joint tracking errors")
+    return _save(fig, path)

@@ -17,7 +17,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import Adder, ConstantVectorSource, LogVectorOutput, Sine, VectorLogSink
+from pydrake.systems.primitives import (Adder, ConstantVectorSource, LogVectorOutput, Sine, VectorLogSink,
+                                        ZeroOrderHold)
 
 from diagrams.cartesian import CartesianLoop, add_cartesian_loop, add_exosystem
 from diagrams.config import ScenarioConfig
@@ -87,7 +88,7 @@ def add_joint_disturbance(builder: DiagramBuilder, config: ScenarioConfig):
 
 
 def _add_joint_loop(builder: DiagramBuilder, config: ScenarioConfig, name: str, controller,
-                    reference: JointReference, learned: CartesianLoop, disturbance, visual: bool):
+                    reference: JointReference, learned: CartesianLoop, held_force, disturbance, visual: bool):
     T = config.T
     if visual:
         plant, scene_graph = add_arm_to_builder(builder, config.arm, 0.0)
@@ -98,11 +99,18 @@ def _add_joint_loop(builder: DiagramBuilder, config: ScenarioConfig, name: str, 
     plant.SetDefaultPositions(np.asarray(config.arm.q0, dtype=float))   # q(0), at rest
     n = plant.num_velocities()
     controller = builder.AddNamedSystem(f"controller_{name}", controller)
+    # tau_e = J(q)^T fe twice: on the plant (continuous in q, fe held over the period) and at the
+    # controller's tick (fe(k) of the same tick, J(q(kT))): equal at t = kT, and the plant's path
+    # has no Python output that depends on time, so integrator sub-steps do not re-run the learner.
     interaction = builder.AddNamedSystem(f"interaction_torque_{name}", InteractionTorque(config.arm.lengths))
+    plant_interaction = builder.AddNamedSystem(f"plant_interaction_torque_{name}",
+                                               InteractionTorque(config.arm.lengths))
     applied = builder.AddNamedSystem(f"applied_torque_{name}", Adder(2, n))
     builder.Connect(plant.get_state_output_port(), interaction.GetInputPort("state"))
     builder.Connect(learned.impedance.GetOutputPort("interaction_force"), interaction.GetInputPort("interaction_force"))
-    builder.Connect(interaction.GetOutputPort("generalized_force"), applied.get_input_port(0))
+    builder.Connect(plant.get_state_output_port(), plant_interaction.GetInputPort("state"))
+    builder.Connect(held_force.get_output_port(), plant_interaction.GetInputPort("interaction_force"))
+    builder.Connect(plant_interaction.GetOutputPort("generalized_force"), applied.get_input_port(0))
     builder.Connect(disturbance.get_output_port(0), applied.get_input_port(1))
     builder.Connect(applied.get_output_port(0), plant.get_applied_generalized_force_input_port())
     builder.Connect(plant.get_state_output_port(), controller.GetInputPort("state"))
@@ -145,6 +153,8 @@ def build_full_diagram(config: ScenarioConfig, design: DobDesign, model: Nominal
     builder.Connect(source.GetOutputPort("position"), reference.GetInputPort("position"))
     builder.Connect(source.GetOutputPort("next_position"), reference.GetInputPort("next_position"))
     disturbance = add_joint_disturbance(builder, config)
+    held_force = builder.AddNamedSystem("held_interaction_force", ZeroOrderHold(config.T, learned.environment.n_axes))
+    builder.Connect(learned.impedance.GetOutputPort("interaction_force"), held_force.get_input_port())
     handles = FullHandles(exosystem, sigma_log, learned, lqr, reference,
                           LogVectorOutput(reference.GetOutputPort("reference"), builder, config.T),
                           nominal=model, design=design)
@@ -153,8 +163,8 @@ def build_full_diagram(config: ScenarioConfig, design: DobDesign, model: Nominal
             controller = PdGravityController(model.gravity_torque, config.T, config.pd.Kp, config.pd.Kd)
         else:
             controller = DobController.from_design(design, model, T=config.T, use_observer=(name == "dob"))
-        loop, scene_graph = _add_joint_loop(builder, config, name, controller, reference, learned, disturbance,
-                                            visual=(index == 0))
+        loop, scene_graph = _add_joint_loop(builder, config, name, controller, reference, learned, held_force,
+                                            disturbance, visual=(index == 0))
         handles.loops[name] = loop
         if scene_graph is not None:
             handles.scene_graph = scene_graph

@@ -444,3 +444,39 @@ def run_full(config, controllers=None, include_lqr: bool = True, quiet: bool = T
     calibration["measured_within_design"] = calibration["iterations"][-1]["measured_within_design"]
     result.calibration = calibration
     return result
+
+
+def write_joint_csv(result: FullResult, path: str | Path) -> None:
+    """``t, q1.., qr1.., e1.., tau1.., Fhat1..Fhat2n, sat1..``, then ``e*_nodob``, ``e*_pd``."""
+    n = result.reference.shape[1] // 2
+    dob = result.loops["dob"]
+    idx = range(1, n + 1)
+    header = ["t"] + [f"q{j}" for j in idx] + [f"qr{j}" for j in idx] + [f"e{j}" for j in idx]
+    header += [f"tau{j}" for j in idx] + [f"Fhat{j}" for j in range(1, 2 * n + 1)] + [f"sat{j}" for j in idx]
+    q_r = result.reference[:, :n]
+    columns = [result.cartesian.t[:, None], dob.q, q_r, dob.q - q_r, dob.torque, dob.disturbance_estimate,
+               dob.saturation]
+    for name, suffix in (("no_dob", "nodob"), ("pd", "pd")):
+        if name in result.loops:
+            header += [f"e{j}_{suffix}" for j in idx]
+            columns.append(result.loops[name].q - q_r)
+    table = np.hstack(columns)
+    with open(path, "w", newline="", encoding="utf-8") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(header)
+        for row in table:
+            writer.writerow([f"{v:.10g}" for v in row])
+
+
+def lmi_metrics(design) -> dict:
+    """The ``"lmi"`` section of metrics.json, from the design's independent numpy certificate."""
+    certificate = design.verify()
+    return {"status": "certified", "lam": float(design.lam), "bound": float(design.bound),
+            "solve_time_s": float(design.solve_time_s), "solver": design.solver,
+            "n_solves": int(design.n_solves), "n_vertices": int(certificate.n_vertices),
+            "max_vertex_spectral_radius": float(certificate.max_vertex_spectral_radius),
+            "observer_spectral_radius": float(certificate.observer_spectral_radius),
+            "max_lmi_eigenvalue": float(certificate.max_lmi_eigenvalue),
+            "linear_region_margins_Nm": [float(v) for v in certificate.linear_region_margins],
+            "wbar": float(design.wbar), "dbar": float(design.dbar),
+            "tau_max": [float(v) for v in np.atleast_1d(design.tau_max)]}

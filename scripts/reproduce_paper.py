@@ -4,7 +4,10 @@
     python scripts/reproduce_paper.py --out out/
 
 Writes, in ``--out``: fig3_impedance_gain.png, fig4_interaction_force.png, fig5_cost_to_go.png,
-gain_error.png, cartesian.csv and metrics.json (configuration + the numbers plotted).
+gain_error.png, cartesian.csv (``--part cartesian``); fig6_joint_positions.png,
+fig7_joint_errors.png, joint.csv, dob_design.json (``--part joint``); metrics.json with the
+configuration and the numbers plotted. ``--part all`` (default) runs the full diagram once: its
+Cartesian loop gives Figures 3-5, its joint loops Figures 6-7.
 """
 from __future__ import annotations
 
@@ -13,9 +16,11 @@ import json
 import sys
 from pathlib import Path
 
-from diagrams.config import CartesianConfig, config_from_dict
-from diagrams.figures import fig3_impedance_gain, fig4_interaction_force, fig5_cost_to_go, gain_error_figure
-from diagrams.simulate import run_cartesian, write_cartesian_csv, write_metrics
+from diagrams.config import ScenarioConfig, config_from_dict
+from diagrams.figures import (fig3_impedance_gain, fig4_interaction_force, fig5_cost_to_go, fig6_joint_positions,
+                              fig7_joint_errors, gain_error_figure)
+from diagrams.simulate import (lmi_metrics, run_cartesian, run_full, write_cartesian_csv, write_joint_csv,
+                               write_metrics)
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -26,11 +31,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--seed", type=int, default=None, help="exploration seed")
     parser.add_argument("--config", default=None, help="JSON file, nested by block (see README)")
     parser.add_argument("--method", choices=("lstdq", "vi_stat", "paper"), default=None, help="learner method")
+    parser.add_argument("--part", choices=("cartesian", "joint", "all"), default="all",
+                        help="cartesian: Figs. 3-5 only; joint / all: the full diagram, Figs. 3-7 (default all)")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
     return parser.parse_args(argv)
 
 
-def build_config(args: argparse.Namespace) -> CartesianConfig:
+def build_config(args: argparse.Namespace) -> ScenarioConfig:
     data: dict = {}
     if args.config:
         with open(args.config, encoding="utf-8") as handle:
@@ -42,8 +49,8 @@ def build_config(args: argparse.Namespace) -> CartesianConfig:
         overrides.setdefault("exploration", {})["seed"] = args.seed
     if args.method is not None:
         overrides.setdefault("learner", {})["method"] = args.method
-    config = config_from_dict(CartesianConfig, data) if data else CartesianConfig()
-    return config_from_dict(CartesianConfig, overrides, base=config) if overrides else config
+    config = config_from_dict(ScenarioConfig, data) if data else ScenarioConfig()
+    return config_from_dict(ScenarioConfig, overrides, base=config) if overrides else config
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -51,18 +58,37 @@ def main(argv: list[str] | None = None) -> int:
     config = build_config(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    result = run_cartesian(config, include_lqr=True, quiet=args.quiet)
-    fig3_impedance_gain(result, out / "fig3_impedance_gain.png")
-    fig4_interaction_force(result, out / "fig4_interaction_force.png")
-    fig5_cost_to_go(result, out / "fig5_cost_to_go.png")
-    gain_error_figure(result, out / "gain_error.png")
-    write_cartesian_csv(result, out / "cartesian.csv")
-    write_metrics(out / "metrics.json", config, {"cartesian": result.metrics,
-                                                 "timing": {"cartesian_wall_s": result.wall_s}})
+    sections: dict = {}
+    if args.part == "cartesian":
+        result = run_cartesian(config, include_lqr=True, quiet=args.quiet)
+        sections["timing"] = {"cartesian_wall_s": result.wall_s}
+    else:
+        full = run_full(config, quiet=args.quiet)
+        result = full.cartesian
+        fig6_joint_positions(full, out / "fig6_joint_positions.png")
+        fig7_joint_errors(full, out / "fig7_joint_errors.png")
+        write_joint_csv(full, out / "joint.csv")
+        with open(out / "dob_design.json", "w", encoding="utf-8") as handle:
+            json.dump(full.design.to_json_dict(), handle, indent=2)
+        sections["joint"] = {**full.metrics, "calibration": full.calibration}
+        sections["lmi"] = lmi_metrics(full.design)
+        sections["timing"] = {"full_wall_s": full.wall_s}
+    if args.part in ("cartesian", "all"):
+        fig3_impedance_gain(result, out / "fig3_impedance_gain.png")
+        fig4_interaction_force(result, out / "fig4_interaction_force.png")
+        fig5_cost_to_go(result, out / "fig5_cost_to_go.png")
+        gain_error_figure(result, out / "gain_error.png")
+        write_cartesian_csv(result, out / "cartesian.csv")
+    sections = {"cartesian": result.metrics, **sections}
+    write_metrics(out / "metrics.json", config, sections)
     if not args.quiet:
         for axis, entry in result.metrics.items():
             print(f"{axis}: " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
                                           for k, v in entry.items()), file=sys.stderr)
+        if "joint" in sections:
+            joint = sections["joint"]
+            print(f"joint: rms after 5 s {joint['rms_error_after_5s']}, certified bound "
+                  f"{joint.get('certified_bound'):.4g} rad", file=sys.stderr)
     print(f"wrote {out}/")
     return 0
 

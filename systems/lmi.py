@@ -1,0 +1,975 @@
+"""LMI design of the bounded disturbance-observer controller (Section 5 of the paper, corrected).
+
+Plain numpy plus :class:`pydrake.solvers.MathematicalProgram`; no ``LeafSystem`` here.
+
+The closed loop of the paper (eqs. 55-60), per saturation vertex ``l``:
+
+    xi(k+1) = (Phi + Gamma (Dl K1 + Dl- V1)) xi(k) + Y2_l w~(k) + Y3_l w(k)
+    w~(k+1) = (Wf + K3 Uf) w~(k) - delta(k)
+
+with ``Y2_l = Gamma (Dl K2 + Dl- V2) Uf`` and ``Y3_l = Y2_l + Uf`` (eq. 58), where ``Dl`` runs over the
+``2^n`` diagonal 0/1 matrices (Lemma 4.1; the paper says ``2n``, erratum E6) and ``Dl- = I - Dl``.
+
+What is implemented (SPEC section 7):
+
+* :func:`theorem_5_1` builds the paper's condition ``S4 < 0`` (eq. 68) exactly as printed. Its
+  (3, 3) block is the zero matrix, so ``S4`` can never be negative definite: the program is
+  infeasible for any data (erratum E7). The function returns the solver's verdict, it does not raise.
+* :func:`design_dob_gains` solves the corrected invariant-ellipsoid (input-to-state) LMI: ``w`` is a
+  bounded input ``|w| <= wbar`` and the exosystem may be inexact, ``w(k+1) = Wf w(k) + delta(k)``
+  with ``|delta| <= dbar``. With the Lyapunov function ``V = xi' Q1^-1 xi + w~' P2 w~`` it imposes
+  ``V(k+1) <= lam V(k) + mu_w |w|^2 + mu_d |delta|^2`` at every vertex, the budget
+  ``wbar^2 mu_w + dbar^2 mu_d <= 1 - lam`` (so ``E = {V <= 1}`` is invariant), the linear-region
+  condition of the saturation lemma (Lemma 4.2, Definition 4.1) on ``E`` for every joint and the
+  performance bound ``|Cz xi| <= sqrt(gamma_z)`` on ``E``; ``gamma_z`` is minimised with a line
+  search over ``lam``. Every design is verified independently with numpy eigenvalues
+  (:meth:`DobDesign.verify`); an uncertified design raises :class:`CertificateError`.
+
+Numerics (SPEC 7): the program is solved in scaled coordinates ``xi = S xi_s`` (positions vs
+velocities, ``S`` diagonal), ``w = wbar w_s``, ``w~ = wbar w~_s``, ``delta = dbar delta_s``; the
+linear-region LMI is divided by its margin ``s_i``; ``P2 >= p2_floor I`` (scaled); after the line
+search the best ``lam`` is re-solved once more maximising a strictness margin while keeping
+``gamma_z`` within ``polish_slack`` of the optimum ("polish"), so that the certificate survives an
+independent eigenvalue check instead of sitting on the solver's tolerance.
+
+Never trust a solver's status for a certificate: SCS has been seen to report success on violated
+LMIs (min eigenvalue -70). The status is only used to steer the line search; the certificate is
+the numpy check.
+"""
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from systems.validation import (
+    require_choice,
+    require_finite,
+    require_in_interval,
+    require_nonnegative,
+    require_positive,
+    require_square,
+)
+
+__all__ = [
+    "LmiInfeasibleError",
+    "CertificateError",
+    "Certificate",
+    "DobDesign",
+    "Theorem51Result",
+    "design_dob_gains",
+    "default_disturbance_model",
+    "observer_gain_for_pole",
+    "saturation_vertices",
+    "theorem_5_1",
+    "SOLVERS",
+]
+
+SOLVERS = ("clarabel", "csdp", "scs")
+
+
+class LmiInfeasibleError(ValueError):
+    """The LMI has no solution for the given data (names the data that makes it infeasible)."""
+
+
+class CertificateError(ValueError):
+    """An LMI solution failed the independent numpy check (names the condition that failed)."""
+
+
+# ----------------------------------------------------------------------------------------------
+# small helpers
+# ----------------------------------------------------------------------------------------------
+
+
+def saturation_vertices(n: int) -> list[np.ndarray]:
+    """The ``2^n`` diagonal 0/1 matrices ``Dl`` of Lemma 4.1 (the paper's "2n" is erratum E6)."""
+    if int(n) != n or n < 1:
+        raise ValueError(f"n must be a positive integer, got {n!r}")
+    return [np.diag(np.array(bits, dtype=float)) for bits in itertools.product((1.0, 0.0), repeat=int(n))]
+
+
+def spectral_radius(matrix: np.ndarray) -> float:
+    return float(np.max(np.abs(np.linalg.eigvals(np.asarray(matrix, dtype=float)))))
+
+
+def _sym(matrix: np.ndarray) -> np.ndarray:
+    return 0.5 * (matrix + matrix.T)
+
+
+def _min_eig(matrix: np.ndarray) -> float:
+    return float(np.linalg.eigvalsh(_sym(matrix))[0])
+
+
+def _jacobi_min_eig(matrix: np.ndarray) -> float:
+    """Min eigenvalue after the congruence ``D^-1/2 M D^-1/2`` with ``D = |diag(M)|``.
+
+    Positive definiteness is invariant under congruence with a positive diagonal; the scaling makes
+    the check meaningful when blocks are in very different units (rad vs rad/s vs N m).
+    """
+    matrix = _sym(np.asarray(matrix, dtype=float))
+    diagonal = np.diag(matrix)
+    if np.any(diagonal <= 0.0):      # a non-positive diagonal entry: not positive definite
+        return min(_min_eig(matrix), float(np.min(diagonal)))
+    scale = 1.0 / np.sqrt(diagonal)
+    return _min_eig(matrix * scale[:, None] * scale[None, :])
+
+
+def _as_vector(name: str, value: object, size: int) -> np.ndarray:
+    array = require_finite(name, value)
+    if array.shape == ():
+        return np.full(size, float(array))
+    if array.shape != (size,):
+        raise ValueError(f"{name} must be a scalar or have shape ({size},), got shape {array.shape}")
+    return array.astype(float)
+
+
+def _matrix(name: str, value: object, rows: int | None = None, cols: int | None = None, why: str = "") -> np.ndarray:
+    array = require_finite(name, value)
+    if array.ndim != 2:
+        raise ValueError(f"{name} must be a 2-D matrix, got shape {array.shape}")
+    expected = (rows if rows is not None else array.shape[0], cols if cols is not None else array.shape[1])
+    if array.shape != expected:
+        raise ValueError(f"{name} must have shape {expected}{' (' + why + ')' if why else ''}, got shape {array.shape}")
+    return array.astype(float)
+
+
+def _frozen(array: np.ndarray) -> np.ndarray:
+    out = np.array(array, dtype=float, copy=True)
+    out.flags.writeable = False
+    return out
+
+
+def _make_solver(name: str):
+    from pydrake.solvers import ClarabelSolver, CsdpSolver, ScsSolver
+
+    solver = {"clarabel": ClarabelSolver, "csdp": CsdpSolver, "scs": ScsSolver}[name]()
+    if not (solver.available() and solver.enabled()):
+        raise ValueError(f"solver {name!r} is not available/enabled in this Drake build")
+    return solver
+
+
+# ----------------------------------------------------------------------------------------------
+# disturbance model (SPEC 6)
+# ----------------------------------------------------------------------------------------------
+
+
+def observer_gain_for_pole(Wf: np.ndarray, Uf: np.ndarray, observer_pole: float = 0.5) -> np.ndarray:
+    """``K3`` with ``Wf + K3 Uf = observer_pole I`` (pole placement of the observer error, eq. 57).
+
+    ``K3 = (observer_pole I - Wf) pinv(Uf)``; exact when ``Uf`` has full column rank (e.g.
+    ``Uf = Gamma_hat`` or ``Uf = I``). Raises ``ValueError`` naming ``Uf`` otherwise.
+    """
+    Wf = require_square("Wf", Wf)
+    Uf = _matrix("Uf", Uf, cols=Wf.shape[0])
+    pole = require_in_interval("observer_pole", observer_pole, 0.0, 1.0, low_open=False, high_open=True)
+    K3 = (pole * np.eye(Wf.shape[0]) - Wf) @ np.linalg.pinv(Uf)
+    achieved = Wf + K3 @ Uf
+    if not np.allclose(achieved, pole * np.eye(Wf.shape[0]), atol=1e-9 * max(1.0, np.abs(Wf).max())):
+        raise ValueError(
+            f"Uf must have full column rank to place the observer pole at {pole:g} "
+            f"(rank {np.linalg.matrix_rank(Uf)} < {Uf.shape[1]}); pass K3 explicitly or K3='joint'"
+        )
+    return K3
+
+
+def default_disturbance_model(Gamma: np.ndarray, observer_pole: float = 0.5):
+    """The project's disturbance exosystem (SPEC 6), replacing the paper's unstable ``Wf`` (E8).
+
+    ``w`` in R^n in torque units (a slowly varying matched disturbance): ``Wf = I_n``,
+    ``Uf = Gamma_hat``, ``K2 = V2 = -pinv(Gamma_hat)`` (so ``K2 F_hat = -w_hat`` cancels it) and
+    ``K3 = -(1 - observer_pole) pinv(Gamma_hat)`` so that ``Wf + K3 Uf = observer_pole I``
+    (``K3 = -0.5 pinv(Gamma_hat)`` for the default pole 0.5).
+
+    Returns ``(Wf, Uf, K2, V2, K3)``.
+    """
+    Gamma = require_finite("Gamma", Gamma)
+    if Gamma.ndim != 2 or Gamma.shape[0] < Gamma.shape[1]:
+        raise ValueError(f"Gamma must be a tall (2n, n) matrix, got shape {Gamma.shape}")
+    if np.linalg.matrix_rank(Gamma) < Gamma.shape[1]:
+        raise ValueError(f"Gamma must have full column rank, got rank {np.linalg.matrix_rank(Gamma)}")
+    n = Gamma.shape[1]
+    Wf = np.eye(n)
+    Uf = Gamma.copy()
+    K2 = -np.linalg.pinv(Gamma)
+    V2 = K2.copy()
+    K3 = observer_gain_for_pole(Wf, Uf, observer_pole)
+    return Wf, Uf, K2, V2, K3
+
+
+# ----------------------------------------------------------------------------------------------
+# certificate and design objects
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """Result of the independent numpy check of a design (all in original units).
+
+    ``vertex_lmi_min_eigenvalues``: min eigenvalue of each vertex LMI of SPEC 7 (the ``>= 0``
+    form, Jacobi-scaled) at the recovered gains; must be > 0. ``max_lmi_eigenvalue`` is the same
+    number in the paper's ``< 0`` sign convention: the largest eigenvalue of ``-LMI`` over all
+    vertices (must be < 0); ``worst_lmi_margin = -max_lmi_eigenvalue``.
+    ``dissipation_margins``: min eigenvalue of ``D^-1/2 (D - M' Pbar M) D^-1/2`` per vertex, the
+    same condition without the Schur complement (dimensionless, in (0, 1]).
+    """
+
+    n_vertices: int
+    vertex_lmi_min_eigenvalues: tuple[float, ...]
+    dissipation_margins: tuple[float, ...]
+    max_lmi_eigenvalue: float
+    worst_lmi_margin: float
+    budget_margin: float                      # 1 - lam - wbar^2 mu_w - dbar^2 mu_d  (>= 0)
+    linear_region_margins: tuple[float, ...]  # tau_max_i - max |v_i| over E and |w| <= wbar (> 0)
+    vertex_spectral_radii: tuple[float, ...]
+    max_vertex_spectral_radius: float
+    observer_spectral_radius: float
+    bound_recomputed: float                   # sqrt(lambda_max(Cz P1^-1 Cz'))
+    initial_error_levels: tuple[float, ...]   # V(xi0, w~0) of each initial error (<= 1)
+    passed: bool = True
+
+    def summary(self) -> str:
+        return (
+            f"{self.n_vertices} vertices, worst LMI min eig {self.worst_lmi_margin:.3e} "
+            f"(max eig of -LMI {self.max_lmi_eigenvalue:.3e}), dissipation margin {min(self.dissipation_margins):.3e}, "
+            f"budget margin {self.budget_margin:.3e}, linear-region margins "
+            f"{', '.join(f'{m:.3e}' for m in self.linear_region_margins)} N m, "
+            f"max vertex spectral radius {self.max_vertex_spectral_radius:.4f}, "
+            f"observer spectral radius {self.observer_spectral_radius:.4f}, bound {self.bound_recomputed:.4g}"
+        )
+
+
+def _check_design(d: "DobDesign", tol: float = 0.0) -> tuple[Certificate, list[str]]:
+    """Recompute every condition of the certificate with numpy; return it and the failures."""
+    N, m = d.Gamma.shape
+    r = d.Uf.shape[1]
+    failures: list[str] = []
+    P1, P2 = d.P1, d.P2
+    Q1 = np.linalg.inv(P1)
+    lam, mu_w, mu_d = d.lam, d.mu_w, d.mu_d
+    with_delta = d.dbar > 0.0
+    I_m = np.eye(m)
+    observer = d.Wf + d.K3 @ d.Uf
+    Pbar = np.block([[P1, np.zeros((N, r))], [np.zeros((r, N)), P2]])
+    diag_blocks = [lam * P1, lam * P2, mu_w * np.eye(r)] + ([mu_d * np.eye(r)] if with_delta else [])
+    sizes = [N, r, r] + ([r] if with_delta else [])
+    D = np.zeros((sum(sizes), sum(sizes)))
+    offset = 0
+    for block, size in zip(diag_blocks, sizes):
+        D[offset:offset + size, offset:offset + size] = block
+        offset += size
+    if _min_eig(P1) <= 0 or _min_eig(P2) <= 0 or mu_w <= 0 or (with_delta and mu_d <= 0) or not (0 < lam < 1):
+        failures.append(
+            f"Lyapunov data not positive: min eig P1 {_min_eig(P1):.3e}, min eig P2 {_min_eig(P2):.3e}, "
+            f"mu_w {mu_w:.3e}, mu_d {mu_d:.3e}, lam {lam:.4f}"
+        )
+    D_evals, D_vecs = np.linalg.eigh(_sym(D))
+    D_inv_sqrt = D_vecs @ np.diag(1.0 / np.sqrt(np.maximum(D_evals, 1e-300))) @ D_vecs.T
+
+    lmi_mins, diss, radii = [], [], []
+    X1, X2, X3 = d.K1 @ Q1, d.V1 @ Q1, P2 @ d.K3
+    Aw = P2 @ d.Wf + X3 @ d.Uf
+    for index, Dl in enumerate(saturation_vertices(m)):
+        Dm = I_m - Dl
+        A_cl = d.Phi + d.Gamma @ (Dl @ d.K1 + Dm @ d.V1)
+        Y2 = d.Gamma @ (Dl @ d.K2 + Dm @ d.V2) @ d.Uf
+        Y3 = Y2 + d.Uf
+        radii.append(spectral_radius(A_cl))
+        # dissipation form: D - M' Pbar M >= 0
+        top = [A_cl, Y2, Y3] + ([np.zeros((N, r))] if with_delta else [])
+        bottom = [np.zeros((r, N)), observer, np.zeros((r, r))] + ([-np.eye(r)] if with_delta else [])
+        M = np.block([top, bottom])
+        diss.append(_min_eig(D_inv_sqrt @ (D - M.T @ Pbar @ M) @ D_inv_sqrt))
+        # the LMI of SPEC 7 itself, at Q1 = P1^-1, X1 = K1 Q1, X2 = V1 Q1, X3 = P2 K3
+        A1 = d.Phi @ Q1 + d.Gamma @ Dl @ X1 + d.Gamma @ Dm @ X2
+        left_diag = [lam * Q1, lam * P2, mu_w * np.eye(r)] + ([mu_d * np.eye(r)] if with_delta else [])
+        L = np.zeros((sum(sizes), sum(sizes)))
+        offset = 0
+        for block, size in zip(left_diag, sizes):
+            L[offset:offset + size, offset:offset + size] = block
+            offset += size
+        C = np.block([[A1, Y2, Y3] + ([np.zeros((N, r))] if with_delta else []),
+                      [np.zeros((r, N)), Aw, np.zeros((r, r))] + ([-P2] if with_delta else [])])
+        R = np.block([[Q1, np.zeros((N, r))], [np.zeros((r, N)), P2]])
+        big = np.block([[L, C.T], [C, R]])
+        lmi_mins.append(_jacobi_min_eig(big))
+    vertices = saturation_vertices(m)
+    for index, (value, margin) in enumerate(zip(lmi_mins, diss)):
+        if not (value > tol and margin > tol):
+            failures.append(
+                f"vertex LMI {index} (D = diag{tuple(int(x) for x in np.diag(vertices[index]))}) "
+                f"not positive definite: min eigenvalue {value:.3e}, dissipation margin {margin:.3e}"
+            )
+    for index, radius in enumerate(radii):
+        if not radius < 1.0:
+            failures.append(f"vertex closed loop {index} has spectral radius {radius:.4f} >= 1")
+    observer_radius = spectral_radius(observer)
+    if not observer_radius < 1.0:
+        failures.append(f"observer Wf + K3 Uf has spectral radius {observer_radius:.4f} >= 1")
+    budget = 1.0 - lam - d.wbar**2 * mu_w - (d.dbar**2 * mu_d if with_delta else 0.0)
+    if budget < -1e-9:
+        failures.append(f"budget wbar^2 mu_w + dbar^2 mu_d <= 1 - lam violated by {-budget:.3e}")
+    V2Uf = d.V2 @ d.Uf
+    P2_inv = np.linalg.inv(P2)
+    margins = []
+    for i in range(m):
+        reach = d.wbar * np.linalg.norm(V2Uf[i]) + math.sqrt(
+            max(0.0, float(d.V1[i] @ Q1 @ d.V1[i] + V2Uf[i] @ P2_inv @ V2Uf[i]))
+        )
+        margins.append(float(d.tau_max[i] - reach))
+        if not margins[-1] > 0.0:
+            failures.append(
+                f"linear region of joint {i}: |V1 xi + V2 F_hat| can reach {reach:.4f} > tau_max[{i}] = {d.tau_max[i]:g}"
+            )
+    bound = math.sqrt(max(0.0, float(np.linalg.eigvalsh(_sym(d.Cz @ Q1 @ d.Cz.T))[-1])))
+    if bound > d.bound * (1.0 + 1e-6) + 1e-12:
+        failures.append(f"performance bound: recomputed {bound:.6g} exceeds the reported bound {d.bound:.6g}")
+    levels = []
+    for row in d.initial_errors:
+        xi0, wt0 = row[:N], row[N:]
+        levels.append(float(xi0 @ P1 @ xi0 + wt0 @ P2 @ wt0))
+        if levels[-1] > 1.0 + 1e-9:
+            failures.append(f"initial error {tuple(np.round(row, 6))} outside the ellipsoid (level {levels[-1]:.4f} > 1)")
+    worst = float(min(lmi_mins))
+    certificate = Certificate(
+        n_vertices=len(vertices),
+        vertex_lmi_min_eigenvalues=tuple(float(v) for v in lmi_mins),
+        dissipation_margins=tuple(float(v) for v in diss),
+        max_lmi_eigenvalue=-worst,
+        worst_lmi_margin=worst,
+        budget_margin=float(budget),
+        linear_region_margins=tuple(margins),
+        vertex_spectral_radii=tuple(float(v) for v in radii),
+        max_vertex_spectral_radius=float(max(radii)),
+        observer_spectral_radius=observer_radius,
+        bound_recomputed=bound,
+        initial_error_levels=tuple(levels),
+        passed=not failures,
+    )
+    return certificate, failures
+
+
+@dataclass(frozen=True, eq=False)
+class DobDesign:
+    """Gains of the bounded DOB controller with their invariant-ellipsoid certificate.
+
+    All matrices in original units (rad, rad/s, N m; ``w`` in the units of the disturbance model).
+    Certificate ellipsoid ``E = {xi' P1 xi + w~' P2 w~ <= 1}`` (``P1 = Q1^-1``); on ``E`` and with
+    ``|w| <= wbar``, ``|delta| <= dbar`` the state stays in ``E``, the saturation stays in the
+    convex hull of Lemma 4.2 and ``|Cz xi_e| <= bound``. Arrays are read-only.
+    """
+
+    K1: np.ndarray
+    K2: np.ndarray
+    K3: np.ndarray
+    V1: np.ndarray
+    V2: np.ndarray
+    Wf: np.ndarray
+    Uf: np.ndarray
+    Phi: np.ndarray
+    Gamma: np.ndarray
+    Q1: np.ndarray
+    P1: np.ndarray
+    P2: np.ndarray
+    lam: float
+    mu_w: float
+    mu_d: float
+    wbar: float
+    dbar: float
+    tau_max: np.ndarray
+    Cz: np.ndarray
+    bound: float
+    solver: str
+    solve_time_s: float
+    n_solves: int = 0
+    k3_mode: str = "pole"
+    state_scale: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    initial_errors: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    lam_history: tuple[tuple[float, float], ...] = ()   # (lam, sqrt(gamma_z) or inf) of every solve
+    certificate: Certificate | None = None
+
+    @property
+    def n_vertices(self) -> int:
+        return 2 ** self.Gamma.shape[1]
+
+    def verify(self) -> Certificate:
+        """Recompute the certificate with numpy; raise :class:`CertificateError` naming what failed."""
+        certificate, failures = _check_design(self)
+        if failures:
+            raise CertificateError("DOB design certificate failed: " + "; ".join(failures))
+        return certificate
+
+    def to_json_dict(self) -> dict:
+        def lst(a):
+            return np.asarray(a, dtype=float).tolist()
+
+        return {
+            "Phi": lst(self.Phi), "Gamma": lst(self.Gamma), "Wf": lst(self.Wf), "Uf": lst(self.Uf),
+            "K1": lst(self.K1), "K2": lst(self.K2), "K3": lst(self.K3), "V1": lst(self.V1), "V2": lst(self.V2),
+            "P1": lst(self.P1), "P2": lst(self.P2),
+            "lam": float(self.lam), "mu_w": float(self.mu_w), "mu_d": float(self.mu_d),
+            "wbar": float(self.wbar), "dbar": float(self.dbar), "tau_max": lst(self.tau_max),
+            "Cz": lst(self.Cz), "bound": float(self.bound),
+            "solver": self.solver, "solve_time_s": float(self.solve_time_s), "n_solves": int(self.n_solves),
+            "k3_mode": self.k3_mode,
+            "ellipsoid": "xi' P1 xi + w~' P2 w~ <= 1",
+        }
+
+
+# ----------------------------------------------------------------------------------------------
+# the corrected LMI (SPEC 7), in scaled coordinates
+# ----------------------------------------------------------------------------------------------
+
+
+class _Layout:
+    """Decision vector layout: symmetric matrices by their upper triangles, then full matrices, scalars."""
+
+    def __init__(self):
+        self.size = 0
+        self.entries: dict[str, tuple] = {}
+
+    def add_sym(self, name: str, n: int):
+        iu = np.triu_indices(n)
+        self.entries[name] = ("sym", n, self.size, iu)
+        self.size += len(iu[0])
+
+    def add_full(self, name: str, rows: int, cols: int):
+        self.entries[name] = ("full", (rows, cols), self.size)
+        self.size += rows * cols
+
+    def add_scalar(self, name: str):
+        self.entries[name] = ("scalar", self.size)
+        self.size += 1
+
+    def unpack(self, x: np.ndarray) -> dict:
+        out = {}
+        for name, entry in self.entries.items():
+            if entry[0] == "sym":
+                _, n, start, iu = entry
+                M = np.zeros((n, n))
+                M[iu] = x[start:start + len(iu[0])]
+                out[name] = M + np.triu(M, 1).T
+            elif entry[0] == "full":
+                _, shape, start = entry
+                out[name] = x[start:start + shape[0] * shape[1]].reshape(shape)
+            else:
+                out[name] = float(x[entry[1]])
+        return out
+
+    def index(self, name: str) -> int:
+        return self.entries[name][1]
+
+
+def _affine_lmis(layout: _Layout, assemble: Callable[[dict], list[np.ndarray]]) -> list[tuple[list[np.ndarray], np.ndarray]]:
+    """Turn an affine matrix-valued function of the decision vector into Drake ``F`` lists.
+
+    ``assemble(vars) -> [M_1(x), ...]`` must be affine in ``x``; each ``M_j = F0 + sum x_i F_i`` is
+    recovered by probing with unit vectors. Returns, per matrix, ``(F list, indices of x used)``.
+    """
+    zero = np.zeros(layout.size)
+    base = assemble(layout.unpack(zero))
+    probes = []
+    for i in range(layout.size):
+        e = zero.copy()
+        e[i] = 1.0
+        probes.append([M - M0 for M, M0 in zip(assemble(layout.unpack(e)), base)])
+    out = []
+    for j, M0 in enumerate(base):
+        used = [i for i in range(layout.size) if np.any(probes[i][j] != 0.0)]
+        out.append(([_sym(M0)] + [_sym(probes[i][j]) for i in used], np.array(used, dtype=int)))
+    return out
+
+
+@dataclass
+class _Scaled:
+    Phi: np.ndarray
+    Gamma: np.ndarray
+    Uf: np.ndarray
+    Wf: np.ndarray
+    Cz: np.ndarray
+    Y2: list
+    Y3: list
+    vertices: list
+    c_rows: np.ndarray       # (V2 Uf) wbar, row i -> joint i
+    s: np.ndarray            # linear-region margins tau_max_i - |c_i|
+    ratio_d: float           # dbar / wbar
+    K3_obs: np.ndarray | None  # fixed Wf + K3 Uf, or None if joint
+    initial: np.ndarray      # scaled initial errors (k, N + r)
+
+
+def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, polish_gamma: float | None):
+    """MathematicalProgram of the corrected LMI at a fixed ``lam`` (scaled coordinates).
+
+    ``polish_gamma=None``: minimise ``gamma_z``. Otherwise: ``gamma_z <= polish_gamma`` and maximise
+    the strictness margin ``t`` of every LMI (``t <= 1``).
+    """
+    from pydrake.solvers import MathematicalProgram
+
+    N, m = sc.Gamma.shape
+    r = sc.Uf.shape[1]
+    with_delta = sc.ratio_d > 0.0
+    joint = sc.K3_obs is None
+    p = sc.Cz.shape[0]
+    layout = _Layout()
+    layout.add_sym("Q1", N)
+    layout.add_sym("P2", r)
+    layout.add_full("X1", m, N)
+    layout.add_full("X2", m, N)
+    if joint:
+        layout.add_full("X3", r, N)
+    layout.add_scalar("mu_w")
+    if with_delta:
+        layout.add_scalar("mu_d")
+    layout.add_scalar("gamma")
+    layout.add_scalar("t")
+    I_m = np.eye(m)
+
+    def assemble(v: dict) -> list[np.ndarray]:
+        Q1, P2, X1, X2 = v["Q1"], v["P2"], v["X1"], v["X2"]
+        # strictness: a fixed eps in the first solve (constant term), the variable margin t when polishing
+        margin = v["t"] if polish_gamma is not None else eps
+
+        def shift(size: int) -> np.ndarray:
+            return margin * np.eye(size)
+
+        Aw = P2 @ sc.Wf + v["X3"] @ sc.Uf if joint else P2 @ sc.K3_obs
+        mats = []
+        zNr, zrN, zrr = np.zeros((N, r)), np.zeros((r, N)), np.zeros((r, r))
+        for Dl, Y2, Y3 in zip(sc.vertices, sc.Y2, sc.Y3):
+            Dm = I_m - Dl
+            A1 = sc.Phi @ Q1 + sc.Gamma @ Dl @ X1 + sc.Gamma @ Dm @ X2
+            rows = [
+                [lam * Q1, zNr, zNr] + ([zNr] if with_delta else []) + [A1.T, zNr],
+                [zrN, lam * P2, zrr] + ([zrr] if with_delta else []) + [Y2.T, Aw.T],
+                [zrN, zrr, v["mu_w"] * np.eye(r)] + ([zrr] if with_delta else []) + [Y3.T, zrr],
+            ]
+            if with_delta:
+                rows.append([zrN, zrr, zrr, v["mu_d"] * np.eye(r), zrN, -sc.ratio_d * P2])
+            rows.append([A1, Y2, Y3] + ([zNr] if with_delta else []) + [Q1, zNr])
+            rows.append([zrN, Aw, zrr] + ([-sc.ratio_d * P2] if with_delta else []) + [zrN, P2])
+            M = np.block(rows)
+            mats.append(M - shift(M.shape[0]))
+        # linear region of the saturation lemma, divided by its margin s_i (Lemma 4.2, eq. 54)
+        for i in range(m):
+            row_x = X2[i:i + 1, :] / sc.s[i]
+            row_w = sc.c_rows[i:i + 1, :] / sc.s[i]
+            M = np.block([
+                [np.ones((1, 1)), row_x, row_w],
+                [row_x.T, Q1, np.zeros((N, r))],
+                [row_w.T, np.zeros((r, N)), P2],
+            ])
+            mats.append(M - shift(M.shape[0]))
+        # performance: Cz Q1 Cz' <= gamma I
+        M = v["gamma"] * np.eye(p) - sc.Cz @ Q1 @ sc.Cz.T
+        mats.append(M - shift(p))
+        # Q1 > 0, P2 >= floor
+        mats.append(Q1 - shift(N))
+        mats.append(P2 - p2_floor * np.eye(r))
+        # initial errors in the ellipsoid: [[1 - w0' P2 w0, xi0'], [xi0, Q1]] >= 0
+        for row in sc.initial:
+            xi0, w0 = row[:N, None], row[N:, None]
+            mats.append(np.block([[1.0 - w0.T @ P2 @ w0, xi0.T], [xi0, Q1]]))
+        return mats
+
+    prog = MathematicalProgram()
+    x = prog.NewContinuousVariables(layout.size, "x")
+    for F, used in _affine_lmis(layout, assemble):
+        if len(used):
+            prog.AddLinearMatrixInequalityConstraint(list(F), x[used])
+    i_mu_w = layout.index("mu_w")
+    budget_vars = [x[i_mu_w]] + ([x[layout.index("mu_d")]] if with_delta else [])
+    i_t = layout.index("t")
+    if polish_gamma is None:
+        prog.AddLinearConstraint(np.ones((1, len(budget_vars))), [-np.inf], [1.0 - lam], budget_vars)
+        prog.AddBoundingBoxConstraint(0.0, 0.0, x[i_t])
+        prog.AddLinearCost([1.0], 0.0, [x[layout.index("gamma")]])
+    else:
+        prog.AddLinearConstraint(np.ones((1, len(budget_vars) + 1)), [-np.inf], [1.0 - lam], budget_vars + [x[i_t]])
+        prog.AddBoundingBoxConstraint(-np.inf, polish_gamma, x[layout.index("gamma")])
+        prog.AddBoundingBoxConstraint(0.0, 1.0, x[i_t])
+        prog.AddLinearCost([-1.0], 0.0, [x[i_t]])
+    return prog, x, layout
+
+
+def _solve_once(sc: _Scaled, lam: float, eps: float, p2_floor: float, solver, polish_gamma: float | None = None):
+    prog, x, layout = _build_program(sc, lam, eps, p2_floor, polish_gamma)
+    result = solver.Solve(prog)
+    status = result.get_solution_result()
+    if not result.is_success():
+        return None, status
+    values = layout.unpack(np.asarray(result.GetSolution(x), dtype=float))
+    if not np.all(np.isfinite(result.GetSolution(x))):
+        return None, status
+    return values, status
+
+
+def _state_scale(Gamma: np.ndarray, state_scale) -> np.ndarray:
+    N, m = Gamma.shape
+    if state_scale is None or (isinstance(state_scale, str) and state_scale == "auto"):
+        if N != 2 * m:
+            return np.ones(N)
+        pos = np.linalg.norm(Gamma[:m])
+        vel = np.linalg.norm(Gamma[m:])
+        ratio = vel / pos if pos > 0 and vel > 0 else 1.0
+        return np.concatenate([np.ones(m), np.full(m, ratio)])
+    scale = _as_vector("state_scale", state_scale, N)
+    require_positive("state_scale", scale)
+    return scale
+
+
+def design_dob_gains(
+    Phi,
+    Gamma,
+    Wf,
+    Uf,
+    K2,
+    V2,
+    tau_max,
+    wbar,
+    dbar,
+    Cz=None,
+    solver: str = "clarabel",
+    K3=None,
+    observer_pole: float = 0.5,
+    initial_errors=None,
+    lam=None,
+    lam_grid: Sequence[float] = (0.2, 0.4, 0.6, 0.8, 0.9, 0.95),
+    lam_tolerance: float = 0.01,
+    state_scale="auto",
+    eps: float = 1e-9,
+    p2_floor: float = 1e-6,
+    polish_slack: float = 0.01,
+    rescale: bool = True,
+) -> DobDesign:
+    """Design ``K1, V1`` (and ``K3`` if ``K3='joint'``) from the corrected LMI of SPEC 7.
+
+    Parameters: the nominal model ``Phi`` (N, N), ``Gamma`` (N, n); the disturbance model ``Wf`` (r, r),
+    ``Uf`` (N, r) and the fixed feed-forward gains ``K2``, ``V2`` (n, N) (see
+    :func:`default_disturbance_model`); ``tau_max`` (> 0, scalar or per joint, N m); ``wbar`` (> 0,
+    bound on ``|w|``), ``dbar`` (>= 0, bound on the exosystem mismatch ``|delta|``; 0 drops that row);
+    ``Cz`` (p, N), default ``[I_n, 0]`` (position error); ``K3``: ``None`` -> pole placement
+    ``Wf + K3 Uf = observer_pole I``, an (r, N) array -> fixed, ``"joint"`` -> designed with the LMI
+    (``X3 = P2 K3``); ``initial_errors``: rows ``[xi_e(0), w~(0)]`` (width N + r) or ``xi_e(0)``
+    (width N, ``w~(0) = 0``) that must lie in the certificate ellipsoid; ``lam``: fix the decay rate
+    instead of searching (``lam_grid`` coarse grid, then golden section to ``lam_tolerance``).
+
+    Returns a verified :class:`DobDesign`. Raises ``ValueError`` naming a bad parameter,
+    :class:`LmiInfeasibleError` when no ``lam`` gives a feasible LMI, :class:`CertificateError` when
+    the solver's answer does not pass the numpy check.
+    """
+    start = time.perf_counter()
+    Phi = require_square("Phi", Phi)
+    N = Phi.shape[0]
+    Gamma = _matrix("Gamma", Gamma, rows=N, why=f"{N} rows like Phi")
+    m = Gamma.shape[1]
+    Wf = require_square("Wf", Wf)
+    r = Wf.shape[0]
+    Uf = _matrix("Uf", Uf, rows=N, cols=r, why=f"rows like Phi, columns like Wf")
+    K2 = _matrix("K2", K2, rows=m, cols=N, why="n x 2n: Gamma columns x Phi size")
+    V2 = _matrix("V2", V2, rows=m, cols=N, why="n x 2n: Gamma columns x Phi size")
+    tau_max = _as_vector("tau_max", tau_max, m)
+    if not np.all(tau_max > 0):
+        raise ValueError(f"tau_max must be > 0 (N m, per joint), got {tau_max}")
+    wbar = float(require_positive("wbar", wbar)) if np.ndim(wbar) == 0 else None
+    if wbar is None:
+        raise ValueError("wbar must be a positive scalar (bound on |w|)")
+    if dbar is None:
+        # An exosystem that is not Schur (e.g. the default Wf = I) only models a real disturbance
+        # up to a mismatch delta(k); its bound has to be stated, not assumed zero.
+        if spectral_radius(Wf) >= 1.0:
+            raise ValueError(
+                f"dbar: the disturbance exosystem Wf is not Schur (spectral radius {spectral_radius(Wf):.4g} >= 1), "
+                "so an explicit bound dbar >= 0 on the exosystem mismatch |w(k+1) - Wf w(k)| is required")
+        dbar = 0.0
+    if np.ndim(dbar) != 0:
+        raise ValueError("dbar must be a non-negative scalar (bound on |delta|)")
+    dbar = float(require_nonnegative("dbar", dbar))
+    if Cz is None:
+        if N != 2 * m:
+            raise ValueError(f"Cz must be given when the state dimension {N} is not 2 n = {2 * m}")
+        Cz = np.hstack([np.eye(m), np.zeros((m, N - m))])
+    Cz = _matrix("Cz", Cz, cols=N, why=f"{N} columns like Phi")
+    solver_name = require_choice("solver", solver, SOLVERS)
+    if np.linalg.matrix_rank(Gamma) < m:
+        raise ValueError(f"Gamma must have full column rank {m}, got rank {np.linalg.matrix_rank(Gamma)}")
+    if isinstance(K3, str):
+        require_choice("K3", K3, ["joint"])
+        k3_mode, K3_fixed = "joint", None
+    elif K3 is None:
+        k3_mode, K3_fixed = "pole", observer_gain_for_pole(Wf, Uf, observer_pole)
+    else:
+        k3_mode, K3_fixed = "fixed", _matrix("K3", K3, rows=r, cols=N, why="rows like Wf, columns like Phi")
+    if K3_fixed is not None and spectral_radius(Wf + K3_fixed @ Uf) >= 1.0:
+        raise LmiInfeasibleError(
+            f"K3: the observer error dynamics Wf + K3 Uf have spectral radius "
+            f"{spectral_radius(Wf + K3_fixed @ Uf):.4f} >= 1 (eq. 57), no certificate can exist"
+        )
+    if lam is not None:
+        lam = require_in_interval("lam", lam, 0.0, 1.0)
+    for value in lam_grid:
+        require_in_interval("lam_grid", value, 0.0, 1.0)
+    require_positive("lam_tolerance", lam_tolerance)
+    require_nonnegative("eps", eps)
+    require_positive("p2_floor", p2_floor)
+    require_nonnegative("polish_slack", polish_slack)
+    if initial_errors is None:
+        initial = np.zeros((0, N + r))
+    else:
+        initial = require_finite("initial_errors", initial_errors)
+        initial = np.atleast_2d(initial)
+        if initial.ndim != 2 or initial.shape[1] not in (N, N + r):
+            raise ValueError(f"initial_errors must have rows of width {N} or {N + r}, got shape {initial.shape}")
+        if initial.shape[1] == N:
+            initial = np.hstack([initial, np.zeros((initial.shape[0], r))])
+
+    # ---- linear-region margins (w enters the saturation argument through F_hat) ----
+    V2Uf = V2 @ Uf
+    s = tau_max - wbar * np.linalg.norm(V2Uf, axis=1)
+    if np.any(s <= 0):
+        bad = int(np.argmin(s))
+        raise LmiInfeasibleError(
+            f"tau_max[{bad}] = {tau_max[bad]:g} N m is not larger than wbar * |(V2 Uf)_{bad}| = "
+            f"{wbar * np.linalg.norm(V2Uf[bad]):g} N m: the disturbance feed-forward alone can saturate "
+            f"joint {bad} (increase tau_max or decrease wbar)"
+        )
+
+    # ---- scaled coordinates: xi = S xi_s, w = wbar w_s, w~ = wbar w~_s, delta = dbar delta_s ----
+    vertices = saturation_vertices(m)
+    I_m = np.eye(m)
+
+    def make_scaled(scale: np.ndarray) -> _Scaled:
+        S, S_inv = np.diag(scale), np.diag(1.0 / scale)
+        Gamma_s = S_inv @ Gamma
+        Uf_s = S_inv @ Uf * wbar
+        Y2s = [Gamma_s @ ((Dl @ K2 + (I_m - Dl) @ V2) @ Uf) * wbar for Dl in vertices]
+        return _Scaled(
+            Phi=S_inv @ Phi @ S, Gamma=Gamma_s, Uf=Uf_s, Wf=Wf, Cz=Cz @ S, Y2=Y2s, Y3=[Y2 + Uf_s for Y2 in Y2s],
+            vertices=vertices, c_rows=V2Uf * wbar, s=s, ratio_d=dbar / wbar,
+            K3_obs=None if K3_fixed is None else Wf + K3_fixed @ Uf,
+            initial=np.hstack([initial[:, :N] / scale, initial[:, N:] / wbar]) if len(initial) else initial,
+        )
+
+    scale = _state_scale(Gamma, state_scale)
+    sc = make_scaled(scale)
+    solver_obj = _make_solver(solver_name)
+    history: list[tuple[float, float]] = []
+    n_pre = 0
+    if rescale:
+        # data-driven scaling of positions vs velocities (and joint vs joint): one solve, then rescale
+        # so that Q1 has a unit diagonal; the line search runs in the rescaled coordinates.
+        grid0 = [lam] if lam is not None else sorted({float(v) for v in lam_grid}, key=lambda v: abs(v - 0.8))
+        grid0 += [v for v in (0.05, 0.99) if v not in grid0]
+        statuses0 = []
+        for lam0 in grid0:
+            sol0, status0 = _solve_once(sc, lam0, eps, p2_floor, solver_obj)
+            n_pre += 1
+            history.append((lam0, math.sqrt(sol0["gamma"]) if sol0 is not None and sol0["gamma"] > 0 else math.inf))
+            statuses0.append(str(status0))
+            if sol0 is not None and np.all(np.diag(sol0["Q1"]) > 0):
+                scale = scale * np.sqrt(np.diag(sol0["Q1"]))
+                sc = make_scaled(scale)
+                break
+        else:
+            raise LmiInfeasibleError(
+                f"corrected DOB LMI (SPEC 7) infeasible for every lam tried {sorted(round(v, 4) for v in grid0)} "
+                f"with tau_max = {tau_max}, wbar = {wbar:g}, dbar = {dbar:g} "
+                f"(solver {solver_name}: {', '.join(sorted(set(statuses0)))}); reduce wbar/dbar or raise tau_max"
+            )
+    S, S_inv = np.diag(scale), np.diag(1.0 / scale)
+    cache: dict[float, tuple] = {}
+
+    def evaluate(value: float) -> float:
+        if value in cache:
+            return cache[value][0]
+        sol, status = _solve_once(sc, value, eps, p2_floor, solver_obj)
+        gamma = sol["gamma"] if sol is not None and sol["gamma"] > 0 else math.inf
+        cache[value] = (gamma, sol, status)
+        history.append((value, math.sqrt(gamma) if math.isfinite(gamma) else math.inf))
+        return gamma
+
+    if lam is not None:
+        best_lam = lam
+        evaluate(lam)
+    else:
+        grid = sorted(set(float(v) for v in lam_grid))
+        values = [evaluate(v) for v in grid]
+        if not any(math.isfinite(v) for v in values):
+            # try the extremes before giving up
+            for extra in (0.05, 0.99):
+                values.append(evaluate(extra))
+                grid.append(extra)
+            order = np.argsort(grid)
+            grid, values = [grid[i] for i in order], [values[i] for i in order]
+        best = int(np.argmin(values))
+        if math.isfinite(values[best]):
+            lo = grid[best - 1] if best > 0 else max(1e-3, grid[best] / 2)
+            hi = grid[best + 1] if best + 1 < len(grid) else 0.5 * (grid[best] + 1.0)
+            golden = (math.sqrt(5.0) - 1.0) / 2.0
+            a, b = lo, hi
+            c, d_ = b - golden * (b - a), a + golden * (b - a)
+            while b - a > lam_tolerance:
+                if evaluate(c) <= evaluate(d_):
+                    b, d_ = d_, c
+                    c = b - golden * (b - a)
+                else:
+                    a, c = c, d_
+                    d_ = a + golden * (b - a)
+        best_lam = min(cache, key=lambda k: cache[k][0])
+    gamma_best, sol, status = cache[best_lam]
+    if sol is None or not math.isfinite(gamma_best):
+        statuses = sorted({str(entry[2]) for entry in cache.values()})
+        raise LmiInfeasibleError(
+            f"corrected DOB LMI (SPEC 7) infeasible for every lam tried "
+            f"{sorted(round(k, 4) for k in cache)} with tau_max = {tau_max}, wbar = {wbar:g}, dbar = {dbar:g} "
+            f"(solver {solver_name}: {', '.join(statuses)}); reduce wbar/dbar or raise tau_max"
+        )
+    # ---- polish strictness at the best lam ----
+    polished, polish_status = _solve_once(sc, best_lam, eps, p2_floor, solver_obj, polish_gamma=gamma_best * (1.0 + polish_slack))
+    if polished is not None:
+        sol = polished
+    n_solves = n_pre + len(cache) + 1
+
+    # ---- recover the gains (linear solves, no explicit inverses) and return to original units ----
+    Q1s, P2s = sol["Q1"], sol["P2"]
+    K1 = np.linalg.solve(Q1s, sol["X1"].T).T @ S_inv
+    V1 = np.linalg.solve(Q1s, sol["X2"].T).T @ S_inv
+    if K3_fixed is None:
+        K3_value = wbar * np.linalg.solve(P2s, sol["X3"]) @ S_inv
+    else:
+        K3_value = K3_fixed
+    Q1 = S @ Q1s @ S
+    P1 = np.linalg.inv(Q1)
+    P1 = _sym(P1)
+    P2 = _sym(P2s) / wbar**2
+    mu_w = sol["mu_w"] / wbar**2
+    mu_d = sol.get("mu_d", 0.0) / dbar**2 if dbar > 0 else 0.0
+    bound = math.sqrt(max(0.0, float(np.linalg.eigvalsh(_sym(Cz @ Q1 @ Cz.T))[-1])))
+    design = DobDesign(
+        K1=_frozen(K1), K2=_frozen(K2), K3=_frozen(K3_value), V1=_frozen(V1), V2=_frozen(V2),
+        Wf=_frozen(Wf), Uf=_frozen(Uf), Phi=_frozen(Phi), Gamma=_frozen(Gamma),
+        Q1=_frozen(_sym(Q1)), P1=_frozen(P1), P2=_frozen(P2),
+        lam=float(best_lam), mu_w=float(mu_w), mu_d=float(mu_d), wbar=wbar, dbar=dbar,
+        tau_max=_frozen(tau_max), Cz=_frozen(Cz), bound=bound, solver=solver_name,
+        solve_time_s=time.perf_counter() - start, n_solves=n_solves, k3_mode=k3_mode,
+        state_scale=_frozen(scale), initial_errors=_frozen(initial), lam_history=tuple(history),
+    )
+    certificate = design.verify()
+    object.__setattr__(design, "certificate", certificate)
+    object.__setattr__(design, "solve_time_s", time.perf_counter() - start)
+    return design
+
+
+# ----------------------------------------------------------------------------------------------
+# Theorem 5.1 as printed (eq. 68)
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Theorem51Result:
+    """Outcome of the paper's LMI ``S4 < 0`` (eq. 68) as printed."""
+
+    feasible: bool
+    solution_result: str      # the solver's status, e.g. "SolutionResult.kInfeasibleConstraints"
+    solver: str
+    eps: float                # S4 <= -eps I was imposed (strict inequality)
+    n_vertices: int
+    zero_block_size: int      # size of the (3, 3) zero block of S4
+    explanation: str
+    solve_time_s: float
+
+
+def theorem_5_1(Phi, Gamma, Wf, Uf, K2, V2, eps: float = 1e-6, solver: str = "clarabel") -> Theorem51Result:
+    """Solve the paper's condition ``S4 < 0`` (eq. 68) exactly as printed, for all ``2^n`` vertices.
+
+    Variables ``Q1 > 0`` (N, N), ``P2 > 0`` (r, r), ``X1``, ``X2`` (n, N), ``X3`` (r, N); data the
+    fixed ``K2``, ``V2`` as in the paper. Block rows of ``S4`` (``*`` = transposes):
+
+        [ -Q1   *       *    *    *   ]
+        [  0   -P2      *    *    *   ]
+        [  0    0       0    *    *   ]     <- the (3, 3) block is the zero matrix
+        [  T1   Y2      Y3  -Q1   *   ]
+        [  0  P2Wf+X3Uf 0    0   -P2  ]
+
+    with ``T1 = Phi Q1 + Gamma Dl X1 + Gamma Dl- X2``. ``S4 <= -eps I`` is imposed; since the
+    (3, 3) block is 0 this is infeasible for any data (erratum E7). Returns the solver's verdict
+    (``feasible`` False on the paper's data), never raises on infeasibility.
+    """
+    from pydrake.solvers import MathematicalProgram
+
+    start = time.perf_counter()
+    Phi = require_square("Phi", Phi)
+    N = Phi.shape[0]
+    Gamma = _matrix("Gamma", Gamma, rows=N, why=f"{N} rows like Phi")
+    m = Gamma.shape[1]
+    Wf = require_square("Wf", Wf)
+    r = Wf.shape[0]
+    Uf = _matrix("Uf", Uf, rows=N, cols=r, why=f"rows like Phi, columns like Wf")
+    K2 = _matrix("K2", K2, rows=m, cols=N, why="n x 2n: Gamma columns x Phi size")
+    V2 = _matrix("V2", V2, rows=m, cols=N, why="n x 2n: Gamma columns x Phi size")
+    eps = float(require_positive("eps", eps))
+    solver_name = require_choice("solver", solver, SOLVERS)
+    layout = _Layout()
+    layout.add_sym("Q1", N)
+    layout.add_sym("P2", r)
+    layout.add_full("X1", m, N)
+    layout.add_full("X2", m, N)
+    layout.add_full("X3", r, N)
+    vertices = saturation_vertices(m)
+    I_m = np.eye(m)
+
+    def assemble(v: dict) -> list[np.ndarray]:
+        Q1, P2, X1, X2, X3 = v["Q1"], v["P2"], v["X1"], v["X2"], v["X3"]
+        mats = []
+        for Dl in vertices:
+            Dm = I_m - Dl
+            T1 = Phi @ Q1 + Gamma @ Dl @ X1 + Gamma @ Dm @ X2
+            Y2 = Gamma @ (Dl @ K2 + Dm @ V2) @ Uf
+            Y3 = Y2 + Uf
+            Aw = P2 @ Wf + X3 @ Uf
+            zNr, zrN, zrr = np.zeros((N, r)), np.zeros((r, N)), np.zeros((r, r))
+            S4 = np.block([
+                [-Q1, zNr, zNr, T1.T, zNr],
+                [zrN, -P2, zrr, Y2.T, Aw.T],
+                [zrN, zrr, zrr, Y3.T, zrr],
+                [T1, Y2, Y3, -Q1, zNr],
+                [zrN, Aw, zrr, zrN, -P2],
+            ])
+            mats.append(-S4 - eps * np.eye(S4.shape[0]))     # -S4 - eps I >= 0  <=>  S4 <= -eps I
+        mats.append(Q1 - eps * np.eye(N))
+        mats.append(P2 - eps * np.eye(r))
+        return mats
+
+    prog = MathematicalProgram()
+    x = prog.NewContinuousVariables(layout.size, "x")
+    for F, used in _affine_lmis(layout, assemble):
+        if len(used):
+            prog.AddLinearMatrixInequalityConstraint(list(F), x[used])
+        else:
+            # constant matrix: feasible only if already PSD; keep it visible to the solver anyway
+            prog.AddLinearMatrixInequalityConstraint([F[0], np.zeros_like(F[0])], x[:1])
+    result = _make_solver(solver_name).Solve(prog)
+    status = result.get_solution_result()
+    feasible = bool(result.is_success())
+    if feasible:
+        # never trust the status alone: check S4 < 0 at the returned point with numpy
+        values = layout.unpack(np.asarray(result.GetSolution(x), dtype=float))
+        worst = max(float(np.linalg.eigvalsh(_sym(-M))[-1]) for M in assemble(values))
+        feasible = worst < 0.0
+    return Theorem51Result(
+        feasible=feasible,
+        solution_result=str(status),
+        solver=solver_name,
+        eps=eps,
+        n_vertices=len(vertices),
+        zero_block_size=r,
+        explanation=(
+            "S4 (eq. 68) has a zero (3,3) block of size "
+            f"{r}, so S4 < 0 cannot hold for any data (E7); the corrected design is design_dob_gains"
+            if not feasible
+            else "solver returned a point satisfying S4 < 0 (unexpected: the (3,3) block is zero)"
+        ),
+        solve_time_s=time.perf_counter() - start,
+    )
