@@ -242,7 +242,7 @@ def config_from_dict(cls: type, data: dict, *, base: Any = None, prefix: str = "
     changes = {}
     for key, value in data.items():
         if key not in names:
-            raise ValueError(f"unknown configuration key {prefix}{key!r}; expected one of {sorted(names)}")
+            raise ValueError(f"unknown configuration key '{prefix}{key}'; expected one of {sorted(names)}")
         current = getattr(base, key)
         hint = hints.get(key)
         if dataclasses.is_dataclass(current) and isinstance(value, dict):

@@ -60,42 +60,81 @@ def _system_graph(diagram, include_loggers: bool):
     return names, edges
 
 
+def _layers(nodes: list, edges: list) -> dict:
+    """Column of each node: longest path from the sources after dropping the feedback edges
+    (the edges a depth-first search from the sources finds pointing back onto its stack)."""
+    successors = {key: [] for key in nodes}
+    for src, dst, _label in edges:
+        if dst not in successors[src]:
+            successors[src].append(dst)
+    has_input = {dst for _src, dst, _label in edges}
+    state, back = {}, set()
+
+    def visit(key):
+        state[key] = "open"
+        for nxt in successors[key]:
+            if state.get(nxt) == "open":
+                back.add((key, nxt))
+            elif nxt not in state:
+                visit(nxt)
+        state[key] = "done"
+
+    for key in [k for k in nodes if k not in has_input] + nodes:
+        if key not in state:
+            visit(key)
+    column = {key: 0 for key in nodes}
+    for _ in range(len(nodes)):
+        changed = False
+        for src in nodes:
+            for dst in successors[src]:
+                if (src, dst) not in back and column[dst] < column[src] + 1:
+                    column[dst], changed = column[src] + 1, True
+        if not changed:
+            break
+    return column
+
+
 def _draw_blocks(diagram, include_loggers: bool, paths: list[Path]) -> None:
-    """Fallback picture without Graphviz: systems in columns by their distance from the sources."""
+    """Fallback picture without Graphviz: systems in columns by their distance from the sources,
+    one arrow per connection (curved when it feeds back to an earlier column)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     names, edges = _system_graph(diagram, include_loggers)
-    order = list(names)
-    column = {key: 0 for key in order}
-    for _ in range(len(order)):   # longest path, feedback edges (to an earlier column) capped
-        changed = False
-        for src, dst, _label in edges:
-            if column[dst] < column[src] + 1 <= len(order) and order.index(dst) > order.index(src):
-                column[dst], changed = column[src] + 1, True
-        if not changed:
-            break
+    nodes = list(names)
+    column = _layers(nodes, edges)
     rows: dict[int, list] = {}
-    for key in order:
+    for key in nodes:
         rows.setdefault(column[key], []).append(key)
-    position = {key: (c, -r) for c, keys in rows.items() for r, key in enumerate(keys)}
-    width = 3.2 * (max(rows) + 1)
-    height = 1.0 * max(len(keys) for keys in rows.values()) + 1
-    fig, ax = plt.subplots(figsize=(max(6.0, width), max(3.0, height)))
+    position = {}
+    for c in sorted(rows):   # order each column by the mean row of the blocks feeding it
+        def mean_row(key):
+            fed_by = [position[s][1] for s, d, _ in edges if d == key and s in position]
+            return -float(np.mean(fed_by)) if fed_by else 0.0
+        for r, key in enumerate(sorted(rows[c], key=mean_row)):
+            position[key] = (2.0 * c, -float(r))
+    n_columns, n_rows = max(rows) + 1, max(len(keys) for keys in rows.values())
+    fig, ax = plt.subplots(figsize=(max(6.0, 2.6 * n_columns), max(3.0, 0.8 * n_rows + 1.2)))
+    label_edges = len(edges) <= 16
     for src, dst, label in edges:
         (x0, y0), (x1, y1) = position[src], position[dst]
-        ax.annotate("", xy=(x1 - 0.4, y1), xytext=(x0 + 0.4, y0),
-                    arrowprops=dict(arrowstyle="->", color="0.4", lw=0.8,
-                                    connectionstyle="arc3,rad=0.25" if x1 <= x0 else "arc3,rad=0.0"))
-        ax.text(0.5 * (x0 + x1), 0.5 * (y0 + y1) + 0.08, label, fontsize=6, color="0.3", ha="center")
+        forward = x1 > x0
+        ax.annotate("", xy=(x1 - 0.55, y1) if forward else (x1, y1 - 0.2),
+                    xytext=(x0 + 0.55, y0) if forward else (x0, y0 - 0.2),
+                    arrowprops=dict(arrowstyle="->", color="0.45", lw=0.7,
+                                    connectionstyle="arc3,rad=0.0" if forward else "arc3,rad=-0.3"))
+        if label_edges:
+            ax.text(0.5 * (x0 + x1), 0.5 * (y0 + y1) + (0.1 if forward else -0.42), label, fontsize=6,
+                    color="0.3", ha="center")
     for key, (x, y) in position.items():
-        ax.text(x, y, names[key], ha="center", va="center", fontsize=8,
+        ax.text(x, y, names[key], ha="center", va="center", fontsize=7,
                 bbox=dict(boxstyle="round", facecolor="#dde6f5", edgecolor="#335"))
-    ax.set_title(f"{diagram.get_name()} (simplified; install Graphviz for the full picture)", fontsize=9)
-    ax.set_xlim(-0.8, max(rows) + 0.8)
-    ax.set_ylim(-height + 0.5, 0.8)
+    ax.set_title(f"{diagram.get_name()}: systems and connections (simplified picture; "
+                 "install Graphviz for the one with ports)", fontsize=9)
+    ax.set_xlim(-1.0, 2.0 * (n_columns - 1) + 1.0)
+    ax.set_ylim(-n_rows + 0.3, 0.7)
     ax.axis("off")
     fig.tight_layout()
     for path in paths:

@@ -363,3 +363,204 @@ class PdGravityController(_HeldTorqueController):
         if self.compensate_interaction:
             torque = torque - self._interaction_in.Eval(context)
         return torque, self._zero_F, active, xi_e, None
+
+
+# ----------------------------------------------------------------------------------------------
+# Templated (scalar-convertible) twin of DobController, for Drake's Linearize / AutoDiff / symbolic
+# ----------------------------------------------------------------------------------------------
+def _scalar_array(T, values) -> np.ndarray:
+    """``values`` (floats) as a vector of scalar type ``T`` (float array for T = float)."""
+    values = np.asarray(values, dtype=float).reshape(-1)
+    if T is float:
+        return values.copy()
+    return np.array([T(float(v)) for v in values], dtype=object)
+
+
+def _generic_saturate(T, value, limit: np.ndarray):
+    """Eq. (52) for scalar type T: (clipped, 0/1 flags), with the flags of the same scalar type.
+
+    ``pydrake.math.min/max`` are overloaded for float, AutoDiffXd and Expression (derivative 1 inside
+    the linear region, 0 outside: Linearize gives the unsaturated vertex D = I or a saturated one).
+    """
+    if T is float:
+        return saturate(np.asarray(value, dtype=float), limit)
+    from pydrake.math import max as generic_max, min as generic_min
+
+    clipped = np.array([generic_min(generic_max(v, T(-float(l))), T(float(l))) for v, l in zip(value, limit)],
+                       dtype=object)
+    if T.__name__ == "AutoDiffXd":
+        flags = [T(1.0 if abs(v.value()) > float(l) else 0.0) for v, l in zip(value, limit)]
+    else:  # symbolic Expression
+        from pydrake.symbolic import if_then_else
+
+        flags = [if_then_else(abs(v) > float(l), T(1.0), T(0.0)) for v, l in zip(value, limit)]
+    return clipped, np.array(flags, dtype=object)
+
+
+def _make_gravity(T, gravity, n: int):
+    """(float callable for validation, T-generic callable) for ``G_hat(q)``.
+
+    ``gravity``: ``ArmParameters`` (G_hat(q) = -CalcGravityGeneralizedForces of the nominal plant built
+    from them, exactly :meth:`NominalModel.gravity_torque`), an (n,) constant (paper preset) or None
+    (zero). The plant is converted to T (``ToAutoDiffXd`` / ``ToSymbolic``) and evaluated in a scratch
+    context owned by this system.
+    """
+    from systems.arm import ArmParameters, build_arm_plant
+
+    if isinstance(gravity, ArmParameters):
+        if gravity.n_joints != n:
+            raise ValueError(f"gravity must describe {n} joints, got an ArmParameters with {gravity.n_joints}")
+        plant_float = build_arm_plant(gravity)
+        context_float = plant_float.CreateDefaultContext()
+
+        def float_gravity(q):
+            plant_float.SetPositions(context_float, np.asarray(q, dtype=float))
+            return -np.asarray(plant_float.CalcGravityGeneralizedForces(context_float), dtype=float)
+
+        if T is float:
+            return float_gravity, float_gravity
+        plant_T = plant_float.ToAutoDiffXd() if T.__name__ == "AutoDiffXd" else plant_float.ToSymbolic()
+        context_T = plant_T.CreateDefaultContext()
+
+        def generic_gravity(q):
+            plant_T.SetPositions(context_T, np.asarray(q, dtype=object))
+            return -np.asarray(plant_T.CalcGravityGeneralizedForces(context_T))
+
+        return float_gravity, generic_gravity
+    constant = np.zeros(n) if gravity is None else require_shape("gravity", gravity, (n,))
+    constant_T = _scalar_array(T, constant)
+    return (lambda q: constant.copy()), (lambda q: constant_T.copy())
+
+
+def _define_dob_controller_t():
+    from pydrake.systems.framework import BasicVector_, LeafSystem_
+    from pydrake.systems.scalar_conversion import TemplateSystem
+
+    @TemplateSystem.define("DobControllerT_")
+    def DobControllerT_(T):
+        class Impl(LeafSystem_[T]):
+            """Scalar-convertible twin of :class:`DobController` (float, AutoDiffXd, Expression).
+
+            Same equations (eq. 52, 53, 56, via :meth:`DobLaw.fused_matrices`), the same input ports
+            (``state``, ``reference``, ``next_reference``, ``interaction_torque``) and output ports
+            (``torque``, ``disturbance_estimate``, ``saturation_active``, ``tracking_error``), one
+            periodic update of period ``T`` at offset 0. Differences, all for analysis:
+
+            - ``gravity`` instead of a float callable: ``ArmParameters`` of the nominal arm (G_hat(q)
+              from its plant, converted to the scalar type), an (n,) constant, or None (zero).
+              :meth:`from_design` takes it from the ``NominalModel``.
+            - ``feedthrough=False`` (default): the outputs are held discrete states exactly as in
+              :class:`DobController` (groups 0 torque, 1 F_hat, 2 flags, 3 xi_e, 4 b): a plant sampled
+              at the same instants then sees tau(k-1), a one-sample delay (SPEC 8).
+              ``feedthrough=True``: the only state is the observer's ``b`` (one discrete group, none
+              without observer) and the outputs are computed from the inputs at the same sample
+              (direct feedthrough), so that a discrete plant ``x(k+1) = Ad x(k) + Bd tau(k)`` closes the
+              loop of eq. (59)-(60) without delay (needs a plant output without feedthrough).
+            - the saturation flags are derivative-free 0/1 values of the scalar type.
+            """
+
+            def _construct(self, Phi, Gamma, K1, K2, K3, Wf, Uf, tau_max, gravity, period, use_observer=True,
+                           b0=None, initial_torque=None, feedthrough=False, converter=None):
+                LeafSystem_[T].__init__(self, converter)
+                Gamma_array = require_finite("Gamma", Gamma)
+                if Gamma_array.ndim != 2 or Gamma_array.shape[0] != 2 * Gamma_array.shape[1]:
+                    raise ValueError(f"Gamma must have shape (2n, n) for n joints, got shape {Gamma_array.shape}")
+                n = Gamma_array.shape[1]
+                float_gravity, self._gravity = _make_gravity(T, gravity, n)
+                law = DobLaw(Phi, Gamma, K1, K2, K3, Wf, Uf, tau_max, float_gravity, use_observer=use_observer)
+                self.law, self.n = law, n
+                self.T = float(require_shape("T", require_positive("T", period), ()))
+                self.feedthrough = bool(feedthrough)
+                self._args = (Phi, Gamma, K1, K2, K3, Wf, Uf, tau_max, gravity, period)
+                self._kwargs = dict(use_observer=use_observer, b0=b0, initial_torque=initial_torque,
+                                    feedthrough=feedthrough)
+                self._M, self._K3Gamma = law.fused_matrices()
+                self._tau_max = law.tau_max
+                m = law.m if law.use_observer else 0
+                self._rows = np.cumsum([n, 2 * n, n, 2 * n, m])
+                self._zero_F = _scalar_array(T, np.zeros(2 * n))
+                self._state_in = self.DeclareVectorInputPort("state", 2 * n)
+                self._reference_in = self.DeclareVectorInputPort("reference", 2 * n)
+                self._next_reference_in = self.DeclareVectorInputPort("next_reference", 2 * n)
+                self._interaction_in = self.DeclareVectorInputPort("interaction_torque", n)
+                b0 = require_shape("b0", np.zeros(m) if b0 is None else b0, (m,)) if m else np.zeros(0)
+                torque0 = require_shape("initial_torque", np.zeros(n) if initial_torque is None else initial_torque,
+                                        (n,))
+                self._b_index = None
+                if self.feedthrough:
+                    if m:
+                        self._b_index = self.DeclareDiscreteState(_scalar_array(T, b0))
+                        self.DeclarePeriodicDiscreteUpdateEvent(self.T, 0.0, self._update_feedthrough)
+                    sizes = {"torque": n, "disturbance_estimate": 2 * n, "saturation_active": n,
+                             "tracking_error": 2 * n}
+                    for slot, (name, size) in enumerate(sizes.items()):
+                        self.DeclareVectorOutputPort(name, BasicVector_[T](size),
+                                                     lambda context, output, slot=slot: output.SetFromVector(
+                                                         self._compute(context)[slot]))
+                else:
+                    self._held = [self.DeclareDiscreteState(_scalar_array(T, torque0)),
+                                  self.DeclareDiscreteState(2 * n), self.DeclareDiscreteState(n),
+                                  self.DeclareDiscreteState(2 * n)]
+                    if m:
+                        self._b_index = self.DeclareDiscreteState(_scalar_array(T, b0))
+                    self.DeclarePeriodicDiscreteUpdateEvent(self.T, 0.0, self._update_held)
+                    for name, index in zip(("torque", "disturbance_estimate", "saturation_active",
+                                            "tracking_error"), self._held):
+                        self.DeclareStateOutputPort(name, index)
+
+            def _construct_copy(self, other, converter=None):
+                Impl._construct(self, *other._args, converter=converter, **other._kwargs)
+
+            @classmethod
+            def from_design(cls, design, nominal_model, T: float | None = None, use_observer: bool = True,
+                            tau_max=None, **kwargs):  # noqa: N803 - T is the period, as in DobController
+                """Like :meth:`DobController.from_design`; G_hat from ``nominal_model.params`` (or its
+                constant)."""
+                gravity = nominal_model.params if nominal_model.params is not None else nominal_model.gravity_constant
+                return cls(nominal_model.Phi, nominal_model.Gamma, design.K1, design.K2, design.K3, design.Wf,
+                           design.Uf, design.tau_max if tau_max is None else tau_max, gravity,
+                           nominal_model.T if T is None else T, use_observer=use_observer, **kwargs)
+
+            @property
+            def use_observer(self) -> bool:
+                return self.law.use_observer
+
+            def _compute(self, context):
+                """(torque, F_hat, flags, xi_e, b_next) of the sample at the context's time (scalar T)."""
+                q_bar = self._state_in.Eval(context)
+                parts = [q_bar, self._reference_in.Eval(context), self._next_reference_in.Eval(context),
+                         self._interaction_in.Eval(context)]
+                if self._b_index is not None:
+                    parts.append(context.get_discrete_state(self._b_index).CopyToVector())
+                z = np.concatenate([np.asarray(p) for p in parts])
+                y = self._M @ z
+                r1, r2, r3, r4, _ = self._rows
+                feedback, F_hat, u_ff, xi_e = y[:r1], y[r1:r2], y[r2:r3], y[r3:r4]
+                tau_u, active = _generic_saturate(T, feedback, self._tau_max)     # eq. (52)
+                torque = tau_u + u_ff + self._gravity(q_bar[:self.n])             # eq. (53) + G_hat
+                b_next = None if self._b_index is None else y[r4:] + self._K3Gamma @ tau_u   # eq. (56)
+                return torque, F_hat, active, xi_e, b_next
+
+            def _update_held(self, context, discrete_state):
+                values = self._compute(context)
+                for index, value in zip(self._held, values[:4]):
+                    discrete_state.set_value(index, value)
+                if self._b_index is not None:
+                    discrete_state.set_value(self._b_index, values[4])
+
+            def _update_feedthrough(self, context, discrete_state):
+                discrete_state.set_value(self._b_index, self._compute(context)[4])
+
+            def observer_state(self, context) -> np.ndarray:
+                """b(k) in this system's ``context``; empty when there is none."""
+                if self._b_index is None:
+                    return np.zeros(0)
+                return np.asarray(context.get_discrete_state(self._b_index).CopyToVector())
+
+        return Impl
+
+    return DobControllerT_
+
+
+DobControllerT_ = _define_dob_controller_t()
+DobControllerT = DobControllerT_[None]   # default instantiation (float)

@@ -91,10 +91,11 @@ class LearnerConfig:
     initial_gain: L0, shape (1 + m,), default zeros (stable since Ae < 1, SPEC 4 "Initial policy").
     max_gain: |L| above this is reported by :meth:`AxisLearner.diverged`.
     max_state: |x| [m] above this marks the learned loop as unstable (:meth:`AxisLearner.diverged`).
-    evaluate: policy whose Q-function LSTD-Q evaluates: "applied" (default, the low-passed gain
-        actually in the loop: stays stabilising, soft policy iteration) or "greedy" (the last
-        greedy gain: faster in theory, but the first noisy greedy gains are destabilising and their
-        Q-function does not exist; see docs/exploration_study.md).
+    evaluate: policy whose Q-function LSTD-Q evaluates: "applied" (default: the low-passed gain
+        actually in the loop, soft policy iteration; it is stabilising, so its Q-function exists)
+        or "greedy" (the last accepted greedy gain). With the acceptance guard (H_uu > 0 and a
+        positive semidefinite minimised Q) both give the same errors on the paper environment
+        (docs/exploration_study.md); without the guard both lost the loop at start-up.
     """
 
     method: str = "lstdq"
