@@ -131,6 +131,38 @@ class PdConfig:
         require_nonnegative("pd.Kd", self.Kd)
 
 
+@dataclass(frozen=True)
+class FaultConfig:
+    """Faults and hard cases (all off by default).
+
+    ``force_noise_std`` [N] Gaussian noise on the force the controllers measure (the plant gets the
+    true force); ``force_dropout_probability`` per sample, the sensor then holds its last value;
+    ``payload_mass`` [kg] added as a point mass at the tip of the *true* arm at ``payload_time`` [s]
+    (unknown to the controllers); ``seed`` of the sensor sequence.
+    """
+
+    force_noise_std: float = 0.0
+    force_dropout_probability: float = 0.0
+    payload_mass: float = 0.0
+    payload_time: float | None = None
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        require_nonnegative("faults.force_noise_std", self.force_noise_std)
+        p = float(require_finite("faults.force_dropout_probability", self.force_dropout_probability))
+        if not 0.0 <= p < 1.0:
+            raise ValueError(f"faults.force_dropout_probability must be in [0, 1), got {p:g}")
+        require_nonnegative("faults.payload_mass", self.payload_mass)
+        if self.payload_time is not None:
+            require_nonnegative("faults.payload_time", self.payload_time)
+        if self.payload_mass > 0 and self.payload_time is None:
+            raise ValueError("faults.payload_time must be given (seconds) when faults.payload_mass > 0")
+
+    @property
+    def sensor_active(self) -> bool:
+        return self.force_noise_std > 0 or self.force_dropout_probability > 0
+
+
 def _true_arm() -> ArmParameters:
     """Default true arm: link 2 mass and inertia +20 % against the nominal Table 2 arm."""
     return ArmParameters().scaled(1, mass_scale=1.2, inertia_scale=1.2)
@@ -154,6 +186,7 @@ class ScenarioConfig:
     dob: DobConfig = field(default_factory=DobConfig)
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     pd: PdConfig = field(default_factory=PdConfig)
+    faults: FaultConfig = field(default_factory=FaultConfig)
     integrator_accuracy: float = 1e-6
     reference_filter_hz: float | None = 2.0
 

@@ -28,6 +28,7 @@ from systems.exosystem import ReferenceExosystem
 from systems.lmi import DobDesign, default_disturbance_model, design_dob_gains
 from systems.nominal_model import NominalModel, nominal_model_from_arm
 from systems.reference import InteractionTorque, JointReference, ReferenceSmoother
+from systems.sensors import ForceSensor
 
 CONTROLLERS = ("dob", "no_dob", "pd")
 
@@ -88,7 +89,7 @@ def add_joint_disturbance(builder: DiagramBuilder, config: ScenarioConfig):
 
 
 def _add_joint_loop(builder: DiagramBuilder, config: ScenarioConfig, name: str, controller,
-                    reference: JointReference, learned: CartesianLoop, held_force, disturbance, visual: bool):
+                    reference: JointReference, measured_force, held_force, disturbance, visual: bool):
     T = config.T
     if visual:
         plant, scene_graph = add_arm_to_builder(builder, config.arm, 0.0)
@@ -107,7 +108,7 @@ def _add_joint_loop(builder: DiagramBuilder, config: ScenarioConfig, name: str, 
                                                InteractionTorque(config.arm.lengths))
     applied = builder.AddNamedSystem(f"applied_torque_{name}", Adder(2, n))
     builder.Connect(plant.get_state_output_port(), interaction.GetInputPort("state"))
-    builder.Connect(learned.impedance.GetOutputPort("interaction_force"), interaction.GetInputPort("interaction_force"))
+    builder.Connect(measured_force, interaction.GetInputPort("interaction_force"))
     builder.Connect(plant.get_state_output_port(), plant_interaction.GetInputPort("state"))
     builder.Connect(held_force.get_output_port(), plant_interaction.GetInputPort("interaction_force"))
     builder.Connect(plant_interaction.GetOutputPort("generalized_force"), applied.get_input_port(0))
@@ -155,6 +156,13 @@ def build_full_diagram(config: ScenarioConfig, design: DobDesign, model: Nominal
     disturbance = add_joint_disturbance(builder, config)
     held_force = builder.AddNamedSystem("held_interaction_force", ZeroOrderHold(config.T, learned.environment.n_axes))
     builder.Connect(learned.impedance.GetOutputPort("interaction_force"), held_force.get_input_port())
+    measured_force = learned.impedance.GetOutputPort("interaction_force")
+    if config.faults.sensor_active:
+        sensor = builder.AddNamedSystem("force_sensor", ForceSensor(
+            learned.environment.n_axes, config.T, config.faults.force_noise_std,
+            config.faults.force_dropout_probability, config.faults.seed))
+        builder.Connect(measured_force, sensor.GetInputPort("force"))
+        measured_force = sensor.GetOutputPort("measured_force")
     handles = FullHandles(exosystem, sigma_log, learned, lqr, reference,
                           LogVectorOutput(reference.GetOutputPort("reference"), builder, config.T),
                           nominal=model, design=design)
@@ -163,8 +171,8 @@ def build_full_diagram(config: ScenarioConfig, design: DobDesign, model: Nominal
             controller = PdGravityController(model.gravity_torque, config.T, config.pd.Kp, config.pd.Kd)
         else:
             controller = DobController.from_design(design, model, T=config.T, use_observer=(name == "dob"))
-        loop, scene_graph = _add_joint_loop(builder, config, name, controller, reference, learned, held_force,
-                                            disturbance, visual=(index == 0))
+        loop, scene_graph = _add_joint_loop(builder, config, name, controller, reference, measured_force,
+                                            held_force, disturbance, visual=(index == 0))
         handles.loops[name] = loop
         if scene_graph is not None:
             handles.scene_graph = scene_graph

@@ -66,11 +66,9 @@ last sample of the scenario; ``q_final = IK(p_rest + x*)`` on the elbow branch o
 """
 from __future__ import annotations
 
-import dataclasses
 import json
 import time
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass
 
 import numpy as np
 from pydrake.systems.framework import DiagramBuilder, LeafSystem_, OutputPortSelection
@@ -167,11 +165,19 @@ def linearize(system, context, input_port_index=None, output_port_index=None,
     from pydrake.systems.framework import InputPortSelection
 
     check_linearizable(system, context)
-    return Linearize(system, context,
-                     input_port_index=InputPortSelection.kNoInput if input_port_index is None else input_port_index,
-                     output_port_index=OutputPortSelection.kNoOutput if output_port_index is None
-                     else output_port_index,
-                     equilibrium_check_tolerance=equilibrium_check_tolerance)
+    try:
+        return Linearize(system, context,
+                         input_port_index=InputPortSelection.kNoInput if input_port_index is None else input_port_index,
+                         output_port_index=OutputPortSelection.kNoOutput if output_port_index is None
+                         else output_port_index,
+                         equilibrium_check_tolerance=equilibrium_check_tolerance)
+    except RuntimeError as error:
+        if "scalar conversion" in str(error):
+            raise NotLinearizableError(
+                f"cannot linearise {system.get_name()!r}: a block does not support AutoDiff ({error}). Plain "
+                "Python LeafSystems cannot be converted (SPEC 8): use the @TemplateSystem twin (e.g. "
+                "systems.dob.DobControllerT) or finite_difference_jacobian.") from error
+        raise
 
 
 # ----------------------------------------------------------------------------------------------
@@ -628,6 +634,9 @@ def _closed_loop_case(model, design, plant_params, q_op, reference_eigs, fd_step
     return record, A
 
 
+SPEC_WBAR, SPEC_DBAR = 1.0, 0.58   # N m, SPEC 7's bounds for the arm with Uf = Gamma_hat
+
+
 def analyze(config=None, wbar: float | None = None, dbar: float | None = None) -> dict:
     """Every case of the issue; returns the JSON-ready report (see scripts/linearize.py).
 
@@ -640,8 +649,10 @@ def analyze(config=None, wbar: float | None = None, dbar: float | None = None) -
 
     start = time.perf_counter()
     config = ScenarioConfig() if config is None else config
-    wbar = config.dob.wbar if wbar is None and config.dob.wbar is not None else (1.0 if wbar is None else wbar)
-    dbar = config.dob.dbar if dbar is None and config.dob.dbar is not None else (0.58 if dbar is None else dbar)
+    if wbar is None:
+        wbar = config.dob.wbar if config.dob.wbar is not None else SPEC_WBAR
+    if dbar is None:
+        dbar = config.dob.dbar if config.dob.dbar is not None else SPEC_DBAR
     nominal, true_arm = config.nominal_arm, config.arm
     q0 = np.asarray(nominal.q0, dtype=float)
     q_final, final_info = final_operating_point(config)

@@ -51,24 +51,87 @@ class Progress:
               f"wall {elapsed:6.1f} s, ETA {eta:6.1f} s", file=self.stream, flush=True)
 
 
+class SimulationDiverged(RuntimeError):
+    """A state of the diagram went non-finite: the run stops instead of returning NaNs."""
+
+
+class DivergenceMonitor:
+    """Simulator monitor: stops the run with a clear error (time, block, signal) as soon as a
+    continuous state (the plants) or, every ``discrete_every`` steps, a discrete state goes
+    non-finite. Blocks raise their own errors for what only they can judge (the learner's H_uu,
+    the reference leaving the workspace)."""
+
+    def __init__(self, diagram: Diagram, discrete_every: int = 10):
+        self.diagram = diagram
+        self.discrete_every = int(discrete_every)
+        self._count = 0
+
+    def _culprit(self, root) -> str:
+        for system in self.diagram.GetSystems():
+            context = system.GetMyContextFromRoot(root)
+            if context.num_continuous_states():
+                x = context.get_continuous_state_vector().CopyToVector()
+                if not np.all(np.isfinite(x)):
+                    return f"continuous state of {system.get_name()!r} ({np.flatnonzero(~np.isfinite(x)).tolist()})"
+            for group in range(context.num_discrete_state_groups()):
+                x = context.get_discrete_state(group).value()
+                if not np.all(np.isfinite(x)):
+                    return f"discrete state group {group} of {system.get_name()!r}"
+        return "unknown state"
+
+    def __call__(self, root):
+        from pydrake.systems.framework import EventStatus
+
+        self._count += 1
+        finite = np.all(np.isfinite(root.get_continuous_state_vector().CopyToVector()))
+        if finite and self._count % self.discrete_every == 0:
+            discrete = root.get_discrete_state()
+            finite = all(np.all(np.isfinite(discrete.get_vector(i).value())) for i in range(discrete.num_groups()))
+        if finite:
+            return EventStatus.Succeeded()
+        message = f"non-finite {self._culprit(root)} at t = {root.get_time():.4f} s"
+        return EventStatus.Failed(self.diagram, message)
+
+
+def advance(simulator: Simulator, duration: float, progress: Progress | None = None,
+            events: list[tuple[float, Callable]] | None = None, chunk: float | None = None) -> float:
+    """AdvanceTo ``duration`` in chunks (for progress), calling each ``(time, callback(context))`` of
+    ``events`` when the simulation reaches that time; returns the wall time [s]."""
+    pending = sorted(events or [], key=lambda item: item[0])
+    chunk = chunk if chunk is not None else max(duration / 50.0, 0.5)
+    start = time.perf_counter()
+    t = simulator.get_context().get_time()
+    try:
+        while t < duration - 1e-12:
+            target = min(t + chunk, duration)
+            if pending and pending[0][0] < target:
+                target = max(pending[0][0], t)
+            simulator.AdvanceTo(target)
+            t = target
+            while pending and pending[0][0] <= t + 1e-12:
+                pending.pop(0)[1](simulator.get_mutable_context())
+            if progress is not None:
+                progress(t)
+    except RuntimeError as error:
+        if "non-finite" in str(error):
+            raise SimulationDiverged(str(error)) from error
+        raise
+    if progress is not None:
+        progress(duration, force=True)
+    return time.perf_counter() - start
+
+
 def simulate(diagram: Diagram, duration: float, progress: Progress | None = None,
-             chunk: float | None = None, context_setup: Callable | None = None) -> tuple[Simulator, float]:
+             chunk: float | None = None, context_setup: Callable | None = None,
+             monitor: bool = True) -> tuple[Simulator, float]:
     """Simulate ``diagram`` from its default context to ``duration`` [s]; returns (simulator, wall s)."""
     simulator = Simulator(diagram)
     if context_setup is not None:
         context_setup(simulator.get_mutable_context())
+    if monitor:
+        simulator.set_monitor(DivergenceMonitor(diagram))
     simulator.Initialize()
-    start = time.perf_counter()
-    chunk = chunk if chunk is not None else max(duration / 50.0, 0.5)
-    t = 0.0
-    while t < duration - 1e-12:
-        t = min(t + chunk, duration)
-        simulator.AdvanceTo(t)
-        if progress is not None:
-            progress(t)
-    if progress is not None:
-        progress(duration, force=True)
-    return simulator, time.perf_counter() - start
+    return simulator, advance(simulator, duration, progress, chunk=chunk)
 
 
 def _log(sink, context) -> tuple[np.ndarray, np.ndarray]:
@@ -369,17 +432,14 @@ def run_full_once(config, design, model, controllers=None, include_lqr: bool = T
     diagram, handles = build_full_diagram(config, design, model, controllers, include_lqr)
     simulator = Simulator(diagram)
     configure_integrator(simulator, config)
+    simulator.set_monitor(DivergenceMonitor(diagram))
     simulator.Initialize()
-    progress = Progress(duration, label, quiet)
-    start = time.perf_counter()
-    t = 0.0
-    chunk = max(duration / 50.0, 0.5)
-    while t < duration - 1e-12:
-        t = min(t + chunk, duration)
-        simulator.AdvanceTo(t)
-        progress(t)
-    progress(duration, force=True)
-    wall = time.perf_counter() - start
+    events = []
+    faults = config.faults
+    if faults.payload_mass > 0 and faults.payload_time is not None and faults.payload_time < duration:
+        plants = [loop.plant for loop in handles.loops.values()]
+        events.append((faults.payload_time, lambda context: add_tip_payload(plants, context, faults.payload_mass)))
+    wall = advance(simulator, duration, Progress(duration, label, quiet), events)
     context = simulator.get_context()
     n_samples = int(round(duration / config.T)) + 1
     cart_config = config if abs(duration - config.duration) < 1e-9 else _with_duration(config, duration)
@@ -391,6 +451,22 @@ def run_full_once(config, design, model, controllers=None, include_lqr: bool = T
                         model=model, wall_s=wall)
     result.metrics = joint_metrics(result)
     return result
+
+
+def add_tip_payload(plants, root_context, mass: float) -> None:
+    """Add a point mass [kg] at the tip of each (true) arm plant, in the running context (the
+    controllers are not told: a payload change mid-run)."""
+    from pydrake.multibody.tree import SpatialInertia
+
+    for plant in plants:
+        context = plant.GetMyMutableContextFromRoot(root_context)
+        tip = plant.GetFrameByName("tip")
+        body = tip.body()
+        p_tip = tip.GetFixedPoseInBodyFrame().translation()
+        inertia = body.CalcSpatialInertiaInBodyFrame(context)
+        point = SpatialInertia.SolidSphereWithMass(mass, 1e-3).Shift(-p_tip)   # about the body origin
+        inertia += point
+        body.SetSpatialInertiaInBodyFrame(context, inertia)
 
 
 def _with_duration(config, duration: float):

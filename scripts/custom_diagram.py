@@ -1,8 +1,5 @@
-#!/usr/bin/env python
 """Your own diagram from the library's blocks: a sine set point, a stiffness step, Q-learning vs LQR.
-
-    python scripts/custom_diagram.py --out out/custom --duration 120
-"""
+Run: python scripts/custom_diagram.py --out out/custom --duration 120"""
 import argparse
 from pathlib import Path
 
@@ -18,19 +15,16 @@ from systems.impedance import LqrImpedance, QLearningImpedance
 from systems.qlearning import ExplorationConfig, LearnerConfig
 
 parser = argparse.ArgumentParser(description=__doc__)
-parser.add_argument("--out", default="out/custom", help="output directory (default: out/custom)")
-parser.add_argument("--duration", type=float, default=120.0, help="simulated seconds (default: 120)")
+parser.add_argument("--out", type=Path, default=Path("out/custom"), help="output directory")
+parser.add_argument("--duration", type=float, default=120.0, help="simulated seconds")
 args = parser.parse_args()
-T, steps = 0.01, int(round(args.duration / 0.01))
-
-# Desired position xd(k) = 0.03 sin(2 pi 0.05 k T) [m] on one axis, from a rotation exosystem (eq. 7,
-# m = 2, so the learner's eta = [x; sigma] has 3 entries). ExosystemConfig.sine adds an offset state
-# (m = 3); then sigma1^2 + sigma2^2 is a multiple of offset^2 and the learner rejects its greedy gains.
+T, steps = 0.01, int(round(args.duration / 0.01))   # sample period [s], number of samples
+# xd(k) = 0.03 sin(2 pi 0.05 k T) [m] on one axis, from a rotation exosystem (eq. 7; m = 2, eta = [x; sigma]).
+# (ExosystemConfig.sine adds an offset, m = 3: sigma1^2 + sigma2^2 ~ offset^2 and the learner rejects its gains.)
 w = 2 * np.pi * 0.05 * T
 exo = ExosystemConfig(Wd=((np.cos(w), np.sin(w)), (-np.sin(w), np.cos(w))), Ud=((1.0, 0.0),), sigma0=((0.0, 0.03),))
 # The environment (eq. 1) stiffens from Ke = 0.4 to 1.2 N/m halfway through; damping Ce = 0.11 N s/m.
 profile = StepProfile(step_k=steps // 2, Ce_before=0.11, Ke_before=0.4, Ce_after=0.11, Ke_after=1.2)
-
 builder = DiagramBuilder()
 exosystem = builder.AddNamedSystem("exosystem", ReferenceExosystem(exo, T))
 logs = {}
@@ -47,23 +41,19 @@ for name, Block in (("qlearning", QLearningImpedance), ("lqr", LqrImpedance)):  
 xd_log = LogVectorOutput(exosystem.GetOutputPort("desired_position"), builder, T)
 simulator = Simulator(builder.Build())
 simulator.AdvanceTo(args.duration)
-ctx = simulator.get_context()
+ctx = simulator.get_context()   # the loggers' data live in the context
 data = {n: {port: log.FindLog(ctx).data() for port, log in ports.items()} for n, ports in logs.items()}
 t, xd = xd_log.FindLog(ctx).sample_times(), xd_log.FindLog(ctx).data()[0]
-
 fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
-axes[0].plot(t, xd, "k--", label="desired $x_d$")
 for name, style in (("qlearning", "-"), ("lqr", ":")):
     axes[0].plot(t, data[name]["position"][0], style, label=f"x ({name})")
     axes[1].plot(t, data[name]["interaction_force"][0], style, lw=0.7, label=name)
     axes[2].plot(t, data[name]["gain"].T, style, color="k" if name == "lqr" else None)
 for ax, label in zip(axes, ("x [m]", "$f_e$ [N]", "gain L (dotted: LQR)")):
     ax.set_ylabel(label), ax.grid(alpha=0.3), ax.axvline(args.duration / 2, color="r", lw=0.5)
-axes[0].legend(), axes[1].legend(), axes[2].set_xlabel("t [s]  (red line: stiffness step)")
-Path(args.out).mkdir(parents=True, exist_ok=True)
-fig.tight_layout(), fig.savefig(Path(args.out) / "custom_diagram.png", dpi=110)
+axes[0].plot(t, xd, "k--", label="desired $x_d$"), axes[0].legend(), axes[2].set_xlabel("t [s]; red: Ke step")
+args.out.mkdir(parents=True, exist_ok=True)
+fig.tight_layout(), fig.savefig(args.out / "custom_diagram.png", dpi=110)
 L, L_lqr = data["qlearning"]["gain"][:, -1], data["lqr"]["gain"][:, -1]
-print(f"final gain: Q-learning {np.round(L, 3)}, LQR {np.round(L_lqr, 3)}, "
-      f"relative error {np.linalg.norm(L - L_lqr) / np.linalg.norm(L_lqr):.2e}")
-rms = np.sqrt(np.mean((data["qlearning"]["position"][0] - xd)[-steps // 4:] ** 2))
-print(f"RMS(x - xd), last quarter: {rms:.4f} m; wrote {Path(args.out) / 'custom_diagram.png'}")
+rms = np.sqrt(np.mean((data["qlearning"]["position"][0] - xd)[-steps // 4:] ** 2))   # last quarter of the run
+print(f"final gain: Q-learning {np.round(L, 3)}, LQR {np.round(L_lqr, 3)}; RMS(x - xd) {rms:.4f} m")

@@ -43,6 +43,9 @@ Contents
 - :class:`DobLaw` -- the whole per-sample math in plain numpy (eq. 53, 56); Drake-free.
 - :class:`DobController` -- Drake ``LeafSystem`` with period ``T`` wrapping :class:`DobLaw`.
 - :class:`PdGravityController` -- PD + nominal gravity baseline with the same ports.
+- :data:`DobControllerT` (``DobControllerT_[T]``) -- ``@TemplateSystem`` twin of DobController
+  (float / AutoDiffXd / Expression) for Drake's ``Linearize``; optional direct-feedthrough form
+  (see ``diagrams/linearization.py``).
 
 Timing of the Drake blocks: one periodic discrete update at ``t = kT`` (offset 0) reads the plant
 state, the references q_bar_r(k), q_bar_r(k+1) and the interaction torque at ``kT``; it stores the
@@ -527,6 +530,15 @@ def _define_dob_controller_t():
 
             def _compute(self, context):
                 """(torque, F_hat, flags, xi_e, b_next) of the sample at the context's time (scalar T)."""
+                if T is float:
+                    return self._compute_generic(context)
+                # numpy checks the FPU flags after object-array operations; Drake's AutoDiffXd /
+                # Expression arithmetic can leave the "invalid" flag set without any NaN in the
+                # result (seen during the symbolic feedthrough analysis), so silence only that check.
+                with np.errstate(invalid="ignore"):
+                    return self._compute_generic(context)
+
+            def _compute_generic(self, context):
                 q_bar = self._state_in.Eval(context)
                 parts = [q_bar, self._reference_in.Eval(context), self._next_reference_in.Eval(context),
                          self._interaction_in.Eval(context)]

@@ -91,6 +91,8 @@ class LearnerConfig:
     initial_gain: L0, shape (1 + m,), default zeros (stable since Ae < 1, SPEC 4 "Initial policy").
     max_gain: |L| above this is reported by :meth:`AxisLearner.diverged`.
     max_state: |x| [m] above this marks the learned loop as unstable (:meth:`AxisLearner.diverged`).
+    max_rejections: consecutive samples whose candidate gain was refused (H_uu <= 0 or the minimised
+        Q-function not positive) after which :meth:`AxisLearner.diverged` reports the learner stuck.
     evaluate: policy whose Q-function LSTD-Q evaluates: "applied" (default: the low-passed gain
         actually in the loop, soft policy iteration; it is stabilising, so its Q-function exists)
         or "greedy" (the last accepted greedy gain). With the acceptance guard (H_uu > 0 and a
@@ -112,6 +114,7 @@ class LearnerConfig:
     initial_gain: tuple[float, ...] | None = None
     max_gain: float = 1e3
     max_state: float = 10.0
+    max_rejections: int = 2000
     evaluate: str = "applied"
 
     def __post_init__(self) -> None:
@@ -124,6 +127,7 @@ class LearnerConfig:
         require_in_interval("soft_update", self.soft_update, 0.0, 1.0, low_open=False)
         require_positive("prior", self.prior)
         _require_int("warmup_steps", self.warmup_steps, 0)
+        _require_int("max_rejections", self.max_rejections, 1)
         cap = as_float_array("covariance_cap", self.covariance_cap)
         if cap.shape != () or not cap > 0 or math.isnan(float(cap)):
             raise ValueError(f"covariance_cap must be a scalar > 0 (inf allowed), got {self.covariance_cap}")
@@ -527,7 +531,7 @@ class AxisLearner:
     ``update(state, eta, fe, eta_next)`` processes one transition (eta(k), fe(k) applied, eta(k+1))
     and returns a new vector (the input is not modified). The stage cost is computed from S, R, Ud.
 
-    State layout: [count, status, rejected, L (1+m), L_greedy (1+m), theta (n)] followed by
+    State layout: [count, status, consecutive refusals, L (1+m), L_greedy (1+m), theta (n)] followed by
     lstdq / vi_stat: [G | F | c] row-major (n x (n + n_psi + 1)); paper: N (n x n), resets.
     status: 0 ok, 1 singular / non-finite solve (kept the previous gain), 2 non-finite state,
     3 closed loop unstable (|x| > max_state; sticky).
@@ -616,6 +620,9 @@ class AxisLearner:
             return "learner state is not finite (statistics or covariance overflowed)"
         if state[1] == 3.0:
             return f"closed loop unstable: |x| exceeded max_state = {self.config.max_state:g} m"
+        if state[2] >= self.config.max_rejections:
+            return (f"H_uu <= 0 (or the minimised Q-function indefinite) for {int(state[2])} consecutive samples "
+                    f"(max_rejections = {self.config.max_rejections}): no admissible policy learned")
         gain_norm = float(np.linalg.norm(state[self._L]))
         if gain_norm > self.config.max_gain:
             return f"learned gain |L| = {gain_norm:.3g} exceeds max_gain = {self.config.max_gain:g}"
@@ -714,6 +721,7 @@ class AxisLearner:
             new[2] += 1.0
             return
         new[self._LG] = greedy
+        new[2] = 0.0                              # consecutive refusals
         if new[0] + 1.0 >= config.warmup_steps:   # low-pass policy update
             soft = config.soft_update
             L = new[self._L]
@@ -749,6 +757,7 @@ class AxisLearner:
         if h_uu > 0.0 and np.all(np.isfinite(H)):
             greedy = H[-1, :-1] / h_uu
             new[self._LG] = greedy
+            new[2] = 0.0
             if new[0] + 1 >= config.warmup_steps:
                 new[self._L] = greedy
         else:

@@ -1,0 +1,67 @@
+#!/usr/bin/env python
+"""Linearise the arm and the closed joint-space loop (plant + DOB, learned impedance frozen).
+
+    python scripts/linearize.py --out out/
+
+Writes, in ``--out``:
+
+- ``linearization.json``: the final operating point; per operating point (q(0), final) the plant's
+  Drake linearisation vs the closed-form 2-link one (nominal and true arm); per closed-loop case the
+  eigenvalues ``[real, imag]``, the spectral radius, the max |eigenvalue difference| against the
+  LMI design's unsaturated vertex closed loop (optimal matching), the max error of central finite
+  differences of ``EvalUniquePeriodicDiscreteUpdate`` against Drake's ``Linearize`` and of the
+  analytic closed-loop prediction; the eigenvalue shifts under gravity and model error.
+- ``eigenvalues.png``: unit circle and the eigenvalues of each case, one panel per operating point.
+
+Cases (see ``diagrams/linearization.py`` for the derivation): ``lmi_vertex`` (As of the design at
+that point), ``drake_coinciding_horizontal`` (true = nominal, no in-plane gravity: must equal As),
+``drake_coinciding_gravity`` (true = nominal, in-plane gravity: the sampled gravity compensation
+leaves a small shift), ``drake_model_error`` (the scenario's true arm, link 2 +20 %),
+``drake_model_error_deployed_at_final`` (the design of q(0), as the scenario runs it, at the final
+point), ``held_outputs_model_error_at_q0`` (DobController's held outputs on a sampled plant: a
+one-sample delay; finite differences of the plain-Python block vs Linearize of its twin).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from diagrams.config import ScenarioConfig, load_config
+from diagrams.linearization import analyze, plot_eigenvalues, write_report
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", default="out", help="output directory (default: out/)")
+    parser.add_argument("--config", default=None, help="scenario JSON file, nested by block (see README)")
+    parser.add_argument("--wbar", type=float, default=None,
+                        help="design bound on |w| [N m] (default: config dob.wbar, else SPEC 7's 1.0)")
+    parser.add_argument("--dbar", type=float, default=None,
+                        help="design bound on |delta| [N m] (default: config dob.dbar, else SPEC 7's 0.58)")
+    return parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    config = load_config(ScenarioConfig, args.config)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    report = analyze(config, wbar=args.wbar, dbar=args.dbar)
+    write_report(report, out / "linearization.json")
+    plot_eigenvalues(report, out / "eigenvalues.png")
+    cases = report["cases"]
+    print(f"final operating point q = {report['final_operating_point']['q_final_rad']} rad")
+    for name, case in cases.items():
+        extra = ""
+        if "max_eig_difference_vs_lmi_vertex" in case:
+            extra += f"  max|eig - As| {case['max_eig_difference_vs_lmi_vertex']:.3e}"
+        if "finite_difference_max_error" in case:
+            extra += f"  FD err {case['finite_difference_max_error']:.2e}"
+        print(f"{name:42s} rho {case['spectral_radius']:.6f}{extra}")
+    print(f"wrote {out / 'linearization.json'} and {out / 'eigenvalues.png'} ({report['wall_s']:.1f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

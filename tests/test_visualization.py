@@ -1,0 +1,121 @@
+"""Diagram pictures, the offline Meshcat animation, and the custom-diagram example script."""
+from __future__ import annotations
+
+import base64
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from diagrams import visualization
+from diagrams.cartesian import build_cartesian_diagram
+from diagrams.config import ScenarioConfig
+from diagrams.simulate import run_cartesian
+from diagrams.visualization import EXTERNAL_SCRIPT, record_animation, write_diagram_picture
+from systems.arm import inverse_kinematics_2link
+
+REPO = Path(__file__).resolve().parents[1]
+CHROMIUM = next((p for p in ("/usr/bin/chromium", shutil.which("chromium") or "") if p and os.path.exists(p)), None)
+
+
+@pytest.fixture(scope="module")
+def cartesian_diagram():
+    return build_cartesian_diagram(ScenarioConfig(duration=1.0))[0]
+
+
+@pytest.mark.skipif(shutil.which("dot") is None, reason="Graphviz dot not installed")
+def test_diagram_picture_with_graphviz(cartesian_diagram, tmp_path):
+    paths = write_diagram_picture(cartesian_diagram, tmp_path)
+    assert set(paths) == {"dot", "svg", "png"}
+    assert all(p.stat().st_size > 0 for p in paths.values())
+    assert "<svg" in paths["svg"].read_text() and "qlearning_impedance" in paths["svg"].read_text()
+    assert paths["png"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_diagram_picture_without_graphviz(cartesian_diagram, tmp_path, monkeypatch):
+    monkeypatch.setattr(visualization.shutil, "which", lambda name: None)
+    with pytest.warns(UserWarning, match="Graphviz"):
+        paths = write_diagram_picture(cartesian_diagram, tmp_path, stem="plain")
+    assert paths["svg"].name == "plain.svg" and "<svg" in paths["svg"].read_text()
+    assert paths["png"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "digraph" in paths["dot"].read_text()
+
+
+def test_loggers_left_out_unless_asked(cartesian_diagram, tmp_path, monkeypatch):
+    monkeypatch.setattr(visualization.shutil, "which", lambda name: None)
+    with pytest.warns(UserWarning):
+        without = write_diagram_picture(cartesian_diagram, tmp_path, stem="a")["dot"].read_text()
+        with_loggers = write_diagram_picture(cartesian_diagram, tmp_path, stem="b", include_loggers=True)
+    full = with_loggers["dot"].read_text()
+    assert "VectorLogSink" in full and "VectorLogSink" not in without
+    assert "qlearning_impedance" in without and without.count("->") < full.count("->")
+
+
+@pytest.fixture(scope="module")
+def short_run():
+    """A FullResult-like object: a real 2 s Cartesian run; the arm on the IK of the reference
+    (what a perfect joint controller would do)."""
+    config = ScenarioConfig(duration=2.0)
+    cartesian = run_cartesian(config, include_lqr=False)
+    p_rest, lengths = np.asarray(config.p_rest), config.arm.lengths
+    q, previous = [], config.arm.q0[0]
+    for x in cartesian.learned.position:
+        q.append(inverse_kinematics_2link(p_rest + x, lengths, elbow_sign=1.0, q1_near=previous))
+        previous = q[-1][0]
+    return SimpleNamespace(config=config, cartesian=cartesian, loops={"dob": SimpleNamespace(q=np.array(q))})
+
+
+@pytest.fixture(scope="module")
+def animation(short_run, tmp_path_factory):
+    return record_animation(short_run, tmp_path_factory.mktemp("anim") / "animation.html")
+
+
+def _scene_messages(html: str) -> list[bytes]:
+    return [base64.b64decode(b) for b in re.findall(r"data:application/octet-binary;base64,([A-Za-z0-9+/=]+)", html)]
+
+
+def test_animation_is_self_contained_and_recorded(animation):
+    html = animation.read_text(encoding="utf-8")
+    assert not EXTERNAL_SCRIPT.search(html)
+    assert not re.search(r"<script[^>]+src=[\"']https?:", html)
+    messages = _scene_messages(html)
+    assert any(b"set_object" in m for m in messages)
+    recording = [m for m in messages if b"set_animation" in m]
+    assert len(recording) == 1
+    for path in (b"/drake/arm", b"/reference", b"/force/body", b"/environment/spring"):
+        assert path in recording[0], path
+
+
+def test_animation_rejects_unknown_loop(short_run, tmp_path):
+    with pytest.raises(ValueError, match="loop"):
+        record_animation(short_run, tmp_path / "a.html", loop="nope")
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed")
+def test_animation_renders_in_headless_chromium(animation, tmp_path):
+    screenshot = tmp_path / "shot.png"
+    subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                    f"--user-data-dir={tmp_path / 'profile'}", f"--screenshot={screenshot}", "--window-size=800,600",
+                    "--virtual-time-budget=1000", animation.resolve().as_uri()],
+                   capture_output=True, timeout=60)
+    assert screenshot.exists() and screenshot.stat().st_size > 0
+    import matplotlib.image
+
+    pixels = matplotlib.image.imread(screenshot)
+    assert pixels.shape[:2] == (600, 800) and pixels[..., :3].std() > 0.01   # not a blank page
+
+
+def test_custom_diagram_script_runs(tmp_path):
+    env = dict(os.environ, MPLBACKEND="Agg")
+    done = subprocess.run([sys.executable, str(REPO / "scripts" / "custom_diagram.py"), "--out", str(tmp_path),
+                           "--duration", "4"], capture_output=True, text=True, timeout=120, env=env, cwd=REPO)
+    assert done.returncode == 0, done.stderr
+    assert "final gain" in done.stdout
+    assert (tmp_path / "custom_diagram.png").stat().st_size > 0
