@@ -401,7 +401,7 @@ def joint_metrics(result: FullResult) -> dict:
             raise FloatingPointError(f"joint loop {name!r} produced non-finite joint angles")
     if result.design is not None:
         metrics["certified_bound"] = float(result.design.bound)
-        if "dob" in result.loops:
+        if "dob" in result.loops and metrics["max_error_after_5s"]["dob"] is not None:
             metrics["dob_inside_certified_bound_after_5s"] = bool(
                 metrics["max_error_after_5s"]["dob"] <= result.design.bound)
             _, w = lumped_disturbance(result.loops["dob"], result.model)

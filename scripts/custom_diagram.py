@@ -19,10 +19,8 @@ parser.add_argument("--out", type=Path, default=Path("out/custom"), help="output
 parser.add_argument("--duration", type=float, default=120.0, help="simulated seconds")
 args = parser.parse_args()
 T, steps = 0.01, int(round(args.duration / 0.01))   # sample period [s], number of samples
-# xd(k) = 0.03 sin(2 pi 0.05 k T) [m] on one axis, from a rotation exosystem (eq. 7; m = 2, eta = [x; sigma]).
-# (ExosystemConfig.sine adds an offset, m = 3: sigma1^2 + sigma2^2 ~ offset^2 and the learner rejects its gains.)
-w = 2 * np.pi * 0.05 * T
-exo = ExosystemConfig(Wd=((np.cos(w), np.sin(w)), (-np.sin(w), np.cos(w))), Ud=((1.0, 0.0),), sigma0=((0.0, 0.03),))
+# xd(k) = 0.03 sin(2 pi 0.05 k T) [m] on one axis, from a 2x2 rotation exosystem (eq. 7; m = 2, eta = [x; sigma]).
+exo = ExosystemConfig.sine(amplitude=0.03, frequency_hz=0.05, T=T, n_axes=1)
 # The environment (eq. 1) stiffens from Ke = 0.4 to 1.2 N/m halfway through; damping Ce = 0.11 N s/m.
 profile = StepProfile(step_k=steps // 2, Ce_before=0.11, Ke_before=0.4, Ce_after=0.11, Ke_after=1.2)
 builder = DiagramBuilder()

@@ -59,13 +59,18 @@ class ExosystemConfig:
         return np.array(self.Ud, dtype=float)
 
     @staticmethod
-    def sine(amplitude: float, frequency_hz: float, T: float, offset: float, n_axes: int = 2) -> "ExosystemConfig":
-        """``xd(k) = offset + amplitude sin(2 pi f k T)`` on every axis (m = 3: rotation + constant)."""
+    def sine(amplitude: float, frequency_hz: float, T: float, n_axes: int = 2) -> "ExosystemConfig":
+        """``xd(k) = amplitude sin(2 pi f k T)`` on every axis: a pure rotation, m = 2.
+
+        A constant offset (m = 3, rotation + 1) is *not* offered: then sigma1^2 + sigma2^2 is
+        constant, the quadratic features of sigma are linearly dependent, the sigma-sigma block of
+        the Q-function is not identifiable and the learner refuses every candidate gain.
+        """
         require_positive("frequency_hz", frequency_hz)
         w = 2.0 * np.pi * frequency_hz * T
-        Wd = np.array([[np.cos(w), np.sin(w), 0.0], [-np.sin(w), np.cos(w), 0.0], [0.0, 0.0, 1.0]])
-        return ExosystemConfig(Wd=as_tuple(Wd), Ud=((1.0, 0.0, 1.0),),
-                               sigma0=tuple((0.0, float(amplitude), float(offset)) for _ in range(n_axes)))
+        Wd = np.array([[np.cos(w), np.sin(w)], [-np.sin(w), np.cos(w)]])
+        return ExosystemConfig(Wd=as_tuple(Wd), Ud=((1.0, 0.0),),
+                               sigma0=tuple((0.0, float(amplitude)) for _ in range(n_axes)))
 
 
 class ReferenceExosystem(LeafSystem):

@@ -92,7 +92,7 @@ def test_bad_input_names_parameter(make, match):
 
 
 def test_exosystem_rotation_gives_sine():
-    config = ExosystemConfig.sine(amplitude=0.02, frequency_hz=0.5, T=T, offset=0.05)
+    config = ExosystemConfig.sine(amplitude=0.02, frequency_hz=0.5, T=T)
     builder = DiagramBuilder()
     exo = builder.AddSystem(ReferenceExosystem(config, T))
     log = LogVectorOutput(exo.GetOutputPort("desired_position"), builder, T)
@@ -101,7 +101,7 @@ def test_exosystem_rotation_gives_sine():
     simulator.AdvanceTo(2.0)
     data = log.FindLog(simulator.get_context()).data().T
     k = np.arange(len(data))
-    expected = 0.05 + 0.02 * np.sin(2 * math.pi * 0.5 * k * T)
+    expected = 0.02 * np.sin(2 * math.pi * 0.5 * k * T)
     np.testing.assert_allclose(data[:, 0], expected, atol=1e-12)
     np.testing.assert_allclose(data[:, 1], expected, atol=1e-12)
 
