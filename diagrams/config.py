@@ -23,6 +23,7 @@ from systems.qlearning import ExplorationConfig, LearnerConfig
 from systems.validation import require_choice, require_finite, require_nonnegative, require_positive
 
 PAPER_PERIOD_STEPS = 2.0 * math.pi / 5e-4  # eq. (69): one period of Ce(k), in samples
+DOB_PRESETS = ("arm", "paper")
 
 
 @dataclass(frozen=True)
@@ -67,9 +68,12 @@ class EnvironmentConfig:
 class DobConfig:
     """Joint-space controller design (SPEC 6, 7).
 
-    ``preset``: ``"arm"`` (ZOH of the nominal arm, default disturbance model Wf = I, Uf = Gamma_hat).
-    The paper's printed matrices and gains (``systems.nominal_model.paper_preset``) describe no arm
-    (errata E9, E10); ``scripts/solve_lmi.py`` analyses them, the closed loop does not use them.
+    ``preset``: ``"arm"`` (default: ZOH of the nominal arm, default disturbance model Wf = I,
+    Uf = Gamma_hat, certified LMI design) or ``"paper"``: the paper's printed model and gains
+    (``systems.nominal_model.paper_preset``: Phi_hat = 0.1 I4, Gamma_hat = [I2; I2], G_hat, Wf,
+    Uf = I4, K1, K2, K3) run as printed on the real arm, without LMI, calibration or certificate.
+    They describe no arm (errata E9, E10): a hard case whose outcome is reported, not a design
+    (``docs/robustness.md``).
     ``tau_max`` [N m] per-joint saturation of the feedback part. ``wbar`` [N m], ``dbar`` [N m]:
     bounds on the lumped disturbance w and on its change per sample; ``None`` (default) = measured
     on a calibration run of the scenario and inflated by ``margin`` (the bound is only as honest
@@ -86,7 +90,7 @@ class DobConfig:
     calibration_duration: float | None = None
 
     def __post_init__(self) -> None:
-        require_choice("dob.preset", self.preset, ("arm",))
+        require_choice("dob.preset", self.preset, DOB_PRESETS)
         require_positive("dob.tau_max", self.tau_max)
         if self.wbar is not None:
             require_positive("dob.wbar", self.wbar)
@@ -173,7 +177,12 @@ class ScenarioConfig:
     """A whole scenario. ``T`` [s] sample period; ``duration`` [s] simulated time (default: two
     periods of eq. 69, 251.4 s). The Cartesian loop uses ``environment``, ``exosystem``, ``learner``,
     ``exploration``; the joint-space loop adds ``arm`` (the simulated, true arm), ``nominal_arm``
-    (the controller's model), ``dob``, ``disturbance``, ``pd``."""
+    (the controller's model), ``dob``, ``disturbance``, ``pd``, ``faults``.
+
+    Divergence guards (``diagrams.simulate.DivergenceMonitor``): the run stops with
+    ``SimulationDiverged`` when a plant's joint speed exceeds ``max_joint_speed`` [rad/s] (long before
+    the error-controlled integrator would crawl on an exploding state) and, when ``max_wall_s`` [s]
+    is given, when one simulation takes longer than that in wall time (no run can hang)."""
 
     T: float = 0.01
     duration: float = 251.4   # two periods of eq. (69) (2 x 125.66 s), rounded up
@@ -189,13 +198,46 @@ class ScenarioConfig:
     faults: FaultConfig = field(default_factory=FaultConfig)
     integrator_accuracy: float = 1e-6
     reference_filter_hz: float | None = 2.0
+    max_joint_speed: float = 100.0
+    max_wall_s: float | None = None
 
     def __post_init__(self) -> None:
+        for name, cls in _SECTIONS.items():
+            if not isinstance(getattr(self, name), cls):
+                raise TypeError(f"{name} must be a {cls.__name__}, got {type(getattr(self, name)).__name__}")
+        for name in ("T", "duration", "integrator_accuracy", "max_joint_speed"):
+            if np.ndim(getattr(self, name)) != 0:
+                raise ValueError(f"{name} must be a scalar, got {getattr(self, name)!r}")
         require_positive("T", self.T)
         if self.reference_filter_hz is not None:
             require_positive("reference_filter_hz", self.reference_filter_hz)
+            nyquist = 0.5 / float(self.T)
+            if not float(self.reference_filter_hz) < nyquist:
+                raise ValueError(f"reference_filter_hz must be below the Nyquist frequency 1/(2T) = {nyquist:g} Hz, "
+                                 f"got {self.reference_filter_hz:g}")
         require_positive("duration", self.duration)
+        if not float(self.duration) >= float(self.T):
+            raise ValueError(f"duration must be >= T = {self.T:g} s (at least one sample), got {self.duration:g}")
         require_positive("integrator_accuracy", self.integrator_accuracy)
+        require_positive("max_joint_speed", self.max_joint_speed)
+        if self.max_wall_s is not None:
+            require_positive("max_wall_s", self.max_wall_s)
+        if self.exploration.kind == "sines" and abs(self.exploration.sample_period - self.T) > 1e-12 * self.T:
+            raise ValueError(f"exploration.sample_period must equal T = {self.T:g} s for kind 'sines', "
+                             f"got {self.exploration.sample_period:g}")
+        x0 = np.asarray(self.environment.x0, float)
+        if x0.ndim != 1 or x0.size < 1:
+            raise ValueError(f"environment.x0 must be a vector with one entry per axis, got shape {x0.shape}")
+        if self.learner.initial_gain is not None and len(self.learner.initial_gain) != 1 + self.exosystem.m:
+            raise ValueError(f"learner.initial_gain must have 1 + m = {1 + self.exosystem.m} entries "
+                             f"(x and the exosystem state), got {len(self.learner.initial_gain)}")
+        tau_max = np.asarray(self.dob.tau_max, float)
+        if tau_max.ndim > 1 or (tau_max.ndim == 1 and tau_max.shape != (self.arm.n_joints,)):
+            raise ValueError(f"dob.tau_max must be a scalar or have one entry per joint ({self.arm.n_joints}), "
+                             f"got shape {tau_max.shape}")
+        if self.dob.preset == "paper" and self.arm.n_joints != 2:
+            raise ValueError(f"dob.preset 'paper' is a 2-joint design (Phi_hat 4 x 4), got an arm with "
+                             f"{self.arm.n_joints} joints")
         n_axes = len(self.environment.x0)
         if self.exosystem.n_axes != n_axes:
             raise ValueError(f"exosystem.sigma0 must have one row per environment axis ({n_axes}), "
@@ -239,6 +281,10 @@ class ScenarioConfig:
 
         return tuple(float(v) for v in forward_kinematics(self.nominal_arm.q0, self.nominal_arm.lengths))
 
+
+_SECTIONS = {"environment": EnvironmentConfig, "exosystem": ExosystemConfig, "learner": LearnerConfig,
+             "exploration": ExplorationConfig, "arm": ArmParameters, "nominal_arm": ArmParameters, "dob": DobConfig,
+             "disturbance": DisturbanceConfig, "pd": PdConfig, "faults": FaultConfig}
 
 CartesianConfig = ScenarioConfig  # the Cartesian loop reads a subset of the scenario
 

@@ -45,9 +45,15 @@ def fig4_interaction_force(result: CartesianResult, path: str | Path) -> Path:
     Ud = result.config.exosystem.Ud_matrix[0]
     for a in range(n_axes):
         ax = axes[0][a]
+        window = max(int(round(1.0 / result.config.T)), 1)
+        kernel = np.ones(window) / window
+        ax.plot(result.t, result.learned.force[:, a], color="tab:blue", lw=0.4, alpha=0.35,
+                label="Q-learning, per sample (with exploration)")
+        ax.plot(result.t, np.convolve(result.learned.force[:, a], kernel, mode="same"), color="tab:blue", lw=1.4,
+                label="Q-learning, 1 s mean")
         if result.lqr is not None:
-            ax.plot(result.t, result.lqr.force[:, a], "k", lw=0.6, alpha=0.6, label="LQR")
-        ax.plot(result.t, result.learned.force[:, a], lw=0.6, alpha=0.8, label="Q-learning")
+            ax.plot(result.t, np.convolve(result.lqr.force[:, a], kernel, mode="same"), "k--", lw=1.0,
+                    label="LQR, 1 s mean")
         ax.set_ylabel(f"$f_e$ [N] ({AXIS_NAMES[a]})")
         ax.set_title(f"Interaction force, {AXIS_NAMES[a]} axis")
         ax.grid(alpha=0.3)

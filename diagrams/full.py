@@ -67,6 +67,49 @@ def nominal_model(config: ScenarioConfig) -> NominalModel:
     return nominal_model_from_arm(config.nominal_arm, config.T, config.nominal_arm.q0)
 
 
+@dataclass(frozen=True, eq=False)
+class PresetGains:
+    """Gains run as given, without LMI design or certificate (``dob.preset = "paper"``). Has the
+    attributes :meth:`DobController.from_design` reads; ``bound`` is None (nothing is certified)."""
+
+    K1: np.ndarray
+    K2: np.ndarray
+    K3: np.ndarray
+    V1: np.ndarray
+    V2: np.ndarray
+    Wf: np.ndarray
+    Uf: np.ndarray
+    Phi: np.ndarray
+    Gamma: np.ndarray
+    tau_max: np.ndarray
+    name: str = "paper preset (Section 6, as printed)"
+    bound: None = None
+    wbar: None = None
+    dbar: None = None
+
+    def summary(self) -> dict:
+        observer = self.Wf + self.K3 @ self.Uf
+        closed = self.Phi + self.Gamma @ self.K1
+        return {"preset": self.name, "certified": False,
+                "observer_spectral_radius": float(np.max(np.abs(np.linalg.eigvals(observer)))),
+                "model_closed_loop_spectral_radius": float(np.max(np.abs(np.linalg.eigvals(closed))))}
+
+
+def paper_controller(config: ScenarioConfig) -> tuple[PresetGains, NominalModel]:
+    """The paper's printed DOB data (``systems.nominal_model.paper_preset``): its model (Phi_hat =
+    0.1 I4, Gamma_hat = [I2; I2], constant G_hat) and gains K1, K2, K3 with Wf, Uf = I4, saturated
+    at ``config.dob.tau_max``. No LMI: K1 is not stabilising even on its own model (erratum E9)."""
+    from systems.nominal_model import paper_preset
+
+    preset = paper_preset()
+    if abs(preset.T - config.T) > 1e-12:
+        raise ValueError(f"dob.preset 'paper' is printed for T = {preset.T:g} s, got T = {config.T:g}")
+    tau_max = np.broadcast_to(np.asarray(config.dob.tau_max, float), (config.arm.n_joints,)).copy()
+    gains = PresetGains(K1=preset.K1, K2=preset.K2, K3=preset.K3, V1=preset.V1, V2=preset.V2, Wf=preset.Wf,
+                        Uf=preset.Uf, Phi=preset.Phi, Gamma=preset.Gamma, tau_max=tau_max)
+    return gains, preset.model
+
+
 def design_controller(config: ScenarioConfig, model: NominalModel, wbar: float, dbar: float) -> DobDesign:
     """Certified LMI design of K1, V1 (K3 by pole placement) for the scenario's disturbance model."""
     Wf, Uf, K2, V2, K3 = default_disturbance_model(model.Gamma, config.dob.observer_pole)
@@ -166,9 +209,12 @@ def build_full_diagram(config: ScenarioConfig, design: DobDesign, model: Nominal
     handles = FullHandles(exosystem, sigma_log, learned, lqr, reference,
                           LogVectorOutput(reference.GetOutputPort("reference"), builder, config.T),
                           nominal=model, design=design)
+    # the PD baseline always compensates gravity with the nominal arm (the paper preset's model has
+    # only a constant G_hat)
+    pd_gravity = nominal_model(config).gravity_torque if isinstance(design, PresetGains) else model.gravity_torque
     for index, name in enumerate(controllers):
         if name == "pd":
-            controller = PdGravityController(model.gravity_torque, config.T, config.pd.Kp, config.pd.Kd)
+            controller = PdGravityController(pd_gravity, config.T, config.pd.Kp, config.pd.Kd)
         else:
             controller = DobController.from_design(design, model, T=config.T, use_observer=(name == "dob"))
         loop, scene_graph = _add_joint_loop(builder, config, name, controller, reference, measured_force,

@@ -52,51 +52,112 @@ class Progress:
 
 
 class SimulationDiverged(RuntimeError):
-    """A state of the diagram went non-finite: the run stops instead of returning NaNs."""
+    """The run stopped instead of returning NaNs: a state went non-finite, a plant's joint speed
+    left any physical range, or the run exceeded its wall-time budget. ``time`` [s], ``block`` and
+    ``signal`` say where (``None`` when unknown)."""
+
+    def __init__(self, message: str, time: float | None = None, block: str | None = None,
+                 signal: str | None = None):
+        super().__init__(message)
+        self.time, self.block, self.signal = time, block, signal
+
+
+_TAG = "divergence:"
+_MONITORS: dict[int, "DivergenceMonitor"] = {}   # id(simulator) -> its monitor (pybind objects take no attributes)
 
 
 class DivergenceMonitor:
-    """Simulator monitor: stops the run with a clear error (time, block, signal) as soon as a
-    continuous state (the plants) or, every ``discrete_every`` steps, a discrete state goes
-    non-finite. Blocks raise their own errors for what only they can judge (the learner's H_uu,
-    the reference leaving the workspace)."""
+    """Simulator monitor: stops the run with a clear error (time, block, signal) as soon as
 
-    def __init__(self, diagram: Diagram, discrete_every: int = 10):
+    - a continuous state (the plants) goes non-finite, or a plant's joint speed exceeds
+      ``max_joint_speed`` [rad/s] (an exploding arm would otherwise make the error-controlled
+      integrator crawl: a hang rather than an error);
+    - every ``discrete_every`` steps, a discrete state goes non-finite;
+    - the wall time since the first step exceeds ``max_wall_s`` (if given).
+
+    Blocks raise their own errors for what only they can judge: the learner's H_uu staying <= 0
+    (``LearnerDivergedError``), the reference leaving the workspace (``UnreachableError``).
+    ``advance`` turns the monitor's failure into :class:`SimulationDiverged`.
+    """
+
+    def __init__(self, diagram: Diagram, discrete_every: int = 10, max_joint_speed: float | None = None,
+                 max_wall_s: float | None = None):
         self.diagram = diagram
         self.discrete_every = int(discrete_every)
+        self.max_joint_speed = None if max_joint_speed is None else float(max_joint_speed)
+        self.max_wall_s = None if max_wall_s is None else float(max_wall_s)
         self._count = 0
+        self._start: float | None = None
+        self.failure: tuple[float, str, str] | None = None   # (time, block, signal) of the stop
+        self._continuous = [system for system in diagram.GetSystems()
+                            if system.CreateDefaultContext().num_continuous_states() > 0]
 
-    def _culprit(self, root) -> str:
+    def _culprit(self, root) -> tuple[str, str]:
         for system in self.diagram.GetSystems():
             context = system.GetMyContextFromRoot(root)
             if context.num_continuous_states():
                 x = context.get_continuous_state_vector().CopyToVector()
                 if not np.all(np.isfinite(x)):
-                    return f"continuous state of {system.get_name()!r} ({np.flatnonzero(~np.isfinite(x)).tolist()})"
+                    return system.get_name(), f"continuous state {np.flatnonzero(~np.isfinite(x)).tolist()}"
             for group in range(context.num_discrete_state_groups()):
                 x = context.get_discrete_state(group).value()
                 if not np.all(np.isfinite(x)):
-                    return f"discrete state group {group} of {system.get_name()!r}"
-        return "unknown state"
+                    return system.get_name(), (f"discrete state group {group} "
+                                               f"{np.flatnonzero(~np.isfinite(x)).tolist()}")
+        return "unknown", "unknown state"
+
+    def _too_fast(self, root) -> tuple[str, str] | None:
+        for system in self._continuous:
+            x = system.GetMyContextFromRoot(root).get_continuous_state_vector().CopyToVector()
+            v = x[len(x) // 2:] if hasattr(system, "num_velocities") else x
+            if len(v) and np.max(np.abs(v)) > self.max_joint_speed:
+                index = int(np.argmax(np.abs(v)))
+                return system.get_name(), (f"joint speed v[{index}] = {v[index]:.4g} rad/s beyond "
+                                           f"max_joint_speed = {self.max_joint_speed:g} rad/s")
+        return None
+
+    def _fail(self, root, block: str, signal: str, what: str):
+        from pydrake.systems.framework import EventStatus
+
+        t = root.get_time()
+        self.failure = (t, block, signal)
+        return EventStatus.Failed(self.diagram, f"{_TAG} {what} at t = {t:.4f} s in block {block!r}: {signal}")
 
     def __call__(self, root):
         from pydrake.systems.framework import EventStatus
 
+        if self._start is None:
+            self._start = time.perf_counter()
         self._count += 1
         finite = np.all(np.isfinite(root.get_continuous_state_vector().CopyToVector()))
         if finite and self._count % self.discrete_every == 0:
             discrete = root.get_discrete_state()
             finite = all(np.all(np.isfinite(discrete.get_vector(i).value())) for i in range(discrete.num_groups()))
-        if finite:
-            return EventStatus.Succeeded()
-        message = f"non-finite {self._culprit(root)} at t = {root.get_time():.4f} s"
-        return EventStatus.Failed(self.diagram, message)
+        if not finite:
+            block, signal = self._culprit(root)
+            return self._fail(root, block, signal, "non-finite state")
+        if self.max_joint_speed is not None:
+            fast = self._too_fast(root)
+            if fast is not None:
+                return self._fail(root, fast[0], fast[1], "state out of range")
+        if self.max_wall_s is not None and time.perf_counter() - self._start > self.max_wall_s:
+            return self._fail(root, "simulator", f"wall time {time.perf_counter() - self._start:.1f} s",
+                              f"wall-time budget max_wall_s = {self.max_wall_s:g} s exceeded")
+        return EventStatus.Succeeded()
+
+
+def _monitor(diagram: Diagram, config=None) -> DivergenceMonitor:
+    if config is None:
+        return DivergenceMonitor(diagram)
+    return DivergenceMonitor(diagram, max_joint_speed=getattr(config, "max_joint_speed", None),
+                             max_wall_s=getattr(config, "max_wall_s", None))
 
 
 def advance(simulator: Simulator, duration: float, progress: Progress | None = None,
             events: list[tuple[float, Callable]] | None = None, chunk: float | None = None) -> float:
     """AdvanceTo ``duration`` in chunks (for progress), calling each ``(time, callback(context))`` of
-    ``events`` when the simulation reaches that time; returns the wall time [s]."""
+    ``events`` when the simulation reaches that time; returns the wall time [s]. A failure of the
+    :class:`DivergenceMonitor` is raised as :class:`SimulationDiverged`."""
     pending = sorted(events or [], key=lambda item: item[0])
     chunk = chunk if chunk is not None else max(duration / 50.0, 0.5)
     start = time.perf_counter()
@@ -113,23 +174,40 @@ def advance(simulator: Simulator, duration: float, progress: Progress | None = N
             if progress is not None:
                 progress(t)
     except RuntimeError as error:
-        if "non-finite" in str(error):
-            raise SimulationDiverged(str(error)) from error
+        text = str(error)
+        if _TAG in text or "non-finite" in text:
+            monitor = _MONITORS.get(id(simulator))
+            where = monitor.failure if monitor is not None and monitor.failure else (None, None, None)
+            message = text[text.index(_TAG) + len(_TAG):].strip() if _TAG in text else text
+            message = (message.splitlines()[0] if message else text).strip().rstrip('"').rstrip("'").strip()
+            raise SimulationDiverged(message, *where) from error
         raise
     if progress is not None:
         progress(duration, force=True)
     return time.perf_counter() - start
 
 
+def attach_monitor(simulator: Simulator, diagram: Diagram, config=None) -> DivergenceMonitor:
+    """Set a :class:`DivergenceMonitor` (limits from ``config``) on ``simulator``."""
+    monitor = _monitor(diagram, config)
+    simulator.set_monitor(monitor)
+    if len(_MONITORS) > 64:
+        _MONITORS.clear()
+    _MONITORS[id(simulator)] = monitor
+    return monitor
+
+
 def simulate(diagram: Diagram, duration: float, progress: Progress | None = None,
              chunk: float | None = None, context_setup: Callable | None = None,
-             monitor: bool = True) -> tuple[Simulator, float]:
-    """Simulate ``diagram`` from its default context to ``duration`` [s]; returns (simulator, wall s)."""
+             monitor=True) -> tuple[Simulator, float]:
+    """Simulate ``diagram`` from its default context to ``duration`` [s]; returns (simulator, wall s).
+    ``monitor``: True (default limits), a ScenarioConfig (its ``max_joint_speed``, ``max_wall_s``) or
+    False."""
     simulator = Simulator(diagram)
     if context_setup is not None:
         context_setup(simulator.get_mutable_context())
     if monitor:
-        simulator.set_monitor(DivergenceMonitor(diagram))
+        attach_monitor(simulator, diagram, monitor if not isinstance(monitor, bool) else None)
     simulator.Initialize()
     return simulator, advance(simulator, duration, progress, chunk=chunk)
 
@@ -249,8 +327,11 @@ def run_cartesian(config: CartesianConfig | None = None, include_lqr: bool = Tru
     """Build and simulate the Cartesian diagram for ``config.duration``; return logs and metrics."""
     config = config if config is not None else CartesianConfig()
     diagram, handles = build_cartesian_diagram(config, include_lqr)
-    simulator, wall = simulate(diagram, config.duration, Progress(config.duration, "cartesian", quiet))
-    return collect_cartesian(config, handles, simulator.get_context(), wall)
+    simulator, wall = simulate(diagram, config.duration, Progress(config.duration, "cartesian", quiet),
+                               monitor=config)
+    result = collect_cartesian(config, handles, simulator.get_context(), wall)
+    _require_finite_result(result)
+    return result
 
 
 def collect_cartesian(config: CartesianConfig, handles: CartesianHandles, context, wall: float
@@ -398,8 +479,9 @@ def joint_metrics(result: FullResult) -> dict:
         metrics["saturation_fraction"][name] = float(np.mean(np.any(log.saturation > 0.5, axis=1)))
         metrics["max_torque_Nm"][name] = float(np.max(np.abs(log.torque)))
         if not np.all(np.isfinite(log.q)):
-            raise FloatingPointError(f"joint loop {name!r} produced non-finite joint angles")
-    if result.design is not None:
+            raise SimulationDiverged(f"joint loop {name!r} produced non-finite joint angles", None,
+                                     f"plant_{name}", "state")
+    if result.design is not None and getattr(result.design, "bound", None) is not None:
         metrics["certified_bound"] = float(result.design.bound)
         if "dob" in result.loops and metrics["max_error_after_5s"]["dob"] is not None:
             metrics["dob_inside_certified_bound_after_5s"] = bool(
@@ -432,7 +514,7 @@ def run_full_once(config, design, model, controllers=None, include_lqr: bool = T
     diagram, handles = build_full_diagram(config, design, model, controllers, include_lqr)
     simulator = Simulator(diagram)
     configure_integrator(simulator, config)
-    simulator.set_monitor(DivergenceMonitor(diagram))
+    attach_monitor(simulator, diagram, config)
     simulator.Initialize()
     events = []
     faults = config.faults
@@ -449,8 +531,37 @@ def run_full_once(config, design, model, controllers=None, include_lqr: bool = T
     reference = _log(handles.reference_log, context)[1].T[:n_samples]
     result = FullResult(config=cart_config, cartesian=cartesian, reference=reference, loops=loops, design=design,
                         model=model, wall_s=wall)
+    _require_finite_result(result)
     result.metrics = joint_metrics(result)
     return result
+
+
+def _require_finite_result(result) -> None:
+    """Results are never returned with NaNs: raise :class:`SimulationDiverged` naming the first
+    non-finite logged signal (block, signal, time)."""
+    full = isinstance(result, FullResult)
+    cartesian = result.cartesian if full else result
+    t = cartesian.t
+    signals = [("environment_learned", "position", cartesian.learned.position),
+               ("impedance_learned", "interaction_force", cartesian.learned.force),
+               ("impedance_learned", "gain", cartesian.learned.gain.reshape(len(cartesian.learned.gain), -1)),
+               ("impedance_learned", "cost_to_go", cartesian.learned.cost_to_go)]
+    if cartesian.lqr is not None:
+        signals += [("environment_lqr", "position", cartesian.lqr.position),
+                    ("impedance_lqr", "gain", cartesian.lqr.gain.reshape(len(cartesian.lqr.gain), -1))]
+    if full:
+        signals.append(("joint_reference", "reference", result.reference))
+        for name, log in result.loops.items():
+            signals += [(f"plant_{name}", "state", np.hstack([log.q, log.v])),
+                        (f"controller_{name}", "torque", log.torque),
+                        (f"controller_{name}", "disturbance_estimate", log.disturbance_estimate)]
+    for block, signal, values in signals:
+        bad = ~np.isfinite(np.asarray(values, float))
+        if bad.any():
+            k = int(np.flatnonzero(bad.any(axis=tuple(range(1, bad.ndim))))[0])
+            when = float(t[k]) if k < len(t) else None
+            raise SimulationDiverged(f"non-finite {signal} of {block!r} at t = {when} s (sample {k})",
+                                     when, block, signal)
 
 
 def add_tip_payload(plants, root_context, mass: float) -> None:
@@ -486,10 +597,16 @@ def run_full(config, controllers=None, include_lqr: bool = True, quiet: bool = T
     bounds, the design is redone with the new measurement and the run repeated (at most
     ``max_redesigns`` times). The record of every step is in ``result.calibration``.
     """
-    from diagrams.full import design_controller, nominal_model
+    from diagrams.full import design_controller, nominal_model, paper_controller
 
-    model = nominal_model(config)
     dob = config.dob
+    if dob.preset == "paper":
+        # the paper's printed gains on the real arm: no calibration, no LMI, nothing certified
+        gains, model = paper_controller(config)
+        result = run_full_once(config, gains, model, controllers, include_lqr, quiet, label="full (paper preset)")
+        result.calibration = {"source": "paper_preset", "iterations": [], **gains.summary()}
+        return result
+    model = nominal_model(config)
     calibration: dict = {"iterations": []}
     if dob.wbar is not None and dob.dbar is not None:
         wbar, dbar = dob.wbar, dob.dbar

@@ -16,11 +16,14 @@ import json
 import sys
 from pathlib import Path
 
+from diagrams.cartesian import build_cartesian_diagram
 from diagrams.config import ScenarioConfig, config_from_dict
+from diagrams.full import build_full_diagram
 from diagrams.figures import (fig3_impedance_gain, fig4_interaction_force, fig5_cost_to_go, fig6_joint_positions,
                               fig7_joint_errors, gain_error_figure)
 from diagrams.simulate import (lmi_metrics, run_cartesian, run_full, write_cartesian_csv, write_joint_csv,
                                write_metrics)
+from diagrams.visualization import record_animation, write_diagram_picture
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -33,6 +36,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--method", choices=("lstdq", "vi_stat", "paper"), default=None, help="learner method")
     parser.add_argument("--part", choices=("cartesian", "joint", "all"), default="all",
                         help="cartesian: Figs. 3-5 only; joint / all: the full diagram, Figs. 3-7 (default all)")
+    parser.add_argument("--meshcat", action="store_true",
+                        help="also record an offline Meshcat animation to DIR/animation.html (joint / all)")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
     return parser.parse_args(argv)
 
@@ -62,6 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.part == "cartesian":
         result = run_cartesian(config, include_lqr=True, quiet=args.quiet)
         sections["timing"] = {"cartesian_wall_s": result.wall_s}
+        diagram = build_cartesian_diagram(config)[0]
     else:
         full = run_full(config, quiet=args.quiet)
         result = full.cartesian
@@ -73,12 +79,19 @@ def main(argv: list[str] | None = None) -> int:
         sections["joint"] = {**full.metrics, "calibration": full.calibration}
         sections["lmi"] = lmi_metrics(full.design)
         sections["timing"] = {"full_wall_s": full.wall_s}
+        diagram = build_full_diagram(config, full.design, full.model)[0]   # the diagram that ran, for its picture
+        controller_only = build_full_diagram(config, full.design, full.model, ("dob",), include_lqr=False)[0]
+        write_diagram_picture(controller_only, out, "diagram_controller")   # the paper's Figure 1
+        if args.meshcat:
+            record_animation(full, out / "animation.html")
     if args.part in ("cartesian", "all"):
         fig3_impedance_gain(result, out / "fig3_impedance_gain.png")
         fig4_interaction_force(result, out / "fig4_interaction_force.png")
         fig5_cost_to_go(result, out / "fig5_cost_to_go.png")
         gain_error_figure(result, out / "gain_error.png")
         write_cartesian_csv(result, out / "cartesian.csv")
+    pictures = write_diagram_picture(diagram, out, "diagram")
+    sections["diagram_picture"] = {kind: path.name for kind, path in pictures.items()}
     sections = {"cartesian": result.metrics, **sections}
     write_metrics(out / "metrics.json", config, sections)
     if not args.quiet:

@@ -186,7 +186,8 @@ class Environment(LeafSystem):
         state = self.DeclareDiscreteState(x0)
         self.DeclarePeriodicDiscreteUpdateEvent(self.T, 0.0, self._update)
         self.DeclareStateOutputPort("position", state)
-        self.DeclareVectorOutputPort(
+        self._memo = None
+        self._next_out = self.DeclareVectorOutputPort(
             "next_position", n, self._calc_next_position,
             prerequisites_of_calc={self.xd_ticket(), self.time_ticket(), self._force.ticket()})
         self.DeclareVectorOutputPort("oracle", 2 * n, self._calc_oracle,
@@ -195,28 +196,36 @@ class Environment(LeafSystem):
                                      prerequisites_of_calc={self.time_ticket()})
 
     def matrices(self, k: int) -> tuple[list[float], list[float]]:
-        """(Ae(k), Be(k)) per axis, eq. (1)."""
+        """(Ae(k), Be(k)) per axis, eq. (1) (memoised for the last sample: evaluated several times
+        per tick)."""
+        memo = self._memo
+        if memo is not None and memo[0] == k:
+            return memo[1], memo[2]
         Ce, Ke = self.profile(k, self.n_axes)
         pairs = [discrete_matrices(c, s, self.T) for c, s in zip(Ce, Ke)]
-        return [p[0] for p in pairs], [p[1] for p in pairs]
+        Ae, Be = [p[0] for p in pairs], [p[1] for p in pairs]
+        self._memo = (k, Ae, Be, list(Ce) + list(Ke))
+        return list(Ae), list(Be)
 
     def _next(self, context: Context) -> list[float]:
         k = sample_index(context.get_time(), self.T)
         Ae, Be = self.matrices(k)
-        x = context.get_discrete_state_vector().value()
-        fe = self._force.Eval(context)
+        x = context.get_discrete_state_vector().value().tolist()
+        fe = self._force.Eval(context).tolist()
         return [Ae[i] * x[i] + Be[i] * fe[i] for i in range(self.n_axes)]
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        discrete_state.set_value(np.array(self._next(context)))
+        # x(k+1) is the (cached) next_position output of the same tick
+        discrete_state.set_value(self._next_out.Eval(context))
 
     def _calc_next_position(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(np.array(self._next(context)))
+        output.SetFromVector(self._next(context))
 
     def _calc_oracle(self, context: Context, output: BasicVector) -> None:
         Ae, Be = self.matrices(sample_index(context.get_time(), self.T))
-        output.SetFromVector(np.array(Ae + Be))
+        output.SetFromVector(Ae + Be)
 
     def _calc_parameters(self, context: Context, output: BasicVector) -> None:
-        Ce, Ke = self.profile(sample_index(context.get_time(), self.T), self.n_axes)
-        output.SetFromVector(np.array(Ce + Ke))
+        k = sample_index(context.get_time(), self.T)
+        self.matrices(k)
+        output.SetFromVector(self._memo[3])

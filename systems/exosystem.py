@@ -92,6 +92,10 @@ class ReferenceExosystem(LeafSystem):
                                      prerequisites_of_calc={self.xd_ticket()})
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        if self.m == 1:      # one multiply per axis: the same value as the matrix product
+            w = float(self._Wd[0, 0])
+            discrete_state.set_value([w * s for s in context.get_discrete_state_vector().value().tolist()])
+            return
         sigma = context.get_discrete_state_vector().value().reshape(self.n_axes, self.m)
         discrete_state.set_value((sigma @ self._Wd.T).reshape(-1))
 

@@ -19,6 +19,8 @@ Ports (n = number of axes, m = exosystem dimension):
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
@@ -33,6 +35,7 @@ from systems.qlearning import (
     augmented_system,
     augmented_weights,
     discounted_lqr_gain,
+    exogenous_lqr_gain,
 )
 from systems.validation import require_positive
 
@@ -42,7 +45,12 @@ class LearnerDivergedError(RuntimeError):
 
 
 class _ImpedanceBlock(LeafSystem):
-    """Shared ports, exploration and transition memory of the two impedance blocks."""
+    """Shared ports, exploration and transition memory of the two impedance blocks.
+
+    Speed (docs/performance.md): fe(k) is computed once per tick by the ``interaction_force``
+    output (Drake caches it); ``cost_to_go`` and the discrete update read that cached value
+    instead of recomputing it, and the hot callbacks use plain-float math on lists.
+    """
 
     def __init__(self, exosystem: ExosystemConfig, exploration: ExplorationConfig, learner: LearnerConfig,
                  T: float, learner_state_size: int, initial_learner_state):
@@ -61,6 +69,8 @@ class _ImpedanceBlock(LeafSystem):
         self._learner_size = learner_state_size
         self._sched_size = self._scheduler.state_size
         self._axis_size = learner_state_size + self._sched_size + self.eta_size + 2
+        self._bases = [axis * self._axis_size for axis in range(n)]
+        self._slice_table = [self._make_slices(axis) for axis in range(n)]
         axis_state = []
         for _ in range(n):
             axis_state.append(np.concatenate([
@@ -72,13 +82,12 @@ class _ImpedanceBlock(LeafSystem):
         self.DeclareDiscreteState(np.concatenate(axis_state))
         self.DeclarePeriodicDiscreteUpdateEvent(self.T, 0.0, self._update)
         self._declare_extra_inputs()
-        self.DeclareVectorOutputPort(
+        self._force_out = self.DeclareVectorOutputPort(
             "interaction_force", n, self._calc_force,
             prerequisites_of_calc={self.xd_ticket(), self.time_ticket(), self._position.ticket(),
                                    self._sigma.ticket(), *self._extra_tickets()})
         self.DeclareVectorOutputPort("gain", n * self.eta_size, self._calc_gain,
-                                     prerequisites_of_calc={self.xd_ticket(), self.time_ticket(),
-                                                            *self._extra_tickets()})
+                                     prerequisites_of_calc={self.xd_ticket(), *self._gain_tickets()})
         self.DeclareVectorOutputPort(
             "cost_to_go", n, self._calc_cost_to_go,
             prerequisites_of_calc={self.xd_ticket(), self.time_ticket(), self._position.ticket(),
@@ -91,11 +100,23 @@ class _ImpedanceBlock(LeafSystem):
     def _extra_tickets(self) -> tuple:
         return ()
 
-    def _axis_gain(self, context: Context, axis: int, learner_state: np.ndarray) -> np.ndarray:
+    def _gain_tickets(self) -> tuple:
+        """Prerequisites of the gain besides the discrete state (the LQR gain reads the oracle)."""
+        return ()
+
+    def _axis_gains(self, context: Context, state: list) -> list[list[float]]:
+        """Lbar_i per axis as lists of floats (state = the block's discrete state as a list)."""
         raise NotImplementedError
 
-    def _axis_cost_to_go(self, context: Context, axis: int, learner_state: np.ndarray,
-                         eta: np.ndarray, fe: float) -> float:
+    def _axis_gains_arrays(self, context: Context) -> list[np.ndarray]:
+        """Lbar_i per axis as numpy vectors (for the policy dot product)."""
+        raise NotImplementedError
+
+    def _axis_gain(self, context: Context, axis: int, learner_state: np.ndarray) -> np.ndarray:
+        state = context.get_discrete_state_vector().value().tolist()
+        return np.array(self._axis_gains(context, state)[axis])
+
+    def _axis_costs_to_go(self, context: Context, state: list, etas: list, forces: list) -> list[float]:
         raise NotImplementedError
 
     def _axis_learn(self, context: Context, axis: int, learner_state: np.ndarray, eta_prev: np.ndarray,
@@ -103,68 +124,86 @@ class _ImpedanceBlock(LeafSystem):
         return learner_state
 
     # -- shared math ------------------------------------------------------------------------------
-    def _slices(self, axis: int) -> tuple[slice, slice, slice, int]:
+    def _make_slices(self, axis: int) -> tuple[slice, slice, slice, int]:
         base = axis * self._axis_size
         learner = slice(base, base + self._learner_size)
         sched = slice(learner.stop, learner.stop + self._sched_size)
         eta = slice(sched.stop, sched.stop + self.eta_size)
         return learner, sched, eta, eta.stop
 
-    def _etas(self, context: Context) -> list[np.ndarray]:
-        x = self._position.Eval(context)
-        sigma = self._sigma.Eval(context).reshape(self.n_axes, self.m)
-        return [np.concatenate(([x[i]], sigma[i])) for i in range(self.n_axes)]
+    def _slices(self, axis: int) -> tuple[slice, slice, slice, int]:
+        return self._slice_table[axis]
+
+    def _etas(self, context: Context) -> list[list[float]]:
+        x = self._position.Eval(context).tolist()
+        sigma = self._sigma.Eval(context).tolist()
+        m = self.m
+        return [[x[i]] + sigma[i * m:(i + 1) * m] for i in range(self.n_axes)]
+
+    def _compute_forces(self, context: Context, state: list, etas: list) -> list[float]:
+        """fe_i(k) = -Lbar_i eta_i(k) + a_i(k) w_i(k) for every axis (eq. 16 plus exploration).
+
+        The policy term stays a numpy dot: BLAS's (fused multiply-add) rounding differs from a
+        Python sum in the last bit, and the learner's statistics amplify such differences.
+        """
+        k = sample_index(context.get_time(), self.T)
+        w = self._signal.unit_list(k)
+        gains = self._axis_gains_arrays(context)
+        amplitude = self._scheduler.amplitude
+        forces = []
+        for i in range(self.n_axes):
+            sched = self._slice_table[i][1]
+            policy = float(gains[i] @ np.array(etas[i]))
+            forces.append(-policy + amplitude(state[sched]) * w[i])
+        return forces
 
     def _forces(self, context: Context) -> tuple[list[float], list[np.ndarray], list[np.ndarray]]:
-        """fe_i(k) = -Lbar_i eta_i(k) + a_i(k) w_i(k) for every axis (eq. 16 plus exploration)."""
-        state = context.get_discrete_state_vector().value()
-        k = sample_index(context.get_time(), self.T)
-        w = self._signal.unit(k)
+        """(fe, Lbar, eta) per axis (reference form; the ports use the cached force output)."""
+        state = context.get_discrete_state_vector().value().tolist()
         etas = self._etas(context)
-        forces, gains = [], []
-        for i in range(self.n_axes):
-            learner, sched, _, _ = self._slices(i)
-            L = self._axis_gain(context, i, state[learner])
-            amplitude = self._scheduler.amplitude(state[sched])
-            forces.append(float(-L @ etas[i] + amplitude * w[i]))
-            gains.append(L)
-        return forces, gains, etas
+        forces = self._compute_forces(context, state, etas)
+        gains = [np.array(L) for L in self._axis_gains(context, state)]
+        return forces, gains, [np.array(eta) for eta in etas]
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        state = context.get_discrete_state_vector().value()
-        new_state = state.copy()
-        forces, _, etas = self._forces(context)
+        values = context.get_discrete_state_vector().value()
+        state = values.tolist()
+        new_state = values.copy()
+        forces = self._force_out.Eval(context).tolist()      # cached fe(k) of this tick
+        etas = self._etas(context)
+        scheduler_update = self._scheduler.update
         for i in range(self.n_axes):
-            learner, sched, eta_slice, fe_index = self._slices(i)
+            learner, sched, eta_slice, fe_index = self._slice_table[i]
             eta = etas[i]
             if state[fe_index + 1] > 0.5:  # a previous transition exists
-                eta_prev = state[eta_slice]
+                eta_prev = values[eta_slice]
                 fe_prev = state[fe_index]
-                new_state[learner] = self._axis_learn(context, i, state[learner], eta_prev, fe_prev, eta)
-                new_state[sched] = self._scheduler.update(state[sched], eta_prev[0], fe_prev, eta[0])
+                if self._learner_size:
+                    new_state[learner] = self._axis_learn(context, i, values[learner], eta_prev, fe_prev,
+                                                          np.array(eta))
+                new_state[sched] = scheduler_update(values[sched], eta_prev[0], fe_prev, eta[0])
             new_state[eta_slice] = eta
             new_state[fe_index] = forces[i]
             new_state[fe_index + 1] = 1.0
-        if not np.all(np.isfinite(new_state)):
+        if not math.isfinite(float(new_state.sum())) and not np.all(np.isfinite(new_state)):
             raise LearnerDivergedError(
                 f"{type(self).__name__}: non-finite memory at t = {context.get_time():.2f} s "
                 f"(sample {sample_index(context.get_time(), self.T)})")
         discrete_state.set_value(new_state)
 
     def _calc_force(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(np.array(self._forces(context)[0]))
+        state = context.get_discrete_state_vector().value().tolist()
+        output.SetFromVector(self._compute_forces(context, state, self._etas(context)))
 
     def _calc_gain(self, context: Context, output: BasicVector) -> None:
-        state = context.get_discrete_state_vector().value()
-        gains = [self._axis_gain(context, i, state[self._slices(i)[0]]) for i in range(self.n_axes)]
-        output.SetFromVector(np.concatenate(gains))
+        state = context.get_discrete_state_vector().value().tolist()
+        gains = self._axis_gains(context, state)
+        output.SetFromVector([v for L in gains for v in L])
 
     def _calc_cost_to_go(self, context: Context, output: BasicVector) -> None:
-        state = context.get_discrete_state_vector().value()
-        forces, _, etas = self._forces(context)
-        values = [self._axis_cost_to_go(context, i, state[self._slices(i)[0]], etas[i], forces[i])
-                  for i in range(self.n_axes)]
-        output.SetFromVector(np.array(values))
+        state = context.get_discrete_state_vector().value().tolist()
+        forces = self._force_out.Eval(context).tolist()
+        output.SetFromVector(self._axis_costs_to_go(context, state, self._etas(context), forces))
 
     def learner_states(self, context: Context) -> list[np.ndarray]:
         """Per-axis learner memory (views of the block's discrete state in ``context``)."""
@@ -183,11 +222,17 @@ class QLearningImpedance(_ImpedanceBlock):
         self.learner = AxisLearner(learner, exosystem.Wd_matrix, exosystem.Ud_matrix)
         super().__init__(exosystem, exploration, learner, T, self.learner.state_size, self.learner.initial_state)
 
-    def _axis_gain(self, context, axis, learner_state):
-        return self.learner.gain(learner_state)
+    def _axis_gains(self, context, state):
+        L = self.learner._L
+        return [state[base + L.start:base + L.stop] for base in self._bases]
 
-    def _axis_cost_to_go(self, context, axis, learner_state, eta, fe):
-        return self.learner.cost_to_go(learner_state, eta, fe)
+    def _axis_gains_arrays(self, context):
+        values = context.get_discrete_state_vector().value()
+        L = self.learner._L
+        return [values[base + L.start:base + L.stop] for base in self._bases]
+
+    def _axis_costs_to_go(self, context, state, etas, forces):
+        return self.learner.cost_to_go_fast(state, self._bases, etas, forces)
 
     def _axis_learn(self, context, axis, learner_state, eta_prev, fe_prev, eta):
         new = self.learner.update(learner_state, eta_prev, fe_prev, eta)
@@ -219,20 +264,57 @@ class LqrImpedance(_ImpedanceBlock):
 
     def lqr(self, Ae: float, Be: float) -> tuple[np.ndarray, np.ndarray]:
         """Frozen-time discounted LQR gain and value matrix for one axis (memoised on (Ae, Be))."""
+        L, P, _, _ = self._lqr_entry(float(Ae), float(Be))
+        return L.copy(), P.copy()
+
+    def _lqr_entry(self, Ae: float, Be: float) -> tuple:
+        """(L, P, L as a list, P as nested lists), memoised on (Ae, Be) (the last 64 pairs).
+
+        gamma < 1: the block-structured closed form :func:`~systems.qlearning.exogenous_lqr_gain`
+        (stabilisability is structural there: Be != 0 and sqrt(gamma) |eig Wd| < 1, so no PBH
+        test per sample); otherwise the general :func:`~systems.qlearning.discounted_lqr_gain`.
+        """
         key = (Ae, Be)
         value = self._memo.get(key)
         if value is None:
             if len(self._memo) > 64:
                 self._memo.clear()
-            A, B = augmented_system(Ae, Be, self._Wd)
-            value = self._memo[key] = discounted_lqr_gain(A, B, self._Sbar, self._R, self.learner_config.gamma)
+            config = self.learner_config
+            L = None
+            if config.gamma < 1.0:
+                try:
+                    L, P = exogenous_lqr_gain(Ae, Be, self._Wd, self._Ud, config.S, config.R, config.gamma)
+                except ValueError:
+                    L = None
+            if L is None:
+                A, B = augmented_system(Ae, Be, self._Wd)
+                L, P = discounted_lqr_gain(A, B, self._Sbar, self._R, config.gamma)
+            L = np.asarray(L, dtype=float).reshape(-1)
+            value = self._memo[key] = (L, P, L.tolist(), P.tolist())
         return value
 
-    def _axis_gain(self, context, axis, learner_state):
-        oracle = self._oracle.Eval(context)
-        return np.asarray(self.lqr(float(oracle[axis]), float(oracle[self.n_axes + axis]))[0]).reshape(-1)
+    def _gain_tickets(self) -> tuple:
+        return (self._oracle.ticket(),)
 
-    def _axis_cost_to_go(self, context, axis, learner_state, eta, fe):
-        oracle = self._oracle.Eval(context)
-        P = self.lqr(float(oracle[axis]), float(oracle[self.n_axes + axis]))[1]
-        return float(eta @ P @ eta)
+    def _oracle_lqr(self, context) -> list:
+        oracle = self._oracle.Eval(context).tolist()
+        n = self.n_axes
+        return [self._lqr_entry(oracle[i], oracle[n + i]) for i in range(n)]
+
+    def _axis_gains(self, context, state):
+        return [value[2] for value in self._oracle_lqr(context)]
+
+    def _axis_gains_arrays(self, context):
+        return [value[0] for value in self._oracle_lqr(context)]
+
+    def _axis_costs_to_go(self, context, state, etas, forces):
+        costs = []
+        for (_, _, _, P), eta in zip(self._oracle_lqr(context), etas):
+            total = 0.0
+            for i, row in enumerate(P):
+                inner = 0.0
+                for j, value in enumerate(row):
+                    inner += value * eta[j]
+                total += eta[i] * inner
+            costs.append(total)
+        return costs

@@ -304,6 +304,71 @@ def discounted_lqr_gain(
     return (L[0] if L.shape[0] == 1 else L), P
 
 
+def exogenous_lqr_gain(Ae: float, Be: float, Wd: np.ndarray, Ud: np.ndarray, S: float, R: float,
+                       gamma: float) -> tuple[np.ndarray, np.ndarray]:
+    """Closed form of :func:`discounted_lqr_gain` for the structure of eq. (12)-(14) (fast path).
+
+    ``A = blkdiag(Ae, Wd)``, ``B = [Be; 0]``, ``Q = Sbar`` (eq. 13), ``R`` scalar, discount gamma < 1.
+    With ``a = sqrt(g) Ae``, ``b = sqrt(g) Be``, ``W = sqrt(g) Wd`` the DARE splits into blocks:
+
+    - ``p = P_xx`` solves the scalar DARE ``b^2 p^2 + (R - S b^2 - a^2 R) p - S R = 0`` (positive
+      root, evaluated in the cancellation-free form);
+    - ``P_xs (I - c W) = -S Ud`` with ``c = a R / (R + b^2 p)`` the (scaled) closed-loop pole of x;
+    - ``P_ss - W' P_ss W = S Ud' Ud - b^2 / (R + b^2 p) W' P_xs' P_xs W`` (Stein equation);
+
+    and ``L = [a b p, b P_xs W] / (R + b^2 p)``. The exosystem modes are uncontrollable but strictly
+    inside the unit circle after the discount (|eig Wd| <= 1, gamma < 1), and the x mode is
+    controllable (Be != 0), so the stabilising solution exists whenever ``S > 0`` or
+    ``|a| < 1``; otherwise this raises and :func:`discounted_lqr_gain` should be used. Agrees with
+    Drake's ``DiscreteAlgebraicRiccatiEquation`` to round-off (``tests/test_speed_invariance.py``).
+    Returns ``(L (1+m,), P (1+m, 1+m))``.
+    """
+    g = float(gamma)
+    if not 0.0 < g < 1.0:
+        raise ValueError(f"exogenous_lqr_gain needs 0 < gamma < 1, got {gamma}")
+    root = math.sqrt(g)
+    a = root * float(Ae)
+    b = root * float(Be)
+    S = float(S)
+    R = float(R)
+    if b == 0.0 or not (S > 0.0 or abs(a) < 1.0):
+        raise ValueError("exogenous_lqr_gain: no stabilising solution by the closed form (Be = 0, or S = 0 "
+                         "with |sqrt(gamma) Ae| >= 1); use discounted_lqr_gain")
+    b2 = b * b
+    linear = R - S * b2 - a * a * R
+    disc = math.sqrt(linear * linear + 4.0 * b2 * S * R)
+    if linear > 0.0:
+        p = 2.0 * S * R / (linear + disc)
+    else:
+        p = (disc - linear) / (2.0 * b2)
+    denominator = R + b2 * p
+    c = a * R / denominator
+    Wd = np.asarray(Wd, dtype=float)
+    Ud = np.asarray(Ud, dtype=float).reshape(1, -1)
+    m = Wd.shape[0]
+    if m == 1:
+        w = root * float(Wd[0, 0])
+        ud = float(Ud[0, 0])
+        pxs = -S * ud / (1.0 - c * w)
+        pss = (S * ud * ud - b2 / denominator * w * w * pxs * pxs) / (1.0 - w * w)
+        P = np.array([[p, pxs], [pxs, pss]])
+        L = np.array([a * b * p / denominator, b * pxs * w / denominator])
+        return L, P
+    W = root * Wd
+    eye = np.eye(m)
+    pxs = np.linalg.solve((eye - c * W).T, (-S * Ud).reshape(-1))                 # row vector as 1-D
+    v = pxs @ W
+    rhs = S * Ud.T @ Ud - (b2 / denominator) * np.outer(v, v)
+    pss = np.linalg.solve(np.eye(m * m) - np.kron(W.T, W.T), rhs.reshape(-1)).reshape(m, m)
+    pss = 0.5 * (pss + pss.T)
+    P = np.zeros((1 + m, 1 + m))
+    P[0, 0] = p
+    P[0, 1:] = P[1:, 0] = pxs
+    P[1:, 1:] = pss
+    L = np.concatenate(([a * b * p], b * v)) / denominator
+    return L, P
+
+
 def lqr_q_matrix(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: float, gamma: float) -> np.ndarray:
     """The optimal H of eq. (23) with the discount (reference for tests / the study)."""
     _, P = discounted_lqr_gain(A, B, Q, R, gamma)
@@ -413,6 +478,16 @@ class ExplorationSequence:
         index, offset = divmod(k, self.chunk)
         return self._block(index)[offset].copy()
 
+    def value_list(self, k: int) -> list[float]:
+        """``value(k)`` as a list of floats (hot path of the impedance blocks)."""
+        index, offset = divmod(int(k), self.chunk)
+        block = self._cache.get(index)
+        if block is None:
+            if k < 0:
+                raise ValueError(f"k must be >= 0, got {k}")
+            block = self._block(index)
+        return block[offset].tolist()
+
     def values(self, k0: int, count: int) -> np.ndarray:
         """Rows w(k0) .. w(k0 + count - 1), shape (count, n_axes)."""
         return np.array([self.value(k) for k in range(int(k0), int(k0) + int(count))]).reshape(-1, self.n_axes)
@@ -444,6 +519,12 @@ class ExplorationSignal:
         if kind == "sines":
             return self._scale * np.sin(self._omega[None, :] * int(k) + self._phase).sum(axis=1)
         return np.zeros(self.n_axes)
+
+    def unit_list(self, k: int) -> list[float]:
+        """``unit(k)`` as a list of floats (same values)."""
+        if self.config.kind == "scheduled":
+            return self.sequence.value_list(k)
+        return self.unit(k).tolist()
 
 
 class ExplorationScheduler:
@@ -577,6 +658,8 @@ class AxisLearner:
         self._selector[1:-1] = -self.Ud[0]
         self._ridge_scale = 1.0 / (self.n * self.config.covariance_cap)
         self._row = np.zeros(self.n + self.n_psi + 1)
+        self._rows_list = self.basis.rows.tolist()
+        self._cols_list = self.basis.cols.tolist()
 
     # -- state -----------------------------------------------------------------------------------
     def initial_state(self) -> np.ndarray:
@@ -610,6 +693,20 @@ class AxisLearner:
         z[:-1] = eta
         z[-1] = fe
         return float(self.basis.features(z) @ state[self._THETA])
+
+    def cost_to_go_fast(self, state: list, bases: list, etas: list, forces: list) -> list[float]:
+        """:meth:`cost_to_go` for several axes of a flat state list (plain floats, same values)."""
+        rows, cols = self._rows_list, self._cols_list
+        start = self._THETA.start
+        values = []
+        for base, eta, fe in zip(bases, etas, forces):
+            z = list(eta) + [fe]
+            theta = state[base + start:base + start + self.n]
+            total = 0.0
+            for t, i, j in zip(theta, rows, cols):
+                total += z[i] * z[j] * t
+            values.append(total)
+        return values
 
     def stage_cost(self, eta: np.ndarray, fe: float) -> float:
         return stage_cost(eta, fe, self.Sbar, self.R)
@@ -780,6 +877,7 @@ __all__ = [
     "augmented_system",
     "augmented_weights",
     "discounted_lqr_gain",
+    "exogenous_lqr_gain",
     "exosystem_matrices",
     "lqr_q_matrix",
     "stage_cost",

@@ -139,9 +139,20 @@ class InteractionTorque(LeafSystem):
                                      prerequisites_of_calc={self._state.ticket(), self._force.ticket()})
 
     def _calc(self, context: Context, output: BasicVector) -> None:
-        q = self._state.Eval(context)[:self.n]
+        q = self._state.Eval(context)
         fe = self._force.Eval(context)
-        output.SetFromVector(tip_jacobian(q, self.lengths).T @ fe)
+        if self.n == 2:
+            # Plain-float J(q) of systems.arm.tip_jacobian for two links (same operations); the
+            # product J^T fe stays a numpy matmul on the transposed view, bit-identical to
+            # ``tip_jacobian(q).T @ fe`` (BLAS rounding), ~2x cheaper. Runs at every integrator stage.
+            l1, l2 = self.lengths
+            t1 = float(q[0])
+            t2 = t1 + float(q[1])
+            dx2, dy2 = l2 * math.cos(t2), l2 * math.sin(t2)
+            sx1, sy1 = dx2 + l1 * math.cos(t1), dy2 + l1 * math.sin(t1)
+            output.SetFromVector(np.array(((-sy1, -dy2), (sx1, dx2))).T @ fe)
+            return
+        output.SetFromVector(tip_jacobian(q[:self.n], self.lengths).T @ fe)
 
 
 class ReferenceSmoother(LeafSystem):
