@@ -620,6 +620,19 @@ def _state_scale(Gamma: np.ndarray, state_scale) -> np.ndarray:
     return scale
 
 
+def _model_matrices(Phi, Gamma, Wf, Uf, K2, V2) -> tuple[np.ndarray, ...]:
+    """Validated (Phi (N, N), Gamma (N, n), Wf (r, r), Uf (N, r), K2 (n, N), V2 (n, N))."""
+    Phi = require_square("Phi", Phi)
+    N = Phi.shape[0]
+    Gamma = _matrix("Gamma", Gamma, rows=N, why=f"{N} rows like Phi")
+    m = Gamma.shape[1]
+    Wf = require_square("Wf", Wf)
+    Uf = _matrix("Uf", Uf, rows=N, cols=Wf.shape[0], why="rows like Phi, columns like Wf")
+    K2 = _matrix("K2", K2, rows=m, cols=N, why="n x 2n: Gamma columns x Phi size")
+    V2 = _matrix("V2", V2, rows=m, cols=N, why="n x 2n: Gamma columns x Phi size")
+    return Phi, Gamma, Wf, Uf, K2, V2
+
+
 def design_dob_gains(
     Phi,
     Gamma,
@@ -661,15 +674,9 @@ def design_dob_gains(
     the solver's answer does not pass the numpy check.
     """
     start = time.perf_counter()
-    Phi = require_square("Phi", Phi)
-    N = Phi.shape[0]
-    Gamma = _matrix("Gamma", Gamma, rows=N, why=f"{N} rows like Phi")
-    m = Gamma.shape[1]
-    Wf = require_square("Wf", Wf)
+    Phi, Gamma, Wf, Uf, K2, V2 = _model_matrices(Phi, Gamma, Wf, Uf, K2, V2)
+    N, m = Gamma.shape
     r = Wf.shape[0]
-    Uf = _matrix("Uf", Uf, rows=N, cols=r, why=f"rows like Phi, columns like Wf")
-    K2 = _matrix("K2", K2, rows=m, cols=N, why="n x 2n: Gamma columns x Phi size")
-    V2 = _matrix("V2", V2, rows=m, cols=N, why="n x 2n: Gamma columns x Phi size")
     tau_max = _as_vector("tau_max", tau_max, m)
     if not np.all(tau_max > 0):
         raise ValueError(f"tau_max must be > 0 (N m, per joint), got {tau_max}")
@@ -900,15 +907,9 @@ def theorem_5_1(Phi, Gamma, Wf, Uf, K2, V2, eps: float = 1e-6, solver: str = "cl
     from pydrake.solvers import MathematicalProgram
 
     start = time.perf_counter()
-    Phi = require_square("Phi", Phi)
-    N = Phi.shape[0]
-    Gamma = _matrix("Gamma", Gamma, rows=N, why=f"{N} rows like Phi")
-    m = Gamma.shape[1]
-    Wf = require_square("Wf", Wf)
+    Phi, Gamma, Wf, Uf, K2, V2 = _model_matrices(Phi, Gamma, Wf, Uf, K2, V2)
+    N, m = Gamma.shape
     r = Wf.shape[0]
-    Uf = _matrix("Uf", Uf, rows=N, cols=r, why=f"rows like Phi, columns like Wf")
-    K2 = _matrix("K2", K2, rows=m, cols=N, why="n x 2n: Gamma columns x Phi size")
-    V2 = _matrix("V2", V2, rows=m, cols=N, why="n x 2n: Gamma columns x Phi size")
     eps = float(require_positive("eps", eps))
     solver_name = require_choice("solver", solver, SOLVERS)
     layout = _Layout()
