@@ -285,6 +285,7 @@ class DobController(_HeldTorqueController):
         n, m = law.n, law.m
         self._rows = np.cumsum([n, 2 * n, n, 2 * n, m if law.use_observer else 0])
         self._zero_F = np.zeros(2 * n)
+        self._limit_list = [float(v) for v in self._tau_max]
 
     @classmethod
     def from_design(cls, design, nominal_model, T: float | None = None, use_observer: bool = True,
@@ -306,15 +307,19 @@ class DobController(_HeldTorqueController):
                  self._interaction_in.Eval(context)]
         if b is not None:
             parts.append(b)
-        y = self._M @ np.concatenate(parts)
+        y = self._M @ np.concatenate(parts)        # stays a BLAS product (its rounding is the reference)
         r1, r2, r3, r4, _ = self._rows
-        feedback, F_hat, u_ff, xi_e = y[:r1], y[r1:r2], y[r2:r3], y[r3:r4]
-        limit = self._tau_max
-        tau_u = np.minimum(np.maximum(feedback, -limit), limit)     # eq. (52)
-        active = (np.abs(feedback) > limit).astype(float)
-        torque = tau_u + u_ff + self._gravity(q_bar[:self._n])      # eq. (53) + G_hat
-        b_next = None if b is None else y[r4:] + self._K3Gamma @ tau_u   # eq. (56)
-        return torque, F_hat, active, xi_e, b_next
+        values = y.tolist()
+        # eq. (52) and (53) on plain floats (min / max / + are exact IEEE operations: the same values
+        # as the numpy form np.minimum(np.maximum(f, -l), l) + u_ff + G_hat, at a fraction of the cost)
+        tau_u, active = [], []
+        for f, l in zip(values[:r1], self._limit_list):
+            tau_u.append(min(max(f, -l), l))
+            active.append(1.0 if abs(f) > l else 0.0)
+        gravity = self._gravity(q_bar[:self._n]).tolist()
+        torque = [t + u + g for t, u, g in zip(tau_u, values[r2:r3], gravity)]
+        b_next = None if b is None else y[r4:] + self._K3Gamma @ np.array(tau_u)   # eq. (56)
+        return torque, y[r1:r2], active, y[r3:r4], b_next
 
 
 class PdGravityController(_HeldTorqueController):

@@ -713,14 +713,15 @@ class AxisLearner:
 
     def diverged(self, state: np.ndarray) -> str | None:
         """A message when the learner has failed (non-finite memory or |L| > max_gain), else None."""
-        if not np.all(np.isfinite(state)):
+        total = float(state.sum())              # finite sum => every entry finite (cheap path)
+        if not math.isfinite(total) and not np.all(np.isfinite(state)):
             return "learner state is not finite (statistics or covariance overflowed)"
         if state[1] == 3.0:
             return f"closed loop unstable: |x| exceeded max_state = {self.config.max_state:g} m"
         if state[2] >= self.config.max_rejections:
             return (f"H_uu <= 0 (or the minimised Q-function indefinite) for {int(state[2])} consecutive samples "
                     f"(max_rejections = {self.config.max_rejections}): no admissible policy learned")
-        gain_norm = float(np.linalg.norm(state[self._L]))
+        gain_norm = math.sqrt(sum(v * v for v in state[self._L].tolist()))
         if gain_norm > self.config.max_gain:
             return f"learned gain |L| = {gain_norm:.3g} exceeds max_gain = {self.config.max_gain:g}"
         if self.config.method == "paper":

@@ -1,0 +1,375 @@
+#!/usr/bin/env python
+"""Timing benchmark of the diagrams (issue "speed"; definitions in docs/performance.md).
+
+    python scripts/benchmark.py --out out/            # full figures (several minutes)
+    python scripts/benchmark.py --quick --out out/    # reduced: 2 s simulated, 1 repeat (CI)
+
+Rows (every one simulated for ``--duration`` s, default 251.4 s = two environment periods):
+
+- ``full``: the default full scenario = the diagram of the *final* run of
+  ``scripts/reproduce_paper.py`` (``diagrams.full.build_full_diagram`` with ``ScenarioConfig()``:
+  learned Cartesian loop + LQR twin + reference smoother + IK + three true plants ``dob``,
+  ``no_dob``, ``pd``, all loggers), error-controlled RK3 at accuracy 1e-6, max step T, with the
+  ``DivergenceMonitor`` as in production. The DOB design uses fixed bounds (``--wbar``,
+  ``--dbar``); the calibration runs of ``run_full`` are not part of the row.
+- ``dob_only``: the production loop without baselines: learned loop + DOB + one plant.
+- ``cartesian``: learned loop + LQR twin (``build_cartesian_diagram``), monitor on.
+- ``floor``: the ``full`` diagram with every Python block replaced by Drake systems of the same
+  port sizes (``ZeroOrderHold`` for each held / discrete state, ``MatrixGain`` / ``AffineSystem``
+  for each feedthrough output, ``ConstantVectorSource`` for time-only outputs), the same plants,
+  disturbance sources, zero-order hold, loggers and integrator, no monitor: Drake's own cost.
+  ``floor_dob_only`` and ``floor_cartesian`` likewise.
+
+Per-block costs are microseconds per tick of one block on a context taken from a simulated state
+(inputs fixed, time advanced by T before each call so nothing is served from the cache).
+Writes ``DIR/benchmark.json`` and prints a table.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import (AffineSystem, ConstantVectorSource, Demultiplexer, LogVectorOutput,
+                                        MatrixGain, Multiplexer, ZeroOrderHold)
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from diagrams.cartesian import build_cartesian_diagram  # noqa: E402
+from diagrams.config import ScenarioConfig  # noqa: E402
+from diagrams.full import add_joint_disturbance, build_full_diagram, design_controller, nominal_model  # noqa: E402
+from diagrams.simulate import DivergenceMonitor, configure_integrator  # noqa: E402
+from systems.arm import build_arm_plant  # noqa: E402
+
+
+# ----------------------------------------------------------------------------------------------
+# The floor: the same topology with Drake systems only
+# ----------------------------------------------------------------------------------------------
+def _held(builder, name, T, size, source):
+    """A discrete held state (ZeroOrderHold, period T) fed by ``source``: a Python block's memory."""
+    hold = builder.AddNamedSystem(name, ZeroOrderHold(T, size))
+    builder.Connect(source, hold.get_input_port())
+    return hold
+
+
+def _static(builder, name, sizes, out_size, offset=None, gain=0.0):
+    """Stateless feedthrough with inputs of ``sizes`` (Multiplexer + AffineSystem y = D u + y0)."""
+    total = int(sum(sizes))
+    D = np.zeros((out_size, total))
+    D[:, :min(out_size, total)] += gain * np.eye(out_size, min(out_size, total))
+    y0 = np.zeros(out_size) if offset is None else np.asarray(offset, float)
+    affine = builder.AddNamedSystem(name, AffineSystem(np.zeros((0, 0)), np.zeros((0, total)), np.zeros(0),
+                                                       np.zeros((out_size, 0)), D, y0))
+    if len(sizes) == 1:
+        return affine, [affine.get_input_port()]
+    mux = builder.AddNamedSystem(f"{name}_mux", Multiplexer([int(s) for s in sizes]))
+    builder.Connect(mux.get_output_port(), affine.get_input_port())
+    return affine, [mux.get_input_port(i) for i in range(len(sizes))]
+
+
+def _floor_cartesian_loop(builder, config, sigma_port, suffix, lqr):
+    T, n, m = config.T, 2, config.exosystem.m
+    oracle = builder.AddNamedSystem(f"oracle{suffix}", ConstantVectorSource(np.ones(2 * n)))
+    parameters = builder.AddNamedSystem(f"parameters{suffix}", ConstantVectorSource(np.ones(2 * n)))
+    # impedance: force = feedthrough of [position, sigma (, oracle)]; gain from its memory; cost_to_go
+    sizes = [n, n * m] + ([2 * n] if lqr else [])
+    force, force_inputs = _static(builder, f"impedance_force{suffix}", sizes, n, gain=-0.5)
+    # environment: next = feedthrough of the force, position = held next
+    next_position = builder.AddNamedSystem(f"environment_next{suffix}", MatrixGain(0.9 * np.eye(n)))
+    builder.Connect(force.get_output_port(), next_position.get_input_port())
+    position = _held(builder, f"environment{suffix}", T, n, next_position.get_output_port())
+    builder.Connect(position.get_output_port(), force_inputs[0])
+    builder.Connect(sigma_port, force_inputs[1])
+    if lqr:
+        builder.Connect(oracle.get_output_port(), force_inputs[2])
+    memory = _held(builder, f"impedance_memory{suffix}", T, n, force.get_output_port())
+    gain = builder.AddNamedSystem(f"impedance_gain{suffix}", MatrixGain(np.ones((n * (1 + m), n))))
+    builder.Connect(memory.get_output_port(), gain.get_input_port())
+    cost, cost_inputs = _static(builder, f"impedance_cost{suffix}", [n, n * m] + ([2 * n] if lqr else []), n)
+    builder.Connect(position.get_output_port(), cost_inputs[0])
+    builder.Connect(sigma_port, cost_inputs[1])
+    if lqr:
+        builder.Connect(oracle.get_output_port(), cost_inputs[2])
+    for port in (position.get_output_port(), force.get_output_port(), gain.get_output_port(),
+                 cost.get_output_port(), parameters.get_output_port()):
+        LogVectorOutput(port, builder, T)
+    return position, next_position, force
+
+
+def build_floor_diagram(config: ScenarioConfig, controllers=("dob", "no_dob", "pd"), include_lqr=True,
+                        joint=True):
+    """The full (or Cartesian-only, ``joint=False``) diagram with Drake systems in place of Python."""
+    T, n, m = config.T, 2, config.exosystem.m
+    builder = DiagramBuilder()
+    sigma_next = builder.AddNamedSystem("exosystem_next", MatrixGain(np.eye(n * m)))
+    sigma = _held(builder, "exosystem", T, n * m, sigma_next.get_output_port())
+    builder.Connect(sigma.get_output_port(), sigma_next.get_input_port())
+    LogVectorOutput(sigma.get_output_port(), builder, T)
+    position, next_position, force = _floor_cartesian_loop(builder, config, sigma.get_output_port(), "", False)
+    if include_lqr:
+        _floor_cartesian_loop(builder, config, sigma.get_output_port(), "_lqr", True)
+    if joint:
+        smoother_next = builder.AddNamedSystem("smoother_next", MatrixGain(np.eye(n)))
+        builder.Connect(next_position.get_output_port(), smoother_next.get_input_port())
+        smoother = _held(builder, "reference_smoother", T, n, smoother_next.get_output_port())
+        q0 = np.asarray(config.nominal_arm.q0, float)
+        reference, ref_in = _static(builder, "joint_reference", [n], 4, offset=np.concatenate([q0, [0, 0]]))
+        builder.Connect(smoother.get_output_port(), ref_in[0])
+        next_reference, next_in = _static(builder, "joint_next_reference", [n], 4,
+                                          offset=np.concatenate([q0, [0, 0]]))
+        builder.Connect(smoother_next.get_output_port(), next_in[0])
+        _held(builder, "joint_reference_memory", T, 4, reference.get_output_port())   # ~ [q_r(k-1), started]
+        LogVectorOutput(reference.get_output_port(), builder, T)
+        disturbance = add_joint_disturbance(builder, config)
+        held_force = builder.AddNamedSystem("held_interaction_force", ZeroOrderHold(T, n))
+        builder.Connect(force.get_output_port(), held_force.get_input_port())
+        model = nominal_model(config)
+        g0 = model.gravity_torque(q0)
+        for name in controllers:
+            plant = builder.AddNamedSystem(f"plant_{name}", build_arm_plant(config.arm, 0.0))
+            plant.SetDefaultPositions(q0)
+            interaction, it_in = _static(builder, f"interaction_torque_{name}", [4, n], n)
+            plant_interaction, pit_in = _static(builder, f"plant_interaction_torque_{name}", [4, n], n)
+            builder.Connect(plant.get_state_output_port(), it_in[0])
+            builder.Connect(force.get_output_port(), it_in[1])
+            builder.Connect(plant.get_state_output_port(), pit_in[0])
+            builder.Connect(held_force.get_output_port(), pit_in[1])
+            from pydrake.systems.primitives import Adder
+            applied = builder.AddNamedSystem(f"applied_torque_{name}", Adder(2, n))
+            builder.Connect(plant_interaction.get_output_port(), applied.get_input_port(0))
+            builder.Connect(disturbance.get_output_port(0), applied.get_input_port(1))
+            builder.Connect(applied.get_output_port(), plant.get_applied_generalized_force_input_port())
+            # controller: held [torque, F_hat, saturation, xi_e (, b)] from a PD law around q0 with
+            # the gravity torque at q0 (keeps the plant at rest like the real loop)
+            size = n + 2 * n + n + 2 * n + (n if name == "dob" else 0)
+            D = np.zeros((size, 4 + 4 + 4 + n))
+            D[:n, :4] = -np.hstack([np.diag(config.pd.Kp), np.diag(config.pd.Kd)])
+            D[:n, 4:8] = np.hstack([np.diag(config.pd.Kp), np.diag(config.pd.Kd)])
+            y0 = np.zeros(size)
+            y0[:n] = g0
+            law = builder.AddNamedSystem(f"controller_law_{name}", AffineSystem(
+                np.zeros((0, 0)), np.zeros((0, D.shape[1])), np.zeros(0), np.zeros((size, 0)), D, y0))
+            mux = builder.AddNamedSystem(f"controller_mux_{name}", Multiplexer([4, 4, 4, n]))
+            builder.Connect(mux.get_output_port(), law.get_input_port())
+            builder.Connect(plant.get_state_output_port(), mux.get_input_port(0))
+            builder.Connect(reference.get_output_port(), mux.get_input_port(1))
+            builder.Connect(next_reference.get_output_port(), mux.get_input_port(2))
+            builder.Connect(interaction.get_output_port(), mux.get_input_port(3))
+            held = _held(builder, f"controller_{name}", T, size, law.get_output_port())
+            split = builder.AddNamedSystem(f"controller_outputs_{name}", Demultiplexer(
+                [n, 2 * n, n, 2 * n] + ([n] if name == "dob" else [])))
+            builder.Connect(held.get_output_port(), split.get_input_port())
+            builder.Connect(split.get_output_port(0), plant.get_actuation_input_port())
+            for port in (plant.get_state_output_port(), split.get_output_port(0), split.get_output_port(1),
+                         split.get_output_port(2), interaction.get_output_port()):
+                LogVectorOutput(port, builder, T)
+    diagram = builder.Build()
+    diagram.set_name("floor")
+    return diagram
+
+
+# ----------------------------------------------------------------------------------------------
+# timing
+# ----------------------------------------------------------------------------------------------
+def time_run(diagram, config, duration: float, monitor: bool) -> float:
+    """Wall seconds of Initialize + AdvanceTo(duration) on a fresh simulator (build excluded)."""
+    simulator = Simulator(diagram)
+    if diagram.CreateDefaultContext().num_continuous_states():
+        configure_integrator(simulator, config)
+    if monitor:
+        simulator.set_monitor(DivergenceMonitor(diagram))
+    start = time.perf_counter()
+    simulator.Initialize()
+    simulator.AdvanceTo(duration)
+    return time.perf_counter() - start
+
+
+def summary(values: list[float]) -> dict:
+    return {"median": float(statistics.median(values)), "min": float(min(values)), "max": float(max(values)),
+            "runs": [float(v) for v in values]}
+
+
+def measure(rows: dict, config, duration: float, repeats: int, warmup: float, log=print) -> dict:
+    """Interleaved repeats (each row once per round, so background load hits all rows alike)."""
+    walls: dict = {name: [] for name in rows}
+    for name, (factory, monitor) in rows.items():
+        time_run(factory(), config, warmup, monitor)         # warm-up: imports, caches, JIT of numpy paths
+    for round_index in range(repeats):
+        for name, (factory, monitor) in rows.items():
+            wall = time_run(factory(), config, duration, monitor)
+            walls[name].append(wall)
+            log(f"  round {round_index + 1}/{repeats} {name:16s} {wall:8.3f} s")
+    n_ticks = int(round(duration / config.T))
+    result = {}
+    for name, values in walls.items():
+        s = summary(values)
+        result[name] = {"wall_s": s, "simulated_s": duration, "real_time_factor": duration / s["median"],
+                        "us_per_control_step": 1e6 * s["median"] / n_ticks, "control_steps": n_ticks}
+    return result
+
+
+def _time_calls(function, count: int, repeats: int) -> float:
+    """Median over ``repeats`` of the mean microseconds per call of ``function(i)``, i = 0..count-1."""
+    values = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for i in range(count):
+            function(i)
+        values.append(1e6 * (time.perf_counter() - start) / count)
+    return float(statistics.median(values))
+
+
+def block_costs(config, design, model, count: int, repeats: int) -> dict:
+    """Microseconds per tick of each Python block on a state taken from a 3 s simulation."""
+    diagram, handles = build_full_diagram(config, design, model)
+    simulator = Simulator(diagram)
+    configure_integrator(simulator, config)
+    simulator.AdvanceTo(3.0)
+    root = simulator.get_context()
+    T, t0 = config.T, root.get_time()
+
+    def standalone(system):
+        """A fresh context of ``system`` with the simulated state and inputs fixed to their values."""
+        context = system.CreateDefaultContext()
+        sub = system.GetMyContextFromRoot(root)
+        context.SetTimeStateAndParametersFrom(sub)
+        for i in range(system.num_input_ports()):
+            port = system.get_input_port(i)
+            port.FixValue(context, port.Eval(sub))
+        return context
+
+    def per_tick(system, outputs):
+        """One tick: time advanced, state re-set and inputs re-fixed (so every cache entry is stale),
+        all ``outputs`` evaluated once and the discrete update computed. The cost of the
+        invalidation alone (same loop without the evaluations) is subtracted."""
+        context = standalone(system)
+        ports = [system.GetOutputPort(name) for name in outputs]
+        inputs = [(system.get_input_port(i), system.get_input_port(i).Eval(context))
+                  for i in range(system.num_input_ports())]
+        groups = [(i, context.get_discrete_state(i).value().copy()) for i in range(context.num_discrete_state_groups())]
+        has_update = bool(groups)
+
+        def invalidate(i):
+            context.SetTime(t0 + (i + 1) * T)
+            for group, value in groups:
+                context.get_mutable_discrete_state(group).SetFromVector(value)
+            for port, value in inputs:
+                port.FixValue(context, value)
+
+        def call(i):
+            invalidate(i)
+            for port in ports:
+                port.Eval(context)
+            if has_update:
+                system.EvalUniquePeriodicDiscreteUpdate(context)
+        return max(0.0, _time_calls(call, count, repeats) - _time_calls(invalidate, count, repeats))
+
+    learned, lqr = handles.learned.impedance, handles.lqr.impedance
+    costs = {
+        "qlearning_block": per_tick(learned, ["interaction_force", "gain", "cost_to_go"]),
+        "lqr_block": per_tick(lqr, ["interaction_force", "gain", "cost_to_go"]),
+        "environment": per_tick(handles.learned.environment, ["next_position", "oracle", "parameters"]),
+        "ik_reference": per_tick(handles.reference, ["reference", "next_reference"]),
+        "dob_update": per_tick(handles.loops["dob"].controller, []),
+        "pd_update": per_tick(handles.loops["pd"].controller, []),
+        "interaction_torque": per_tick(handles.loops["dob"].interaction, ["generalized_force"]),
+    }
+    # the learner's math alone (one axis, one transition), without Drake
+    learner = learned.learner
+    state = learned.learner_states(learned.GetMyContextFromRoot(root))[0].copy()
+    eta, eta_next = np.array([0.01, 0.05]), np.array([0.011, 0.05])
+    costs["axis_learner_update_math"] = _time_calls(lambda i: learner.update(state, eta, 0.1, eta_next),
+                                                    count, repeats)
+    from systems.qlearning import exogenous_lqr_gain
+    Wd, Ud = config.exosystem.Wd_matrix, config.exosystem.Ud_matrix
+    costs["lqr_gain_math"] = _time_calls(
+        lambda i: exogenous_lqr_gain(1.0 - T * 0.4 / (0.11 + 1e-6 * i), -T / (0.11 + 1e-6 * i), Wd, Ud,
+                                     config.learner.S, config.learner.R, config.learner.gamma), count, repeats)
+    return costs
+
+
+def lmi_time(config, model, wbar, dbar, repeats) -> dict:
+    values = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        design_controller(config, model, wbar, dbar)
+        values.append(time.perf_counter() - start)
+    return summary(values)
+
+
+def parse_args(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", default="out", help="output directory (default out/)")
+    parser.add_argument("--quick", action="store_true", help="reduced: 2 s simulated, 1 repeat (CI)")
+    parser.add_argument("--duration", type=float, default=None, help="simulated seconds (default 251.4)")
+    parser.add_argument("--repeats", type=int, default=None, help="repeats per row (default 3)")
+    parser.add_argument("--wbar", type=float, default=1.0, help="DOB design bound wbar [N m] (default 1.0)")
+    parser.add_argument("--dbar", type=float, default=0.58, help="DOB design bound dbar [N m] (default 0.58)")
+    parser.add_argument("--rows", default="full,dob_only,cartesian,floor,floor_dob_only,floor_cartesian",
+                        help="comma-separated rows to run")
+    return parser.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    duration = args.duration if args.duration is not None else (2.0 if args.quick else 251.4)
+    repeats = args.repeats if args.repeats is not None else (1 if args.quick else 3)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    config = ScenarioConfig(duration=duration)
+    model = nominal_model(config)
+    lmi = lmi_time(config, model, args.wbar, args.dbar, repeats)
+    design = design_controller(config, model, args.wbar, args.dbar)
+    factories = {
+        "full": (lambda: build_full_diagram(config, design, model)[0], True),
+        "dob_only": (lambda: build_full_diagram(config, design, model, ("dob",), include_lqr=False)[0], True),
+        "cartesian": (lambda: build_cartesian_diagram(config)[0], True),
+        "floor": (lambda: build_floor_diagram(config), False),
+        "floor_dob_only": (lambda: build_floor_diagram(config, ("dob",), include_lqr=False), False),
+        "floor_cartesian": (lambda: build_floor_diagram(config, joint=False), False),
+    }
+    wanted = [name.strip() for name in args.rows.split(",") if name.strip()]
+    rows = {name: factories[name] for name in wanted}
+    print(f"benchmark: {duration:g} s simulated, {repeats} repeat(s), T = {config.T:g} s", flush=True)
+    results = measure(rows, config, duration, repeats, warmup=min(1.0, duration), log=lambda s: print(s, flush=True))
+    blocks = block_costs(config, design, model, count=200 if args.quick else 2000, repeats=max(3, repeats))
+    data = {**results,
+            "duration_s": duration, "repeats": repeats, "quick": bool(args.quick),
+            "blocks_us_per_call": blocks, "lmi_design_s": lmi["median"], "lmi_design_s_stats": lmi,
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+            "definitions": "docs/performance.md; full = build_full_diagram(ScenarioConfig()) with dob, no_dob, pd "
+                           "and the LQR twin, RK3 accuracy 1e-6, DivergenceMonitor on; floor = same topology with "
+                           "Drake systems in place of every Python block, no monitor"}
+    for name, floor in (("full", "floor"), ("dob_only", "floor_dob_only"), ("cartesian", "floor_cartesian")):
+        if name in results and floor in results:
+            data[f"{name}_over_floor"] = results[name]["wall_s"]["median"] / results[floor]["wall_s"]["median"]
+    with open(out / "benchmark.json", "w", encoding="utf-8") as handle:
+        json.dump(data, handle, indent=2)
+    print()
+    print(f"| row | wall median [s] (min-max) | simulated [s] | real-time factor | us / control step |")
+    print("|---|---|---|---|---|")
+    for name, row in results.items():
+        w = row["wall_s"]
+        print(f"| {name} | {w['median']:.3f} ({w['min']:.3f}-{w['max']:.3f}) | {row['simulated_s']:g} | "
+              f"{row['real_time_factor']:.1f}x | {row['us_per_control_step']:.0f} |")
+    for key in ("full_over_floor", "dob_only_over_floor", "cartesian_over_floor"):
+        if key in data:
+            print(f"{key}: {data[key]:.2f}")
+    print("per-block cost [us per tick]: " + ", ".join(f"{k} {v:.1f}" for k, v in blocks.items()))
+    print(f"LMI design: {lmi['median']:.3f} s (min {lmi['min']:.3f}, max {lmi['max']:.3f})")
+    print(f"peak RSS: {data['peak_rss_mb']:.0f} MB")
+    print(f"wrote {out / 'benchmark.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
