@@ -78,6 +78,12 @@ class DobConfig:
     bounds on the lumped disturbance w and on its change per sample; ``None`` (default) = measured
     on a calibration run of the scenario and inflated by ``margin`` (the bound is only as honest
     as they are, SPEC 7). ``observer_pole``: Wf + K3 Uf = observer_pole I.
+    ``wbar_floor``, ``dbar_floor`` [N m]: lower limits of the *measured* design bounds. The lumped
+    disturbance depends on the gains designed from it: from a tiny measured bound (a quiet PD
+    calibration) the LMI returns a high-gain K1 that amplifies the arm's inertia error, the DOB
+    run then measures a much larger w (0.95 N m per sample instead of 0.03 in Monte-Carlo seed 5)
+    and the redesign is infeasible. The floors are the magnitudes measured on the default
+    scenario (docs/robustness.md); bounds given explicitly (``wbar``, ``dbar``) are not floored.
     """
 
     preset: str = "arm"
@@ -88,9 +94,13 @@ class DobConfig:
     observer_pole: float = 0.5
     solver: str = "clarabel"
     calibration_duration: float | None = None
+    wbar_floor: float = 0.25
+    dbar_floor: float = 0.1
 
     def __post_init__(self) -> None:
         require_choice("dob.preset", self.preset, DOB_PRESETS)
+        require_nonnegative("dob.wbar_floor", self.wbar_floor)
+        require_nonnegative("dob.dbar_floor", self.dbar_floor)
         require_positive("dob.tau_max", self.tau_max)
         if self.wbar is not None:
             require_positive("dob.wbar", self.wbar)

@@ -66,8 +66,14 @@ FAULT_SCENARIOS: dict[str, Callable[[ScenarioConfig], ScenarioConfig]] = {
                                                   "Ke": 0.4, "Ce_after": 0.6, "Ke_after": 0.4}),
     # eq. (69) with 10x the paper's rate (one period in 12.6 s instead of 125.7 s)
     "fast_environment": lambda c: _replace(c, environment={"kind": "sinusoid", "Ce_rate": 5e-3}),
-    # a 10x larger external torque against a 2 N m feedback limit: saturated for long stretches
-    "saturation": lambda c: _replace(c, dob={"tau_max": 2.0}, disturbance={"amplitude": (1.0, 0.5)}),
+    # feedback limit 0.3 N m against a lumped disturbance of ~0.37 N m (2x the default external
+    # torque): saturated ~20 % of the time in stretches of ~1 s. The calibrated bounds make the LMI
+    # infeasible (see "saturation_calibrated"), so the design uses given bounds wbar = 0.1,
+    # dbar = 0.02 below the measured ones: a valid run whose certificate does not apply.
+    "saturation": lambda c: _replace(c, dob={"tau_max": 0.3, "wbar": 0.1, "dbar": 0.02},
+                                     disturbance={"amplitude": (0.2, 0.1)}),
+    # the same hard case with calibrated bounds: the documented outcome is LmiInfeasibleError
+    "saturation_calibrated": lambda c: _replace(c, dob={"tau_max": 2.0}, disturbance={"amplitude": (1.0, 0.5)}),
     # 0.2 kg at the tip of the true arms at mid-run (the controllers are not told)
     "payload": lambda c: _replace(c, faults={"payload_mass": 0.2, "payload_time": 0.5 * c.duration}),
     # no exploration at all: the learner must not blow up (it keeps L0; H_uu never admissible)
@@ -130,14 +136,44 @@ def outcome_metrics(result) -> dict:
     return out
 
 
-def run_guarded(config: ScenarioConfig, name: str = "scenario", keep_result: bool = False, **kwargs) -> Outcome:
-    """``run_full(config)``; a documented error becomes an ``Outcome`` with status "error"."""
+def _diverged_baseline(error: Exception, controllers: tuple[str, ...]) -> str | None:
+    """The baseline loop (not the corrected ``dob``) a SimulationDiverged points at, if any."""
+    block = getattr(error, "block", None) or ""
+    for name in controllers:
+        if name != CORRECTED and block in (f"plant_{name}", f"controller_{name}"):
+            return name
+    return None
+
+
+def run_guarded(config: ScenarioConfig, name: str = "scenario", keep_result: bool = False,
+                controllers: tuple[str, ...] | None = None, isolate: bool = True, **kwargs) -> Outcome:
+    """``run_full(config)``; a documented error becomes an ``Outcome`` with status "error".
+
+    With ``isolate`` a baseline loop (``no_dob``, ``pd``) that diverges does not take the others down:
+    the run is repeated without it and ``metrics["diverged_loops"]`` records its error (each loop
+    has its own plant, so the others' trajectories are unchanged)."""
+    from diagrams.full import CONTROLLERS as ALL
+
+    controllers = tuple(ALL if controllers is None else controllers)
     start = time.perf_counter()
-    try:
-        result = run_full(config, **kwargs)
-    except DOCUMENTED_ERRORS as error:
-        return Outcome(name, "error", type(error).__name__, str(error), wall_s=time.perf_counter() - start)
-    outcome = Outcome(name, "ok", metrics=outcome_metrics(result), wall_s=time.perf_counter() - start)
+    diverged: dict[str, str] = {}
+    while True:
+        try:
+            result = run_full(config, controllers=controllers, **kwargs)
+            break
+        except SimulationDiverged as error:
+            culprit = _diverged_baseline(error, controllers) if isolate else None
+            if culprit is None:
+                return Outcome(name, "error", type(error).__name__, str(error), metrics={"diverged_loops": diverged},
+                               wall_s=time.perf_counter() - start)
+            diverged[culprit] = str(error)
+            controllers = tuple(c for c in controllers if c != culprit)
+        except DOCUMENTED_ERRORS as error:
+            return Outcome(name, "error", type(error).__name__, str(error), metrics={"diverged_loops": diverged},
+                           wall_s=time.perf_counter() - start)
+    metrics = outcome_metrics(result)
+    metrics["diverged_loops"] = diverged
+    outcome = Outcome(name, "ok", metrics=metrics, wall_s=time.perf_counter() - start)
     if keep_result:
         outcome.result = result
     return outcome
@@ -227,6 +263,10 @@ def sample_scenario(seed: int, settings: MonteCarloSettings = MonteCarloSettings
 
 
 def _joint_entry(prefix: str, outcome: Outcome, loop: str, bound: float | None) -> dict:
+    if outcome.ok and loop in outcome.metrics.get("diverged_loops", {}):
+        return {f"{prefix}_status": "SimulationDiverged", f"{prefix}_bounded": False, f"{prefix}_inside_bound": False,
+                f"{prefix}_max_error": None, f"{prefix}_rms_error": None, f"{prefix}_saturation_fraction": None,
+                f"{prefix}_gain_rel_error": outcome.metrics.get("gain_rel_error_median")}
     max_error = outcome.metrics.get(f"max_error_after_5s_{loop}") if outcome.ok else None
     bounded = bool(outcome.ok and max_error is not None and math.isfinite(max_error) and max_error < BOUNDED_ERROR_RAD)
     inside = bool(bounded and bound is not None and max_error <= bound)

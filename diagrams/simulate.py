@@ -617,13 +617,38 @@ def run_full(config, controllers=None, include_lqr: bool = True, quiet: bool = T
                                label="calibration (PD)")
         _, w = lumped_disturbance(pd_run.loops["pd"], model)
         measured = disturbance_bounds(w)
-        wbar = dob.wbar if dob.wbar is not None else dob.margin * measured["wbar_measured"]
-        dbar = dob.dbar if dob.dbar is not None else dob.margin * measured["dbar_measured"]
+        wbar = dob.wbar if dob.wbar is not None else max(dob.margin * measured["wbar_measured"], dob.wbar_floor)
+        dbar = dob.dbar if dob.dbar is not None else max(dob.margin * measured["dbar_measured"], dob.dbar_floor)
         calibration["source"] = "measured"
         calibration["iterations"].append({"run": "pd_calibration", "duration_s": duration, **measured,
                                           "wbar_design": wbar, "dbar_design": dbar})
+    from systems.lmi import LmiInfeasibleError
+
+    previous = None
     for attempt in range(max_redesigns + 1):
-        design = design_controller(config, model, wbar, dbar)
+        try:
+            design = design_controller(config, model, wbar, dbar)
+        except LmiInfeasibleError:
+            if previous is None:
+                raise
+            # the measurement that asked for these bounds was taken under the previous (too
+            # aggressive) gains; back off geometrically towards the previous feasible bounds
+            design = None
+            for t in (0.5, 0.25):
+                w_try = previous[0] ** (1 - t) * wbar ** t
+                d_try = previous[1] ** (1 - t) * dbar ** t
+                try:
+                    design = design_controller(config, model, w_try, d_try)
+                    calibration["iterations"].append({"run": f"backoff_{attempt}", "infeasible_wbar": wbar,
+                                                      "infeasible_dbar": dbar, "wbar_design": w_try,
+                                                      "dbar_design": d_try})
+                    wbar, dbar = w_try, d_try
+                    break
+                except LmiInfeasibleError:
+                    continue
+            if design is None:
+                raise
+        previous = (wbar, dbar)
         result = run_full_once(config, design, model, controllers, include_lqr, quiet, label="full")
         measured = result.metrics.get("lumped_disturbance", {})
         ok = (not measured or (measured["wbar_measured"] <= wbar and measured["dbar_measured"] <= dbar))
