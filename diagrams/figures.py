@@ -139,8 +139,10 @@ def fig7_joint_errors(result, path: str | Path) -> Path:
     for j in range(n):
         axes[j][0].set_ylabel(f"$e_{j + 1}$ [rad]")
         axes[j][0].grid(alpha=0.3)
-    if result.design is not None:
-        axes[n][0].axhline(result.design.bound, color="r", ls="--", lw=1, label="certified bound")
+    if getattr(result.design, "bound", None) is not None:
+        certified = result.metrics.get("certified", True)
+        axes[n][0].axhline(result.design.bound, color="r", ls="--", lw=1,
+                           label="certified bound" if certified else "design bound (not certified: bounds exceeded)")
     axes[n][0].axvline(5.0, color="gray", ls=":", lw=1)
     axes[n][0].set_ylabel("|e| [rad]")
     axes[n][0].set_xlabel("t [s]")

@@ -647,7 +647,15 @@ def run_full(config, controllers=None, include_lqr: bool = True, quiet: bool = T
                 except LmiInfeasibleError:
                     continue
             if design is None:
-                raise
+                # no certifiable design for what this run measured: keep the last run (the best
+                # feasible design) and say so - it is reported bounded or not, never certified
+                calibration["iterations"].append({"run": f"infeasible_{attempt}", "infeasible_wbar": wbar,
+                                                  "infeasible_dbar": dbar})
+                calibration["uncertified_reason"] = (
+                    f"the LMI is infeasible for the measured bounds wbar = {wbar:.4g}, dbar = {dbar:.4g} N m; "
+                    f"the run kept the last feasible design (wbar = {previous[0]:.4g}, dbar = {previous[1]:.4g})")
+                wbar, dbar = previous
+                break
         previous = (wbar, dbar)
         result = run_full_once(config, design, model, controllers, include_lqr, quiet, label="full")
         measured = result.metrics.get("lumped_disturbance", {})
@@ -659,7 +667,15 @@ def run_full(config, controllers=None, include_lqr: bool = True, quiet: bool = T
         wbar = max(wbar, dob.margin * measured["wbar_measured"])
         dbar = max(dbar, dob.margin * measured["dbar_measured"])
     calibration["wbar"], calibration["dbar"] = wbar, dbar
-    calibration["measured_within_design"] = calibration["iterations"][-1]["measured_within_design"]
+    within = [it["measured_within_design"] for it in calibration["iterations"] if "measured_within_design" in it]
+    calibration["measured_within_design"] = bool(within[-1])
+    calibration["certified"] = calibration["measured_within_design"] or calibration["source"] == "config"
+    if not calibration["certified"]:
+        # the design's ellipsoid assumed bounds the run exceeded: there is no certificate to be inside
+        result.metrics["uncertified_design_bound"] = result.metrics.pop("certified_bound", None)
+        result.metrics["certified_bound"] = None
+        result.metrics["dob_inside_certified_bound_after_5s"] = False
+    result.metrics["certified"] = calibration["certified"]
     result.calibration = calibration
     return result
 

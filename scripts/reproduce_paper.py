@@ -100,8 +100,9 @@ def main(argv: list[str] | None = None) -> int:
                                           for k, v in entry.items()), file=sys.stderr)
         if "joint" in sections:
             joint = sections["joint"]
+            bound = joint.get("certified_bound")
             print(f"joint: rms after 5 s {joint['rms_error_after_5s']}, certified bound "
-                  f"{joint.get('certified_bound'):.4g} rad", file=sys.stderr)
+                  f"{'none (uncertified design)' if bound is None else f'{bound:.4g} rad'}", file=sys.stderr)
     print(f"wrote {out}/")
     return 0
 

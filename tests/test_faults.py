@@ -1,0 +1,138 @@
+"""Faults and hard cases (diagrams/robustness.py): each ends with a valid result or a documented
+error naming time / block / signal; none crashes or hangs (every run has a wall-time budget)."""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from diagrams.config import ScenarioConfig
+from diagrams.robustness import fault_scenario, run_guarded
+from diagrams.simulate import SimulationDiverged, _require_finite_result, run_cartesian, simulate
+from systems.impedance import LearnerDivergedError
+
+BASE = ScenarioConfig(duration=10.0, max_wall_s=120.0)
+
+
+@pytest.fixture(scope="module")
+def outcomes():
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            cache[name] = run_guarded(fault_scenario(name, BASE), name, keep_result=True)
+        return cache[name]
+    return get
+
+
+def _valid(outcome):
+    assert outcome.ok, f"{outcome.name}: {outcome.error}: {outcome.message}"
+    result = outcome.result
+    for log in result.loops.values():
+        assert np.all(np.isfinite(log.q)) and np.all(np.isfinite(log.torque))
+    assert np.all(np.isfinite(result.cartesian.learned.gain))
+    return result
+
+
+def test_force_noise_and_dropouts_keep_the_certified_bound(outcomes):
+    outcome = outcomes("force_noise_dropout")
+    _valid(outcome)
+    assert outcome.metrics["inside_certified_bound"] is True
+
+
+@pytest.mark.parametrize("name", ["step_Ke", "step_Ce"])
+def test_step_change_learner_reconverges_within_5_percent(outcomes, name):
+    outcome = outcomes(name)
+    _valid(outcome)
+    m = outcome.metrics
+    assert m["gain_error_before_step"] < 0.05
+    assert m["gain_error_peak_after_step"] > 0.05          # the step does change the optimal gain
+    assert m["reconverged"], m
+    assert m["gain_error_max_after_reconvergence"] < 0.05
+    assert m["reconvergence_time_s"] < 3.0                  # measured 0.86 s for both
+    assert m["inside_certified_bound"] is True
+
+
+def test_ten_times_faster_environment(outcomes):
+    outcome = outcomes("fast_environment")
+    _valid(outcome)
+    assert outcome.metrics["gain_rel_error_median"] < 0.05
+
+
+def test_long_saturation_is_a_valid_uncertified_run(outcomes):
+    outcome = outcomes("saturation")
+    result = _valid(outcome)
+    assert outcome.metrics["saturation_fraction_dob"] > 0.1
+    active = np.any(result.loops["dob"].saturation > 0.5, axis=1).astype(int)
+    longest = max(len(run) for run in "".join(map(str, active)).split("0"))
+    assert longest >= 50                                    # >= 0.5 s in one stretch
+    assert result.calibration["source"] == "config"
+    assert result.calibration["measured_within_design"] is False   # the certificate does not apply
+
+
+def test_saturation_with_calibrated_bounds_reports_infeasible_lmi(outcomes):
+    outcome = outcomes("saturation_calibrated")
+    assert outcome.error == "LmiInfeasibleError"
+    assert "tau_max" in outcome.message and "wbar" in outcome.message
+
+
+def test_payload_mid_run(outcomes):
+    outcome = outcomes("payload")
+    _valid(outcome)
+    assert outcome.metrics["inside_certified_bound"] is True
+
+
+def test_exploration_off_learner_does_not_blow_up():
+    config = fault_scenario("exploration_off", dataclasses.replace(BASE, duration=15.0))
+    result = run_cartesian(config)
+    gain = result.learned.gain
+    assert np.all(np.isfinite(gain)) and np.allclose(gain, gain[0])       # keeps L0, never a bad gain
+    assert np.max(np.abs(result.learned.position)) < 0.1
+    # past max_rejections samples without an admissible H_uu the documented error stops the run
+    with pytest.raises(LearnerDivergedError, match=r"axis \d at t = 20\.00 s: H_uu <= 0 .*2000 consecutive"):
+        run_cartesian(dataclasses.replace(config, duration=21.0))
+
+
+def test_paper_learner_reports_cleanly(outcomes):
+    outcome = outcomes("paper_learner")
+    assert outcome.error in ("LearnerDivergedError", "UnreachableError")
+    assert "at t = " in outcome.message
+    with pytest.raises(LearnerDivergedError, match=r"QLearningImpedance axis \d at t = .* s: "):
+        run_cartesian(fault_scenario("paper_learner", BASE))
+
+
+def test_paper_dob_preset_reports_cleanly(outcomes):
+    outcome = outcomes("paper_dob")
+    assert outcome.error == "SimulationDiverged"
+    assert "plant_dob" in outcome.message and "t = " in outcome.message and "joint speed" in outcome.message
+
+
+def test_wall_time_budget_stops_a_run():
+    with pytest.raises(SimulationDiverged, match=r"wall-time budget max_wall_s = 0\.3 s exceeded"):
+        run_cartesian(dataclasses.replace(BASE, duration=200.0, max_wall_s=0.3))
+
+
+def test_non_finite_state_stops_with_block_and_time():
+    from pydrake.systems.primitives import LinearSystem
+
+    from pydrake.systems.framework import DiagramBuilder
+
+    builder = DiagramBuilder()
+    # discrete x(k+1) = 1e100 x(k): overflows to inf after a few samples
+    builder.AddNamedSystem("exploding", LinearSystem(np.array([[1e100]]), np.zeros((1, 0)), np.eye(1),
+                                                     np.zeros((1, 0)), 0.01))
+    system = builder.Build()
+
+    def setup(context):
+        context.SetDiscreteState([1.0])
+    with pytest.raises(SimulationDiverged, match=r"non-finite state at t = .* in block 'exploding'") as info:
+        simulate(system, 1.0, context_setup=setup)
+    assert info.value.block == "exploding" and info.value.time is not None
+
+
+def test_results_with_nan_are_refused():
+    result = run_cartesian(dataclasses.replace(BASE, duration=0.5))
+    position = result.learned.position.copy()
+    position[3, 1] = np.nan
+    result.learned.position = position
+    with pytest.raises(SimulationDiverged, match=r"non-finite position of 'environment_learned' at t = 0\.03"):
+        _require_finite_result(result)
