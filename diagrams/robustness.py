@@ -72,11 +72,16 @@ FAULT_SCENARIOS: dict[str, Callable[[ScenarioConfig], ScenarioConfig]] = {
     # dbar = 0.02 below the measured ones: a valid run whose certificate does not apply.
     "saturation": lambda c: _replace(c, dob={"tau_max": 0.3, "wbar": 0.1, "dbar": 0.02},
                                      disturbance={"amplitude": (0.2, 0.1)}),
-    # the same hard case with calibrated bounds: the documented outcome is LmiInfeasibleError
+    # a 10x external torque with calibrated bounds: the margin makes the first LMI infeasible, the
+    # back-off (0.9 x the bounds) is feasible and the run's measurement stays inside it: certified
     "saturation_calibrated": lambda c: _replace(c, dob={"tau_max": 2.0}, disturbance={"amplitude": (1.0, 0.5)}),
+    # the same torque with tau_max = 0.5 N m: no bound down to 0.25 x the measured one is feasible,
+    # the documented outcome is LmiInfeasibleError (before any DOB simulation)
+    "saturation_uncertifiable": lambda c: _replace(c, dob={"tau_max": 0.5}, disturbance={"amplitude": (1.0, 0.5)}),
     # 0.2 kg at the tip of the true arms at mid-run (the controllers are not told)
     "payload": lambda c: _replace(c, faults={"payload_mass": 0.2, "payload_time": 0.5 * c.duration}),
-    # no exploration at all: the learner must not blow up (it keeps L0; H_uu never admissible)
+    # no exploration at all: the learner must not blow up (it holds L0: nothing identifies H_uu, and
+    # unexcited refusals do not count towards max_rejections)
     "exploration_off": lambda c: _replace(c, exploration={"kind": "none"}),
     # the paper's per-step RLS value iteration (eqs. 30-38) at the default exploration
     "paper_learner": lambda c: _replace(c, learner={"method": "paper"}),
@@ -119,7 +124,8 @@ class Outcome:
 def outcome_metrics(result) -> dict:
     """Flat metrics of a finished full run (joint errors, bound, saturation, learned-gain error)."""
     m = result.metrics
-    out = {"certified_bound": m.get("certified_bound"),
+    out = {"certified": m.get("certified"), "certified_bound": m.get("certified_bound"),
+           "uncertified_design_bound": m.get("uncertified_design_bound"),
            "inside_certified_bound": m.get("dob_inside_certified_bound_after_5s")}
     for key in ("rms_error_after_5s", "max_error_after_5s", "saturation_fraction", "max_torque_Nm"):
         for name, value in m.get(key, {}).items():
@@ -289,7 +295,9 @@ def monte_carlo_run(seed: int, settings: MonteCarloSettings = MonteCarloSettings
         main = Outcome(f"mc{seed}", "error", "crash", f"{type(error).__name__}: {error}\n{traceback.format_exc()}")
     bound = main.metrics.get("certified_bound") if main.ok else None
     row.update({"status": main.status if main.ok else main.error, "message": (main.message or "")[:300],
-                "certified_bound": bound, "saturation_fraction": main.metrics.get("saturation_fraction_dob"),
+                "certified": main.metrics.get("certified") if main.ok else False,
+                "certified_bound": bound, "uncertified_design_bound": main.metrics.get("uncertified_design_bound"),
+                "saturation_fraction": main.metrics.get("saturation_fraction_dob"),
                 "reconvergence_time_s": main.metrics.get("reconvergence_time_s"),
                 "reconverged": main.metrics.get("reconverged")})
     for loop in ("dob", "no_dob", "pd"):
@@ -370,6 +378,8 @@ def summarise(rows: list[dict], controllers: tuple[str, ...] = CONTROLLERS) -> d
         summary["step_change_runs"] = {"runs": len(steps), "reconverged": len(times),
                                        "reconvergence_time_s_max": max(times) if times else None,
                                        "reconvergence_time_s_median": float(np.median(times)) if times else None}
+    if rows:
+        summary["certified_fraction"] = float(np.mean([bool(r.get("certified")) for r in rows]))
     bounds = [r["certified_bound"] for r in rows if r.get("certified_bound") is not None]
     if bounds:
         summary["certified_bound_median_rad"] = float(np.median(bounds))

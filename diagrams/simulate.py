@@ -626,36 +626,43 @@ def run_full(config, controllers=None, include_lqr: bool = True, quiet: bool = T
 
     previous = None
     for attempt in range(max_redesigns + 1):
-        try:
-            design = design_controller(config, model, wbar, dbar)
-        except LmiInfeasibleError:
+        # when the requested bounds are infeasible, back off geometrically: towards the previous
+        # feasible bounds on a redesign (the measurement was taken under the previous, too
+        # aggressive gains), by 0.9 .. 0.25 on the first design (the margin, a floor or tau_max made
+        # it infeasible); bounds given in the config are not moved. Whatever design runs, the run's own measurement decides below whether it
+        # is certified; no feasible design at all is the documented LmiInfeasibleError.
+        if calibration["source"] == "config":
+            candidates = [(wbar, dbar)]           # the user's bounds are not moved
+        elif previous is None:
+            candidates = [(wbar * f, dbar * f) for f in (1.0, 0.9, 0.75, 0.5, 0.25)]
+        else:
+            candidates = [(wbar, dbar)] + [(previous[0] ** (1 - t) * wbar ** t, previous[1] ** (1 - t) * dbar ** t)
+                                           for t in (0.5, 0.25)]
+        design = None
+        for w_try, d_try in candidates:
+            try:
+                design = design_controller(config, model, w_try, d_try)
+            except LmiInfeasibleError as error:
+                last_error = error
+                continue
+            if (w_try, d_try) != (wbar, dbar):
+                calibration["iterations"].append({"run": f"backoff_{attempt}", "infeasible_wbar": wbar,
+                                                  "infeasible_dbar": dbar, "wbar_design": w_try,
+                                                  "dbar_design": d_try})
+            wbar, dbar = w_try, d_try
+            break
+        if design is None:
             if previous is None:
-                raise
-            # the measurement that asked for these bounds was taken under the previous (too
-            # aggressive) gains; back off geometrically towards the previous feasible bounds
-            design = None
-            for t in (0.5, 0.25):
-                w_try = previous[0] ** (1 - t) * wbar ** t
-                d_try = previous[1] ** (1 - t) * dbar ** t
-                try:
-                    design = design_controller(config, model, w_try, d_try)
-                    calibration["iterations"].append({"run": f"backoff_{attempt}", "infeasible_wbar": wbar,
-                                                      "infeasible_dbar": dbar, "wbar_design": w_try,
-                                                      "dbar_design": d_try})
-                    wbar, dbar = w_try, d_try
-                    break
-                except LmiInfeasibleError:
-                    continue
-            if design is None:
-                # no certifiable design for what this run measured: keep the last run (the best
-                # feasible design) and say so - it is reported bounded or not, never certified
-                calibration["iterations"].append({"run": f"infeasible_{attempt}", "infeasible_wbar": wbar,
-                                                  "infeasible_dbar": dbar})
-                calibration["uncertified_reason"] = (
-                    f"the LMI is infeasible for the measured bounds wbar = {wbar:.4g}, dbar = {dbar:.4g} N m; "
-                    f"the run kept the last feasible design (wbar = {previous[0]:.4g}, dbar = {previous[1]:.4g})")
-                wbar, dbar = previous
-                break
+                raise last_error
+            # no feasible design for what the last run measured: keep that run (made with the last
+            # feasible design); it is reported bounded or not, and uncertified
+            calibration["iterations"].append({"run": f"infeasible_{attempt}", "infeasible_wbar": wbar,
+                                              "infeasible_dbar": dbar})
+            calibration["uncertified_reason"] = (
+                f"the LMI is infeasible for the measured bounds wbar = {wbar:.4g}, dbar = {dbar:.4g} N m; "
+                f"the run kept the last feasible design (wbar = {previous[0]:.4g}, dbar = {previous[1]:.4g})")
+            wbar, dbar = previous
+            break
         previous = (wbar, dbar)
         result = run_full_once(config, design, model, controllers, include_lqr, quiet, label="full")
         measured = result.metrics.get("lumped_disturbance", {})

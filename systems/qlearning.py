@@ -93,6 +93,8 @@ class LearnerConfig:
     max_state: |x| [m] above this marks the learned loop as unstable (:meth:`AxisLearner.diverged`).
     max_rejections: consecutive samples whose candidate gain was refused (H_uu <= 0 or the minimised
         Q-function not positive) after which :meth:`AxisLearner.diverged` reports the learner stuck.
+        Only excited samples count (applied force != the policy's force): without exploration the
+        Q-function is not identifiable, the learner holds its gain and that is not a divergence.
     evaluate: policy whose Q-function LSTD-Q evaluates: "applied" (default: the low-passed gain
         actually in the loop, soft policy iteration; it is stabilising, so its Q-function exists)
         or "greedy" (the last accepted greedy gain). With the acceptance guard (H_uu > 0 and a
@@ -743,10 +745,17 @@ class AxisLearner:
         eta_next = np.asarray(eta_next, dtype=float)
         if not abs(float(eta_next[0])) <= self.config.max_state:
             new[1] = 3.0                          # the learned loop has left any sane region
+        # a sample whose force is exactly the policy's (no exploration, no sensor noise) says nothing
+        # about H_uu: a refusal then holds the gain but does not count towards max_rejections
+        policy_force = -float(state[self._L] @ z[:-1])
+        excited = abs(fe - policy_force) > 1e-9 * (abs(fe) + abs(policy_force))
+        refusals = new[2]
         if self.config.method == "paper":
             self._update_paper(new, phi, r, eta_next)
         else:
             self._update_statistics(new, phi, r, eta_next)
+        if not excited and new[2] > refusals:
+            new[2] = refusals
         new[0] += 1.0
         return new
 

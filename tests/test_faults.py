@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from diagrams.config import ScenarioConfig
-from diagrams.robustness import fault_scenario, run_guarded
+from diagrams.robustness import DOCUMENTED_ERRORS, FAULT_SCENARIOS, fault_scenario, run_guarded
 from diagrams.simulate import SimulationDiverged, _require_finite_result, run_cartesian, simulate
 from systems.impedance import LearnerDivergedError
 
@@ -31,6 +31,16 @@ def _valid(outcome):
         assert np.all(np.isfinite(log.q)) and np.all(np.isfinite(log.torque))
     assert np.all(np.isfinite(result.cartesian.learned.gain))
     return result
+
+
+@pytest.mark.parametrize("name", sorted(FAULT_SCENARIOS))
+def test_every_fault_scenario_ends_valid_or_with_a_documented_error(outcomes, name):
+    outcome = outcomes(name)              # run_guarded re-raises anything that is not documented
+    if outcome.ok:
+        _valid(outcome)
+    else:
+        assert outcome.error in {error.__name__ for error in DOCUMENTED_ERRORS}
+        assert outcome.message
 
 
 def test_force_noise_and_dropouts_keep_the_certified_bound(outcomes):
@@ -69,8 +79,19 @@ def test_long_saturation_is_a_valid_uncertified_run(outcomes):
     assert result.calibration["measured_within_design"] is False   # the certificate does not apply
 
 
-def test_saturation_with_calibrated_bounds_reports_infeasible_lmi(outcomes):
+def test_saturation_calibrated_backs_off_to_a_certified_design(outcomes):
     outcome = outcomes("saturation_calibrated")
+    _valid(outcome)
+    iterations = {it["run"]: it for it in outcome.result.calibration["iterations"]}
+    requested, backoff, run = iterations["pd_calibration"], iterations["backoff_0"], iterations["dob_0"]
+    assert backoff["infeasible_wbar"] == requested["wbar_design"] > backoff["wbar_design"]
+    # certified because the DOB run's own measurement is inside the backed-off bounds
+    assert run["wbar_measured"] <= backoff["wbar_design"] and run["dbar_measured"] <= backoff["dbar_design"]
+    assert outcome.metrics["inside_certified_bound"] is True
+
+
+def test_saturation_uncertifiable_is_the_documented_lmi_error(outcomes):
+    outcome = outcomes("saturation_uncertifiable")
     assert outcome.error == "LmiInfeasibleError"
     assert "tau_max" in outcome.message and "wbar" in outcome.message
 
@@ -82,14 +103,13 @@ def test_payload_mid_run(outcomes):
 
 
 def test_exploration_off_learner_does_not_blow_up():
-    config = fault_scenario("exploration_off", dataclasses.replace(BASE, duration=15.0))
+    # longer than max_rejections = 2000 samples: unexcited refusals hold the gain, they are no divergence
+    config = fault_scenario("exploration_off", dataclasses.replace(BASE, duration=30.0))
     result = run_cartesian(config)
     gain = result.learned.gain
     assert np.all(np.isfinite(gain)) and np.allclose(gain, gain[0])       # keeps L0, never a bad gain
     assert np.max(np.abs(result.learned.position)) < 0.1
-    # past max_rejections samples without an admissible H_uu the documented error stops the run
-    with pytest.raises(LearnerDivergedError, match=r"axis \d at t = 20\.00 s: H_uu <= 0 .*2000 consecutive"):
-        run_cartesian(dataclasses.replace(config, duration=21.0))
+    assert np.all(np.isfinite(result.learned.force))
 
 
 def test_paper_learner_reports_cleanly(outcomes):

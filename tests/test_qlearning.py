@@ -407,3 +407,34 @@ def test_bad_shapes():
         AxisLearner(LearnerConfig(initial_gain=(1.0, 2.0, 3.0)), 1.0, 1.0)
     with pytest.raises(ValueError, match="Be must be finite"):
         augmented_system(0.9, float("inf"), 1.0)
+
+
+def _feed(learner, a, b, exploration_std, steps, rng):
+    """Transitions of x(k+1) = a x + b fe at random x (a non-stabilising policy when gamma a^2 > 1)."""
+    state = learner.initial_state()
+    for _ in range(steps):
+        eta = np.array([rng.normal() * 0.01, 0.05])
+        fe = -float(learner.gain(state) @ eta) + exploration_std * rng.normal()
+        state = learner.update(state, eta, fe, np.array([a * eta[0] + b * fe, eta[1]]))
+        if learner.diverged(state):
+            return state
+    return state
+
+
+def test_excited_learner_with_no_admissible_h_uu_is_reported_diverged():
+    # L0 = 0 on an unstable environment (gamma a^2 = 1.43 > 1): its Q-function does not exist, every
+    # candidate is refused while the data are excited, and the learner says so after max_rejections
+    learner = AxisLearner(LearnerConfig(max_rejections=50))
+    state = _feed(learner, 1.2, 0.1, 1e-3, 300, np.random.default_rng(0))
+    message = learner.diverged(state)
+    assert message is not None and "H_uu <= 0" in message and "50 consecutive" in message
+    assert state[2] == 50 and state[0] <= 60        # 50 refusals in a row, from (almost) the start
+
+
+def test_unexcited_refusals_hold_the_gain_without_divergence():
+    # the same data without exploration: fe = -L eta exactly, nothing identifies H_uu, the refusals
+    # hold L0 and are not counted (exploration switched off must not end the run)
+    learner = AxisLearner(LearnerConfig(max_rejections=50))
+    state = _feed(learner, 1.2, 0.1, 0.0, 300, np.random.default_rng(0))
+    assert learner.diverged(state) is None and state[0] == 300 and state[2] == 0
+    np.testing.assert_array_equal(learner.gain(state), np.zeros(2))
