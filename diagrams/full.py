@@ -27,7 +27,7 @@ from systems.dob import DobController, PdGravityController
 from systems.exosystem import ReferenceExosystem
 from systems.lmi import DobDesign, default_disturbance_model, design_dob_gains
 from systems.nominal_model import NominalModel, nominal_model_from_arm
-from systems.reference import InteractionTorque, JointReference, ReferenceSmoother
+from systems.reference import InteractionTorque, JointReference, ReferenceSmoother, TipSpatialForce
 from systems.sensors import ForceSensor
 
 CONTROLLERS = ("dob", "no_dob", "pd")
@@ -141,22 +141,20 @@ def _add_joint_loop(builder: DiagramBuilder, config: ScenarioConfig, name: str, 
         plant = builder.AddNamedSystem(f"plant_{name}", build_arm_plant(config.arm, 0.0))
         scene_graph = None
     plant.SetDefaultPositions(np.asarray(config.arm.q0, dtype=float))   # q(0), at rest
-    n = plant.num_velocities()
     controller = builder.AddNamedSystem(f"controller_{name}", controller)
     # tau_e = J(q)^T fe twice: on the plant (continuous in q, fe held over the period) and at the
     # controller's tick (fe(k) of the same tick, J(q(kT))): equal at t = kT, and the plant's path
     # has no Python output that depends on time, so integrator sub-steps do not re-run the learner.
     interaction = builder.AddNamedSystem(f"interaction_torque_{name}", InteractionTorque(config.arm.lengths))
-    plant_interaction = builder.AddNamedSystem(f"plant_interaction_torque_{name}",
-                                               InteractionTorque(config.arm.lengths))
-    applied = builder.AddNamedSystem(f"applied_torque_{name}", Adder(2, n))
+    # the plant feels the held force at its tip through Drake's spatial-force port (J^T fe in C++ at
+    # every integrator stage; the Python block runs once per sample), the disturbance torque on the
+    # generalised-force port; the controller gets J(q)^T fe of the measured force at its sample
+    tip_force = builder.AddNamedSystem(f"tip_force_{name}", TipSpatialForce(plant))
     builder.Connect(plant.get_state_output_port(), interaction.GetInputPort("state"))
     builder.Connect(measured_force, interaction.GetInputPort("interaction_force"))
-    builder.Connect(plant.get_state_output_port(), plant_interaction.GetInputPort("state"))
-    builder.Connect(held_force.get_output_port(), plant_interaction.GetInputPort("interaction_force"))
-    builder.Connect(plant_interaction.GetOutputPort("generalized_force"), applied.get_input_port(0))
-    builder.Connect(disturbance.get_output_port(0), applied.get_input_port(1))
-    builder.Connect(applied.get_output_port(0), plant.get_applied_generalized_force_input_port())
+    builder.Connect(held_force.get_output_port(), tip_force.GetInputPort("interaction_force"))
+    builder.Connect(tip_force.GetOutputPort("spatial_forces"), plant.get_applied_spatial_force_input_port())
+    builder.Connect(disturbance.get_output_port(0), plant.get_applied_generalized_force_input_port())
     builder.Connect(plant.get_state_output_port(), controller.GetInputPort("state"))
     builder.Connect(reference.GetOutputPort("reference"), controller.GetInputPort("reference"))
     builder.Connect(reference.GetOutputPort("next_reference"), controller.GetInputPort("next_reference"))

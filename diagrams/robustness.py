@@ -23,12 +23,12 @@ from typing import Callable
 
 import numpy as np
 
-from diagrams.config import (DisturbanceConfig, DobConfig, EnvironmentConfig, FaultConfig, ScenarioConfig)
+from diagrams.config import DisturbanceConfig, EnvironmentConfig, FaultConfig, ScenarioConfig
 from diagrams.simulate import SimulationDiverged, gain_relative_error, run_full
 from systems.arm import ArmParameters, UnreachableError
 from systems.impedance import LearnerDivergedError
 from systems.lmi import CertificateError, LmiInfeasibleError
-from systems.qlearning import ExplorationConfig, LearnerConfig
+from systems.qlearning import ExplorationConfig
 
 #: errors a run may end with, each naming time / block / signal or the data at fault
 DOCUMENTED_ERRORS = (SimulationDiverged, LearnerDivergedError, UnreachableError, LmiInfeasibleError,

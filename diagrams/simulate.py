@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import sys
 import time
 from dataclasses import dataclass, field
@@ -15,7 +16,7 @@ from typing import Callable
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import Diagram
+from pydrake.systems.framework import Diagram, EventStatus
 
 from diagrams.cartesian import CartesianHandles, CartesianLoop, build_cartesian_diagram
 from diagrams.config import CartesianConfig, config_to_dict
@@ -91,6 +92,17 @@ class DivergenceMonitor:
         self.failure: tuple[float, str, str] | None = None   # (time, block, signal) of the stop
         self._continuous = [system for system in diagram.GetSystems()
                             if system.CreateDefaultContext().num_continuous_states() > 0]
+        # where each plant's velocities sit in the root continuous state (found by writing 0..N-1
+        # into a root context and reading the subsystems back), so a step reads one vector
+        root = diagram.CreateDefaultContext()
+        size = root.num_continuous_states()
+        root.get_mutable_continuous_state_vector().SetFromVector(np.arange(size, dtype=float))
+        self._speeds: list[tuple[str, np.ndarray]] = []
+        for system in self._continuous:
+            slots = system.GetMyContextFromRoot(root).get_continuous_state_vector().CopyToVector().astype(int)
+            self._speeds.append((system.get_name(), slots[len(slots) // 2:] if hasattr(system, "num_velocities")
+                                 else slots))
+        self._speed_list = [int(i) for _, slots in self._speeds for i in slots]
 
     def _culprit(self, root) -> tuple[str, str]:
         for system in self.diagram.GetSystems():
@@ -106,38 +118,41 @@ class DivergenceMonitor:
                                                f"{np.flatnonzero(~np.isfinite(x)).tolist()}")
         return "unknown", "unknown state"
 
-    def _too_fast(self, root) -> tuple[str, str] | None:
-        for system in self._continuous:
-            x = system.GetMyContextFromRoot(root).get_continuous_state_vector().CopyToVector()
-            v = x[len(x) // 2:] if hasattr(system, "num_velocities") else x
+    def _too_fast(self, x: np.ndarray, values: list[float]) -> tuple[str, str] | None:
+        """The first plant whose joint speed (in the root continuous state ``x``) is beyond the limit."""
+        limit = self.max_joint_speed
+        if all(-limit <= values[i] <= limit for i in self._speed_list):
+            return None
+        for name, slots in self._speeds:
+            v = x[slots]
             if len(v) and np.max(np.abs(v)) > self.max_joint_speed:
                 index = int(np.argmax(np.abs(v)))
-                return system.get_name(), (f"joint speed v[{index}] = {v[index]:.4g} rad/s beyond "
-                                           f"max_joint_speed = {self.max_joint_speed:g} rad/s")
+                return name, (f"joint speed v[{index}] = {v[index]:.4g} rad/s beyond "
+                              f"max_joint_speed = {self.max_joint_speed:g} rad/s")
         return None
 
     def _fail(self, root, block: str, signal: str, what: str):
-        from pydrake.systems.framework import EventStatus
-
         t = root.get_time()
         self.failure = (t, block, signal)
         return EventStatus.Failed(self.diagram, f"{_TAG} {what} at t = {t:.4f} s in block {block!r}: {signal}")
 
     def __call__(self, root):
-        from pydrake.systems.framework import EventStatus
-
         if self._start is None:
             self._start = time.perf_counter()
         self._count += 1
-        finite = np.all(np.isfinite(root.get_continuous_state_vector().CopyToVector()))
+        x = root.get_continuous_state_vector().CopyToVector()
+        values = x.tolist()
+        finite = math.isfinite(sum(values)) or bool(np.all(np.isfinite(x)))   # finite sum: the cheap path
         if finite and self._count % self.discrete_every == 0:
             discrete = root.get_discrete_state()
-            finite = all(np.all(np.isfinite(discrete.get_vector(i).value())) for i in range(discrete.num_groups()))
+            vectors = [discrete.get_vector(i).value() for i in range(discrete.num_groups())]
+            finite = (math.isfinite(sum(float(v.sum()) for v in vectors))
+                      or all(np.all(np.isfinite(v)) for v in vectors))
         if not finite:
             block, signal = self._culprit(root)
             return self._fail(root, block, signal, "non-finite state")
         if self.max_joint_speed is not None:
-            fast = self._too_fast(root)
+            fast = self._too_fast(x, values)
             if fast is not None:
                 return self._fail(root, fast[0], fast[1], "state out of range")
         if self.max_wall_s is not None and time.perf_counter() - self._start > self.max_wall_s:
@@ -348,6 +363,16 @@ def collect_cartesian(config: CartesianConfig, handles: CartesianHandles, contex
     return result
 
 
+def _write_table(path: str | Path, header: list[str], columns: list[np.ndarray]) -> None:
+    """One CSV of column blocks (each (N,) x k) stacked side by side, 10 significant digits."""
+    table = np.hstack(columns)
+    with open(path, "w", newline="", encoding="utf-8") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(header)
+        for row in table:
+            writer.writerow([f"{v:.10g}" for v in row])
+
+
 def write_cartesian_csv(result: CartesianResult, path: str | Path) -> None:
     """One row per sample with the columns listed in the README."""
     n_axes = result.learned.position.shape[1]
@@ -368,12 +393,7 @@ def write_cartesian_csv(result: CartesianResult, path: str | Path) -> None:
     if result.lqr is not None:
         columns.append(result.lqr.gain.reshape(len(result.t), -1))
     columns.append(result.learned.cost_to_go)
-    table = np.hstack(columns)
-    with open(path, "w", newline="", encoding="utf-8") as handle:
-        writer = csv.writer(handle)
-        writer.writerow(header)
-        for row in table:
-            writer.writerow([f"{v:.10g}" for v in row])
+    _write_table(path, header, columns)
 
 
 def write_metrics(path: str | Path, config, sections: dict) -> None:
@@ -701,12 +721,7 @@ def write_joint_csv(result: FullResult, path: str | Path) -> None:
         if name in result.loops:
             header += [f"e{j}_{suffix}" for j in idx]
             columns.append(result.loops[name].q - q_r)
-    table = np.hstack(columns)
-    with open(path, "w", newline="", encoding="utf-8") as handle:
-        writer = csv.writer(handle)
-        writer.writerow(header)
-        for row in table:
-            writer.writerow([f"{v:.10g}" for v in row])
+    _write_table(path, header, columns)
 
 
 def lmi_metrics(design) -> dict:

@@ -35,9 +35,12 @@ import time
 from pathlib import Path
 
 import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.multibody.math import SpatialForce
+from pydrake.multibody.plant import ExternallyAppliedSpatialForce
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import (AffineSystem, ConstantVectorSource, Demultiplexer, LogVectorOutput,
+from pydrake.systems.primitives import (AffineSystem, ConstantValueSource, ConstantVectorSource, Demultiplexer, LogVectorOutput,
                                         MatrixGain, Multiplexer, ZeroOrderHold)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -49,6 +52,7 @@ from diagrams.config import ScenarioConfig  # noqa: E402
 from diagrams.full import add_joint_disturbance, build_full_diagram, design_controller, nominal_model  # noqa: E402
 from diagrams.simulate import DivergenceMonitor, configure_integrator  # noqa: E402
 from systems.arm import build_arm_plant  # noqa: E402
+from systems.reference import TipSpatialForce  # noqa: E402
 
 
 # ----------------------------------------------------------------------------------------------
@@ -138,16 +142,16 @@ def build_floor_diagram(config: ScenarioConfig, controllers=("dob", "no_dob", "p
             plant = builder.AddNamedSystem(f"plant_{name}", build_arm_plant(config.arm, 0.0))
             plant.SetDefaultPositions(q0)
             interaction, it_in = _static(builder, f"interaction_torque_{name}", [4, n], n)
-            plant_interaction, pit_in = _static(builder, f"plant_interaction_torque_{name}", [4, n], n)
             builder.Connect(plant.get_state_output_port(), it_in[0])
             builder.Connect(force.get_output_port(), it_in[1])
-            builder.Connect(plant.get_state_output_port(), pit_in[0])
-            builder.Connect(held_force.get_output_port(), pit_in[1])
-            from pydrake.systems.primitives import Adder
-            applied = builder.AddNamedSystem(f"applied_torque_{name}", Adder(2, n))
-            builder.Connect(plant_interaction.get_output_port(), applied.get_input_port(0))
-            builder.Connect(disturbance.get_output_port(0), applied.get_input_port(1))
-            builder.Connect(applied.get_output_port(), plant.get_applied_generalized_force_input_port())
+            # the tip force as a constant spatial force (Drake still forms J^T F at every stage)
+            tip = TipSpatialForce(plant)
+            spatial = ExternallyAppliedSpatialForce()
+            spatial.body_index, spatial.p_BoBq_B = tip.body_index, tip.p_BoTip_B
+            spatial.F_Bq_W = SpatialForce(np.zeros(3), np.array([0.01, 0.01, 0.0]))
+            tip_force = builder.AddNamedSystem(f"tip_force_{name}", ConstantValueSource(AbstractValue.Make([spatial])))
+            builder.Connect(tip_force.get_output_port(), plant.get_applied_spatial_force_input_port())
+            builder.Connect(disturbance.get_output_port(0), plant.get_applied_generalized_force_input_port())
             # controller: held [torque, F_hat, saturation, xi_e (, b)] from a PD law around q0 with
             # the gravity torque at q0 (keeps the plant at rest like the real loop)
             size = n + 2 * n + n + 2 * n + (n if name == "dob" else 0)
@@ -355,7 +359,7 @@ def main(argv=None) -> int:
     with open(out / "benchmark.json", "w", encoding="utf-8") as handle:
         json.dump(data, handle, indent=2)
     print()
-    print(f"| row | wall median [s] (min-max) | simulated [s] | real-time factor | us / control step |")
+    print("| row | wall median [s] (min-max) | simulated [s] | real-time factor | us / control step |")
     print("|---|---|---|---|---|")
     for name, row in results.items():
         w = row["wall_s"]

@@ -19,7 +19,6 @@ learner (`paper_learner`) run on the same scenario. Writes
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 import json
 import sys
@@ -29,19 +28,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from diagrams.robustness import CONTROLLERS, MonteCarloSettings, run_monte_carlo, summarise  # noqa: E402
-
-
-def write_csv(rows: list[dict], path: Path) -> None:
-    keys: list[str] = []
-    for row in rows:
-        for key in row:
-            if key not in keys:
-                keys.append(key)
-    with open(path, "w", newline="", encoding="utf-8") as handle:
-        writer = csv.DictWriter(handle, fieldnames=keys)
-        writer.writeheader()
-        for row in rows:
-            writer.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in keys})
+from diagrams.sweep import write_csv  # noqa: E402
 
 
 def plot(rows: list[dict], summary: dict, path: Path) -> None:

@@ -17,17 +17,22 @@ update ``started = 0`` and the previous sample is taken as q_r(0) itself, so qdo
 
 :class:`InteractionTorque` maps the force the environment exerts on the tip, ``fe`` (world x-y), to
 the generalised force on the arm ``J(q)^T fe`` (virtual work), for the plant's
-applied-generalized-force port and the controllers' ``interaction_torque`` input (sign convention:
-see ``systems/dob.py``).
+controllers' ``interaction_torque`` input (sign convention: see ``systems/dob.py``).
+:class:`TipSpatialForce` applies the same force to the plant itself, as an
+``ExternallyAppliedSpatialForce`` at the tip frame: Drake forms J^T fe in C++ at every integrator
+stage, while the Python block runs once per change of its (held) input.
 """
 from __future__ import annotations
 
 import math
 
 import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.multibody.math import SpatialForce
+from pydrake.multibody.plant import ExternallyAppliedSpatialForce
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
-from systems.arm import UnreachableError, inverse_kinematics_2link, tip_jacobian
+from systems.arm import UnreachableError, inverse_kinematics_2link, tip_frame, tip_jacobian
 from systems.validation import require_positive, require_shape
 
 _TWO_PI = 2.0 * math.pi
@@ -153,6 +158,35 @@ class InteractionTorque(LeafSystem):
             output.SetFromVector(np.array(((-sy1, -dy2), (sx1, dx2))).T @ fe)
             return
         output.SetFromVector(tip_jacobian(q[:self.n], self.lengths).T @ fe)
+
+
+class TipSpatialForce(LeafSystem):
+    """The interaction force fe (world x-y) [N] as a spatial force on the arm's tip, for the plant's
+    ``applied_spatial_force`` input: same generalised force J(q)^T fe as :class:`InteractionTorque`.
+
+    Input ``interaction_force`` (2,); abstract output ``spatial_forces`` (a list of one
+    ``ExternallyAppliedSpatialForce``: body of the ``"tip"`` frame, point = tip, F = [0; fe; 0]).
+    The output depends on the input alone (no time, no plant state): fed from a zero-order hold it
+    is computed once per sample and cached through the integrator's stages.
+    """
+
+    def __init__(self, plant, model_instance=None):
+        super().__init__()
+        frame = tip_frame(plant, model_instance)
+        self.body_index = frame.body().index()
+        self.p_BoTip_B = np.array(frame.GetFixedPoseInBodyFrame().translation(), dtype=float)
+        self._force = self.DeclareVectorInputPort("interaction_force", 2)
+        self.DeclareAbstractOutputPort(
+            "spatial_forces", lambda: AbstractValue.Make([ExternallyAppliedSpatialForce()]), self._calc,
+            prerequisites_of_calc={self._force.ticket()})
+
+    def _calc(self, context: Context, output) -> None:
+        fe = self._force.Eval(context)
+        force = ExternallyAppliedSpatialForce()
+        force.body_index = self.body_index
+        force.p_BoBq_B = self.p_BoTip_B
+        force.F_Bq_W = SpatialForce(np.zeros(3), np.array((fe[0], fe[1], 0.0)))
+        output.set_value([force])
 
 
 class ReferenceSmoother(LeafSystem):

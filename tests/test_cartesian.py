@@ -9,7 +9,7 @@ import pytest
 
 from diagrams.config import EnvironmentConfig, ScenarioConfig
 from diagrams.simulate import run_cartesian, stage_costs
-from systems.qlearning import ExplorationConfig, LearnerConfig
+from systems.qlearning import ExplorationConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -2,13 +2,12 @@
 import numpy as np
 import pytest
 import scipy.linalg
-from pydrake.systems.analysis import Simulator
 
 from diagrams.cartesian import build_cartesian_diagram
-from diagrams.config import CartesianConfig, EnvironmentConfig
+from diagrams.config import CartesianConfig
 from diagrams.simulate import run_cartesian
 from systems.exosystem import ExosystemConfig
-from systems.impedance import LqrImpedance, QLearningImpedance
+from systems.impedance import LqrImpedance
 from systems.qlearning import ExplorationConfig, LearnerConfig
 
 T = 0.01

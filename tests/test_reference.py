@@ -185,3 +185,60 @@ def test_interaction_torque_is_virtual_work(lengths):
 def test_interaction_torque_bad_lengths():
     with pytest.raises(ValueError, match="lengths"):
         InteractionTorque([0.2, 0.0])
+
+
+def test_tip_spatial_force_applies_closed_form_jacobian_transpose():
+    # M vdot - tau_g at v = 0 with only the tip force applied is the generalised force J(q)^T fe
+    from systems.arm import ArmParameters, build_arm_plant, tip_jacobian
+    from systems.reference import TipSpatialForce
+
+    params = ArmParameters()
+    fe = np.array([0.3, -0.7])
+    builder = DiagramBuilder()
+    plant = builder.AddSystem(build_arm_plant(params))
+    source = builder.AddSystem(ConstantVectorSource(fe))
+    tip = builder.AddSystem(TipSpatialForce(plant))
+    builder.Connect(source.get_output_port(), tip.get_input_port())
+    builder.Connect(tip.get_output_port(), plant.get_applied_spatial_force_input_port())
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    plant_context = plant.GetMyContextFromRoot(context)
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        q = rng.uniform(-np.pi, np.pi, 2)
+        plant.SetPositions(plant_context, q)
+        plant.SetVelocities(plant_context, np.zeros(2))
+        vdot = plant.EvalTimeDerivatives(plant_context).get_vector().CopyToVector()[2:]
+        generalized = plant.CalcMassMatrix(plant_context) @ vdot - plant.CalcGravityGeneralizedForces(plant_context)
+        np.testing.assert_allclose(generalized, tip_jacobian(q, params.lengths).T @ fe, atol=1e-12)
+
+
+def test_tip_spatial_force_is_computed_once_per_held_sample():
+    # fed from a zero-order hold, the block's output is cached through the integrator's stages
+    from pydrake.systems.primitives import Sine, ZeroOrderHold
+
+    from systems.arm import ArmParameters, build_arm_plant
+    from systems.reference import TipSpatialForce
+
+    calls = []
+
+    class Counting(TipSpatialForce):
+        def _calc(self, context, output):
+            calls.append(context.get_time())
+            super()._calc(context, output)
+
+    T = 0.01
+    builder = DiagramBuilder()
+    plant = builder.AddSystem(build_arm_plant(ArmParameters()))
+    sine = builder.AddSystem(Sine(np.full(2, 0.5), np.full(2, 3.0), np.zeros(2)))
+    hold = builder.AddSystem(ZeroOrderHold(T, 2))
+    tip = builder.AddSystem(Counting(plant))
+    builder.Connect(sine.get_output_port(0), hold.get_input_port())
+    builder.Connect(hold.get_output_port(), tip.get_input_port())
+    builder.Connect(tip.get_output_port(), plant.get_applied_spatial_force_input_port())
+    simulator = Simulator(builder.Build())
+    simulator.get_mutable_integrator().set_maximum_step_size(T)
+    simulator.AdvanceTo(1.0)
+    stages = simulator.get_integrator().get_num_derivative_evaluations()
+    assert stages > 300, stages                    # the plant's dynamics ran at several stages per sample
+    assert len(calls) <= 101 + 2                   # the force was formed once per sample

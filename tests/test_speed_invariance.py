@@ -36,7 +36,7 @@ def scipy_gain(Ae, Be, config):
 
 def recompute_cartesian(config, n_steps):
     """Plain recursion of both loops; returns dict of (N, ...) arrays like the diagram's logs."""
-    T, n, m = config.T, config.exosystem.n_axes, config.exosystem.m
+    T, n = config.T, config.exosystem.n_axes
     e = config.environment
     profile = SinusoidProfile(e.Ce_offset, e.Ce_amplitude, e.Ce_rate, e.Ke)
     Wd = config.exosystem.Wd_matrix
