@@ -44,7 +44,7 @@ def plot(rows: list[dict], summary: dict, path: Path) -> None:
     axes[0].bar(x - 0.2, [summary[n]["bounded_fraction"] for n in names], 0.4, label="bounded (no NaN, no error)")
     axes[0].bar(x + 0.2, [summary[n]["inside_bound_fraction"] for n in names], 0.4,
                 label="max |e| after 5 s <= certified bound")
-    axes[0].set_xticks(x, names)
+    axes[0].set_xticks(x, names, rotation=20)
     axes[0].set_ylim(0, 1.05)
     axes[0].set_title(f"fraction of {len(rows)} runs")
     axes[0].legend(fontsize=8, loc="lower left")
@@ -52,6 +52,8 @@ def plot(rows: list[dict], summary: dict, path: Path) -> None:
              if r.get("dob_max_error") is not None and r.get("certified_bound")]
     if ratio:
         axes[1].hist(ratio, bins=20)
+    uncertified = sum(1 for r in rows if not r.get("certified"))
+    axes[1].set_title(f"{len(ratio)} certified runs" + (f" ({uncertified} uncertified not shown)" if uncertified else ""))
     axes[1].axvline(1.0, color="k", ls="--", label="certified bound")
     axes[1].set_xlabel("corrected DOB: max joint error after 5 s / certified bound")
     axes[1].set_ylabel("runs")
@@ -64,7 +66,7 @@ def plot(rows: list[dict], summary: dict, path: Path) -> None:
     axes[2].legend(fontsize=8)
     gains = [r["dob_gain_rel_error"] for r in rows if r.get("dob_gain_rel_error") is not None]
     if gains:
-        axes[2].set_title(f"learned gain error: median {np.median(gains):.2%}")
+        axes[2].set_title(f"joint error (learned-gain error median {np.median(gains):.3%})", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
