@@ -506,8 +506,6 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, polish_
     ``polish_gamma=None``: minimise ``gamma_z``. Otherwise: ``gamma_z <= polish_gamma`` and maximise
     the strictness margin ``t`` of every LMI (``t <= 1``).
     """
-    from pydrake.solvers import MathematicalProgram
-
     N, m = sc.Gamma.shape
     r = sc.Uf.shape[1]
     with_delta = sc.ratio_d > 0.0
@@ -574,11 +572,7 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, polish_
             mats.append(np.block([[1.0 - w0.T @ P2 @ w0, xi0.T], [xi0, Q1]]))
         return mats
 
-    prog = MathematicalProgram()
-    x = prog.NewContinuousVariables(layout.size, "x")
-    for F, used in _affine_lmis(layout, assemble):
-        if len(used):
-            prog.AddLinearMatrixInequalityConstraint(list(F), x[used])
+    prog, x = _lmi_program(layout, assemble, keep_constant=False)
     i_mu_w = layout.index("mu_w")
     budget_vars = [x[i_mu_w]] + ([x[layout.index("mu_d")]] if with_delta else [])
     i_t = layout.index("t")
@@ -592,6 +586,23 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, polish_
         prog.AddBoundingBoxConstraint(0.0, 1.0, x[i_t])
         prog.AddLinearCost([-1.0], 0.0, [x[i_t]])
     return prog, x, layout
+
+
+def _lmi_program(layout, assemble, keep_constant: bool):
+    """A ``MathematicalProgram`` over the packed variables of ``layout`` with one LMI per matrix of
+    ``assemble`` (affine in the variables, see :func:`_affine_lmis`). A matrix that uses no
+    variable is dropped, or with ``keep_constant`` kept visible to the solver (it is then feasible
+    only if already PSD)."""
+    from pydrake.solvers import MathematicalProgram
+
+    prog = MathematicalProgram()
+    x = prog.NewContinuousVariables(layout.size, "x")
+    for F, used in _affine_lmis(layout, assemble):
+        if len(used):
+            prog.AddLinearMatrixInequalityConstraint(list(F), x[used])
+        elif keep_constant:
+            prog.AddLinearMatrixInequalityConstraint([F[0], np.zeros_like(F[0])], x[:1])
+    return prog, x
 
 
 def _solve_once(sc: _Scaled, lam: float, eps: float, p2_floor: float, solver, polish_gamma: float | None = None):
@@ -904,8 +915,6 @@ def theorem_5_1(Phi, Gamma, Wf, Uf, K2, V2, eps: float = 1e-6, solver: str = "cl
     (3, 3) block is 0 this is infeasible for any data (erratum E7). Returns the solver's verdict
     (``feasible`` False on the paper's data), never raises on infeasibility.
     """
-    from pydrake.solvers import MathematicalProgram
-
     start = time.perf_counter()
     Phi, Gamma, Wf, Uf, K2, V2 = _model_matrices(Phi, Gamma, Wf, Uf, K2, V2)
     N, m = Gamma.shape
@@ -943,14 +952,7 @@ def theorem_5_1(Phi, Gamma, Wf, Uf, K2, V2, eps: float = 1e-6, solver: str = "cl
         mats.append(P2 - eps * np.eye(r))
         return mats
 
-    prog = MathematicalProgram()
-    x = prog.NewContinuousVariables(layout.size, "x")
-    for F, used in _affine_lmis(layout, assemble):
-        if len(used):
-            prog.AddLinearMatrixInequalityConstraint(list(F), x[used])
-        else:
-            # constant matrix: feasible only if already PSD; keep it visible to the solver anyway
-            prog.AddLinearMatrixInequalityConstraint([F[0], np.zeros_like(F[0])], x[:1])
+    prog, x = _lmi_program(layout, assemble, keep_constant=True)
     result = _make_solver(solver_name).Solve(prog)
     status = result.get_solution_result()
     feasible = bool(result.is_success())
