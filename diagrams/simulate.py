@@ -696,7 +696,7 @@ def run_full(config, controllers=None, include_lqr: bool = True, quiet: bool = T
     calibration["wbar"], calibration["dbar"] = wbar, dbar
     within = [it["measured_within_design"] for it in calibration["iterations"] if "measured_within_design" in it]
     calibration["measured_within_design"] = bool(within[-1])
-    calibration["certified"] = calibration["measured_within_design"] or calibration["source"] == "config"
+    calibration["certified"] = calibration["measured_within_design"]   # the run's own w inside the bounds used
     if not calibration["certified"]:
         # the design's ellipsoid assumed bounds the run exceeded: there is no certificate to be inside
         result.metrics["uncertified_design_bound"] = result.metrics.pop("certified_bound", None)
