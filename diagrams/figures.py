@@ -45,7 +45,7 @@ def fig4_interaction_force(result: CartesianResult, path: str | Path) -> Path:
     Ud = result.config.exosystem.Ud_matrix[0]
     for a in range(n_axes):
         ax = axes[0][a]
-        window = max(int(round(1.0 / result.config.T)), 1)
+        window = max(min(int(round(1.0 / result.config.T)), len(result.t)), 1)   # runs shorter than 1 s
         kernel = np.ones(window) / window
         ax.plot(result.t, result.learned.force[:, a], color="tab:blue", lw=0.4, alpha=0.35,
                 label="Q-learning, per sample (with exploration)")

@@ -87,6 +87,12 @@ class PresetGains:
     wbar: None = None
     dbar: None = None
 
+    def to_json_dict(self) -> dict:
+        """The gains as run (nested lists), for ``dob_design.json``; nothing certified."""
+        matrices = {key: np.asarray(getattr(self, key), dtype=float).tolist()
+                    for key in ("Phi", "Gamma", "Wf", "Uf", "K1", "K2", "K3", "V1", "V2", "tau_max")}
+        return {**matrices, "bound": None, "certified": False, "name": self.name}
+
     def summary(self) -> dict:
         observer = self.Wf + self.K3 @ self.Uf
         closed = self.Phi + self.Gamma @ self.K1

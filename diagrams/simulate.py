@@ -501,6 +501,7 @@ def joint_metrics(result: FullResult) -> dict:
         if not np.all(np.isfinite(log.q)):
             raise SimulationDiverged(f"joint loop {name!r} produced non-finite joint angles", None,
                                      f"plant_{name}", "state")
+    metrics["certified_bound"] = None             # no design (PD only) or printed gains: nothing certified
     if result.design is not None and getattr(result.design, "bound", None) is not None:
         metrics["certified_bound"] = float(result.design.bound)
         if "dob" in result.loops and metrics["max_error_after_5s"]["dob"] is not None:
@@ -625,6 +626,7 @@ def run_full(config, controllers=None, include_lqr: bool = True, quiet: bool = T
         gains, model = paper_controller(config)
         result = run_full_once(config, gains, model, controllers, include_lqr, quiet, label="full (paper preset)")
         result.calibration = {"source": "paper_preset", "iterations": [], **gains.summary()}
+        result.metrics["certified"] = False
         return result
     model = nominal_model(config)
     calibration: dict = {"iterations": []}
@@ -646,11 +648,12 @@ def run_full(config, controllers=None, include_lqr: bool = True, quiet: bool = T
 
     previous = None
     for attempt in range(max_redesigns + 1):
-        # when the requested bounds are infeasible, back off geometrically: towards the previous
+        # when the requested bounds are infeasible, back off: geometrically towards the previous
         # feasible bounds on a redesign (the measurement was taken under the previous, too
         # aggressive gains), by 0.9 .. 0.25 on the first design (the margin, a floor or tau_max made
-        # it infeasible); bounds given in the config are not moved. Whatever design runs, the run's own measurement decides below whether it
-        # is certified; no feasible design at all is the documented LmiInfeasibleError.
+        # it infeasible); bounds given in the config are not moved. Whatever design runs, the run's
+        # own measurement decides below whether it is certified; no feasible first design at all is
+        # the documented LmiInfeasibleError.
         if calibration["source"] == "config":
             candidates = [(wbar, dbar)]           # the user's bounds are not moved
         elif previous is None:

@@ -19,6 +19,7 @@ from pathlib import Path
 from diagrams.cartesian import build_cartesian_diagram
 from diagrams.config import ScenarioConfig, config_from_dict
 from diagrams.full import build_full_diagram
+from diagrams.robustness import DOCUMENTED_ERRORS
 from diagrams.figures import (fig3_impedance_gain, fig4_interaction_force, fig5_cost_to_go, fig6_joint_positions,
                               fig7_joint_errors, gain_error_figure)
 from diagrams.simulate import (lmi_metrics, run_cartesian, run_full, write_cartesian_csv, write_joint_csv,
@@ -63,6 +64,17 @@ def main(argv: list[str] | None = None) -> int:
     config = build_config(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    try:
+        return _reproduce(args, config, out)
+    except DOCUMENTED_ERRORS as error:
+        # a documented stop (docs/robustness.md): say it in one line and keep the provenance
+        write_metrics(out / "metrics.json", config, {"error": {"type": type(error).__name__, "message": str(error)}})
+        print(f"reproduce_paper: the run stopped with {type(error).__name__}: {error}\n"
+              f"(configuration and error in {out / 'metrics.json'}; no figures written)", file=sys.stderr)
+        return 2
+
+
+def _reproduce(args: argparse.Namespace, config: ScenarioConfig, out: Path) -> int:
     sections: dict = {}
     if args.part == "cartesian":
         result = run_cartesian(config, include_lqr=True, quiet=args.quiet)
@@ -77,7 +89,12 @@ def main(argv: list[str] | None = None) -> int:
         with open(out / "dob_design.json", "w", encoding="utf-8") as handle:
             json.dump(full.design.to_json_dict(), handle, indent=2)
         sections["joint"] = {**full.metrics, "calibration": full.calibration}
-        sections["lmi"] = lmi_metrics(full.design)
+        # the LMI certificate is the design's; whether it applies to this run is the run's own
+        # measurement of w against the design's bounds (docs/decisions.md item 18)
+        if hasattr(full.design, "verify"):
+            sections["lmi"] = {**lmi_metrics(full.design), "applies_to_run": bool(full.metrics.get("certified", False))}
+        else:
+            sections["lmi"] = {"status": "none: dob.preset = 'paper' (printed gains, no LMI)", **full.design.summary()}
         sections["timing"] = {"full_wall_s": full.wall_s}
         diagram = build_full_diagram(config, full.design, full.model)[0]   # the diagram that ran, for its picture
         controller_only = build_full_diagram(config, full.design, full.model, ("dob",), include_lqr=False)[0]

@@ -745,7 +745,7 @@ class AxisLearner:
         eta_next = np.asarray(eta_next, dtype=float)
         if not abs(float(eta_next[0])) <= self.config.max_state:
             new[1] = 3.0                          # the learned loop has left any sane region
-        # a sample whose force is exactly the policy's (no exploration, no sensor noise) says nothing
+        # a sample whose force is exactly the policy's (no exploration) says nothing
         # about H_uu: a refusal then holds the gain but does not count towards max_rejections
         policy_force = -float(state[self._L] @ z[:-1])
         excited = abs(fe - policy_force) > 1e-9 * (abs(fe) + abs(policy_force))

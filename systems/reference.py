@@ -16,8 +16,8 @@ state ``[q_r(k-1); started]``, updated once per period T (offset 0) with q_r(k).
 update ``started = 0`` and the previous sample is taken as q_r(0) itself, so qdot_r(0) = 0.
 
 :class:`InteractionTorque` maps the force the environment exerts on the tip, ``fe`` (world x-y), to
-the generalised force on the arm ``J(q)^T fe`` (virtual work), for the plant's
-controllers' ``interaction_torque`` input (sign convention: see ``systems/dob.py``).
+the generalised force on the arm ``J(q)^T fe`` (virtual work), for the controllers'
+``interaction_torque`` input (sign convention: see ``systems/dob.py``).
 :class:`TipSpatialForce` applies the same force to the plant itself, as an
 ``ExternallyAppliedSpatialForce`` at the tip frame: Drake forms J^T fe in C++ at every integrator
 stage, while the Python block runs once per change of its (held) input.

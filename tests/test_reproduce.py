@@ -72,6 +72,40 @@ def test_metrics_sections(out):
     for key in ("status", "lam", "bound", "solve_time_s", "solver", "max_vertex_spectral_radius", "max_lmi_eigenvalue"):
         assert key in lmi, key
     assert lmi["solver"] == "clarabel" and lmi["max_vertex_spectral_radius"] < 1 and lmi["max_lmi_eigenvalue"] < 0
+    assert joint["certified"] is True and lmi["applies_to_run"] is True
+
+
+def _reproduce(tmp_path, config: dict, duration: float):
+    config_file = tmp_path / "config.json"
+    config_file.write_text(json.dumps(config))
+    out = tmp_path / "out"
+    process = subprocess.run([sys.executable, str(ROOT / "scripts" / "reproduce_paper.py"), "--out", str(out),
+                              "--duration", str(duration), "--config", str(config_file), "--quiet"],
+                             cwd=ROOT, timeout=600, capture_output=True, text=True)
+    return process, out
+
+
+def test_paper_dob_preset_short_run_is_reported_uncertified(tmp_path):
+    # 0.4 s: before the printed gains throw the arm (0.61 s); no LMI, nothing certified
+    process, out = _reproduce(tmp_path, {"dob": {"preset": "paper"}}, 0.4)
+    assert process.returncode == 0, process.stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["lmi"]["status"].startswith("none") and metrics["lmi"]["model_closed_loop_spectral_radius"] > 1
+    assert metrics["joint"]["certified"] is False and metrics["joint"]["certified_bound"] is None
+    design = json.loads((out / "dob_design.json").read_text())
+    assert design["certified"] is False and np.array(design["K1"]).shape == (2, 4)
+    assert (out / "fig7_joint_errors.png").stat().st_size > 0
+
+
+def test_documented_stop_exits_cleanly_with_provenance(tmp_path):
+    # the paper preset over 2 s: the arm is thrown at t = 0.61 s (SimulationDiverged)
+    process, out = _reproduce(tmp_path, {"dob": {"preset": "paper"}}, 2.0)
+    assert process.returncode == 2
+    assert "Traceback" not in process.stderr
+    assert re.search(r"stopped with SimulationDiverged: .* at t = 0\.6\d+ s in block 'plant_dob'", process.stderr)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["error"]["type"] == "SimulationDiverged" and metrics["config"]["dob"]["preset"] == "paper"
+    assert not (out / "fig7_joint_errors.png").exists()
 
 
 def test_readme_commands_and_ci_agree():
