@@ -148,13 +148,12 @@ def _add_joint_loop(builder: DiagramBuilder, config: ScenarioConfig, name: str, 
         scene_graph = None
     plant.SetDefaultPositions(np.asarray(config.arm.q0, dtype=float))   # q(0), at rest
     controller = builder.AddNamedSystem(f"controller_{name}", controller)
-    # tau_e = J(q)^T fe twice: on the plant (continuous in q, fe held over the period) and at the
-    # controller's tick (fe(k) of the same tick, J(q(kT))): equal at t = kT, and the plant's path
-    # has no Python output that depends on time, so integrator sub-steps do not re-run the learner.
+    # tau_e = J(q)^T fe twice, equal at t = kT: the controller gets J(q(kT))^T fe(k) of the measured
+    # force at its tick; the plant feels the held fe(k) at its tip through Drake's spatial-force
+    # port (J(q(t))^T fe in C++ at every integrator stage; the Python block depends only on the
+    # held force, so it runs once per sample and sub-steps never re-run the learner). The
+    # disturbance torque goes to the generalised-force port.
     interaction = builder.AddNamedSystem(f"interaction_torque_{name}", InteractionTorque(config.arm.lengths))
-    # the plant feels the held force at its tip through Drake's spatial-force port (J^T fe in C++ at
-    # every integrator stage; the Python block runs once per sample), the disturbance torque on the
-    # generalised-force port; the controller gets J(q)^T fe of the measured force at its sample
     tip_force = builder.AddNamedSystem(f"tip_force_{name}", TipSpatialForce(plant))
     builder.Connect(plant.get_state_output_port(), interaction.GetInputPort("state"))
     builder.Connect(measured_force, interaction.GetInputPort("interaction_force"))

@@ -90,19 +90,17 @@ class DivergenceMonitor:
         self._count = 0
         self._start: float | None = None
         self.failure: tuple[float, str, str] | None = None   # (time, block, signal) of the stop
-        self._continuous = [system for system in diagram.GetSystems()
-                            if system.CreateDefaultContext().num_continuous_states() > 0]
         # where each plant's velocities sit in the root continuous state (found by writing 0..N-1
         # into a root context and reading the subsystems back), so a step reads one vector
         root = diagram.CreateDefaultContext()
-        size = root.num_continuous_states()
-        root.get_mutable_continuous_state_vector().SetFromVector(np.arange(size, dtype=float))
-        self._speeds: list[tuple[str, np.ndarray]] = []
-        for system in self._continuous:
-            slots = system.GetMyContextFromRoot(root).get_continuous_state_vector().CopyToVector().astype(int)
-            self._speeds.append((system.get_name(), slots[len(slots) // 2:] if hasattr(system, "num_velocities")
-                                 else slots))
-        self._speed_list = [int(i) for _, slots in self._speeds for i in slots]
+        root.get_mutable_continuous_state_vector().SetFromVector(np.arange(root.num_continuous_states(), dtype=float))
+        self._speeds: list[tuple[str, list[int]]] = []
+        for system in diagram.GetSystems():
+            slots = [int(v) for v in system.GetMyContextFromRoot(root).get_continuous_state_vector().CopyToVector()]
+            if slots:
+                self._speeds.append((system.get_name(), slots[len(slots) // 2:] if hasattr(system, "num_velocities")
+                                     else slots))
+        self._speed_list = [i for _, slots in self._speeds for i in slots]
 
     def _culprit(self, root) -> tuple[str, str]:
         for system in self.diagram.GetSystems():
@@ -118,17 +116,17 @@ class DivergenceMonitor:
                                                f"{np.flatnonzero(~np.isfinite(x)).tolist()}")
         return "unknown", "unknown state"
 
-    def _too_fast(self, x: np.ndarray, values: list[float]) -> tuple[str, str] | None:
-        """The first plant whose joint speed (in the root continuous state ``x``) is beyond the limit."""
+    def _too_fast(self, values: list[float]) -> tuple[str, str] | None:
+        """The first plant whose joint speed (in the root continuous state ``values``) is beyond the limit."""
         limit = self.max_joint_speed
         if all(-limit <= values[i] <= limit for i in self._speed_list):
             return None
         for name, slots in self._speeds:
-            v = x[slots]
-            if len(v) and np.max(np.abs(v)) > self.max_joint_speed:
-                index = int(np.argmax(np.abs(v)))
+            v = [values[i] for i in slots]
+            index = max(range(len(v)), key=lambda j: abs(v[j]))
+            if abs(v[index]) > limit:
                 return name, (f"joint speed v[{index}] = {v[index]:.4g} rad/s beyond "
-                              f"max_joint_speed = {self.max_joint_speed:g} rad/s")
+                              f"max_joint_speed = {limit:g} rad/s")
         return None
 
     def _fail(self, root, block: str, signal: str, what: str):
@@ -152,7 +150,7 @@ class DivergenceMonitor:
             block, signal = self._culprit(root)
             return self._fail(root, block, signal, "non-finite state")
         if self.max_joint_speed is not None:
-            fast = self._too_fast(x, values)
+            fast = self._too_fast(values)
             if fast is not None:
                 return self._fail(root, fast[0], fast[1], "state out of range")
         if self.max_wall_s is not None and time.perf_counter() - self._start > self.max_wall_s:
