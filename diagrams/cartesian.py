@@ -1,6 +1,6 @@
 """The Cartesian (impedance-learning) loop: exosystem -> impedance block <-> environment.
 
-Within one tick k (SPEC 8): the environment's state x(k) and the exosystem's sigma(k) feed the
+Within one tick k (docs/theory.md §8): the environment's state x(k) and the exosystem's sigma(k) feed the
 impedance block, which commands fe(k); the environment's ``next_position`` x(k+1) follows by
 direct feedthrough, and every block updates its discrete state at t = kT.
 

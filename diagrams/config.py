@@ -33,7 +33,7 @@ class EnvironmentConfig:
     ``kind``: ``"sinusoid"`` (eq. 69: Ce(k) = Ce_offset + Ce_amplitude sin(Ce_rate k), Ce_rate in rad
     per sample), ``"constant"`` (Ce = Ce_offset) or ``"step"`` (Ce_offset, Ke -> Ce_after, Ke_after
     at sample ``step_k``). ``p_rest``: the environment's rest point in world x-y [m]; ``None`` means
-    the arm's tip at q(0) (SPEC 1-2). ``x0``: initial environment coordinate [m].
+    the arm's tip at q(0) (docs/theory.md §1-2). ``x0``: initial environment coordinate [m].
     """
 
     kind: str = "sinusoid"
@@ -66,7 +66,7 @@ class EnvironmentConfig:
 
 @dataclass(frozen=True)
 class DobConfig:
-    """Joint-space controller design (SPEC 6, 7).
+    """Joint-space controller design (docs/theory.md §6, 7).
 
     ``preset``: ``"arm"`` (default: ZOH of the nominal arm, default disturbance model Wf = I,
     Uf = Gamma_hat, certified LMI design) or ``"paper"``: the paper's printed model and gains
@@ -77,7 +77,7 @@ class DobConfig:
     ``tau_max`` [N m] per-joint saturation of the feedback part. ``wbar`` [N m], ``dbar`` [N m]:
     bounds on the lumped disturbance w and on its change per sample; ``None`` (default) = measured
     on a calibration run of the scenario and inflated by ``margin`` (the bound is only as honest
-    as they are, SPEC 7). ``observer_pole``: Wf + K3 Uf = observer_pole I.
+    as they are, docs/theory.md §7). ``observer_pole``: Wf + K3 Uf = observer_pole I.
     ``wbar_floor``, ``dbar_floor`` [N m]: lower limits of the *measured* design bounds. The lumped
     disturbance depends on the gains designed from it: from a tiny measured bound (a quiet PD
     calibration) the LMI returns a high-gain K1 that amplifies the arm's inertia error, the DOB
@@ -135,7 +135,7 @@ class DisturbanceConfig:
 
 @dataclass(frozen=True)
 class PdConfig:
-    """PD + nominal-gravity baseline gains (SPEC 6: stable when sampled at 100 Hz)."""
+    """PD + nominal-gravity baseline gains (docs/theory.md §6: stable when sampled at 100 Hz)."""
 
     Kp: tuple = (80.0, 25.0)
     Kd: tuple = (3.0, 0.9)

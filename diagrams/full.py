@@ -1,6 +1,6 @@
 """The full cascade: Cartesian impedance learning -> joint reference -> DOB -> continuous arm.
 
-Data flow of one tick k (SPEC 8): environment x(k) -> Q-learning fe(k) -> environment x(k+1)
+Data flow of one tick k (docs/theory.md §8): environment x(k) -> Q-learning fe(k) -> environment x(k+1)
 (feedthrough) -> IK -> q_bar_r(k), q_bar_r(k+1) -> DOB controller (reads the plant state at kT)
 -> torque held on [kT, (k+1)T) -> continuous MultibodyPlant (true parameters, RK3 with max step
 T), which also receives tau_e = J(q)^T fe plus an external disturbance torque d(t) on its
@@ -63,7 +63,7 @@ class FullHandles:
 
 
 def nominal_model(config: ScenarioConfig) -> NominalModel:
-    """The controller's model: ZOH of the nominal arm, linearised at q(0) (SPEC 6, eq. 43)."""
+    """The controller's model: ZOH of the nominal arm, linearised at q(0) (docs/theory.md §6, eq. 43)."""
     return nominal_model_from_arm(config.nominal_arm, config.T, config.nominal_arm.q0)
 
 

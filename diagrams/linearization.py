@@ -27,7 +27,7 @@ observer holds the constant lumped disturbance ``G - G_hat`` + the ZOH mismatch)
 ``K1 xi_e + K2 F_hat`` there must be inside the linear region of ``sat`` (checked and reported), so
 the Jacobian is the unsaturated vertex ``D = I``.
 
-Why not ``Linearize`` of the closed-loop diagram directly (measured on drake 1.51.1, SPEC 8 made
+Why not ``Linearize`` of the closed-loop diagram directly (measured on drake 1.51.1, docs/theory.md §8 made
 precise): ``Linearize`` accepts only systems that are stateless, purely continuous, or *one* discrete
 state group with one periodic update (``IsDifferenceEquationSystem``). A diagram of a discrete
 plant and a discrete controller has two groups even with the same period, and Drake then *aborts
@@ -58,7 +58,7 @@ plant ZOH ``(Ad, Bd)`` and gravity gradient; Drake's matrix must equal it in eve
 differences: it needs no AutoDiff, so it also checks the plain-Python :class:`DobController`
 (held outputs: one-sample delay, 18 states) against the twin.
 
-Final operating point: the Q-learner converges to the discounted LQR impedance (SPEC 4); its
+Final operating point: the Q-learner converges to the discounted LQR impedance (docs/theory.md §4); its
 steady state on axis i is ``x_i* = -Be L2 sigma_i / (1 - Ae + Be L1)`` (``fe = -L [x; sigma]``,
 ``x+ = Ae x + Be fe``), about 0.96 sigma with the defaults, at the environment parameters of the
 last sample of the scenario; ``q_final = IK(p_rest + x*)`` on the elbow branch of q(0)
@@ -138,7 +138,7 @@ def check_linearizable(system, context) -> str:
         raise NotLinearizableError(
             f"cannot linearise a mixed continuous/discrete system: {summary}. Drake's Linearize would "
             "abort the process. Linearise a discrete-time loop instead (DiscreteTimeApproximation of the "
-            "plant, or a discrete plant) or use finite_difference_jacobian (SPEC 8).")
+            "plant, or a discrete plant) or use finite_difference_jacobian (docs/theory.md §8).")
     if n_continuous:
         return "continuous"
     is_difference, _ = system.IsDifferenceEquationSystem()
@@ -175,7 +175,7 @@ def linearize(system, context, input_port_index=None, output_port_index=None,
         if "scalar conversion" in str(error):
             raise NotLinearizableError(
                 f"cannot linearise {system.get_name()!r}: a block does not support AutoDiff ({error}). Plain "
-                "Python LeafSystems cannot be converted (SPEC 8): use the @TemplateSystem twin (e.g. "
+                "Python LeafSystems cannot be converted (docs/theory.md §8): use the @TemplateSystem twin (e.g. "
                 "systems.dob.DobControllerT) or finite_difference_jacobian.") from error
         raise
 
@@ -634,13 +634,13 @@ def _closed_loop_case(model, design, plant_params, q_op, reference_eigs, fd_step
     return record, A
 
 
-SPEC_WBAR, SPEC_DBAR = 1.0, 0.58   # N m, SPEC 7's bounds for the arm with Uf = Gamma_hat
+DEFAULT_WBAR, DEFAULT_DBAR = 1.0, 0.58   # N m, docs/theory.md §7's bounds for the arm with Uf = Gamma_hat
 
 
 def analyze(config=None, wbar: float | None = None, dbar: float | None = None) -> dict:
     """Every case of the issue; returns the JSON-ready report (see scripts/linearize.py).
 
-    ``wbar``/``dbar`` default to ``config.dob`` when given there, else SPEC 7's 1.0 / 0.58 N m (the
+    ``wbar``/``dbar`` default to ``config.dob`` when given there, else docs/theory.md §7's 1.0 / 0.58 N m (the
     scenario's calibration run is a full simulation; the linear analysis only needs a certified K1).
     """
     from diagrams.config import ScenarioConfig
@@ -650,9 +650,9 @@ def analyze(config=None, wbar: float | None = None, dbar: float | None = None) -
     start = time.perf_counter()
     config = ScenarioConfig() if config is None else config
     if wbar is None:
-        wbar = config.dob.wbar if config.dob.wbar is not None else SPEC_WBAR
+        wbar = config.dob.wbar if config.dob.wbar is not None else DEFAULT_WBAR
     if dbar is None:
-        dbar = config.dob.dbar if config.dob.dbar is not None else SPEC_DBAR
+        dbar = config.dob.dbar if config.dob.dbar is not None else DEFAULT_DBAR
     nominal, true_arm = config.nominal_arm, config.arm
     q0 = np.asarray(nominal.q0, dtype=float)
     q_final, final_info = final_operating_point(config)

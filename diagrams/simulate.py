@@ -461,7 +461,7 @@ def lumped_disturbance(log: JointLog, model) -> tuple[np.ndarray, np.ndarray]:
     """F(k) of eq. (46)-(47) measured on a run, and its matched part w(k) = pinv(Gamma) F(k).
 
     ``q_bar(k+1) = Phi q_bar(k) + Gamma u(k) - Gamma tau_e(k) + F(k)`` with u = tau - G_hat(q) and
-    the paper's tau_e = -interaction (SPEC 6), so ``F = q_bar(k+1) - Phi q_bar - Gamma (u + interaction)``.
+    the paper's tau_e = -interaction (docs/theory.md §6), so ``F = q_bar(k+1) - Phi q_bar - Gamma (u + interaction)``.
     The interaction torque of sample k is the one logged at kT (it varies slightly with q inside the
     period; that variation is part of F too).
     """
@@ -516,7 +516,7 @@ def joint_metrics(result: FullResult) -> dict:
 
 
 def configure_integrator(simulator: Simulator, config) -> None:
-    """Error-controlled RK3 with max step T for the continuous plant (SPEC 8)."""
+    """Error-controlled RK3 with max step T for the continuous plant (docs/theory.md §8)."""
     from pydrake.systems.analysis import ResetIntegratorFromFlags
 
     integrator = ResetIntegratorFromFlags(simulator, "runge_kutta3", config.T)
@@ -609,7 +609,7 @@ def run_full(config, controllers=None, include_lqr: bool = True, quiet: bool = T
              ) -> FullResult:
     """Design the DOB from the scenario's measured lumped disturbance, then run the full diagram.
 
-    Bounds (SPEC 7: they must come from the scenario, not be chosen to fit): unless ``config.dob``
+    Bounds (docs/theory.md §7: they must come from the scenario, not be chosen to fit): unless ``config.dob``
     gives ``wbar`` and ``dbar``, a calibration run with the PD baseline measures w(k) = pinv(Gamma)
     F(k) on the same scenario; the design uses ``margin`` x the measured max |w| and max |w(k+1) -
     w(k)|. After the real run, w is measured again on the DOB loop; if it exceeds the design's

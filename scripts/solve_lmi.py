@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Solve the corrected DOB LMI (SPEC 7) and show the paper's Theorem 5.1 failing (E7).
+"""Solve the corrected DOB LMI (docs/theory.md §7) and show the paper's Theorem 5.1 failing (E7).
 
     python scripts/solve_lmi.py [--tau-max 5] [--wbar 1.0] [--dbar 0.58] [--joint-k3] [--json out.json]
 

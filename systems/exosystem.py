@@ -3,7 +3,7 @@
 One exosystem of dimension m per Cartesian axis (the same ``Wd``, ``Ud`` on every axis, its own
 ``sigma(0)``). The paper's default is ``Wd = Ud = 1`` (a constant set point); a 2x2 rotation gives
 a sine. ``sigma(0)`` must be nonzero on every learned axis: with ``sigma_i = 0`` the regressors of
-that axis vanish and the learner's statistics become singular (SPEC 3).
+that axis vanish and the learner's statistics become singular (docs/theory.md §3).
 """
 from __future__ import annotations
 

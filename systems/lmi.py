@@ -10,7 +10,7 @@ The closed loop of the paper (eqs. 55-60), per saturation vertex ``l``:
 with ``Y2_l = Gamma (Dl K2 + Dl- V2) Uf`` and ``Y3_l = Y2_l + Uf`` (eq. 58), where ``Dl`` runs over the
 ``2^n`` diagonal 0/1 matrices (Lemma 4.1; the paper says ``2n``, erratum E6) and ``Dl- = I - Dl``.
 
-What is implemented (SPEC section 7):
+What is implemented (docs/theory.md §7):
 
 * :func:`theorem_5_1` builds the paper's condition ``S4 < 0`` (eq. 68) exactly as printed. Its
   (3, 3) block is the zero matrix, so ``S4`` can never be negative definite: the program is
@@ -25,7 +25,7 @@ What is implemented (SPEC section 7):
   search over ``lam``. Every design is verified independently with numpy eigenvalues
   (:meth:`DobDesign.verify`); an uncertified design raises :class:`CertificateError`.
 
-Numerics (SPEC 7): the program is solved in scaled coordinates ``xi = S xi_s`` (positions vs
+Numerics (docs/theory.md §7): the program is solved in scaled coordinates ``xi = S xi_s`` (positions vs
 velocities, ``S`` diagonal), ``w = wbar w_s``, ``w~ = wbar w~_s``, ``delta = dbar delta_s``; the
 linear-region LMI is divided by its margin ``s_i``; ``P2 >= p2_floor I`` (scaled); after the line
 search the best ``lam`` is re-solved once more maximising a strictness margin while keeping
@@ -153,7 +153,7 @@ def _make_solver(name: str):
 
 
 # ----------------------------------------------------------------------------------------------
-# disturbance model (SPEC 6)
+# disturbance model (docs/theory.md §6)
 # ----------------------------------------------------------------------------------------------
 
 
@@ -177,7 +177,7 @@ def observer_gain_for_pole(Wf: np.ndarray, Uf: np.ndarray, observer_pole: float 
 
 
 def default_disturbance_model(Gamma: np.ndarray, observer_pole: float = 0.5):
-    """The project's disturbance exosystem (SPEC 6), replacing the paper's unstable ``Wf`` (E8).
+    """The project's disturbance exosystem (docs/theory.md §6), replacing the paper's unstable ``Wf`` (E8).
 
     ``w`` in R^n in torque units (a slowly varying matched disturbance): ``Wf = I_n``,
     ``Uf = Gamma_hat``, ``K2 = V2 = -pinv(Gamma_hat)`` (so ``K2 F_hat = -w_hat`` cancels it) and
@@ -209,7 +209,7 @@ def default_disturbance_model(Gamma: np.ndarray, observer_pole: float = 0.5):
 class Certificate:
     """Result of the independent numpy check of a design (all in original units).
 
-    ``vertex_lmi_min_eigenvalues``: min eigenvalue of each vertex LMI of SPEC 7 (the ``>= 0``
+    ``vertex_lmi_min_eigenvalues``: min eigenvalue of each vertex LMI of docs/theory.md §7 (the ``>= 0``
     form, Jacobi-scaled) at the recovered gains; must be > 0. ``max_lmi_eigenvalue`` is the same
     number in the paper's ``< 0`` sign convention: the largest eigenvalue of ``-LMI`` over all
     vertices (must be < 0); ``worst_lmi_margin = -max_lmi_eigenvalue``.
@@ -283,7 +283,7 @@ def _check_design(d: "DobDesign", tol: float = 0.0) -> tuple[Certificate, list[s
         bottom = [np.zeros((r, N)), observer, np.zeros((r, r))] + ([-np.eye(r)] if with_delta else [])
         M = np.block([top, bottom])
         diss.append(_min_eig(D_inv_sqrt @ (D - M.T @ Pbar @ M) @ D_inv_sqrt))
-        # the LMI of SPEC 7 itself, at Q1 = P1^-1, X1 = K1 Q1, X2 = V1 Q1, X3 = P2 K3
+        # the LMI of docs/theory.md §7 itself, at Q1 = P1^-1, X1 = K1 Q1, X2 = V1 Q1, X3 = P2 K3
         A1 = d.Phi @ Q1 + d.Gamma @ Dl @ X1 + d.Gamma @ Dm @ X2
         left_diag = [lam * Q1, lam * P2, mu_w * np.eye(r)] + ([mu_d * np.eye(r)] if with_delta else [])
         L = np.zeros((sum(sizes), sum(sizes)))
@@ -420,7 +420,7 @@ class DobDesign:
 
 
 # ----------------------------------------------------------------------------------------------
-# the corrected LMI (SPEC 7), in scaled coordinates
+# the corrected LMI (docs/theory.md §7), in scaled coordinates
 # ----------------------------------------------------------------------------------------------
 
 
@@ -668,7 +668,7 @@ def design_dob_gains(
     polish_slack: float = 0.01,
     rescale: bool = True,
 ) -> DobDesign:
-    """Design ``K1, V1`` (and ``K3`` if ``K3='joint'``) from the corrected LMI of SPEC 7.
+    """Design ``K1, V1`` (and ``K3`` if ``K3='joint'``) from the corrected LMI of docs/theory.md §7.
 
     Parameters: the nominal model ``Phi`` (N, N), ``Gamma`` (N, n); the disturbance model ``Wf`` (r, r),
     ``Uf`` (N, r) and the fixed feed-forward gains ``K2``, ``V2`` (n, N) (see
@@ -792,7 +792,7 @@ def design_dob_gains(
                 break
         else:
             raise LmiInfeasibleError(
-                f"corrected DOB LMI (SPEC 7) infeasible for every lam tried {sorted(round(v, 4) for v in grid0)} "
+                f"corrected DOB LMI (docs/theory.md §7) infeasible for every lam tried {sorted(round(v, 4) for v in grid0)} "
                 f"with tau_max = {tau_max}, wbar = {wbar:g}, dbar = {dbar:g} "
                 f"(solver {solver_name}: {', '.join(sorted(set(statuses0)))}); reduce wbar/dbar or raise tau_max"
             )
@@ -840,7 +840,7 @@ def design_dob_gains(
     if sol is None or not math.isfinite(gamma_best):
         statuses = sorted({str(entry[2]) for entry in cache.values()})
         raise LmiInfeasibleError(
-            f"corrected DOB LMI (SPEC 7) infeasible for every lam tried "
+            f"corrected DOB LMI (docs/theory.md §7) infeasible for every lam tried "
             f"{sorted(round(k, 4) for k in cache)} with tau_max = {tau_max}, wbar = {wbar:g}, dbar = {dbar:g} "
             f"(solver {solver_name}: {', '.join(statuses)}); reduce wbar/dbar or raise tau_max"
         )

@@ -1,6 +1,6 @@
 """The controller's known model (eqs. 41-45): ``Phi_hat``, ``Gamma_hat``, ``G_hat``.
 
-``nominal_model_from_arm`` builds it from nominal arm parameters the way SPEC 6 prescribes:
+``nominal_model_from_arm`` builds it from nominal arm parameters the way docs/theory.md §6 prescribes:
 
 1. a nominal ``MultibodyPlant`` of the arm **with gravity removed**;
 2. Drake ``Linearize`` at ``(q_design, v = 0)`` with the actuation input fixed at zero, giving the

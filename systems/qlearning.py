@@ -4,7 +4,7 @@ Plain numpy math; the Drake block (``systems/impedance.py``) is a thin wrapper t
 flat state vectors of :class:`AxisLearner` and :class:`ExplorationScheduler` as discrete state.
 Only :func:`discounted_lqr_gain` uses pydrake (``DiscreteAlgebraicRiccatiEquation``).
 
-Per axis (the environment and the cost are decoupled per axis, SPEC 4 / erratum E3):
+Per axis (the environment and the cost are decoupled per axis, docs/theory.md §4 / erratum E3):
 
 - environment eq. (1): ``x(k+1) = Ae(k) x(k) + Be(k) fe(k)`` (unknown to the learner);
 - exosystem eq. (7): ``sigma(k+1) = Wd sigma(k)``, ``xd = Ud sigma`` (sigma in R^m, known);
@@ -19,7 +19,7 @@ Per axis (the environment and the cost are decoupled per axis, SPEC 4 / erratum 
 
 Methods (:class:`LearnerConfig.method`):
 
-- ``"lstdq"`` (default, SPEC 4 / erratum E4): exponentially forgotten statistics
+- ``"lstdq"`` (default, docs/theory.md §4 / erratum E4): exponentially forgotten statistics
   ``G = sum alpha^(k-i) phi phi'``, ``F = sum alpha^(k-i) phi psi(eta_next)'``,
   ``c = sum alpha^(k-i) phi r``; each step LSTD-Q policy evaluation
   ``(G - gamma F C(L)') theta = c`` of the current greedy policy, then policy improvement with a
@@ -28,7 +28,7 @@ Methods (:class:`LearnerConfig.method`):
   ``G theta_new = c + gamma F C(L)' theta_old``.
 - ``"paper"``: the paper's per-step exponentially weighted RLS value iteration, eqs. (30)-(38),
   with the fixes of E3 (unique basis, per-axis learner, N square of the parameter dimension,
-  scalar alpha in eq. 36) and the discount of E2. Fragile (SPEC 4, erratum E4); kept so that users
+  scalar alpha in eq. 36) and the discount of E2. Fragile (docs/theory.md §4, erratum E4); kept so that users
   can see it (``scripts/study_exploration.py``, ``docs/exploration_study.md``).
 """
 from __future__ import annotations
@@ -88,7 +88,7 @@ class LearnerConfig:
     paper_reset_threshold: eq. (38): ``N <- c0 I`` when ``lambda_min(N) <= threshold`` (>= 0).
     paper_trace_cap: paper method only, not in the paper: also reset when ``trace(N) > cap``
         (default inf: as printed).
-    initial_gain: L0, shape (1 + m,), default zeros (stable since Ae < 1, SPEC 4 "Initial policy").
+    initial_gain: L0, shape (1 + m,), default zeros (stable since Ae < 1, docs/theory.md §4 "Initial policy").
     max_gain: |L| above this is reported by :meth:`AxisLearner.diverged`.
     max_state: |x| [m] above this marks the learned loop as unstable (:meth:`AxisLearner.diverged`).
     max_rejections: consecutive samples whose candidate gain was refused (H_uu <= 0 or the minimised
@@ -152,7 +152,7 @@ class LearnerConfig:
 
 @dataclass(frozen=True)
 class ExplorationConfig:
-    """Exploration force ``e(k) = a(k) u(k)`` added to the policy (SPEC 4).
+    """Exploration force ``e(k) = a(k) u(k)`` added to the policy (docs/theory.md §4).
 
     kind: "scheduled" (default): u = w uniform in [-1, 1], ``a = target_step_m / |Be_hat|`` with
         Be_hat from a forgetting RLS fit of the measured x(k+1) on [x(k), fe(k), 1], clipped to
@@ -530,7 +530,7 @@ class ExplorationSignal:
 
 
 class ExplorationScheduler:
-    """Amplitude a(k) of the exploration for one axis, from the loop's own measurements (SPEC 4).
+    """Amplitude a(k) of the exploration for one axis, from the loop's own measurements (docs/theory.md §4).
 
     scheduled: ``a = J / |Be_hat|`` clipped to [min_amplitude, max_amplitude], Be_hat from a
     forgetting RLS fit of x(k+1) on [x(k), fe(k), 1] (Be_hat shapes only the exploration, never the

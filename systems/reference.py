@@ -1,12 +1,12 @@
 """Joint-space reference from the environment position (eq. 2/3) and the interaction torque tau = J^T fe.
 
 :class:`JointReference` turns the environment coordinate ``x`` (the tip's displacement from the
-environment rest point ``p_rest``, SPEC 1-2) into the joint reference::
+environment rest point ``p_rest``, docs/theory.md §1-2) into the joint reference::
 
     q_r(k)     = phi(p_rest + x(k))                 closed-form 2-link IK, elbow branch of q0,
                                                     q1 (and q2) unwrapped near the previous q_r
     qdot_r(k)  = (q_r(k) - q_r(k-1)) / T            backward difference (consistent with the
-    qdot_r(k+1)= (q_r(k+1) - q_r(k)) / T            discrete model, SPEC 5)
+    qdot_r(k+1)= (q_r(k+1) - q_r(k)) / T            discrete model, docs/theory.md §5)
     q_bar_r    = [q_r; qdot_r]
 
 Outputs ``reference`` q_bar_r(k) (from the input ``position`` x(k)) and ``next_reference``

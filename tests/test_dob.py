@@ -1,4 +1,4 @@
-"""Bounded DOB controller (eq. 52, 53, 56, 57 as fixed in SPEC 6) and the PD + gravity baseline."""
+"""Bounded DOB controller (eq. 52, 53, 56, 57 as fixed in docs/theory.md §6) and the PD + gravity baseline."""
 from __future__ import annotations
 
 import time
@@ -38,7 +38,7 @@ def dare_gain(Phi, Gamma, q_pos=1e4, q_vel=10.0, r=1e-2):
 
 
 def default_gains(Phi, Gamma, observer_matrix=None):
-    """SPEC 6 defaults (Wf = I, Uf = Gamma, K2 = -pinv Gamma) and K3 placing Wf + K3 Uf = observer_matrix."""
+    """docs/theory.md §6 defaults (Wf = I, Uf = Gamma, K2 = -pinv Gamma) and K3 placing Wf + K3 Uf = observer_matrix."""
     n = Gamma.shape[1]
     Gp = np.linalg.pinv(Gamma)
     A_obs = 0.5 * np.eye(n) if observer_matrix is None else observer_matrix
@@ -305,7 +305,7 @@ def _closed_loop_error(interaction_sign: float, force=(50.0, -50.0), use_observe
 def test_sign_of_interaction_torque(use_observer):
     """fe = 50 N at the tip. Deviation of the error from the force-free run: with the right sign it is
     cancelled (only the intra-sample change of J^T fe is left); a flipped sign is twice as bad as not
-    measuring it at all. (SPEC 6: the scenario's environment torque is too small to show this.)"""
+    measuring it at all. (docs/theory.md §6: the scenario's environment torque is too small to show this.)"""
     free = _closed_loop_error(+1.0, force=(0.0, 0.0), use_observer=use_observer)
     effect = {sign: np.max(np.abs(_closed_loop_error(sign, use_observer=use_observer) - free))
               for sign in (+1.0, 0.0, -1.0)}
@@ -355,7 +355,7 @@ def test_pd_gravity_controller_formula_and_ports():
 
 
 def test_pd_default_gains_stable_when_sampled_on_the_arm():
-    """SPEC 6: Kp = [80, 25], Kd = [3, 0.9] stable at 100 Hz on the Table 2 arm over the scenario's
+    """docs/theory.md §6: Kp = [80, 25], Kd = [3, 0.9] stable at 100 Hz on the Table 2 arm over the scenario's
     workspace; [200, 100] / [10, 5] is not (ZOH of the arm linearised at rest: qdd = M(q)^-1 tau)."""
     from reference_dynamics import mass_matrix_2link
     from systems.arm import ArmParameters
@@ -366,7 +366,7 @@ def test_pd_default_gains_stable_when_sampled_on_the_arm():
         Phi, Gamma = zoh_double_integrator(np.linalg.inv(mass_matrix_2link(q, params)))
         return max(abs(np.linalg.eigvals(Phi - Gamma @ np.hstack([np.diag(Kp), np.diag(Kd)]))))
 
-    # M depends on q2 only. The scenario's workspace (tip 0.15-0.30 m from the base, SPEC 1) is
+    # M depends on q2 only. The scenario's workspace (tip 0.15-0.30 m from the base, docs/theory.md §1) is
     # q2 in [1.45, 2.37]; near the stretched arm (q2 < ~0.9) M is ill-conditioned and even the
     # default gains are unstable when sampled (spectral radius ~3.7 at q2 = 0.1).
     workspace = np.linspace(1.2, 2.8, 9)

@@ -55,7 +55,7 @@ def test_discrete_update_equals_eq1_with_paper_matrices():
 
 
 def test_paper_profile_ranges():
-    """SPEC 2: Ce runs 0.01 .. 0.21, Ae 0.6 .. 0.981, Be -1 .. -0.048, period 12566 samples."""
+    """docs/theory.md §2: Ce runs 0.01 .. 0.21, Ae 0.6 .. 0.981, Be -1 .. -0.048, period 12566 samples."""
     env = Environment(SinusoidProfile(), T, (0.0, 0.0))
     ks = np.arange(0, 12566)
     Ae = np.array([env.matrices(int(k))[0][0] for k in ks])

@@ -119,7 +119,7 @@ def test_lmi_bad_input_names_parameter():
 
 
 def test_design_controller_matches_spec_expectation():
-    """SPEC 7 sets expectations: wbar = 1, dbar = 0.58, tau_max = 5 -> lam ~ 0.73, bound ~ 0.043 rad."""
+    """docs/theory.md §7 sets expectations: wbar = 1, dbar = 0.58, tau_max = 5 -> lam ~ 0.73, bound ~ 0.043 rad."""
     config = ScenarioConfig()
     design = design_controller(config, nominal_model(config), 1.0, 0.58)
     assert design.lam == pytest.approx(0.73, abs=0.03)

@@ -38,7 +38,7 @@ def test_lqr_block_gain_equals_scipy_dare_every_sample(gamma):
 
 
 def test_lqr_gain_matches_spec_expectation_at_ce_011():
-    """SPEC 4 sets expectations: L1 ~ -1.64, L2 ~ +1.96, pole ~ 0.81 at gamma = 0.99, Ce = 0.11."""
+    """docs/theory.md §4 sets expectations: L1 ~ -1.64, L2 ~ +1.96, pole ~ 0.81 at gamma = 0.99, Ce = 0.11."""
     block = LqrImpedance(ExosystemConfig(), LearnerConfig(gamma=0.99), ExplorationConfig(), T)
     Ae, Be = 1 - T * 0.4 / 0.11, -T / 0.11
     L, _ = block.lqr(Ae, Be)
@@ -61,7 +61,7 @@ def test_ports_and_shared_exploration():
 
 
 def test_exploration_off_and_zero_initial_gain_keep_environment_at_rest():
-    """SPEC 4: L0 = 0 with x(0) = 0 keeps the tip at rest until learning starts."""
+    """docs/theory.md §4: L0 = 0 with x(0) = 0 keeps the tip at rest until learning starts."""
     config = CartesianConfig(duration=0.5, exploration=ExplorationConfig(kind="none"),
                              learner=LearnerConfig(warmup_steps=1000))
     result = run_cartesian(config, include_lqr=False)

@@ -40,7 +40,7 @@ from systems.dob import DobController, DobControllerT, DobControllerT_
 from systems.nominal_model import nominal_model_from_arm
 from reference_dynamics import continuous_linearization_2link, gravity_vector_2link, mass_matrix_2link
 
-WBAR, DBAR = 1.0, 0.58   # SPEC 7
+WBAR, DBAR = 1.0, 0.58   # docs/theory.md §7
 ROOT = Path(__file__).resolve().parents[1]
 
 

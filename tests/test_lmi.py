@@ -1,4 +1,4 @@
-"""LMI design of the bounded DOB (Section 5, corrected per SPEC 7) and the errata E6-E10.
+"""LMI design of the bounded DOB (Section 5, corrected per docs/theory.md §7) and the errata E6-E10.
 
 Every certificate is re-checked here with numpy eigenvalues computed from the design's fields
 (never from the library's own assembly, never from the solver status), plus a seeded simulation of
@@ -34,7 +34,7 @@ def rho(matrix) -> float:
 
 
 # ---------------------------------------------------------------------------------------------
-# independent certificate check (written from SPEC 7, not from systems/lmi.py)
+# independent certificate check (written from docs/theory.md §7, not from systems/lmi.py)
 # ---------------------------------------------------------------------------------------------
 def independent_check(d) -> dict:
     Phi, Gamma, Wf, Uf = (np.asarray(a) for a in (d.Phi, d.Gamma, d.Wf, d.Uf))
@@ -145,7 +145,7 @@ def arm_design(arm_model):
 
 @pytest.fixture(scope="module")
 def paper_design():
-    """Paper Phi_hat, Gamma_hat with the project's disturbance model (SPEC 6: Wf = I2, Uf = Gamma_hat,
+    """Paper Phi_hat, Gamma_hat with the project's disturbance model (docs/theory.md §6: Wf = I2, Uf = Gamma_hat,
     K2 = V2 = -pinv(Gamma_hat), observer pole 0.5); with the paper's own Wf (spectral radius 1.82)
     no bounded w exists, so the paper's exosystem cannot be certified."""
     preset = paper_preset()
@@ -164,10 +164,10 @@ def test_arm_design_feasible_and_certified(arm_design):
     assert cert.worst_lmi_margin > 0 and cert.max_lmi_eigenvalue < 0
     assert min(cert.dissipation_margins) > 0
     assert 0.5 < d.lam < 0.95
-    assert 0.02 < d.bound < 0.08          # SPEC measured ~0.043 rad
+    assert 0.02 < d.bound < 0.08          # docs/theory.md measured ~0.043 rad
     print(f"\narm design: lam {d.lam:.3f}, bound {d.bound:.4f} rad, {d.solve_time_s:.2f} s, "
           f"{d.n_solves} solves, worst LMI eig {min(c['lmi_min']):.2e}, max vertex rho {max(c['vertex_rho']):.3f}")
-    assert d.solve_time_s < 5.0           # target <= 2 s (SPEC 7), loose here against slow CI machines
+    assert d.solve_time_s < 5.0           # target <= 2 s (docs/theory.md §7), loose here against slow CI machines
 
 
 def test_arm_design_survives_the_saturated_simulation(arm_design):
@@ -180,7 +180,7 @@ def test_arm_design_larger_tau_max_gives_smaller_bound(arm_model, arm_design):
     Wf, Uf, K2, V2, _ = default_disturbance_model(arm_model.Gamma)
     d10 = design_dob_gains(arm_model.Phi, arm_model.Gamma, Wf, Uf, K2, V2, 10.0, WBAR, DBAR)
     assert_certified(d10)
-    assert d10.bound < arm_design.bound   # SPEC: 0.017 vs 0.043 rad
+    assert d10.bound < arm_design.bound   # docs/theory.md: 0.017 vs 0.043 rad
 
 
 def test_paper_data_design_feasible_and_certified(paper_design):
@@ -256,7 +256,7 @@ def test_erratum_E9_paper_K1_unstable_on_paper_model(arm_model):
     radius = rho(preset.Phi + preset.Gamma @ preset.K1)
     print(f"\nE9: rho(Phi_hat + Gamma_hat K1) = {radius:.2f} (paper model), "
           f"{rho(arm_model.Phi + arm_model.Gamma @ preset.K1):.3f} (arm ZOH)")
-    assert radius > 1.0                   # SPEC: 56.7
+    assert radius > 1.0                   # docs/theory.md: 56.7
 
 
 def test_errata_E8_E9_paper_exosystem_and_observer_unstable():
@@ -264,7 +264,7 @@ def test_errata_E8_E9_paper_exosystem_and_observer_unstable():
     rho_w = rho(preset.Wf)
     rho_obs = rho(preset.Wf + preset.K3 @ preset.Uf)
     print(f"\nE8: rho(Wf) = {rho_w:.3f}; E9: rho(Wf + K3 Uf) = {rho_obs:.3f}")
-    assert rho_w > 1.0 and rho_obs > 1.0  # SPEC: 1.82, 1.93
+    assert rho_w > 1.0 and rho_obs > 1.0  # docs/theory.md: 1.82, 1.93
 
 
 def test_erratum_E6_two_to_the_n_vertices():
@@ -339,7 +339,7 @@ def test_unstable_fixed_observer_is_rejected(data):
 
 
 def test_uf_identity_on_the_arm_is_infeasible(arm_model):
-    """SPEC 6: with Uf = I4 one norm bound treats the position part of F as large as the velocity
+    """docs/theory.md §6: with Uf = I4 one norm bound treats the position part of F as large as the velocity
     part; at wbar = 1 N m, dbar = 0.58 the LMI is infeasible (why the default is Uf = Gamma_hat)."""
     K = np.hstack([np.zeros((2, 2)), -np.linalg.pinv(arm_model.Gamma[2:])])
     with pytest.raises(LmiInfeasibleError, match="infeasible"):

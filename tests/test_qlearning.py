@@ -65,7 +65,7 @@ def test_discounted_lqr_gain_matches_scipy(Ce):
 
 
 def test_lqr_gain_at_paper_point_and_closed_loop_pole():
-    """SPEC 4: L ~ [-1.64, +1.96] at Ce = 0.11, gamma = 0.99, pole Ae - Be L1 ~ 0.81."""
+    """docs/theory.md §4: L ~ [-1.64, +1.96] at Ce = 0.11, gamma = 0.99, pole Ae - Be L1 ~ 0.81."""
     Ae, Be = _env(0.11)
     A, B = augmented_system(Ae, Be, 1.0)
     L, _ = discounted_lqr_gain(A, B, *augmented_weights(1.0, 0.2, 1.0), GAMMA)
