@@ -7,8 +7,12 @@ error naming the key. :func:`config_to_dict` gives every effective parameter (fo
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import json
 import math
+import numbers
+import re
+import types
 import typing
 
 import numpy as np
@@ -87,7 +91,7 @@ class DobConfig:
     """
 
     preset: str = "arm"
-    tau_max: float = 5.0
+    tau_max: float | tuple = 5.0
     wbar: float | None = None
     dbar: float | None = None
     margin: float = 1.25
@@ -317,38 +321,213 @@ def config_to_dict(config: Any) -> dict:
     return _to_plain(config)
 
 
-def _tupled(value: Any) -> Any:
-    return tuple(_tupled(v) for v in value) if isinstance(value, list) else value
+
+# ----------------------------------------------------------------------------------------------
+# strict loading: types first (against the dataclass field types), then the blocks' own checks
+# ----------------------------------------------------------------------------------------------
+class ConfigError(ValueError):
+    """A configuration or usage mistake, with where it came from and which field it concerns.
+
+    ``source``: the file name as given (``"config.json"``) or the option (``"--duration"``);
+    ``field``: the dotted field path (``"environment.Ke"``), or ``None``; ``detail``: what was
+    expected and what was given. ``str(error)`` is ``"source: field: detail"`` (absent parts left
+    out, and the field too when the detail already starts with it), the one line a script prints
+    after ``error: ``.
+    """
+
+    def __init__(self, detail: str, *, source: str | None = None, field: str | None = None) -> None:
+        self.detail, self.source, self.field = detail, source, field
+        named = field is not None and (detail.startswith(field) or f"'{field}'" in detail)
+        super().__init__(": ".join(part for part in (source, None if named else field, detail) if part))
+
+    def located(self, source: str | None) -> "ConfigError":
+        """The same error, attributed to ``source`` when it has none yet."""
+        return self if self.source is not None or source is None else ConfigError(
+            self.detail, source=source, field=self.field)
 
 
-def config_from_dict(cls: type, data: dict, *, base: Any = None, prefix: str = "") -> Any:
-    """Build ``cls`` from a nested dict, starting from ``base`` (default: ``cls()``)."""
+def describe_value(value: Any) -> str:
+    """How a given value is shown in an error: ``the string "0.4"``, ``true``, ``a list of 3 items``."""
+    if isinstance(value, str):
+        return f"the string {json.dumps(value)}"
+    if isinstance(value, bool):
+        return f"the boolean {'true' if value else 'false'}"
+    if value is None:
+        return "null"
+    if isinstance(value, dict):
+        return "an object"
+    if isinstance(value, (list, tuple)):
+        return f"a list of {len(value)} item{'s' if len(value) != 1 else ''}"
+    return repr(value)
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
+def _is_integer(value: Any) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
+
+
+def _depth(value: Any) -> int:
+    """Nesting depth of a default tuple: 1 for (0.0, 0.0), 2 for ((1.0,),)."""
+    return 1 + _depth(value[0]) if isinstance(value, tuple) and value else int(isinstance(value, tuple))
+
+
+class _Mismatch(Exception):
+    """Internal: a value does not have the expected type (message: what was expected)."""
+
+
+def _check_list(value: Any, depth: int, length: int | None, path: str) -> tuple:
+    """A (nested) list of JSON numbers of ``depth`` levels as nested tuples of floats."""
+    expected = "a list of numbers" if depth == 1 else "a list of lists of numbers"
+    if length is not None:
+        expected = f"a list of {length} numbers"
+    if not isinstance(value, (list, tuple)):
+        raise _Mismatch(expected)
+    if length is not None and len(value) != length:
+        raise _Mismatch(expected)
+    items = []
+    for index, item in enumerate(value):
+        if depth > 1:
+            try:
+                items.append(_check_list(item, depth - 1, None, f"{path}[{index}]"))
+            except _Mismatch as mismatch:
+                raise ConfigError(f"expected {mismatch}, got {describe_value(item)}", field=f"{path}[{index}]") from None
+        elif _is_number(item):
+            items.append(float(item))
+        else:
+            raise ConfigError(f"expected a number, got {describe_value(item)}", field=f"{path}[{index}]")
+    return tuple(items)
+
+
+def _check_type(hint: Any, value: Any, default: Any, path: str) -> Any:
+    """``value`` converted to the field type ``hint`` (float, int, str, tuple[...], Optional,
+    unions); raises :class:`_Mismatch` or :class:`ConfigError`."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        expected = []
+        for option in (a for a in args if a is not type(None)):
+            try:
+                return _check_type(option, value, default, path)
+            except _Mismatch as mismatch:
+                expected.append(str(mismatch))
+        expected += ["null"] if type(None) in args else []
+        raise _Mismatch(" or ".join(expected))
+    if hint is float:
+        if not _is_number(value):
+            raise _Mismatch("a number")
+        return float(value)
+    if hint is int:
+        if not _is_integer(value):
+            raise _Mismatch("an integer")
+        return int(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise _Mismatch("a string")
+        return value
+    if hint is tuple or origin is tuple:
+        fixed = args and Ellipsis not in args
+        depth = _depth(default) if hint is tuple and isinstance(default, tuple) else 1
+        return _check_list(value, max(depth, 1), len(args) if fixed else None, path)
+    return value   # an unannotated or unusual type: left to the dataclass's own checks
+
+
+def _field_of_message(message: str, cls: type, prefix: str) -> tuple[str | None, str]:
+    """Map a validator message ("gamma must be in (0, 1), got 1.5") to its dotted field and the
+    message with the section prefix added ("learner.gamma must be ...")."""
+    match = re.match(r"([A-Za-z_][\w.]*)\b", message)
+    if match:
+        name = match.group(1)
+        if prefix and name.startswith(prefix):
+            return name, message
+        names = {f.name for f in dataclasses.fields(cls)}
+        if name.split(".")[0] in names:
+            if prefix and not name.startswith(prefix):
+                return prefix + name, prefix + message
+            return name, message
+    return (prefix.rstrip(".") or None), message
+
+
+def _unknown_key(key: str, names: list[str], prefix: str) -> ConfigError:
+    close = difflib.get_close_matches(key, names, n=1, cutoff=0.5) or \
+        [n for n in names if n.lower() == key.lower()]
+    hint = f"; did you mean '{prefix}{close[0]}'?" if close else f"; valid keys: {', '.join(names)}"
+    return ConfigError(f"unknown configuration key '{prefix}{key}'{hint}", field=f"{prefix}{key}")
+
+
+def config_from_dict(cls: type, data: dict, *, base: Any = None, prefix: str = "", source: str | None = None) -> Any:
+    """Build ``cls`` from a nested dict, starting from ``base`` (default: ``cls()``).
+
+    Every value is checked against the dataclass field type before any block sees it: numbers
+    must be numbers (not strings, not booleans), integers integers, tuples lists of numbers of the
+    right length and nesting, sections objects; unknown keys name the closest valid key. Then the
+    dataclasses' own checks run; their errors are re-raised as :class:`ConfigError` naming the
+    dotted field. ``source`` (a file name or option) prefixes every message.
+    """
+    try:
+        return _from_dict(cls, data, base, prefix)
+    except ConfigError as error:
+        raise error.located(source) from error
+
+
+def _from_dict(cls: type, data: Any, base: Any, prefix: str) -> Any:
     if not isinstance(data, dict):
-        raise TypeError(f"{prefix or cls.__name__} must be a JSON object, got {type(data).__name__}")
+        raise ConfigError(f"expected an object, got {describe_value(data)}", field=prefix.rstrip(".") or None)
     base = base if base is not None else cls()
     hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
+    names = [f.name for f in dataclasses.fields(cls)]
     changes = {}
     for key, value in data.items():
         if key not in names:
-            raise ValueError(f"unknown configuration key '{prefix}{key}'; expected one of {sorted(names)}")
-        current = getattr(base, key)
+            raise _unknown_key(key, names, prefix)
+        current, path = getattr(base, key), f"{prefix}{key}"
         hint = hints.get(key)
-        if dataclasses.is_dataclass(current) and isinstance(value, dict):
-            changes[key] = config_from_dict(type(current), value, base=current, prefix=f"{prefix}{key}.")
-        elif dataclasses.is_dataclass(hint) and isinstance(value, dict):
-            changes[key] = config_from_dict(hint, value, prefix=f"{prefix}{key}.")
-        else:
-            changes[key] = _tupled(value)
-    return dataclasses.replace(base, **changes)
+        section = type(current) if dataclasses.is_dataclass(current) else hint if dataclasses.is_dataclass(hint) else None
+        if section is not None:
+            changes[key] = _from_dict(section, value, current if dataclasses.is_dataclass(current) else None,
+                                      f"{path}.")
+            continue
+        try:
+            changes[key] = _check_type(hint, value, current, path)
+        except _Mismatch as mismatch:
+            raise ConfigError(f"expected {mismatch}, got {describe_value(value)}", field=path) from None
+    try:
+        return dataclasses.replace(base, **changes)
+    except (ValueError, TypeError) as error:
+        if isinstance(error, ConfigError):
+            raise
+        field_path, message = _field_of_message(str(error), cls, prefix)
+        raise ConfigError(message, field=field_path) from error
+
+
+def read_json(path: str | Path) -> Any:
+    """The parsed JSON of ``path``; a missing file or a syntax error is a one-line :class:`ConfigError`
+    naming the file (and the line and column)."""
+    name = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError("no such file", source=name) from None
+    except IsADirectoryError:
+        raise ConfigError("is a directory, expected a JSON file", source=name) from None
+    except (OSError, UnicodeDecodeError) as error:
+        raise ConfigError(f"cannot be read ({error.__class__.__name__}: {error})", source=name) from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as error:
+        raise ConfigError(f"invalid JSON: {error.msg}", source=f"{name}: line {error.lineno}, column {error.colno}") \
+            from None
 
 
 def load_config(cls: type, path: str | Path | None = None, overrides: dict | None = None) -> Any:
-    """``cls`` from an optional JSON file, then optional overrides (same nested form)."""
+    """``cls`` from an optional JSON file, then optional overrides (same nested form); every mistake
+    is a :class:`ConfigError` naming the file and the field."""
     config = cls()
     if path is not None:
-        with open(path, encoding="utf-8") as handle:
-            config = config_from_dict(cls, json.load(handle), base=config)
+        config = config_from_dict(cls, read_json(path), base=config, source=str(path))
     if overrides:
         config = config_from_dict(cls, overrides, base=config)
     return config

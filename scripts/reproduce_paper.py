@@ -16,8 +16,9 @@ import json
 import sys
 from pathlib import Path
 
+from diagrams import cli
 from diagrams.cartesian import build_cartesian_diagram
-from diagrams.config import ScenarioConfig, config_from_dict
+from diagrams.config import ScenarioConfig
 from diagrams.full import build_full_diagram
 from diagrams.robustness import DOCUMENTED_ERRORS
 from diagrams.figures import (fig3_impedance_gain, fig4_interaction_force, fig5_cost_to_go, fig6_joint_positions,
@@ -28,13 +29,9 @@ from diagrams.visualization import record_animation, write_diagram_picture
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = cli.ArgumentParser(description=__doc__)
     parser.add_argument("--out", default="out", help="output directory (default: out/)")
-    parser.add_argument("--duration", type=float, default=None,
-                        help="simulated seconds (default: two environment periods, 251.4 s)")
-    parser.add_argument("--seed", type=int, default=None, help="exploration seed")
-    parser.add_argument("--config", default=None, help="JSON file, nested by block (see README)")
-    parser.add_argument("--method", choices=("lstdq", "vi_stat", "paper"), default=None, help="learner method")
+    cli.add_scenario_options(parser)
     parser.add_argument("--part", choices=("cartesian", "joint", "all"), default="all",
                         help="cartesian: Figs. 3-5 only; joint / all: the full diagram, Figs. 3-7 (default all)")
     parser.add_argument("--meshcat", action="store_true",
@@ -43,27 +40,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
-def build_config(args: argparse.Namespace) -> ScenarioConfig:
-    data: dict = {}
-    if args.config:
-        with open(args.config, encoding="utf-8") as handle:
-            data = json.load(handle)
-    overrides: dict = {}
-    if args.duration is not None:
-        overrides["duration"] = args.duration
-    if args.seed is not None:
-        overrides.setdefault("exploration", {})["seed"] = args.seed
-    if args.method is not None:
-        overrides.setdefault("learner", {})["method"] = args.method
-    config = config_from_dict(ScenarioConfig, data) if data else ScenarioConfig()
-    return config_from_dict(ScenarioConfig, overrides, base=config) if overrides else config
-
-
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    config = build_config(args)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    config = cli.scenario_from_args(args)          # every check before anything is written
+    out = cli.make_output_directory(args.out)
     try:
         return _reproduce(args, config, out)
     except DOCUMENTED_ERRORS as error:
@@ -125,4 +105,4 @@ def _reproduce(args: argparse.Namespace, config: ScenarioConfig, out: Path) -> i
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(cli.run(main))
