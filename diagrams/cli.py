@@ -27,7 +27,7 @@ from typing import Any, Callable, Sequence
 from diagrams.config import ConfigError, ScenarioConfig, config_from_dict, read_json
 
 __all__ = ["ArgumentParser", "ConfigError", "ScenarioOption", "SCENARIO_OPTIONS", "add_scenario_options",
-           "scenario_from_args", "output_directory", "make_output_directory", "run", "positive_float",
+           "scenario_from_args", "output_directory", "output_file", "make_output_directory", "run", "positive_float",
            "nonnegative_float", "positive_int", "nonnegative_int"]
 
 
@@ -160,6 +160,17 @@ def output_directory(path: str | Path, option: str = "--out") -> Path:
             where = "is a file" if candidate == out else f"is under {candidate}, which is a file"
             raise ConfigError(f"{out} {where}, expected a directory", source=option)
     return out
+
+
+def output_file(path: str | Path, option: str) -> Path:
+    """``path`` checked to be writable as a file later: not a directory, no parent is a file."""
+    target = Path(path)
+    if target.is_dir():
+        raise ConfigError(f"{target} is a directory, expected a file name", source=option)
+    for parent in target.parents:
+        if parent.exists() and not parent.is_dir():
+            raise ConfigError(f"{target} is under {parent}, which is a file", source=option)
+    return target
 
 
 def make_output_directory(path: str | Path, option: str = "--out") -> Path:

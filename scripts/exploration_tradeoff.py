@@ -10,15 +10,13 @@ seed); writes ``tradeoff.json`` with every run.
 """
 from __future__ import annotations
 
-import argparse
-import dataclasses
 import json
+import sys
 from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
 
-from diagrams.config import ScenarioConfig
+from diagrams import cli
+from diagrams.config import ScenarioConfig, config_from_dict
 from diagrams.simulate import run_cartesian
-from systems.qlearning import ExplorationConfig
 
 DESIGNS = {
     "scheduled J = 2 mm (default)": {},
@@ -29,10 +27,14 @@ DESIGNS = {
 }
 
 
+def one_config(name: str, seed: int, duration: float) -> ScenarioConfig:
+    """The scenario of one design and seed (raises ConfigError naming the field when invalid)."""
+    return config_from_dict(ScenarioConfig, {"duration": duration, "exploration": {**DESIGNS[name], "seed": seed}},
+                            source="command line")
+
+
 def one_run(job: tuple[str, int, float]) -> dict:
-    name, seed, duration = job
-    exploration = dataclasses.replace(ExplorationConfig(seed=seed), **DESIGNS[name])
-    result = run_cartesian(ScenarioConfig(duration=duration, exploration=exploration))
+    result = run_cartesian(one_config(*job))
     axes = result.metrics
     return {"design": name, "seed": seed,
             "median": max(a["gain_rel_error_median"] for a in axes.values()),
@@ -41,18 +43,21 @@ def one_run(job: tuple[str, int, float]) -> dict:
             "cost_ratio": max(a["cost_ratio_vs_lqr"] for a in axes.values())}
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--duration", type=float, default=251.4)
-    parser.add_argument("--out", type=Path, default=Path("out/tradeoff"))
-    parser.add_argument("--workers", type=int, default=2)
-    args = parser.parse_args()
+def main(argv: list[str] | None = None) -> int:
+    parser = cli.ArgumentParser(description=__doc__)
+    parser.add_argument("--seeds", type=cli.nonnegative_int, nargs="+", default=[0, 1, 2], help="exploration seeds")
+    parser.add_argument("--duration", type=cli.positive_float, default=251.4, help="simulated seconds per run")
+    parser.add_argument("--out", default="out/tradeoff", help="output directory")
+    parser.add_argument("--workers", type=cli.positive_int, default=2, help="process pool size")
+    args = parser.parse_args(argv)
+    for name in DESIGNS:                                   # every design is valid before anything runs
+        one_config(name, args.seeds[0], args.duration)
+    out = cli.output_directory(args.out)
     jobs = [(name, seed, args.duration) for name in DESIGNS for seed in args.seeds]
     with ProcessPoolExecutor(args.workers) as pool:
         rows = list(pool.map(one_run, jobs))
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "tradeoff.json").write_text(json.dumps(rows, indent=1))
+    out = cli.make_output_directory(out)
+    (out / "tradeoff.json").write_text(json.dumps(rows, indent=1))
     print("| exploration design | median gain error | max gain error | max reference step | cost ratio |")
     print("|---|---|---|---|---|")
     for name in DESIGNS:
@@ -61,7 +66,8 @@ def main() -> None:
         print(f"| {name} | {100 * worst['median']:.2f} % | {100 * worst['max']:.1f} % | {worst['step_mm']:.1f} mm | "
               f"{worst['cost_ratio']:.3f} |")
     print(f"(worst axis and worst of seeds {args.seeds}, {args.duration:g} s, real diagram)")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(cli.run(main))

@@ -25,28 +25,26 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
-from diagrams.config import ScenarioConfig, load_config
+from diagrams import cli
 from diagrams.linearization import analyze, plot_eigenvalues, write_report
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = cli.ArgumentParser(description=__doc__)
     parser.add_argument("--out", default="out", help="output directory (default: out/)")
-    parser.add_argument("--config", default=None, help="scenario JSON file, nested by block (see README)")
-    parser.add_argument("--wbar", type=float, default=None,
+    cli.add_scenario_options(parser, ())
+    parser.add_argument("--wbar", type=cli.positive_float, default=None,
                         help="design bound on |w| [N m] (default: config dob.wbar, else docs/theory.md §7's 1.0)")
-    parser.add_argument("--dbar", type=float, default=None,
+    parser.add_argument("--dbar", type=cli.nonnegative_float, default=None,
                         help="design bound on |delta| [N m] (default: config dob.dbar, else docs/theory.md §7's 0.58)")
     return parser.parse_args(argv)
 
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    config = load_config(ScenarioConfig, args.config)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    config = cli.scenario_from_args(args, ())
+    out = cli.make_output_directory(args.out)
     report = analyze(config, wbar=args.wbar, dbar=args.dbar)
     write_report(report, out / "linearization.json")
     plot_eigenvalues(report, out / "eigenvalues.png")
@@ -64,4 +62,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(cli.run(main))

@@ -18,17 +18,15 @@ learner (`paper_learner`) run on the same scenario. Writes
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from diagrams.robustness import CONTROLLERS, MonteCarloSettings, run_monte_carlo, summarise  # noqa: E402
-from diagrams.sweep import write_csv  # noqa: E402
+from diagrams import cli
+from diagrams.robustness import CONTROLLERS, MonteCarloSettings, run_monte_carlo, summarise
+from diagrams.sweep import write_csv
 
 
 def plot(rows: list[dict], summary: dict, path: Path) -> None:
@@ -87,21 +85,20 @@ def table(summary: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = cli.ArgumentParser(description=__doc__)
     parser.add_argument("--out", required=True, help="output directory")
-    parser.add_argument("--runs", type=int, default=100)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--duration", type=float, default=MonteCarloSettings.duration, help="simulated s per run")
-    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--runs", type=cli.positive_int, default=100, help="number of runs (default 100)")
+    parser.add_argument("--seed", type=cli.nonnegative_int, default=0, help="seed of the first run (default 0)")
+    parser.add_argument("--duration", type=cli.positive_float, default=MonteCarloSettings.duration,
+                        help=f"simulated s per run, > 5 (default {MonteCarloSettings.duration:g})")
+    parser.add_argument("--workers", type=cli.positive_int, default=2, help="process pool size (default 2)")
     parser.add_argument("--no-paper-baselines", action="store_true", help="skip paper_dob / paper_learner")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
-    if args.runs < 1:
-        parser.error(f"--runs must be >= 1, got {args.runs}")
     if args.duration <= 5.0:
-        parser.error(f"--duration must be > 5 s (errors are measured after 5 s), got {args.duration:g}")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+        raise cli.ConfigError(f"expected more than 5 s (errors are measured after 5 s), got {args.duration:g}",
+                              source="--duration")
+    out = cli.make_output_directory(args.out)
     settings = MonteCarloSettings(duration=args.duration,
                                   baselines=() if args.no_paper_baselines else MonteCarloSettings.baselines)
     start = time.perf_counter()
@@ -128,4 +125,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    sys.exit(cli.run(main))

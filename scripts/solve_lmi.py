@@ -11,11 +11,12 @@ the numbers of errata E6, E8, E9, E10.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 
 import numpy as np
+
+from diagrams import cli
 
 from systems.arm import ArmParameters
 from systems.lmi import default_disturbance_model, design_dob_gains, saturation_vertices, theorem_5_1
@@ -49,15 +50,17 @@ def show_design(title: str, design) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--tau-max", type=float, default=5.0, help="per-joint torque limit [N m] (default 5)")
-    parser.add_argument("--wbar", type=float, default=1.0, help="bound on |w| [N m] (default 1.0)")
-    parser.add_argument("--dbar", type=float, default=0.58, help="bound on the exosystem mismatch [N m] (default 0.58)")
-    parser.add_argument("--T", type=float, default=0.01, help="sample period [s]")
+    parser = cli.ArgumentParser(description=__doc__)
+    parser.add_argument("--tau-max", type=cli.positive_float, default=5.0, help="per-joint torque limit [N m] (default 5)")
+    parser.add_argument("--wbar", type=cli.positive_float, default=1.0, help="bound on |w| [N m] (default 1.0)")
+    parser.add_argument("--dbar", type=cli.nonnegative_float, default=0.58, help="bound on the exosystem mismatch [N m] (default 0.58)")
+    parser.add_argument("--T", type=cli.positive_float, default=0.01, help="sample period [s]")
     parser.add_argument("--joint-k3", action="store_true", help="design K3 with the LMI instead of pole placement")
     parser.add_argument("--solver", default="clarabel", choices=("clarabel", "csdp", "scs"))
     parser.add_argument("--json", default=None, help="write both designs (to_json_dict) to this file")
     args = parser.parse_args(argv)
+    if args.json:
+        cli.output_file(args.json, "--json")
     K3_mode = "joint" if args.joint_k3 else None
 
     arm = nominal_model_from_arm(ArmParameters(), args.T)
@@ -99,4 +102,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(cli.run(main))

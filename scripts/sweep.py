@@ -13,36 +13,31 @@ when ``--efficiency`` is given). Each worker builds its own diagram from the run
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import sys
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
-
-from diagrams.sweep import SweepSpec, expand, identity_columns, run_sweep, summary_plot, write_csv  # noqa: E402
+from diagrams import cli
+from diagrams.sweep import SweepSpec, expand, identity_columns, run_sweep, summary_plot, write_csv
 
 
 def parse_args(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = cli.ArgumentParser(description=__doc__)
     parser.add_argument("--out", default="out/sweep", help="output directory")
-    parser.add_argument("--mass-error", type=float, nargs="+", default=[0.2], help="link-2 mass/inertia error(s)")
-    parser.add_argument("--disturbance-scale", type=float, nargs="+", default=[1.0], help="factor(s) on d(t)")
+    parser.add_argument("--mass-error", type=cli.nonnegative_float, nargs="+", default=[0.2], help="link-2 mass/inertia error(s)")
+    parser.add_argument("--disturbance-scale", type=cli.nonnegative_float, nargs="+", default=[1.0], help="factor(s) on d(t)")
     parser.add_argument("--profile", nargs="+", default=["sinusoid"], choices=("sinusoid", "constant", "step"))
     parser.add_argument("--alpha", type=float, nargs="+", default=[0.88], help="learner forgetting factor(s)")
     parser.add_argument("--soft-update", type=float, nargs="+", default=[0.95], help="policy low-pass value(s)")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0], help="exploration seed(s)")
-    parser.add_argument("--random", type=int, default=None, metavar="N",
+    parser.add_argument("--seeds", type=cli.nonnegative_int, nargs="+", default=[0], help="exploration seed(s)")
+    parser.add_argument("--random", type=cli.positive_int, default=None, metavar="N",
                         help="N random runs drawn from [min, max] of each list instead of the grid")
-    parser.add_argument("--random-seed", type=int, default=0)
-    parser.add_argument("--duration", type=float, default=20.0, help="simulated seconds per run (default 20)")
+    parser.add_argument("--random-seed", type=cli.nonnegative_int, default=0)
+    parser.add_argument("--duration", type=cli.positive_float, default=20.0, help="simulated seconds per run (default 20)")
     parser.add_argument("--mode", choices=("full", "cartesian"), default="full")
-    parser.add_argument("--wbar", type=float, default=1.0, help="fixed DOB design bound wbar [N m]")
-    parser.add_argument("--dbar", type=float, default=0.58, help="fixed DOB design bound dbar [N m]")
-    parser.add_argument("--workers", type=int, default=None, help="local pool size (default: CPU count)")
+    parser.add_argument("--wbar", type=cli.positive_float, default=1.0, help="fixed DOB design bound wbar [N m]")
+    parser.add_argument("--dbar", type=cli.nonnegative_float, default=0.58, help="fixed DOB design bound dbar [N m]")
+    parser.add_argument("--workers", type=cli.positive_int, default=None, help="local pool size (default: CPU count)")
     parser.add_argument("--dask", default=None, metavar="ADDRESS", help="dask.distributed scheduler address")
     parser.add_argument("--efficiency", action="store_true",
                         help="also run the sweep with 1 worker and report the parallel efficiency")
@@ -51,14 +46,16 @@ def parse_args(argv=None):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    spec = SweepSpec(mass_error=tuple(args.mass_error), disturbance_scale=tuple(args.disturbance_scale),
-                     profile=tuple(args.profile), alpha=tuple(args.alpha), soft_update=tuple(args.soft_update),
-                     seeds=tuple(args.seeds), kind="random" if args.random else "grid",
-                     n_random=args.random or 4, random_seed=args.random_seed, duration=args.duration,
-                     mode=args.mode, wbar=args.wbar, dbar=args.dbar)
+    try:
+        spec = SweepSpec(mass_error=tuple(args.mass_error), disturbance_scale=tuple(args.disturbance_scale),
+                         profile=tuple(args.profile), alpha=tuple(args.alpha), soft_update=tuple(args.soft_update),
+                         seeds=tuple(args.seeds), kind="random" if args.random else "grid",
+                         n_random=args.random or 4, random_seed=args.random_seed, duration=args.duration,
+                         mode=args.mode, wbar=args.wbar, dbar=args.dbar)
+    except ValueError as error:                 # the sweep's own checks (names the sweep field)
+        raise cli.ConfigError(str(error), source="command line") from error
     runs = expand(spec)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = cli.make_output_directory(args.out)
     workers = args.workers or os.cpu_count() or 1
     where = f"dask at {args.dask}" if args.dask else f"{workers} local worker(s)"
     print(f"sweep: {len(runs)} run(s) of {spec.duration:g} s ({spec.mode}) on {where}", flush=True)
@@ -89,4 +86,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    sys.exit(cli.run(main))

@@ -6,7 +6,6 @@ here, closed loops simulated here in numpy. Seeded throughout.
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import math
 from pathlib import Path
 
@@ -34,10 +33,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _study():
-    spec = importlib.util.spec_from_file_location("study_exploration", ROOT / "scripts" / "study_exploration.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    from diagrams import exploration_study
+
+    return exploration_study
 
 
 def _env(Ce: float) -> tuple[float, float]:
