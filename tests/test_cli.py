@@ -1,0 +1,131 @@
+"""Every configuration or command-line mistake of the main entry point: exit 2, exactly one stderr line
+``error: ...`` naming the field or file, no traceback, nothing written. Validation happens before any
+simulation, so each case takes only the start-up time of the script."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from diagrams.config import ConfigError, ScenarioConfig, config_from_dict
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "scripts" / "reproduce_paper.py"
+
+
+def _run(tmp_path: Path, *args: str, debug: bool = False) -> subprocess.CompletedProcess:
+    env = dict(os.environ, MPLBACKEND="Agg")
+    return subprocess.run([sys.executable, str(SCRIPT), *args, "--quiet", *(["--debug"] if debug else [])],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=120, env=env)
+
+
+def _config(tmp_path: Path, text: str) -> str:
+    (tmp_path / "config.json").write_text(text)
+    return "config.json"
+
+
+def _assert_refused(process: subprocess.CompletedProcess, *expected: str) -> str:
+    lines = process.stderr.splitlines()
+    assert process.returncode == 2, process.stderr
+    assert "Traceback" not in process.stderr
+    assert len(lines) == 1 and lines[0].startswith("error: "), process.stderr
+    for text in expected:
+        assert text in lines[0], (text, lines[0])
+    assert process.stdout == ""
+    return lines[0]
+
+
+def _files(path: Path) -> set[str]:
+    return {str(p.relative_to(path)) for p in path.rglob("*")}
+
+
+def test_typo_key_suggests_the_closest_field(tmp_path):
+    name = _config(tmp_path, json.dumps({"environment": {"Kee": 0.4}}))
+    line = _assert_refused(_run(tmp_path, "--config", name, "--out", "out"), "config.json", "environment.Kee",
+                           "did you mean 'environment.Ke'")
+    assert line.startswith("error: config.json: ")
+    assert not (tmp_path / "out").exists()
+
+
+def test_quoted_number_is_refused(tmp_path):
+    name = _config(tmp_path, json.dumps({"environment": {"Ke": "0.4"}}))
+    line = _assert_refused(_run(tmp_path, "--config", name, "--out", "out"))
+    assert line == 'error: config.json: environment.Ke: expected a number, got the string "0.4"'
+    assert not (tmp_path / "out").exists()
+
+
+def test_boolean_is_not_a_number(tmp_path):
+    name = _config(tmp_path, json.dumps({"learner": {"gamma": True}}))
+    line = _assert_refused(_run(tmp_path, "--config", name, "--out", "out"))
+    assert line == "error: config.json: learner.gamma: expected a number, got the boolean true"
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("value, shown", [("-5", "-5"), ("abc", "'abc'"), ("0", "0"), ("nan", "nan")])
+def test_bad_duration_is_refused(tmp_path, value, shown):
+    line = _assert_refused(_run(tmp_path, "--duration", value, "--out", "out"))
+    assert line == f"error: --duration: expected a positive number, got {shown}"
+    assert not (tmp_path / "out").exists()
+
+
+def test_bad_json_names_file_line_and_column(tmp_path):
+    name = _config(tmp_path, '{\n  "environment": {"Ke": 0.4,}\n}\n')
+    line = _assert_refused(_run(tmp_path, "--config", name, "--out", "out"))
+    assert line.startswith("error: config.json: line 2, column 29: invalid JSON")
+    assert not (tmp_path / "out").exists()
+
+
+def test_missing_config_file(tmp_path):
+    line = _assert_refused(_run(tmp_path, "--config", "nowhere.json", "--out", "out"))
+    assert line == "error: nowhere.json: no such file"
+    assert not (tmp_path / "out").exists()
+
+
+def test_out_under_a_file(tmp_path):
+    (tmp_path / "results").write_text("not a directory")
+    before = _files(tmp_path)
+    line = _assert_refused(_run(tmp_path, "--out", "results/run1"), "--out", "results")
+    assert "which is a file" in line
+    assert _files(tmp_path) == before and (tmp_path / "results").read_text() == "not a directory"
+
+
+def test_value_error_of_a_block_names_the_field(tmp_path):
+    name = _config(tmp_path, json.dumps({"learner": {"gamma": 1.5}}))
+    _assert_refused(_run(tmp_path, "--config", name, "--out", "out"), "config.json: learner.gamma", "(0, 1)", "1.5")
+    assert not (tmp_path / "out").exists()
+
+
+def test_debug_shows_the_traceback(tmp_path):
+    name = _config(tmp_path, json.dumps({"environment": {"Ke": "0.4"}}))
+    process = _run(tmp_path, "--config", name, "--out", "out", debug=True)
+    assert process.returncode == 2 and "Traceback" in process.stderr and "ConfigError" in process.stderr
+    assert not (tmp_path / "out").exists()
+
+
+# the loader itself (no subprocess): the type rules behind the messages
+@pytest.mark.parametrize("data, field, detail", [
+    ({"exploration": {"seed": 1.5}}, "exploration.seed", "expected an integer, got 1.5"),
+    ({"exploration": {"seed": False}}, "exploration.seed", "expected an integer, got the boolean false"),
+    ({"arm": {"gravity": [0.0, -9.81]}}, "arm.gravity", "expected a list of 3 numbers, got a list of 2 items"),
+    ({"arm": {"masses": [1.0, "1.3"]}}, "arm.masses[1]", 'expected a number, got the string "1.3"'),
+    ({"exosystem": {"Wd": [1.0]}}, "exosystem.Wd[0]", "expected a list of numbers, got 1.0"),
+    ({"environment": [0.4]}, "environment", "expected an object, got a list of 1 item"),
+    ({"dob": {"wbar": "1"}}, "dob.wbar", 'expected a number or null, got the string "1"'),
+    ({"duration": "5"}, "duration", 'expected a number, got the string "5"'),
+])
+def test_loader_type_rules(data, field, detail):
+    with pytest.raises(ConfigError) as caught:
+        config_from_dict(ScenarioConfig, data, source="c.json")
+    assert caught.value.field == field and caught.value.detail == detail
+    assert str(caught.value) == f"c.json: {field}: {detail}"
+
+
+def test_loader_accepts_integers_for_floats_and_lists_for_tuples():
+    config = config_from_dict(ScenarioConfig, {"environment": {"Ke": 1, "x0": [0, 0]}, "arm": {"masses": [1, 1.3]},
+                                               "dob": {"tau_max": [5, 4]}})
+    assert config.environment.Ke == 1.0 and isinstance(config.environment.Ke, float)
+    assert config.arm.masses == (1.0, 1.3) and config.dob.tau_max == (5.0, 4.0)
