@@ -94,47 +94,71 @@ def _layers(nodes: list, edges: list) -> dict:
     return column
 
 
-def _draw_blocks(diagram, include_loggers: bool, paths: list[Path]) -> None:
-    """Fallback picture without Graphviz: systems in columns by their distance from the sources,
-    one arrow per connection (curved when it feeds back to an earlier column)."""
-    import matplotlib
+def _merged_edges(edges: list) -> dict:
+    """One arrow per (source, target) pair, its label the port names joined (no overprinting)."""
+    merged: dict = {}
+    for src, dst, label in edges:
+        merged.setdefault((src, dst), [])
+        if label not in merged[(src, dst)]:
+            merged[(src, dst)].append(label)
+    return {pair: ", ".join(labels) for pair, labels in merged.items()}
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    names, edges = _system_graph(diagram, include_loggers)
+def _block_positions(names: dict, edges: list) -> tuple[dict, int, int]:
+    """(x, y) of each block: columns by distance from the sources, each column ordered by the
+    mean row of the blocks feeding it. Returns the positions, the number of columns and rows."""
     nodes = list(names)
     column = _layers(nodes, edges)
     rows: dict[int, list] = {}
     for key in nodes:
         rows.setdefault(column[key], []).append(key)
     position = {}
-    for c in sorted(rows):   # order each column by the mean row of the blocks feeding it
+    for c in sorted(rows):
         def mean_row(key):
             fed_by = [position[s][1] for s, d, _ in edges if d == key and s in position]
             return -float(np.mean(fed_by)) if fed_by else 0.0
         for r, key in enumerate(sorted(rows[c], key=mean_row)):
-            position[key] = (2.0 * c, -float(r))
-    n_columns, n_rows = max(rows) + 1, max(len(keys) for keys in rows.values())
-    fig, ax = plt.subplots(figsize=(max(6.0, 2.6 * n_columns), max(3.0, 0.8 * n_rows + 1.2)))
-    label_edges = len(edges) <= 16
-    for src, dst, label in edges:
+            position[key] = (_COLUMN_SPACING * c, -_ROW_SPACING * r)
+    return position, max(rows) + 1, max(len(keys) for keys in rows.values())
+
+
+_COLUMN_SPACING, _ROW_SPACING = 3.2, 1.3   # block grid [data units]: room for labels between columns
+
+
+def _draw_blocks(diagram, include_loggers: bool, paths: list[Path]) -> None:
+    """Fallback picture without Graphviz: systems in columns by their distance from the sources,
+    one arrow per connected pair (curved when it feeds back to an earlier column), labelled with
+    the output port names on a white background, staggered so that labels do not overprint."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names, edges = _system_graph(diagram, include_loggers)
+    position, n_columns, n_rows = _block_positions(names, edges)
+    fig, ax = plt.subplots(figsize=(max(7.0, 3.4 * n_columns), max(3.5, 1.4 * n_rows + 1.5)))
+    half = 0.9   # half the width of a block's box, where arrows start and end
+    for index, ((src, dst), label) in enumerate(sorted(_merged_edges(edges).items(),
+                                                       key=lambda item: position[item[0][0]])):
         (x0, y0), (x1, y1) = position[src], position[dst]
         forward = x1 > x0
-        ax.annotate("", xy=(x1 - 0.55, y1) if forward else (x1, y1 - 0.2),
-                    xytext=(x0 + 0.55, y0) if forward else (x0, y0 - 0.2),
-                    arrowprops=dict(arrowstyle="->", color="0.45", lw=0.7,
-                                    connectionstyle="arc3,rad=0.0" if forward else "arc3,rad=-0.3"))
-        if label_edges:
-            ax.text(0.5 * (x0 + x1), 0.5 * (y0 + y1) + (0.1 if forward else -0.42), label, fontsize=6,
-                    color="0.3", ha="center")
+        start = (x0 + half, y0) if forward else (x0, y0 - 0.3)
+        end = (x1 - half, y1) if forward else (x1, y1 - 0.3)
+        ax.annotate("", xy=end, xytext=start, zorder=1,
+                    arrowprops=dict(arrowstyle="->", color="0.45", lw=0.8,
+                                    connectionstyle="arc3,rad=0.0" if forward else "arc3,rad=-0.25"))
+        fraction = 0.3 + 0.4 * ((index * 0.618) % 1.0)   # staggered along the arrow
+        lx = start[0] + fraction * (end[0] - start[0])
+        ly = start[1] + fraction * (end[1] - start[1]) + (0.2 if forward else -0.35 - 0.1 * abs(x1 - x0) / _COLUMN_SPACING)
+        ax.text(lx, ly, label, fontsize=7.5, color="0.2", ha="center", va="center", zorder=2,
+                bbox=dict(boxstyle="round,pad=0.15", facecolor="white", edgecolor="none", alpha=0.85))
     for key, (x, y) in position.items():
-        ax.text(x, y, names[key], ha="center", va="center", fontsize=7,
+        ax.text(x, y, names[key], ha="center", va="center", fontsize=10, zorder=3,
                 bbox=dict(boxstyle="round", facecolor="#dde6f5", edgecolor="#335"))
-    ax.set_title(f"{diagram.get_name()}: systems and connections (simplified picture; "
-                 "install Graphviz for the one with ports)", fontsize=9)
-    ax.set_xlim(-1.0, 2.0 * (n_columns - 1) + 1.0)
-    ax.set_ylim(-n_rows + 0.3, 0.7)
+    ax.set_title(f"{diagram.get_name()}: systems and connections (arrow labels: output ports)\n"
+                 "simplified picture; install Graphviz for the one with every port", fontsize=10)
+    ax.set_xlim(-1.6, _COLUMN_SPACING * (n_columns - 1) + 1.6)
+    ax.set_ylim(-_ROW_SPACING * (n_rows - 1) - 1.2, 0.8)
     ax.axis("off")
     fig.tight_layout()
     for path in paths:
