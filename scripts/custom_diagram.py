@@ -50,9 +50,13 @@ def main(argv=None) -> int:
     styles = {"lqr": dict(color="0.6", lw=2.5, label="LQR (knows Ae, Be)"),
               "qlearning": dict(color="C0", lw=0.8, label="Q-learning")}
     axes[0].plot(t, xd, "k--", lw=1.0, label="desired $x_d$")
+    axes[1].plot(t, data["qlearning"]["interaction_force"][0], color="C0", lw=0.3, alpha=0.3,
+                 label="Q-learning, per sample (exploration)")
+    window = np.ones(100) / 100   # 1 s mean: the exploration dither hides the policy's force
     for name in ("lqr", "qlearning"):
         axes[0].plot(t, data[name]["position"][0], **styles[name])
-        axes[1].plot(t, data[name]["interaction_force"][0], **styles[name])
+        axes[1].plot(t, np.convolve(data[name]["interaction_force"][0], window, mode="same"),
+                     **{**styles[name], "label": styles[name]["label"] + ", 1 s mean"})
         for i, gain in enumerate(data[name]["gain"]):
             axes[2].plot(t, gain, **{**styles[name], "label": f"$L_{i + 1}$ {styles[name]['label']}"},
                          ls=("-", "--", ":")[i % 3])

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import warnings
 from pathlib import Path
 
 from diagrams import cli
@@ -25,7 +26,7 @@ from diagrams.figures import (fig3_impedance_gain, fig4_interaction_force, fig5_
                               fig7_joint_errors, gain_error_figure)
 from diagrams.simulate import (lmi_metrics, run_cartesian, run_full, write_cartesian_csv, write_joint_csv,
                                write_metrics)
-from diagrams.visualization import record_animation, write_diagram_picture
+from diagrams.visualization import graphviz_available, record_animation, write_diagram_picture
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -54,7 +55,18 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
+def _note_missing_graphviz(quiet: bool) -> None:
+    """One line instead of a warning per picture when Graphviz is absent (README: optional packages)."""
+    if graphviz_available():
+        return
+    warnings.filterwarnings("ignore", message="Graphviz 'dot' not found", category=UserWarning)
+    if not quiet:
+        print("note: Graphviz 'dot' is not installed, so diagram*.svg/.png are simplified drawings "
+              "(install graphviz for the pictures with every port; README, optional system packages)", file=sys.stderr)
+
+
 def _reproduce(args: argparse.Namespace, config: ScenarioConfig, out: Path) -> int:
+    _note_missing_graphviz(args.quiet)
     sections: dict = {}
     if args.part == "cartesian":
         result = run_cartesian(config, include_lqr=True, quiet=args.quiet)
