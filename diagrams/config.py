@@ -1,8 +1,12 @@
 """Scenario configuration: frozen, validated dataclasses nested by block, with JSON round trip.
 
 A JSON file holds any subset of the fields, nested by block, with the dataclass field names as
-keys, e.g. ``{"environment": {"Ke": 0.8}, "learner": {"gamma": 0.999}}``. Unknown keys raise an
-error naming the key. :func:`config_to_dict` gives every effective parameter (for metrics.json).
+keys, e.g. ``{"environment": {"Ke": 0.8}, "learner": {"gamma": 0.999}}``. Loading is strict
+(:func:`config_from_dict`, :func:`load_config`): every value is checked against its field's type
+before any block sees it, unknown keys name the closest valid key, and every mistake is a
+:class:`ConfigError` naming the file and the dotted field, e.g.
+``config.json: environment.Ke: expected a number, got the string "0.4"``.
+:func:`config_to_dict` gives every effective parameter (for metrics.json).
 """
 from __future__ import annotations
 
@@ -347,7 +351,7 @@ class ConfigError(ValueError):
 
 
 def describe_value(value: Any) -> str:
-    """How a given value is shown in an error: ``the string "0.4"``, ``true``, ``a list of 3 items``."""
+    """How a given value is shown in an error: ``the string "0.4"``, ``the boolean true``, ``a list of 3 items``."""
     if isinstance(value, str):
         return f"the string {json.dumps(value)}"
     if isinstance(value, bool):
@@ -441,13 +445,10 @@ def _field_of_message(message: str, cls: type, prefix: str) -> tuple[str | None,
     match = re.match(r"([A-Za-z_][\w.]*)\b", message)
     if match:
         name = match.group(1)
-        if prefix and name.startswith(prefix):
+        if prefix and name.startswith(prefix):       # already dotted ("environment.p_rest must ...")
             return name, message
-        names = {f.name for f in dataclasses.fields(cls)}
-        if name.split(".")[0] in names:
-            if prefix and not name.startswith(prefix):
-                return prefix + name, prefix + message
-            return name, message
+        if name.split(".")[0] in {f.name for f in dataclasses.fields(cls)}:
+            return prefix + name, prefix + message
     return (prefix.rstrip(".") or None), message
 
 
