@@ -47,6 +47,15 @@ def test_diagram_picture_without_graphviz(cartesian_diagram, tmp_path, monkeypat
     assert "digraph" in paths["dot"].read_text()
 
 
+def test_fallback_draws_one_labelled_arrow_per_connected_pair(cartesian_diagram):
+    names, edges = visualization._system_graph(cartesian_diagram, include_loggers=False)
+    merged = visualization._merged_edges(edges)
+    by_name = {(names[src], names[dst]): label for (src, dst), label in merged.items()}
+    assert len(merged) == len({(src, dst) for src, dst, _ in edges}) < len(edges)   # the LQR twin has two ports
+    assert by_name[("environment_lqr", "lqr_impedance")] == "position, oracle"
+    assert by_name[("qlearning_impedance", "environment")] == "interaction_force"
+
+
 def test_loggers_left_out_unless_asked(cartesian_diagram, tmp_path, monkeypatch):
     monkeypatch.setattr(visualization.shutil, "which", lambda name: None)
     with pytest.warns(UserWarning):
