@@ -128,24 +128,26 @@ def fig5_cost_to_go(result: CartesianResult, path: str | Path) -> Path:
 
 
 def gain_error_figure(result: CartesianResult, path: str | Path) -> Path:
-    """Relative gain error |L - L*| / |L*| per axis (log scale), with the environment damping."""
+    """Relative gain error |L - L*| / |L*| (log scale), one panel per axis (the axes' errors are
+    alike and would hide each other), with the environment damping on the right axis."""
     from diagrams.simulate import gain_relative_error
 
     error = gain_relative_error(result)
-    fig, ax = plt.subplots(figsize=(9, 3.8))
-    for a in range(error.shape[1]):
-        ax.semilogy(result.t, np.maximum(error[:, a], 1e-8), color=f"C{a}", lw=0.7, alpha=0.8 if a else 1.0,
-                    label=f"{AXIS_NAMES[a]} axis", zorder=3 - a)
-    ax.axhline(0.01, color="k", ls=":", lw=1, label="1 %")
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("relative gain error $|L - L^*| / |L^*|$")
-    ax2 = ax.twinx()
-    ax2.plot(result.t, result.learned.Ce[:, 0], color="gray", lw=0.8, alpha=0.6, label="$C_e$ (right axis)")
-    ax2.set_ylabel("$C_e$ [N s/m]", color="gray")
-    handles = ax.get_legend_handles_labels()[0] + ax2.get_legend_handles_labels()[0]
-    ax.legend(handles=handles, loc="lower left", bbox_to_anchor=(0.0, 1.02), ncol=len(handles), fontsize=8,
-              borderaxespad=0.0)
-    ax.grid(alpha=0.3)
+    n_axes = error.shape[1]
+    fig, axes = plt.subplots(n_axes, 1, figsize=(9, 2.8 * n_axes), sharex=True, squeeze=False)
+    for a in range(n_axes):
+        ax = axes[a][0]
+        ax.semilogy(result.t, np.maximum(error[:, a], 1e-8), color=f"C{a}", lw=0.6, label=f"{AXIS_NAMES[a]} axis")
+        ax.axhline(0.01, color="k", ls=":", lw=1, label="1 %")
+        ax.set_ylabel(f"$|L - L^*| / |L^*|$ ({AXIS_NAMES[a]})")
+        ax2 = ax.twinx()
+        ax2.plot(result.t, result.learned.Ce[:, a], color="gray", lw=0.8, alpha=0.6, label="$C_e$ (right axis)")
+        ax2.set_ylabel("$C_e$ [N s/m]", color="gray")
+        handles = ax.get_legend_handles_labels()[0] + ax2.get_legend_handles_labels()[0]
+        ax.legend(handles=handles, loc="lower left", bbox_to_anchor=(0.0, 1.02), ncol=len(handles), fontsize=8,
+                  borderaxespad=0.0)
+        ax.grid(alpha=0.3)
+    axes[-1][0].set_xlabel("t [s]")
     return _save(fig, path)
 
 
