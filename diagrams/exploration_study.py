@@ -55,6 +55,50 @@ def lqr_gains(n_steps: int, learner: LearnerConfig, damping=paper_damping, Wd=1.
     return np.array(gains)
 
 
+def _run_loop(learner: AxisLearner, signal: ExplorationSignal, exploration_config: ExplorationConfig,
+              L_star: np.ndarray, n_steps: int, damping, sigma0, learned: bool) -> dict:
+    """One closed loop on the eq. (69) environment: the learner's gain (``learned``) or the
+    frozen-time LQR gain L*(k); stops at the first non-finite gain or |x| > 1 km."""
+    scheduler = ExplorationScheduler(exploration_config)
+    s_state, l_state = scheduler.initial_state(), learner.initial_state()
+    x, sigma = 0.0, np.atleast_1d(np.asarray(sigma0, dtype=float)).copy()
+    gains, xs = np.empty((n_steps, learner.n_eta)), np.empty(n_steps + 1)
+    xs[0] = x
+    cost, update_time, diverged = 0.0, 0.0, None
+    L = learner.gain(l_state)
+    for k in range(n_steps):
+        Ce = damping(k)
+        Ae, Be = 1.0 - T * KE / Ce, -T / Ce
+        eta = np.concatenate(([x], sigma))
+        gain = L if learned else L_star[k]
+        gains[k] = gain
+        fe = -float(gain @ eta) + scheduler.amplitude(s_state) * signal.unit(k)[0]
+        cost += learner.stage_cost(eta, fe)
+        x_next, sigma_next = Ae * x + Be * fe, learner.Wd @ sigma
+        s_state = scheduler.update(s_state, x, fe, x_next)
+        if learned:
+            t0 = time.perf_counter()
+            l_state = learner.update(l_state, eta, fe, np.concatenate(([x_next], sigma_next)))
+            update_time += time.perf_counter() - t0
+            L = learner.gain(l_state)
+            if diverged is None and learner.diverged(l_state) is not None:
+                diverged = f"k={k}: {learner.diverged(l_state)}"
+            if not np.all(np.isfinite(L)) or abs(x_next) > 1e3:
+                diverged = diverged or f"k={k}: closed loop unstable (|x| = {abs(x_next):.3g} m)"
+                gains[k + 1:], xs[k + 1:], cost = np.nan, np.nan, math.inf
+                break
+        x, sigma = x_next, sigma_next
+        xs[k + 1] = x
+    return dict(gains=gains, x=xs, cost=cost, us_per_update=update_time / max(k + 1, 1) * 1e6,
+                diverged=diverged, state=l_state)
+
+
+def _max_step(x: np.ndarray, skip: int) -> float:
+    """max |x(k+1) - x(k)| after the first ``skip`` samples (inf when the loop was lost)."""
+    steps = np.abs(np.diff(x))[skip:]
+    return float(np.max(np.where(np.isfinite(steps), steps, np.inf)))
+
+
 def simulate(
     learner_config: LearnerConfig | None = None,
     exploration_config: ExplorationConfig | None = None,
@@ -71,78 +115,21 @@ def simulate(
     learner_config = learner_config or LearnerConfig()
     exploration_config = exploration_config or ExplorationConfig()
     learner = AxisLearner(learner_config, Wd, Ud)
-    Wd_m = learner.Wd
     signal = ExplorationSignal(exploration_config, 1)
     if L_star is None:
         L_star = lqr_gains(n_steps, learner_config, damping, Wd, Ud)
-
-    def run(learned: bool) -> dict:
-        scheduler = ExplorationScheduler(exploration_config)
-        s_state = scheduler.initial_state()
-        l_state = learner.initial_state()
-        x = 0.0
-        sigma = np.atleast_1d(np.asarray(sigma0, dtype=float)).copy()
-        gains = np.empty((n_steps, learner.n_eta))
-        xs = np.empty(n_steps + 1)
-        xs[0] = x
-        cost = 0.0
-        update_time = 0.0
-        diverged = None
-        L = learner.gain(l_state)
-        for k in range(n_steps):
-            Ce = damping(k)
-            Ae, Be = 1.0 - T * KE / Ce, -T / Ce
-            eta = np.concatenate(([x], sigma))
-            gain = L if learned else L_star[k]
-            gains[k] = gain
-            e = scheduler.amplitude(s_state) * signal.unit(k)[0]
-            fe = -float(gain @ eta) + e
-            cost += learner.stage_cost(eta, fe)
-            x_next = Ae * x + Be * fe
-            sigma_next = Wd_m @ sigma
-            s_state = scheduler.update(s_state, x, fe, x_next)
-            if learned:
-                eta_next = np.concatenate(([x_next], sigma_next))
-                t0 = time.perf_counter()
-                l_state = learner.update(l_state, eta, fe, eta_next)
-                update_time += time.perf_counter() - t0
-                L = learner.gain(l_state)
-                if diverged is None:
-                    diverged = learner.diverged(l_state)
-                    if diverged is not None:
-                        diverged = f"k={k}: {diverged}"
-                if not np.all(np.isfinite(L)) or abs(x_next) > 1e3:
-                    if diverged is None:
-                        diverged = f"k={k}: closed loop unstable (|x| = {abs(x_next):.3g} m)"
-                    gains[k + 1:] = np.nan
-                    xs[k + 1:] = np.nan
-                    cost = math.inf
-                    break
-            x, sigma = x_next, sigma_next
-            xs[k + 1] = x
-        return dict(gains=gains, x=xs, cost=cost, us_per_update=update_time / max(k + 1, 1) * 1e6,
-                    diverged=diverged, state=l_state)
-
-    learned = run(True)
-    result = dict(learned=learned, L_star=L_star)
+    loop = dict(learner=learner, signal=signal, exploration_config=exploration_config, L_star=L_star,
+                n_steps=n_steps, damping=damping, sigma0=sigma0)
+    learned = _run_loop(**loop, learned=True)
     error = np.linalg.norm(learned["gains"] - L_star, axis=1) / np.linalg.norm(L_star, axis=1)
     error = np.where(np.isfinite(error), error, np.inf)
     second = error[min(PERIOD, n_steps // 2):]
-    steps = np.abs(np.diff(learned["x"]))[skip_jump:]
-    result.update(
-        error=error,
-        median_error=float(np.median(second)),
-        max_error=float(np.max(second)),
-        max_step=float(np.max(np.where(np.isfinite(steps), steps, np.inf))),
-        us_per_update=learned["us_per_update"],
-        diverged=learned["diverged"],
-    )
+    result = dict(learned=learned, L_star=L_star, error=error, median_error=float(np.median(second)),
+                  max_error=float(np.max(second)), max_step=_max_step(learned["x"], skip_jump),
+                  us_per_update=learned["us_per_update"], diverged=learned["diverged"])
     if baseline:
-        lqr = run(False)
-        result["lqr"] = lqr
-        result["cost_ratio"] = learned["cost"] / lqr["cost"]
-        lqr_steps = np.abs(np.diff(lqr["x"]))[skip_jump:]
-        result["lqr_max_step"] = float(np.max(lqr_steps))
+        lqr = _run_loop(**loop, learned=False)
+        result.update(lqr=lqr, cost_ratio=learned["cost"] / lqr["cost"], lqr_max_step=_max_step(lqr["x"], skip_jump))
     return result
 
 
