@@ -5,7 +5,7 @@ What is computed
 (a) **Plant.** Drake ``Linearize`` of the continuous ``MultibodyPlant`` (gravity included) at
 ``(q_op, v = 0)`` with the actuation fixed at the *equilibrium torque* ``u0 = G(q_op)`` (Spong's
 ``G = dV/dq = -CalcGravityGeneralizedForces``; without it ``(q_op, 0)`` is no equilibrium and
-``Linearize`` refuses). Analytically (:func:`analytic_plant_linearization_2link`)::
+``Linearize`` refuses). In closed form (the tests' oracle, ``tests/reference_dynamics.py``)::
 
     A = [[0, I], [-M(q)^-1 dG/dq, 0]],   B = [[0], [M(q)^-1]]
 
@@ -76,6 +76,7 @@ from pydrake.systems.primitives import Adder, ConstantVectorSource, Linearize
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from systems.arm import ArmParameters, build_arm_plant, inverse_kinematics_2link
+from systems.lmi import spectral_radius  # noqa: F401  (re-exported: one home, systems/lmi.py)
 from systems.validation import require_finite, require_positive
 
 __all__ = [
@@ -88,8 +89,7 @@ __all__ = [
     "set_flat_discrete_state",
     "finite_difference_jacobian",
     "plant_linearization",
-    "analytic_plant_linearization_2link",
-    "analytic_gravity_gradient_2link",
+    "gravity_gradient",
     "nominal_gravity_gradient",
     "gravity_torque",
     "vertex_closed_loop",
@@ -335,60 +335,20 @@ def plant_linearization(params: ArmParameters, q):
     return linear, u0
 
 
-def _analytic_2link(params: ArmParameters, q):
-    """Spong's M(q), G(q) and dG/dq of the 2-link arm for any in-plane gravity (gx, gy)."""
-    if params.n_joints != 2:
-        raise ValueError(f"the closed-form 2-link dynamics need 2 joints, got {params.n_joints}")
-    q = _q(params, q)
-    m1, m2 = params.masses
-    l1 = params.lengths[0]
-    lc1, lc2 = params.com_distances
-    I1, I2 = params.inertias
-    gx, gy = params.gravity[0], params.gravity[1]
-    c2 = np.cos(q[1])
-    d11 = m1 * lc1**2 + m2 * (l1**2 + lc2**2 + 2 * l1 * lc2 * c2) + I1 + I2
-    d12 = m2 * (lc2**2 + l1 * lc2 * c2) + I2
-    M = np.array([[d11, d12], [d12, m2 * lc2**2 + I2]])
-    # V = -sum m g . p_c;  p_c1 = lc1 u(t1), p_c2 = l1 u(t1) + lc2 u(t12), u(t) = (cos t, sin t)
-    t1, t12 = q[0], q[0] + q[1]
-    a1 = m1 * lc1 + m2 * l1
+def gravity_gradient(params: ArmParameters, q) -> np.ndarray:
+    """dG/dq (n, n) at q of the arm built from ``params`` (G = -CalcGravityGeneralizedForces),
+    by automatic differentiation of Drake's plant."""
+    from pydrake.autodiffutils import ExtractGradient, InitializeAutoDiff
 
-    def g_dot(t):       # g . u'(t),  u'(t) = (-sin t, cos t)
-        return -gx * np.sin(t) + gy * np.cos(t)
-
-    def g_ddot(t):      # g . u''(t) = -(g . u(t))
-        return -(gx * np.cos(t) + gy * np.sin(t))
-
-    G = np.array([-(a1 * g_dot(t1) + m2 * lc2 * g_dot(t12)), -m2 * lc2 * g_dot(t12)])
-    dG = np.array([[-(a1 * g_ddot(t1) + m2 * lc2 * g_ddot(t12)), -m2 * lc2 * g_ddot(t12)],
-                   [-m2 * lc2 * g_ddot(t12), -m2 * lc2 * g_ddot(t12)]])
-    return M, G, dG
-
-
-def analytic_gravity_gradient_2link(params: ArmParameters, q) -> np.ndarray:
-    """dG/dq (2, 2) of the 2-link arm in closed form (Spong's G = dV/dq)."""
-    return _analytic_2link(params, q)[2]
-
-
-def analytic_plant_linearization_2link(params: ArmParameters, q):
-    """Closed-form (A, B, u0) of the 2-link arm at (q, 0): A = [[0, I], [-M^-1 dG/dq, 0]],
-    B = [[0], [M^-1]], u0 = G(q) (Spong's M, G and dG/dq for any in-plane gravity)."""
-    M, G, dG = _analytic_2link(params, q)
-    Minv = np.linalg.inv(M)
-    Z, I = np.zeros((2, 2)), np.eye(2)
-    A = np.block([[Z, I], [-Minv @ dG, Z]])
-    B = np.vstack([Z, Minv])
-    return A, B, G
+    plant = build_arm_plant(params).ToAutoDiffXd()
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, InitializeAutoDiff(_q(params, q)).reshape(-1))
+    return -ExtractGradient(plant.CalcGravityGeneralizedForces(context))
 
 
 # ----------------------------------------------------------------------------------------------
 # closed-loop matrices
 # ----------------------------------------------------------------------------------------------
-def spectral_radius(matrix) -> float:
-    matrix = np.asarray(matrix, dtype=float)
-    return float(np.max(np.abs(np.linalg.eigvals(matrix)))) if matrix.size else 0.0
-
-
 def vertex_closed_loop(design) -> np.ndarray:
     """Unsaturated vertex (D = I) of eq. (59)-(60) in (xi_e, w~): [[Phi + Gamma K1, Gamma K2 Uf],
     [0, Wf + K3 Uf]]."""
@@ -417,13 +377,11 @@ def predicted_closed_loop(Ad, Bd, gravity_gradient, model, design) -> np.ndarray
 
 
 def nominal_gravity_gradient(model, q) -> np.ndarray:
-    """dG_hat/dq at q of the controller's model (closed form for 2 links; zero for a constant G_hat)."""
+    """dG_hat/dq at q of the controller's model (Drake AutoDiff of its plant; zero for a constant G_hat)."""
     n = model.n_joints
     if model.params is None:
         return np.zeros((n, n))
-    if n != 2:
-        raise ValueError(f"nominal_gravity_gradient has a closed form for 2 joints only, got {n}")
-    return analytic_gravity_gradient_2link(model.params, q)
+    return gravity_gradient(model.params, q)
 
 
 def observer_equilibrium(model, design, q_op, u0) -> tuple[np.ndarray, np.ndarray]:
@@ -634,14 +592,18 @@ def _closed_loop_case(model, design, plant_params, q_op, reference_eigs, fd_step
     return record, A
 
 
-DEFAULT_WBAR, DEFAULT_DBAR = 1.0, 0.58   # N m, docs/theory.md §7's bounds for the arm with Uf = Gamma_hat
+# Bounds [N m] of the linear analysis when neither the caller nor config.dob gives them: a
+# configuration choice, not a measurement (the analysis needs a certified K1, not the scenario's
+# calibrated one, which takes a full simulation; scripts/linearize.py --wbar/--dbar override it).
+ANALYSIS_WBAR, ANALYSIS_DBAR = 1.0, 0.58
 
 
 def analyze(config=None, wbar: float | None = None, dbar: float | None = None) -> dict:
     """Every case of the issue; returns the JSON-ready report (see scripts/linearize.py).
 
-    ``wbar``/``dbar`` default to ``config.dob`` when given there, else docs/theory.md §7's 1.0 / 0.58 N m (the
-    scenario's calibration run is a full simulation; the linear analysis only needs a certified K1).
+    ``wbar``/``dbar`` default to ``config.dob`` when given there, else :data:`ANALYSIS_WBAR` /
+    :data:`ANALYSIS_DBAR` (the scenario's calibration run is a full simulation; the linear analysis
+    only needs a certified K1).
     """
     from diagrams.config import ScenarioConfig
     from diagrams.full import design_controller
@@ -650,26 +612,23 @@ def analyze(config=None, wbar: float | None = None, dbar: float | None = None) -
     start = time.perf_counter()
     config = ScenarioConfig() if config is None else config
     if wbar is None:
-        wbar = config.dob.wbar if config.dob.wbar is not None else DEFAULT_WBAR
+        wbar = config.dob.wbar if config.dob.wbar is not None else ANALYSIS_WBAR
     if dbar is None:
-        dbar = config.dob.dbar if config.dob.dbar is not None else DEFAULT_DBAR
+        dbar = config.dob.dbar if config.dob.dbar is not None else ANALYSIS_DBAR
     nominal, true_arm = config.nominal_arm, config.arm
     q0 = np.asarray(nominal.q0, dtype=float)
     q_final, final_info = final_operating_point(config)
     points = {"q0": q0, "final": q_final}
     report: dict = {"T": config.T, "wbar": wbar, "dbar": dbar, "final_operating_point": final_info,
                     "plant": {}, "cases": {}}
-    # (a) plant vs analytic
+    # (a) the plant's linearisation (checked against the closed form in tests/test_linearization.py)
     for point, q in points.items():
         for label, params in (("nominal", nominal), ("true", true_arm)):
             linear, u0 = plant_linearization(params, q)
-            A, B, G = analytic_plant_linearization_2link(params, q)
+            n = params.n_joints
             report["plant"][f"{label}_at_{point}"] = {
                 "q_rad": q.tolist(), "u0_Nm": u0.tolist(),
-                "A_max_error_vs_analytic": float(np.max(np.abs(np.asarray(linear.A()) - A))),
-                "B_max_error_vs_analytic": float(np.max(np.abs(np.asarray(linear.B()) - B))),
-                "u0_max_error_vs_analytic": float(np.max(np.abs(u0 - G))),
-                "gravity_stiffness_eigenvalues": np.linalg.eigvals(-A[2:, :2]).real.tolist(),
+                "gravity_stiffness_eigenvalues": np.linalg.eigvals(-np.asarray(linear.A())[n:, :n]).real.tolist(),
             }
     # (b) closed loops; the controller designed at each point ("coinciding" cases) ...
     designs = {}

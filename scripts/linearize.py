@@ -36,9 +36,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--out", default="out", help="output directory (default: out/)")
     parser.add_argument("--config", default=None, help="scenario JSON file, nested by block (see README)")
     parser.add_argument("--wbar", type=float, default=None,
-                        help="design bound on |w| [N m] (default: config dob.wbar, else docs/theory.md §7's 1.0)")
+                        help="design bound on |w| [N m] (default: config dob.wbar, else diagrams.linearization.ANALYSIS_WBAR = 1.0)")
     parser.add_argument("--dbar", type=float, default=None,
-                        help="design bound on |delta| [N m] (default: config dob.dbar, else docs/theory.md §7's 0.58)")
+                        help="design bound on |delta| [N m] (default: config dob.dbar, else diagrams.linearization.ANALYSIS_DBAR = 0.58)")
     return parser.parse_args(argv)
 
 

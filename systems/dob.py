@@ -148,9 +148,11 @@ class DobLaw:
         self.observer_matrix = Wf + K3 @ Uf            # eq. (57)
         self._K3Phi = K3 @ Phi
         self._K3Gamma = K3 @ Gamma
+        self._M, self._w_hat_rows = self._fuse()
+        self._rows = tuple(np.cumsum([n, 2 * n, n, 2 * n]))
 
     def fused_matrices(self) -> tuple[np.ndarray, np.ndarray]:
-        """The linear part of one sample as a single matrix (used by :class:`DobController`).
+        """The linear part of one sample as a single matrix (used by :meth:`evaluate`).
 
         With ``z = [q_bar; q_bar_r(k); q_bar_r(k+1); interaction_torque; b]`` (b only when the
         observer runs), ``M z = [K1 xi_e + K2 F_hat;  F_hat;  tau_e - pinv(Gamma) Lambda;  xi_e;
@@ -159,51 +161,64 @@ class DobLaw:
         ``b_lin = (Wf + K3 Uf) w_hat + K3 Phi xi_e + K3 (I - Gamma pinv(Gamma)) Lambda`` (eq. 56 with
         ``Gamma u - Gamma tau_e = Gamma sat(.) - Gamma pinv(Gamma) Lambda``). Returns (M, K3 Gamma).
         """
+        return self._M.copy(), self._K3Gamma.copy()
+
+    def _fuse(self) -> tuple[np.ndarray, np.ndarray]:
+        """(M, W): the fused matrix of :meth:`fused_matrices` and the rows giving w_hat from z."""
         n, m = self.n, self.m
         I2n, In = np.eye(2 * n), np.eye(n)
         Z = lambda r, c: np.zeros((r, c))  # noqa: E731
         nb = m if self.use_observer else 0
-        xi = np.hstack([I2n, -I2n, Z(2 * n, 2 * n), Z(2 * n, n), Z(2 * n, nb)])
-        Lam = np.hstack([Z(2 * n, 2 * n), self.Phi, -I2n, Z(2 * n, n), Z(2 * n, nb)])
-        tau_e = np.hstack([Z(n, 6 * n), -In, Z(n, nb)])
+        xi = np.hstack([I2n, -I2n, Z(2 * n, 2 * n), Z(2 * n, n), Z(2 * n, nb)])       # xi_e = q_bar - q_bar_r(k)
+        Lam = np.hstack([Z(2 * n, 2 * n), self.Phi, -I2n, Z(2 * n, n), Z(2 * n, nb)])  # Lambda(k), eq. (48)
+        tau_e = np.hstack([Z(n, 6 * n), -In, Z(n, nb)])                             # paper's tau_e (eq. 4)
         if self.use_observer:
-            w_hat = np.hstack([Z(m, 6 * n + n), np.eye(m)]) - self.K3 @ xi
+            w_hat = np.hstack([Z(m, 6 * n + n), np.eye(m)]) - self.K3 @ xi           # eq. (56)
         else:
             w_hat = Z(m, 7 * n)
         F_hat = self.Uf @ w_hat
-        feedback = self.K1 @ xi + self.K2 @ F_hat
-        u_ff = tau_e - self.Gamma_pinv @ Lam
+        feedback = self.K1 @ xi + self.K2 @ F_hat                                   # argument of sat, eq. (53)
+        u_ff = tau_e - self.Gamma_pinv @ Lam                                        # feed-forward, eq. (53)
         rows = [feedback, F_hat, u_ff, xi]
         if self.use_observer:
             rows.append(self.observer_matrix @ w_hat + self._K3Phi @ xi
                         + (self.K3 - self._K3Gamma @ self.Gamma_pinv) @ Lam)
-        return np.vstack(rows), self._K3Gamma.copy()
+        return np.vstack(rows), w_hat
+
+    def evaluate(self, z, saturate_fn: Callable = saturate, gravity_torque: Callable | None = None) -> tuple:
+        """Eq. (52), (53), (56) for one sample: the one implementation every controller uses.
+
+        ``z = [q_bar(k); q_bar_r(k); q_bar_r(k+1); interaction_torque(k); b(k)]`` (b only with the
+        observer), a float array or an object array of a Drake scalar type; ``saturate_fn(value,
+        limit) -> (clipped, flags)`` for that scalar type (default :func:`saturate`, floats);
+        ``gravity_torque`` defaults to the law's. Returns ``(torque, F_hat, active, xi_e, b_next,
+        tau_u, u_ff)`` (``b_next`` None without observer).
+        """
+        y = self._M @ z                                   # the linear part, see fused_matrices
+        r1, r2, r3, r4 = self._rows
+        feedback, F_hat, u_ff, xi_e = y[:r1], y[r1:r2], y[r2:r3], y[r3:r4]
+        tau_u, active = saturate_fn(feedback, self.tau_max)                       # eq. (52)
+        gravity = (self.gravity_torque if gravity_torque is None else gravity_torque)(z[:self.n])
+        torque = tau_u + u_ff + gravity                                           # eq. (53) + G_hat
+        b_next = y[r4:] + self._K3Gamma @ tau_u if self.use_observer else None    # eq. (56)
+        return torque, F_hat, active, xi_e, b_next, tau_u, u_ff
+
+    def inputs(self, q_bar, reference, next_reference, interaction_torque, b=None) -> np.ndarray:
+        """The vector ``z`` of :meth:`evaluate` (b ignored without observer)."""
+        parts = [q_bar, reference, next_reference, interaction_torque]
+        if self.use_observer:
+            parts.append(b)
+        return np.concatenate([np.asarray(p, dtype=float) for p in parts])
 
     def step(self, b, q_bar, reference, next_reference, interaction_torque) -> DobStep:
         """One sample: ``b`` = b(k), ``q_bar`` = [q(k); v(k)], references q_bar_r(k), q_bar_r(k+1),
         ``interaction_torque`` = J^T fe (force of the environment on the arm, see module doc)."""
-        n = self.n
-        xi_e = q_bar - reference
-        Lambda = self.Phi @ reference - next_reference
-        tau_e = -interaction_torque                                # paper's tau_e (eq. 4)
-        if self.use_observer:
-            w_hat = b - self.K3 @ xi_e                             # eq. (56)
-            F_hat = self.Uf @ w_hat
-            feedback = self.K1 @ xi_e + self.K2 @ F_hat
-        else:
-            w_hat = np.zeros(self.m)
-            F_hat = np.zeros(2 * n)
-            feedback = self.K1 @ xi_e
-        tau_u, active = saturate(feedback, self.tau_max)           # eq. (52)
-        u = tau_u + tau_e - self.Gamma_pinv @ Lambda               # eq. (53), docs/theory.md §6 / E5
-        if self.use_observer:                                      # eq. (56)
-            b_next = (self.observer_matrix @ w_hat + self._K3Phi @ xi_e
-                      + self._K3Gamma @ (u - tau_e) + self.K3 @ Lambda)
-        else:
-            b_next = np.array(b, dtype=float)
-        torque = u + np.asarray(self.gravity_torque(q_bar[:n]), dtype=float)
-        return DobStep(torque=torque, u=u, tau_u=tau_u, saturation_active=active, xi_e=xi_e,
-                       w_hat=w_hat, F_hat=F_hat, Lambda=Lambda, b_next=b_next)
+        z = self.inputs(q_bar, reference, next_reference, interaction_torque, b)
+        torque, F_hat, active, xi_e, b_next, tau_u, u_ff = self.evaluate(z)
+        return DobStep(torque=torque, u=tau_u + u_ff, tau_u=tau_u, saturation_active=active, xi_e=xi_e,
+                       w_hat=self._w_hat_rows @ z, F_hat=F_hat,
+                       Lambda=self.Phi @ np.asarray(reference, float) - np.asarray(next_reference, float),
+                       b_next=np.array(b, dtype=float) if b_next is None else b_next)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -277,16 +292,6 @@ class DobController(_HeldTorqueController):
         law = DobLaw(Phi, Gamma, K1, K2, K3, Wf, Uf, tau_max, gravity_torque, use_observer=use_observer)
         self.law = law
         super().__init__(law.n, T, law.m if law.use_observer else 0, b0, initial_torque)
-        # Per-sample callback (~25k calls per simulation): the linear part of eq. (53) + (56) is
-        # fused into one matrix (see DobLaw.fused_matrices); DobLaw.step is the readable reference.
-        self._n = law.n
-        self._M, self._K3Gamma = law.fused_matrices()
-        self._tau_max, self._gravity = law.tau_max, law.gravity_torque
-        n, m = law.n, law.m
-        self._rows = np.cumsum([n, 2 * n, n, 2 * n, m if law.use_observer else 0])
-        self._zero_F = np.zeros(2 * n)
-        self._limit_list = [float(v) for v in self._tau_max]
-
     @classmethod
     def from_design(cls, design, nominal_model, T: float | None = None, use_observer: bool = True,
                     tau_max=None, **kwargs) -> "DobController":
@@ -302,24 +307,11 @@ class DobController(_HeldTorqueController):
         return self.law.use_observer
 
     def _compute(self, context: Context, b):
-        q_bar = self._state_in.Eval(context)
-        parts = [q_bar, self._reference_in.Eval(context), self._next_reference_in.Eval(context),
-                 self._interaction_in.Eval(context)]
+        parts = [self._state_in.Eval(context), self._reference_in.Eval(context),
+                 self._next_reference_in.Eval(context), self._interaction_in.Eval(context)]
         if b is not None:
             parts.append(b)
-        y = self._M @ np.concatenate(parts)        # stays a BLAS product (its rounding is the reference)
-        r1, r2, r3, r4, _ = self._rows
-        values = y.tolist()
-        # eq. (52) and (53) on plain floats (min / max / + are exact IEEE operations: the same values
-        # as the numpy form np.minimum(np.maximum(f, -l), l) + u_ff + G_hat, at a fraction of the cost)
-        tau_u, active = [], []
-        for f, l in zip(values[:r1], self._limit_list):
-            tau_u.append(min(max(f, -l), l))
-            active.append(1.0 if abs(f) > l else 0.0)
-        gravity = self._gravity(q_bar[:self._n]).tolist()
-        torque = [t + u + g for t, u, g in zip(tau_u, values[r2:r3], gravity)]
-        b_next = None if b is None else y[r4:] + self._K3Gamma @ np.array(tau_u)   # eq. (56)
-        return torque, y[r1:r2], active, y[r3:r4], b_next
+        return self.law.evaluate(np.concatenate(parts))[:5]
 
 
 class PdGravityController(_HeldTorqueController):
@@ -354,7 +346,7 @@ class PdGravityController(_HeldTorqueController):
         self.gravity_torque = _check_gravity(gravity_torque, n)
         self.compensate_interaction = bool(compensate_interaction)
         super().__init__(n, T, 0, None, initial_torque)
-        self._zero_F = np.zeros(2 * n)
+        self._no_estimate = np.zeros(2 * n)   # the PD has no disturbance estimate
         self._no_flags = np.zeros(n)
 
     def _compute(self, context: Context, b):
@@ -370,7 +362,7 @@ class PdGravityController(_HeldTorqueController):
         torque = feedback + self.gravity_torque(q_bar[:n])
         if self.compensate_interaction:
             torque = torque - self._interaction_in.Eval(context)
-        return torque, self._zero_F, active, xi_e, None
+        return torque, self._no_estimate, active, xi_e, None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -449,7 +441,7 @@ def _define_dob_controller_t():
         class Impl(LeafSystem_[T]):
             """Scalar-convertible twin of :class:`DobController` (float, AutoDiffXd, Expression).
 
-            Same equations (eq. 52, 53, 56, via :meth:`DobLaw.fused_matrices`), the same input ports
+            Same equations (eq. 52, 53, 56: :meth:`DobLaw.evaluate` on the scalar type), the same input ports
             (``state``, ``reference``, ``next_reference``, ``interaction_torque``) and output ports
             (``torque``, ``disturbance_estimate``, ``saturation_active``, ``tracking_error``), one
             periodic update of period ``T`` at offset 0. Differences, all for analysis:
@@ -482,11 +474,8 @@ def _define_dob_controller_t():
                 self._args = (Phi, Gamma, K1, K2, K3, Wf, Uf, tau_max, gravity, period)
                 self._kwargs = dict(use_observer=use_observer, b0=b0, initial_torque=initial_torque,
                                     feedthrough=feedthrough)
-                self._M, self._K3Gamma = law.fused_matrices()
-                self._tau_max = law.tau_max
                 m = law.m if law.use_observer else 0
-                self._rows = np.cumsum([n, 2 * n, n, 2 * n, m])
-                self._zero_F = _scalar_array(T, np.zeros(2 * n))
+                self._saturate = lambda value, limit: _generic_saturate(T, value, limit)   # eq. (52) for T
                 self._state_in = self.DeclareVectorInputPort("state", 2 * n)
                 self._reference_in = self.DeclareVectorInputPort("reference", 2 * n)
                 self._next_reference_in = self.DeclareVectorInputPort("next_reference", 2 * n)
@@ -544,19 +533,12 @@ def _define_dob_controller_t():
                     return self._compute_generic(context)
 
             def _compute_generic(self, context):
-                q_bar = self._state_in.Eval(context)
-                parts = [q_bar, self._reference_in.Eval(context), self._next_reference_in.Eval(context),
-                         self._interaction_in.Eval(context)]
+                parts = [self._state_in.Eval(context), self._reference_in.Eval(context),
+                         self._next_reference_in.Eval(context), self._interaction_in.Eval(context)]
                 if self._b_index is not None:
                     parts.append(context.get_discrete_state(self._b_index).CopyToVector())
                 z = np.concatenate([np.asarray(p) for p in parts])
-                y = self._M @ z
-                r1, r2, r3, r4, _ = self._rows
-                feedback, F_hat, u_ff, xi_e = y[:r1], y[r1:r2], y[r2:r3], y[r3:r4]
-                tau_u, active = _generic_saturate(T, feedback, self._tau_max)     # eq. (52)
-                torque = tau_u + u_ff + self._gravity(q_bar[:self.n])             # eq. (53) + G_hat
-                b_next = None if self._b_index is None else y[r4:] + self._K3Gamma @ tau_u   # eq. (56)
-                return torque, F_hat, active, xi_e, b_next
+                return self.law.evaluate(z, self._saturate, self._gravity)[:5]      # eq. (52), (53), (56)
 
             def _update_held(self, context, discrete_state):
                 values = self._compute(context)

@@ -38,7 +38,9 @@ the numpy check.
 """
 from __future__ import annotations
 
+import contextlib
 import itertools
+import logging
 import math
 import time
 from dataclasses import dataclass, field
@@ -93,7 +95,9 @@ def saturation_vertices(n: int) -> list[np.ndarray]:
 
 
 def spectral_radius(matrix: np.ndarray) -> float:
-    return float(np.max(np.abs(np.linalg.eigvals(np.asarray(matrix, dtype=float)))))
+    """max |eigenvalue| of a square matrix (0 for an empty one)."""
+    matrix = np.asarray(matrix, dtype=float)
+    return float(np.max(np.abs(np.linalg.eigvals(matrix)))) if matrix.size else 0.0
 
 
 def _sym(matrix: np.ndarray) -> np.ndarray:
@@ -389,6 +393,7 @@ class DobDesign:
     state_scale: np.ndarray = field(default_factory=lambda: np.zeros(0))
     initial_errors: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     lam_history: tuple[tuple[float, float], ...] = ()   # (lam, sqrt(gamma_z) or inf) of every solve
+    solver_statuses: tuple[tuple[str, int], ...] = ()    # (solver status, count) over every solve
     certificate: Certificate | None = None
 
     @property
@@ -415,6 +420,7 @@ class DobDesign:
             "Cz": lst(self.Cz), "bound": float(self.bound),
             "solver": self.solver, "solve_time_s": float(self.solve_time_s), "n_solves": int(self.n_solves),
             "k3_mode": self.k3_mode,
+            "solver_statuses": {status: int(count) for status, count in self.solver_statuses},
             "ellipsoid": "xi' P1 xi + w~' P2 w~ <= 1",
         }
 
@@ -644,6 +650,257 @@ def _model_matrices(Phi, Gamma, Wf, Uf, K2, V2) -> tuple[np.ndarray, ...]:
     return Phi, Gamma, Wf, Uf, K2, V2
 
 
+@dataclass(frozen=True)
+class _Problem:
+    """Validated data of one design, in original units (see :func:`design_dob_gains`)."""
+
+    Phi: np.ndarray
+    Gamma: np.ndarray
+    Wf: np.ndarray
+    Uf: np.ndarray
+    K2: np.ndarray
+    V2: np.ndarray
+    tau_max: np.ndarray
+    wbar: float
+    dbar: float
+    Cz: np.ndarray
+    k3_mode: str                  # "pole" | "fixed" | "joint"
+    K3_fixed: np.ndarray | None
+    initial: np.ndarray           # rows [xi_e(0), w~(0)], (k, N + r)
+    margins: np.ndarray           # s_i = tau_max_i - wbar |(V2 Uf)_i|: room left for V1 xi (N m)
+
+
+def _bounds(Wf: np.ndarray, wbar, dbar) -> tuple[float, float]:
+    """Validated (wbar > 0, dbar >= 0); ``dbar=None`` only for a Schur exosystem (then 0)."""
+    if np.ndim(wbar) != 0:
+        raise ValueError("wbar must be a positive scalar (bound on |w|)")
+    wbar = float(require_positive("wbar", wbar))
+    if dbar is None:
+        # An exosystem that is not Schur (e.g. the default Wf = I) only models a real disturbance
+        # up to a mismatch delta(k); its bound has to be stated, not assumed zero.
+        if spectral_radius(Wf) >= 1.0:
+            raise ValueError(
+                f"dbar: the disturbance exosystem Wf is not Schur (spectral radius {spectral_radius(Wf):.4g} >= 1), "
+                "so an explicit bound dbar >= 0 on the exosystem mismatch |w(k+1) - Wf w(k)| is required")
+        dbar = 0.0
+    if np.ndim(dbar) != 0:
+        raise ValueError("dbar must be a non-negative scalar (bound on |delta|)")
+    return wbar, float(require_nonnegative("dbar", dbar))
+
+
+def _observer_gain(K3, Wf, Uf, observer_pole, r: int, N: int) -> tuple[str, np.ndarray | None]:
+    """(mode, fixed K3 or None): ``"joint"`` (designed), ``"pole"`` (pole placement) or ``"fixed"``."""
+    if isinstance(K3, str):
+        require_choice("K3", K3, ["joint"])
+        return "joint", None
+    if K3 is None:
+        mode, K3_fixed = "pole", observer_gain_for_pole(Wf, Uf, observer_pole)
+    else:
+        mode, K3_fixed = "fixed", _matrix("K3", K3, rows=r, cols=N, why="rows like Wf, columns like Phi")
+    radius = spectral_radius(Wf + K3_fixed @ Uf)
+    if radius >= 1.0:
+        raise LmiInfeasibleError(
+            f"K3: the observer error dynamics Wf + K3 Uf have spectral radius {radius:.4f} >= 1 (eq. 57), "
+            "no certificate can exist")
+    return mode, K3_fixed
+
+
+def _initial_rows(initial_errors, N: int, r: int) -> np.ndarray:
+    """``initial_errors`` as rows [xi_e(0), w~(0)] of width N + r (w~(0) = 0 when only xi_e(0) is given)."""
+    if initial_errors is None:
+        return np.zeros((0, N + r))
+    initial = np.atleast_2d(require_finite("initial_errors", initial_errors))
+    if initial.ndim != 2 or initial.shape[1] not in (N, N + r):
+        raise ValueError(f"initial_errors must have rows of width {N} or {N + r}, got shape {initial.shape}")
+    if initial.shape[1] == N:
+        initial = np.hstack([initial, np.zeros((initial.shape[0], r))])
+    return initial
+
+
+def _problem(Phi, Gamma, Wf, Uf, K2, V2, tau_max, wbar, dbar, Cz, K3, observer_pole, initial_errors) -> _Problem:
+    """Validate every input of :func:`design_dob_gains` (``ValueError`` naming the parameter)."""
+    Phi, Gamma, Wf, Uf, K2, V2 = _model_matrices(Phi, Gamma, Wf, Uf, K2, V2)
+    N, m = Gamma.shape
+    r = Wf.shape[0]
+    tau_max = _as_vector("tau_max", tau_max, m)
+    if not np.all(tau_max > 0):
+        raise ValueError(f"tau_max must be > 0 (N m, per joint), got {tau_max}")
+    wbar, dbar = _bounds(Wf, wbar, dbar)
+    if Cz is None:
+        if N != 2 * m:
+            raise ValueError(f"Cz must be given when the state dimension {N} is not 2 n = {2 * m}")
+        Cz = np.hstack([np.eye(m), np.zeros((m, N - m))])
+    Cz = _matrix("Cz", Cz, cols=N, why=f"{N} columns like Phi")
+    if np.linalg.matrix_rank(Gamma) < m:
+        raise ValueError(f"Gamma must have full column rank {m}, got rank {np.linalg.matrix_rank(Gamma)}")
+    k3_mode, K3_fixed = _observer_gain(K3, Wf, Uf, observer_pole, r, N)
+    # linear-region margins: w enters the saturation argument through F_hat
+    reach = wbar * np.linalg.norm(V2 @ Uf, axis=1)
+    margins = tau_max - reach
+    if np.any(margins <= 0):
+        bad = int(np.argmin(margins))
+        raise LmiInfeasibleError(
+            f"tau_max[{bad}] = {tau_max[bad]:g} N m is not larger than wbar * |(V2 Uf)_{bad}| = "
+            f"{reach[bad]:g} N m: the disturbance feed-forward alone can saturate "
+            f"joint {bad} (increase tau_max or decrease wbar)"
+        )
+    return _Problem(Phi=Phi, Gamma=Gamma, Wf=Wf, Uf=Uf, K2=K2, V2=V2, tau_max=tau_max, wbar=wbar, dbar=dbar,
+                    Cz=Cz, k3_mode=k3_mode, K3_fixed=K3_fixed, initial=_initial_rows(initial_errors, N, r),
+                    margins=margins)
+
+
+def _scaled(problem: _Problem, scale: np.ndarray) -> _Scaled:
+    """The program's data in scaled coordinates xi = S xi_s, w = wbar w_s, w~ = wbar w~_s, delta = dbar delta_s."""
+    p = problem
+    N, m = p.Gamma.shape
+    S, S_inv = np.diag(scale), np.diag(1.0 / scale)
+    vertices = saturation_vertices(m)
+    I_m = np.eye(m)
+    Gamma_s = S_inv @ p.Gamma
+    Uf_s = S_inv @ p.Uf * p.wbar
+    Y2s = [Gamma_s @ ((Dl @ p.K2 + (I_m - Dl) @ p.V2) @ p.Uf) * p.wbar for Dl in vertices]
+    initial = p.initial
+    return _Scaled(
+        Phi=S_inv @ p.Phi @ S, Gamma=Gamma_s, Uf=Uf_s, Wf=p.Wf, Cz=p.Cz @ S, Y2=Y2s, Y3=[Y2 + Uf_s for Y2 in Y2s],
+        vertices=vertices, c_rows=p.V2 @ p.Uf * p.wbar, s=p.margins, ratio_d=p.dbar / p.wbar,
+        K3_obs=None if p.K3_fixed is None else p.Wf + p.K3_fixed @ p.Uf,
+        initial=np.hstack([initial[:, :N] / scale, initial[:, N:] / p.wbar]) if len(initial) else initial,
+    )
+
+
+@contextlib.contextmanager
+def _solver_log_quiet():
+    """Hold drake's Python logger at WARNING while solving.
+
+    Clarabel reports ``NumericalError`` (at INFO) on some solves of the line search -- typically a
+    decay rate ``lam`` where the LMI is (nearly) infeasible; those solves only steer the search and
+    are counted in :attr:`DobDesign.solver_statuses`; the certificate is the numpy check."""
+    logger = logging.getLogger("drake")
+    level = logger.level
+    logger.setLevel(max(level, logging.WARNING))
+    try:
+        yield
+    finally:
+        logger.setLevel(level)
+
+
+class _LamSearch:
+    """Solves of the corrected LMI at fixed decay rates ``lam`` (scaled problem ``sc``), cached,
+    with every (lam, sqrt(gamma_z)) and solver status recorded."""
+
+    def __init__(self, sc: _Scaled, eps: float, p2_floor: float, solver):
+        self.sc, self.eps, self.p2_floor, self.solver = sc, eps, p2_floor, solver
+        self.cache: dict[float, tuple] = {}
+        self.history: list[tuple[float, float]] = []
+        self.statuses: list[str] = []
+
+    def solve(self, lam: float, polish_gamma: float | None = None):
+        """One solve (uncached); returns (solution dict or None, status)."""
+        with _solver_log_quiet():
+            sol, status = _solve_once(self.sc, lam, self.eps, self.p2_floor, self.solver, polish_gamma=polish_gamma)
+        self.statuses.append(str(status))
+        return sol, status
+
+    def gamma(self, lam: float) -> float:
+        """gamma_z at ``lam`` (inf when infeasible), cached."""
+        if lam in self.cache:
+            return self.cache[lam][0]
+        sol, status = self.solve(lam)
+        gamma = sol["gamma"] if sol is not None and sol["gamma"] > 0 else math.inf
+        self.cache[lam] = (gamma, sol, status)
+        self.history.append((lam, math.sqrt(gamma) if math.isfinite(gamma) else math.inf))
+        return gamma
+
+    def best(self) -> float:
+        return min(self.cache, key=lambda k: self.cache[k][0])
+
+
+def _data_scaling(problem: _Problem, search: _LamSearch, scale: np.ndarray, lam, lam_grid, solver_name: str):
+    """Rescale positions vs velocities (and joint vs joint) from one feasible solve so that Q1 has a
+    unit diagonal; returns the new scale (the line search runs in these coordinates)."""
+    grid0 = [lam] if lam is not None else sorted({float(v) for v in lam_grid}, key=lambda v: abs(v - 0.8))
+    grid0 += [v for v in (0.05, 0.99) if v not in grid0]
+    statuses = []
+    for lam0 in grid0:
+        sol, status = search.solve(lam0)
+        search.history.append((lam0, math.sqrt(sol["gamma"]) if sol is not None and sol["gamma"] > 0 else math.inf))
+        statuses.append(str(status))
+        if sol is not None and np.all(np.diag(sol["Q1"]) > 0):
+            return scale * np.sqrt(np.diag(sol["Q1"])), len(statuses)
+    raise LmiInfeasibleError(_infeasible_message(problem, grid0, statuses, solver_name))
+
+
+def _infeasible_message(problem: _Problem, lams, statuses, solver_name: str) -> str:
+    return (f"corrected DOB LMI (docs/theory.md §7) infeasible for every lam tried {sorted(round(v, 4) for v in lams)} "
+            f"with tau_max = {problem.tau_max}, wbar = {problem.wbar:g}, dbar = {problem.dbar:g} "
+            f"(solver {solver_name}: {', '.join(sorted(set(statuses)))}); reduce wbar/dbar or raise tau_max")
+
+
+def _search_lam(search: _LamSearch, lam_grid, lam_tolerance: float) -> float:
+    """The decay rate minimising gamma_z: a coarse grid, then a bounded golden-section search
+    between the grid neighbours of the best grid point, to ``lam_tolerance``."""
+    grid = sorted(set(float(v) for v in lam_grid))
+    values = [search.gamma(v) for v in grid]
+    if not any(math.isfinite(v) for v in values):
+        # try the extremes before giving up
+        for extra in (0.05, 0.99):
+            values.append(search.gamma(extra))
+            grid.append(extra)
+        order = np.argsort(grid)
+        grid, values = [grid[i] for i in order], [values[i] for i in order]
+    best = int(np.argmin(values))
+    if math.isfinite(values[best]):
+        lo = grid[best - 1] if best > 0 else max(1e-3, grid[best] / 2)
+        hi = grid[best + 1] if best + 1 < len(grid) else 0.5 * (grid[best] + 1.0)
+        golden = (math.sqrt(5.0) - 1.0) / 2.0
+        a, b = lo, hi
+        c, d_ = b - golden * (b - a), a + golden * (b - a)
+        while b - a > lam_tolerance:
+            if search.gamma(c) <= search.gamma(d_):
+                b, d_ = d_, c
+                c = b - golden * (b - a)
+            else:
+                a, c = c, d_
+                d_ = a + golden * (b - a)
+    return search.best()
+
+
+def _recover_design(problem: _Problem, sol: dict, lam: float, scale: np.ndarray, solver_name: str,
+                    search: _LamSearch, n_solves: int, start: float) -> DobDesign:
+    """Gains and Lyapunov data in original units from a scaled solution (linear solves, no explicit
+    inverses of the solver's matrices), verified with numpy."""
+    p = problem
+    wbar, dbar = p.wbar, p.dbar
+    S, S_inv = np.diag(scale), np.diag(1.0 / scale)
+    Q1s, P2s = sol["Q1"], sol["P2"]
+    K1 = np.linalg.solve(Q1s, sol["X1"].T).T @ S_inv
+    V1 = np.linalg.solve(Q1s, sol["X2"].T).T @ S_inv
+    K3 = wbar * np.linalg.solve(P2s, sol["X3"]) @ S_inv if p.K3_fixed is None else p.K3_fixed
+    Q1 = S @ Q1s @ S
+    P1 = _sym(np.linalg.inv(Q1))
+    P2 = _sym(P2s) / wbar**2
+    mu_w = sol["mu_w"] / wbar**2
+    mu_d = sol.get("mu_d", 0.0) / dbar**2 if dbar > 0 else 0.0
+    bound = math.sqrt(max(0.0, float(np.linalg.eigvalsh(_sym(p.Cz @ Q1 @ p.Cz.T))[-1])))
+    counts: dict[str, int] = {}
+    for status in search.statuses:
+        counts[status] = counts.get(status, 0) + 1
+    design = DobDesign(
+        K1=_frozen(K1), K2=_frozen(p.K2), K3=_frozen(K3), V1=_frozen(V1), V2=_frozen(p.V2),
+        Wf=_frozen(p.Wf), Uf=_frozen(p.Uf), Phi=_frozen(p.Phi), Gamma=_frozen(p.Gamma),
+        Q1=_frozen(_sym(Q1)), P1=_frozen(P1), P2=_frozen(P2),
+        lam=float(lam), mu_w=float(mu_w), mu_d=float(mu_d), wbar=wbar, dbar=dbar,
+        tau_max=_frozen(p.tau_max), Cz=_frozen(p.Cz), bound=bound, solver=solver_name,
+        solve_time_s=time.perf_counter() - start, n_solves=n_solves, k3_mode=p.k3_mode,
+        state_scale=_frozen(scale), initial_errors=_frozen(p.initial), lam_history=tuple(search.history),
+        solver_statuses=tuple(sorted(counts.items())),
+    )
+    certificate = design.verify()
+    object.__setattr__(design, "certificate", certificate)
+    object.__setattr__(design, "solve_time_s", time.perf_counter() - start)
+    return design
+
+
 def design_dob_gains(
     Phi,
     Gamma,
@@ -678,53 +935,15 @@ def design_dob_gains(
     ``Wf + K3 Uf = observer_pole I``, an (r, N) array -> fixed, ``"joint"`` -> designed with the LMI
     (``X3 = P2 K3``); ``initial_errors``: rows ``[xi_e(0), w~(0)]`` (width N + r) or ``xi_e(0)``
     (width N, ``w~(0) = 0``) that must lie in the certificate ellipsoid; ``lam``: fix the decay rate
-    instead of searching (``lam_grid`` coarse grid, then golden section to ``lam_tolerance``).
+    instead of searching (``lam_grid`` coarse grid, then a bounded scalar minimisation to ``lam_tolerance``).
 
     Returns a verified :class:`DobDesign`. Raises ``ValueError`` naming a bad parameter,
     :class:`LmiInfeasibleError` when no ``lam`` gives a feasible LMI, :class:`CertificateError` when
     the solver's answer does not pass the numpy check.
     """
     start = time.perf_counter()
-    Phi, Gamma, Wf, Uf, K2, V2 = _model_matrices(Phi, Gamma, Wf, Uf, K2, V2)
-    N, m = Gamma.shape
-    r = Wf.shape[0]
-    tau_max = _as_vector("tau_max", tau_max, m)
-    if not np.all(tau_max > 0):
-        raise ValueError(f"tau_max must be > 0 (N m, per joint), got {tau_max}")
-    wbar = float(require_positive("wbar", wbar)) if np.ndim(wbar) == 0 else None
-    if wbar is None:
-        raise ValueError("wbar must be a positive scalar (bound on |w|)")
-    if dbar is None:
-        # An exosystem that is not Schur (e.g. the default Wf = I) only models a real disturbance
-        # up to a mismatch delta(k); its bound has to be stated, not assumed zero.
-        if spectral_radius(Wf) >= 1.0:
-            raise ValueError(
-                f"dbar: the disturbance exosystem Wf is not Schur (spectral radius {spectral_radius(Wf):.4g} >= 1), "
-                "so an explicit bound dbar >= 0 on the exosystem mismatch |w(k+1) - Wf w(k)| is required")
-        dbar = 0.0
-    if np.ndim(dbar) != 0:
-        raise ValueError("dbar must be a non-negative scalar (bound on |delta|)")
-    dbar = float(require_nonnegative("dbar", dbar))
-    if Cz is None:
-        if N != 2 * m:
-            raise ValueError(f"Cz must be given when the state dimension {N} is not 2 n = {2 * m}")
-        Cz = np.hstack([np.eye(m), np.zeros((m, N - m))])
-    Cz = _matrix("Cz", Cz, cols=N, why=f"{N} columns like Phi")
+    problem = _problem(Phi, Gamma, Wf, Uf, K2, V2, tau_max, wbar, dbar, Cz, K3, observer_pole, initial_errors)
     solver_name = require_choice("solver", solver, SOLVERS)
-    if np.linalg.matrix_rank(Gamma) < m:
-        raise ValueError(f"Gamma must have full column rank {m}, got rank {np.linalg.matrix_rank(Gamma)}")
-    if isinstance(K3, str):
-        require_choice("K3", K3, ["joint"])
-        k3_mode, K3_fixed = "joint", None
-    elif K3 is None:
-        k3_mode, K3_fixed = "pole", observer_gain_for_pole(Wf, Uf, observer_pole)
-    else:
-        k3_mode, K3_fixed = "fixed", _matrix("K3", K3, rows=r, cols=N, why="rows like Wf, columns like Phi")
-    if K3_fixed is not None and spectral_radius(Wf + K3_fixed @ Uf) >= 1.0:
-        raise LmiInfeasibleError(
-            f"K3: the observer error dynamics Wf + K3 Uf have spectral radius "
-            f"{spectral_radius(Wf + K3_fixed @ Uf):.4f} >= 1 (eq. 57), no certificate can exist"
-        )
     if lam is not None:
         lam = require_in_interval("lam", lam, 0.0, 1.0)
     for value in lam_grid:
@@ -733,151 +952,30 @@ def design_dob_gains(
     require_nonnegative("eps", eps)
     require_positive("p2_floor", p2_floor)
     require_nonnegative("polish_slack", polish_slack)
-    if initial_errors is None:
-        initial = np.zeros((0, N + r))
-    else:
-        initial = require_finite("initial_errors", initial_errors)
-        initial = np.atleast_2d(initial)
-        if initial.ndim != 2 or initial.shape[1] not in (N, N + r):
-            raise ValueError(f"initial_errors must have rows of width {N} or {N + r}, got shape {initial.shape}")
-        if initial.shape[1] == N:
-            initial = np.hstack([initial, np.zeros((initial.shape[0], r))])
-
-    # ---- linear-region margins (w enters the saturation argument through F_hat) ----
-    V2Uf = V2 @ Uf
-    s = tau_max - wbar * np.linalg.norm(V2Uf, axis=1)
-    if np.any(s <= 0):
-        bad = int(np.argmin(s))
-        raise LmiInfeasibleError(
-            f"tau_max[{bad}] = {tau_max[bad]:g} N m is not larger than wbar * |(V2 Uf)_{bad}| = "
-            f"{wbar * np.linalg.norm(V2Uf[bad]):g} N m: the disturbance feed-forward alone can saturate "
-            f"joint {bad} (increase tau_max or decrease wbar)"
-        )
-
-    # ---- scaled coordinates: xi = S xi_s, w = wbar w_s, w~ = wbar w~_s, delta = dbar delta_s ----
-    vertices = saturation_vertices(m)
-    I_m = np.eye(m)
-
-    def make_scaled(scale: np.ndarray) -> _Scaled:
-        S, S_inv = np.diag(scale), np.diag(1.0 / scale)
-        Gamma_s = S_inv @ Gamma
-        Uf_s = S_inv @ Uf * wbar
-        Y2s = [Gamma_s @ ((Dl @ K2 + (I_m - Dl) @ V2) @ Uf) * wbar for Dl in vertices]
-        return _Scaled(
-            Phi=S_inv @ Phi @ S, Gamma=Gamma_s, Uf=Uf_s, Wf=Wf, Cz=Cz @ S, Y2=Y2s, Y3=[Y2 + Uf_s for Y2 in Y2s],
-            vertices=vertices, c_rows=V2Uf * wbar, s=s, ratio_d=dbar / wbar,
-            K3_obs=None if K3_fixed is None else Wf + K3_fixed @ Uf,
-            initial=np.hstack([initial[:, :N] / scale, initial[:, N:] / wbar]) if len(initial) else initial,
-        )
-
-    scale = _state_scale(Gamma, state_scale)
-    sc = make_scaled(scale)
     solver_obj = _make_solver(solver_name)
-    history: list[tuple[float, float]] = []
+    # 1. scaled coordinates (positions vs velocities), optionally refined from one solve
+    scale = _state_scale(problem.Gamma, state_scale)
+    search = _LamSearch(_scaled(problem, scale), eps, p2_floor, solver_obj)
     n_pre = 0
     if rescale:
-        # data-driven scaling of positions vs velocities (and joint vs joint): one solve, then rescale
-        # so that Q1 has a unit diagonal; the line search runs in the rescaled coordinates.
-        grid0 = [lam] if lam is not None else sorted({float(v) for v in lam_grid}, key=lambda v: abs(v - 0.8))
-        grid0 += [v for v in (0.05, 0.99) if v not in grid0]
-        statuses0 = []
-        for lam0 in grid0:
-            sol0, status0 = _solve_once(sc, lam0, eps, p2_floor, solver_obj)
-            n_pre += 1
-            history.append((lam0, math.sqrt(sol0["gamma"]) if sol0 is not None and sol0["gamma"] > 0 else math.inf))
-            statuses0.append(str(status0))
-            if sol0 is not None and np.all(np.diag(sol0["Q1"]) > 0):
-                scale = scale * np.sqrt(np.diag(sol0["Q1"]))
-                sc = make_scaled(scale)
-                break
-        else:
-            raise LmiInfeasibleError(
-                f"corrected DOB LMI (docs/theory.md §7) infeasible for every lam tried {sorted(round(v, 4) for v in grid0)} "
-                f"with tau_max = {tau_max}, wbar = {wbar:g}, dbar = {dbar:g} "
-                f"(solver {solver_name}: {', '.join(sorted(set(statuses0)))}); reduce wbar/dbar or raise tau_max"
-            )
-    S, S_inv = np.diag(scale), np.diag(1.0 / scale)
-    cache: dict[float, tuple] = {}
-
-    def evaluate(value: float) -> float:
-        if value in cache:
-            return cache[value][0]
-        sol, status = _solve_once(sc, value, eps, p2_floor, solver_obj)
-        gamma = sol["gamma"] if sol is not None and sol["gamma"] > 0 else math.inf
-        cache[value] = (gamma, sol, status)
-        history.append((value, math.sqrt(gamma) if math.isfinite(gamma) else math.inf))
-        return gamma
-
+        scale, n_pre = _data_scaling(problem, search, scale, lam, lam_grid, solver_name)
+        search.sc = _scaled(problem, scale)
+    # 2. the decay rate: given, or the minimiser of gamma_z
     if lam is not None:
+        search.gamma(lam)
         best_lam = lam
-        evaluate(lam)
     else:
-        grid = sorted(set(float(v) for v in lam_grid))
-        values = [evaluate(v) for v in grid]
-        if not any(math.isfinite(v) for v in values):
-            # try the extremes before giving up
-            for extra in (0.05, 0.99):
-                values.append(evaluate(extra))
-                grid.append(extra)
-            order = np.argsort(grid)
-            grid, values = [grid[i] for i in order], [values[i] for i in order]
-        best = int(np.argmin(values))
-        if math.isfinite(values[best]):
-            lo = grid[best - 1] if best > 0 else max(1e-3, grid[best] / 2)
-            hi = grid[best + 1] if best + 1 < len(grid) else 0.5 * (grid[best] + 1.0)
-            golden = (math.sqrt(5.0) - 1.0) / 2.0
-            a, b = lo, hi
-            c, d_ = b - golden * (b - a), a + golden * (b - a)
-            while b - a > lam_tolerance:
-                if evaluate(c) <= evaluate(d_):
-                    b, d_ = d_, c
-                    c = b - golden * (b - a)
-                else:
-                    a, c = c, d_
-                    d_ = a + golden * (b - a)
-        best_lam = min(cache, key=lambda k: cache[k][0])
-    gamma_best, sol, status = cache[best_lam]
+        best_lam = _search_lam(search, lam_grid, lam_tolerance)
+    gamma_best, sol, _ = search.cache[best_lam]
     if sol is None or not math.isfinite(gamma_best):
-        statuses = sorted({str(entry[2]) for entry in cache.values()})
-        raise LmiInfeasibleError(
-            f"corrected DOB LMI (docs/theory.md §7) infeasible for every lam tried "
-            f"{sorted(round(k, 4) for k in cache)} with tau_max = {tau_max}, wbar = {wbar:g}, dbar = {dbar:g} "
-            f"(solver {solver_name}: {', '.join(statuses)}); reduce wbar/dbar or raise tau_max"
-        )
-    # ---- polish strictness at the best lam ----
-    polished, polish_status = _solve_once(sc, best_lam, eps, p2_floor, solver_obj, polish_gamma=gamma_best * (1.0 + polish_slack))
+        raise LmiInfeasibleError(_infeasible_message(problem, list(search.cache),
+                                                     [str(entry[2]) for entry in search.cache.values()], solver_name))
+    # 3. polish: maximise strictness at the best lam, gamma_z within polish_slack of the optimum
+    polished, _ = search.solve(best_lam, polish_gamma=gamma_best * (1.0 + polish_slack))
     if polished is not None:
         sol = polished
-    n_solves = n_pre + len(cache) + 1
-
-    # ---- recover the gains (linear solves, no explicit inverses) and return to original units ----
-    Q1s, P2s = sol["Q1"], sol["P2"]
-    K1 = np.linalg.solve(Q1s, sol["X1"].T).T @ S_inv
-    V1 = np.linalg.solve(Q1s, sol["X2"].T).T @ S_inv
-    if K3_fixed is None:
-        K3_value = wbar * np.linalg.solve(P2s, sol["X3"]) @ S_inv
-    else:
-        K3_value = K3_fixed
-    Q1 = S @ Q1s @ S
-    P1 = np.linalg.inv(Q1)
-    P1 = _sym(P1)
-    P2 = _sym(P2s) / wbar**2
-    mu_w = sol["mu_w"] / wbar**2
-    mu_d = sol.get("mu_d", 0.0) / dbar**2 if dbar > 0 else 0.0
-    bound = math.sqrt(max(0.0, float(np.linalg.eigvalsh(_sym(Cz @ Q1 @ Cz.T))[-1])))
-    design = DobDesign(
-        K1=_frozen(K1), K2=_frozen(K2), K3=_frozen(K3_value), V1=_frozen(V1), V2=_frozen(V2),
-        Wf=_frozen(Wf), Uf=_frozen(Uf), Phi=_frozen(Phi), Gamma=_frozen(Gamma),
-        Q1=_frozen(_sym(Q1)), P1=_frozen(P1), P2=_frozen(P2),
-        lam=float(best_lam), mu_w=float(mu_w), mu_d=float(mu_d), wbar=wbar, dbar=dbar,
-        tau_max=_frozen(tau_max), Cz=_frozen(Cz), bound=bound, solver=solver_name,
-        solve_time_s=time.perf_counter() - start, n_solves=n_solves, k3_mode=k3_mode,
-        state_scale=_frozen(scale), initial_errors=_frozen(initial), lam_history=tuple(history),
-    )
-    certificate = design.verify()
-    object.__setattr__(design, "certificate", certificate)
-    object.__setattr__(design, "solve_time_s", time.perf_counter() - start)
-    return design
+    # 4. gains in original units, verified with numpy
+    return _recover_design(problem, sol, best_lam, scale, solver_name, search, n_pre + len(search.cache) + 1, start)
 
 
 # ----------------------------------------------------------------------------------------------

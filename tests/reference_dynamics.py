@@ -92,6 +92,33 @@ def continuous_linearization_2link(q, params) -> tuple[np.ndarray, np.ndarray]:
     return A, B
 
 
+def gravity_gradient_2link(q, params) -> np.ndarray:
+    """dG/dq (2, 2) of :func:`gravity_vector_2link` in closed form (any in-plane gravity (gx, gy)).
+
+    With u(t) = (cos t, sin t), a1 = m1 lc1 + m2 l1: G = -[a1 g.u'(t1) + m2 lc2 g.u'(t12), m2 lc2 g.u'(t12)]
+    and d/dt (g.u'(t)) = g.u''(t) = -(g.u(t)).
+    """
+    m1, m2, l1, lc1, lc2, _I1, _I2 = _unpack2(params)
+    gx, gy = float(params.gravity[0]), float(params.gravity[1])
+    t1, t12 = float(q[0]), float(q[0] + q[1])
+    a1 = m1 * lc1 + m2 * l1
+
+    def g_ddot(t):
+        return -(gx * math.cos(t) + gy * math.sin(t))
+
+    d2 = -m2 * lc2 * g_ddot(t12)
+    return np.array([[-a1 * g_ddot(t1) + d2, d2], [d2, d2]])
+
+
+def plant_linearization_2link(q, params) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(A, B, u0) of x = [q; qdot], u = tau at (q, 0) with gravity and u0 = G(q):
+    A = [[0, I], [-M^-1 dG/dq, 0]], B = [[0], [M^-1]]."""
+    Minv = np.linalg.inv(mass_matrix_2link(q, params))
+    Z, I = np.zeros((2, 2)), np.eye(2)
+    A = np.block([[Z, I], [-Minv @ gravity_gradient_2link(q, params), Z]])
+    return A, np.vstack([Z, Minv]), gravity_vector_2link(q, params)
+
+
 # ---- generic n-link planar chain (same textbook construction: D = sum m Jv^T Jv + Jw^T I Jw) ----
 
 

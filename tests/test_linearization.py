@@ -19,9 +19,11 @@ from pydrake.systems.primitives import ConstantVectorSource, LinearSystem
 from diagrams.config import ScenarioConfig
 from diagrams.full import design_controller
 from diagrams.linearization import (
+    ANALYSIS_DBAR,
+    ANALYSIS_WBAR,
     FlattenedDiscreteSystem,
     NotLinearizableError,
-    analytic_plant_linearization_2link,
+    gravity_gradient,
     build_closed_loop,
     check_linearizable,
     final_operating_point,
@@ -38,9 +40,10 @@ from diagrams.linearization import (
 from systems.arm import ArmParameters, build_arm_plant, forward_kinematics
 from systems.dob import DobController, DobControllerT, DobControllerT_
 from systems.nominal_model import nominal_model_from_arm
-from reference_dynamics import continuous_linearization_2link, gravity_vector_2link, mass_matrix_2link
+from reference_dynamics import (continuous_linearization_2link, gravity_gradient_2link, gravity_vector_2link,
+                                mass_matrix_2link, plant_linearization_2link)
 
-WBAR, DBAR = 1.0, 0.58   # docs/theory.md §7
+WBAR, DBAR = ANALYSIS_WBAR, ANALYSIS_DBAR   # the analysis' configured bounds (any certified design)
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -76,9 +79,10 @@ def test_plant_linearization_equals_analytic(config, q_final, which, point):
     q = {"q0": np.array(params.q0), "final": q_final, "other": np.array([-0.4, 1.1])}[point]
     linear, u0 = plant_linearization(params, q)
     A, B = np.asarray(linear.A()), np.asarray(linear.B())
-    A_ref, B_ref, G_ref = analytic_plant_linearization_2link(params, q)
+    A_ref, B_ref, G_ref = plant_linearization_2link(q, params)
     assert np.max(np.abs(A - A_ref)) < 1e-9
     assert np.max(np.abs(B - B_ref)) < 1e-9
+    assert np.max(np.abs(gravity_gradient(params, q) - gravity_gradient_2link(q, params))) < 1e-9
     assert np.allclose(linear.C(), np.eye(4)) and np.allclose(linear.D(), 0.0)
     # the closed form against the independent textbook module (Spong): M, G, and dG/dq numerically
     M = mass_matrix_2link(q, params)
@@ -333,5 +337,8 @@ def test_script_writes_report_and_figure(tmp_path):
         assert exact["finite_difference_max_error"] < 1e-6
         assert len(exact["eigenvalues"]) == 6 and 0 < exact["spectral_radius"] < 1
         assert cases[f"drake_model_error_at_{point}"]["max_eig_difference_vs_lmi_vertex"] > 1e-3
+    arms = {"nominal": ScenarioConfig().nominal_arm, "true": ScenarioConfig().arm}
     for name, case in report["plant"].items():
-        assert case["A_max_error_vs_analytic"] < 1e-9 and case["B_max_error_vs_analytic"] < 1e-9, name
+        params = arms[name.split("_at_")[0]]
+        expected = gravity_vector_2link(np.array(case["q_rad"]), params)
+        assert np.max(np.abs(np.array(case["u0_Nm"]) - expected)) < 1e-12, name
