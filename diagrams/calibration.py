@@ -1,18 +1,30 @@
-"""The calibration loop of :func:`run_full`: bounds wbar, dbar of the lumped disturbance, the LMI
-design from them, and the runs that check them (docs/theory.md §7).
+"""The calibration loop of :func:`run_full`: bounds of the lumped disturbance, the LMI design from
+them, and the check of the certificate's hypotheses on the certified run (docs/certificate.md).
 
-Bounds must come from the scenario, not be chosen to fit: unless ``config.dob`` gives ``wbar`` and
-``dbar``, a calibration run with the PD baseline measures w(k) = pinv(Gamma) F(k); the design uses
-``margin`` x the measured max |w| and max |w(k+1) - w(k)| (with floors). After the run, w is
-measured again on the DOB loop; if it exceeds the design's bounds, the design is redone with the
-new measurement and the run repeated (at most ``max_redesigns`` times). Every step is recorded in
-``result.calibration["iterations"]``.
+Bounds must be known before the run they certify. Unless ``config.dob`` gives ``wbar`` and
+``dbar`` (an a-priori bound, ``bounds_source = "config"``), they are measured on *another episode*
+of the scenario: the same configuration with exploration seed ``seed + CALIBRATION_SEED_OFFSET``
+(a different exploration sequence, hence a different reference and lumped disturbance):
+
+1. a PD run of that episode measures w(k) = pinv(Gamma) F(k), its change per sample and the
+   unmatched part e(k) of F; the design uses ``margin`` x the measured maxima (wbar, dbar floored);
+2. a DOB-only run of that episode with the design measures them again (the disturbance depends on
+   the gains); if they exceed the design's bounds, the design is redone with ``margin`` x the new
+   measurement and the DOB calibration repeated (at most ``max_redesigns`` times);
+3. the full scenario (the certified episode) runs once with the last design, and
+   :func:`diagrams.certificate.check_run` checks every hypothesis on it.
+
+Every step is recorded in ``result.calibration["iterations"]``.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
+from diagrams.certificate import check_run
 from diagrams.metrics import FullResult, disturbance_bounds, lumped_disturbance
+
+CALIBRATION_SEED_OFFSET = 1    # the calibration episode: exploration seed + 1
 
 
 def run_full_once(*args, **kwargs) -> FullResult:
@@ -23,30 +35,73 @@ def run_full_once(*args, **kwargs) -> FullResult:
     return run_once(*args, **kwargs)
 
 
+def calibration_episode(config):
+    """The scenario with another exploration seed: an episode other than the certified one."""
+    exploration = dataclasses.replace(config.exploration, seed=config.exploration.seed + CALIBRATION_SEED_OFFSET)
+    return dataclasses.replace(config, exploration=exploration)
+
+
+def design_for(config, model, wbar: float, dbar: float, ebar: float = 0.0):
+    """Certified LMI design for the scenario's disturbance model with bounds wbar, dbar [N m] and
+    ebar (unmatched part of F, state units); ``ebar = 0`` is :func:`diagrams.full.design_controller`."""
+    from systems.lmi import default_disturbance_model, design_dob_gains
+
+    if ebar == 0.0:
+        from diagrams.full import design_controller
+
+        return design_controller(config, model, wbar, dbar)
+    Wf, Uf, K2, V2, K3 = default_disturbance_model(model.Gamma, config.dob.observer_pole)
+    return design_dob_gains(model.Phi, model.Gamma, Wf, Uf, K2, V2, tau_max=config.dob.tau_max,
+                            wbar=wbar, dbar=dbar, solver=config.dob.solver, K3=K3, ebar=ebar)
+
+
+def measured_bounds(log, model) -> dict:
+    """max |w|, max |w(k+1) - w(k)| (N m) and max |e| of the unmatched part (state units) of one loop."""
+    import numpy as np
+
+    F, w = lumped_disturbance(log, model)
+    e = F - F @ (model.Gamma @ np.linalg.pinv(model.Gamma)).T
+    return {**disturbance_bounds(w), "ebar_measured": float(np.max(np.linalg.norm(e, axis=1)))}
+
+
 @dataclass
 class _Bounds:
     """The bounds the next design uses and where they came from."""
 
     wbar: float
     dbar: float
-    source: str                                   # "config" | "measured"
+    ebar: float
+    source: str                                   # "config" | "calibration"
     iterations: list = field(default_factory=list)
 
+    def inflate(self, dob, measured: dict, floors: bool) -> None:
+        """``margin`` x the measured maxima (never below the current bounds; floors on the first)."""
+        wbar, dbar = dob.margin * measured["wbar_measured"], dob.margin * measured["dbar_measured"]
+        if floors:
+            wbar, dbar = max(wbar, dob.wbar_floor), max(dbar, dob.dbar_floor)
+        self.wbar = dob.wbar if dob.wbar is not None else max(self.wbar, wbar)
+        self.dbar = dob.dbar if dob.dbar is not None else max(self.dbar, dbar)
+        self.ebar = max(self.ebar, dob.margin * measured["ebar_measured"])
 
-def _initial_bounds(config, model, controllers_quiet: bool) -> _Bounds:
-    """wbar, dbar from the configuration, or from a PD calibration run (``margin`` x measured, floors)."""
+    def covers(self, measured: dict) -> bool:
+        return (measured["wbar_measured"] <= self.wbar and measured["dbar_measured"] <= self.dbar
+                and measured["ebar_measured"] <= self.ebar)
+
+
+def _initial_bounds(config, model, quiet: bool) -> _Bounds:
+    """wbar, dbar from the configuration, or from a PD run of the calibration episode."""
     dob = config.dob
     if dob.wbar is not None and dob.dbar is not None:
-        return _Bounds(dob.wbar, dob.dbar, "config")
+        return _Bounds(dob.wbar, dob.dbar, 0.0, "config")
     duration = dob.calibration_duration or config.duration
-    pd_run = run_full_once(config, None, model, ("pd",), include_lqr=False, quiet=controllers_quiet,
-                           duration=duration, label="calibration (PD)")
-    _, w = lumped_disturbance(pd_run.loops["pd"], model)
-    measured = disturbance_bounds(w)
-    wbar = dob.wbar if dob.wbar is not None else max(dob.margin * measured["wbar_measured"], dob.wbar_floor)
-    dbar = dob.dbar if dob.dbar is not None else max(dob.margin * measured["dbar_measured"], dob.dbar_floor)
-    record = {"run": "pd_calibration", "duration_s": duration, **measured, "wbar_design": wbar, "dbar_design": dbar}
-    return _Bounds(wbar, dbar, "measured", [record])
+    pd_run = run_full_once(calibration_episode(config), None, model, ("pd",), include_lqr=False, quiet=quiet,
+                           duration=duration, label="calibration (PD, other episode)")
+    measured = measured_bounds(pd_run.loops["pd"], model)
+    bounds = _Bounds(0.0, 0.0, 0.0, "calibration")
+    bounds.inflate(dob, measured, floors=True)
+    bounds.iterations.append({"run": "pd_calibration", "duration_s": duration, **measured,
+                              "wbar_design": bounds.wbar, "dbar_design": bounds.dbar, "ebar_design": bounds.ebar})
+    return bounds
 
 
 def _candidate_bounds(bounds: _Bounds, previous: tuple[float, float] | None) -> list[tuple[float, float]]:
@@ -68,13 +123,12 @@ def _candidate_bounds(bounds: _Bounds, previous: tuple[float, float] | None) -> 
 def _feasible_design(config, model, bounds: _Bounds, previous, attempt: int):
     """The first feasible design among :func:`_candidate_bounds` (bounds updated to it), or
     (None, the last LmiInfeasibleError)."""
-    from diagrams.full import design_controller
     from systems.lmi import LmiInfeasibleError
 
     last_error = None
     for w_try, d_try in _candidate_bounds(bounds, previous):
         try:
-            design = design_controller(config, model, w_try, d_try)
+            design = design_for(config, model, w_try, d_try, bounds.ebar)
         except LmiInfeasibleError as error:
             last_error = error
             continue
@@ -86,8 +140,38 @@ def _feasible_design(config, model, bounds: _Bounds, previous, attempt: int):
     return None, last_error
 
 
-def _run_label(attempt: int) -> str:
-    return "full scenario" if attempt == 0 else f"full scenario (DOB redesign {attempt}: w exceeded the bounds)"
+def _calibrated_design(config, model, bounds: _Bounds, quiet: bool, max_redesigns: int):
+    """Design, check it on a DOB run of the calibration episode, redesign while the measurement
+    exceeds the bounds; returns (design, reason it is not validated or None)."""
+    episode = calibration_episode(config)
+    duration = config.dob.calibration_duration or config.duration
+    previous, design, reason = None, None, None
+    for attempt in range(max_redesigns + 1):
+        candidate, error = _feasible_design(config, model, bounds, previous, attempt)
+        if candidate is None:
+            if design is None:
+                raise error
+            bounds.iterations.append({"run": f"infeasible_{attempt}", "infeasible_wbar": bounds.wbar,
+                                      "infeasible_dbar": bounds.dbar})
+            bounds.wbar, bounds.dbar = previous
+            return design, (f"the LMI is infeasible for the calibrated bounds; the run kept the last feasible design "
+                            f"(wbar = {previous[0]:.4g}, dbar = {previous[1]:.4g} N m)")
+        design, previous = candidate, (bounds.wbar, bounds.dbar)
+        if bounds.source == "config":
+            return design, None
+        why = "design" if attempt == 0 else f"redesign {attempt}"
+        run = run_full_once(episode, design, model, ("dob",), include_lqr=False, quiet=quiet, duration=duration,
+                            label=f"calibration (DOB, {why}, other episode)")
+        measured = measured_bounds(run.loops["dob"], model)
+        ok = bounds.covers(measured)
+        bounds.iterations.append({"run": f"dob_calibration_{attempt}", **measured, "wbar_design": bounds.wbar,
+                                  "dbar_design": bounds.dbar, "ebar_design": bounds.ebar,
+                                  "measured_within_design": ok})
+        if ok:
+            return design, None
+        if attempt < max_redesigns:
+            bounds.inflate(config.dob, measured, floors=False)
+    return design, "the calibration episode still exceeded the design bounds after the last redesign"
 
 
 def _paper_preset_run(config, controllers, include_lqr: bool, quiet: bool) -> FullResult:
@@ -98,60 +182,62 @@ def _paper_preset_run(config, controllers, include_lqr: bool, quiet: bool) -> Fu
     result = run_full_once(config, gains, model, controllers, include_lqr, quiet, label="full scenario (paper preset)")
     result.calibration = {"source": "paper_preset", "iterations": [], **gains.summary()}
     result.metrics["certified"] = False
+    result.metrics["bounds_source"] = None
+    result.metrics["certificate_reasons"] = ["no LMI design: the paper's printed gains"]
     return result
 
 
 def run_full(config, controllers=None, include_lqr: bool = True, quiet: bool = True, max_redesigns: int = 2
              ) -> FullResult:
-    """Design the DOB from the scenario's measured lumped disturbance, then run the full diagram
-    (see the module docstring); ``result.calibration`` records every step."""
+    """Calibrate the DOB bounds on another episode, design, run the full scenario and check the
+    certificate's hypotheses on it (module docstring); ``result.calibration`` records every step."""
     from diagrams.full import nominal_model
 
-    dob = config.dob
-    if dob.preset == "paper":
+    if config.dob.preset == "paper":
         return _paper_preset_run(config, controllers, include_lqr, quiet)
     model = nominal_model(config)
     bounds = _initial_bounds(config, model, quiet)
-    calibration: dict = {"iterations": bounds.iterations, "source": bounds.source}
-    previous = None
-    for attempt in range(max_redesigns + 1):
-        design, error = _feasible_design(config, model, bounds, previous, attempt)
-        if design is None:
-            if previous is None:
-                raise error
-            # no feasible design for what the last run measured: keep that run (made with the last
-            # feasible design); it is reported bounded or not, and uncertified
-            bounds.iterations.append({"run": f"infeasible_{attempt}", "infeasible_wbar": bounds.wbar,
-                                      "infeasible_dbar": bounds.dbar})
-            calibration["uncertified_reason"] = (
-                f"the LMI is infeasible for the measured bounds wbar = {bounds.wbar:.4g}, dbar = {bounds.dbar:.4g} "
-                f"N m; the run kept the last feasible design (wbar = {previous[0]:.4g}, dbar = {previous[1]:.4g})")
-            bounds.wbar, bounds.dbar = previous
-            break
-        previous = (bounds.wbar, bounds.dbar)
-        result = run_full_once(config, design, model, controllers, include_lqr, quiet, label=_run_label(attempt))
-        measured = result.metrics.get("lumped_disturbance", {})
-        ok = (not measured or (measured["wbar_measured"] <= bounds.wbar and measured["dbar_measured"] <= bounds.dbar))
-        bounds.iterations.append({"run": f"dob_{attempt}", **measured, "wbar_design": bounds.wbar,
-                                  "dbar_design": bounds.dbar, "measured_within_design": ok})
-        if ok or bounds.source == "config" or attempt == max_redesigns:
-            break
-        bounds.wbar = max(bounds.wbar, dob.margin * measured["wbar_measured"])
-        bounds.dbar = max(bounds.dbar, dob.margin * measured["dbar_measured"])
-    _conclude(result, calibration, bounds)
+    design, reason = _calibrated_design(config, model, bounds, quiet, max_redesigns)
+    result = run_full_once(config, design, model, controllers, include_lqr, quiet, label="full scenario")
+    calibration = {"iterations": bounds.iterations, "source": bounds.source, "wbar": bounds.wbar,
+                   "dbar": bounds.dbar, "ebar": bounds.ebar,
+                   "calibration_episode": {"exploration_seed": config.exploration.seed + CALIBRATION_SEED_OFFSET}
+                   if bounds.source == "calibration" else None}
+    if reason is not None:
+        calibration["calibration_warning"] = reason
+    _conclude(result, calibration, config)
     return result
 
 
-def _conclude(result: FullResult, calibration: dict, bounds: _Bounds) -> None:
-    """Record the final bounds and whether the run is certified in ``result``."""
-    calibration["wbar"], calibration["dbar"] = bounds.wbar, bounds.dbar
-    within = [it["measured_within_design"] for it in bounds.iterations if "measured_within_design" in it]
-    calibration["measured_within_design"] = bool(within[-1])
-    calibration["certified"] = calibration["measured_within_design"]   # the run's own w inside the bounds used
-    if not calibration["certified"]:
-        # the design's ellipsoid assumed bounds the run exceeded: there is no certificate to be inside
-        result.metrics["uncertified_design_bound"] = result.metrics.pop("certified_bound", None)
-        result.metrics["certified_bound"] = None
-        result.metrics["dob_inside_certified_bound_after_5s"] = False
-    result.metrics["certified"] = calibration["certified"]
+def bounds_source(calibration: dict, config) -> str:
+    """What ``metrics.json["joint"]["bounds_source"]`` says."""
+    if calibration["source"] == "config":
+        return "a-priori: dob.wbar, dob.dbar given in the configuration"
+    seed = calibration["calibration_episode"]["exploration_seed"]
+    return (f"calibration on another episode (exploration seed {seed}; the certified run has seed "
+            f"{config.exploration.seed}): PD and DOB runs, x dob.margin")
+
+
+def _conclude(result: FullResult, calibration: dict, config) -> None:
+    """Check the hypotheses on the DOB loop of the certified run and record the verdict."""
+    metrics = result.metrics
+    record = check_run(result.loops["dob"], result.reference, result.cartesian.t, result.model, result.design)
+    metrics["certificate"] = record
+    metrics["bounds_source"] = bounds_source(calibration, config)
+    metrics["initial_state_in_ellipsoid"] = record["initial_state_in_ellipsoid"]
+    metrics["entry_time_s"] = record["entry_time_s"]
+    metrics["unmatched_F_max"] = record["unmatched_F_max"]
+    reasons = list(record["reasons"])
+    metrics["certified"] = not reasons
+    calibration["measured_within_design"] = not any(reason.startswith("(c)") for reason in reasons)
+    if reasons:
+        metrics["certificate_reasons"] = reasons
+        # the hypotheses failed: there is no certificate to be inside
+        metrics["uncertified_design_bound"] = metrics.pop("certified_bound", None)
+        metrics["certified_bound"] = None
+        metrics["dob_inside_certified_bound_after_5s"] = False
+        metrics["dob_inside_certified_bound_after_entry"] = False
+    else:
+        metrics["dob_inside_certified_bound_after_entry"] = record["max_error_after_entry"] <= result.design.bound
+    calibration["certified"] = metrics["certified"]
     result.calibration = calibration

@@ -205,5 +205,7 @@ def lmi_metrics(design) -> dict:
             "observer_spectral_radius": float(certificate.observer_spectral_radius),
             "max_lmi_eigenvalue": float(certificate.max_lmi_eigenvalue),
             "linear_region_margins_Nm": [float(v) for v in certificate.linear_region_margins],
-            "wbar": float(design.wbar), "dbar": float(design.dbar),
+            "wbar": float(design.wbar), "dbar": float(design.dbar), "ebar": float(getattr(design, "ebar", 0.0)),
+            "budget_margin": float(certificate.budget_margin),
+            "solver_statuses": {status: int(count) for status, count in getattr(design, "solver_statuses", ())},
             "tau_max": [float(v) for v in np.atleast_1d(design.tau_max)]}

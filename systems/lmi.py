@@ -47,6 +47,8 @@ from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
+from scipy.linalg import block_diag
+from scipy.optimize import minimize_scalar
 
 from systems.validation import (
     require_choice,
@@ -98,6 +100,21 @@ def spectral_radius(matrix: np.ndarray) -> float:
     """max |eigenvalue| of a square matrix (0 for an empty one)."""
     matrix = np.asarray(matrix, dtype=float)
     return float(np.max(np.abs(np.linalg.eigvals(matrix)))) if matrix.size else 0.0
+
+
+def vertex_lmi(columns: list[tuple[np.ndarray, np.ndarray, np.ndarray]], Q1: np.ndarray, P2: np.ndarray) -> np.ndarray:
+    """One vertex LMI of docs/theory.md §7 in its ``>= 0`` form::
+
+        [[blockdiag(L_j),  C'],          C = [[Cxi_1, Cxi_2, ...],
+         [C,   blockdiag(Q1, P2)]]            [Cw_1,  Cw_2,  ...]]
+
+    ``columns``: one ``(L_j, Cxi_j, Cw_j)`` per signal, in the order xi, w~, w, [delta], [e]: its
+    diagonal block and its entries in the xi(k+1) row (in Q1 coordinates) and the w~(k+1) row
+    (multiplied by P2). Used by the program and by the numpy check alike.
+    """
+    L = block_diag(*[column[0] for column in columns])
+    C = np.vstack([np.hstack([column[1] for column in columns]), np.hstack([column[2] for column in columns])])
+    return np.block([[L, C.T], [C, block_diag(Q1, P2)]])
 
 
 def _sym(matrix: np.ndarray) -> np.ndarray:
@@ -226,7 +243,7 @@ class Certificate:
     dissipation_margins: tuple[float, ...]
     max_lmi_eigenvalue: float
     worst_lmi_margin: float
-    budget_margin: float                      # 1 - lam - wbar^2 mu_w - dbar^2 mu_d  (>= 0)
+    budget_margin: float                      # 1 - lam - wbar^2 mu_w - dbar^2 mu_d - ebar^2 mu_e  (>= 0)
     linear_region_margins: tuple[float, ...]  # tau_max_i - max |v_i| over E and |w| <= wbar (> 0)
     vertex_spectral_radii: tuple[float, ...]
     max_vertex_spectral_radius: float
@@ -253,23 +270,24 @@ def _check_design(d: "DobDesign", tol: float = 0.0) -> tuple[Certificate, list[s
     failures: list[str] = []
     P1, P2 = d.P1, d.P2
     Q1 = np.linalg.inv(P1)
-    lam, mu_w, mu_d = d.lam, d.mu_w, d.mu_d
-    with_delta = d.dbar > 0.0
+    lam, mu_w, mu_d, mu_e = d.lam, d.mu_w, d.mu_d, d.mu_e
+    with_delta, with_e = d.dbar > 0.0, d.ebar > 0.0
     I_m = np.eye(m)
     observer = d.Wf + d.K3 @ d.Uf
-    Pbar = np.block([[P1, np.zeros((N, r))], [np.zeros((r, N)), P2]])
-    diag_blocks = [lam * P1, lam * P2, mu_w * np.eye(r)] + ([mu_d * np.eye(r)] if with_delta else [])
-    sizes = [N, r, r] + ([r] if with_delta else [])
-    D = np.zeros((sum(sizes), sum(sizes)))
-    offset = 0
-    for block, size in zip(diag_blocks, sizes):
-        D[offset:offset + size, offset:offset + size] = block
-        offset += size
-    if _min_eig(P1) <= 0 or _min_eig(P2) <= 0 or mu_w <= 0 or (with_delta and mu_d <= 0) or not (0 < lam < 1):
+    Pbar = block_diag(P1, P2)
+    if (_min_eig(P1) <= 0 or _min_eig(P2) <= 0 or mu_w <= 0 or (with_delta and mu_d <= 0) or (with_e and mu_e <= 0)
+            or not (0 < lam < 1)):
         failures.append(
             f"Lyapunov data not positive: min eig P1 {_min_eig(P1):.3e}, min eig P2 {_min_eig(P2):.3e}, "
-            f"mu_w {mu_w:.3e}, mu_d {mu_d:.3e}, lam {lam:.4f}"
+            f"mu_w {mu_w:.3e}, mu_d {mu_d:.3e}, mu_e {mu_e:.3e}, lam {lam:.4f}"
         )
+    # inputs (diagonal block, xi(k+1) entry, w~(k+1) entry): w; delta (w~ -= delta); e (xi += e, w~ -= K3 e)
+    inputs = [(mu_w * np.eye(r), None, np.zeros((r, r)))]
+    if with_delta:
+        inputs.append((mu_d * np.eye(r), np.zeros((N, r)), -np.eye(r)))
+    if with_e:
+        inputs.append((mu_e * np.eye(N), np.eye(N), -d.K3))
+    D = block_diag(lam * P1, lam * P2, *[block for block, _, _ in inputs])
     D_evals, D_vecs = np.linalg.eigh(_sym(D))
     D_inv_sqrt = D_vecs @ np.diag(1.0 / np.sqrt(np.maximum(D_evals, 1e-300))) @ D_vecs.T
 
@@ -282,24 +300,16 @@ def _check_design(d: "DobDesign", tol: float = 0.0) -> tuple[Certificate, list[s
         Y2 = d.Gamma @ (Dl @ d.K2 + Dm @ d.V2) @ d.Uf
         Y3 = Y2 + d.Uf
         radii.append(spectral_radius(A_cl))
-        # dissipation form: D - M' Pbar M >= 0
-        top = [A_cl, Y2, Y3] + ([np.zeros((N, r))] if with_delta else [])
-        bottom = [np.zeros((r, N)), observer, np.zeros((r, r))] + ([-np.eye(r)] if with_delta else [])
-        M = np.block([top, bottom])
+        extra = [(block, Y3 if xi_entry is None else xi_entry, w_entry) for block, xi_entry, w_entry in inputs]
+        # dissipation form: D - M' Pbar M >= 0, M the one-step map of (xi, w~, inputs)
+        M = np.block([[A_cl, Y2] + [xi_entry for _, xi_entry, _ in extra],
+                      [np.zeros((r, N)), observer] + [w_entry for _, _, w_entry in extra]])
         diss.append(_min_eig(D_inv_sqrt @ (D - M.T @ Pbar @ M) @ D_inv_sqrt))
         # the LMI of docs/theory.md §7 itself, at Q1 = P1^-1, X1 = K1 Q1, X2 = V1 Q1, X3 = P2 K3
         A1 = d.Phi @ Q1 + d.Gamma @ Dl @ X1 + d.Gamma @ Dm @ X2
-        left_diag = [lam * Q1, lam * P2, mu_w * np.eye(r)] + ([mu_d * np.eye(r)] if with_delta else [])
-        L = np.zeros((sum(sizes), sum(sizes)))
-        offset = 0
-        for block, size in zip(left_diag, sizes):
-            L[offset:offset + size, offset:offset + size] = block
-            offset += size
-        C = np.block([[A1, Y2, Y3] + ([np.zeros((N, r))] if with_delta else []),
-                      [np.zeros((r, N)), Aw, np.zeros((r, r))] + ([-P2] if with_delta else [])])
-        R = np.block([[Q1, np.zeros((N, r))], [np.zeros((r, N)), P2]])
-        big = np.block([[L, C.T], [C, R]])
-        lmi_mins.append(_jacobi_min_eig(big))
+        columns = [(lam * Q1, A1, np.zeros((r, N))), (lam * P2, Y2, Aw)]
+        columns += [(block, xi_entry, P2 @ w_entry) for block, xi_entry, w_entry in extra]
+        lmi_mins.append(_jacobi_min_eig(vertex_lmi(columns, Q1, P2)))
     vertices = saturation_vertices(m)
     for index, (value, margin) in enumerate(zip(lmi_mins, diss)):
         if not (value > tol and margin > tol):
@@ -313,9 +323,9 @@ def _check_design(d: "DobDesign", tol: float = 0.0) -> tuple[Certificate, list[s
     observer_radius = spectral_radius(observer)
     if not observer_radius < 1.0:
         failures.append(f"observer Wf + K3 Uf has spectral radius {observer_radius:.4f} >= 1")
-    budget = 1.0 - lam - d.wbar**2 * mu_w - (d.dbar**2 * mu_d if with_delta else 0.0)
+    budget = 1.0 - lam - d.wbar**2 * mu_w - (d.dbar**2 * mu_d if with_delta else 0.0) - (d.ebar**2 * mu_e if with_e else 0.0)
     if budget < -1e-9:
-        failures.append(f"budget wbar^2 mu_w + dbar^2 mu_d <= 1 - lam violated by {-budget:.3e}")
+        failures.append(f"budget wbar^2 mu_w + dbar^2 mu_d + ebar^2 mu_e <= 1 - lam violated by {-budget:.3e}")
     V2Uf = d.V2 @ d.Uf
     P2_inv = np.linalg.inv(P2)
     margins = []
@@ -393,6 +403,8 @@ class DobDesign:
     state_scale: np.ndarray = field(default_factory=lambda: np.zeros(0))
     initial_errors: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     lam_history: tuple[tuple[float, float], ...] = ()   # (lam, sqrt(gamma_z) or inf) of every solve
+    ebar: float = 0.0                                    # bound on |e|, the unmatched part of F (0: not modelled)
+    mu_e: float = 0.0
     solver_statuses: tuple[tuple[str, int], ...] = ()    # (solver status, count) over every solve
     certificate: Certificate | None = None
 
@@ -416,7 +428,8 @@ class DobDesign:
             "K1": lst(self.K1), "K2": lst(self.K2), "K3": lst(self.K3), "V1": lst(self.V1), "V2": lst(self.V2),
             "P1": lst(self.P1), "P2": lst(self.P2),
             "lam": float(self.lam), "mu_w": float(self.mu_w), "mu_d": float(self.mu_d),
-            "wbar": float(self.wbar), "dbar": float(self.dbar), "tau_max": lst(self.tau_max),
+            "wbar": float(self.wbar), "dbar": float(self.dbar), "ebar": float(self.ebar), "mu_e": float(self.mu_e),
+            "tau_max": lst(self.tau_max),
             "Cz": lst(self.Cz), "bound": float(self.bound),
             "solver": self.solver, "solve_time_s": float(self.solve_time_s), "n_solves": int(self.n_solves),
             "k3_mode": self.k3_mode,
@@ -504,6 +517,8 @@ class _Scaled:
     ratio_d: float           # dbar / wbar
     K3_obs: np.ndarray | None  # fixed Wf + K3 Uf, or None if joint
     initial: np.ndarray      # scaled initial errors (k, N + r)
+    E: np.ndarray | None = None      # ebar S^-1: the unmatched input e = ebar e_s in xi_s(k+1); None if ebar = 0
+    K3_s: np.ndarray | None = None   # fixed K3 in scaled coordinates, K3 S / wbar (None if joint)
 
 
 def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, polish_gamma: float | None):
@@ -515,6 +530,7 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, polish_
     N, m = sc.Gamma.shape
     r = sc.Uf.shape[1]
     with_delta = sc.ratio_d > 0.0
+    with_e = sc.E is not None
     joint = sc.K3_obs is None
     p = sc.Cz.shape[0]
     layout = _Layout()
@@ -527,6 +543,8 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, polish_
     layout.add_scalar("mu_w")
     if with_delta:
         layout.add_scalar("mu_d")
+    if with_e:
+        layout.add_scalar("mu_e")
     layout.add_scalar("gamma")
     layout.add_scalar("t")
     I_m = np.eye(m)
@@ -541,20 +559,18 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, polish_
 
         Aw = P2 @ sc.Wf + v["X3"] @ sc.Uf if joint else P2 @ sc.K3_obs
         mats = []
-        zNr, zrN, zrr = np.zeros((N, r)), np.zeros((r, N)), np.zeros((r, r))
+        # inputs: w, delta (w~_s(k+1) -= (dbar / wbar) delta_s), e (xi_s += E e_s, w~_s -= K3_s E e_s)
+        inputs = [(v["mu_w"] * np.eye(r), None, np.zeros((r, r)))]
+        if with_delta:
+            inputs.append((v["mu_d"] * np.eye(r), np.zeros((N, r)), -sc.ratio_d * P2))
+        if with_e:
+            inputs.append((v["mu_e"] * np.eye(N), sc.E, -(v["X3"] if joint else P2 @ sc.K3_s) @ sc.E))
         for Dl, Y2, Y3 in zip(sc.vertices, sc.Y2, sc.Y3):
             Dm = I_m - Dl
             A1 = sc.Phi @ Q1 + sc.Gamma @ Dl @ X1 + sc.Gamma @ Dm @ X2
-            rows = [
-                [lam * Q1, zNr, zNr] + ([zNr] if with_delta else []) + [A1.T, zNr],
-                [zrN, lam * P2, zrr] + ([zrr] if with_delta else []) + [Y2.T, Aw.T],
-                [zrN, zrr, v["mu_w"] * np.eye(r)] + ([zrr] if with_delta else []) + [Y3.T, zrr],
-            ]
-            if with_delta:
-                rows.append([zrN, zrr, zrr, v["mu_d"] * np.eye(r), zrN, -sc.ratio_d * P2])
-            rows.append([A1, Y2, Y3] + ([zNr] if with_delta else []) + [Q1, zNr])
-            rows.append([zrN, Aw, zrr] + ([-sc.ratio_d * P2] if with_delta else []) + [zrN, P2])
-            M = np.block(rows)
+            columns = [(lam * Q1, A1, np.zeros((r, N))), (lam * P2, Y2, Aw)]
+            columns += [(block, Y3 if xi_entry is None else xi_entry, w_entry) for block, xi_entry, w_entry in inputs]
+            M = vertex_lmi(columns, Q1, P2)
             mats.append(M - shift(M.shape[0]))
         # linear region of the saturation lemma, divided by its margin s_i (Lemma 4.2, eq. 54)
         for i in range(m):
@@ -580,7 +596,8 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, polish_
 
     prog, x = _lmi_program(layout, assemble, keep_constant=False)
     i_mu_w = layout.index("mu_w")
-    budget_vars = [x[i_mu_w]] + ([x[layout.index("mu_d")]] if with_delta else [])
+    budget_vars = ([x[i_mu_w]] + ([x[layout.index("mu_d")]] if with_delta else [])
+                   + ([x[layout.index("mu_e")]] if with_e else []))
     i_t = layout.index("t")
     if polish_gamma is None:
         prog.AddLinearConstraint(np.ones((1, len(budget_vars))), [-np.inf], [1.0 - lam], budget_vars)
@@ -667,6 +684,7 @@ class _Problem:
     k3_mode: str                  # "pole" | "fixed" | "joint"
     K3_fixed: np.ndarray | None
     initial: np.ndarray           # rows [xi_e(0), w~(0)], (k, N + r)
+    ebar: float                   # bound on |e|, the unmatched part of F (0: not modelled)
     margins: np.ndarray           # s_i = tau_max_i - wbar |(V2 Uf)_i|: room left for V1 xi (N m)
 
 
@@ -717,7 +735,8 @@ def _initial_rows(initial_errors, N: int, r: int) -> np.ndarray:
     return initial
 
 
-def _problem(Phi, Gamma, Wf, Uf, K2, V2, tau_max, wbar, dbar, Cz, K3, observer_pole, initial_errors) -> _Problem:
+def _problem(Phi, Gamma, Wf, Uf, K2, V2, tau_max, wbar, dbar, Cz, K3, observer_pole, initial_errors,
+             ebar: float = 0.0) -> _Problem:
     """Validate every input of :func:`design_dob_gains` (``ValueError`` naming the parameter)."""
     Phi, Gamma, Wf, Uf, K2, V2 = _model_matrices(Phi, Gamma, Wf, Uf, K2, V2)
     N, m = Gamma.shape
@@ -746,7 +765,12 @@ def _problem(Phi, Gamma, Wf, Uf, K2, V2, tau_max, wbar, dbar, Cz, K3, observer_p
         )
     return _Problem(Phi=Phi, Gamma=Gamma, Wf=Wf, Uf=Uf, K2=K2, V2=V2, tau_max=tau_max, wbar=wbar, dbar=dbar,
                     Cz=Cz, k3_mode=k3_mode, K3_fixed=K3_fixed, initial=_initial_rows(initial_errors, N, r),
+                    ebar=float(require_nonnegative("ebar", ebar)) if np.ndim(ebar) == 0 else _scalar_error("ebar"),
                     margins=margins)
+
+
+def _scalar_error(name: str):
+    raise ValueError(f"{name} must be a non-negative scalar")
 
 
 def _scaled(problem: _Problem, scale: np.ndarray) -> _Scaled:
@@ -765,6 +789,8 @@ def _scaled(problem: _Problem, scale: np.ndarray) -> _Scaled:
         vertices=vertices, c_rows=p.V2 @ p.Uf * p.wbar, s=p.margins, ratio_d=p.dbar / p.wbar,
         K3_obs=None if p.K3_fixed is None else p.Wf + p.K3_fixed @ p.Uf,
         initial=np.hstack([initial[:, :N] / scale, initial[:, N:] / p.wbar]) if len(initial) else initial,
+        E=p.ebar * S_inv if p.ebar > 0 else None,
+        K3_s=None if p.K3_fixed is None else p.K3_fixed @ S / p.wbar,
     )
 
 
@@ -837,8 +863,9 @@ def _infeasible_message(problem: _Problem, lams, statuses, solver_name: str) -> 
 
 
 def _search_lam(search: _LamSearch, lam_grid, lam_tolerance: float) -> float:
-    """The decay rate minimising gamma_z: a coarse grid, then a bounded golden-section search
-    between the grid neighbours of the best grid point, to ``lam_tolerance``."""
+    """The decay rate minimising gamma_z: a coarse grid, then SciPy's bounded scalar minimisation
+    (Brent) between the grid neighbours of the best grid point, to ``lam_tolerance``; the best
+    of every solve is kept."""
     grid = sorted(set(float(v) for v in lam_grid))
     values = [search.gamma(v) for v in grid]
     if not any(math.isfinite(v) for v in values):
@@ -852,16 +879,9 @@ def _search_lam(search: _LamSearch, lam_grid, lam_tolerance: float) -> float:
     if math.isfinite(values[best]):
         lo = grid[best - 1] if best > 0 else max(1e-3, grid[best] / 2)
         hi = grid[best + 1] if best + 1 < len(grid) else 0.5 * (grid[best] + 1.0)
-        golden = (math.sqrt(5.0) - 1.0) / 2.0
-        a, b = lo, hi
-        c, d_ = b - golden * (b - a), a + golden * (b - a)
-        while b - a > lam_tolerance:
-            if search.gamma(c) <= search.gamma(d_):
-                b, d_ = d_, c
-                c = b - golden * (b - a)
-            else:
-                a, c = c, d_
-                d_ = a + golden * (b - a)
+        # gamma_z(lam) is quasi-convex near its minimum; inf (infeasible) is passed as a large value
+        minimize_scalar(lambda value: min(search.gamma(float(value)), 1e300), bounds=(lo, hi), method="bounded",
+                        options={"xatol": lam_tolerance})
     return search.best()
 
 
@@ -881,6 +901,7 @@ def _recover_design(problem: _Problem, sol: dict, lam: float, scale: np.ndarray,
     P2 = _sym(P2s) / wbar**2
     mu_w = sol["mu_w"] / wbar**2
     mu_d = sol.get("mu_d", 0.0) / dbar**2 if dbar > 0 else 0.0
+    mu_e = sol.get("mu_e", 0.0) / p.ebar**2 if p.ebar > 0 else 0.0
     bound = math.sqrt(max(0.0, float(np.linalg.eigvalsh(_sym(p.Cz @ Q1 @ p.Cz.T))[-1])))
     counts: dict[str, int] = {}
     for status in search.statuses:
@@ -893,7 +914,7 @@ def _recover_design(problem: _Problem, sol: dict, lam: float, scale: np.ndarray,
         tau_max=_frozen(p.tau_max), Cz=_frozen(p.Cz), bound=bound, solver=solver_name,
         solve_time_s=time.perf_counter() - start, n_solves=n_solves, k3_mode=p.k3_mode,
         state_scale=_frozen(scale), initial_errors=_frozen(p.initial), lam_history=tuple(search.history),
-        solver_statuses=tuple(sorted(counts.items())),
+        ebar=p.ebar, mu_e=float(mu_e), solver_statuses=tuple(sorted(counts.items())),
     )
     certificate = design.verify()
     object.__setattr__(design, "certificate", certificate)
@@ -924,6 +945,7 @@ def design_dob_gains(
     p2_floor: float = 1e-6,
     polish_slack: float = 0.01,
     rescale: bool = True,
+    ebar: float = 0.0,
 ) -> DobDesign:
     """Design ``K1, V1`` (and ``K3`` if ``K3='joint'``) from the corrected LMI of docs/theory.md §7.
 
@@ -931,6 +953,9 @@ def design_dob_gains(
     ``Uf`` (N, r) and the fixed feed-forward gains ``K2``, ``V2`` (n, N) (see
     :func:`default_disturbance_model`); ``tau_max`` (> 0, scalar or per joint, N m); ``wbar`` (> 0,
     bound on ``|w|``), ``dbar`` (>= 0, bound on the exosystem mismatch ``|delta|``; 0 drops that row);
+    ``ebar`` (>= 0, bound on the 2-norm of ``e = F - Gamma pinv(Gamma) F``, the part of the lumped
+    disturbance outside ``range(Uf)`` for ``Uf = Gamma``, state units; it enters
+    ``xi(k+1) += e``, ``w~(k+1) -= K3 e`` as a third bounded input; 0 drops it);
     ``Cz`` (p, N), default ``[I_n, 0]`` (position error); ``K3``: ``None`` -> pole placement
     ``Wf + K3 Uf = observer_pole I``, an (r, N) array -> fixed, ``"joint"`` -> designed with the LMI
     (``X3 = P2 K3``); ``initial_errors``: rows ``[xi_e(0), w~(0)]`` (width N + r) or ``xi_e(0)``
@@ -942,7 +967,7 @@ def design_dob_gains(
     the solver's answer does not pass the numpy check.
     """
     start = time.perf_counter()
-    problem = _problem(Phi, Gamma, Wf, Uf, K2, V2, tau_max, wbar, dbar, Cz, K3, observer_pole, initial_errors)
+    problem = _problem(Phi, Gamma, Wf, Uf, K2, V2, tau_max, wbar, dbar, Cz, K3, observer_pole, initial_errors, ebar)
     solver_name = require_choice("solver", solver, SOLVERS)
     if lam is not None:
         lam = require_in_interval("lam", lam, 0.0, 1.0)

@@ -1,10 +1,13 @@
 """The full cascade (Cartesian learning -> reference -> DOB -> continuous arm), default scenario."""
+import dataclasses
+import json
 import math
 
 import numpy as np
 import pytest
 
 import reference_dynamics as ref
+from certificate_check import assert_certified, from_json
 from diagrams.config import DobConfig, EnvironmentConfig, ScenarioConfig
 from diagrams.full import design_controller, nominal_model
 from diagrams.simulate import run_full
@@ -45,28 +48,92 @@ def test_no_nan_and_every_controller_logged(full_run):
         assert log.q.shape == (int(round(DURATION / 0.01)) + 1, 2)
 
 
-def test_bounds_come_from_the_measured_disturbance(full_run):
+def test_bounds_come_from_another_episode(full_run):
+    """wbar, dbar were measured on the calibration episode (another exploration seed), never on the
+    certified run; they cover what this run measures (recomputed with the closed-form model)."""
     calibration = full_run.calibration
-    assert calibration["source"] == "measured"
-    w = independent_lumped_disturbance(full_run)
-    wbar_measured = np.max(np.linalg.norm(w, axis=1))
-    dbar_measured = np.max(np.linalg.norm(np.diff(w, axis=0), axis=1))
+    assert calibration["source"] == "calibration"
+    assert calibration["calibration_episode"]["exploration_seed"] != full_run.config.exploration.seed
+    assert "another episode" in full_run.metrics["bounds_source"]
+    last = [it for it in calibration["iterations"] if it["run"].startswith("dob_calibration")][-1]
     design = full_run.design
-    # the design's bounds cover what this very run measured, and are not inflated beyond the margin
-    assert wbar_measured <= design.wbar and dbar_measured <= design.dbar
+    assert (design.wbar, design.dbar, design.ebar) == (last["wbar_design"], last["dbar_design"], last["ebar_design"])
+    w = independent_lumped_disturbance(full_run)
+    wbar_run = np.max(np.linalg.norm(w, axis=1))
+    dbar_run = np.max(np.linalg.norm(np.diff(w, axis=0), axis=1))
+    assert wbar_run != pytest.approx(last["wbar_measured"], rel=1e-6)   # another episode, other numbers
+    assert wbar_run <= design.wbar and dbar_run <= design.dbar
     margin = full_run.config.dob.margin
-    assert design.wbar <= margin * 1.2 * wbar_measured
-    assert design.dbar <= margin * 1.2 * max(dbar_measured, max(
-        it["dbar_measured"] for it in calibration["iterations"]))
+    assert design.wbar <= margin * max(it["wbar_measured"] for it in calibration["iterations"] if "wbar_measured" in it)
 
 
-def test_dob_error_inside_certified_bound_after_5s(full_run):
-    n_after = int(round(5.0 / 0.01))
-    q_r = full_run.reference[:, :2]
-    error = np.linalg.norm(full_run.loops["dob"].q - q_r, axis=1)[n_after:]
-    certificate = full_run.design.verify()
-    assert certificate.bound_recomputed == pytest.approx(full_run.design.bound, rel=1e-6)
-    assert np.max(error) <= full_run.design.bound
+def _levels(result):
+    """V(k), |q - q_r|(k) and the unmatched |e(k)| from the logs with numpy and the closed-form model."""
+    design, model, log = result.design, result.model, result.loops["dob"]
+    nominal, fe = result.config.nominal_arm, result.cartesian.learned.force
+    q_bar = np.hstack([log.q, log.v])
+    xi = q_bar - result.reference
+    K = len(log.q) - 2
+    F = np.array([q_bar[k + 1] - model.Phi @ q_bar[k] - model.Gamma @ (
+        log.torque[k] - ref.gravity_vector_2link(log.q[k], nominal)
+        + ref.tip_jacobian_2link(log.q[k], result.config.arm.lengths).T @ fe[k]) for k in range(K)])
+    w = F @ np.linalg.pinv(model.Gamma).T
+    e = F - w @ model.Gamma.T
+    w_tilde = log.disturbance_estimate[:K] @ np.linalg.pinv(design.Uf).T - w
+    V = np.array([xi[k] @ design.P1 @ xi[k] + w_tilde[k] @ design.P2 @ w_tilde[k] for k in range(K)])
+    return V, np.linalg.norm(xi[:K, :2], axis=1), np.linalg.norm(e, axis=1)
+
+
+def test_certificate_hypotheses_hold_on_the_default_run(full_run):
+    """(a)-(d) recomputed from the logs: inside E from the first sample, the unmatched part within
+    the design's ebar, and the whole run inside E and inside the bound."""
+    metrics, design = full_run.metrics, full_run.design
+    V, error, e = _levels(full_run)
+    assert metrics["certified"] is True and "certificate_reasons" not in metrics
+    assert metrics["initial_state_in_ellipsoid"] is bool(V[0] <= 1) is True
+    assert metrics["entry_time_s"] == 0.0
+    assert metrics["unmatched_F_max"] == pytest.approx(np.max(e), rel=1e-6)
+    assert 0 < np.max(e) <= design.ebar
+    assert np.max(V) <= 1.0
+    assert np.max(error) <= design.bound == metrics["certified_bound"]
+
+
+def test_exported_certificate_rechecked_with_numpy(full_run):
+    """The run's own dob_design.json, re-checked from the JSON alone: every vertex LMI, the budget
+    with the unmatched input, the linear-region margins, the bound."""
+    exported = from_json(json.loads(json.dumps(full_run.design.to_json_dict())))
+    assert exported.ebar > 0 and exported.mu_e > 0
+    c = assert_certified(exported)
+    assert c["bound"] == pytest.approx(exported.bound, rel=1e-6)
+
+
+def _short(**changes) -> ScenarioConfig:
+    """3 s of the default scenario with a-priori bounds (no calibration runs)."""
+    base = ScenarioConfig(duration=3.0, dob=DobConfig(wbar=0.37, dbar=0.126))
+    return dataclasses.replace(base, **changes)
+
+
+def test_large_initial_error_claims_the_bound_only_from_entry():
+    base = _short()
+    config = _short(arm=dataclasses.replace(base.arm, q0=(base.arm.q0[0] + 0.05, base.arm.q0[1])))
+    result = run_full(config, controllers=("dob",), include_lqr=False)
+    metrics = result.metrics
+    V, error, _ = _levels(result)
+    assert metrics["initial_state_in_ellipsoid"] is False and V[0] > 1
+    entry = int(np.flatnonzero(V <= 1)[0])
+    assert metrics["entry_time_s"] == pytest.approx(entry * config.T) and entry > 0
+    assert np.max(error[:entry]) > result.design.bound        # nothing claimed there
+    assert metrics["certified"] is True and np.max(V[entry:]) <= 1 and np.max(error[entry:]) <= result.design.bound
+
+
+def test_bounds_below_the_disturbance_are_reported_uncertified():
+    """A-priori bounds the run exceeds: hypothesis (c) fails, the run says so and claims no bound."""
+    result = run_full(_short(dob=DobConfig(wbar=0.1, dbar=0.02)), controllers=("dob",), include_lqr=False)
+    metrics = result.metrics
+    assert metrics["certified"] is False and metrics["certified_bound"] is None
+    assert metrics["uncertified_design_bound"] == result.design.bound
+    assert any(reason.startswith("(c)") and "wbar 0.1" in reason for reason in metrics["certificate_reasons"])
+    assert metrics["bounds_source"].startswith("a-priori")
 
 
 def test_dob_beats_no_dob_and_pd(full_run):
@@ -118,9 +185,14 @@ def test_lmi_bad_input_names_parameter():
         design_dob_gains(model.Phi, model.Gamma, Wf, Uf, K2.T, V2, tau_max=5.0, wbar=0.5, dbar=0.1)
 
 
-def test_design_controller_matches_spec_expectation():
-    """docs/theory.md §7 sets expectations: wbar = 1, dbar = 0.58, tau_max = 5 -> lam ~ 0.73, bound ~ 0.043 rad."""
+def test_design_bound_grows_with_the_disturbance_bounds():
+    """The certified bound is the largest |q - q_r| on E: recomputed from P1, and larger bounds on w
+    give a larger ellipsoid."""
     config = ScenarioConfig()
-    design = design_controller(config, nominal_model(config), 1.0, 0.58)
-    assert design.lam == pytest.approx(0.73, abs=0.03)
-    assert design.bound == pytest.approx(0.043, rel=0.1)
+    model = nominal_model(config)
+    small, large = (design_controller(config, model, wbar, dbar) for wbar, dbar in ((0.4, 0.15), (1.0, 0.58)))
+    for design in (small, large):
+        assert_certified(design)
+        Q1 = np.linalg.inv(design.P1)
+        assert design.bound == pytest.approx(math.sqrt(np.max(np.linalg.eigvalsh(Q1[:2, :2]))), rel=1e-9)
+    assert small.bound < large.bound

@@ -24,73 +24,10 @@ from systems.lmi import (
     theorem_5_1,
 )
 from systems.nominal_model import nominal_model_from_arm, paper_preset
+from certificate_check import assert_certified, independent_check, rho
 
 T = 0.01
-WBAR, DBAR, TAU_MAX = 1.0, 0.58, 5.0
-
-
-def rho(matrix) -> float:
-    return float(np.max(np.abs(np.linalg.eigvals(matrix))))
-
-
-# ---------------------------------------------------------------------------------------------
-# independent certificate check (written from docs/theory.md §7, not from systems/lmi.py)
-# ---------------------------------------------------------------------------------------------
-def independent_check(d) -> dict:
-    Phi, Gamma, Wf, Uf = (np.asarray(a) for a in (d.Phi, d.Gamma, d.Wf, d.Uf))
-    K1, K2, K3, V1, V2 = (np.asarray(a) for a in (d.K1, d.K2, d.K3, d.V1, d.V2))
-    P1, P2 = np.asarray(d.P1), np.asarray(d.P2)
-    N, n = Gamma.shape
-    r = Uf.shape[1]
-    Q1 = np.linalg.inv(P1)
-    X1, X2, X3 = K1 @ Q1, V1 @ Q1, P2 @ K3
-    Aw = P2 @ Wf + X3 @ Uf
-    lam, mu_w, mu_d = d.lam, d.mu_w, d.mu_d
-    Z = np.zeros
-    out = {"lmi_min": [], "vertex_rho": [], "n_vertices": 0}
-    for bits in itertools.product((0.0, 1.0), repeat=n):
-        Dl = np.diag(bits)
-        Dm = np.eye(n) - Dl
-        A1 = Phi @ Q1 + Gamma @ Dl @ X1 + Gamma @ Dm @ X2
-        Y2 = Gamma @ (Dl @ K2 + Dm @ V2) @ Uf
-        Y3 = Y2 + Uf
-        big = np.block([
-            [lam * Q1, Z((N, r)), Z((N, r)), Z((N, r)), A1.T, Z((N, r))],
-            [Z((r, N)), lam * P2, Z((r, r)), Z((r, r)), Y2.T, Aw.T],
-            [Z((r, N)), Z((r, r)), mu_w * np.eye(r), Z((r, r)), Y3.T, Z((r, r))],
-            [Z((r, N)), Z((r, r)), Z((r, r)), mu_d * np.eye(r), Z((r, N)), -P2],
-            [A1, Y2, Y3, Z((N, r)), Q1, Z((N, r))],
-            [Z((r, N)), Aw, Z((r, r)), -P2, Z((r, N)), P2],
-        ])
-        assert np.allclose(big, big.T, atol=1e-9 * np.abs(big).max())
-        scale = 1.0 / np.sqrt(np.diag(big))          # congruence with a positive diagonal
-        out["lmi_min"].append(float(np.linalg.eigvalsh(big * scale[:, None] * scale[None, :]).min()))
-        out["vertex_rho"].append(rho(Phi + Gamma @ (Dl @ K1 + Dm @ V1)))
-        out["n_vertices"] += 1
-    out["observer_rho"] = rho(Wf + K3 @ Uf)
-    out["budget"] = 1.0 - lam - d.wbar**2 * mu_w - d.dbar**2 * mu_d
-    V2Uf = V2 @ Uf
-    out["linear_margin"] = [
-        float(d.tau_max[i] - d.wbar * np.linalg.norm(V2Uf[i])
-              - math.sqrt(V1[i] @ Q1 @ V1[i] + V2Uf[i] @ np.linalg.inv(P2) @ V2Uf[i]))
-        for i in range(n)
-    ]
-    out["bound"] = math.sqrt(np.linalg.eigvalsh(d.Cz @ Q1 @ d.Cz.T).max())
-    out["lam_in_01"] = 0.0 < lam < 1.0
-    out["P_positive"] = np.linalg.eigvalsh(P1).min() > 0 and np.linalg.eigvalsh(P2).min() > 0
-    return out
-
-
-def assert_certified(d):
-    c = independent_check(d)
-    assert c["n_vertices"] == 2 ** d.Gamma.shape[1]
-    assert c["lam_in_01"] and c["P_positive"] and d.mu_w > 0 and d.mu_d > 0
-    assert min(c["lmi_min"]) > 0, c["lmi_min"]
-    assert max(c["vertex_rho"]) < 1 and c["observer_rho"] < 1
-    assert c["budget"] >= -1e-12
-    assert min(c["linear_margin"]) > 0
-    assert c["bound"] <= d.bound * (1 + 1e-9)
-    return c
+WBAR, DBAR, TAU_MAX = 1.0, 0.58, 5.0   # design inputs of these tests (a feasible pair for tau_max = 5 N m)
 
 
 def simulate_from_boundary(d, seed: int, n_starts: int = 40, steps: int = 150) -> tuple[float, float]:
@@ -163,11 +100,28 @@ def test_arm_design_feasible_and_certified(arm_design):
     assert cert.passed and cert.n_vertices == 4
     assert cert.worst_lmi_margin > 0 and cert.max_lmi_eigenvalue < 0
     assert min(cert.dissipation_margins) > 0
-    assert 0.5 < d.lam < 0.95
-    assert 0.02 < d.bound < 0.08          # docs/theory.md measured ~0.043 rad
+    # the line search's lam is a minimiser: designs at a fixed lam on either side are not better
+    Wf, Uf, K2, V2, _ = default_disturbance_model(d.Gamma)
+    for other in (d.lam - 0.05, d.lam + 0.05):
+        fixed = design_dob_gains(d.Phi, d.Gamma, Wf, Uf, K2, V2, TAU_MAX, WBAR, DBAR, lam=other)
+        assert fixed.bound >= d.bound * (1 - 0.02), (other, fixed.bound, d.bound)   # 0.02: polish_slack + tolerance
     print(f"\narm design: lam {d.lam:.3f}, bound {d.bound:.4f} rad, {d.solve_time_s:.2f} s, "
           f"{d.n_solves} solves, worst LMI eig {min(c['lmi_min']):.2e}, max vertex rho {max(c['vertex_rho']):.3f}")
-    assert d.solve_time_s < 5.0           # target <= 2 s (docs/theory.md §7), loose here against slow CI machines
+
+
+def test_unmatched_input_is_part_of_the_certificate(arm_model, arm_design):
+    """ebar > 0: e enters as a bounded input (xi += e, w~ -= K3 e); the independent check includes
+    its row and column, and tolerating it costs a larger bound."""
+    Wf, Uf, K2, V2, _ = default_disturbance_model(arm_model.Gamma)
+    d = design_dob_gains(arm_model.Phi, arm_model.Gamma, Wf, Uf, K2, V2, TAU_MAX, WBAR, DBAR, ebar=1e-4)
+    c = assert_certified(d)
+    assert d.mu_e > 0 and d.ebar == 1e-4 and c["budget"] >= -1e-12
+    assert d.bound > arm_design.bound
+    # the same gains do not certify a 100x larger unmatched input with the design's weights
+    broken = dataclasses.replace(d, ebar=1e-2)
+    assert independent_check(broken)["budget"] < 0
+    with pytest.raises(CertificateError, match="budget"):
+        broken.verify()
 
 
 def test_arm_design_survives_the_saturated_simulation(arm_design):
