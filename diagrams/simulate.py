@@ -116,7 +116,10 @@ def run_full_once(config, design, model, controllers=None, include_lqr: bool = T
     if faults.payload_mass > 0 and faults.payload_time is not None and faults.payload_time < duration:
         plants = [loop.plant for loop in handles.loops.values()]
         events.append((faults.payload_time, lambda context: add_tip_payload(plants, context, faults.payload_mass)))
-    wall = run.advance(duration, Progress(duration, label, quiet), events)
+    try:
+        wall = run.advance(duration, Progress(duration, label, quiet), events)
+    except SimulationDiverged as error:   # say which run stopped (calibration or the scenario)
+        raise SimulationDiverged(f"[{label}] {error}", error.time, error.block, error.signal) from error
     context = simulator.get_context()
     n_samples = int(round(duration / config.T)) + 1
     cart_config = config if abs(duration - config.duration) < 1e-9 else dataclasses.replace(config, duration=duration)

@@ -257,7 +257,7 @@ class Certificate:
             f"{self.n_vertices} vertices, worst LMI min eig {self.worst_lmi_margin:.3e} "
             f"(max eig of -LMI {self.max_lmi_eigenvalue:.3e}), dissipation margin {min(self.dissipation_margins):.3e}, "
             f"budget margin {self.budget_margin:.3e}, linear-region margins "
-            f"{', '.join(f'{m:.3e}' for m in self.linear_region_margins)} N m, "
+            f"{', '.join(f'{value:.3e}' for value in self.linear_region_margins)} N m, "
             f"max vertex spectral radius {self.max_vertex_spectral_radius:.4f}, "
             f"observer spectral radius {self.observer_spectral_radius:.4f}, bound {self.bound_recomputed:.4g}"
         )
@@ -265,14 +265,14 @@ class Certificate:
 
 def _check_design(d: "DobDesign", tol: float = 0.0) -> tuple[Certificate, list[str]]:
     """Recompute every condition of the certificate with numpy; return it and the failures."""
-    N, m = d.Gamma.shape
+    N, n = d.Gamma.shape
     r = d.Uf.shape[1]
     failures: list[str] = []
     P1, P2 = d.P1, d.P2
     Q1 = np.linalg.inv(P1)
     lam, mu_w, mu_d, mu_e = d.lam, d.mu_w, d.mu_d, d.mu_e
     with_delta, with_e = d.dbar > 0.0, d.ebar > 0.0
-    I_m = np.eye(m)
+    I_n = np.eye(n)
     observer = d.Wf + d.K3 @ d.Uf
     Pbar = block_diag(P1, P2)
     if (_min_eig(P1) <= 0 or _min_eig(P2) <= 0 or mu_w <= 0 or (with_delta and mu_d <= 0) or (with_e and mu_e <= 0)
@@ -294,8 +294,8 @@ def _check_design(d: "DobDesign", tol: float = 0.0) -> tuple[Certificate, list[s
     lmi_mins, diss, radii = [], [], []
     X1, X2, X3 = d.K1 @ Q1, d.V1 @ Q1, P2 @ d.K3
     Aw = P2 @ d.Wf + X3 @ d.Uf
-    for index, Dl in enumerate(saturation_vertices(m)):
-        Dm = I_m - Dl
+    for index, Dl in enumerate(saturation_vertices(n)):
+        Dm = I_n - Dl
         A_cl = d.Phi + d.Gamma @ (Dl @ d.K1 + Dm @ d.V1)
         Y2 = d.Gamma @ (Dl @ d.K2 + Dm @ d.V2) @ d.Uf
         Y3 = Y2 + d.Uf
@@ -310,7 +310,7 @@ def _check_design(d: "DobDesign", tol: float = 0.0) -> tuple[Certificate, list[s
         columns = [(lam * Q1, A1, np.zeros((r, N))), (lam * P2, Y2, Aw)]
         columns += [(block, xi_entry, P2 @ w_entry) for block, xi_entry, w_entry in extra]
         lmi_mins.append(_jacobi_min_eig(vertex_lmi(columns, Q1, P2)))
-    vertices = saturation_vertices(m)
+    vertices = saturation_vertices(n)
     for index, (value, margin) in enumerate(zip(lmi_mins, diss)):
         if not (value > tol and margin > tol):
             failures.append(
@@ -329,7 +329,7 @@ def _check_design(d: "DobDesign", tol: float = 0.0) -> tuple[Certificate, list[s
     V2Uf = d.V2 @ d.Uf
     P2_inv = np.linalg.inv(P2)
     margins = []
-    for i in range(m):
+    for i in range(n):
         reach = d.wbar * np.linalg.norm(V2Uf[i]) + math.sqrt(
             max(0.0, float(d.V1[i] @ Q1 @ d.V1[i] + V2Uf[i] @ P2_inv @ V2Uf[i]))
         )
@@ -527,7 +527,7 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, polish_
     ``polish_gamma=None``: minimise ``gamma_z``. Otherwise: ``gamma_z <= polish_gamma`` and maximise
     the strictness margin ``t`` of every LMI (``t <= 1``).
     """
-    N, m = sc.Gamma.shape
+    N, n = sc.Gamma.shape
     r = sc.Uf.shape[1]
     with_delta = sc.ratio_d > 0.0
     with_e = sc.E is not None
@@ -536,8 +536,8 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, polish_
     layout = _Layout()
     layout.add_sym("Q1", N)
     layout.add_sym("P2", r)
-    layout.add_full("X1", m, N)
-    layout.add_full("X2", m, N)
+    layout.add_full("X1", n, N)
+    layout.add_full("X2", n, N)
     if joint:
         layout.add_full("X3", r, N)
     layout.add_scalar("mu_w")
@@ -547,7 +547,7 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, polish_
         layout.add_scalar("mu_e")
     layout.add_scalar("gamma")
     layout.add_scalar("t")
-    I_m = np.eye(m)
+    I_n = np.eye(n)
 
     def assemble(v: dict) -> list[np.ndarray]:
         Q1, P2, X1, X2 = v["Q1"], v["P2"], v["X1"], v["X2"]
@@ -566,14 +566,14 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, polish_
         if with_e:
             inputs.append((v["mu_e"] * np.eye(N), sc.E, -(v["X3"] if joint else P2 @ sc.K3_s) @ sc.E))
         for Dl, Y2, Y3 in zip(sc.vertices, sc.Y2, sc.Y3):
-            Dm = I_m - Dl
+            Dm = I_n - Dl
             A1 = sc.Phi @ Q1 + sc.Gamma @ Dl @ X1 + sc.Gamma @ Dm @ X2
             columns = [(lam * Q1, A1, np.zeros((r, N))), (lam * P2, Y2, Aw)]
             columns += [(block, Y3 if xi_entry is None else xi_entry, w_entry) for block, xi_entry, w_entry in inputs]
             M = vertex_lmi(columns, Q1, P2)
             mats.append(M - shift(M.shape[0]))
         # linear region of the saturation lemma, divided by its margin s_i (Lemma 4.2, eq. 54)
-        for i in range(m):
+        for i in range(n):
             row_x = X2[i:i + 1, :] / sc.s[i]
             row_w = sc.c_rows[i:i + 1, :] / sc.s[i]
             M = np.block([
@@ -641,14 +641,14 @@ def _solve_once(sc: _Scaled, lam: float, eps: float, p2_floor: float, solver, po
 
 
 def _state_scale(Gamma: np.ndarray, state_scale) -> np.ndarray:
-    N, m = Gamma.shape
+    N, n = Gamma.shape
     if state_scale is None or (isinstance(state_scale, str) and state_scale == "auto"):
-        if N != 2 * m:
+        if N != 2 * n:
             return np.ones(N)
-        pos = np.linalg.norm(Gamma[:m])
-        vel = np.linalg.norm(Gamma[m:])
+        pos = np.linalg.norm(Gamma[:n])
+        vel = np.linalg.norm(Gamma[n:])
         ratio = vel / pos if pos > 0 and vel > 0 else 1.0
-        return np.concatenate([np.ones(m), np.full(m, ratio)])
+        return np.concatenate([np.ones(n), np.full(n, ratio)])
     scale = _as_vector("state_scale", state_scale, N)
     require_positive("state_scale", scale)
     return scale
@@ -659,11 +659,11 @@ def _model_matrices(Phi, Gamma, Wf, Uf, K2, V2) -> tuple[np.ndarray, ...]:
     Phi = require_square("Phi", Phi)
     N = Phi.shape[0]
     Gamma = _matrix("Gamma", Gamma, rows=N, why=f"{N} rows like Phi")
-    m = Gamma.shape[1]
+    n = Gamma.shape[1]
     Wf = require_square("Wf", Wf)
     Uf = _matrix("Uf", Uf, rows=N, cols=Wf.shape[0], why="rows like Phi, columns like Wf")
-    K2 = _matrix("K2", K2, rows=m, cols=N, why="n x 2n: Gamma columns x Phi size")
-    V2 = _matrix("V2", V2, rows=m, cols=N, why="n x 2n: Gamma columns x Phi size")
+    K2 = _matrix("K2", K2, rows=n, cols=N, why="n x 2n: Gamma columns x Phi size")
+    V2 = _matrix("V2", V2, rows=n, cols=N, why="n x 2n: Gamma columns x Phi size")
     return Phi, Gamma, Wf, Uf, K2, V2
 
 
@@ -739,19 +739,19 @@ def _problem(Phi, Gamma, Wf, Uf, K2, V2, tau_max, wbar, dbar, Cz, K3, observer_p
              ebar: float = 0.0) -> _Problem:
     """Validate every input of :func:`design_dob_gains` (``ValueError`` naming the parameter)."""
     Phi, Gamma, Wf, Uf, K2, V2 = _model_matrices(Phi, Gamma, Wf, Uf, K2, V2)
-    N, m = Gamma.shape
+    N, n = Gamma.shape
     r = Wf.shape[0]
-    tau_max = _as_vector("tau_max", tau_max, m)
+    tau_max = _as_vector("tau_max", tau_max, n)
     if not np.all(tau_max > 0):
         raise ValueError(f"tau_max must be > 0 (N m, per joint), got {tau_max}")
     wbar, dbar = _bounds(Wf, wbar, dbar)
     if Cz is None:
-        if N != 2 * m:
-            raise ValueError(f"Cz must be given when the state dimension {N} is not 2 n = {2 * m}")
-        Cz = np.hstack([np.eye(m), np.zeros((m, N - m))])
+        if N != 2 * n:
+            raise ValueError(f"Cz must be given when the state dimension {N} is not 2 n = {2 * n}")
+        Cz = np.hstack([np.eye(n), np.zeros((n, N - n))])
     Cz = _matrix("Cz", Cz, cols=N, why=f"{N} columns like Phi")
-    if np.linalg.matrix_rank(Gamma) < m:
-        raise ValueError(f"Gamma must have full column rank {m}, got rank {np.linalg.matrix_rank(Gamma)}")
+    if np.linalg.matrix_rank(Gamma) < n:
+        raise ValueError(f"Gamma must have full column rank {n}, got rank {np.linalg.matrix_rank(Gamma)}")
     k3_mode, K3_fixed = _observer_gain(K3, Wf, Uf, observer_pole, r, N)
     # linear-region margins: w enters the saturation argument through F_hat
     reach = wbar * np.linalg.norm(V2 @ Uf, axis=1)
@@ -776,13 +776,13 @@ def _scalar_error(name: str):
 def _scaled(problem: _Problem, scale: np.ndarray) -> _Scaled:
     """The program's data in scaled coordinates xi = S xi_s, w = wbar w_s, w~ = wbar w~_s, delta = dbar delta_s."""
     p = problem
-    N, m = p.Gamma.shape
+    N, n = p.Gamma.shape
     S, S_inv = np.diag(scale), np.diag(1.0 / scale)
-    vertices = saturation_vertices(m)
-    I_m = np.eye(m)
+    vertices = saturation_vertices(n)
+    I_n = np.eye(n)
     Gamma_s = S_inv @ p.Gamma
     Uf_s = S_inv @ p.Uf * p.wbar
-    Y2s = [Gamma_s @ ((Dl @ p.K2 + (I_m - Dl) @ p.V2) @ p.Uf) * p.wbar for Dl in vertices]
+    Y2s = [Gamma_s @ ((Dl @ p.K2 + (I_n - Dl) @ p.V2) @ p.Uf) * p.wbar for Dl in vertices]
     initial = p.initial
     return _Scaled(
         Phi=S_inv @ p.Phi @ S, Gamma=Gamma_s, Uf=Uf_s, Wf=p.Wf, Cz=p.Cz @ S, Y2=Y2s, Y3=[Y2 + Uf_s for Y2 in Y2s],
@@ -1040,24 +1040,24 @@ def theorem_5_1(Phi, Gamma, Wf, Uf, K2, V2, eps: float = 1e-6, solver: str = "cl
     """
     start = time.perf_counter()
     Phi, Gamma, Wf, Uf, K2, V2 = _model_matrices(Phi, Gamma, Wf, Uf, K2, V2)
-    N, m = Gamma.shape
+    N, n = Gamma.shape
     r = Wf.shape[0]
     eps = float(require_positive("eps", eps))
     solver_name = require_choice("solver", solver, SOLVERS)
     layout = _Layout()
     layout.add_sym("Q1", N)
     layout.add_sym("P2", r)
-    layout.add_full("X1", m, N)
-    layout.add_full("X2", m, N)
+    layout.add_full("X1", n, N)
+    layout.add_full("X2", n, N)
     layout.add_full("X3", r, N)
-    vertices = saturation_vertices(m)
-    I_m = np.eye(m)
+    vertices = saturation_vertices(n)
+    I_n = np.eye(n)
 
     def assemble(v: dict) -> list[np.ndarray]:
         Q1, P2, X1, X2, X3 = v["Q1"], v["P2"], v["X1"], v["X2"], v["X3"]
         mats = []
         for Dl in vertices:
-            Dm = I_m - Dl
+            Dm = I_n - Dl
             T1 = Phi @ Q1 + Gamma @ Dl @ X1 + Gamma @ Dm @ X2
             Y2 = Gamma @ (Dl @ K2 + Dm @ V2) @ Uf
             Y3 = Y2 + Uf

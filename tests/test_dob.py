@@ -59,6 +59,22 @@ def smooth_reference(k, T=T):
     return np.concatenate([q_r(k), (q_r(k) - q_r(k - 1)) / T])
 
 
+def eq53_56(law, b, q_bar, reference, next_reference, interaction_torque) -> dict:
+    """Eq. (52), (53), (56) written out from docs/theory.md §6, term by term (the oracle; the
+    library evaluates them through one fused matrix)."""
+    xi = q_bar - reference
+    Lambda = law.Phi @ reference - next_reference                 # eq. (48)
+    tau_e = -interaction_torque                                   # the paper's tau_e (eq. 4)
+    w_hat = b - law.K3 @ xi if law.use_observer else np.zeros(law.m)
+    F_hat = law.Uf @ w_hat
+    tau_u = np.clip(law.K1 @ xi + law.K2 @ F_hat, -law.tau_max, law.tau_max)
+    u = tau_u + tau_e - np.linalg.pinv(law.Gamma) @ Lambda
+    b_next = ((law.Wf + law.K3 @ law.Uf) @ w_hat + law.K3 @ (law.Phi @ xi + law.Gamma @ u - law.Gamma @ tau_e + Lambda)
+              if law.use_observer else b)
+    return {"torque": u + gravity_hat(q_bar[:law.n]), "F_hat": F_hat, "xi_e": xi, "b_next": b_next,
+            "saturation_active": (np.abs(law.K1 @ xi + law.K2 @ F_hat) > law.tau_max).astype(float)}
+
+
 def simulate_linear(law, Phi_true, Gamma_true, w_sequence, reference, interaction, steps, xi0, b0=None):
     """Absolute-coordinate linear plant q_bar(k+1) = Phi q_bar + Gamma (tau - G_hat(q)) + Gamma J^T fe + F.
 
@@ -187,7 +203,7 @@ def _fix_inputs(system, context, q_bar, ref, next_ref, tau_int):
 
 
 @pytest.mark.parametrize("use_observer", [True, False])
-def test_leaf_system_matches_plain_math(use_observer):
+def test_leaf_system_matches_the_equations(use_observer):
     rng = np.random.default_rng(7)
     Phi, Gamma = zoh_double_integrator()
     gains = default_gains(Phi, Gamma)
@@ -209,19 +225,22 @@ def test_leaf_system_matches_plain_math(use_observer):
         q_bar = smooth_reference(k) + rng.normal(scale=[0.02, 0.02, 0.2, 0.2])
         tau_int = rng.normal(scale=2.0, size=2)
         _fix_inputs(controller, context, q_bar, smooth_reference(k), smooth_reference(k + 1), tau_int)
-        expected = law.step(b, q_bar, smooth_reference(k), smooth_reference(k + 1), tau_int)
+        expected = eq53_56(law, b, q_bar, smooth_reference(k), smooth_reference(k + 1), tau_int)
+        step = law.step(b, q_bar, smooth_reference(k), smooth_reference(k + 1), tau_int)
         updated = controller.EvalUniquePeriodicDiscreteUpdate(context)
         context.SetDiscreteState(updated)
         out = {name: controller.GetOutputPort(name).Eval(context) for name in sizes}
-        np.testing.assert_allclose(out["torque"], expected.torque, rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(out["disturbance_estimate"], expected.F_hat, rtol=1e-12, atol=1e-12)
-        np.testing.assert_array_equal(out["saturation_active"], expected.saturation_active)
-        np.testing.assert_allclose(out["tracking_error"], expected.xi_e, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(out["torque"], expected["torque"], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(out["disturbance_estimate"], expected["F_hat"], rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(out["saturation_active"], expected["saturation_active"])
+        np.testing.assert_allclose(out["tracking_error"], expected["xi_e"], rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(controller.observer_state(context),
-                                   expected.b_next if use_observer else np.zeros(0), rtol=1e-12, atol=1e-12)
+                                   expected["b_next"] if use_observer else np.zeros(0), rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(step.torque, expected["torque"], rtol=1e-12, atol=1e-12)   # the plain-numpy path
+        np.testing.assert_allclose(step.u, expected["torque"] - gravity_hat(q_bar[:2]), rtol=1e-12, atol=1e-12)
         if not use_observer:
             assert np.all(out["disturbance_estimate"] == 0)
-        b = expected.b_next
+        b = expected["b_next"]
 
 
 def test_from_design_uses_design_and_model():

@@ -87,10 +87,11 @@ def test_saturation_calibrated_backs_off_to_a_certified_design(outcomes):
     outcome = outcomes("saturation_calibrated")
     _valid(outcome)
     iterations = {it["run"]: it for it in outcome.result.calibration["iterations"]}
-    requested, backoff, run = iterations["pd_calibration"], iterations["backoff_0"], iterations["dob_0"]
+    requested, backoff, run = iterations["pd_calibration"], iterations["backoff_0"], iterations["dob_calibration_0"]
     assert backoff["infeasible_wbar"] == requested["wbar_design"] > backoff["wbar_design"]
-    # certified because the DOB run's own measurement is inside the backed-off bounds
+    # the DOB calibration run (other episode) measures inside the backed-off bounds, and the run is certified
     assert run["wbar_measured"] <= backoff["wbar_design"] and run["dbar_measured"] <= backoff["dbar_design"]
+    assert outcome.result.metrics["certified"] is True, outcome.result.metrics.get("certificate_reasons")
     assert outcome.metrics["inside_certified_bound"] is True
 
 
@@ -117,9 +118,14 @@ def test_exploration_off_learner_does_not_blow_up():
 
 
 def test_paper_learner_reports_cleanly(outcomes):
+    """The full run stops at the first symptom of the learner's divergence: the learner itself, the
+    reference leaving the workspace, or (in the PD calibration of the other episode) an arm driven
+    beyond max_joint_speed by that reference -- named with its run and block."""
     outcome = outcomes("paper_learner")
-    assert outcome.error in ("LearnerDivergedError", "UnreachableError")
+    assert outcome.error in ("LearnerDivergedError", "UnreachableError", "SimulationDiverged")
     assert "at t = " in outcome.message
+    if outcome.error == "SimulationDiverged":
+        assert "calibration (PD, other episode)" in outcome.message and "joint speed" in outcome.message
     with pytest.raises(LearnerDivergedError, match=r"QLearningImpedance axis \d at t = .* s: "):
         run_cartesian(fault_scenario("paper_learner", BASE))
 
