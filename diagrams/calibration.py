@@ -159,7 +159,7 @@ def _calibrated_design(config, model, bounds: _Bounds, quiet: bool, max_redesign
         design, previous = candidate, (bounds.wbar, bounds.dbar)
         if bounds.source == "config":
             return design, None
-        why = "design" if attempt == 0 else f"redesign {attempt}"
+        why = "first design" if attempt == 0 else f"redesign {attempt}"
         run = run_full_once(episode, design, model, ("dob",), include_lqr=False, quiet=quiet, duration=duration,
                             label=f"calibration (DOB, {why}, other episode)")
         measured = measured_bounds(run.loops["dob"], model)

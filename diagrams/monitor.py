@@ -17,6 +17,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, EventStatus
 
 _TAG = "divergence:"
+_SUCCEEDED = EventStatus.Succeeded()
 
 
 class Progress:
@@ -63,12 +64,15 @@ class DivergenceMonitor:
     - a continuous state (the plants) goes non-finite, or a plant's joint speed exceeds
       ``max_joint_speed`` [rad/s] (an exploding arm would otherwise make the error-controlled
       integrator crawl: a hang rather than an error);
-    - a discrete state goes non-finite;
+    - a discrete state goes non-finite (checked every ``discrete_every`` steps: reading every
+      group of a large diagram costs ~0.3 ms);
     - the wall time since the first step after the last :meth:`reset` exceeds ``max_wall_s``.
 
-    Cost per step: a counter increment; the checks above run every ``check_every`` integrator
-    steps (default 10, i.e. a few control samples: a diverging plant is caught long before the
-    integrator crawls). The wall-time clock restarts at :meth:`reset` (called by
+    Cost per step: a counter increment; the continuous-state, speed and wall-time checks run every
+    ``check_every`` integrator steps (default 10, i.e. a few control samples: a diverging plant is
+    caught long before the integrator crawls), the discrete-state check every ``discrete_every``
+    (default 100; a non-finite controller state reaches the plant's state within a sample anyway;
+    a diagram without continuous state checks it every ``check_every``). The wall-time clock restarts at :meth:`reset` (called by
     :meth:`Run.initialize`) and whenever the simulated time goes backwards (a re-initialised
     context), so a reused simulator does not inherit the previous run's budget.
 
@@ -77,14 +81,17 @@ class DivergenceMonitor:
     """
 
     def __init__(self, diagram: Diagram, check_every: int = 10, max_joint_speed: float | None = None,
-                 max_wall_s: float | None = None):
-        if int(check_every) < 1:
-            raise ValueError(f"check_every must be an integer >= 1, got {check_every!r}")
+                 max_wall_s: float | None = None, discrete_every: int = 100):
+        for name, value in (("check_every", check_every), ("discrete_every", discrete_every)):
+            if int(value) != value or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
         self.diagram = diagram
-        self.check_every = int(check_every)
+        self.check_every, self.discrete_every = int(check_every), int(discrete_every)
         self.max_joint_speed = None if max_joint_speed is None else float(max_joint_speed)
         self.max_wall_s = None if max_wall_s is None else float(max_wall_s)
         self.failure: tuple[float, str, str] | None = None   # (time, block, signal) of the stop
+        if diagram.CreateDefaultContext().num_continuous_states() == 0:
+            self.discrete_every = self.check_every     # nothing else to watch: check the discrete state each time
         self._speeds = self._velocity_slots(diagram)
         self._speed_index = np.array([i for _, slots in self._speeds for i in slots], dtype=int)
         self.reset()
@@ -151,15 +158,19 @@ class DivergenceMonitor:
             self._start = time.perf_counter()
         self._count += 1
         if self._count % self.check_every:
-            return EventStatus.Succeeded()
-        return self.check(root)
+            return _SUCCEEDED
+        return self.check(root, discrete=self._count % self.discrete_every == 0)
 
-    def check(self, root):
-        """All checks on the root context now (``EventStatus.Succeeded`` or ``Failed``)."""
+    def check(self, root, discrete: bool = True):
+        """The checks on the root context now (the discrete states too if ``discrete``);
+        ``EventStatus.Succeeded`` or ``Failed``."""
         x = root.get_continuous_state_vector().CopyToVector()
-        discrete = root.get_discrete_state()
-        finite = bool(np.all(np.isfinite(x))) and all(
-            np.all(np.isfinite(discrete.get_vector(i).value())) for i in range(discrete.num_groups()))
+        vectors = [x]
+        if discrete:
+            values = root.get_discrete_state()
+            vectors += [values.get_vector(i).value() for i in range(values.num_groups())]
+        # a finite sum means every entry is finite (the cheap path); an overflowing sum is looked at entry-wise
+        finite = math.isfinite(sum(float(v.sum()) for v in vectors)) or all(np.all(np.isfinite(v)) for v in vectors)
         if not finite:
             block, signal = self._culprit(root)
             return self._fail(root, block, signal, "non-finite state")
@@ -172,7 +183,7 @@ class DivergenceMonitor:
             if wall > self.max_wall_s:
                 return self._fail(root, "simulator", f"wall time {wall:.1f} s",
                                   f"wall-time budget max_wall_s = {self.max_wall_s:g} s exceeded")
-        return EventStatus.Succeeded()
+        return _SUCCEEDED
 
 
 def monitor_for(diagram: Diagram, config=None) -> DivergenceMonitor:

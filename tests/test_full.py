@@ -196,3 +196,15 @@ def test_design_bound_grows_with_the_disturbance_bounds():
         Q1 = np.linalg.inv(design.P1)
         assert design.bound == pytest.approx(math.sqrt(np.max(np.linalg.eigvalsh(Q1[:2, :2]))), rel=1e-9)
     assert small.bound < large.bound
+
+
+def test_too_quiet_calibration_is_reported_uncertified():
+    """Bounds from 0.3 s of calibration (no floors, no redesign) miss the disturbance of the run:
+    the run says which hypothesis failed."""
+    config = _short(duration=4.0, dob=DobConfig(calibration_duration=0.3, wbar_floor=0.0, dbar_floor=0.0))
+    result = run_full(config, controllers=("dob",), include_lqr=False, max_redesigns=0)
+    metrics = result.metrics
+    assert metrics["bounds_source"].startswith("calibration on another episode")
+    assert metrics["certified"] is False and metrics["certified_bound"] is None
+    assert any(reason.startswith("(c)") for reason in metrics["certificate_reasons"]), metrics["certificate_reasons"]
+    assert "calibration_warning" in result.calibration

@@ -7,7 +7,6 @@ the saturated closed loop from the boundary of the certificate ellipsoid.
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import json
 import math
 

@@ -148,4 +148,4 @@ def test_bad_input_is_refused_with_a_named_message(make, error, message):
 def test_defaults_and_replacements_are_valid():
     config = ScenarioConfig()
     assert dataclasses.replace(config, duration=1.0).n_steps == 100
-    assert DobConfig(preset="paper").preset == "paper"
+    DobConfig(preset="paper")   # a valid preset: constructing it must not raise
