@@ -18,11 +18,12 @@ What is implemented (docs/theory.md §7):
 * :func:`design_dob_gains` solves the corrected invariant-ellipsoid (input-to-state) LMI: ``w`` is a
   bounded input ``|w| <= wbar`` and the exosystem may be inexact, ``w(k+1) = Wf w(k) + delta(k)``
   with ``|delta| <= dbar``. With the Lyapunov function ``V = xi' Q1^-1 xi + w~' P2 w~`` it imposes
-  ``V(k+1) <= lam V(k) + mu_w |w|^2 + mu_d |delta|^2`` at every vertex, the budget
-  ``wbar^2 mu_w + dbar^2 mu_d <= 1 - lam`` (so ``E = {V <= 1}`` is invariant), the linear-region
+  ``V(k+1) <= lam V(k) + mu_w |w|^2 + mu_d |delta|^2 (+ mu_e |e|^2)`` at every vertex, the budget
+  ``wbar^2 mu_w + dbar^2 mu_d (+ ebar^2 mu_e) <= 1 - lam`` (so ``E = {V <= 1}`` is invariant; ``e``
+  is the optional unmatched input, ``xi(k+1) += e``, ``w~(k+1) -= K3 e``), the linear-region
   condition of the saturation lemma (Lemma 4.2, Definition 4.1) on ``E`` for every joint and the
   performance bound ``|Cz xi| <= sqrt(gamma_z)`` on ``E``; ``gamma_z`` is minimised with a line
-  search over ``lam``. Every design is verified independently with numpy eigenvalues
+  search over ``lam`` (SciPy's bounded ``minimize_scalar``). Every design is verified independently with numpy eigenvalues
   (:meth:`DobDesign.verify`); an uncertified design raises :class:`CertificateError`.
 
 Numerics (docs/theory.md §7): the program is solved in scaled coordinates ``xi = S xi_s`` (positions vs
@@ -263,30 +264,21 @@ class Certificate:
         )
 
 
-def _check_design(d: "DobDesign", tol: float = 0.0) -> tuple[Certificate, list[str]]:
-    """Recompute every condition of the certificate with numpy; return it and the failures."""
+def _vertex_conditions(d: "DobDesign", Q1: np.ndarray) -> tuple[list[float], list[float], list[float]]:
+    """Per saturation vertex: min eigenvalue of the LMI of docs/theory.md §7 (Jacobi-scaled), the
+    dissipation margin ``min eig D^-1/2 (D - M' Pbar M) D^-1/2`` and the closed loop's spectral radius."""
     N, n = d.Gamma.shape
     r = d.Uf.shape[1]
-    failures: list[str] = []
-    P1, P2 = d.P1, d.P2
-    Q1 = np.linalg.inv(P1)
-    lam, mu_w, mu_d, mu_e = d.lam, d.mu_w, d.mu_d, d.mu_e
-    with_delta, with_e = d.dbar > 0.0, d.ebar > 0.0
+    P1, P2, lam = d.P1, d.P2, d.lam
     I_n = np.eye(n)
     observer = d.Wf + d.K3 @ d.Uf
     Pbar = block_diag(P1, P2)
-    if (_min_eig(P1) <= 0 or _min_eig(P2) <= 0 or mu_w <= 0 or (with_delta and mu_d <= 0) or (with_e and mu_e <= 0)
-            or not (0 < lam < 1)):
-        failures.append(
-            f"Lyapunov data not positive: min eig P1 {_min_eig(P1):.3e}, min eig P2 {_min_eig(P2):.3e}, "
-            f"mu_w {mu_w:.3e}, mu_d {mu_d:.3e}, mu_e {mu_e:.3e}, lam {lam:.4f}"
-        )
     # inputs (diagonal block, xi(k+1) entry, w~(k+1) entry): w; delta (w~ -= delta); e (xi += e, w~ -= K3 e)
-    inputs = [(mu_w * np.eye(r), None, np.zeros((r, r)))]
-    if with_delta:
-        inputs.append((mu_d * np.eye(r), np.zeros((N, r)), -np.eye(r)))
-    if with_e:
-        inputs.append((mu_e * np.eye(N), np.eye(N), -d.K3))
+    inputs = [(d.mu_w * np.eye(r), None, np.zeros((r, r)))]
+    if d.dbar > 0.0:
+        inputs.append((d.mu_d * np.eye(r), np.zeros((N, r)), -np.eye(r)))
+    if d.ebar > 0.0:
+        inputs.append((d.mu_e * np.eye(N), np.eye(N), -d.K3))
     D = block_diag(lam * P1, lam * P2, *[block for block, _, _ in inputs])
     D_evals, D_vecs = np.linalg.eigh(_sym(D))
     D_inv_sqrt = D_vecs @ np.diag(1.0 / np.sqrt(np.maximum(D_evals, 1e-300))) @ D_vecs.T
@@ -310,6 +302,26 @@ def _check_design(d: "DobDesign", tol: float = 0.0) -> tuple[Certificate, list[s
         columns = [(lam * Q1, A1, np.zeros((r, N))), (lam * P2, Y2, Aw)]
         columns += [(block, xi_entry, P2 @ w_entry) for block, xi_entry, w_entry in extra]
         lmi_mins.append(_jacobi_min_eig(vertex_lmi(columns, Q1, P2)))
+    return lmi_mins, diss, radii
+
+
+def _check_design(d: "DobDesign", tol: float = 0.0) -> tuple[Certificate, list[str]]:
+    """Recompute every condition of the certificate with numpy; return it and the failures."""
+    N, n = d.Gamma.shape
+    r = d.Uf.shape[1]
+    failures: list[str] = []
+    P1, P2 = d.P1, d.P2
+    Q1 = np.linalg.inv(P1)
+    lam, mu_w, mu_d, mu_e = d.lam, d.mu_w, d.mu_d, d.mu_e
+    with_delta, with_e = d.dbar > 0.0, d.ebar > 0.0
+    observer = d.Wf + d.K3 @ d.Uf
+    if (_min_eig(P1) <= 0 or _min_eig(P2) <= 0 or mu_w <= 0 or (with_delta and mu_d <= 0) or (with_e and mu_e <= 0)
+            or not (0 < lam < 1)):
+        failures.append(
+            f"Lyapunov data not positive: min eig P1 {_min_eig(P1):.3e}, min eig P2 {_min_eig(P2):.3e}, "
+            f"mu_w {mu_w:.3e}, mu_d {mu_d:.3e}, mu_e {mu_e:.3e}, lam {lam:.4f}"
+        )
+    lmi_mins, diss, radii = _vertex_conditions(d, Q1)
     vertices = saturation_vertices(n)
     for index, (value, margin) in enumerate(zip(lmi_mins, diss)):
         if not (value > tol and margin > tol):
@@ -372,8 +384,10 @@ class DobDesign:
 
     All matrices in original units (rad, rad/s, N m; ``w`` in the units of the disturbance model).
     Certificate ellipsoid ``E = {xi' P1 xi + w~' P2 w~ <= 1}`` (``P1 = Q1^-1``); on ``E`` and with
-    ``|w| <= wbar``, ``|delta| <= dbar`` the state stays in ``E``, the saturation stays in the
-    convex hull of Lemma 4.2 and ``|Cz xi_e| <= bound``. Arrays are read-only.
+    ``|w| <= wbar``, ``|delta| <= dbar`` and (when ``ebar > 0``) the unmatched part of the lumped
+    disturbance ``|e| <= ebar`` the state stays in ``E``, the saturation stays in the convex hull
+    of Lemma 4.2 and ``|Cz xi_e| <= bound``. Whether a run meets these hypotheses is checked by
+    ``diagrams.certificate.check_run`` (docs/certificate.md). Arrays are read-only.
     """
 
     K1: np.ndarray
