@@ -18,11 +18,12 @@ What is implemented (docs/theory.md §7):
 * :func:`design_dob_gains` solves the corrected invariant-ellipsoid (input-to-state) LMI: ``w`` is a
   bounded input ``|w| <= wbar`` and the exosystem may be inexact, ``w(k+1) = Wf w(k) + delta(k)``
   with ``|delta| <= dbar``. With the Lyapunov function ``V = xi' Q1^-1 xi + w~' P2 w~`` it imposes
-  ``V(k+1) <= lam V(k) + mu_w |w|^2 + mu_d |delta|^2`` at every vertex, the budget
-  ``wbar^2 mu_w + dbar^2 mu_d <= 1 - lam`` (so ``E = {V <= 1}`` is invariant), the linear-region
+  ``V(k+1) <= lam V(k) + mu_w |w|^2 + mu_d |delta|^2 (+ mu_e |e|^2)`` at every vertex, the budget
+  ``wbar^2 mu_w + dbar^2 mu_d (+ ebar^2 mu_e) <= 1 - lam`` (so ``E = {V <= 1}`` is invariant; ``e``
+  is the optional unmatched input, ``xi(k+1) += e``, ``w~(k+1) -= K3 e``), the linear-region
   condition of the saturation lemma (Lemma 4.2, Definition 4.1) on ``E`` for every joint and the
   performance bound ``|Cz xi| <= sqrt(gamma_z)`` on ``E``; ``gamma_z`` is minimised with a line
-  search over ``lam``. Every design is verified independently with numpy eigenvalues
+  search over ``lam`` (SciPy's bounded ``minimize_scalar``). Every design is verified independently with numpy eigenvalues
   (:meth:`DobDesign.verify`); an uncertified design raises :class:`CertificateError`.
 
 Numerics (docs/theory.md §7): the program is solved in scaled coordinates ``xi = S xi_s`` (positions vs
@@ -38,13 +39,17 @@ the numpy check.
 """
 from __future__ import annotations
 
+import contextlib
 import itertools
+import logging
 import math
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
+from scipy.linalg import block_diag
+from scipy.optimize import minimize_scalar
 
 from systems.validation import (
     require_choice,
@@ -93,7 +98,24 @@ def saturation_vertices(n: int) -> list[np.ndarray]:
 
 
 def spectral_radius(matrix: np.ndarray) -> float:
-    return float(np.max(np.abs(np.linalg.eigvals(np.asarray(matrix, dtype=float)))))
+    """max |eigenvalue| of a square matrix (0 for an empty one)."""
+    matrix = np.asarray(matrix, dtype=float)
+    return float(np.max(np.abs(np.linalg.eigvals(matrix)))) if matrix.size else 0.0
+
+
+def vertex_lmi(columns: list[tuple[np.ndarray, np.ndarray, np.ndarray]], Q1: np.ndarray, P2: np.ndarray) -> np.ndarray:
+    """One vertex LMI of docs/theory.md §7 in its ``>= 0`` form::
+
+        [[blockdiag(L_j),  C'],          C = [[Cxi_1, Cxi_2, ...],
+         [C,   blockdiag(Q1, P2)]]            [Cw_1,  Cw_2,  ...]]
+
+    ``columns``: one ``(L_j, Cxi_j, Cw_j)`` per signal, in the order xi, w~, w, [delta], [e]: its
+    diagonal block and its entries in the xi(k+1) row (in Q1 coordinates) and the w~(k+1) row
+    (multiplied by P2). Used by the program and by the numpy check alike.
+    """
+    L = block_diag(*[column[0] for column in columns])
+    C = np.vstack([np.hstack([column[1] for column in columns]), np.hstack([column[2] for column in columns])])
+    return np.block([[L, C.T], [C, block_diag(Q1, P2)]])
 
 
 def _sym(matrix: np.ndarray) -> np.ndarray:
@@ -222,7 +244,7 @@ class Certificate:
     dissipation_margins: tuple[float, ...]
     max_lmi_eigenvalue: float
     worst_lmi_margin: float
-    budget_margin: float                      # 1 - lam - wbar^2 mu_w - dbar^2 mu_d  (>= 0)
+    budget_margin: float                      # 1 - lam - wbar^2 mu_w - dbar^2 mu_d - ebar^2 mu_e  (>= 0)
     linear_region_margins: tuple[float, ...]  # tau_max_i - max |v_i| over E and |w| <= wbar (> 0)
     vertex_spectral_radii: tuple[float, ...]
     max_vertex_spectral_radius: float
@@ -236,67 +258,71 @@ class Certificate:
             f"{self.n_vertices} vertices, worst LMI min eig {self.worst_lmi_margin:.3e} "
             f"(max eig of -LMI {self.max_lmi_eigenvalue:.3e}), dissipation margin {min(self.dissipation_margins):.3e}, "
             f"budget margin {self.budget_margin:.3e}, linear-region margins "
-            f"{', '.join(f'{m:.3e}' for m in self.linear_region_margins)} N m, "
+            f"{', '.join(f'{value:.3e}' for value in self.linear_region_margins)} N m, "
             f"max vertex spectral radius {self.max_vertex_spectral_radius:.4f}, "
             f"observer spectral radius {self.observer_spectral_radius:.4f}, bound {self.bound_recomputed:.4g}"
         )
 
 
-def _check_design(d: "DobDesign", tol: float = 0.0) -> tuple[Certificate, list[str]]:
-    """Recompute every condition of the certificate with numpy; return it and the failures."""
-    N, m = d.Gamma.shape
+def _vertex_conditions(d: "DobDesign", Q1: np.ndarray) -> tuple[list[float], list[float], list[float]]:
+    """Per saturation vertex: min eigenvalue of the LMI of docs/theory.md §7 (Jacobi-scaled), the
+    dissipation margin ``min eig D^-1/2 (D - M' Pbar M) D^-1/2`` and the closed loop's spectral radius."""
+    N, n = d.Gamma.shape
     r = d.Uf.shape[1]
-    failures: list[str] = []
-    P1, P2 = d.P1, d.P2
-    Q1 = np.linalg.inv(P1)
-    lam, mu_w, mu_d = d.lam, d.mu_w, d.mu_d
-    with_delta = d.dbar > 0.0
-    I_m = np.eye(m)
+    P1, P2, lam = d.P1, d.P2, d.lam
+    I_n = np.eye(n)
     observer = d.Wf + d.K3 @ d.Uf
-    Pbar = np.block([[P1, np.zeros((N, r))], [np.zeros((r, N)), P2]])
-    diag_blocks = [lam * P1, lam * P2, mu_w * np.eye(r)] + ([mu_d * np.eye(r)] if with_delta else [])
-    sizes = [N, r, r] + ([r] if with_delta else [])
-    D = np.zeros((sum(sizes), sum(sizes)))
-    offset = 0
-    for block, size in zip(diag_blocks, sizes):
-        D[offset:offset + size, offset:offset + size] = block
-        offset += size
-    if _min_eig(P1) <= 0 or _min_eig(P2) <= 0 or mu_w <= 0 or (with_delta and mu_d <= 0) or not (0 < lam < 1):
-        failures.append(
-            f"Lyapunov data not positive: min eig P1 {_min_eig(P1):.3e}, min eig P2 {_min_eig(P2):.3e}, "
-            f"mu_w {mu_w:.3e}, mu_d {mu_d:.3e}, lam {lam:.4f}"
-        )
+    Pbar = block_diag(P1, P2)
+    # inputs (diagonal block, xi(k+1) entry, w~(k+1) entry): w; delta (w~ -= delta); e (xi += e, w~ -= K3 e)
+    inputs = [(d.mu_w * np.eye(r), None, np.zeros((r, r)))]
+    if d.dbar > 0.0:
+        inputs.append((d.mu_d * np.eye(r), np.zeros((N, r)), -np.eye(r)))
+    if d.ebar > 0.0:
+        inputs.append((d.mu_e * np.eye(N), np.eye(N), -d.K3))
+    D = block_diag(lam * P1, lam * P2, *[block for block, _, _ in inputs])
     D_evals, D_vecs = np.linalg.eigh(_sym(D))
     D_inv_sqrt = D_vecs @ np.diag(1.0 / np.sqrt(np.maximum(D_evals, 1e-300))) @ D_vecs.T
 
     lmi_mins, diss, radii = [], [], []
     X1, X2, X3 = d.K1 @ Q1, d.V1 @ Q1, P2 @ d.K3
     Aw = P2 @ d.Wf + X3 @ d.Uf
-    for index, Dl in enumerate(saturation_vertices(m)):
-        Dm = I_m - Dl
+    for index, Dl in enumerate(saturation_vertices(n)):
+        Dm = I_n - Dl
         A_cl = d.Phi + d.Gamma @ (Dl @ d.K1 + Dm @ d.V1)
         Y2 = d.Gamma @ (Dl @ d.K2 + Dm @ d.V2) @ d.Uf
         Y3 = Y2 + d.Uf
         radii.append(spectral_radius(A_cl))
-        # dissipation form: D - M' Pbar M >= 0
-        top = [A_cl, Y2, Y3] + ([np.zeros((N, r))] if with_delta else [])
-        bottom = [np.zeros((r, N)), observer, np.zeros((r, r))] + ([-np.eye(r)] if with_delta else [])
-        M = np.block([top, bottom])
+        extra = [(block, Y3 if xi_entry is None else xi_entry, w_entry) for block, xi_entry, w_entry in inputs]
+        # dissipation form: D - M' Pbar M >= 0, M the one-step map of (xi, w~, inputs)
+        M = np.block([[A_cl, Y2] + [xi_entry for _, xi_entry, _ in extra],
+                      [np.zeros((r, N)), observer] + [w_entry for _, _, w_entry in extra]])
         diss.append(_min_eig(D_inv_sqrt @ (D - M.T @ Pbar @ M) @ D_inv_sqrt))
         # the LMI of docs/theory.md §7 itself, at Q1 = P1^-1, X1 = K1 Q1, X2 = V1 Q1, X3 = P2 K3
         A1 = d.Phi @ Q1 + d.Gamma @ Dl @ X1 + d.Gamma @ Dm @ X2
-        left_diag = [lam * Q1, lam * P2, mu_w * np.eye(r)] + ([mu_d * np.eye(r)] if with_delta else [])
-        L = np.zeros((sum(sizes), sum(sizes)))
-        offset = 0
-        for block, size in zip(left_diag, sizes):
-            L[offset:offset + size, offset:offset + size] = block
-            offset += size
-        C = np.block([[A1, Y2, Y3] + ([np.zeros((N, r))] if with_delta else []),
-                      [np.zeros((r, N)), Aw, np.zeros((r, r))] + ([-P2] if with_delta else [])])
-        R = np.block([[Q1, np.zeros((N, r))], [np.zeros((r, N)), P2]])
-        big = np.block([[L, C.T], [C, R]])
-        lmi_mins.append(_jacobi_min_eig(big))
-    vertices = saturation_vertices(m)
+        columns = [(lam * Q1, A1, np.zeros((r, N))), (lam * P2, Y2, Aw)]
+        columns += [(block, xi_entry, P2 @ w_entry) for block, xi_entry, w_entry in extra]
+        lmi_mins.append(_jacobi_min_eig(vertex_lmi(columns, Q1, P2)))
+    return lmi_mins, diss, radii
+
+
+def _check_design(d: "DobDesign", tol: float = 0.0) -> tuple[Certificate, list[str]]:
+    """Recompute every condition of the certificate with numpy; return it and the failures."""
+    N, n = d.Gamma.shape
+    r = d.Uf.shape[1]
+    failures: list[str] = []
+    P1, P2 = d.P1, d.P2
+    Q1 = np.linalg.inv(P1)
+    lam, mu_w, mu_d, mu_e = d.lam, d.mu_w, d.mu_d, d.mu_e
+    with_delta, with_e = d.dbar > 0.0, d.ebar > 0.0
+    observer = d.Wf + d.K3 @ d.Uf
+    if (_min_eig(P1) <= 0 or _min_eig(P2) <= 0 or mu_w <= 0 or (with_delta and mu_d <= 0) or (with_e and mu_e <= 0)
+            or not (0 < lam < 1)):
+        failures.append(
+            f"Lyapunov data not positive: min eig P1 {_min_eig(P1):.3e}, min eig P2 {_min_eig(P2):.3e}, "
+            f"mu_w {mu_w:.3e}, mu_d {mu_d:.3e}, mu_e {mu_e:.3e}, lam {lam:.4f}"
+        )
+    lmi_mins, diss, radii = _vertex_conditions(d, Q1)
+    vertices = saturation_vertices(n)
     for index, (value, margin) in enumerate(zip(lmi_mins, diss)):
         if not (value > tol and margin > tol):
             failures.append(
@@ -309,13 +335,13 @@ def _check_design(d: "DobDesign", tol: float = 0.0) -> tuple[Certificate, list[s
     observer_radius = spectral_radius(observer)
     if not observer_radius < 1.0:
         failures.append(f"observer Wf + K3 Uf has spectral radius {observer_radius:.4f} >= 1")
-    budget = 1.0 - lam - d.wbar**2 * mu_w - (d.dbar**2 * mu_d if with_delta else 0.0)
+    budget = 1.0 - lam - d.wbar**2 * mu_w - (d.dbar**2 * mu_d if with_delta else 0.0) - (d.ebar**2 * mu_e if with_e else 0.0)
     if budget < -1e-9:
-        failures.append(f"budget wbar^2 mu_w + dbar^2 mu_d <= 1 - lam violated by {-budget:.3e}")
+        failures.append(f"budget wbar^2 mu_w + dbar^2 mu_d + ebar^2 mu_e <= 1 - lam violated by {-budget:.3e}")
     V2Uf = d.V2 @ d.Uf
     P2_inv = np.linalg.inv(P2)
     margins = []
-    for i in range(m):
+    for i in range(n):
         reach = d.wbar * np.linalg.norm(V2Uf[i]) + math.sqrt(
             max(0.0, float(d.V1[i] @ Q1 @ d.V1[i] + V2Uf[i] @ P2_inv @ V2Uf[i]))
         )
@@ -358,8 +384,10 @@ class DobDesign:
 
     All matrices in original units (rad, rad/s, N m; ``w`` in the units of the disturbance model).
     Certificate ellipsoid ``E = {xi' P1 xi + w~' P2 w~ <= 1}`` (``P1 = Q1^-1``); on ``E`` and with
-    ``|w| <= wbar``, ``|delta| <= dbar`` the state stays in ``E``, the saturation stays in the
-    convex hull of Lemma 4.2 and ``|Cz xi_e| <= bound``. Arrays are read-only.
+    ``|w| <= wbar``, ``|delta| <= dbar`` and (when ``ebar > 0``) the unmatched part of the lumped
+    disturbance ``|e| <= ebar`` the state stays in ``E``, the saturation stays in the convex hull
+    of Lemma 4.2 and ``|Cz xi_e| <= bound``. Whether a run meets these hypotheses is checked by
+    ``diagrams.certificate.check_run`` (docs/certificate.md). Arrays are read-only.
     """
 
     K1: np.ndarray
@@ -389,6 +417,9 @@ class DobDesign:
     state_scale: np.ndarray = field(default_factory=lambda: np.zeros(0))
     initial_errors: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     lam_history: tuple[tuple[float, float], ...] = ()   # (lam, sqrt(gamma_z) or inf) of every solve
+    ebar: float = 0.0                                    # bound on |e|, the unmatched part of F (0: not modelled)
+    mu_e: float = 0.0
+    solver_statuses: tuple[tuple[str, int], ...] = ()    # (solver status, count) over every solve
     certificate: Certificate | None = None
 
     @property
@@ -411,10 +442,12 @@ class DobDesign:
             "K1": lst(self.K1), "K2": lst(self.K2), "K3": lst(self.K3), "V1": lst(self.V1), "V2": lst(self.V2),
             "P1": lst(self.P1), "P2": lst(self.P2),
             "lam": float(self.lam), "mu_w": float(self.mu_w), "mu_d": float(self.mu_d),
-            "wbar": float(self.wbar), "dbar": float(self.dbar), "tau_max": lst(self.tau_max),
+            "wbar": float(self.wbar), "dbar": float(self.dbar), "ebar": float(self.ebar), "mu_e": float(self.mu_e),
+            "tau_max": lst(self.tau_max),
             "Cz": lst(self.Cz), "bound": float(self.bound),
             "solver": self.solver, "solve_time_s": float(self.solve_time_s), "n_solves": int(self.n_solves),
             "k3_mode": self.k3_mode,
+            "solver_statuses": {status: int(count) for status, count in self.solver_statuses},
             "ellipsoid": "xi' P1 xi + w~' P2 w~ <= 1",
         }
 
@@ -498,6 +531,8 @@ class _Scaled:
     ratio_d: float           # dbar / wbar
     K3_obs: np.ndarray | None  # fixed Wf + K3 Uf, or None if joint
     initial: np.ndarray      # scaled initial errors (k, N + r)
+    E: np.ndarray | None = None      # ebar S^-1: the unmatched input e = ebar e_s in xi_s(k+1); None if ebar = 0
+    K3_s: np.ndarray | None = None   # fixed K3 in scaled coordinates, K3 S / wbar (None if joint)
 
 
 def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, polish_gamma: float | None):
@@ -506,24 +541,27 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, polish_
     ``polish_gamma=None``: minimise ``gamma_z``. Otherwise: ``gamma_z <= polish_gamma`` and maximise
     the strictness margin ``t`` of every LMI (``t <= 1``).
     """
-    N, m = sc.Gamma.shape
+    N, n = sc.Gamma.shape
     r = sc.Uf.shape[1]
     with_delta = sc.ratio_d > 0.0
+    with_e = sc.E is not None
     joint = sc.K3_obs is None
     p = sc.Cz.shape[0]
     layout = _Layout()
     layout.add_sym("Q1", N)
     layout.add_sym("P2", r)
-    layout.add_full("X1", m, N)
-    layout.add_full("X2", m, N)
+    layout.add_full("X1", n, N)
+    layout.add_full("X2", n, N)
     if joint:
         layout.add_full("X3", r, N)
     layout.add_scalar("mu_w")
     if with_delta:
         layout.add_scalar("mu_d")
+    if with_e:
+        layout.add_scalar("mu_e")
     layout.add_scalar("gamma")
     layout.add_scalar("t")
-    I_m = np.eye(m)
+    I_n = np.eye(n)
 
     def assemble(v: dict) -> list[np.ndarray]:
         Q1, P2, X1, X2 = v["Q1"], v["P2"], v["X1"], v["X2"]
@@ -535,23 +573,21 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, polish_
 
         Aw = P2 @ sc.Wf + v["X3"] @ sc.Uf if joint else P2 @ sc.K3_obs
         mats = []
-        zNr, zrN, zrr = np.zeros((N, r)), np.zeros((r, N)), np.zeros((r, r))
+        # inputs: w, delta (w~_s(k+1) -= (dbar / wbar) delta_s), e (xi_s += E e_s, w~_s -= K3_s E e_s)
+        inputs = [(v["mu_w"] * np.eye(r), None, np.zeros((r, r)))]
+        if with_delta:
+            inputs.append((v["mu_d"] * np.eye(r), np.zeros((N, r)), -sc.ratio_d * P2))
+        if with_e:
+            inputs.append((v["mu_e"] * np.eye(N), sc.E, -(v["X3"] if joint else P2 @ sc.K3_s) @ sc.E))
         for Dl, Y2, Y3 in zip(sc.vertices, sc.Y2, sc.Y3):
-            Dm = I_m - Dl
+            Dm = I_n - Dl
             A1 = sc.Phi @ Q1 + sc.Gamma @ Dl @ X1 + sc.Gamma @ Dm @ X2
-            rows = [
-                [lam * Q1, zNr, zNr] + ([zNr] if with_delta else []) + [A1.T, zNr],
-                [zrN, lam * P2, zrr] + ([zrr] if with_delta else []) + [Y2.T, Aw.T],
-                [zrN, zrr, v["mu_w"] * np.eye(r)] + ([zrr] if with_delta else []) + [Y3.T, zrr],
-            ]
-            if with_delta:
-                rows.append([zrN, zrr, zrr, v["mu_d"] * np.eye(r), zrN, -sc.ratio_d * P2])
-            rows.append([A1, Y2, Y3] + ([zNr] if with_delta else []) + [Q1, zNr])
-            rows.append([zrN, Aw, zrr] + ([-sc.ratio_d * P2] if with_delta else []) + [zrN, P2])
-            M = np.block(rows)
+            columns = [(lam * Q1, A1, np.zeros((r, N))), (lam * P2, Y2, Aw)]
+            columns += [(block, Y3 if xi_entry is None else xi_entry, w_entry) for block, xi_entry, w_entry in inputs]
+            M = vertex_lmi(columns, Q1, P2)
             mats.append(M - shift(M.shape[0]))
         # linear region of the saturation lemma, divided by its margin s_i (Lemma 4.2, eq. 54)
-        for i in range(m):
+        for i in range(n):
             row_x = X2[i:i + 1, :] / sc.s[i]
             row_w = sc.c_rows[i:i + 1, :] / sc.s[i]
             M = np.block([
@@ -574,7 +610,8 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, polish_
 
     prog, x = _lmi_program(layout, assemble, keep_constant=False)
     i_mu_w = layout.index("mu_w")
-    budget_vars = [x[i_mu_w]] + ([x[layout.index("mu_d")]] if with_delta else [])
+    budget_vars = ([x[i_mu_w]] + ([x[layout.index("mu_d")]] if with_delta else [])
+                   + ([x[layout.index("mu_e")]] if with_e else []))
     i_t = layout.index("t")
     if polish_gamma is None:
         prog.AddLinearConstraint(np.ones((1, len(budget_vars))), [-np.inf], [1.0 - lam], budget_vars)
@@ -618,14 +655,14 @@ def _solve_once(sc: _Scaled, lam: float, eps: float, p2_floor: float, solver, po
 
 
 def _state_scale(Gamma: np.ndarray, state_scale) -> np.ndarray:
-    N, m = Gamma.shape
+    N, n = Gamma.shape
     if state_scale is None or (isinstance(state_scale, str) and state_scale == "auto"):
-        if N != 2 * m:
+        if N != 2 * n:
             return np.ones(N)
-        pos = np.linalg.norm(Gamma[:m])
-        vel = np.linalg.norm(Gamma[m:])
+        pos = np.linalg.norm(Gamma[:n])
+        vel = np.linalg.norm(Gamma[n:])
         ratio = vel / pos if pos > 0 and vel > 0 else 1.0
-        return np.concatenate([np.ones(m), np.full(m, ratio)])
+        return np.concatenate([np.ones(n), np.full(n, ratio)])
     scale = _as_vector("state_scale", state_scale, N)
     require_positive("state_scale", scale)
     return scale
@@ -636,12 +673,267 @@ def _model_matrices(Phi, Gamma, Wf, Uf, K2, V2) -> tuple[np.ndarray, ...]:
     Phi = require_square("Phi", Phi)
     N = Phi.shape[0]
     Gamma = _matrix("Gamma", Gamma, rows=N, why=f"{N} rows like Phi")
-    m = Gamma.shape[1]
+    n = Gamma.shape[1]
     Wf = require_square("Wf", Wf)
     Uf = _matrix("Uf", Uf, rows=N, cols=Wf.shape[0], why="rows like Phi, columns like Wf")
-    K2 = _matrix("K2", K2, rows=m, cols=N, why="n x 2n: Gamma columns x Phi size")
-    V2 = _matrix("V2", V2, rows=m, cols=N, why="n x 2n: Gamma columns x Phi size")
+    K2 = _matrix("K2", K2, rows=n, cols=N, why="n x 2n: Gamma columns x Phi size")
+    V2 = _matrix("V2", V2, rows=n, cols=N, why="n x 2n: Gamma columns x Phi size")
     return Phi, Gamma, Wf, Uf, K2, V2
+
+
+@dataclass(frozen=True)
+class _Problem:
+    """Validated data of one design, in original units (see :func:`design_dob_gains`)."""
+
+    Phi: np.ndarray
+    Gamma: np.ndarray
+    Wf: np.ndarray
+    Uf: np.ndarray
+    K2: np.ndarray
+    V2: np.ndarray
+    tau_max: np.ndarray
+    wbar: float
+    dbar: float
+    Cz: np.ndarray
+    k3_mode: str                  # "pole" | "fixed" | "joint"
+    K3_fixed: np.ndarray | None
+    initial: np.ndarray           # rows [xi_e(0), w~(0)], (k, N + r)
+    ebar: float                   # bound on |e|, the unmatched part of F (0: not modelled)
+    margins: np.ndarray           # s_i = tau_max_i - wbar |(V2 Uf)_i|: room left for V1 xi (N m)
+
+
+def _bounds(Wf: np.ndarray, wbar, dbar) -> tuple[float, float]:
+    """Validated (wbar > 0, dbar >= 0); ``dbar=None`` only for a Schur exosystem (then 0)."""
+    if np.ndim(wbar) != 0:
+        raise ValueError("wbar must be a positive scalar (bound on |w|)")
+    wbar = float(require_positive("wbar", wbar))
+    if dbar is None:
+        # An exosystem that is not Schur (e.g. the default Wf = I) only models a real disturbance
+        # up to a mismatch delta(k); its bound has to be stated, not assumed zero.
+        if spectral_radius(Wf) >= 1.0:
+            raise ValueError(
+                f"dbar: the disturbance exosystem Wf is not Schur (spectral radius {spectral_radius(Wf):.4g} >= 1), "
+                "so an explicit bound dbar >= 0 on the exosystem mismatch |w(k+1) - Wf w(k)| is required")
+        dbar = 0.0
+    if np.ndim(dbar) != 0:
+        raise ValueError("dbar must be a non-negative scalar (bound on |delta|)")
+    return wbar, float(require_nonnegative("dbar", dbar))
+
+
+def _observer_gain(K3, Wf, Uf, observer_pole, r: int, N: int) -> tuple[str, np.ndarray | None]:
+    """(mode, fixed K3 or None): ``"joint"`` (designed), ``"pole"`` (pole placement) or ``"fixed"``."""
+    if isinstance(K3, str):
+        require_choice("K3", K3, ["joint"])
+        return "joint", None
+    if K3 is None:
+        mode, K3_fixed = "pole", observer_gain_for_pole(Wf, Uf, observer_pole)
+    else:
+        mode, K3_fixed = "fixed", _matrix("K3", K3, rows=r, cols=N, why="rows like Wf, columns like Phi")
+    radius = spectral_radius(Wf + K3_fixed @ Uf)
+    if radius >= 1.0:
+        raise LmiInfeasibleError(
+            f"K3: the observer error dynamics Wf + K3 Uf have spectral radius {radius:.4f} >= 1 (eq. 57), "
+            "no certificate can exist")
+    return mode, K3_fixed
+
+
+def _initial_rows(initial_errors, N: int, r: int) -> np.ndarray:
+    """``initial_errors`` as rows [xi_e(0), w~(0)] of width N + r (w~(0) = 0 when only xi_e(0) is given)."""
+    if initial_errors is None:
+        return np.zeros((0, N + r))
+    initial = np.atleast_2d(require_finite("initial_errors", initial_errors))
+    if initial.ndim != 2 or initial.shape[1] not in (N, N + r):
+        raise ValueError(f"initial_errors must have rows of width {N} or {N + r}, got shape {initial.shape}")
+    if initial.shape[1] == N:
+        initial = np.hstack([initial, np.zeros((initial.shape[0], r))])
+    return initial
+
+
+def _problem(Phi, Gamma, Wf, Uf, K2, V2, tau_max, wbar, dbar, Cz, K3, observer_pole, initial_errors,
+             ebar: float = 0.0) -> _Problem:
+    """Validate every input of :func:`design_dob_gains` (``ValueError`` naming the parameter)."""
+    Phi, Gamma, Wf, Uf, K2, V2 = _model_matrices(Phi, Gamma, Wf, Uf, K2, V2)
+    N, n = Gamma.shape
+    r = Wf.shape[0]
+    tau_max = _as_vector("tau_max", tau_max, n)
+    if not np.all(tau_max > 0):
+        raise ValueError(f"tau_max must be > 0 (N m, per joint), got {tau_max}")
+    wbar, dbar = _bounds(Wf, wbar, dbar)
+    if Cz is None:
+        if N != 2 * n:
+            raise ValueError(f"Cz must be given when the state dimension {N} is not 2 n = {2 * n}")
+        Cz = np.hstack([np.eye(n), np.zeros((n, N - n))])
+    Cz = _matrix("Cz", Cz, cols=N, why=f"{N} columns like Phi")
+    if np.linalg.matrix_rank(Gamma) < n:
+        raise ValueError(f"Gamma must have full column rank {n}, got rank {np.linalg.matrix_rank(Gamma)}")
+    k3_mode, K3_fixed = _observer_gain(K3, Wf, Uf, observer_pole, r, N)
+    # linear-region margins: w enters the saturation argument through F_hat
+    reach = wbar * np.linalg.norm(V2 @ Uf, axis=1)
+    margins = tau_max - reach
+    if np.any(margins <= 0):
+        bad = int(np.argmin(margins))
+        raise LmiInfeasibleError(
+            f"tau_max[{bad}] = {tau_max[bad]:g} N m is not larger than wbar * |(V2 Uf)_{bad}| = "
+            f"{reach[bad]:g} N m: the disturbance feed-forward alone can saturate "
+            f"joint {bad} (increase tau_max or decrease wbar)"
+        )
+    return _Problem(Phi=Phi, Gamma=Gamma, Wf=Wf, Uf=Uf, K2=K2, V2=V2, tau_max=tau_max, wbar=wbar, dbar=dbar,
+                    Cz=Cz, k3_mode=k3_mode, K3_fixed=K3_fixed, initial=_initial_rows(initial_errors, N, r),
+                    ebar=float(require_nonnegative("ebar", ebar)) if np.ndim(ebar) == 0 else _scalar_error("ebar"),
+                    margins=margins)
+
+
+def _scalar_error(name: str):
+    raise ValueError(f"{name} must be a non-negative scalar")
+
+
+def _scaled(problem: _Problem, scale: np.ndarray) -> _Scaled:
+    """The program's data in scaled coordinates xi = S xi_s, w = wbar w_s, w~ = wbar w~_s, delta = dbar delta_s."""
+    p = problem
+    N, n = p.Gamma.shape
+    S, S_inv = np.diag(scale), np.diag(1.0 / scale)
+    vertices = saturation_vertices(n)
+    I_n = np.eye(n)
+    Gamma_s = S_inv @ p.Gamma
+    Uf_s = S_inv @ p.Uf * p.wbar
+    Y2s = [Gamma_s @ ((Dl @ p.K2 + (I_n - Dl) @ p.V2) @ p.Uf) * p.wbar for Dl in vertices]
+    initial = p.initial
+    return _Scaled(
+        Phi=S_inv @ p.Phi @ S, Gamma=Gamma_s, Uf=Uf_s, Wf=p.Wf, Cz=p.Cz @ S, Y2=Y2s, Y3=[Y2 + Uf_s for Y2 in Y2s],
+        vertices=vertices, c_rows=p.V2 @ p.Uf * p.wbar, s=p.margins, ratio_d=p.dbar / p.wbar,
+        K3_obs=None if p.K3_fixed is None else p.Wf + p.K3_fixed @ p.Uf,
+        initial=np.hstack([initial[:, :N] / scale, initial[:, N:] / p.wbar]) if len(initial) else initial,
+        E=p.ebar * S_inv if p.ebar > 0 else None,
+        K3_s=None if p.K3_fixed is None else p.K3_fixed @ S / p.wbar,
+    )
+
+
+@contextlib.contextmanager
+def _solver_log_quiet():
+    """Hold drake's Python logger at WARNING while solving.
+
+    Clarabel reports ``NumericalError`` (at INFO) on some solves of the line search -- typically a
+    decay rate ``lam`` where the LMI is (nearly) infeasible; those solves only steer the search and
+    are counted in :attr:`DobDesign.solver_statuses`; the certificate is the numpy check."""
+    logger = logging.getLogger("drake")
+    level = logger.level
+    logger.setLevel(max(level, logging.WARNING))
+    try:
+        yield
+    finally:
+        logger.setLevel(level)
+
+
+class _LamSearch:
+    """Solves of the corrected LMI at fixed decay rates ``lam`` (scaled problem ``sc``), cached,
+    with every (lam, sqrt(gamma_z)) and solver status recorded."""
+
+    def __init__(self, sc: _Scaled, eps: float, p2_floor: float, solver):
+        self.sc, self.eps, self.p2_floor, self.solver = sc, eps, p2_floor, solver
+        self.cache: dict[float, tuple] = {}
+        self.history: list[tuple[float, float]] = []
+        self.statuses: list[str] = []
+
+    def solve(self, lam: float, polish_gamma: float | None = None):
+        """One solve (uncached); returns (solution dict or None, status)."""
+        with _solver_log_quiet():
+            sol, status = _solve_once(self.sc, lam, self.eps, self.p2_floor, self.solver, polish_gamma=polish_gamma)
+        self.statuses.append(str(status))
+        return sol, status
+
+    def gamma(self, lam: float) -> float:
+        """gamma_z at ``lam`` (inf when infeasible), cached."""
+        if lam in self.cache:
+            return self.cache[lam][0]
+        sol, status = self.solve(lam)
+        gamma = sol["gamma"] if sol is not None and sol["gamma"] > 0 else math.inf
+        self.cache[lam] = (gamma, sol, status)
+        self.history.append((lam, math.sqrt(gamma) if math.isfinite(gamma) else math.inf))
+        return gamma
+
+    def best(self) -> float:
+        return min(self.cache, key=lambda k: self.cache[k][0])
+
+
+def _data_scaling(problem: _Problem, search: _LamSearch, scale: np.ndarray, lam, lam_grid, solver_name: str):
+    """Rescale positions vs velocities (and joint vs joint) from one feasible solve so that Q1 has a
+    unit diagonal; returns the new scale (the line search runs in these coordinates)."""
+    grid0 = [lam] if lam is not None else sorted({float(v) for v in lam_grid}, key=lambda v: abs(v - 0.8))
+    grid0 += [v for v in (0.05, 0.99) if v not in grid0]
+    statuses = []
+    for lam0 in grid0:
+        sol, status = search.solve(lam0)
+        search.history.append((lam0, math.sqrt(sol["gamma"]) if sol is not None and sol["gamma"] > 0 else math.inf))
+        statuses.append(str(status))
+        if sol is not None and np.all(np.diag(sol["Q1"]) > 0):
+            return scale * np.sqrt(np.diag(sol["Q1"])), len(statuses)
+    raise LmiInfeasibleError(_infeasible_message(problem, grid0, statuses, solver_name))
+
+
+def _infeasible_message(problem: _Problem, lams, statuses, solver_name: str) -> str:
+    return (f"corrected DOB LMI (docs/theory.md §7) infeasible for every lam tried {sorted(round(v, 4) for v in lams)} "
+            f"with tau_max = {problem.tau_max}, wbar = {problem.wbar:g}, dbar = {problem.dbar:g} "
+            f"(solver {solver_name}: {', '.join(sorted(set(statuses)))}); reduce wbar/dbar or raise tau_max")
+
+
+def _search_lam(search: _LamSearch, lam_grid, lam_tolerance: float) -> float:
+    """The decay rate minimising gamma_z: a coarse grid, then SciPy's bounded scalar minimisation
+    (Brent) between the grid neighbours of the best grid point, to ``lam_tolerance``; the best
+    of every solve is kept."""
+    grid = sorted(set(float(v) for v in lam_grid))
+    values = [search.gamma(v) for v in grid]
+    if not any(math.isfinite(v) for v in values):
+        # try the extremes before giving up
+        for extra in (0.05, 0.99):
+            values.append(search.gamma(extra))
+            grid.append(extra)
+        order = np.argsort(grid)
+        grid, values = [grid[i] for i in order], [values[i] for i in order]
+    best = int(np.argmin(values))
+    if math.isfinite(values[best]):
+        lo = grid[best - 1] if best > 0 else max(1e-3, grid[best] / 2)
+        hi = grid[best + 1] if best + 1 < len(grid) else 0.5 * (grid[best] + 1.0)
+        # gamma_z(lam) is quasi-convex near its minimum; inf (infeasible) is passed as a large value
+        minimize_scalar(lambda value: min(search.gamma(float(value)), 1e300), bounds=(lo, hi), method="bounded",
+                        options={"xatol": lam_tolerance})
+    return search.best()
+
+
+def _recover_design(problem: _Problem, sol: dict, lam: float, scale: np.ndarray, solver_name: str,
+                    search: _LamSearch, n_solves: int, start: float) -> DobDesign:
+    """Gains and Lyapunov data in original units from a scaled solution (linear solves, no explicit
+    inverses of the solver's matrices), verified with numpy."""
+    p = problem
+    wbar, dbar = p.wbar, p.dbar
+    S, S_inv = np.diag(scale), np.diag(1.0 / scale)
+    Q1s, P2s = sol["Q1"], sol["P2"]
+    K1 = np.linalg.solve(Q1s, sol["X1"].T).T @ S_inv
+    V1 = np.linalg.solve(Q1s, sol["X2"].T).T @ S_inv
+    K3 = wbar * np.linalg.solve(P2s, sol["X3"]) @ S_inv if p.K3_fixed is None else p.K3_fixed
+    Q1 = S @ Q1s @ S
+    P1 = _sym(np.linalg.inv(Q1))
+    P2 = _sym(P2s) / wbar**2
+    mu_w = sol["mu_w"] / wbar**2
+    mu_d = sol.get("mu_d", 0.0) / dbar**2 if dbar > 0 else 0.0
+    mu_e = sol.get("mu_e", 0.0) / p.ebar**2 if p.ebar > 0 else 0.0
+    bound = math.sqrt(max(0.0, float(np.linalg.eigvalsh(_sym(p.Cz @ Q1 @ p.Cz.T))[-1])))
+    counts: dict[str, int] = {}
+    for status in search.statuses:
+        counts[status] = counts.get(status, 0) + 1
+    design = DobDesign(
+        K1=_frozen(K1), K2=_frozen(p.K2), K3=_frozen(K3), V1=_frozen(V1), V2=_frozen(p.V2),
+        Wf=_frozen(p.Wf), Uf=_frozen(p.Uf), Phi=_frozen(p.Phi), Gamma=_frozen(p.Gamma),
+        Q1=_frozen(_sym(Q1)), P1=_frozen(P1), P2=_frozen(P2),
+        lam=float(lam), mu_w=float(mu_w), mu_d=float(mu_d), wbar=wbar, dbar=dbar,
+        tau_max=_frozen(p.tau_max), Cz=_frozen(p.Cz), bound=bound, solver=solver_name,
+        solve_time_s=time.perf_counter() - start, n_solves=n_solves, k3_mode=p.k3_mode,
+        state_scale=_frozen(scale), initial_errors=_frozen(p.initial), lam_history=tuple(search.history),
+        ebar=p.ebar, mu_e=float(mu_e), solver_statuses=tuple(sorted(counts.items())),
+    )
+    certificate = design.verify()
+    object.__setattr__(design, "certificate", certificate)
+    object.__setattr__(design, "solve_time_s", time.perf_counter() - start)
+    return design
 
 
 def design_dob_gains(
@@ -667,6 +959,7 @@ def design_dob_gains(
     p2_floor: float = 1e-6,
     polish_slack: float = 0.01,
     rescale: bool = True,
+    ebar: float = 0.0,
 ) -> DobDesign:
     """Design ``K1, V1`` (and ``K3`` if ``K3='joint'``) from the corrected LMI of docs/theory.md §7.
 
@@ -674,57 +967,22 @@ def design_dob_gains(
     ``Uf`` (N, r) and the fixed feed-forward gains ``K2``, ``V2`` (n, N) (see
     :func:`default_disturbance_model`); ``tau_max`` (> 0, scalar or per joint, N m); ``wbar`` (> 0,
     bound on ``|w|``), ``dbar`` (>= 0, bound on the exosystem mismatch ``|delta|``; 0 drops that row);
+    ``ebar`` (>= 0, bound on the 2-norm of ``e = F - Gamma pinv(Gamma) F``, the part of the lumped
+    disturbance outside ``range(Uf)`` for ``Uf = Gamma``, state units; it enters
+    ``xi(k+1) += e``, ``w~(k+1) -= K3 e`` as a third bounded input; 0 drops it);
     ``Cz`` (p, N), default ``[I_n, 0]`` (position error); ``K3``: ``None`` -> pole placement
     ``Wf + K3 Uf = observer_pole I``, an (r, N) array -> fixed, ``"joint"`` -> designed with the LMI
     (``X3 = P2 K3``); ``initial_errors``: rows ``[xi_e(0), w~(0)]`` (width N + r) or ``xi_e(0)``
     (width N, ``w~(0) = 0``) that must lie in the certificate ellipsoid; ``lam``: fix the decay rate
-    instead of searching (``lam_grid`` coarse grid, then golden section to ``lam_tolerance``).
+    instead of searching (``lam_grid`` coarse grid, then a bounded scalar minimisation to ``lam_tolerance``).
 
     Returns a verified :class:`DobDesign`. Raises ``ValueError`` naming a bad parameter,
     :class:`LmiInfeasibleError` when no ``lam`` gives a feasible LMI, :class:`CertificateError` when
     the solver's answer does not pass the numpy check.
     """
     start = time.perf_counter()
-    Phi, Gamma, Wf, Uf, K2, V2 = _model_matrices(Phi, Gamma, Wf, Uf, K2, V2)
-    N, m = Gamma.shape
-    r = Wf.shape[0]
-    tau_max = _as_vector("tau_max", tau_max, m)
-    if not np.all(tau_max > 0):
-        raise ValueError(f"tau_max must be > 0 (N m, per joint), got {tau_max}")
-    wbar = float(require_positive("wbar", wbar)) if np.ndim(wbar) == 0 else None
-    if wbar is None:
-        raise ValueError("wbar must be a positive scalar (bound on |w|)")
-    if dbar is None:
-        # An exosystem that is not Schur (e.g. the default Wf = I) only models a real disturbance
-        # up to a mismatch delta(k); its bound has to be stated, not assumed zero.
-        if spectral_radius(Wf) >= 1.0:
-            raise ValueError(
-                f"dbar: the disturbance exosystem Wf is not Schur (spectral radius {spectral_radius(Wf):.4g} >= 1), "
-                "so an explicit bound dbar >= 0 on the exosystem mismatch |w(k+1) - Wf w(k)| is required")
-        dbar = 0.0
-    if np.ndim(dbar) != 0:
-        raise ValueError("dbar must be a non-negative scalar (bound on |delta|)")
-    dbar = float(require_nonnegative("dbar", dbar))
-    if Cz is None:
-        if N != 2 * m:
-            raise ValueError(f"Cz must be given when the state dimension {N} is not 2 n = {2 * m}")
-        Cz = np.hstack([np.eye(m), np.zeros((m, N - m))])
-    Cz = _matrix("Cz", Cz, cols=N, why=f"{N} columns like Phi")
+    problem = _problem(Phi, Gamma, Wf, Uf, K2, V2, tau_max, wbar, dbar, Cz, K3, observer_pole, initial_errors, ebar)
     solver_name = require_choice("solver", solver, SOLVERS)
-    if np.linalg.matrix_rank(Gamma) < m:
-        raise ValueError(f"Gamma must have full column rank {m}, got rank {np.linalg.matrix_rank(Gamma)}")
-    if isinstance(K3, str):
-        require_choice("K3", K3, ["joint"])
-        k3_mode, K3_fixed = "joint", None
-    elif K3 is None:
-        k3_mode, K3_fixed = "pole", observer_gain_for_pole(Wf, Uf, observer_pole)
-    else:
-        k3_mode, K3_fixed = "fixed", _matrix("K3", K3, rows=r, cols=N, why="rows like Wf, columns like Phi")
-    if K3_fixed is not None and spectral_radius(Wf + K3_fixed @ Uf) >= 1.0:
-        raise LmiInfeasibleError(
-            f"K3: the observer error dynamics Wf + K3 Uf have spectral radius "
-            f"{spectral_radius(Wf + K3_fixed @ Uf):.4f} >= 1 (eq. 57), no certificate can exist"
-        )
     if lam is not None:
         lam = require_in_interval("lam", lam, 0.0, 1.0)
     for value in lam_grid:
@@ -733,151 +991,30 @@ def design_dob_gains(
     require_nonnegative("eps", eps)
     require_positive("p2_floor", p2_floor)
     require_nonnegative("polish_slack", polish_slack)
-    if initial_errors is None:
-        initial = np.zeros((0, N + r))
-    else:
-        initial = require_finite("initial_errors", initial_errors)
-        initial = np.atleast_2d(initial)
-        if initial.ndim != 2 or initial.shape[1] not in (N, N + r):
-            raise ValueError(f"initial_errors must have rows of width {N} or {N + r}, got shape {initial.shape}")
-        if initial.shape[1] == N:
-            initial = np.hstack([initial, np.zeros((initial.shape[0], r))])
-
-    # ---- linear-region margins (w enters the saturation argument through F_hat) ----
-    V2Uf = V2 @ Uf
-    s = tau_max - wbar * np.linalg.norm(V2Uf, axis=1)
-    if np.any(s <= 0):
-        bad = int(np.argmin(s))
-        raise LmiInfeasibleError(
-            f"tau_max[{bad}] = {tau_max[bad]:g} N m is not larger than wbar * |(V2 Uf)_{bad}| = "
-            f"{wbar * np.linalg.norm(V2Uf[bad]):g} N m: the disturbance feed-forward alone can saturate "
-            f"joint {bad} (increase tau_max or decrease wbar)"
-        )
-
-    # ---- scaled coordinates: xi = S xi_s, w = wbar w_s, w~ = wbar w~_s, delta = dbar delta_s ----
-    vertices = saturation_vertices(m)
-    I_m = np.eye(m)
-
-    def make_scaled(scale: np.ndarray) -> _Scaled:
-        S, S_inv = np.diag(scale), np.diag(1.0 / scale)
-        Gamma_s = S_inv @ Gamma
-        Uf_s = S_inv @ Uf * wbar
-        Y2s = [Gamma_s @ ((Dl @ K2 + (I_m - Dl) @ V2) @ Uf) * wbar for Dl in vertices]
-        return _Scaled(
-            Phi=S_inv @ Phi @ S, Gamma=Gamma_s, Uf=Uf_s, Wf=Wf, Cz=Cz @ S, Y2=Y2s, Y3=[Y2 + Uf_s for Y2 in Y2s],
-            vertices=vertices, c_rows=V2Uf * wbar, s=s, ratio_d=dbar / wbar,
-            K3_obs=None if K3_fixed is None else Wf + K3_fixed @ Uf,
-            initial=np.hstack([initial[:, :N] / scale, initial[:, N:] / wbar]) if len(initial) else initial,
-        )
-
-    scale = _state_scale(Gamma, state_scale)
-    sc = make_scaled(scale)
     solver_obj = _make_solver(solver_name)
-    history: list[tuple[float, float]] = []
+    # 1. scaled coordinates (positions vs velocities), optionally refined from one solve
+    scale = _state_scale(problem.Gamma, state_scale)
+    search = _LamSearch(_scaled(problem, scale), eps, p2_floor, solver_obj)
     n_pre = 0
     if rescale:
-        # data-driven scaling of positions vs velocities (and joint vs joint): one solve, then rescale
-        # so that Q1 has a unit diagonal; the line search runs in the rescaled coordinates.
-        grid0 = [lam] if lam is not None else sorted({float(v) for v in lam_grid}, key=lambda v: abs(v - 0.8))
-        grid0 += [v for v in (0.05, 0.99) if v not in grid0]
-        statuses0 = []
-        for lam0 in grid0:
-            sol0, status0 = _solve_once(sc, lam0, eps, p2_floor, solver_obj)
-            n_pre += 1
-            history.append((lam0, math.sqrt(sol0["gamma"]) if sol0 is not None and sol0["gamma"] > 0 else math.inf))
-            statuses0.append(str(status0))
-            if sol0 is not None and np.all(np.diag(sol0["Q1"]) > 0):
-                scale = scale * np.sqrt(np.diag(sol0["Q1"]))
-                sc = make_scaled(scale)
-                break
-        else:
-            raise LmiInfeasibleError(
-                f"corrected DOB LMI (docs/theory.md §7) infeasible for every lam tried {sorted(round(v, 4) for v in grid0)} "
-                f"with tau_max = {tau_max}, wbar = {wbar:g}, dbar = {dbar:g} "
-                f"(solver {solver_name}: {', '.join(sorted(set(statuses0)))}); reduce wbar/dbar or raise tau_max"
-            )
-    S, S_inv = np.diag(scale), np.diag(1.0 / scale)
-    cache: dict[float, tuple] = {}
-
-    def evaluate(value: float) -> float:
-        if value in cache:
-            return cache[value][0]
-        sol, status = _solve_once(sc, value, eps, p2_floor, solver_obj)
-        gamma = sol["gamma"] if sol is not None and sol["gamma"] > 0 else math.inf
-        cache[value] = (gamma, sol, status)
-        history.append((value, math.sqrt(gamma) if math.isfinite(gamma) else math.inf))
-        return gamma
-
+        scale, n_pre = _data_scaling(problem, search, scale, lam, lam_grid, solver_name)
+        search.sc = _scaled(problem, scale)
+    # 2. the decay rate: given, or the minimiser of gamma_z
     if lam is not None:
+        search.gamma(lam)
         best_lam = lam
-        evaluate(lam)
     else:
-        grid = sorted(set(float(v) for v in lam_grid))
-        values = [evaluate(v) for v in grid]
-        if not any(math.isfinite(v) for v in values):
-            # try the extremes before giving up
-            for extra in (0.05, 0.99):
-                values.append(evaluate(extra))
-                grid.append(extra)
-            order = np.argsort(grid)
-            grid, values = [grid[i] for i in order], [values[i] for i in order]
-        best = int(np.argmin(values))
-        if math.isfinite(values[best]):
-            lo = grid[best - 1] if best > 0 else max(1e-3, grid[best] / 2)
-            hi = grid[best + 1] if best + 1 < len(grid) else 0.5 * (grid[best] + 1.0)
-            golden = (math.sqrt(5.0) - 1.0) / 2.0
-            a, b = lo, hi
-            c, d_ = b - golden * (b - a), a + golden * (b - a)
-            while b - a > lam_tolerance:
-                if evaluate(c) <= evaluate(d_):
-                    b, d_ = d_, c
-                    c = b - golden * (b - a)
-                else:
-                    a, c = c, d_
-                    d_ = a + golden * (b - a)
-        best_lam = min(cache, key=lambda k: cache[k][0])
-    gamma_best, sol, status = cache[best_lam]
+        best_lam = _search_lam(search, lam_grid, lam_tolerance)
+    gamma_best, sol, _ = search.cache[best_lam]
     if sol is None or not math.isfinite(gamma_best):
-        statuses = sorted({str(entry[2]) for entry in cache.values()})
-        raise LmiInfeasibleError(
-            f"corrected DOB LMI (docs/theory.md §7) infeasible for every lam tried "
-            f"{sorted(round(k, 4) for k in cache)} with tau_max = {tau_max}, wbar = {wbar:g}, dbar = {dbar:g} "
-            f"(solver {solver_name}: {', '.join(statuses)}); reduce wbar/dbar or raise tau_max"
-        )
-    # ---- polish strictness at the best lam ----
-    polished, polish_status = _solve_once(sc, best_lam, eps, p2_floor, solver_obj, polish_gamma=gamma_best * (1.0 + polish_slack))
+        raise LmiInfeasibleError(_infeasible_message(problem, list(search.cache),
+                                                     [str(entry[2]) for entry in search.cache.values()], solver_name))
+    # 3. polish: maximise strictness at the best lam, gamma_z within polish_slack of the optimum
+    polished, _ = search.solve(best_lam, polish_gamma=gamma_best * (1.0 + polish_slack))
     if polished is not None:
         sol = polished
-    n_solves = n_pre + len(cache) + 1
-
-    # ---- recover the gains (linear solves, no explicit inverses) and return to original units ----
-    Q1s, P2s = sol["Q1"], sol["P2"]
-    K1 = np.linalg.solve(Q1s, sol["X1"].T).T @ S_inv
-    V1 = np.linalg.solve(Q1s, sol["X2"].T).T @ S_inv
-    if K3_fixed is None:
-        K3_value = wbar * np.linalg.solve(P2s, sol["X3"]) @ S_inv
-    else:
-        K3_value = K3_fixed
-    Q1 = S @ Q1s @ S
-    P1 = np.linalg.inv(Q1)
-    P1 = _sym(P1)
-    P2 = _sym(P2s) / wbar**2
-    mu_w = sol["mu_w"] / wbar**2
-    mu_d = sol.get("mu_d", 0.0) / dbar**2 if dbar > 0 else 0.0
-    bound = math.sqrt(max(0.0, float(np.linalg.eigvalsh(_sym(Cz @ Q1 @ Cz.T))[-1])))
-    design = DobDesign(
-        K1=_frozen(K1), K2=_frozen(K2), K3=_frozen(K3_value), V1=_frozen(V1), V2=_frozen(V2),
-        Wf=_frozen(Wf), Uf=_frozen(Uf), Phi=_frozen(Phi), Gamma=_frozen(Gamma),
-        Q1=_frozen(_sym(Q1)), P1=_frozen(P1), P2=_frozen(P2),
-        lam=float(best_lam), mu_w=float(mu_w), mu_d=float(mu_d), wbar=wbar, dbar=dbar,
-        tau_max=_frozen(tau_max), Cz=_frozen(Cz), bound=bound, solver=solver_name,
-        solve_time_s=time.perf_counter() - start, n_solves=n_solves, k3_mode=k3_mode,
-        state_scale=_frozen(scale), initial_errors=_frozen(initial), lam_history=tuple(history),
-    )
-    certificate = design.verify()
-    object.__setattr__(design, "certificate", certificate)
-    object.__setattr__(design, "solve_time_s", time.perf_counter() - start)
-    return design
+    # 4. gains in original units, verified with numpy
+    return _recover_design(problem, sol, best_lam, scale, solver_name, search, n_pre + len(search.cache) + 1, start)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -917,24 +1054,24 @@ def theorem_5_1(Phi, Gamma, Wf, Uf, K2, V2, eps: float = 1e-6, solver: str = "cl
     """
     start = time.perf_counter()
     Phi, Gamma, Wf, Uf, K2, V2 = _model_matrices(Phi, Gamma, Wf, Uf, K2, V2)
-    N, m = Gamma.shape
+    N, n = Gamma.shape
     r = Wf.shape[0]
     eps = float(require_positive("eps", eps))
     solver_name = require_choice("solver", solver, SOLVERS)
     layout = _Layout()
     layout.add_sym("Q1", N)
     layout.add_sym("P2", r)
-    layout.add_full("X1", m, N)
-    layout.add_full("X2", m, N)
+    layout.add_full("X1", n, N)
+    layout.add_full("X2", n, N)
     layout.add_full("X3", r, N)
-    vertices = saturation_vertices(m)
-    I_m = np.eye(m)
+    vertices = saturation_vertices(n)
+    I_n = np.eye(n)
 
     def assemble(v: dict) -> list[np.ndarray]:
         Q1, P2, X1, X2, X3 = v["Q1"], v["P2"], v["X1"], v["X2"], v["X3"]
         mats = []
         for Dl in vertices:
-            Dm = I_m - Dl
+            Dm = I_n - Dl
             T1 = Phi @ Q1 + Gamma @ Dl @ X1 + Gamma @ Dm @ X2
             Y2 = Gamma @ (Dl @ K2 + Dm @ V2) @ Uf
             Y3 = Y2 + Uf

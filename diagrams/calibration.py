@@ -1,0 +1,243 @@
+"""The calibration loop of :func:`run_full`: bounds of the lumped disturbance, the LMI design from
+them, and the check of the certificate's hypotheses on the certified run (docs/certificate.md).
+
+Bounds must be known before the run they certify. Unless ``config.dob`` gives ``wbar`` and
+``dbar`` (an a-priori bound, ``bounds_source = "config"``), they are measured on *another episode*
+of the scenario: the same configuration with exploration seed ``seed + CALIBRATION_SEED_OFFSET``
+(a different exploration sequence, hence a different reference and lumped disturbance):
+
+1. a PD run of that episode measures w(k) = pinv(Gamma) F(k), its change per sample and the
+   unmatched part e(k) of F; the design uses ``margin`` x the measured maxima (wbar, dbar floored);
+2. a DOB-only run of that episode with the design measures them again (the disturbance depends on
+   the gains); if they exceed the design's bounds, the design is redone with ``margin`` x the new
+   measurement and the DOB calibration repeated (at most ``max_redesigns`` times);
+3. the full scenario (the certified episode) runs once with the last design, and
+   :func:`diagrams.certificate.check_run` checks every hypothesis on it.
+
+Every step is recorded in ``result.calibration["iterations"]``.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+from diagrams.certificate import check_run
+from diagrams.metrics import FullResult, disturbance_bounds, lumped_disturbance
+
+CALIBRATION_SEED_OFFSET = 1    # the calibration episode: exploration seed + 1
+
+
+def run_full_once(*args, **kwargs) -> FullResult:
+    """:func:`diagrams.simulate.run_full_once` (imported at call time: ``diagrams.simulate``
+    re-exports :func:`run_full` from this module)."""
+    from diagrams.simulate import run_full_once as run_once
+
+    return run_once(*args, **kwargs)
+
+
+def calibration_episode(config):
+    """The scenario with another exploration seed: an episode other than the certified one."""
+    exploration = dataclasses.replace(config.exploration, seed=config.exploration.seed + CALIBRATION_SEED_OFFSET)
+    return dataclasses.replace(config, exploration=exploration)
+
+
+def design_for(config, model, wbar: float, dbar: float, ebar: float = 0.0):
+    """Certified LMI design for the scenario's disturbance model with bounds wbar, dbar [N m] and
+    ebar (unmatched part of F, state units); ``ebar = 0`` is :func:`diagrams.full.design_controller`."""
+    from systems.lmi import default_disturbance_model, design_dob_gains
+
+    if ebar == 0.0:
+        from diagrams.full import design_controller
+
+        return design_controller(config, model, wbar, dbar)
+    Wf, Uf, K2, V2, K3 = default_disturbance_model(model.Gamma, config.dob.observer_pole)
+    return design_dob_gains(model.Phi, model.Gamma, Wf, Uf, K2, V2, tau_max=config.dob.tau_max,
+                            wbar=wbar, dbar=dbar, solver=config.dob.solver, K3=K3, ebar=ebar)
+
+
+def measured_bounds(log, model) -> dict:
+    """max |w|, max |w(k+1) - w(k)| (N m) and max |e| of the unmatched part (state units) of one loop."""
+    import numpy as np
+
+    F, w = lumped_disturbance(log, model)
+    e = F - F @ (model.Gamma @ np.linalg.pinv(model.Gamma)).T
+    return {**disturbance_bounds(w), "ebar_measured": float(np.max(np.linalg.norm(e, axis=1)))}
+
+
+@dataclass
+class _Bounds:
+    """The bounds the next design uses and where they came from."""
+
+    wbar: float
+    dbar: float
+    ebar: float
+    source: str                                   # "config" | "calibration"
+    iterations: list = field(default_factory=list)
+
+    def inflate(self, dob, measured: dict, floors: bool) -> None:
+        """``margin`` x the measured maxima (never below the current bounds; floors on the first)."""
+        wbar, dbar = dob.margin * measured["wbar_measured"], dob.margin * measured["dbar_measured"]
+        if floors:
+            wbar, dbar = max(wbar, dob.wbar_floor), max(dbar, dob.dbar_floor)
+        self.wbar = dob.wbar if dob.wbar is not None else max(self.wbar, wbar)
+        self.dbar = dob.dbar if dob.dbar is not None else max(self.dbar, dbar)
+        self.ebar = max(self.ebar, dob.margin * measured["ebar_measured"])
+
+    def covers(self, measured: dict) -> bool:
+        return (measured["wbar_measured"] <= self.wbar and measured["dbar_measured"] <= self.dbar
+                and measured["ebar_measured"] <= self.ebar)
+
+
+def _initial_bounds(config, model, quiet: bool) -> _Bounds:
+    """wbar, dbar from the configuration, or from a PD run of the calibration episode."""
+    dob = config.dob
+    if dob.wbar is not None and dob.dbar is not None:
+        return _Bounds(dob.wbar, dob.dbar, 0.0, "config")
+    duration = dob.calibration_duration or config.duration
+    pd_run = run_full_once(calibration_episode(config), None, model, ("pd",), include_lqr=False, quiet=quiet,
+                           duration=duration, label="calibration (PD, other episode)")
+    measured = measured_bounds(pd_run.loops["pd"], model)
+    bounds = _Bounds(0.0, 0.0, 0.0, "calibration")
+    bounds.inflate(dob, measured, floors=True)
+    bounds.iterations.append({"run": "pd_calibration", "duration_s": duration, **measured,
+                              "wbar_design": bounds.wbar, "dbar_design": bounds.dbar, "ebar_design": bounds.ebar})
+    return bounds
+
+
+def _candidate_bounds(bounds: _Bounds, previous: tuple[float, float] | None) -> list[tuple[float, float]]:
+    """Bounds to try in order when the requested ones are infeasible.
+
+    Bounds given in the config are not moved. On the first design: 1.0 .. 0.25 x the request (the
+    margin, a floor or tau_max made it infeasible). On a redesign: geometrically towards the
+    previous feasible bounds (the measurement was taken under the previous, too aggressive gains).
+    """
+    wbar, dbar = bounds.wbar, bounds.dbar
+    if bounds.source == "config":
+        return [(wbar, dbar)]
+    if previous is None:
+        return [(wbar * f, dbar * f) for f in (1.0, 0.9, 0.75, 0.5, 0.25)]
+    return [(wbar, dbar)] + [(previous[0] ** (1 - t) * wbar ** t, previous[1] ** (1 - t) * dbar ** t)
+                             for t in (0.5, 0.25)]
+
+
+def _feasible_design(config, model, bounds: _Bounds, previous, attempt: int):
+    """The first feasible design among :func:`_candidate_bounds` (bounds updated to it), or
+    (None, the last LmiInfeasibleError)."""
+    from systems.lmi import LmiInfeasibleError
+
+    last_error = None
+    for w_try, d_try in _candidate_bounds(bounds, previous):
+        try:
+            design = design_for(config, model, w_try, d_try, bounds.ebar)
+        except LmiInfeasibleError as error:
+            last_error = error
+            continue
+        if (w_try, d_try) != (bounds.wbar, bounds.dbar):
+            bounds.iterations.append({"run": f"backoff_{attempt}", "infeasible_wbar": bounds.wbar,
+                                      "infeasible_dbar": bounds.dbar, "wbar_design": w_try, "dbar_design": d_try})
+        bounds.wbar, bounds.dbar = w_try, d_try
+        return design, None
+    return None, last_error
+
+
+def _calibrated_design(config, model, bounds: _Bounds, quiet: bool, max_redesigns: int):
+    """Design, check it on a DOB run of the calibration episode, redesign while the measurement
+    exceeds the bounds; returns (design, reason it is not validated or None)."""
+    episode = calibration_episode(config)
+    duration = config.dob.calibration_duration or config.duration
+    previous, design, reason = None, None, None
+    for attempt in range(max_redesigns + 1):
+        candidate, error = _feasible_design(config, model, bounds, previous, attempt)
+        if candidate is None:
+            if design is None:
+                raise error
+            bounds.iterations.append({"run": f"infeasible_{attempt}", "infeasible_wbar": bounds.wbar,
+                                      "infeasible_dbar": bounds.dbar})
+            bounds.wbar, bounds.dbar = previous
+            return design, (f"the LMI is infeasible for the calibrated bounds; the run kept the last feasible design "
+                            f"(wbar = {previous[0]:.4g}, dbar = {previous[1]:.4g} N m)")
+        design, previous = candidate, (bounds.wbar, bounds.dbar)
+        if bounds.source == "config":
+            return design, None
+        why = "first design" if attempt == 0 else f"redesign {attempt}"
+        run = run_full_once(episode, design, model, ("dob",), include_lqr=False, quiet=quiet, duration=duration,
+                            label=f"calibration (DOB, {why}, other episode)")
+        measured = measured_bounds(run.loops["dob"], model)
+        ok = bounds.covers(measured)
+        bounds.iterations.append({"run": f"dob_calibration_{attempt}", **measured, "wbar_design": bounds.wbar,
+                                  "dbar_design": bounds.dbar, "ebar_design": bounds.ebar,
+                                  "measured_within_design": ok})
+        if ok:
+            return design, None
+        if attempt < max_redesigns:
+            bounds.inflate(config.dob, measured, floors=False)
+    return design, "the calibration episode still exceeded the design bounds after the last redesign"
+
+
+def _paper_preset_run(config, controllers, include_lqr: bool, quiet: bool) -> FullResult:
+    """The paper's printed gains on the real arm: no calibration, no LMI, nothing certified."""
+    from diagrams.full import paper_controller
+
+    gains, model = paper_controller(config)
+    result = run_full_once(config, gains, model, controllers, include_lqr, quiet, label="full scenario (paper preset)")
+    result.calibration = {"source": "paper_preset", "iterations": [], **gains.summary()}
+    result.metrics["certified"] = False
+    result.metrics["bounds_source"] = None
+    result.metrics["certificate_reasons"] = ["no LMI design: the paper's printed gains"]
+    return result
+
+
+def run_full(config, controllers=None, include_lqr: bool = True, quiet: bool = True, max_redesigns: int = 2
+             ) -> FullResult:
+    """Calibrate the DOB bounds on another episode, design, run the full scenario and check the
+    certificate's hypotheses on it (module docstring); ``result.calibration`` records every step."""
+    from diagrams.full import nominal_model
+
+    if config.dob.preset == "paper":
+        return _paper_preset_run(config, controllers, include_lqr, quiet)
+    model = nominal_model(config)
+    bounds = _initial_bounds(config, model, quiet)
+    design, reason = _calibrated_design(config, model, bounds, quiet, max_redesigns)
+    result = run_full_once(config, design, model, controllers, include_lqr, quiet, label="full scenario")
+    calibration = {"iterations": bounds.iterations, "source": bounds.source, "wbar": bounds.wbar,
+                   "dbar": bounds.dbar, "ebar": bounds.ebar,
+                   "calibration_episode": {"exploration_seed": config.exploration.seed + CALIBRATION_SEED_OFFSET}
+                   if bounds.source == "calibration" else None}
+    if reason is not None:
+        calibration["calibration_warning"] = reason
+    _conclude(result, calibration, config)
+    return result
+
+
+def bounds_source(calibration: dict, config) -> str:
+    """What ``metrics.json["joint"]["bounds_source"]`` says."""
+    if calibration["source"] == "config":
+        return "a-priori: dob.wbar, dob.dbar given in the configuration"
+    seed = calibration["calibration_episode"]["exploration_seed"]
+    return (f"calibration on another episode (exploration seed {seed}; the certified run has seed "
+            f"{config.exploration.seed}): PD and DOB runs, x dob.margin")
+
+
+def _conclude(result: FullResult, calibration: dict, config) -> None:
+    """Check the hypotheses on the DOB loop of the certified run and record the verdict."""
+    metrics = result.metrics
+    record = check_run(result.loops["dob"], result.reference, result.cartesian.t, result.model, result.design)
+    metrics["certificate"] = record
+    metrics["bounds_source"] = bounds_source(calibration, config)
+    metrics["initial_state_in_ellipsoid"] = record["initial_state_in_ellipsoid"]
+    metrics["entry_time_s"] = record["entry_time_s"]
+    metrics["unmatched_F_max"] = record["unmatched_F_max"]
+    reasons = list(record["reasons"])
+    metrics["certified"] = not reasons
+    calibration["measured_within_design"] = not any(reason.startswith("(c)") for reason in reasons)
+    if reasons:
+        metrics["certificate_reasons"] = reasons
+        # the hypotheses failed: there is no certificate to be inside
+        metrics["uncertified_design_bound"] = metrics.pop("certified_bound", None)
+        metrics["certified_bound"] = None
+        metrics["dob_inside_certified_bound_after_5s"] = False
+        metrics["dob_inside_certified_bound_after_entry"] = False
+    else:
+        metrics["dob_inside_certified_bound_after_entry"] = record["max_error_after_entry"] <= result.design.bound
+    calibration["certified"] = metrics["certified"]
+    result.calibration = calibration
