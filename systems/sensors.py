@@ -69,3 +69,76 @@ class ForceSensor(LeafSystem):
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
         discrete_state.set_value(self._last, self._measure(context))
+
+
+class AveragingForceSensor(LeafSystem):
+    """Force sensor of contact mode: the sample-averaged true force, with noise, bias and dropouts.
+
+    The measurement attributed to sample k (the action taken at kT) is the boxcar average of the
+    true force over [kT, (k+1)T] (an anti-alias filter; docs/theory.md §10)::
+
+        f_avg(k)      = (I((k+1)T) - I(kT)) / T,        I(t) = integral_0^t force dt
+        measured(k)   = f_avg(k) + bias + noise_std n(k) n(k) ~ N(0, 1) per axis, seeded (seed, k)
+        measured(k)   = measured(k-1)                      with probability dropout_probability
+
+    I is the block's continuous state (integrated with the plant by the error-controlled
+    integrator, so the average is exact to the integrator's accuracy). Both outputs are available at
+    the sample instant (k+1)T, when the interval is complete: ``measured_force`` and ``average_force``
+    (f_avg without noise, bias or dropout; for evaluation) at time t = (k+1)T show sample k. Before
+    the first interval is complete (t = 0) they show ``bias`` and 0. Read them at sample instants
+    only (between samples they show a partial average).
+
+    Input ``force`` (n_axes) [N]; discrete state [I(kT) (n_axes); measured(k-1) (n_axes)].
+    """
+
+    def __init__(self, n_axes: int, T: float, noise_std: float = 0.0, bias=0.0, dropout_probability: float = 0.0,
+                 seed: int = 0):
+        super().__init__()
+        self.T = float(require_positive("T", T))
+        self.noise_std = float(require_nonnegative("faults.force_noise_std", noise_std))
+        self.dropout_probability = require_in_interval("faults.force_dropout_probability", dropout_probability,
+                                                       0.0, 1.0, low_open=False, high_open=True)
+        self.n_axes = n = int(n_axes)
+        bias = np.broadcast_to(np.asarray(bias, dtype=float), (n,)).copy()
+        if not np.all(np.isfinite(bias)):
+            raise ValueError(f"contact.force_bias_N must be finite, got {bias.tolist()}")
+        self.bias = bias
+        self._sequence = SensorSequence(seed, n)
+        self._force = self.DeclareVectorInputPort("force", n)
+        self.DeclareContinuousState(n)
+        self._memory = self.DeclareDiscreteState(np.concatenate([np.zeros(n), bias]))
+        self.DeclarePeriodicDiscreteUpdateEvent(self.T, 0.0, self._update)
+        tickets = {self.xc_ticket(), self.xd_ticket(), self.time_ticket()}
+        self._average = self.DeclareVectorOutputPort("average_force", n, self._calc_average,
+                                                     prerequisites_of_calc=tickets)
+        self._measured = self.DeclareVectorOutputPort("measured_force", n, self._calc_measured,
+                                                      prerequisites_of_calc=tickets)
+
+    def DoCalcTimeDerivatives(self, context: Context, derivatives) -> None:
+        derivatives.get_mutable_vector().SetFromVector(self._force.Eval(context))
+
+    def _average_now(self, context: Context) -> np.ndarray:
+        if sample_index(context.get_time(), self.T) == 0:
+            return np.zeros(self.n_axes)
+        integral = context.get_continuous_state_vector().CopyToVector()
+        previous = context.get_discrete_state(self._memory).value()[:self.n_axes]
+        return (integral - previous) / self.T
+
+    def _calc_average(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(self._average_now(context))
+
+    def _calc_measured(self, context: Context, output: BasicVector) -> None:
+        k = sample_index(context.get_time(), self.T)
+        last = context.get_discrete_state(self._memory).value()[self.n_axes:]
+        if k == 0:
+            output.SetFromVector(last)
+            return
+        noise, u = self._sequence.draw(k - 1)          # the draw of the sample being averaged
+        if u < self.dropout_probability:
+            output.SetFromVector(last)
+            return
+        output.SetFromVector(self._average.Eval(context) + self.bias + self.noise_std * noise)
+
+    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        integral = context.get_continuous_state_vector().CopyToVector()
+        discrete_state.set_value(self._memory, np.concatenate([integral, self._measured.Eval(context)]))
