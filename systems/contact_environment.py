@@ -58,6 +58,7 @@ class ContactEnvironment(LeafSystem):
         self.lengths = tuple(float(v) for v in lengths)
         self.n = n = len(self.lengths)
         self._memo: tuple | None = None
+        self._stage: tuple | None = None
         self._state = self.DeclareVectorInputPort("state", 2 * n)
         tickets = {self._state.ticket(), self.time_ticket()}
         self.DeclareVectorOutputPort("generalized_force", n, self._calc_generalized, prerequisites_of_calc=tickets)
@@ -80,19 +81,43 @@ class ContactEnvironment(LeafSystem):
         return memo[1], memo[2]
 
     def kinematics(self, state) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(x, xdot, J) from a plant state [q; v]."""
+        """(x, xdot, J) from a plant state [q; v] (closed-form FK and Jacobian of ``systems.arm``)."""
         q, v = state[:self.n], state[self.n:]
         J = tip_jacobian(q, self.lengths)
         return forward_kinematics(q, self.lengths) - self.p_rest, J @ v, J
 
-    def _contact(self, context: Context) -> tuple[np.ndarray, np.ndarray]:
-        x, xdot, J = self.kinematics(self._state.Eval(context))
-        Ce, Ke = self.parameters(sample_index(context.get_time(), self.T))
-        return kelvin_voigt_force(x, xdot, Ce, Ke), J
+    def _contact(self, context: Context) -> tuple[list[float], list[float]]:
+        """(f, J^T f) as plain floats, computed once per (time, state): both outputs and every
+        integrator stage read it. Same operations as :meth:`kinematics` and
+        :func:`kelvin_voigt_force` (``tests/test_contact_physics.py`` checks them against the plant)."""
+        state = self._state.Eval(context).tolist()
+        key = (context.get_time(), state)
+        memo = self._stage
+        if memo is not None and memo[0] == key:
+            return memo[1]
+        Ce, Ke = self.parameters(sample_index(key[0], self.T))
+        n = self.n
+        theta, dx, dy = 0.0, [0.0] * n, [0.0] * n
+        for i in range(n):
+            theta += state[i]
+            dx[i], dy[i] = self.lengths[i] * math.cos(theta), self.lengths[i] * math.sin(theta)
+        J0, J1 = [0.0] * n, [0.0] * n               # rows of J(q): joint i moves links i..n-1
+        sx = sy = 0.0
+        for i in range(n - 1, -1, -1):
+            sx += dx[i]
+            sy += dy[i]
+            J0[i], J1[i] = -sy, sx
+        v = state[n:]
+        vx = sum(a * b for a, b in zip(J0, v))
+        vy = sum(a * b for a, b in zip(J1, v))
+        fx = -(Ce[0] * vx + Ke[0] * (sx - self.p_rest[0]))
+        fy = -(Ce[1] * vy + Ke[1] * (sy - self.p_rest[1]))
+        value = ([fx, fy], [J0[i] * fx + J1[i] * fy for i in range(n)])
+        self._stage = (key, value)
+        return value
 
     def _calc_generalized(self, context: Context, output: BasicVector) -> None:
-        f, J = self._contact(context)
-        output.SetFromVector(J.T @ f)
+        output.SetFromVector(self._contact(context)[1])
 
     def _calc_force(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(self._contact(context)[0])
