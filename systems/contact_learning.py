@@ -480,7 +480,10 @@ def limit_reference(previous: float, previous_step: float, target: float, max_st
     step = float(target) - float(previous)
     step = min(max(step, previous_step - max_step_change), previous_step + max_step_change)
     step = min(max(step, -max_step), max_step)
-    return float(previous) + step
+    new = float(previous) + step
+    while abs(new - float(previous)) > max_step:   # round-off of the sum: stay within the limit exactly
+        new = math.nextafter(new, float(previous))
+    return new
 
 
 __all__ = ["ContactAxisLearner", "ContactConfig", "ContactExploration", "FORCE_MODELS", "ForceFit",

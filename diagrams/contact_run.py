@@ -1,0 +1,344 @@
+"""Run contact mode: DOB design, simulation, logs, metrics, ``contact.csv`` and the figures.
+
+Entry point: :func:`reproduce_contact` (``scripts/reproduce_paper.py --mode contact``). Sample
+convention of the arrays (rows k = 0..N-1, N = duration / T): ``x(k)`` true tip penetration at kT,
+``xr(k)`` the reference for x(k+1) (computed at kT), ``fe(k)`` the true force averaged over
+[kT, (k+1)T] (the sensor's interval attributed to the action of sample k), ``fe_measured(k)`` the
+sensor's reading of it, ``K(k)`` the greedy learned gain in the loop at kT (without exploration),
+``K_oracle(k)`` the oracle gain of (Ce(k), Ke(k)).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+
+from diagrams.config import ScenarioConfig, config_to_dict
+from diagrams.contact import ContactHandles, build_contact_diagram
+from diagrams.full import design_controller, nominal_model, paper_controller
+from diagrams.simulate import (AXIS_NAMES, Progress, SimulationDiverged, advance, attach_monitor,
+                               configure_integrator, disturbance_bounds, evaluation_window, lumped_disturbance,
+                               read_joint_loop, write_metrics)
+from systems.contact_learning import ContactConfig, contact_oracle_gain
+
+FIGURES = ("fig_contact_policy.png", "fig_contact_force.png", "fig6_joint_positions.png", "fig7_joint_errors.png")
+
+
+@dataclass
+class ContactLog:
+    """Per-sample arrays of one contact loop (rows k = 0..N-1; see the module docstring)."""
+
+    x: np.ndarray               # (N, 2) [m]
+    xr: np.ndarray              # (N, 2) [m]
+    fe: np.ndarray              # (N, 2) [N]
+    fe_measured: np.ndarray     # (N, 2) [N]
+    gain: np.ndarray            # (N, 2, 1+m)
+    exploration: np.ndarray     # (N, 2) [m]
+    joint: object               # diagrams.simulate.JointLog (N rows)
+    q_reference: np.ndarray     # (N, 4) q_bar_r(k)
+
+
+@dataclass
+class ContactResult:
+    config: ScenarioConfig
+    contact: ContactConfig
+    t: np.ndarray               # (N,)
+    sigma: np.ndarray           # (N, 2, m)
+    Ce: np.ndarray              # (N, 2)
+    Ke: np.ndarray              # (N, 2)
+    oracle_gain: np.ndarray     # (N, 2, 1+m)
+    loops: dict
+    design: object
+    model: object
+    wall_s: float
+    calibration: dict = field(default_factory=dict)
+    metrics: dict = field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------------------------
+# running
+# ----------------------------------------------------------------------------------------------
+def run_contact_once(config: ScenarioConfig, contact: ContactConfig, design, model, controller: str = "dob",
+                     include_oracle: bool | None = None, duration: float | None = None, quiet: bool = True,
+                     label: str = "contact") -> ContactResult:
+    """Build the contact diagram and simulate it for ``duration`` (default ``config.duration``).
+
+    Stops with :class:`systems.impedance.LearnerDivergedError` (a learner failed),
+    :class:`diagrams.simulate.SimulationDiverged` (a plant or state exploded) or
+    :class:`systems.arm.UnreachableError` (the reference left the workspace); never returns NaNs.
+    """
+    duration = config.duration if duration is None else float(duration)
+    diagram, handles = build_contact_diagram(config, contact, design, model, controller, include_oracle)
+    simulator = Simulator(diagram)
+    configure_integrator(simulator, config)
+    attach_monitor(simulator, diagram, config)
+    simulator.Initialize()
+    wall = advance(simulator, duration, Progress(duration, label, quiet))
+    result = collect_contact(config, contact, handles, simulator.get_context(), int(round(duration / config.T)),
+                             design, model, wall)
+    for name, log in result.loops.items():
+        for signal in ("x", "xr", "fe", "fe_measured", "gain"):
+            values = getattr(log, signal)
+            if not np.all(np.isfinite(values)):
+                k = int(np.flatnonzero(~np.isfinite(values.reshape(len(values), -1)).all(axis=1))[0])
+                raise SimulationDiverged(f"non-finite {signal} of the {name} contact loop at sample {k}",
+                                         k * config.T, f"policy_{name}", signal)
+    return result
+
+
+def _rows(sink, context, start: int, n: int) -> np.ndarray:
+    data = sink.FindLog(context).data().T
+    rows = data[start:start + n]
+    if len(rows) < n:                     # the run ended at the last sample: repeat it
+        rows = np.vstack([rows, np.repeat(rows[-1:], n - len(rows), axis=0)])
+    return rows
+
+
+def collect_contact(config, contact, handles: ContactHandles, context, n: int, design, model, wall: float
+                    ) -> ContactResult:
+    """Logs -> per-sample arrays. Loggers publish at kT before the updates at kT, so the sensor's
+    reading of sample k (interval [kT, (k+1)T]) is the row logged at (k+1)T."""
+    m = config.exosystem.m
+    sigma = _rows(handles.sigma_log, context, 0, n).reshape(n, 2, m)
+    loops = {}
+    for name, loop in handles.loops.items():
+        loops[name] = ContactLog(
+            x=_rows(loop.penetration_log, context, 0, n), xr=_rows(loop.next_reference_log, context, 0, n),
+            fe=_rows(loop.average_force_log, context, 1, n), fe_measured=_rows(loop.measured_force_log, context, 1, n),
+            gain=_rows(loop.gain_log, context, 0, n).reshape(n, 2, 1 + m),
+            exploration=_rows(loop.exploration_log, context, 0, n),
+            joint=read_joint_loop(loop.joint, context, n), q_reference=_rows(loop.joint_reference_log, context, 0, n))
+    parameters = _rows(handles.loops["learned"].parameters_log, context, 0, n)
+    Ce, Ke = parameters[:, :2], parameters[:, 2:]
+    learner = config.learner
+    Wd, Ud = config.exosystem.Wd_matrix, config.exosystem.Ud_matrix
+    memo: dict = {}
+
+    def oracle(c, s):
+        key = (float(c), float(s))
+        if key not in memo:
+            memo[key] = contact_oracle_gain(c, s, config.T, learner.S, learner.R, learner.gamma, Wd, Ud)
+        return memo[key]
+
+    oracle_gain = np.array([[oracle(Ce[k, i], Ke[k, i]) for i in range(2)] for k in range(n)])
+    return ContactResult(config=config, contact=contact, t=np.arange(n) * config.T, sigma=sigma, Ce=Ce, Ke=Ke,
+                         oracle_gain=oracle_gain, loops=loops, design=design, model=model, wall_s=wall)
+
+
+def _design(config: ScenarioConfig, contact: ContactConfig, model, quiet: bool) -> tuple[object, dict]:
+    """DOB gains: the paper preset as printed, the configured bounds, or bounds measured on a PD
+    calibration run of the contact diagram (margin, floors and back-off as in the cascade)."""
+    from systems.lmi import LmiInfeasibleError
+
+    dob = config.dob
+    if dob.wbar is not None and dob.dbar is not None:
+        return design_controller(config, model, dob.wbar, dob.dbar), {"source": "config", "wbar": dob.wbar,
+                                                                      "dbar": dob.dbar}
+    duration = min(contact.calibration_duration, config.duration)
+    pd_run = run_contact_once(config, contact, None, model, "pd", include_oracle=False, duration=duration,
+                              quiet=quiet, label="contact calibration (PD)")
+    _, w = lumped_disturbance(pd_run.loops["learned"].joint, model)
+    measured = disturbance_bounds(w)
+    wbar = dob.wbar if dob.wbar is not None else max(dob.margin * measured["wbar_measured"], dob.wbar_floor)
+    dbar = dob.dbar if dob.dbar is not None else max(dob.margin * measured["dbar_measured"], dob.dbar_floor)
+    calibration = {"source": "measured", "duration_s": duration, **measured}
+    error = None
+    for factor in (1.0, 0.9, 0.75, 0.5, 0.25):
+        try:
+            design = design_controller(config, model, wbar * factor, dbar * factor)
+        except LmiInfeasibleError as problem:
+            error = problem
+            continue
+        calibration.update(wbar=wbar * factor, dbar=dbar * factor, backoff_factor=factor)
+        return design, calibration
+    raise error
+
+
+# ----------------------------------------------------------------------------------------------
+# metrics
+# ----------------------------------------------------------------------------------------------
+def stage_cost(log: ContactLog, sigma: np.ndarray, S: float, R: float, Ud: np.ndarray) -> np.ndarray:
+    """r(k) = S (x - Ud sigma)^2 + R fe^2 per sample and axis (eq. 9), with the true averaged force."""
+    error = log.x - sigma @ Ud[0]
+    return S * error ** 2 + R * log.fe ** 2
+
+
+def policy_error(result: ContactResult) -> np.ndarray:
+    """(N, 2) |K - K_oracle| / |K_oracle| (2-norms) per sample and axis."""
+    K = result.loops["learned"].gain
+    return np.linalg.norm(K - result.oracle_gain, axis=2) / np.linalg.norm(result.oracle_gain, axis=2)
+
+
+def contact_metrics(result: ContactResult) -> dict:
+    config = result.config
+    n = len(result.t)
+    window = evaluation_window(config, n)
+    after = min(int(round(1.0 / config.T)), max(n - 2, 0))
+    learner, Ud = config.learner, config.exosystem.Ud_matrix
+    learned = result.loops["learned"]
+    error = policy_error(result)
+    cost = stage_cost(learned, result.sigma, learner.S, learner.R, Ud)
+    oracle = result.loops.get("oracle")
+    oracle_cost = stage_cost(oracle, result.sigma, learner.S, learner.R, Ud) if oracle is not None else None
+    metrics: dict = {"evaluation_window_samples": [int(window.start), int(window.stop)]}
+    for axis in range(2):
+        steps = np.abs(np.diff(np.concatenate([[0.0], learned.xr[:, axis]])))
+        entry = {
+            "policy_rel_error_median": float(np.median(error[window, axis])),
+            "policy_rel_error_max": float(np.max(error[window, axis])),
+            "policy_rel_error_final": float(error[-1, axis]),
+            "cost_ratio_vs_oracle": (float(np.sum(cost[window, axis]) / np.sum(oracle_cost[window, axis]))
+                                     if oracle_cost is not None else None),
+            "max_reference_step_m": float(np.max(steps[after:])),
+            "max_reference_step_all_m": float(np.max(steps)),
+            "tip_tracking_rms_m": float(np.sqrt(np.mean((learned.x[1:, axis] - learned.xr[:-1, axis]) ** 2))),
+            "force_mean_N": float(np.mean(learned.fe[window, axis])),
+            "oracle_force_mean_N": float(np.mean(oracle.fe[window, axis])) if oracle is not None else None,
+            "measured_minus_true_force_std_N": float(np.std(learned.fe_measured[window, axis]
+                                                            - learned.fe[window, axis])),
+            "x_final_m": float(learned.x[-1, axis]),
+        }
+        metrics[AXIS_NAMES[axis]] = entry
+    return metrics
+
+
+def joint_contact_metrics(result: ContactResult) -> dict:
+    """Joint RMS / max error after 5 s, saturation after 1 s, peak torque per loop; measured lumped
+    disturbance of the learned loop against the design's bounds (certified or not)."""
+    T = result.config.T
+    n = len(result.t)
+    after5, after1 = min(int(round(5.0 / T)), n - 1), min(int(round(1.0 / T)), n - 1)
+    metrics: dict = {"rms_error_after_5s": {}, "max_error_after_5s": {}, "saturation_fraction_after_1s": {},
+                     "max_torque_Nm": {}, "max_torque_after_1s_Nm": {}}
+    for name, log in result.loops.items():
+        e = np.linalg.norm(log.joint.q - log.q_reference[:, :2], axis=1)[after5:]
+        metrics["rms_error_after_5s"][name] = float(np.sqrt(np.mean(e ** 2)))
+        metrics["max_error_after_5s"][name] = float(np.max(e))
+        metrics["saturation_fraction_after_1s"][name] = float(np.mean(np.any(log.joint.saturation[after1:] > 0.5,
+                                                                             axis=1)))
+        metrics["max_torque_Nm"][name] = float(np.max(np.abs(log.joint.torque)))
+        metrics["max_torque_after_1s_Nm"][name] = float(np.max(np.abs(log.joint.torque[after1:])))
+    metrics["saturation_after_1s"] = any(v > 0 for v in metrics["saturation_fraction_after_1s"].values())
+    design = result.design
+    bound = getattr(design, "bound", None)
+    metrics["certified"] = False
+    metrics["certified_bound"] = None
+    if bound is not None and design is not None:
+        _, w = lumped_disturbance(result.loops["learned"].joint, result.model)
+        measured = disturbance_bounds(w)
+        within = measured["wbar_measured"] <= design.wbar and measured["dbar_measured"] <= design.dbar
+        metrics["lumped_disturbance"] = measured
+        metrics["certified"] = bool(within)
+        metrics["certified_bound" if within else "uncertified_design_bound"] = float(bound)
+        metrics["inside_bound_after_5s"] = bool(metrics["max_error_after_5s"]["learned"] <= bound)
+    return metrics
+
+
+# ----------------------------------------------------------------------------------------------
+# writers and the entry point
+# ----------------------------------------------------------------------------------------------
+def write_contact_csv(result: ContactResult, path: str | Path) -> Path:
+    """``t, Ce_x, Ke_x, Ce_y, Ke_y, x_x, x_y, sigma_x, sigma_y, xr_x, xr_y, fe_x, fe_y, fe_measured_x,
+    fe_measured_y, K1_x, K2_x, K1_y, K2_y, K1_oracle_x, K2_oracle_x, K1_oracle_y, K2_oracle_y, e1, e2``
+    (one K column per entry of eta; sigma = Ud sigma; e = q - q_r of the learned loop)."""
+    from diagrams.simulate import _write_table
+
+    learned = result.loops["learned"]
+    eta_size = learned.gain.shape[2]
+    axes = AXIS_NAMES[:2]
+    header = ["t"] + [f"{p}_{a}" for a in axes for p in ("Ce", "Ke")]
+    header += [f"{p}_{a}" for p in ("x", "sigma", "xr", "fe", "fe_measured") for a in axes]
+    header += [f"K{j + 1}_{a}" for a in axes for j in range(eta_size)]
+    header += [f"K{j + 1}_oracle_{a}" for a in axes for j in range(eta_size)]
+    header += ["e1", "e2"]
+    n = len(result.t)
+    columns = [result.t[:, None], np.stack([result.Ce, result.Ke], axis=2).reshape(n, -1), learned.x,
+               result.sigma @ result.config.exosystem.Ud_matrix[0], learned.xr, learned.fe, learned.fe_measured,
+               learned.gain.reshape(n, -1), result.oracle_gain.reshape(n, -1),
+               learned.joint.q - learned.q_reference[:, :2]]
+    _write_table(path, header, columns)
+    return Path(path)
+
+
+def _joint_view(result: ContactResult):
+    """The learned loop in the shape ``diagrams.figures.fig6/fig7`` read (a FullResult look-alike)."""
+    learned = result.loops["learned"]
+    return SimpleNamespace(cartesian=SimpleNamespace(t=result.t), reference=learned.q_reference,
+                           loops={"dob": learned.joint}, design=result.design,
+                           metrics={"certified": result.metrics.get("joint", {}).get("certified", False)})
+
+
+def reproduce_contact(config: ScenarioConfig, out_dir: str | Path, quiet: bool = False, meshcat: bool = False,
+                      contact: ContactConfig | None = None) -> dict:
+    """Run contact mode for ``config`` and write ``contact.csv``, ``metrics.json``,
+    ``fig_contact_policy.png``, ``fig_contact_force.png``, ``fig6_joint_positions.png``,
+    ``fig7_joint_errors.png`` (and ``animation.html`` with ``meshcat``) into ``out_dir``.
+
+    ``contact`` defaults to ``config.contact`` when the scenario has that section, else
+    ``ContactConfig()``. Returns the metrics sections. A documented stop (``LearnerDivergedError``,
+    ``SimulationDiverged``, ``UnreachableError``) writes ``metrics.json`` with the error and re-raises.
+    """
+    from diagrams.figures import fig6_joint_positions, fig7_joint_errors
+    from systems.arm import UnreachableError
+    from systems.impedance import LearnerDivergedError
+
+    contact = contact if contact is not None else getattr(config, "contact", None) or ContactConfig()
+    contact.check_sample_period(config.T)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    settings = {**config_to_dict(config), "contact": config_to_dict(contact), "mode": "contact",
+                "S": config.learner.S, "R": config.learner.R}
+    try:
+        if config.dob.preset == "paper":
+            design, model = paper_controller(config)
+            calibration = {"source": "paper_preset"}
+        else:
+            model = nominal_model(config)
+            design, calibration = _design(config, contact, model, quiet)
+        result = run_contact_once(config, contact, design, model, quiet=quiet)
+    except (LearnerDivergedError, SimulationDiverged, UnreachableError) as error:
+        _write_settings_metrics(out / "metrics.json", config, settings,
+                                {"error": {"type": type(error).__name__, "message": str(error)}})
+        raise
+    result.calibration = calibration
+    result.metrics = {"contact": contact_metrics(result), "joint": {**joint_contact_metrics(result),
+                                                                     "calibration": calibration},
+                      "timing": {"contact_wall_s": result.wall_s}}
+    write_contact_csv(result, out / "contact.csv")
+    from diagrams.contact_figures import fig_contact_force, fig_contact_policy
+
+    fig_contact_policy(result, out / FIGURES[0])
+    fig_contact_force(result, out / FIGURES[1])
+    view = _joint_view(result)
+    fig6_joint_positions(view, out / FIGURES[2])
+    fig7_joint_errors(view, out / FIGURES[3])
+    if meshcat:
+        from diagrams.visualization import record_animation
+
+        learned = result.loops["learned"]
+        record_animation(SimpleNamespace(config=config, loops={"dob": learned.joint},
+                                         cartesian=SimpleNamespace(learned=SimpleNamespace(position=learned.x,
+                                                                                           force=learned.fe),
+                                                                   sigma=result.sigma)), out / "animation.html")
+    _write_settings_metrics(out / "metrics.json", config, settings, result.metrics)
+    if not quiet:
+        for axis in AXIS_NAMES[:2]:
+            entry = result.metrics["contact"][axis]
+            print(f"contact {axis}: policy error median {100 * entry['policy_rel_error_median']:.3f} %, "
+                  f"max {100 * entry['policy_rel_error_max']:.2f} %, cost ratio {entry['cost_ratio_vs_oracle']}, "
+                  f"max reference step {1e3 * entry['max_reference_step_m']:.2f} mm")
+    return result.metrics
+
+
+def _write_settings_metrics(path: Path, config, settings: dict, sections: dict) -> None:
+    """metrics.json via :func:`diagrams.simulate.write_metrics`, with the contact settings in ``config``."""
+    import json
+
+    write_metrics(path, config, sections)
+    data = json.loads(path.read_text(encoding="utf-8"))
+    data["config"] = {**data["config"], **settings}
+    path.write_text(json.dumps(data, indent=2, default=float), encoding="utf-8")

@@ -1,0 +1,75 @@
+"""A short contact-mode run that learns, its files, and its documented stops."""
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from diagrams.config import DobConfig, ScenarioConfig
+from diagrams.contact_run import FIGURES, reproduce_contact
+from systems.contact_learning import ContactConfig
+from systems.impedance import LearnerDivergedError
+
+CSV_COLUMNS = ("t, Ce_x, Ke_x, Ce_y, Ke_y, x_x, x_y, sigma_x, sigma_y, xr_x, xr_y, fe_x, fe_y, fe_measured_x, "
+               "fe_measured_y, K1_x, K2_x, K1_y, K2_y, K1_oracle_x, K2_oracle_x, K1_oracle_y, K2_oracle_y, e1, e2")
+# design bounds given (no PD calibration run: keeps the test short)
+SHORT = ScenarioConfig(duration=8.0, dob=DobConfig(wbar=0.7, dbar=0.6))
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("contact")
+    metrics = reproduce_contact(SHORT, out, quiet=True, contact=ContactConfig(warmup_steps=200))
+    return out, metrics
+
+
+def test_short_contact_run_learns_the_oracle_policy(short_run):
+    out, metrics = short_run
+    with open(out / "contact.csv", encoding="utf-8") as handle:
+        rows = list(csv.reader(handle))
+    assert tuple(rows[0]) == tuple(name.strip() for name in CSV_COLUMNS.split(","))
+    table = np.array(rows[1:], dtype=float)
+    assert table.shape == (800, 25) and np.all(np.isfinite(table))
+    column = {name: i for i, name in enumerate(rows[0])}
+    # independent of the run's metrics: the learned gain against the oracle columns, last 2 s
+    for axis in ("x", "y"):
+        K = table[-200:, [column[f"K1_{axis}"], column[f"K2_{axis}"]]]
+        K_star = table[-200:, [column[f"K1_oracle_{axis}"], column[f"K2_oracle_{axis}"]]]
+        assert np.max(np.linalg.norm(K - K_star, axis=1) / np.linalg.norm(K_star, axis=1)) < 0.01
+        entry = metrics["contact"][axis]
+        assert entry["max_reference_step_m"] <= 0.003
+        assert entry["cost_ratio_vs_oracle"] == pytest.approx(1.0, abs=0.01)
+        # the tip presses into the environment near the oracle's set point compromise
+        assert 0.04 < table[-1, column[f"x_{axis}"]] < 0.055
+    assert not metrics["joint"]["saturation_after_1s"]
+
+
+def test_short_contact_run_writes_every_file_and_the_cost_settings(short_run):
+    out, _ = short_run
+    for name in FIGURES + ("contact.csv", "metrics.json"):
+        assert (out / name).stat().st_size > 0, name
+    data = json.loads((out / "metrics.json").read_text())
+    for key in ("T", "gamma", "S", "R", "contact"):
+        assert key in data["config"]
+    for axis in ("x", "y"):
+        assert {"policy_rel_error_median", "policy_rel_error_max", "cost_ratio_vs_oracle",
+                "max_reference_step_m"} <= set(data["contact"][axis])
+    assert "rms_error_after_5s" in data["joint"]
+
+
+def test_exploration_above_nyquist_is_refused_before_anything_is_written(tmp_path):
+    config = ScenarioConfig(T=0.05, duration=1.0, dob=DobConfig(wbar=0.7, dbar=0.6))
+    with pytest.raises(ValueError, match=r"contact\.exploration_f_max_hz.*Nyquist"):
+        reproduce_contact(config, tmp_path / "out", quiet=True)
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_diverging_learner_stops_the_run_with_a_documented_error(tmp_path):
+    """max_state below the set point: the learned loop 'leaves' its sane region once it presses in."""
+    config = ScenarioConfig(duration=6.0, dob=DobConfig(wbar=0.7, dbar=0.6))
+    with pytest.raises(LearnerDivergedError, match="max_state"):
+        reproduce_contact(config, tmp_path, quiet=True,
+                          contact=ContactConfig(warmup_steps=100, max_state=0.02, include_oracle=False))
+    error = json.loads((tmp_path / "metrics.json").read_text())["error"]
+    assert error["type"] == "LearnerDivergedError" and "max_state" in error["message"]
+    assert not (tmp_path / "contact.csv").exists()
