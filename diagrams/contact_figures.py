@@ -40,7 +40,7 @@ def fig_contact_policy(result, path: str | Path) -> Path:
         ax.grid(alpha=0.3, which="both")
         ax.set_xlabel("t [s]")
         axes[0][a].set_title(f"Position policy a = K1 x + K2 sigma, {AXIS_NAMES[a]} axis")
-    axes[0][0].legend(loc="best")
+    axes[min(1, eta_size - 1)][0].legend(loc="center", framealpha=0.8)   # K2 keeps the centre free
     return _save(fig, path)
 
 
