@@ -44,31 +44,55 @@ def fig_contact_policy(result, path: str | Path) -> Path:
     return _save(fig, path)
 
 
+def _moving_mean(values: np.ndarray, window: int) -> np.ndarray:
+    """Centred moving mean over ``window`` samples (shorter at the ends), per column."""
+    window = max(1, min(int(window), len(values)))
+    kernel = np.ones(window)
+    counts = np.convolve(np.ones(len(values)), kernel, mode="same")
+    return np.stack([np.convolve(column, kernel, mode="same") / counts for column in values.T], axis=1)
+
+
+def _zoom_window(result, seconds: float = 2.0) -> slice:
+    """A window of ``seconds`` in the middle of the second half of the run (raw signals)."""
+    n = len(result.t)
+    width = max(2, min(n // 4, int(round(seconds / result.config.T))))
+    start = max(0, (3 * n) // 4 - width // 2)
+    return slice(start, start + width)
+
+
 def fig_contact_force(result, path: str | Path) -> Path:
-    """Per axis: measured and true step-averaged force with the oracle policy's force; tip
-    penetration x with its reference and the oracle loop's x."""
+    """Per axis: measured and true step-averaged force with the oracle policy's force (1 s moving
+    mean over the run, and raw over a 2 s zoom), then the tip penetration x with its reference, the
+    set point and the oracle loop's x (same two views)."""
     learned = result.loops["learned"]
     oracle = result.loops.get("oracle")
     xd = result.sigma @ result.config.exosystem.Ud_matrix[0]
-    fig, axes = plt.subplots(2, 2, figsize=(12, 6.5), sharex=True, squeeze=False)
+    window = int(round(1.0 / result.config.T))
+    zoom = _zoom_window(result)
+    mean = lambda values: _moving_mean(values, window)   # noqa: E731
+    fig, axes = plt.subplots(4, 2, figsize=(12, 11), squeeze=False)
     for a in range(2):
-        ax = axes[0][a]
-        ax.plot(result.t, learned.fe_measured[:, a], lw=0.4, color="0.65", label="measured (sensor)")
-        ax.plot(result.t, learned.fe[:, a], lw=1.0, color="C0", label="true, averaged over the sample")
-        if oracle is not None:
-            ax.plot(result.t, oracle.fe[:, a], "k--", lw=1.0, label="oracle policy (same exploration)")
-        ax.set_ylabel(f"$f_e$ ({AXIS_NAMES[a]}) [N]")
-        ax.grid(alpha=0.3)
-        ax.set_title(f"Contact force, {AXIS_NAMES[a]} axis")
-        ax = axes[1][a]
-        ax.plot(result.t, 1e3 * xd[:, a], color="C2", lw=1.0, label="set point $U_d\\sigma$")
-        ax.plot(result.t, 1e3 * learned.xr[:, a], lw=0.4, color="C1", alpha=0.7, label="reference $x_r(k+1)$")
-        ax.plot(result.t, 1e3 * learned.x[:, a], lw=0.9, color="C0", label="tip penetration x")
-        if oracle is not None:
-            ax.plot(result.t, 1e3 * oracle.x[:, a], "k--", lw=0.9, label="oracle loop x")
-        ax.set_ylabel("x [mm]")
-        ax.set_xlabel("t [s]")
-        ax.grid(alpha=0.3)
-    axes[0][0].legend(loc="best", fontsize=8)
+        for row, (part, title) in enumerate(((slice(None), "1 s moving mean"), (zoom, "raw, zoom"))):
+            view = (lambda v: mean(v)[part]) if row == 0 else (lambda v: v[part])
+            t = result.t[part]
+            ax = axes[row][a]
+            ax.plot(t, view(learned.fe_measured)[:, a], lw=2.0, color="0.75", label="measured (sensor)")
+            ax.plot(t, view(learned.fe)[:, a], lw=1.0, color="C0", label="true, averaged over the sample")
+            if oracle is not None:
+                ax.plot(t, view(oracle.fe)[:, a], "k--", lw=0.9, label="oracle policy (same exploration)")
+            ax.set_ylabel(f"$f_e$ ({AXIS_NAMES[a]}) [N]")
+            ax.set_title(f"Contact force, {AXIS_NAMES[a]} axis ({title})")
+            ax.grid(alpha=0.3)
+            ax = axes[row + 2][a]
+            ax.plot(t, 1e3 * view(xd)[:, a], color="C2", lw=1.0, label="set point $U_d\\sigma$")
+            ax.plot(t, 1e3 * view(learned.xr)[:, a], lw=0.8, color="C1", label="reference $x_r(k+1)$")
+            ax.plot(t, 1e3 * view(learned.x)[:, a], lw=1.0, color="C0", label="tip penetration x")
+            if oracle is not None:
+                ax.plot(t, 1e3 * view(oracle.x)[:, a], "k--", lw=0.9, label="oracle loop x")
+            ax.set_ylabel("x [mm]")
+            ax.set_title(f"Tip penetration, {AXIS_NAMES[a]} axis ({title})")
+            ax.grid(alpha=0.3)
+        axes[3][a].set_xlabel("t [s]")
     axes[1][0].legend(loc="best", fontsize=8)
+    axes[3][0].legend(loc="best", fontsize=8)
     return _save(fig, path)
