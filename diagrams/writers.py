@@ -10,7 +10,7 @@ import numpy as np
 from diagrams.config import config_to_dict
 from diagrams.metrics import AXIS_NAMES, CartesianResult, FullResult
 
-def _write_table(path: str | Path, header: list[str], columns: list[np.ndarray]) -> None:
+def write_table(path: str | Path, header: list[str], columns: list[np.ndarray]) -> None:
     """One CSV of column blocks (each (N,) x k) stacked side by side, 10 significant digits."""
     table = np.hstack(columns)
     with open(path, "w", newline="", encoding="utf-8") as handle:
@@ -40,7 +40,7 @@ def write_cartesian_csv(result: CartesianResult, path: str | Path) -> None:
     if result.lqr is not None:
         columns.append(result.lqr.gain.reshape(len(result.t), -1))
     columns.append(result.learned.cost_to_go)
-    _write_table(path, header, columns)
+    write_table(path, header, columns)
 
 
 def write_metrics(path: str | Path, config, sections: dict) -> None:
@@ -68,4 +68,4 @@ def write_joint_csv(result: FullResult, path: str | Path) -> None:
         if name in result.loops:
             header += [f"e{j}_{suffix}" for j in idx]
             columns.append(result.loops[name].q - q_r)
-    _write_table(path, header, columns)
+    write_table(path, header, columns)
