@@ -35,6 +35,8 @@ __all__ = [
     "NominalModel",
     "PaperPreset",
     "nominal_model_from_arm",
+    "nominal_model_from_robot",
+    "plant_linearization",
     "continuous_linearization",
     "zero_order_hold",
     "paper_preset",
@@ -75,6 +77,8 @@ class NominalModel:
         params: nominal ``ArmParameters`` (``G_hat(q)`` from its plant) or ``None``.
         gravity_constant: (n,) constant ``G_hat`` [N m] used when ``params`` is None (paper preset);
             ``None`` with ``params`` None means ``G_hat = 0``.
+        gravity: callable ``q -> G_hat(q)`` (n,) [N m] of any nominal plant (e.g.
+            ``systems.robot.RobotModel.gravity_torque``), used when ``params`` is None.
         name: label.
 
     Arrays are read-only numpy arrays (the dataclass compares by identity).
@@ -87,6 +91,7 @@ class NominalModel:
     params: object | None = None
     gravity_constant: tuple[float, ...] | None = None
     name: str = "nominal"
+    gravity: object | None = None
 
     def __post_init__(self) -> None:
         Gamma = require_finite("Gamma", self.Gamma)
@@ -115,6 +120,9 @@ class NominalModel:
             if self.params is not None:
                 raise ValueError("gravity_constant must be None when params is given (G_hat comes from the plant)")
             gravity_constant = tuple(float(v) for v in g)
+        if self.gravity is not None and (self.params is not None or gravity_constant is not None
+                                         or not callable(self.gravity)):
+            raise ValueError("gravity must be a callable q -> G_hat(q), given without params and gravity_constant")
         if not isinstance(self.name, str):
             raise TypeError(f"name must be a str, got {type(self.name).__name__}")
         object.__setattr__(self, "Phi", _frozen(Phi))
@@ -137,6 +145,8 @@ class NominalModel:
         q = np.asarray(q, dtype=float)
         if q.shape != (n,):
             raise ValueError(f"q must have shape ({n},), got shape {q.shape}")
+        if self.gravity is not None:
+            return np.asarray(self.gravity(q), dtype=float)
         if self.params is None:
             return np.zeros(n) if self.gravity_constant is None else np.array(self.gravity_constant)
         plant, context = _gravity_plant(self.params)
@@ -170,9 +180,6 @@ def continuous_linearization(params, q_design) -> tuple[np.ndarray, np.ndarray]:
     The actuation input (the linearisation input) is fixed at zero, the applied generalized force
     input at zero. Returns the continuous ``(A, B)`` with state ``[q; v]``.
     """
-    from pydrake.systems.framework import OutputPortSelection
-    from pydrake.systems.primitives import Linearize
-
     from systems.arm import ArmParameters, build_arm_plant
 
     if not isinstance(params, ArmParameters):
@@ -182,7 +189,18 @@ def continuous_linearization(params, q_design) -> tuple[np.ndarray, np.ndarray]:
     if q_design.shape != (n,):
         raise ValueError(f"q_design must have shape ({n},), got shape {q_design.shape}")
     gravity_free = dataclasses.replace(params, gravity=(0.0, 0.0, 0.0))
-    plant = build_arm_plant(gravity_free)
+    return plant_linearization(build_arm_plant(gravity_free), q_design)
+
+
+def plant_linearization(plant, q_design) -> tuple[np.ndarray, np.ndarray]:
+    """Drake ``Linearize`` of a finalized, continuous, gravity-free ``plant`` at ``(q_design, v = 0)``
+    from its actuation input (applied generalized force fixed at zero): ``(A, B)``, state ``[q; v]``."""
+    from pydrake.systems.framework import OutputPortSelection
+    from pydrake.systems.primitives import Linearize
+
+    q_design = require_finite("q_design", q_design)
+    if q_design.shape != (plant.num_positions(),):
+        raise ValueError(f"q_design must have shape ({plant.num_positions()},), got shape {q_design.shape}")
     context = plant.CreateDefaultContext()
     plant.SetPositions(context, q_design)
     plant.SetVelocities(context, np.zeros(plant.num_velocities()))
@@ -196,6 +214,18 @@ def continuous_linearization(params, q_design) -> tuple[np.ndarray, np.ndarray]:
         output_port_index=OutputPortSelection.kNoOutput,
     )
     return np.asarray(linear.A(), dtype=float), np.asarray(linear.B(), dtype=float)
+
+
+def nominal_model_from_robot(robot, T: float, q_design=None) -> NominalModel:
+    """Nominal model of any loaded robot (``systems.robot.RobotModel``, n joints, 2n states):
+    ``Linearize`` of its gravity-free nominal plant at ``(q_design, 0)`` + ZOH at ``T`` (eq. 43);
+    ``G_hat(q)`` from its nominal plant with gravity. ``q_design`` defaults to ``robot.q0``."""
+    T = float(require_positive("T", T))
+    q_design = np.asarray(robot.q0 if q_design is None else q_design, dtype=float)
+    A, B = plant_linearization(robot.nominal_gravity_free, q_design)
+    Phi, Gamma = zero_order_hold(A, B, T)
+    return NominalModel(Phi=Phi, Gamma=Gamma, T=T, q_design=tuple(q_design), gravity=robot.gravity_torque,
+                        name=f"{robot.config.preset} ({robot.n} joints) ZOH at q0, T = {T:g} s")
 
 
 def nominal_model_from_arm(params, T: float, q_design=None) -> NominalModel:

@@ -1,0 +1,427 @@
+"""Any serial arm from a URDF / SDF file (or a named preset) as the true and the nominal MultibodyPlant.
+
+:func:`load_robot` reads a :class:`RobotConfig` and returns a :class:`RobotModel`: a fixed-base
+arm with a named end-effector frame, one actuator per moving joint (added where the file has none:
+URDFs without ``<transmission>`` have none), the joints listed in ``welded_joints`` (e.g. the
+gripper fingers) turned into welds, and for the *true* plant the model error of the scenario
+(``mass_scale`` / ``inertia_scale`` on ``scaled_links`` and a point ``payload_mass`` [kg] at the
+end effector). The nominal plant is the file as written: what the controller believes.
+
+Presets:
+
+- ``two_link`` (default): the paper's planar arm built in code (``systems.arm``; Table 2), the true
+  arm with link 2 +20 % mass and inertia, end-effector frame ``"tip"``.
+- ``panda``: the Franka Panda of PyPI's ``example-robot-data`` (optional extra
+  ``pip install -e ".[robots]"``), fingers welded, end effector ``panda_hand_tcp``, true plant
+  +20 % mass and inertia on links 5-7 and a 0.5 kg payload. Offline: the package ships its meshes.
+
+The model error is applied to the file's text before parsing (``<inertial>`` of the named links),
+so the true plant is an ordinary finalized plant with its own default parameters. Drake 1.51
+refuses the Panda's ``.stl`` collision meshes when a SceneGraph is attached (``MakeConvexHull only
+applies to .obj, .vtk, and .gltf``); plants are built without SceneGraph, and the collision
+elements are dropped for the visualised copy (:func:`add_robot_to_builder`).
+
+Units: SI. Shapes: ``q`` (n,), end-effector position (3,) in world.
+"""
+from __future__ import annotations
+
+import math
+import site
+import sys
+import xml.etree.ElementTree as ElementTree
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from systems.validation import require_choice, require_finite, require_positive
+
+__all__ = ["RobotConfig", "RobotModel", "RobotLoadError", "load_robot", "example_robot_data_root",
+           "add_robot_to_builder", "PRESETS"]
+
+PRESETS = ("two_link", "panda", "file")
+PANDA_Q0 = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)   # the "ready" pose: elbow up, hand down
+_PANDA_FILE = "robots/panda_description/urdf/panda.urdf"
+_ROBOTS_PACKAGE = "example-robot-data"
+
+
+class RobotLoadError(ValueError):
+    """A robot description that cannot be used: missing file or package, unknown frame, floating
+    base, wrong joint count. The message names the offending field."""
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """Which robot, and how the simulated (true) robot differs from the controller's model.
+
+    ``None`` fields take the preset's value (see the module docstring). Attributes:
+        preset: ``"two_link"``, ``"panda"`` or ``"file"`` (``path`` required).
+        path: URDF or SDF file (``preset = "file"``); ``package://`` URIs resolve against the file's
+            own directory tree and, when installed, ``example-robot-data``.
+        end_effector_frame: frame name in the model whose origin is the end effector.
+        base_link: body welded to the world (default: the model's root body).
+        welded_joints: joint names turned into welds at their zero position (fingers).
+        q0: initial and design configuration [rad], one entry per remaining joint.
+        scaled_links: link (body) names whose mass and inertia are scaled in the true plant.
+        mass_scale, inertia_scale: factors (> 0) for ``scaled_links``.
+        payload_mass: point mass [kg] (>= 0) welded at the end effector of the true plant.
+        tau_max: per-joint torque limit [N m] of the feedback (scalar or n); default: the file's
+            effort limits (``None`` for ``two_link``: the scenario's ``dob.tau_max``).
+        gravity: world gravity [m/s^2] (3,), default -z (``two_link``: its own in-plane -y).
+    """
+
+    preset: str = "two_link"
+    path: str | None = None
+    end_effector_frame: str | None = None
+    base_link: str | None = None
+    welded_joints: tuple | None = None
+    q0: tuple | None = None
+    scaled_links: tuple | None = None
+    mass_scale: float = 1.2
+    inertia_scale: float = 1.2
+    payload_mass: float | None = None
+    tau_max: tuple | float | None = None
+    gravity: tuple | None = None
+
+    def __post_init__(self) -> None:
+        require_choice("robot.preset", self.preset, PRESETS)
+        if self.preset == "file" and not self.path:
+            raise RobotLoadError("robot.path: expected a URDF or SDF file for robot.preset 'file', got none")
+        if self.preset != "file" and self.path is not None:
+            raise RobotLoadError(f"robot.path: only used with robot.preset 'file', got {self.path!r} "
+                                 f"with preset {self.preset!r}")
+        require_positive("robot.mass_scale", self.mass_scale)
+        require_positive("robot.inertia_scale", self.inertia_scale)
+        if self.payload_mass is not None and not (math.isfinite(self.payload_mass) and self.payload_mass >= 0):
+            raise RobotLoadError(f"robot.payload_mass: expected a finite mass >= 0 kg, got {self.payload_mass!r}")
+        for name in ("welded_joints", "scaled_links"):
+            value = getattr(self, name)
+            if value is not None:
+                if isinstance(value, str) or not all(isinstance(v, str) for v in value):
+                    raise RobotLoadError(f"robot.{name}: expected a list of names, got {value!r}")
+                object.__setattr__(self, name, tuple(value))
+        if self.q0 is not None:
+            object.__setattr__(self, "q0", tuple(float(v) for v in require_finite("robot.q0", self.q0)))
+        if self.gravity is not None:
+            g = require_finite("robot.gravity", self.gravity)
+            if g.shape != (3,):
+                raise RobotLoadError(f"robot.gravity: expected 3 entries (world x, y, z), got shape {g.shape}")
+            object.__setattr__(self, "gravity", tuple(float(v) for v in g))
+        if self.tau_max is not None:
+            require_positive("robot.tau_max", self.tau_max)
+
+    def resolved(self) -> "RobotConfig":
+        """A copy with every preset default filled in (``path`` absolute for the Panda)."""
+        if self.preset == "two_link":
+            return replace(self, end_effector_frame=self.end_effector_frame or "tip",
+                           welded_joints=self.welded_joints or (), scaled_links=self.scaled_links or ("link2",),
+                           payload_mass=0.0 if self.payload_mass is None else self.payload_mass)
+        if self.preset == "panda":
+            path = str(example_robot_data_root() / _PANDA_FILE)
+            return replace(self, preset="file", path=path,
+                           end_effector_frame=self.end_effector_frame or "panda_hand_tcp",
+                           base_link=self.base_link or "panda_link0",
+                           welded_joints=self.welded_joints if self.welded_joints is not None
+                           else ("panda_finger_joint1", "panda_finger_joint2"),
+                           q0=self.q0 or PANDA_Q0,
+                           scaled_links=self.scaled_links if self.scaled_links is not None
+                           else ("panda_link5", "panda_link6", "panda_link7"),
+                           payload_mass=0.5 if self.payload_mass is None else self.payload_mass,
+                           gravity=self.gravity or (0.0, 0.0, -9.81))
+        return replace(self, welded_joints=self.welded_joints or (), scaled_links=self.scaled_links or (),
+                       payload_mass=self.payload_mass or 0.0, gravity=self.gravity or (0.0, 0.0, -9.81))
+
+
+def example_robot_data_root() -> Path:
+    """``.../cmeel.prefix/share/example-robot-data`` of the installed PyPI package; a one-line
+    :class:`RobotLoadError` saying what to install when it is absent."""
+    candidates = list(sys.path) + site.getsitepackages() + [site.getusersitepackages()]
+    for entry in candidates:
+        root = Path(entry) / "cmeel.prefix" / "share" / _ROBOTS_PACKAGE
+        if (root / _PANDA_FILE).is_file():
+            return root
+    raise RobotLoadError("robot.preset 'panda' needs the example-robot-data package: "
+                         "pip install -e \".[robots]\" (or pip install example-robot-data)")
+
+
+# ----------------------------------------------------------------------------------------------
+# the file's text: welds, model error, no collision geometry
+# ----------------------------------------------------------------------------------------------
+def _edited_description(path: Path, welded: tuple, scaled: tuple, mass_scale: float, inertia_scale: float,
+                        drop_collisions: bool) -> tuple[str, dict]:
+    """The URDF / SDF text with ``welded`` joints fixed and ``scaled`` links' inertia scaled; and the
+    effort limits [N m] the file gives per joint name."""
+    tree = ElementTree.parse(path)
+    root = tree.getroot()
+    is_sdf = root.tag == "sdf"
+    joints = {j.get("name"): j for j in root.iter("joint")}
+    for name, joint in joints.items():
+        if joint.get("type") == "floating":
+            raise RobotLoadError(f"robot.path: {path.name} has a floating base (joint {name!r} of type floating); "
+                                 f"only fixed-base arms are supported")
+    for name in welded:
+        if name not in joints:
+            raise RobotLoadError(f"robot.welded_joints: no joint {name!r} in {path} (joints: {sorted(joints)})")
+        joints[name].set("type", "fixed")
+    for joint in joints.values():             # tags Drake ignores with a warning, and mimics of welds
+        for element in joint.findall("safety_controller"):
+            joint.remove(element)
+        mimic = joint.find("mimic")
+        if mimic is not None and (joint.get("name") in welded or mimic.get("joint") in welded):
+            joint.remove(mimic)
+    links = {link.get("name"): link for link in root.iter("link")}
+    for name in scaled:
+        inertial = links[name].find("inertial") if name in links else None
+        if inertial is None:
+            raise RobotLoadError(f"robot.scaled_links: no link {name!r} with <inertial> in {path} "
+                                 f"(links: {sorted(links)})")
+        mass, inertia = inertial.find("mass"), inertial.find("inertia")
+        if is_sdf:
+            mass.text = repr(float(mass.text) * mass_scale)
+            for element in inertia:
+                element.text = repr(float(element.text) * inertia_scale)
+        else:
+            mass.set("value", repr(float(mass.get("value")) * mass_scale))
+            for key, value in list(inertia.attrib.items()):
+                inertia.set(key, repr(float(value) * inertia_scale))
+    if drop_collisions:
+        for parent in root.iter("link"):
+            for collision in parent.findall("collision"):
+                parent.remove(collision)
+    efforts = {}
+    for name, joint in joints.items():
+        limit = joint.find("limit") if not is_sdf else joint.find("axis/limit")
+        effort = None if limit is None else (limit.findtext("effort") if is_sdf else limit.get("effort"))
+        if effort is not None and name not in welded:
+            efforts[name] = float(effort)
+    return ElementTree.tostring(root, encoding="unicode"), efforts
+
+
+def _root_bodies(plant, instance) -> list:
+    """Bodies of ``instance`` that no joint has as its child (before welding)."""
+    children = {plant.get_joint(j).child_body().index() for j in plant.GetJointIndices(instance)}
+    return [plant.get_body(b) for b in plant.GetBodyIndices(instance) if b not in children]
+
+
+def _add_from_file(plant, config: RobotConfig, true_plant: bool, drop_collisions: bool):
+    """Parse the (edited) file into ``plant``; weld the base; return (instance, efforts)."""
+    from pydrake.multibody.parsing import Parser
+
+    path = Path(config.path).expanduser()
+    if not path.is_file():
+        raise RobotLoadError(f"robot.path: no such file {str(path)!r}")
+    scaled = config.scaled_links if true_plant else ()
+    text, efforts = _edited_description(path, config.welded_joints, scaled, config.mass_scale,
+                                        config.inertia_scale, drop_collisions)
+    parser = Parser(plant)
+    try:
+        parser.package_map().Add(_ROBOTS_PACKAGE, str(example_robot_data_root()))
+    except RobotLoadError:
+        pass                                      # a file that needs no package://example-robot-data
+    extension = "sdf" if path.suffix.lower() == ".sdf" else "urdf"
+    (instance,) = parser.AddModelsFromString(text, extension)
+    for joint_index in plant.GetJointIndices(instance):
+        joint = plant.get_joint(joint_index)
+        if "floating" in joint.type_name() or joint.num_positions() != joint.num_velocities():
+            raise RobotLoadError(f"robot.path: {path.name} has a floating base (joint {joint.name()!r} of type "
+                                 f"{joint.type_name()}); only fixed-base arms are supported")
+    roots = [b for b in _root_bodies(plant, instance)]
+    if config.base_link is not None:
+        if not plant.HasBodyNamed(config.base_link, instance):
+            raise RobotLoadError(f"robot.base_link: no body {config.base_link!r} in {path.name}")
+        base = plant.GetBodyByName(config.base_link, instance)
+    elif len(roots) == 1:
+        base = roots[0]
+    else:
+        raise RobotLoadError(f"robot.base_link: {path.name} has {len(roots)} root bodies "
+                             f"({[b.name() for b in roots]}); name the one to weld to the world")
+    if base.index() in {b.index() for b in roots}:
+        plant.WeldFrames(plant.world_frame(), base.body_frame())
+    if len(roots) > 1:
+        loose = [b.name() for b in roots if b.index() != base.index()]
+        raise RobotLoadError(f"robot.path: {path.name} has a floating base: bodies {loose} are not attached "
+                             f"to {base.name()!r}")
+    return instance, efforts
+
+
+def _add_actuators_and_payload(plant, instance, efforts: dict, ee_frame_name: str, payload_mass: float):
+    from pydrake.multibody.tree import SpatialInertia
+
+    for joint_index in plant.GetJointIndices(instance):
+        joint = plant.get_joint(joint_index)
+        if joint.num_velocities() == 1 and not _has_actuator(plant, joint):
+            plant.AddJointActuator(f"{joint.name()}_actuator", joint, math.inf)
+    if payload_mass > 0:
+        frame = _frame(plant, ee_frame_name)
+        payload = plant.AddRigidBody("payload", instance, SpatialInertia.SolidSphereWithMass(payload_mass, 0.02))
+        plant.WeldFrames(frame, payload.body_frame())
+
+
+def _has_actuator(plant, joint) -> bool:
+    return any(plant.get_joint_actuator(a).joint().index() == joint.index()
+               for a in plant.GetJointActuatorIndices())
+
+
+def _frame(plant, name: str):
+    if not plant.HasFrameNamed(name):
+        from pydrake.multibody.tree import FrameIndex
+
+        names = sorted({plant.get_frame(FrameIndex(i)).name() for i in range(plant.num_frames())} - {""})
+        raise RobotLoadError(f"robot.end_effector_frame: no frame {name!r} in the model (frames: {names})")
+    return plant.GetFrameByName(name)
+
+
+def build_robot_plant(config: RobotConfig, true_plant: bool, gravity: bool = True, plant=None,
+                      drop_collisions: bool = False):
+    """A finalized plant (or ``plant``, then finalized) of the resolved ``config``.
+
+    ``true_plant``: with the model error; ``gravity=False``: gravity off (for the linearisation of
+    the nominal model, docs/theory.md §6).
+    """
+    from pydrake.multibody.plant import MultibodyPlant
+
+    config = config if config.end_effector_frame is not None else config.resolved()
+    plant = MultibodyPlant(0.0) if plant is None else plant
+    if config.preset == "two_link":
+        from systems.arm import ArmParameters, add_arm
+
+        params = _two_link_parameters(config, true_plant)
+        add_arm(plant, params)
+        efforts = {}
+        instance = plant.GetModelInstanceByName("arm")
+        if not gravity:
+            plant.mutable_gravity_field().set_gravity_vector(np.zeros(3))
+    else:
+        instance, efforts = _add_from_file(plant, config, true_plant, drop_collisions)
+        _frame(plant, config.end_effector_frame)
+        _add_actuators_and_payload(plant, instance, efforts, config.end_effector_frame,
+                                   config.payload_mass if true_plant else 0.0)
+        plant.mutable_gravity_field().set_gravity_vector(np.asarray(config.gravity) if gravity else np.zeros(3))
+    plant.Finalize()
+    return plant, efforts
+
+
+def _two_link_parameters(config: RobotConfig, true_plant: bool):
+    from systems.arm import ArmParameters
+
+    params = ArmParameters() if config.q0 is None else ArmParameters(q0=config.q0)
+    if config.gravity is not None:
+        params = replace(params, gravity=config.gravity)
+    if true_plant:
+        for name in config.scaled_links:
+            if not (name.startswith("link") and name[4:].isdigit() and 1 <= int(name[4:]) <= params.n_joints):
+                raise RobotLoadError(f"robot.scaled_links: the two_link arm has links link1..link{params.n_joints}, "
+                                     f"got {name!r}")
+            params = params.scaled(int(name[4:]) - 1, config.mass_scale, config.inertia_scale)
+    return params
+
+
+@dataclass(eq=False)
+class RobotModel:
+    """The loaded robot: true and nominal plants (finalized, continuous, no SceneGraph) and its data.
+
+    Attributes:
+        config: the resolved :class:`RobotConfig`.
+        true_plant: the simulated robot (model error applied).
+        nominal_plant: the controller's model (the file as written), with gravity.
+        nominal_gravity_free: the same without gravity (linearisation, docs/theory.md §6).
+        n: number of actuated joints; q0 (n,) [rad]; tau_limits (n,) [N m] from the file (inf if none).
+        joint_names: the n joints, in the plants' position order.
+    """
+
+    config: RobotConfig
+    true_plant: object
+    nominal_plant: object
+    nominal_gravity_free: object
+    q0: np.ndarray
+    tau_limits: np.ndarray
+    joint_names: tuple
+    _contexts: dict = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return int(self.nominal_plant.num_positions())
+
+    @property
+    def end_effector_frame(self) -> str:
+        return self.config.end_effector_frame
+
+    def _context(self, plant, q):
+        key = id(plant)
+        if key not in self._contexts:
+            self._contexts[key] = plant.CreateDefaultContext()
+        context = self._contexts[key]
+        q = np.asarray(q, dtype=float)
+        if q.shape != (self.n,):
+            raise ValueError(f"q must have shape ({self.n},), got shape {q.shape}")
+        plant.SetPositions(context, q)
+        return context
+
+    def gravity_torque(self, q) -> np.ndarray:
+        """Nominal ``G_hat(q)`` (n,) [N m] = ``-CalcGravityGeneralizedForces`` (holds the arm)."""
+        context = self._context(self.nominal_plant, q)
+        return -np.asarray(self.nominal_plant.CalcGravityGeneralizedForces(context), dtype=float)
+
+    def mass_matrix(self, q, true_plant: bool = False) -> np.ndarray:
+        plant = self.true_plant if true_plant else self.nominal_plant
+        return np.asarray(plant.CalcMassMatrix(self._context(plant, q)), dtype=float)
+
+    def end_effector_pose(self, q):
+        """World pose (``RigidTransform``) of the end-effector frame of the nominal plant at ``q``."""
+        plant = self.nominal_plant
+        context = self._context(plant, q)
+        return plant.GetFrameByName(self.end_effector_frame).CalcPoseInWorld(context)
+
+
+def load_robot(config: RobotConfig | None = None, n_joints: int | None = None) -> RobotModel:
+    """Build the true and nominal plants of ``config`` (default: ``two_link``).
+
+    ``n_joints``: the joint count another part of the configuration expects (e.g. gains); a
+    mismatch raises :class:`RobotLoadError` naming both.
+    """
+    config = (RobotConfig() if config is None else config).resolved()
+    nominal, efforts = build_robot_plant(config, true_plant=False)
+    true, _ = build_robot_plant(config, true_plant=True)
+    gravity_free, _ = build_robot_plant(config, true_plant=False, gravity=False)
+    n = nominal.num_positions()
+    if nominal.num_actuated_dofs() != n or nominal.num_velocities() != n:
+        raise RobotLoadError(f"robot.path: expected one actuator per joint, got {n} positions, "
+                             f"{nominal.num_velocities()} velocities and {nominal.num_actuated_dofs()} actuators")
+    joints = [nominal.get_joint(j) for j in nominal.GetJointIndices() if nominal.get_joint(j).num_positions() == 1]
+    joints.sort(key=lambda j: j.position_start())
+    names = tuple(j.name() for j in joints)
+    if n_joints is not None and int(n_joints) != n:
+        raise RobotLoadError(f"robot: the configuration expects {n_joints} joints, the model has {n} ({list(names)})")
+    if config.q0 is None:
+        q0 = np.asarray(nominal.GetDefaultPositions(), dtype=float)
+        if config.preset == "two_link":
+            from systems.arm import ArmParameters
+
+            q0 = np.asarray(ArmParameters().q0)
+    else:
+        q0 = np.asarray(config.q0, dtype=float)
+    if q0.shape != (n,):
+        raise RobotLoadError(f"robot.q0: expected {n} entries (one per joint {list(names)}), got {q0.size}")
+    limits = np.array([efforts.get(name, math.inf) for name in names])
+    if config.tau_max is not None:
+        tau = np.broadcast_to(np.asarray(config.tau_max, dtype=float), np.shape(config.tau_max) or (n,))
+        if tau.shape != (n,):
+            raise RobotLoadError(f"robot.tau_max: expected a scalar or {n} entries, got {tau.size}")
+        limits = tau.astype(float).copy()
+    return RobotModel(config=config, true_plant=true, nominal_plant=nominal, nominal_gravity_free=gravity_free,
+                      q0=q0, tau_limits=limits, joint_names=names)
+
+
+def add_robot_to_builder(builder, config: RobotConfig, true_plant: bool = True):
+    """Plant + SceneGraph in ``builder`` for visualisation (collision geometry dropped: Drake
+    refuses the Panda's .stl collision meshes); returns ``(plant, scene_graph)``."""
+    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+
+    config = config.resolved() if config.end_effector_frame is None else config
+    if config.preset == "two_link":
+        from systems.arm import add_arm_to_builder
+
+        return add_arm_to_builder(builder, _two_link_parameters(config, true_plant), 0.0)
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
+    build_robot_plant(config, true_plant, plant=plant, drop_collisions=True)
+    return plant, scene_graph
