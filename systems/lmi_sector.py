@@ -1,0 +1,390 @@
+"""Sector-form LMI design of the bounded DOB gains: one LMI for any n (docs/theory.md §11).
+
+The vertex form (docs/theory.md §7, ``systems.lmi``) needs one LMI per saturation vertex, 2^n of
+them (128 for a 7-joint arm, each ~56 x 56; one solve takes minutes). The generalised sector
+condition for the dead-zone (Tarbouriech, Garcia, Gomes da Silva Jr., Queinnec, *Stability and
+Stabilization of Linear Systems with Saturating Actuators*, Springer 2011, Lemma 1.6) needs one.
+
+Loop: ``u = sat(v) = v - psi``, ``psi = dz(v)``, ``v = K1 xi + K2 Uf (w + w~)``. Sector condition
+(hypothesis checked on the region below): if ``|(v - G xi)_i| <= tau_i`` for all i then
+``psi' S (psi - G xi) <= 0`` for every diagonal ``S > 0``. With ``z = [xi; w~; w; delta; psi]``,
+``Y2 = Gamma K2 Uf``, ``Y3 = Y2 + Uf``, ``Aw = Wf + K3 Uf``::
+
+    M = [[Phi + Gamma K1, Y2, Y3, 0, -Gamma],
+         [0,              Aw, 0,  -I, 0     ]]
+    W = blkdiag(lam P1, lam P2, mu_w I, mu_d I, 2 S),  W(psi, xi) = -S G,  W(xi, psi) = -G' S
+    certificate:  W - M' blkdiag(P1, P2) M >= 0,       wbar^2 mu_w + dbar^2 mu_d <= 1 - lam
+    region:       sqrt((K1 - G)_i Q1 (K1 - G)_i' + (K2 Uf)_i P2^-1 (K2 Uf)_i') + wbar |(K2 Uf)_i| <= tau_i
+
+With ``V = xi' P1 xi + w~' P2 w~`` this gives ``V(k+1) <= lam V(k) + mu_w |w|^2 + mu_d |delta|^2
+<= 1`` on ``E = {V <= 1}``: ``E`` is invariant, and ``|Cz xi| <= sqrt(lambda_max(Cz Q1 Cz'))``
+(``Q1 = P1^-1``). Synthesis by the congruence ``diag(Q1, I, I, I, S^-1)`` with ``Y = K1 Q1``,
+``X2 = (K1 - G) Q1``, ``U = S^-1`` (linear at fixed ``lam``; ``K2``, ``K3`` fixed beforehand), a
+line search over ``lam``. Every design is re-checked with numpy in original units
+(:meth:`SectorDesign.verify`); an uncertified design raises.
+
+With ``V1 = K1 - G`` (exported), the sector certificate is also a vertex certificate of §7:
+``psi = (I - D) G xi`` zeroes the sector term at every vertex D (:meth:`SectorDesign.as_vertex_design`).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from systems.lmi import CertificateError, DobDesign, LmiInfeasibleError
+
+__all__ = ["SectorDesign", "SectorCertificate", "design_dob_gains_sector", "sector_lmi_matrix"]
+
+
+def _sym(matrix: np.ndarray) -> np.ndarray:
+    return 0.5 * (matrix + matrix.T)
+
+
+def _scaled_min_eig(matrix: np.ndarray) -> float:
+    """Min eigenvalue of ``D^-1/2 X D^-1/2`` with ``D = diag(X)`` (scale-free positivity test)."""
+    d = np.sqrt(np.maximum(np.abs(np.diag(matrix)), 1e-300))
+    return float(np.linalg.eigvalsh(_sym(matrix / np.outer(d, d)))[0])
+
+
+def _blkdiag(*blocks: np.ndarray) -> np.ndarray:
+    size = sum(b.shape[0] for b in blocks)
+    out = np.zeros((size, size))
+    k = 0
+    for b in blocks:
+        out[k:k + b.shape[0], k:k + b.shape[0]] = b
+        k += b.shape[0]
+    return out
+
+
+def sector_lmi_matrix(Phi, Gamma, Wf, Uf, K1, K2, K3, G, S, P1, P2, lam, mu_w, mu_d) -> np.ndarray:
+    """``W - M' blkdiag(P1, P2) M`` of the sector certificate (module docstring), original units;
+    ``S`` is the diagonal (vector). Positive semidefinite iff the dissipation inequality holds."""
+    N, m = Gamma.shape
+    r = Uf.shape[1]
+    Y2 = Gamma @ K2 @ Uf
+    top = np.hstack([Phi + Gamma @ K1, Y2, Y2 + Uf, np.zeros((N, r)), -Gamma])
+    bottom = np.hstack([np.zeros((r, N)), Wf + K3 @ Uf, np.zeros((r, r)), -np.eye(r), np.zeros((r, m))])
+    M = np.vstack([top, bottom])
+    S = np.diag(np.asarray(S, dtype=float))
+    W = _blkdiag(lam * P1, lam * P2, mu_w * np.eye(r), mu_d * np.eye(r), 2.0 * S)
+    W[-m:, :N] = -S @ G
+    W[:N, -m:] = -(S @ G).T
+    return _sym(W - M.T @ _blkdiag(P1, P2) @ M)
+
+
+@dataclass(frozen=True)
+class SectorCertificate:
+    """Numpy re-check of a sector design (original units): ``lmi_min_eigenvalue`` of the
+    Jacobi-scaled ``W - M' Pbar M`` (> 0), ``budget_margin`` = 1 - lam - wbar^2 mu_w - dbar^2 mu_d
+    (>= 0), ``linear_region_margins`` tau_i - max |(v - G xi)_i| over E and |w| <= wbar (> 0), the
+    spectral radii of the unsaturated loop ``Phi + Gamma K1`` and of the observer (< 1), the bound."""
+
+    lmi_min_eigenvalue: float
+    budget_margin: float
+    linear_region_margins: tuple
+    closed_loop_spectral_radius: float
+    observer_spectral_radius: float
+    min_S: float
+    bound_recomputed: float
+    passed: bool = True
+
+
+@dataclass(frozen=True, eq=False)
+class SectorDesign:
+    """Gains of the bounded DOB with a sector certificate; the attributes ``DobController.from_design``
+    reads (K1, K2, K3, Wf, Uf, tau_max) plus everything needed to re-check it. ``V1 = K1 - G``."""
+
+    K1: np.ndarray
+    K2: np.ndarray
+    K3: np.ndarray
+    V1: np.ndarray
+    V2: np.ndarray
+    Wf: np.ndarray
+    Uf: np.ndarray
+    Phi: np.ndarray
+    Gamma: np.ndarray
+    Q1: np.ndarray
+    P1: np.ndarray
+    P2: np.ndarray
+    G: np.ndarray
+    Ssec: np.ndarray          # (n,) diagonal of the sector multiplier S
+    lam: float
+    mu_w: float
+    mu_d: float
+    wbar: float
+    dbar: float
+    tau_max: np.ndarray
+    Cz: np.ndarray
+    bound: float
+    solver: str
+    solve_time_s: float
+    n_solves: int
+    lam_history: tuple = ()
+    certificate_form: str = "sector"
+
+    def check(self) -> tuple[SectorCertificate, list[str]]:
+        """Every condition recomputed with numpy; the certificate and the list of failures."""
+        failures = []
+        L = sector_lmi_matrix(self.Phi, self.Gamma, self.Wf, self.Uf, self.K1, self.K2, self.K3, self.G,
+                              self.Ssec, self.P1, self.P2, self.lam, self.mu_w, self.mu_d)
+        lmi_min = _scaled_min_eig(L)
+        if not lmi_min > 0:
+            failures.append(f"sector LMI W - M' Pbar M not positive definite (min scaled eigenvalue {lmi_min:.3e})")
+        positive = [float(np.linalg.eigvalsh(_sym(self.P1))[0]), float(np.linalg.eigvalsh(_sym(self.P2))[0]),
+                    float(np.min(self.Ssec)), self.mu_w, self.mu_d]
+        if not (min(positive) > 0 and 0 < self.lam < 1):
+            failures.append(f"P1, P2, S, mu_w, mu_d must be positive and 0 < lam < 1, got min eig P1 "
+                            f"{positive[0]:.3e}, P2 {positive[1]:.3e}, min S {positive[2]:.3e}, mu {positive[3:]}, "
+                            f"lam {self.lam}")
+        budget = 1.0 - self.lam - self.wbar ** 2 * self.mu_w - self.dbar ** 2 * self.mu_d
+        if budget < -1e-9:
+            failures.append(f"budget wbar^2 mu_w + dbar^2 mu_d <= 1 - lam violated by {-budget:.3e}")
+        c = self.K2 @ self.Uf
+        Q1 = np.linalg.inv(self.P1)
+        P2_inv = np.linalg.inv(self.P2)
+        V1 = self.K1 - self.G
+        margins = []
+        for i in range(self.Gamma.shape[1]):
+            reach = math.sqrt(max(0.0, float(V1[i] @ Q1 @ V1[i] + c[i] @ P2_inv @ c[i]))) \
+                + self.wbar * float(np.linalg.norm(c[i]))
+            margins.append(float(self.tau_max[i] - reach))
+            if not margins[-1] > 0:
+                failures.append(f"region of joint {i}: |(v - G xi)_{i}| can reach {reach:.4g} > tau_max {self.tau_max[i]:g}")
+        closed = float(np.max(np.abs(np.linalg.eigvals(self.Phi + self.Gamma @ self.K1))))
+        observer = float(np.max(np.abs(np.linalg.eigvals(self.Wf + self.K3 @ self.Uf))))
+        if not (closed < 1 and observer < 1):
+            failures.append(f"spectral radius of Phi + Gamma K1 {closed:.5f}, of Wf + K3 Uf {observer:.5f} (must be < 1)")
+        bound = math.sqrt(max(0.0, float(np.linalg.eigvalsh(_sym(self.Cz @ Q1 @ self.Cz.T))[-1])))
+        if bound > self.bound * (1 + 1e-6) + 1e-12:
+            failures.append(f"bound recomputed {bound:.6g} exceeds the reported {self.bound:.6g}")
+        certificate = SectorCertificate(lmi_min, float(budget), tuple(margins), closed, observer,
+                                        float(np.min(self.Ssec)), bound, not failures)
+        return certificate, failures
+
+    def verify(self) -> SectorCertificate:
+        """The numpy re-check; raises ``systems.lmi.CertificateError`` naming what failed."""
+        certificate, failures = self.check()
+        if failures:
+            raise CertificateError("sector DOB certificate failed: " + "; ".join(failures))
+        return certificate
+
+    def as_vertex_design(self) -> DobDesign:
+        """The same gains and Lyapunov data as a vertex-form ``DobDesign`` (``V1 = K1 - G``); its
+        ``verify()`` checks all 2^n vertex LMIs of docs/theory.md §7 (practical for small n)."""
+        return DobDesign(K1=self.K1, K2=self.K2, K3=self.K3, V1=self.V1, V2=self.V2, Wf=self.Wf, Uf=self.Uf,
+                         Phi=self.Phi, Gamma=self.Gamma, Q1=self.Q1, P1=self.P1, P2=self.P2, lam=self.lam,
+                         mu_w=self.mu_w, mu_d=self.mu_d, wbar=self.wbar, dbar=self.dbar, tau_max=self.tau_max,
+                         Cz=self.Cz, bound=self.bound, solver=self.solver, solve_time_s=self.solve_time_s,
+                         n_solves=self.n_solves)
+
+    def to_json_dict(self) -> dict:
+        def lst(a):
+            return np.asarray(a, dtype=float).tolist()
+
+        keys = ("Phi", "Gamma", "Wf", "Uf", "K1", "K2", "K3", "V1", "V2", "P1", "P2", "G", "tau_max", "Cz")
+        return {"certificate": "sector", **{k: lst(getattr(self, k)) for k in keys},
+                "Ssec": lst(np.diag(self.Ssec)), "lam": self.lam, "mu_w": self.mu_w, "mu_d": self.mu_d,
+                "wbar": self.wbar, "dbar": self.dbar, "bound": self.bound, "solver": self.solver,
+                "solve_time_s": self.solve_time_s, "n_solves": self.n_solves,
+                "ellipsoid": "xi' P1 xi + w~' P2 w~ <= 1",
+                "inequality": "W - M' blkdiag(P1, P2) M >= 0 with W(psi, xi) = -Ssec G (docs/theory.md §11)"}
+
+
+# ----------------------------------------------------------------------------------------------
+# synthesis (scaled coordinates: xi = Sx xi_s, w = wbar w_n, delta = dbar delta_n)
+# ----------------------------------------------------------------------------------------------
+class _Layout:
+    """Packing of the decision variables (symmetric: upper triangle) into one vector."""
+
+    def __init__(self):
+        self.slots, self.size = {}, 0
+
+    def add(self, name: str, shape: tuple, symmetric: bool = False, diagonal: bool = False):
+        count = shape[0] * (shape[0] + 1) // 2 if symmetric else shape[0] if diagonal else int(np.prod(shape))
+        self.slots[name] = (self.size, count, shape, symmetric, diagonal)
+        self.size += count
+
+    def unpack(self, x: np.ndarray) -> dict:
+        out = {}
+        for name, (start, count, shape, symmetric, diagonal) in self.slots.items():
+            values = x[start:start + count]
+            if symmetric:
+                M = np.zeros(shape)
+                M[np.triu_indices(shape[0])] = values
+                out[name] = M + np.triu(M, 1).T
+            elif diagonal:
+                out[name] = np.diag(values)
+            else:
+                out[name] = values.reshape(shape) if len(shape) > 0 else float(values[0])
+        return out
+
+
+def _program(layout: _Layout, matrices: list, vectors: list, objective: str):
+    """A Drake MathematicalProgram with one LMI per affine matrix function in ``matrices`` and
+    ``vector(x) >= 0`` for each affine vector function in ``vectors``; minimise ``objective``."""
+    from pydrake.solvers import MathematicalProgram
+
+    prog = MathematicalProgram()
+    x = prog.NewContinuousVariables(layout.size, "x")
+    zero = np.zeros(layout.size)
+    probes = [layout.unpack(zero)]
+    for i in range(layout.size):
+        e = zero.copy()
+        e[i] = 1.0
+        probes.append(layout.unpack(e))
+    for assemble in matrices:
+        F0 = _sym(assemble(probes[0]))
+        F, used = [F0], []
+        for i in range(layout.size):
+            Fi = _sym(assemble(probes[i + 1])) - F0
+            if np.any(Fi != 0.0):
+                F.append(Fi)
+                used.append(i)
+        prog.AddLinearMatrixInequalityConstraint(F, x[used])
+    for assemble in vectors:
+        b0 = np.atleast_1d(assemble(probes[0]))
+        A = np.column_stack([np.atleast_1d(assemble(p)) - b0 for p in probes[1:]])
+        prog.AddLinearConstraint(A, -b0, np.full(b0.size, np.inf), x)
+    prog.AddLinearCost(np.eye(layout.size)[layout.slots[objective][0]], 0.0, x)
+    return prog, x
+
+
+def _solve_at(data: dict, lam: float, solver, eps: float = 1e-7):
+    """One synthesis at fixed ``lam``; the unpacked variables or None (infeasible)."""
+    from pydrake.solvers import SolverOptions
+
+    Phi, Gamma, Uf, AwF, Y2, Y3w, c, s, Cz = (data[k] for k in ("Phi", "Gamma", "Uf", "Aw", "Y2", "Y3w", "c", "s", "Cz"))
+    N, m = Gamma.shape
+    r = Uf.shape[1]
+    ratio_d = data["dbar"]
+    layout = _Layout()
+    layout.add("Q1", (N, N), symmetric=True)
+    layout.add("P2", (r, r), symmetric=True)
+    layout.add("Y", (m, N))
+    layout.add("X2", (m, N))
+    layout.add("U", (m,), diagonal=True)
+    layout.add("R", (m, m), symmetric=True)
+    layout.add("mu_w", ())
+    layout.add("mu_d", ())
+    layout.add("gz", ())
+    I_r = np.eye(r)
+
+    def certificate(v):
+        Q1, P2, Y, X2, U = v["Q1"], v["P2"], v["Y"], v["X2"], v["U"]
+        W = _blkdiag(lam * Q1, lam * P2, v["mu_w"] * I_r, v["mu_d"] * I_r, 2.0 * U)
+        W[-m:, :N] = X2 - Y
+        W[:N, -m:] = (X2 - Y).T
+        top = np.hstack([Phi @ Q1 + Gamma @ Y, Y2, Y3w, np.zeros((N, r)), -Gamma @ U])
+        bottom = np.hstack([np.zeros((r, N)), P2 @ AwF, np.zeros((r, r)), -ratio_d * P2, np.zeros((r, m))])
+        C = np.vstack([top, bottom])
+        big = np.block([[W, C.T], [C, _blkdiag(Q1, P2)]])
+        return big - eps * np.eye(big.shape[0])
+
+    def linear(v):   # the budget, R_ii <= 1 (region), S > 0, mu > 0
+        return np.concatenate([[1.0 - lam - v["mu_w"] - v["mu_d"]], 1.0 - np.diag(v["R"]),
+                               np.diag(v["U"]) - eps, [v["mu_w"] - eps, v["mu_d"] - eps]])
+
+    def region(v):   # every joint in one LMI: R >= D^-1 [X2 c] blkdiag(Q1, P2)^-1 [X2 c]' D^-1, R_ii <= 1
+        Xs, cs = v["X2"] / s[:, None], c / s[:, None]
+        return np.block([[v["R"], Xs, cs], [Xs.T, v["Q1"], np.zeros((N, r))], [cs.T, np.zeros((r, N)), v["P2"]]])
+
+    def performance(v):
+        return v["gz"] * np.eye(Cz.shape[0]) - Cz @ v["Q1"] @ Cz.T
+
+    prog, x = _program(layout, [certificate, region, performance], [linear], "gz")
+    options = SolverOptions()
+    options.SetOption(solver.solver_id(), "chordal_decomposition_compact", False)
+    result = solver.Solve(prog, None, options)
+    if not result.is_success():
+        return None
+    values = np.asarray(result.GetSolution(x), dtype=float)
+    return layout.unpack(values) if np.all(np.isfinite(values)) else None
+
+
+def _state_scale(Gamma: np.ndarray) -> np.ndarray:
+    """Positions 1, velocities |Gamma_v| / |Gamma_q| (~2 / T): balances the two halves of xi."""
+    N, m = Gamma.shape
+    ratio = np.linalg.norm(Gamma[m:]) / np.linalg.norm(Gamma[:m])
+    return np.concatenate([np.ones(m), np.full(N - m, ratio)])
+
+
+def design_dob_gains_sector(Phi, Gamma, Wf, Uf, K2, V2, K3, tau_max, wbar: float, dbar: float, Cz=None,
+                            solver: str = "clarabel", lams=None) -> SectorDesign:
+    """Certified sector-form design of K1 (and G, S): minimise the position-error bound.
+
+    Args: ``Phi`` (N, N), ``Gamma`` (N, n), ``Wf`` (r, r), ``Uf`` (N, r), ``K2`` = ``V2`` (n, N),
+    ``K3`` (r, N) (fixed, e.g. by pole placement), ``tau_max`` (n,) [N m], ``wbar`` > 0, ``dbar`` >= 0
+    [w units], ``Cz`` (p, N) (default: the position rows). ``lams``: the trial values of ``lam``
+    (three of them are followed by one parabolic step); default (0.6, 0.75, 0.9) for n <= 4 and the
+    single value 0.75 above (one solve: the optimum sits at lam ~ 0.75 for the arms tried and the
+    bound is flat around it, docs/decisions.md). Raises ``systems.lmi.LmiInfeasibleError``
+    when no trial is feasible, ``CertificateError`` when the numpy re-check fails.
+    """
+    from pydrake.solvers import ClarabelSolver
+
+    Phi, Gamma, Wf, Uf, K2, K3 = (np.asarray(a, dtype=float) for a in (Phi, Gamma, Wf, Uf, K2, K3))
+    N, m = Gamma.shape
+    tau_max = np.broadcast_to(np.asarray(tau_max, dtype=float), (m,)).copy()
+    Cz = np.hstack([np.eye(m), np.zeros((m, N - m))]) if Cz is None else np.asarray(Cz, dtype=float)
+    wbar, dbar = float(wbar), float(dbar)
+    lams = ((0.6, 0.75, 0.9) if m <= 4 else (0.75,)) if lams is None else tuple(float(v) for v in lams)
+    if not lams or not all(0.0 < v < 1.0 for v in lams):
+        raise ValueError(f"lams must be values in (0, 1), got {lams}")
+    if not (wbar > 0 and dbar >= 0):
+        raise ValueError(f"wbar must be > 0 and dbar >= 0, got wbar = {wbar}, dbar = {dbar}")
+    c = K2 @ Uf
+    s = tau_max - wbar * np.linalg.norm(c, axis=1)
+    if np.any(s <= 0):
+        raise LmiInfeasibleError(f"tau_max too small for wbar = {wbar:g}: tau_max - wbar |(K2 Uf)_i| = {s.tolist()}")
+    if solver != "clarabel":
+        raise ValueError(f"solver must be 'clarabel' for the sector design (SCS is never trusted), got {solver!r}")
+    Sx = _state_scale(Gamma)
+    inv = 1.0 / Sx
+    Y2 = Gamma @ K2 @ Uf
+    data = {"Phi": inv[:, None] * Phi * Sx[None, :], "Gamma": inv[:, None] * Gamma, "Uf": inv[:, None] * Uf,
+            "Aw": Wf + K3 @ Uf, "Y2": inv[:, None] * Y2, "Y3w": wbar * inv[:, None] * (Y2 + Uf), "c": c,
+            "s": s * (1.0 - 1e-5), "Cz": Cz * Sx[None, :], "dbar": dbar if dbar > 0 else 1e-9}
+    engine = ClarabelSolver()
+    start = time.perf_counter()
+    history, solutions = [], {}
+
+    def trial(lam: float) -> float:
+        v = _solve_at(data, lam, engine)
+        value = math.inf if v is None else math.sqrt(max(v["gz"], 0.0))
+        history.append((float(lam), value))
+        if v is not None:
+            solutions[float(lam)] = v
+        return value
+
+    values = [trial(lam) for lam in lams]
+    finite = [(f, l) for f, l in zip(values, lams) if math.isfinite(f)]
+    if not finite:
+        raise LmiInfeasibleError(f"sector LMI infeasible at lam = {list(lams)} (wbar = {wbar:g}, dbar = {dbar:g})")
+    if len(finite) == 3:
+        (f0, l0), (f1, l1), (f2, l2) = finite
+        denominator = (l1 - l0) * (f1 - f2) - (l1 - l2) * (f1 - f0)
+        if denominator != 0:
+            step = l1 - 0.5 * ((l1 - l0) ** 2 * (f1 - f2) - (l1 - l2) ** 2 * (f1 - f0)) / denominator
+            if min(lams) < step < max(lams):
+                trial(step)
+    lam = min(solutions, key=lambda key: solutions[key]["gz"])
+    v = solutions[lam]
+    elapsed = time.perf_counter() - start
+    Q1_s = v["Q1"]
+    K1_s = np.linalg.solve(Q1_s, v["Y"].T).T
+    G_s = np.linalg.solve(Q1_s, (v["Y"] - v["X2"]).T).T
+    Q1 = Sx[:, None] * Q1_s * Sx[None, :]
+    K1, G = K1_s * inv[None, :], G_s * inv[None, :]
+    P1 = np.linalg.inv(_sym(Q1))
+    bound = math.sqrt(max(0.0, float(np.linalg.eigvalsh(_sym(Cz @ Q1 @ Cz.T))[-1])))
+    design = SectorDesign(K1=K1, K2=K2, K3=K3, V1=K1 - G, V2=np.asarray(V2, dtype=float), Wf=Wf, Uf=Uf, Phi=Phi,
+                          Gamma=Gamma, Q1=_sym(Q1), P1=_sym(P1), P2=_sym(v["P2"]), G=G, Ssec=1.0 / np.diag(v["U"]),
+                          lam=float(lam), mu_w=float(v["mu_w"]) / wbar ** 2,
+                          mu_d=float(v["mu_d"]) / (dbar ** 2 if dbar > 0 else 1e-18), wbar=wbar, dbar=dbar,
+                          tau_max=tau_max, Cz=Cz, bound=bound * (1 + 1e-9), solver=solver, solve_time_s=elapsed,
+                          n_solves=len(history), lam_history=tuple(history))
+    design.verify()
+    return design
