@@ -20,6 +20,7 @@ from systems.arm import ArmParameters
 from systems.environment import ConstantProfile, Profile, SinusoidProfile, StepProfile
 from systems.exosystem import ExosystemConfig
 from systems.qlearning import ExplorationConfig, LearnerConfig
+from systems.robot import RobotConfig
 from systems.validation import require_choice, require_finite, require_nonnegative, require_positive
 
 PAPER_PERIOD_STEPS = 2.0 * math.pi / 5e-4  # eq. (69): one period of Ce(k), in samples
@@ -206,6 +207,7 @@ class ScenarioConfig:
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     pd: PdConfig = field(default_factory=PdConfig)
     faults: FaultConfig = field(default_factory=FaultConfig)
+    robot: RobotConfig = field(default_factory=RobotConfig)   # which arm (two_link: ``arm`` / ``nominal_arm``)
     integrator_accuracy: float = 1e-6
     reference_filter_hz: float | None = 2.0
     max_joint_speed: float = 100.0
@@ -294,7 +296,8 @@ class ScenarioConfig:
 
 _SECTIONS = {"environment": EnvironmentConfig, "exosystem": ExosystemConfig, "learner": LearnerConfig,
              "exploration": ExplorationConfig, "arm": ArmParameters, "nominal_arm": ArmParameters, "dob": DobConfig,
-             "disturbance": DisturbanceConfig, "pd": PdConfig, "faults": FaultConfig}
+             "disturbance": DisturbanceConfig, "pd": PdConfig, "faults": FaultConfig,
+             "robot": RobotConfig}
 
 CartesianConfig = ScenarioConfig  # the Cartesian loop reads a subset of the scenario
 

@@ -311,8 +311,26 @@ def _state_scale(Gamma: np.ndarray) -> np.ndarray:
     return np.concatenate([np.ones(m), np.full(N - m, ratio)])
 
 
+def _recover(v: dict, lam: float, Sx: np.ndarray, data: dict, history: list, start: float) -> SectorDesign:
+    """Gains and certificate in original units from a scaled solution (module docstring)."""
+    inv = 1.0 / Sx
+    wbar, dbar, Cz = data["wbar"], data["dbar_orig"], data["Cz_orig"]
+    Q1_s = v["Q1"]
+    K1 = np.linalg.solve(Q1_s, v["Y"].T).T * inv[None, :]
+    G = np.linalg.solve(Q1_s, (v["Y"] - v["X2"]).T).T * inv[None, :]
+    Q1 = _sym(Sx[:, None] * Q1_s * Sx[None, :])
+    bound = math.sqrt(max(0.0, float(np.linalg.eigvalsh(_sym(Cz @ Q1 @ Cz.T))[-1])))
+    return SectorDesign(K1=K1, K2=data["K2"], K3=data["K3"], V1=K1 - G, V2=data["V2"], Wf=data["Wf"],
+                        Uf=data["Uf_orig"], Phi=data["Phi_orig"], Gamma=data["Gamma_orig"], Q1=Q1,
+                        P1=_sym(np.linalg.inv(Q1)), P2=_sym(v["P2"]), G=G, Ssec=1.0 / np.diag(v["U"]),
+                        lam=float(lam), mu_w=float(v["mu_w"]) / wbar ** 2,
+                        mu_d=float(v["mu_d"]) / (dbar ** 2 if dbar > 0 else 1e-18), wbar=wbar, dbar=dbar,
+                        tau_max=data["tau_max"], Cz=Cz, bound=bound * (1 + 1e-9), solver=data["solver"],
+                        solve_time_s=time.perf_counter() - start, n_solves=len(history), lam_history=tuple(history))
+
+
 def design_dob_gains_sector(Phi, Gamma, Wf, Uf, K2, V2, K3, tau_max, wbar: float, dbar: float, Cz=None,
-                            solver: str = "clarabel", lams=None) -> SectorDesign:
+                            solver: str = "clarabel", lams=None, region_margin: float = 1e-3) -> SectorDesign:
     """Certified sector-form design of K1 (and G, S): minimise the position-error bound.
 
     Args: ``Phi`` (N, N), ``Gamma`` (N, n), ``Wf`` (r, r), ``Uf`` (N, r), ``K2`` = ``V2`` (n, N),
@@ -320,7 +338,9 @@ def design_dob_gains_sector(Phi, Gamma, Wf, Uf, K2, V2, K3, tau_max, wbar: float
     [w units], ``Cz`` (p, N) (default: the position rows). ``lams``: the trial values of ``lam``
     (three of them are followed by one parabolic step); default (0.6, 0.75, 0.9) for n <= 4 and the
     single value 0.75 above (one solve: the optimum sits at lam ~ 0.75 for the arms tried and the
-    bound is flat around it, docs/decisions.md). Raises ``systems.lmi.LmiInfeasibleError``
+    bound is flat around it, docs/decisions.md). ``region_margin``: the region LMI is solved with
+    ``tau_i - wbar |(K2 Uf)_i|`` reduced by this fraction (Clarabel meets it to ~1e-4 relative; the
+    numpy re-check is exact), 1e-2 on a second try if the re-check fails. Raises ``systems.lmi.LmiInfeasibleError``
     when no trial is feasible, ``CertificateError`` when the numpy re-check fails.
     """
     from pydrake.solvers import ClarabelSolver
@@ -346,7 +366,10 @@ def design_dob_gains_sector(Phi, Gamma, Wf, Uf, K2, V2, K3, tau_max, wbar: float
     Y2 = Gamma @ K2 @ Uf
     data = {"Phi": inv[:, None] * Phi * Sx[None, :], "Gamma": inv[:, None] * Gamma, "Uf": inv[:, None] * Uf,
             "Aw": Wf + K3 @ Uf, "Y2": inv[:, None] * Y2, "Y3w": wbar * inv[:, None] * (Y2 + Uf), "c": c,
-            "s": s * (1.0 - 1e-5), "Cz": Cz * Sx[None, :], "dbar": dbar if dbar > 0 else 1e-9}
+            "s": s * (1.0 - float(region_margin)), "Cz": Cz * Sx[None, :], "dbar": dbar if dbar > 0 else 1e-9,
+            "K2": K2, "K3": K3, "V2": np.asarray(V2, dtype=float), "Wf": Wf, "Uf_orig": Uf, "Phi_orig": Phi,
+            "Gamma_orig": Gamma, "Cz_orig": Cz, "tau_max": tau_max, "wbar": wbar, "dbar_orig": dbar,
+            "solver": solver}
     engine = ClarabelSolver()
     start = time.perf_counter()
     history, solutions = [], {}
@@ -360,6 +383,9 @@ def design_dob_gains_sector(Phi, Gamma, Wf, Uf, K2, V2, K3, tau_max, wbar: float
         return value
 
     values = [trial(lam) for lam in lams]
+    if len(lams) == 1 and not math.isfinite(values[0]):
+        lams = (lams[0], 0.5, 0.9)                  # the single default trial failed: widen the search
+        values += [trial(lam) for lam in lams[1:]]
     finite = [(f, l) for f, l in zip(values, lams) if math.isfinite(f)]
     if not finite:
         raise LmiInfeasibleError(f"sector LMI infeasible at lam = {list(lams)} (wbar = {wbar:g}, dbar = {dbar:g})")
@@ -371,20 +397,12 @@ def design_dob_gains_sector(Phi, Gamma, Wf, Uf, K2, V2, K3, tau_max, wbar: float
             if min(lams) < step < max(lams):
                 trial(step)
     lam = min(solutions, key=lambda key: solutions[key]["gz"])
-    v = solutions[lam]
-    elapsed = time.perf_counter() - start
-    Q1_s = v["Q1"]
-    K1_s = np.linalg.solve(Q1_s, v["Y"].T).T
-    G_s = np.linalg.solve(Q1_s, (v["Y"] - v["X2"]).T).T
-    Q1 = Sx[:, None] * Q1_s * Sx[None, :]
-    K1, G = K1_s * inv[None, :], G_s * inv[None, :]
-    P1 = np.linalg.inv(_sym(Q1))
-    bound = math.sqrt(max(0.0, float(np.linalg.eigvalsh(_sym(Cz @ Q1 @ Cz.T))[-1])))
-    design = SectorDesign(K1=K1, K2=K2, K3=K3, V1=K1 - G, V2=np.asarray(V2, dtype=float), Wf=Wf, Uf=Uf, Phi=Phi,
-                          Gamma=Gamma, Q1=_sym(Q1), P1=_sym(P1), P2=_sym(v["P2"]), G=G, Ssec=1.0 / np.diag(v["U"]),
-                          lam=float(lam), mu_w=float(v["mu_w"]) / wbar ** 2,
-                          mu_d=float(v["mu_d"]) / (dbar ** 2 if dbar > 0 else 1e-18), wbar=wbar, dbar=dbar,
-                          tau_max=tau_max, Cz=Cz, bound=bound * (1 + 1e-9), solver=solver, solve_time_s=elapsed,
-                          n_solves=len(history), lam_history=tuple(history))
+    design = _recover(solutions[lam], lam, Sx, data, history, start)
+    if not design.check()[0].passed:
+        # Clarabel meets the (non-strict) region LMI to ~1e-4 relative: tighten it and solve again
+        data["s"] = s * (1.0 - 1e-2)
+        trial(lam)
+        if lam in solutions:
+            design = _recover(solutions[lam], lam, Sx, data, history, start)
     design.verify()
     return design

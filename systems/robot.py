@@ -68,6 +68,13 @@ class RobotConfig:
         tau_max: per-joint torque limit [N m] of the feedback (scalar or n); default: the file's
             effort limits (``None`` for ``two_link``: the scenario's ``dob.tau_max``).
         gravity: world gravity [m/s^2] (3,), default -z (``two_link``: its own in-plane -y).
+        pd_Kp, pd_Kd: PD baseline gains per joint (default: from the nominal mass matrix at q0,
+            checked stable when sampled, ``diagrams.robot_run.pd_gains``); ``two_link`` uses the
+            scenario's ``pd`` section.
+        disturbance_offset, disturbance_amplitude: external joint torque d(t) [N m] per joint
+            (scalar = every joint); ``two_link`` uses the scenario's ``disturbance`` section.
+        lmi_form: DOB certificate, ``"vertex"`` (2^n LMIs), ``"sector"`` (one LMI) or ``"auto"``
+            (vertex up to 4 joints, sector above).
     """
 
     preset: str = "two_link"
@@ -82,9 +89,15 @@ class RobotConfig:
     payload_mass: float | None = None
     tau_max: tuple | float | None = None
     gravity: tuple | None = None
+    pd_Kp: tuple | None = None
+    pd_Kd: tuple | None = None
+    disturbance_offset: tuple | float = 0.05
+    disturbance_amplitude: tuple | float = 0.1
+    lmi_form: str = "auto"
 
     def __post_init__(self) -> None:
         require_choice("robot.preset", self.preset, PRESETS)
+        require_choice("robot.lmi_form", self.lmi_form, ("auto", "vertex", "sector"))
         if self.preset == "file" and not self.path:
             raise RobotLoadError("robot.path: expected a URDF or SDF file for robot.preset 'file', got none")
         if self.preset != "file" and self.path is not None:
@@ -109,6 +122,12 @@ class RobotConfig:
             object.__setattr__(self, "gravity", tuple(float(v) for v in g))
         if self.tau_max is not None:
             require_positive("robot.tau_max", self.tau_max)
+        for name in ("pd_Kp", "pd_Kd"):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, tuple(float(v) for v in require_positive(f"robot.{name}",
+                                                                                         getattr(self, name))))
+        require_finite("robot.disturbance_offset", self.disturbance_offset)
+        require_finite("robot.disturbance_amplitude", self.disturbance_amplitude)
 
     def resolved(self) -> "RobotConfig":
         """A copy with every preset default filled in (``path`` absolute for the Panda)."""

@@ -21,7 +21,8 @@ def two_link_case():
 @pytest.fixture(scope="module")
 def sector(two_link_case):
     model, (Wf, Uf, K2, V2, K3) = two_link_case
-    return design_dob_gains_sector(model.Phi, model.Gamma, Wf, Uf, K2, V2, K3, 5.0, 1.0, 0.58, lams=(0.75,))
+    return design_dob_gains_sector(model.Phi, model.Gamma, Wf, Uf, K2, V2, K3, 5.0, 1.0, 0.58, lams=(0.75,),
+                                   region_margin=1e-5)
 
 
 def test_sector_and_vertex_forms_agree_at_n2(two_link_case, sector):

@@ -1,0 +1,338 @@
+"""The whole controller on any arm loaded by ``systems.robot``: n joints, 3 Cartesian axes.
+
+The same cascade as ``diagrams.full`` (docs/theory.md §8), generalised: one learner per
+translational axis (x, y, z; the Cartesian loop of ``diagrams.cartesian`` with three axes, each
+with its own environment profile), the reference smoother, a differential-IK joint reference with
+the end-effector orientation held (``systems.task_space``), and one true plant per controller
+(bounded DOB, DOB off, PD + nominal gravity), each receiving fe at the end effector and an external
+joint torque d(t). The DOB design is the sector LMI above 4 joints (one LMI; the vertex form needs
+2^n) and the vertex LMI up to 4 (``robot.lmi_form`` overrides). Bounds wbar, dbar are measured on
+a PD calibration run of the same scenario, as for the two-link arm (docs/theory.md §7).
+
+``two_link`` keeps its own path (``diagrams.full``, closed-form IK): its results do not move.
+
+Entry point: :func:`reproduce_robot` (files as ``scripts/reproduce_paper.py`` writes them).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import (Adder, ConstantVectorSource, LogVectorOutput, Sine, ZeroOrderHold)
+
+from diagrams.cartesian import add_cartesian_loop, add_exosystem
+from diagrams.config import ScenarioConfig, config_from_dict
+from diagrams.full import CONTROLLERS, FullHandles, JointLoop
+from diagrams.simulate import (FullResult, Progress, advance, attach_monitor, collect_cartesian, configure_integrator,
+                               disturbance_bounds, joint_metrics, lumped_disturbance, read_joint_loop,
+                               write_cartesian_csv, write_joint_csv, write_metrics)
+from systems.dob import DobController, PdGravityController
+from systems.lmi import LmiInfeasibleError, default_disturbance_model, design_dob_gains
+from systems.lmi_sector import design_dob_gains_sector
+from systems.nominal_model import NominalModel, nominal_model_from_robot
+from systems.reference import ReferenceSmoother
+from systems.robot import RobotModel, build_robot_plant, load_robot
+from systems.sensors import ForceSensor
+from systems.task_space import DifferentialIkReference, EndEffectorSpatialForce, PlantInteractionTorque
+
+__all__ = ["robot_scenario", "pd_gains", "design_robot_controller", "build_robot_diagram", "run_robot_once",
+           "run_robot", "reproduce_robot"]
+
+VERTEX_FORM_MAX_JOINTS = 4
+
+
+def robot_scenario(preset: str = "panda", duration: float = 130.0, seed: int = 0, overrides: dict | None = None
+                   ) -> ScenarioConfig:
+    """A 3-axis scenario for ``preset`` (set point 5 cm on every axis, the paper's eq. 69
+    environment on each), ``duration`` [s], exploration ``seed``; ``overrides`` nested as JSON."""
+    data = {"duration": duration, "robot": {"preset": preset}, "exploration": {"seed": seed},
+            "environment": {"x0": [0.0, 0.0, 0.0]}, "exosystem": {"sigma0": [[0.05], [0.05], [0.05]]}}
+    config = config_from_dict(ScenarioConfig, data)
+    return config_from_dict(ScenarioConfig, overrides, base=config) if overrides else config
+
+
+def _per_joint(name: str, value, n: int) -> np.ndarray:
+    array = np.asarray(value, dtype=float)
+    if array.ndim == 0:
+        return np.full(n, float(array))
+    if array.shape != (n,):
+        raise ValueError(f"{name} must be a scalar or have one entry per joint ({n}), got shape {array.shape}")
+    return array.copy()
+
+
+def pd_gains(robot: RobotModel, model: NominalModel, bandwidth_rad_s: float = 20.0, damping: float = 0.7
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """PD baseline gains per joint: ``Kp = M_ii(q0) wn^2``, ``Kd = 2 zeta wn M_ii(q0)`` (or the
+    config's), checked with the nominal ZOH model: the sampled loop ``Phi - Gamma [Kp Kd]`` must
+    have spectral radius < 1 (docs/theory.md §6: PD gains that are not stable at 100 Hz are no baseline)."""
+    n = robot.n
+    cfg = robot.config
+    diagonal = np.diag(robot.mass_matrix(robot.q0))
+    Kp = _per_joint("robot.pd_Kp", cfg.pd_Kp, n) if cfg.pd_Kp is not None else diagonal * bandwidth_rad_s ** 2
+    Kd = _per_joint("robot.pd_Kd", cfg.pd_Kd, n) if cfg.pd_Kd is not None else 2 * damping * bandwidth_rad_s * diagonal
+    closed = model.Phi - model.Gamma @ np.hstack([np.diag(Kp), np.diag(Kd)])
+    radius = float(np.max(np.abs(np.linalg.eigvals(closed))))
+    if not radius < 1.0:
+        raise ValueError(f"robot.pd_Kp, robot.pd_Kd: the PD loop sampled at T = {model.T:g} s is unstable on the "
+                         f"nominal model (spectral radius {radius:.4f} >= 1)")
+    return Kp, Kd
+
+
+def design_robot_controller(config: ScenarioConfig, robot: RobotModel, model: NominalModel, wbar: float,
+                            dbar: float):
+    """Certified DOB design: vertex LMI for n <= 4 joints, sector LMI above (``robot.lmi_form``)."""
+    Wf, Uf, K2, V2, K3 = default_disturbance_model(model.Gamma, config.dob.observer_pole)
+    tau_max = robot.tau_limits if np.all(np.isfinite(robot.tau_limits)) else _per_joint(
+        "dob.tau_max", config.dob.tau_max, robot.n)
+    form = robot.config.lmi_form
+    if form == "auto":
+        form = "vertex" if robot.n <= VERTEX_FORM_MAX_JOINTS else "sector"
+    if form == "vertex":
+        return design_dob_gains(model.Phi, model.Gamma, Wf, Uf, K2, V2, tau_max=tau_max, wbar=wbar, dbar=dbar,
+                                solver=config.dob.solver, K3=K3)
+    return design_dob_gains_sector(model.Phi, model.Gamma, Wf, Uf, K2, V2, K3, tau_max, wbar, dbar,
+                                   solver=config.dob.solver)
+
+
+def _add_disturbance(builder: DiagramBuilder, robot: RobotModel):
+    """d(t) = offset + amplitude sin(2 pi 0.2 t) [N m] per joint (Drake primitives)."""
+    n = robot.n
+    offset = _per_joint("robot.disturbance_offset", robot.config.disturbance_offset, n)
+    amplitude = _per_joint("robot.disturbance_amplitude", robot.config.disturbance_amplitude, n)
+    sine = builder.AddNamedSystem("disturbance_sine", Sine(amplitude, np.full(n, 2.0 * np.pi * 0.2), np.zeros(n)))
+    constant = builder.AddNamedSystem("disturbance_offset", ConstantVectorSource(offset))
+    total = builder.AddNamedSystem("disturbance_torque", Adder(2, n))
+    builder.Connect(sine.get_output_port(0), total.get_input_port(0))
+    builder.Connect(constant.get_output_port(), total.get_input_port(1))
+    return total
+
+
+def _add_robot_loop(builder, config, robot: RobotModel, name: str, controller, reference, measured_force,
+                    held_force, disturbance) -> JointLoop:
+    T, frame = config.T, robot.end_effector_frame
+    plant = builder.AddNamedSystem(f"plant_{name}", build_robot_plant(robot.config, true_plant=True)[0])
+    plant.SetDefaultPositions(robot.q0)
+    controller = builder.AddNamedSystem(f"controller_{name}", controller)
+    interaction = builder.AddNamedSystem(f"interaction_torque_{name}",
+                                         PlantInteractionTorque(robot.nominal_plant, frame))
+    tip_force = builder.AddNamedSystem(f"tip_force_{name}", EndEffectorSpatialForce(plant, frame))
+    builder.Connect(plant.get_state_output_port(), interaction.GetInputPort("state"))
+    builder.Connect(measured_force, interaction.GetInputPort("interaction_force"))
+    builder.Connect(held_force.get_output_port(), tip_force.GetInputPort("interaction_force"))
+    builder.Connect(tip_force.GetOutputPort("spatial_forces"), plant.get_applied_spatial_force_input_port())
+    builder.Connect(disturbance.get_output_port(0), plant.get_applied_generalized_force_input_port())
+    builder.Connect(plant.get_state_output_port(), controller.GetInputPort("state"))
+    builder.Connect(reference.GetOutputPort("reference"), controller.GetInputPort("reference"))
+    builder.Connect(reference.GetOutputPort("next_reference"), controller.GetInputPort("next_reference"))
+    builder.Connect(interaction.GetOutputPort("generalized_force"), controller.GetInputPort("interaction_torque"))
+    builder.Connect(controller.GetOutputPort("torque"), plant.get_actuation_input_port())
+    return JointLoop(
+        name=name, plant=plant, controller=controller, interaction=interaction,
+        state_log=LogVectorOutput(plant.get_state_output_port(), builder, T),
+        torque_log=LogVectorOutput(controller.GetOutputPort("torque"), builder, T),
+        disturbance_estimate_log=LogVectorOutput(controller.GetOutputPort("disturbance_estimate"), builder, T),
+        saturation_log=LogVectorOutput(controller.GetOutputPort("saturation_active"), builder, T),
+        interaction_log=LogVectorOutput(interaction.GetOutputPort("generalized_force"), builder, T))
+
+
+def build_robot_diagram(config: ScenarioConfig, robot: RobotModel, design, model: NominalModel,
+                        controllers: tuple = CONTROLLERS, include_lqr: bool = True):
+    """Cartesian loop on 3 axes (+ LQR twin) -> smoother -> differential IK -> one true plant per
+    controller. Returns ``(diagram, FullHandles)`` (the handles of ``diagrams.full``)."""
+    if config.exosystem.n_axes != 3:
+        raise ValueError(f"exosystem.sigma0: a robot scenario needs 3 axes (x, y, z), got {config.exosystem.n_axes}")
+    builder = DiagramBuilder()
+    exosystem, sigma_log = add_exosystem(builder, config)
+    learned = add_cartesian_loop(builder, config, exosystem, "learned")
+    lqr = add_cartesian_loop(builder, config, exosystem, "lqr") if include_lqr else None
+    p_rest = robot.end_effector_pose(robot.q0).translation()
+    reference = builder.AddNamedSystem("joint_reference", DifferentialIkReference(
+        robot.nominal_plant, robot.end_effector_frame, robot.q0, p_rest + np.zeros(3), config.T))
+    source = learned.environment
+    if config.reference_filter_hz is not None:
+        source = builder.AddNamedSystem("reference_smoother", ReferenceSmoother(
+            config.reference_filter_hz, config.T, config.environment.x0))
+        builder.Connect(learned.environment.GetOutputPort("position"), source.GetInputPort("position"))
+        builder.Connect(learned.environment.GetOutputPort("next_position"), source.GetInputPort("next_position"))
+    builder.Connect(source.GetOutputPort("next_position"), reference.GetInputPort("next_position"))
+    disturbance = _add_disturbance(builder, robot)
+    held_force = builder.AddNamedSystem("held_interaction_force", ZeroOrderHold(config.T, 3))
+    builder.Connect(learned.impedance.GetOutputPort("interaction_force"), held_force.get_input_port())
+    measured_force = learned.impedance.GetOutputPort("interaction_force")
+    if config.faults.sensor_active:
+        sensor = builder.AddNamedSystem("force_sensor", ForceSensor(
+            3, config.T, config.faults.force_noise_std, config.faults.force_dropout_probability, config.faults.seed))
+        builder.Connect(measured_force, sensor.GetInputPort("force"))
+        measured_force = sensor.GetOutputPort("measured_force")
+    handles = FullHandles(exosystem, sigma_log, learned, lqr, reference,
+                          LogVectorOutput(reference.GetOutputPort("reference"), builder, config.T),
+                          nominal=model, design=design)
+    for name in controllers:
+        if name == "pd":
+            Kp, Kd = pd_gains(robot, model)
+            controller = PdGravityController(model.gravity_torque, config.T, Kp, Kd)
+        else:
+            controller = DobController.from_design(design, model, T=config.T, use_observer=(name == "dob"))
+        handles.loops[name] = _add_robot_loop(builder, config, robot, name, controller, reference, measured_force,
+                                              held_force, disturbance)
+    diagram = builder.Build()
+    diagram.set_name(f"impedance_learning_with_dob_{robot.config.preset}")
+    return diagram, handles
+
+
+def run_robot_once(config: ScenarioConfig, robot: RobotModel, design, model: NominalModel,
+                   controllers: tuple = CONTROLLERS, include_lqr: bool = True, quiet: bool = True,
+                   duration: float | None = None, label: str = "robot") -> FullResult:
+    """Build the robot diagram with a given design and simulate it once (progress on stderr)."""
+    duration = config.duration if duration is None else float(duration)
+    diagram, handles = build_robot_diagram(config, robot, design, model, controllers, include_lqr)
+    simulator = Simulator(diagram)
+    configure_integrator(simulator, config)
+    attach_monitor(simulator, diagram, config)
+    simulator.Initialize()
+    wall = advance(simulator, duration, Progress(duration, label, quiet))
+    context = simulator.get_context()
+    run_config = config if abs(duration - config.duration) < 1e-9 else dataclasses.replace(config, duration=duration)
+    cartesian = collect_cartesian(run_config, handles, context, wall)
+    n_samples = min(int(round(duration / config.T)) + 1, len(cartesian.t))
+    loops = {name: read_joint_loop(loop, context, n_samples) for name, loop in handles.loops.items()}
+    reference = handles.reference_log.FindLog(context).data().T[:n_samples]
+    result = FullResult(config=run_config, cartesian=cartesian, reference=reference, loops=loops, design=design,
+                        model=model, wall_s=wall)
+    result.metrics = joint_metrics(result)
+    return result
+
+
+def run_robot(config: ScenarioConfig, quiet: bool = True, max_redesigns: int = 1) -> tuple[FullResult, RobotModel]:
+    """Calibrate (PD run: measured w, dbar, inflated by ``dob.margin``, floored), design, run the three
+    controllers; redesign with the DOB run's own measurement if it exceeds the design's bounds."""
+    robot = load_robot(config.robot)
+    model = nominal_model_from_robot(robot, config.T)
+    dob = config.dob
+    calibration: dict = {"iterations": []}
+    if dob.wbar is not None and dob.dbar is not None:
+        wbar, dbar, calibration["source"] = dob.wbar, dob.dbar, "config"
+    else:
+        duration = dob.calibration_duration or config.duration
+        pd_run = run_robot_once(config, robot, None, model, ("pd",), include_lqr=False, quiet=quiet,
+                                duration=duration, label="calibration (PD)")
+        measured = disturbance_bounds(lumped_disturbance(pd_run.loops["pd"], model)[1])
+        wbar = dob.wbar if dob.wbar is not None else max(dob.margin * measured["wbar_measured"], dob.wbar_floor)
+        dbar = dob.dbar if dob.dbar is not None else max(dob.margin * measured["dbar_measured"], dob.dbar_floor)
+        calibration["source"] = "measured"
+        calibration["iterations"].append({"run": "pd_calibration", "duration_s": duration, **measured,
+                                          "wbar_design": wbar, "dbar_design": dbar})
+    result, ok, previous = None, False, None
+    for attempt in range(max_redesigns + 1):
+        try:
+            design = design_robot_controller(config, robot, model, wbar, dbar)
+        except LmiInfeasibleError as error:
+            if result is None:
+                raise
+            # the DOB run's own w exceeds what any design covers: keep that run, uncertified
+            calibration["iterations"].append({"run": f"infeasible_{attempt}", "infeasible_wbar": wbar,
+                                              "infeasible_dbar": dbar, "error": str(error)})
+            calibration["uncertified_reason"] = (
+                f"the LMI is infeasible for the measured bounds wbar = {wbar:.4g}, dbar = {dbar:.4g}; the run "
+                f"kept the last feasible design (wbar = {previous[0]:.4g}, dbar = {previous[1]:.4g})")
+            wbar, dbar = previous
+            break
+        previous = (wbar, dbar)
+        result = run_robot_once(config, robot, design, model, quiet=quiet, label=f"{robot.config.preset} (DOB run)")
+        measured = result.metrics.get("lumped_disturbance", {})
+        ok = bool(measured) and measured["wbar_measured"] <= wbar and measured["dbar_measured"] <= dbar
+        calibration["iterations"].append({"run": f"dob_{attempt}", **measured, "wbar_design": wbar,
+                                          "dbar_design": dbar, "measured_within_design": ok,
+                                          "design_time_s": float(design.solve_time_s)})
+        if ok or calibration["source"] == "config":
+            break
+        wbar = max(wbar, dob.margin * measured["wbar_measured"])
+        dbar = max(dbar, dob.margin * measured["dbar_measured"])
+    calibration.update(wbar=wbar, dbar=dbar, certified=ok)
+    if not ok:
+        result.metrics["uncertified_design_bound"] = result.metrics.pop("certified_bound", None)
+        result.metrics["certified_bound"] = None
+        result.metrics["dob_inside_certified_bound_after_5s"] = False
+    result.metrics["certified"] = ok
+    result.calibration = calibration
+    return result, robot
+
+
+def _lmi_section(design) -> dict:
+    """The ``"lmi"`` section of metrics.json, from the design's own numpy re-check."""
+    certificate = design.verify()
+    section = {"status": "certified", "certificate": getattr(design, "certificate_form", "vertex"),
+               "lam": float(design.lam), "bound": float(design.bound), "solve_time_s": float(design.solve_time_s),
+               "n_solves": int(design.n_solves), "wbar": float(design.wbar), "dbar": float(design.dbar),
+               "tau_max": [float(v) for v in design.tau_max],
+               "observer_spectral_radius": float(certificate.observer_spectral_radius),
+               "linear_region_margins_Nm": [float(v) for v in certificate.linear_region_margins]}
+    if section["certificate"] == "sector":
+        section.update(lmi_min_eigenvalue=float(certificate.lmi_min_eigenvalue),
+                       budget_margin=float(certificate.budget_margin),
+                       closed_loop_spectral_radius=float(certificate.closed_loop_spectral_radius))
+    else:
+        section.update(n_vertices=int(certificate.n_vertices),
+                       max_vertex_spectral_radius=float(certificate.max_vertex_spectral_radius),
+                       max_lmi_eigenvalue=float(certificate.max_lmi_eigenvalue))
+    return section
+
+
+def _saturation_after(result: FullResult, seconds: float = 1.0) -> dict:
+    start = int(round(seconds / result.config.T))
+    return {name: float(np.mean(np.any(log.saturation[start:] > 0.5, axis=1))) for name, log in result.loops.items()}
+
+
+def reproduce_robot(config: ScenarioConfig, out_dir, quiet: bool = False, meshcat: bool = False) -> dict:
+    """Run the whole controller on ``config.robot`` and write, in ``out_dir``: fig3-5 and gain_error
+    (3 axes), fig6/fig7 (n joints), cartesian.csv (``_x, _y, _z`` columns), joint.csv (``q1..qn``,
+    ``qr1..``, ``e1..``, ``tau1..``, ``e*_nodob``, ``e*_pd``), dob_design.json (with ``"certificate"``)
+    and metrics.json (the keys of the two-link run, plus ``robot``). Returns the metrics sections."""
+    from diagrams.figures import (fig3_impedance_gain, fig4_interaction_force, fig5_cost_to_go,
+                                  fig6_joint_positions, fig7_joint_errors, gain_error_figure)
+
+    if config.robot.preset == "two_link":
+        raise ValueError("robot.preset: 'two_link' runs through diagrams.full (scripts/reproduce_paper.py default); "
+                         "reproduce_robot takes 'panda' or 'file'")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    full, robot = run_robot(config, quiet=quiet)
+    result = full.cartesian
+    fig3_impedance_gain(result, out / "fig3_impedance_gain.png")
+    fig4_interaction_force(result, out / "fig4_interaction_force.png")
+    fig5_cost_to_go(result, out / "fig5_cost_to_go.png")
+    gain_error_figure(result, out / "gain_error.png")
+    fig6_joint_positions(full, out / "fig6_joint_positions.png")
+    fig7_joint_errors(full, out / "fig7_joint_errors.png")
+    write_cartesian_csv(result, out / "cartesian.csv")
+    write_joint_csv(full, out / "joint.csv")
+    with open(out / "dob_design.json", "w", encoding="utf-8") as handle:
+        json.dump(full.design.to_json_dict(), handle, indent=2)
+    Kp, Kd = pd_gains(robot, full.model)
+    sections = {"cartesian": result.metrics,
+                "joint": {**full.metrics, "calibration": full.calibration,
+                          "saturation_fraction_after_1s": _saturation_after(full)},
+                "lmi": {**_lmi_section(full.design), "applies_to_run": bool(full.metrics.get("certified", False))},
+                "robot": {"preset": config.robot.preset, "n_joints": robot.n, "joint_names": list(robot.joint_names),
+                          "end_effector_frame": robot.end_effector_frame, "q0": robot.q0.tolist(),
+                          "tau_limits_Nm": robot.tau_limits.tolist(), "pd_Kp": Kp.tolist(), "pd_Kd": Kd.tolist()},
+                "timing": {"full_wall_s": full.wall_s}}
+    write_metrics(out / "metrics.json", config, sections)
+    if not quiet:
+        for axis, entry in result.metrics.items():
+            print(f"{axis}: gain error median {entry.get('gain_rel_error_median', math.nan):.4g}, "
+                  f"max {entry.get('gain_rel_error_max', math.nan):.4g}", file=sys.stderr)
+        joint = sections["joint"]
+        print(f"joint: rms after 5 s {joint['rms_error_after_5s']}, certified bound {joint['certified_bound']}",
+              file=sys.stderr)
+    if meshcat:
+        from diagrams.visualization import record_animation
+
+        record_animation(full, out / "animation.html")
+    return sections
