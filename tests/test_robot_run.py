@@ -1,0 +1,93 @@
+"""The whole controller on the 7-joint Panda (needs example-robot-data; skips without it).
+
+A short run (6 s, bounds given so no calibration run): files with n = 7 joints and 3 axes, the
+exported sector certificate re-checked here from the JSON with numpy alone, the DOB against both
+baselines. The long run (130 s, the issue's targets) is ``scripts``-level, not a test.
+"""
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from tests.test_robot import needs_panda
+
+
+def _sector_certificate_min_eig(d: dict) -> float:
+    """Min eigenvalue of the Jacobi-scaled W - M' blkdiag(P1, P2) M, built from the exported data."""
+    A = {k: np.array(d[k], dtype=float) for k in ("Phi", "Gamma", "Wf", "Uf", "K1", "K2", "K3", "G", "Ssec", "P1", "P2")}
+    N, m = A["Gamma"].shape
+    r = A["Uf"].shape[1]
+    Y2 = A["Gamma"] @ A["K2"] @ A["Uf"]
+    M = np.block([[A["Phi"] + A["Gamma"] @ A["K1"], Y2, Y2 + A["Uf"], np.zeros((N, r)), -A["Gamma"]],
+                  [np.zeros((r, N)), A["Wf"] + A["K3"] @ A["Uf"], np.zeros((r, r)), -np.eye(r), np.zeros((r, m))]])
+    S = A["Ssec"]
+    sizes = [N, r, r, r, m]
+    W = np.zeros((sum(sizes), sum(sizes)))
+    blocks = [d["lam"] * A["P1"], d["lam"] * A["P2"], d["mu_w"] * np.eye(r), d["mu_d"] * np.eye(r), 2 * S]
+    k = 0
+    for block in blocks:
+        W[k:k + len(block), k:k + len(block)] = block
+        k += len(block)
+    W[-m:, :N] = -S @ A["G"]
+    W[:N, -m:] = -(S @ A["G"]).T
+    Pbar = np.block([[A["P1"], np.zeros((N, r))], [np.zeros((r, N)), A["P2"]]])
+    L = W - M.T @ Pbar @ M
+    L = 0.5 * (L + L.T)
+    scale = np.sqrt(np.abs(np.diag(L)))
+    return float(np.linalg.eigvalsh(L / np.outer(scale, scale))[0])
+
+
+@needs_panda
+def test_short_panda_run_writes_seven_joints_three_axes_and_a_sector_certificate(tmp_path):
+    from diagrams.robot_run import reproduce_robot, robot_scenario
+
+    # wbar, dbar: 1.25 x the lumped disturbance a 130 s PD calibration run of this scenario measured
+    # (7.32 and 0.317 N m); given here so the test skips that run
+    config = robot_scenario("panda", duration=6.0, overrides={"dob": {"wbar": 9.15, "dbar": 0.4}})
+    sections = reproduce_robot(config, tmp_path, quiet=True)
+    with open(tmp_path / "joint.csv") as handle:
+        header = next(csv.reader(handle))
+    for column in ("q7", "qr7", "e7", "tau7", "e7_nodob", "e7_pd", "sat7"):
+        assert column in header
+    with open(tmp_path / "cartesian.csv") as handle:
+        header = next(csv.reader(handle))
+    for column in ("x_z", "fe_z", "L1_lqr_z", "Ce_z"):
+        assert column in header
+    design = json.loads((tmp_path / "dob_design.json").read_text())
+    assert design["certificate"] == "sector"
+    assert _sector_certificate_min_eig(design) > 0
+    assert 1.0 - design["lam"] - design["wbar"] ** 2 * design["mu_w"] - design["dbar"] ** 2 * design["mu_d"] >= -1e-9
+    np.testing.assert_allclose(np.array(design["V1"]), np.array(design["K1"]) - np.array(design["G"]))
+    joint = sections["joint"]
+    rms = joint["rms_error_after_5s"]
+    assert rms["dob"] <= rms["no_dob"] / 2.5
+    assert rms["dob"] < rms["pd"]
+    assert max(joint["saturation_fraction_after_1s"].values()) == 0.0
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["robot"]["n_joints"] == 7 and metrics["lmi"]["certificate"] == "sector"
+    assert set(metrics["cartesian"]) == {"x", "y", "z"}
+
+
+@needs_panda
+def test_differential_ik_reaches_the_target_and_holds_the_orientation():
+    from systems.robot import RobotConfig, load_robot
+    from systems.task_space import DifferentialIkReference
+
+    robot = load_robot(RobotConfig(preset="panda"))
+    pose0 = robot.end_effector_pose(robot.q0)
+    block = DifferentialIkReference(robot.nominal_plant, robot.end_effector_frame, robot.q0,
+                                    pose0.translation(), 0.01, posture_gain=0.0)
+    q = robot.q0
+    for step in range(1, 21):                         # 5 cm along (1, 1, 1) / sqrt(3) in 20 samples
+        x = 0.05 * step / 20 * np.ones(3) / np.sqrt(3)
+        q = block.solve(x, q)
+        pose = robot.end_effector_pose(q)
+        np.testing.assert_allclose(pose.translation(), pose0.translation() + x, atol=1e-9)
+        np.testing.assert_allclose(pose.rotation().matrix(), pose0.rotation().matrix(), atol=1e-9)
+    from systems.arm import UnreachableError
+
+    with pytest.raises(UnreachableError, match="next_position"):
+        block.solve(np.array([2.0, 0.0, 0.0]), q)     # 2 m away: outside the Panda's reach
