@@ -244,7 +244,7 @@ def _add_from_file(plant, config: RobotConfig, true_plant: bool, drop_collisions
         if "floating" in joint.type_name() or joint.num_positions() != joint.num_velocities():
             raise RobotLoadError(f"robot.path: {path.name} has a floating base (joint {joint.name()!r} of type "
                                  f"{joint.type_name()}); only fixed-base arms are supported")
-    roots = [b for b in _root_bodies(plant, instance)]
+    roots = _root_bodies(plant, instance)
     if config.base_link is not None:
         if not plant.HasBodyNamed(config.base_link, instance):
             raise RobotLoadError(f"robot.base_link: no body {config.base_link!r} in {path.name}")
@@ -302,7 +302,7 @@ def build_robot_plant(config: RobotConfig, true_plant: bool, gravity: bool = Tru
     config = config if config.end_effector_frame is not None else config.resolved()
     plant = MultibodyPlant(0.0) if plant is None else plant
     if config.preset == "two_link":
-        from systems.arm import ArmParameters, add_arm
+        from systems.arm import add_arm
 
         params = _two_link_parameters(config, true_plant)
         add_arm(plant, params)
