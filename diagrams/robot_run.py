@@ -42,7 +42,7 @@ from systems.sensors import ForceSensor
 from systems.task_space import DifferentialIkReference, EndEffectorSpatialForce, PlantInteractionTorque
 
 __all__ = ["robot_scenario", "pd_gains", "design_robot_controller", "build_robot_diagram", "run_robot_once",
-           "run_robot", "reproduce_robot"]
+           "run_robot", "reproduce_robot", "record_robot_animation"]
 
 VERTEX_FORM_MAX_JOINTS = 4
 
@@ -332,7 +332,48 @@ def reproduce_robot(config: ScenarioConfig, out_dir, quiet: bool = False, meshca
         print(f"joint: rms after 5 s {joint['rms_error_after_5s']}, certified bound {joint['certified_bound']}",
               file=sys.stderr)
     if meshcat:
-        from diagrams.visualization import record_animation
-
-        record_animation(full, out / "animation.html")
+        record_robot_animation(full, robot, out / "animation.html")
     return sections
+
+
+def record_robot_animation(full: FullResult, robot: RobotModel, out_path, fps: float = 15.0, speed: float = 4.0,
+                           loop: str = "dob") -> Path:
+    """Replay the run of ``loop`` in a localhost Meshcat (the true robot with its visual meshes, no
+    collision geometry; a green sphere at the Cartesian reference p_rest + x(k)) and write the
+    self-contained ``StaticHtml`` to ``out_path``; ``speed`` x real time."""
+    from pydrake.geometry import Meshcat, MeshcatParams, MeshcatVisualizer, MeshcatVisualizerParams, Rgba, Sphere
+    from pydrake.math import RigidTransform
+
+    from diagrams.visualization import EXTERNAL_SCRIPT
+    from systems.robot import add_robot_to_builder
+
+    q = np.asarray(full.loops[loop].q, dtype=float)
+    x = np.asarray(full.cartesian.learned.position, dtype=float)
+    p_rest = robot.end_effector_pose(robot.q0).translation()
+    meshcat = Meshcat(MeshcatParams(host="localhost", port=None))
+    builder = DiagramBuilder()
+    plant, scene_graph = add_robot_to_builder(builder, robot.config, true_plant=True)
+    visualizer = MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat,
+                                                MeshcatVisualizerParams(publish_period=1.0 / fps, prefix="robot"))
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    plant_context = plant.GetMyMutableContextFromRoot(context)
+    meshcat.SetObject("/reference", Sphere(0.015), Rgba(0.1, 0.8, 0.2, 0.7))
+    meshcat.SetCameraPose(p_rest + np.array([1.0, -1.0, 0.3]), 0.5 * p_rest)
+    T, n = float(full.config.T), min(len(q), len(x))
+    visualizer.StartRecording(set_transforms_while_recording=True)
+    for j in range(int((n - 1) * T / speed * fps) + 1):
+        t = j / fps
+        k = min(int(round(t * speed / T)), n - 1)
+        context.SetTime(t)
+        plant.SetPositions(plant_context, q[k])
+        visualizer.ForcedPublish(visualizer.GetMyContextFromRoot(context))
+        meshcat.SetTransform("/reference", RigidTransform(p_rest + x[k]), t)
+    visualizer.StopRecording()
+    visualizer.PublishRecording()
+    html = meshcat.StaticHtml()
+    if EXTERNAL_SCRIPT.search(html):
+        raise RuntimeError("meshcat.StaticHtml() references an external script; the animation would need the network")
+    out_path = Path(out_path)
+    out_path.write_text(html, encoding="utf-8")
+    return out_path

@@ -47,7 +47,9 @@ def test_short_panda_run_writes_seven_joints_three_axes_and_a_sector_certificate
     # wbar, dbar: 1.25 x the lumped disturbance a 130 s PD calibration run of this scenario measured
     # (7.32 and 0.317 N m); given here so the test skips that run
     config = robot_scenario("panda", duration=6.0, overrides={"dob": {"wbar": 9.15, "dbar": 0.4}})
-    sections = reproduce_robot(config, tmp_path, quiet=True)
+    sections = reproduce_robot(config, tmp_path, quiet=True, meshcat=True)
+    html = (tmp_path / "animation.html").read_text()
+    assert len(html) > 1_000_000 and "<script src=\"http" not in html   # the Panda's meshes are embedded
     with open(tmp_path / "joint.csv") as handle:
         header = next(csv.reader(handle))
     for column in ("q7", "qr7", "e7", "tau7", "e7_nodob", "e7_pd", "sat7"):
