@@ -134,10 +134,10 @@ def _nested(path: str, value: Any) -> dict:
 
 
 def scenario_from_args(args: argparse.Namespace, options: Sequence[ScenarioOption] = SCENARIO_OPTIONS,
-                       cls: type = ScenarioConfig) -> Any:
-    """The checked scenario: defaults, then ``--config``'s file, then each given option. Raises
-    :class:`ConfigError` naming the file (or the option) and the field."""
-    config = cls()
+                       cls: type = ScenarioConfig, base: Any = None) -> Any:
+    """The checked scenario: ``base`` (default ``cls()``), then ``--config``'s file, then each given
+    option. Raises :class:`ConfigError` naming the file (or the option) and the field."""
+    config = cls() if base is None else base
     if getattr(args, "config", None):
         config = config_from_dict(cls, read_json(args.config), base=config, source=args.config)
     for option in options:

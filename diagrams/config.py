@@ -28,6 +28,7 @@ from systems.arm import ArmParameters
 from systems.environment import ConstantProfile, Profile, SinusoidProfile, StepProfile
 from systems.exosystem import ExosystemConfig
 from systems.qlearning import ExplorationConfig, LearnerConfig
+from systems.contact_learning import ContactConfig
 from systems.robot import RobotConfig
 from systems.validation import require_choice, require_finite, require_nonnegative, require_positive
 
@@ -215,6 +216,7 @@ class ScenarioConfig:
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     pd: PdConfig = field(default_factory=PdConfig)
     faults: FaultConfig = field(default_factory=FaultConfig)
+    contact: ContactConfig = field(default_factory=ContactConfig)   # contact mode's learner (docs/contact.md)
     robot: RobotConfig = field(default_factory=RobotConfig)   # which arm (two_link: ``arm`` / ``nominal_arm``)
     integrator_accuracy: float = 1e-6
     reference_filter_hz: float | None = 2.0
@@ -236,6 +238,7 @@ class ScenarioConfig:
                 raise ValueError(f"reference_filter_hz must be below the Nyquist frequency 1/(2T) = {nyquist:g} Hz, "
                                  f"got {self.reference_filter_hz:g}")
         require_positive("duration", self.duration)
+        self.contact.check_sample_period(self.T)
         if not float(self.duration) >= float(self.T):
             raise ValueError(f"duration must be >= T = {self.T:g} s (at least one sample), got {self.duration:g}")
         require_positive("integrator_accuracy", self.integrator_accuracy)
@@ -305,7 +308,7 @@ class ScenarioConfig:
 _SECTIONS = {"environment": EnvironmentConfig, "exosystem": ExosystemConfig, "learner": LearnerConfig,
              "exploration": ExplorationConfig, "arm": ArmParameters, "nominal_arm": ArmParameters, "dob": DobConfig,
              "disturbance": DisturbanceConfig, "pd": PdConfig, "faults": FaultConfig,
-             "robot": RobotConfig}
+             "contact": ContactConfig, "robot": RobotConfig}
 
 CartesianConfig = ScenarioConfig  # the Cartesian loop reads a subset of the scenario
 

@@ -1,7 +1,13 @@
 #!/usr/bin/env python
 """Reproduce the paper's figures from the real Drake diagrams.
 
-    python scripts/reproduce_paper.py --out out/
+    python scripts/reproduce_paper.py --out out/                   # the paper's cascade (default)
+    python scripts/reproduce_paper.py --mode contact --out out/    # the arm touches the environment
+    python scripts/reproduce_paper.py --robot panda --out out/     # the cascade on the Franka Panda
+
+``--mode contact`` (docs/contact.md) writes contact.csv, fig_contact_policy.png,
+fig_contact_force.png, the joint figures and metrics.json; ``--robot panda`` (docs/robots.md, needs
+``pip install -e ".[robots]"``) writes the files below for 7 joints and 3 axes (130 s by default).
 
 Writes, in ``--out``: fig3_impedance_gain.png, fig4_interaction_force.png, fig5_cost_to_go.png,
 gain_error.png, cartesian.csv (``--part cartesian``); fig6_joint_positions.png,
@@ -12,6 +18,7 @@ Cartesian loop gives Figures 3-5, its joint loops Figures 6-7.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import warnings
@@ -32,6 +39,12 @@ from diagrams.visualization import graphviz_available, record_animation, write_d
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = cli.ArgumentParser(description=__doc__)
     parser.add_argument("--out", default="out", help="output directory (default: out/)")
+    parser.add_argument("--mode", choices=("paper", "contact"), default="paper",
+                        help="paper: the paper's cascade (default); contact: the arm touches the environment and "
+                             "the learner learns from measured force (docs/contact.md)")
+    parser.add_argument("--robot", choices=("two_link", "panda"), default="two_link",
+                        help="two_link: the paper's arm (default); panda: the Franka Panda from example-robot-data "
+                             "(docs/robots.md)")
     cli.add_scenario_options(parser)
     parser.add_argument("--part", choices=("cartesian", "joint", "all"), default="all",
                         help="cartesian: Figs. 3-5 only; joint / all: the full diagram, Figs. 3-7 (default all)")
@@ -41,15 +54,51 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
+def build_config(args: argparse.Namespace) -> ScenarioConfig:
+    """The checked scenario of ``--mode`` / ``--robot`` / ``--config`` and the options."""
+    if args.robot != "two_link" and (args.mode != "paper" or args.part != "all"):
+        option = "--mode" if args.mode != "paper" else "--part"
+        raise cli.ConfigError(f"{args.robot} runs the whole cascade only (--mode paper --part all), "
+                              f"got {option} {getattr(args, option[2:])}", source=option)
+    base = None
+    if args.robot != "two_link":
+        from diagrams.robot_run import robot_scenario
+        from systems.robot import RobotLoadError, example_robot_data_root
+
+        try:
+            example_robot_data_root()              # the optional package, before anything is written
+        except RobotLoadError as error:
+            raise cli.ConfigError(str(error), source="--robot") from None
+        base = robot_scenario(args.robot)
+    config = cli.scenario_from_args(args, base=base)   # every check before anything is written
+    if args.mode == "contact" and args.seed is not None:   # --seed: the contact learner's exploration too
+        config = dataclasses.replace(config, contact=dataclasses.replace(config.contact, exploration_seed=args.seed))
+    return config
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    config = cli.scenario_from_args(args)          # every check before anything is written
+    config = build_config(args)
     out = cli.make_output_directory(args.out)
     try:
+        if args.mode == "contact":
+            from diagrams.contact_run import reproduce_contact
+
+            reproduce_contact(config, out, quiet=args.quiet, meshcat=args.meshcat)
+            print(f"wrote {out}/")
+            return 0
+        if args.robot != "two_link":
+            from diagrams.robot_run import reproduce_robot
+
+            reproduce_robot(config, out, quiet=args.quiet, meshcat=args.meshcat)
+            print(f"wrote {out}/")
+            return 0
         return _reproduce(args, config, out)
     except DOCUMENTED_ERRORS as error:
         # a documented stop (docs/robustness.md): say it in one line and keep the provenance
-        write_metrics(out / "metrics.json", config, {"error": {"type": type(error).__name__, "message": str(error)}})
+        if args.mode == "paper":   # contact mode writes its own metrics.json with the error
+            write_metrics(out / "metrics.json", config, {"error": {"type": type(error).__name__,
+                                                                    "message": str(error)}})
         print(f"reproduce_paper: the run stopped with {type(error).__name__}: {error}\n"
               f"(configuration and error in {out / 'metrics.json'}; no figures written)", file=sys.stderr)
         return 2
