@@ -308,8 +308,10 @@ def monte_carlo_run(seed: int, settings: MonteCarloSettings = MonteCarloSettings
         row.update(_joint_entry("paper_dob", outcome, "dob", bound))
         row["paper_dob_message"] = (outcome.message or "")[:200]
     if "paper_learner" in settings.baselines:
+        # only the corrected loop of this run is read (its no_dob / pd twins would be simulated for
+        # nothing: each loop has its own plant, so dropping them leaves the dob trajectory as is)
         paper = dataclasses.replace(config, learner=dataclasses.replace(config.learner, method="paper"))
-        outcome = _guarded_quiet(paper)
+        outcome = _guarded_quiet(paper, controllers=(CORRECTED,))
         row.update(_joint_entry("paper_learner", outcome, "dob", outcome.metrics.get("certified_bound")))
         row["paper_learner_message"] = (outcome.message or "")[:200]
     row["wall_s"] = time.perf_counter() - start

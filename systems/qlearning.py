@@ -37,6 +37,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 
 from systems.validation import (
     as_float_array,
@@ -361,7 +362,7 @@ def exogenous_lqr_gain(Ae: float, Be: float, Wd: np.ndarray, Ud: np.ndarray, S: 
     pxs = np.linalg.solve((eye - c * W).T, (-S * Ud).reshape(-1))                 # row vector as 1-D
     v = pxs @ W
     rhs = S * Ud.T @ Ud - (b2 / denominator) * np.outer(v, v)
-    pss = np.linalg.solve(np.eye(m * m) - np.kron(W.T, W.T), rhs.reshape(-1)).reshape(m, m)
+    pss = scipy.linalg.solve_discrete_lyapunov(W.T, rhs)                       # P_ss = W' P_ss W + rhs
     pss = 0.5 * (pss + pss.T)
     P = np.zeros((1 + m, 1 + m))
     P[0, 0] = p
@@ -660,8 +661,6 @@ class AxisLearner:
         self._selector[1:-1] = -self.Ud[0]
         self._ridge_scale = 1.0 / (self.n * self.config.covariance_cap)
         self._row = np.zeros(self.n + self.n_psi + 1)
-        self._rows_list = self.basis.rows.tolist()
-        self._cols_list = self.basis.cols.tolist()
 
     # -- state -----------------------------------------------------------------------------------
     def initial_state(self) -> np.ndarray:
@@ -679,9 +678,6 @@ class AxisLearner:
         """Applied gain L (fe = -L eta), shape (1 + m,)."""
         return np.array(state[self._L])
 
-    def greedy_gain(self, state: np.ndarray) -> np.ndarray:
-        return np.array(state[self._LG])
-
     def theta(self, state: np.ndarray) -> np.ndarray:
         return np.array(state[self._THETA])
 
@@ -696,19 +692,12 @@ class AxisLearner:
         z[-1] = fe
         return float(self.basis.features(z) @ state[self._THETA])
 
-    def cost_to_go_fast(self, state: list, bases: list, etas: list, forces: list) -> list[float]:
-        """:meth:`cost_to_go` for several axes of a flat state list (plain floats, same values)."""
-        rows, cols = self._rows_list, self._cols_list
-        start = self._THETA.start
-        values = []
-        for base, eta, fe in zip(bases, etas, forces):
-            z = list(eta) + [fe]
-            theta = state[base + start:base + start + self.n]
-            total = 0.0
-            for t, i, j in zip(theta, rows, cols):
-                total += z[i] * z[j] * t
-            values.append(total)
-        return values
+    def cost_to_go_axes(self, states: np.ndarray, etas: np.ndarray, forces: np.ndarray) -> np.ndarray:
+        """:meth:`cost_to_go` of several axes at once: ``states`` (n_axes, state_size), ``etas``
+        (n_axes, 1 + m), ``forces`` (n_axes,); returns (n_axes,)."""
+        z = np.column_stack([etas, forces])
+        features = z[:, self.basis.rows] * z[:, self.basis.cols]
+        return np.einsum("ai,ai->a", features, states[:, self._THETA])
 
     def stage_cost(self, eta: np.ndarray, fe: float) -> float:
         return stage_cost(eta, fe, self.Sbar, self.R)
@@ -869,11 +858,6 @@ class AxisLearner:
                 new[self._L] = greedy
         else:
             new[2] += 1.0
-
-    def paper_resets(self, state: np.ndarray) -> int:
-        if self.config.method != "paper":
-            return 0
-        return int(state[self._RESETS])
 
 
 __all__ = [
