@@ -195,7 +195,6 @@ def build_full_diagram(config: ScenarioConfig, design: DobDesign, model: Nominal
     if config.reference_filter_hz is not None:
         source = builder.AddNamedSystem("reference_smoother", ReferenceSmoother(
             config.reference_filter_hz, config.T, config.environment.x0))
-        builder.Connect(learned.environment.GetOutputPort("position"), source.GetInputPort("position"))
         builder.Connect(learned.environment.GetOutputPort("next_position"), source.GetInputPort("next_position"))
     builder.Connect(source.GetOutputPort("position"), reference.GetInputPort("position"))
     builder.Connect(source.GetOutputPort("next_position"), reference.GetInputPort("next_position"))

@@ -10,7 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import LinearSystem, MatrixGain
 
 from systems.validation import as_tuple, require_finite, require_positive, require_square
 
@@ -73,32 +74,29 @@ class ExosystemConfig:
                                sigma0=tuple((0.0, float(amplitude)) for _ in range(n_axes)))
 
 
-class ReferenceExosystem(LeafSystem):
-    """Discrete exosystem block (period ``T``). Outputs ``sigma`` (n_axes m, state) and
-    ``desired_position`` xd = Ud sigma per axis (n_axes)."""
+class ReferenceExosystem(Diagram):
+    """Discrete exosystem block (period ``T``), a Drake ``LinearSystem``: state sigma (n_axes m),
+    ``sigma(k+1) = blkdiag(Wd, ..., Wd) sigma(k)`` (eq. 7), no input. Outputs ``sigma`` (n_axes m,
+    the state) and ``desired_position`` xd = Ud sigma per axis (n_axes, a ``MatrixGain``).
+
+    No Python runs per tick (docs/performance.md). With m = 1 the update is one product per axis,
+    the same value as the former Python block.
+    """
 
     def __init__(self, config: ExosystemConfig | None = None, T: float = 0.01):
         super().__init__()
         self.config = config if config is not None else ExosystemConfig()
         self.T = float(require_positive("T", T))
-        self._Wd = self.config.Wd_matrix
-        self._Ud = self.config.Ud_matrix
         n, m = self.config.n_axes, self.config.m
         self.n_axes, self.m = n, m
-        state = self.DeclareDiscreteState(np.array(self.config.sigma0, dtype=float).reshape(-1))
-        self.DeclarePeriodicDiscreteUpdateEvent(self.T, 0.0, self._update)
-        self.DeclareStateOutputPort("sigma", state)
-        self.DeclareVectorOutputPort("desired_position", n, self._calc_desired,
-                                     prerequisites_of_calc={self.xd_ticket()})
-
-    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        if self.m == 1:      # one multiply per axis: the same value as the matrix product
-            w = float(self._Wd[0, 0])
-            discrete_state.set_value([w * s for s in context.get_discrete_state_vector().value().tolist()])
-            return
-        sigma = context.get_discrete_state_vector().value().reshape(self.n_axes, self.m)
-        discrete_state.set_value((sigma @ self._Wd.T).reshape(-1))
-
-    def _calc_desired(self, context: Context, output: BasicVector) -> None:
-        sigma = context.get_discrete_state_vector().value().reshape(self.n_axes, self.m)
-        output.SetFromVector(sigma @ self._Ud[0])
+        per_axis = np.eye(n)
+        builder = DiagramBuilder()
+        self.dynamics = builder.AddNamedSystem("sigma_dynamics", LinearSystem(
+            np.kron(per_axis, self.config.Wd_matrix), np.zeros((n * m, 0)), np.eye(n * m), np.zeros((n * m, 0)),
+            self.T))
+        self.dynamics.configure_default_state(np.array(self.config.sigma0, dtype=float).reshape(-1))
+        desired = builder.AddNamedSystem("desired_position", MatrixGain(np.kron(per_axis, self.config.Ud_matrix)))
+        builder.Connect(self.dynamics.get_output_port(), desired.get_input_port())
+        builder.ExportOutput(self.dynamics.get_output_port(), "sigma")
+        builder.ExportOutput(desired.get_output_port(), "desired_position")
+        builder.BuildInto(self)

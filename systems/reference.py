@@ -30,7 +30,8 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import ExternallyAppliedSpatialForce
-from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
+from pydrake.systems.framework import BasicVector, Context, Diagram, DiagramBuilder, DiscreteValues, LeafSystem
+from pydrake.systems.primitives import Demultiplexer, LinearSystem
 
 from systems.arm import UnreachableError, inverse_kinematics_2link, tip_frame, tip_jacobian
 from systems.validation import require_positive, require_shape
@@ -189,7 +190,7 @@ class TipSpatialForce(LeafSystem):
         output.set_value([force])
 
 
-class ReferenceSmoother(LeafSystem):
+class ReferenceSmoother(Diagram):
     """Critically damped second-order low-pass (two cascaded first-order sections) on the Cartesian
     reference, between the environment and :class:`JointReference` (a project decision, see
     ``docs/decisions.md``: the exploration dither of the learner moves the environment by ~2 mm per
@@ -200,9 +201,13 @@ class ReferenceSmoother(LeafSystem):
 
         y1(k+1) = a y1(k) + (1 - a) x(k+1),   y2(k+1) = a y2(k) + (1 - a) y1(k+1)
 
-    Inputs ``position`` x(k), ``next_position`` x(k+1) (n_axes each); outputs ``position`` y2(k)
-    (state) and ``next_position`` y2(k+1) (direct feedthrough from ``next_position``), the same
-    port names as the environment so the block drops in between. State starts at ``x0``.
+    A linear system, so a Drake ``LinearSystem`` with period T (no Python per tick): state
+    s = [y1; y2], input u = x(k+1), ``s(k+1) = A s + B u`` with ``A = [[a, 0], [a (1 - a), a]]``,
+    ``B = [1 - a; (1 - a)^2]`` (per axis), output ``[y2(k); y2(k+1)]`` split by a ``Demultiplexer``.
+
+    Input ``next_position`` x(k+1) (n_axes); outputs ``position`` y2(k) and ``next_position``
+    y2(k+1) (direct feedthrough from the input), the port names of the environment so the block
+    drops in between. State starts at ``x0``.
     """
 
     def __init__(self, cutoff_hz: float, T: float, x0=(0.0, 0.0)):
@@ -214,27 +219,21 @@ class ReferenceSmoother(LeafSystem):
                              f"got {self.cutoff_hz:g}")
         x0 = np.atleast_1d(np.asarray(x0, dtype=float))
         self.n_axes = n = x0.size
-        self.a = math.exp(-2.0 * math.pi * self.cutoff_hz * self.T)
-        self._first = self.DeclareDiscreteState(x0.copy())
-        self._second = self.DeclareDiscreteState(x0.copy())
-        self._position = self.DeclareVectorInputPort("position", n)
-        self._next_position = self.DeclareVectorInputPort("next_position", n)
-        self.DeclarePeriodicDiscreteUpdateEvent(self.T, 0.0, self._update)
-        self.DeclareStateOutputPort("position", self._second)
-        self.DeclareVectorOutputPort(
-            "next_position", n, self._calc_next,
-            prerequisites_of_calc={self._next_position.ticket(), self.xd_ticket()})
-
-    def _next(self, context: Context) -> tuple[np.ndarray, np.ndarray]:
-        a = self.a
-        y1 = a * context.get_discrete_state(self._first).value() + (1.0 - a) * self._next_position.Eval(context)
-        y2 = a * context.get_discrete_state(self._second).value() + (1.0 - a) * y1
-        return y1, y2
-
-    def _calc_next(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(self._next(context)[1])
-
-    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        y1, y2 = self._next(context)
-        discrete_state.set_value(self._first, y1)
-        discrete_state.set_value(self._second, y2)
+        self.a = a = math.exp(-2.0 * math.pi * self.cutoff_hz * self.T)
+        b = 1.0 - a
+        A = np.array([[a, 0.0], [a * b, a]])                 # per axis, state [y1; y2]
+        B = np.array([[b], [b * b]])
+        C = np.array([[0.0, 1.0], [a * b, a]])               # [y2(k); y2(k+1)]
+        D = np.array([[0.0], [b * b]])
+        axes = np.eye(n)
+        # state ordered [y1 (n); y2 (n)], output [y2(k) (n); y2(k+1) (n)]
+        builder = DiagramBuilder()
+        self.filter = builder.AddNamedSystem("filter", LinearSystem(
+            np.kron(A, axes), np.kron(B, axes), np.kron(C, axes), np.kron(D, axes), self.T))
+        self.filter.configure_default_state(np.concatenate([x0, x0]))
+        split = builder.AddNamedSystem("split", Demultiplexer([n, n]))
+        builder.Connect(self.filter.get_output_port(), split.get_input_port())
+        builder.ExportInput(self.filter.get_input_port(), "next_position")
+        builder.ExportOutput(split.get_output_port(0), "position")
+        builder.ExportOutput(split.get_output_port(1), "next_position")
+        builder.BuildInto(self)
