@@ -310,6 +310,23 @@ def lmi_time(config, model, wbar, dbar, repeats) -> dict:
     return summary(values)
 
 
+def monte_carlo_time(runs: int, duration: float, workers: int) -> dict:
+    """Wall seconds of ``scripts/robustness.py --runs R --duration D --workers W`` (a subprocess, so
+    the spawn of the workers, imports and the CSV / figure writing are included)."""
+    import os
+    import subprocess
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as out:
+        env = {**os.environ, "PYTHONPATH": str(ROOT), "MPLBACKEND": "Agg"}
+        command = [sys.executable, str(ROOT / "scripts" / "robustness.py"), "--out", out, "--runs", str(runs),
+                   "--duration", f"{duration:g}", "--workers", str(workers), "--quiet"]
+        start = time.perf_counter()
+        subprocess.run(command, check=True, env=env, cwd=str(ROOT), stdout=subprocess.DEVNULL)
+        wall = time.perf_counter() - start
+    return {"runs": runs, "duration_s": duration, "workers": workers, "wall_s": wall}
+
+
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", default="out", help="output directory (default out/)")
@@ -318,6 +335,11 @@ def parse_args(argv=None):
     parser.add_argument("--repeats", type=int, default=None, help="repeats per row (default 3)")
     parser.add_argument("--wbar", type=float, default=1.0, help="DOB design bound wbar [N m] (default 1.0)")
     parser.add_argument("--dbar", type=float, default=0.58, help="DOB design bound dbar [N m] (default 0.58)")
+    parser.add_argument("--mc-runs", type=int, default=None,
+                        help="Monte-Carlo row: runs of scripts/robustness.py (default 40, --quick 2; 0 skips it)")
+    parser.add_argument("--mc-duration", type=float, default=None, help="Monte-Carlo seconds per run (default 20, "
+                        "--quick 6)")
+    parser.add_argument("--mc-workers", type=int, default=2, help="Monte-Carlo worker processes (default 2)")
     parser.add_argument("--rows", default="full,dob_only,cartesian,floor,floor_dob_only,floor_cartesian",
                         help="comma-separated rows to run")
     return parser.parse_args(argv)
@@ -346,10 +368,18 @@ def main(argv=None) -> int:
     print(f"benchmark: {duration:g} s simulated, {repeats} repeat(s), T = {config.T:g} s", flush=True)
     results = measure(rows, config, duration, repeats, warmup=min(1.0, duration), log=lambda s: print(s, flush=True))
     blocks = block_costs(config, design, model, count=200 if args.quick else 2000, repeats=max(3, repeats))
+    mc_runs = args.mc_runs if args.mc_runs is not None else (2 if args.quick else 40)
+    mc_duration = args.mc_duration if args.mc_duration is not None else (6.0 if args.quick else 20.0)
+    monte_carlo = None
+    if mc_runs > 0:
+        print(f"  monte_carlo: {mc_runs} runs x {mc_duration:g} s on {args.mc_workers} workers", flush=True)
+        monte_carlo = monte_carlo_time(mc_runs, mc_duration, args.mc_workers)
+        print(f"  monte_carlo {monte_carlo['wall_s']:8.1f} s", flush=True)
     data = {**results,
             "duration_s": duration, "repeats": repeats, "quick": bool(args.quick),
             "blocks_us_per_call": blocks, "lmi_design_s": lmi["median"], "lmi_design_s_stats": lmi,
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+            "monte_carlo": monte_carlo,
             "definitions": "docs/performance.md; full = build_full_diagram(ScenarioConfig()) with dob, no_dob, pd "
                            "and the LQR twin, RK3 accuracy 1e-6, DivergenceMonitor on; floor = same topology with "
                            "Drake systems in place of every Python block, no monitor"}
@@ -369,6 +399,9 @@ def main(argv=None) -> int:
         if key in data:
             print(f"{key}: {data[key]:.2f}")
     print("per-block cost [us per tick]: " + ", ".join(f"{k} {v:.1f}" for k, v in blocks.items()))
+    if monte_carlo is not None:
+        print(f"monte_carlo: {monte_carlo['runs']} runs x {monte_carlo['duration_s']:g} s on "
+              f"{monte_carlo['workers']} workers: {monte_carlo['wall_s']:.1f} s")
     print(f"LMI design: {lmi['median']:.3f} s (min {lmi['min']:.3f}, max {lmi['max']:.3f})")
     print(f"peak RSS: {data['peak_rss_mb']:.0f} MB")
     print(f"wrote {out / 'benchmark.json'}")

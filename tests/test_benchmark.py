@@ -9,7 +9,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_benchmark_quick_writes_documented_keys(tmp_path):
     completed = subprocess.run([sys.executable, str(ROOT / "scripts" / "benchmark.py"), "--quick", "--duration", "0.5",
-                                "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
+                                "--mc-runs", "1", "--mc-duration", "5.5", "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
     assert completed.returncode == 0, completed.stderr[-3000:]
     data = json.loads((tmp_path / "benchmark.json").read_text())
     for key in ("full", "cartesian", "floor", "dob_only"):
@@ -22,3 +22,7 @@ def test_benchmark_quick_writes_documented_keys(tmp_path):
         assert data["blocks_us_per_call"][name] >= 0
     assert data["lmi_design_s"] > 0 and data["peak_rss_mb"] > 0
     assert "| full |" in completed.stdout
+    # the Monte-Carlo row (scripts/robustness.py as a subprocess) in the same run
+    mc = data["monte_carlo"]
+    assert mc["runs"] == 1 and mc["duration_s"] == 5.5 and mc["workers"] == 2 and mc["wall_s"] > 0
+    assert "monte_carlo: 1 runs" in completed.stdout
