@@ -201,9 +201,10 @@ class ReferenceSmoother(Diagram):
 
         y1(k+1) = a y1(k) + (1 - a) x(k+1),   y2(k+1) = a y2(k) + (1 - a) y1(k+1)
 
-    A linear system, so a Drake ``LinearSystem`` with period T (no Python per tick): state
-    s = [y1; y2], input u = x(k+1), ``s(k+1) = A s + B u`` with ``A = [[a, 0], [a (1 - a), a]]``,
-    ``B = [1 - a; (1 - a)^2]`` (per axis), output ``[y2(k); y2(k+1)]`` split by a ``Demultiplexer``.
+    A linear system, so two cascaded Drake ``LinearSystem`` sections, period T (no Python per tick):
+    section 1 (state y1, input x(k+1)) outputs ``y1(k+1) = a y1 + (1 - a) x(k+1)``; section 2
+    (state y2, input y1(k+1)) outputs ``[y2(k); a y2 + (1 - a) y1(k+1)]``, split by a
+    ``Demultiplexer``. Each section rounds exactly like the two lines above.
 
     Input ``next_position`` x(k+1) (n_axes); outputs ``position`` y2(k) and ``next_position``
     y2(k+1) (direct feedthrough from the input), the port names of the environment so the block
@@ -220,20 +221,18 @@ class ReferenceSmoother(Diagram):
         x0 = np.atleast_1d(np.asarray(x0, dtype=float))
         self.n_axes = n = x0.size
         self.a = a = math.exp(-2.0 * math.pi * self.cutoff_hz * self.T)
-        b = 1.0 - a
-        A = np.array([[a, 0.0], [a * b, a]])                 # per axis, state [y1; y2]
-        B = np.array([[b], [b * b]])
-        C = np.array([[0.0, 1.0], [a * b, a]])               # [y2(k); y2(k+1)]
-        D = np.array([[0.0], [b * b]])
-        axes = np.eye(n)
-        # state ordered [y1 (n); y2 (n)], output [y2(k) (n); y2(k+1) (n)]
+        eye, zero = np.eye(n), np.zeros((n, n))
         builder = DiagramBuilder()
-        self.filter = builder.AddNamedSystem("filter", LinearSystem(
-            np.kron(A, axes), np.kron(B, axes), np.kron(C, axes), np.kron(D, axes), self.T))
-        self.filter.configure_default_state(np.concatenate([x0, x0]))
+        first = builder.AddNamedSystem("first_section", LinearSystem(a * eye, (1.0 - a) * eye, a * eye,
+                                                                     (1.0 - a) * eye, self.T))
+        second = builder.AddNamedSystem("second_section", LinearSystem(
+            a * eye, (1.0 - a) * eye, np.vstack([eye, a * eye]), np.vstack([zero, (1.0 - a) * eye]), self.T))
+        for section in (first, second):
+            section.configure_default_state(x0)
         split = builder.AddNamedSystem("split", Demultiplexer([n, n]))
-        builder.Connect(self.filter.get_output_port(), split.get_input_port())
-        builder.ExportInput(self.filter.get_input_port(), "next_position")
+        builder.Connect(first.get_output_port(), second.get_input_port())
+        builder.Connect(second.get_output_port(), split.get_input_port())
+        builder.ExportInput(first.get_input_port(), "next_position")
         builder.ExportOutput(split.get_output_port(0), "position")
         builder.ExportOutput(split.get_output_port(1), "next_position")
         builder.BuildInto(self)
