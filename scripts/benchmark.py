@@ -321,10 +321,15 @@ def monte_carlo_time(runs: int, duration: float, workers: int) -> dict:
         env = {**os.environ, "PYTHONPATH": str(ROOT), "MPLBACKEND": "Agg"}
         command = [sys.executable, str(ROOT / "scripts" / "robustness.py"), "--out", out, "--runs", str(runs),
                    "--duration", f"{duration:g}", "--workers", str(workers), "--quiet"]
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         start = time.perf_counter()
         subprocess.run(command, check=True, env=env, cwd=str(ROOT), stdout=subprocess.DEVNULL)
         wall = time.perf_counter() - start
-    return {"runs": runs, "duration_s": duration, "workers": workers, "wall_s": wall}
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    # cpu_s: user + system seconds of the driver and its workers (on a shared machine the wall
+    # time also holds the waits for a core; cpu_s / wall_s near the worker count means no wait)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return {"runs": runs, "duration_s": duration, "workers": workers, "wall_s": wall, "cpu_s": cpu}
 
 
 def parse_args(argv=None):
@@ -401,7 +406,7 @@ def main(argv=None) -> int:
     print("per-block cost [us per tick]: " + ", ".join(f"{k} {v:.1f}" for k, v in blocks.items()))
     if monte_carlo is not None:
         print(f"monte_carlo: {monte_carlo['runs']} runs x {monte_carlo['duration_s']:g} s on "
-              f"{monte_carlo['workers']} workers: {monte_carlo['wall_s']:.1f} s")
+              f"{monte_carlo['workers']} workers: {monte_carlo['wall_s']:.1f} s wall, {monte_carlo['cpu_s']:.1f} s CPU")
     print(f"LMI design: {lmi['median']:.3f} s (min {lmi['min']:.3f}, max {lmi['max']:.3f})")
     print(f"peak RSS: {data['peak_rss_mb']:.0f} MB")
     print(f"wrote {out / 'benchmark.json'}")
