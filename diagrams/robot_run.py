@@ -158,7 +158,6 @@ def build_robot_diagram(config: ScenarioConfig, robot: RobotModel, design, model
     if config.reference_filter_hz is not None:
         source = builder.AddNamedSystem("reference_smoother", ReferenceSmoother(
             config.reference_filter_hz, config.T, config.environment.x0))
-        builder.Connect(learned.environment.GetOutputPort("position"), source.GetInputPort("position"))
         builder.Connect(learned.environment.GetOutputPort("next_position"), source.GetInputPort("next_position"))
     builder.Connect(source.GetOutputPort("next_position"), reference.GetInputPort("next_position"))
     disturbance = _add_disturbance(builder, robot)
