@@ -9,17 +9,23 @@ of the scenario: the same configuration with exploration seed ``seed + CALIBRATI
 1. a PD run of that episode measures w(k) = pinv(Gamma) F(k), its change per sample and the
    unmatched part e(k) of F; the design uses ``margin`` x the measured maxima (wbar, dbar floored);
 2. a DOB-only run of that episode with the design measures them again (the disturbance depends on
-   the gains); if they exceed the design's bounds, the design is redone with ``margin`` x the new
-   measurement and the DOB calibration repeated (at most ``max_redesigns`` times);
+   the gains), from that run's entry sample into the design's ellipsoid on (the samples over which
+   the certificate needs them, :func:`after_entry_bounds`); if they exceed the design's bounds, the
+   design is redone with ``margin`` x the new measurement and the DOB calibration repeated (at
+   most ``max_redesigns`` times);
 3. the full scenario (the certified episode) runs once with the last design, and
    :func:`diagrams.certificate.check_run` checks every hypothesis on it.
 
-Every step is recorded in ``result.calibration["iterations"]``.
+Every step is recorded in ``result.calibration["iterations"]``. The loop is written once for any
+arm: a :class:`CalibrationTarget` says how to run one episode and how to design for given bounds
+(:func:`two_link_target` here; ``diagrams.robot_run.robot_target`` for an arm from a URDF, n
+joints, vertex or sector certificate).
 """
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import Callable
 
 from diagrams.certificate import check_run
 from diagrams.metrics import FullResult, disturbance_bounds, lumped_disturbance
@@ -39,6 +45,37 @@ def calibration_episode(config):
     """The scenario with another exploration seed: an episode other than the certified one."""
     exploration = dataclasses.replace(config.exploration, seed=config.exploration.seed + CALIBRATION_SEED_OFFSET)
     return dataclasses.replace(config, exploration=exploration)
+
+
+@dataclass(frozen=True)
+class CalibrationTarget:
+    """What the calibration loop needs of one arm.
+
+    ``model``: the controller's nominal model (``Phi``, ``Gamma``, ``gravity_torque``);
+    ``run_once(config, design, controllers, include_lqr, quiet, duration, label)``: one simulated
+    episode of ``config`` (``design`` None for the PD run) returning a :class:`FullResult`;
+    ``design(wbar, dbar, ebar)``: the certified LMI design for those bounds (raises
+    ``systems.lmi.LmiInfeasibleError``); ``unmatched_input``: whether that design takes the
+    unmatched part of F as its own bounded input ``ebar`` (else it is checked by (b) of
+    ``diagrams.certificate`` on the run and ``ebar`` stays 0).
+    """
+
+    model: object
+    run_once: Callable
+    design: Callable
+    unmatched_input: bool = True
+
+
+def two_link_target(config) -> CalibrationTarget:
+    """The paper's arm (``diagrams.full``): vertex LMI with the unmatched input."""
+    from diagrams.full import nominal_model
+
+    model = nominal_model(config)
+
+    def run_once(episode, design, controllers, include_lqr, quiet, duration=None, label="full scenario"):
+        return run_full_once(episode, design, model, controllers, include_lqr, quiet, duration=duration, label=label)
+
+    return CalibrationTarget(model, run_once, lambda wbar, dbar, ebar: design_for(config, model, wbar, dbar, ebar))
 
 
 def design_for(config, model, wbar: float, dbar: float, ebar: float = 0.0):
@@ -64,6 +101,20 @@ def measured_bounds(log, model) -> dict:
     return {**disturbance_bounds(w), "ebar_measured": float(np.max(np.linalg.norm(e, axis=1)))}
 
 
+def after_entry_bounds(run: FullResult, model, design) -> dict:
+    """:func:`measured_bounds` of the DOB loop of a calibration run, with ``wbar_measured`` and
+    ``dbar_measured`` taken from the run's entry sample into the design's ellipsoid on, the samples
+    over which the certificate needs them (hypothesis (c), docs/certificate.md); the whole-run maxima
+    are kept as ``*_whole_run``. A run that never enters keeps the whole-run maxima."""
+    measured = measured_bounds(run.loops["dob"], model)
+    record = check_run(run.loops["dob"], run.reference, run.cartesian.t, model, design)
+    measured.update(wbar_measured_whole_run=measured["wbar_measured"], dbar_measured_whole_run=measured["dbar_measured"],
+                    entry_sample=record["entry_sample"])
+    if record["entry_sample"] is not None and "wbar_after_entry" in record:
+        measured.update(wbar_measured=record["wbar_after_entry"], dbar_measured=record["dbar_after_entry"])
+    return measured
+
+
 @dataclass
 class _Bounds:
     """The bounds the next design uses and where they came from."""
@@ -74,31 +125,33 @@ class _Bounds:
     source: str                                   # "config" | "calibration"
     iterations: list = field(default_factory=list)
 
-    def inflate(self, dob, measured: dict, floors: bool) -> None:
-        """``margin`` x the measured maxima (never below the current bounds; floors on the first)."""
+    def inflate(self, dob, measured: dict, floors: bool, unmatched_input: bool = True) -> None:
+        """``margin`` x the measured maxima (never below the current bounds; floors on the first);
+        ``ebar`` only when the design takes it (``CalibrationTarget.unmatched_input``)."""
         wbar, dbar = dob.margin * measured["wbar_measured"], dob.margin * measured["dbar_measured"]
         if floors:
             wbar, dbar = max(wbar, dob.wbar_floor), max(dbar, dob.dbar_floor)
         self.wbar = dob.wbar if dob.wbar is not None else max(self.wbar, wbar)
         self.dbar = dob.dbar if dob.dbar is not None else max(self.dbar, dbar)
-        self.ebar = max(self.ebar, dob.margin * measured["ebar_measured"])
+        if unmatched_input:
+            self.ebar = max(self.ebar, dob.margin * measured["ebar_measured"])
 
-    def covers(self, measured: dict) -> bool:
+    def covers(self, measured: dict, unmatched_input: bool = True) -> bool:
         return (measured["wbar_measured"] <= self.wbar and measured["dbar_measured"] <= self.dbar
-                and measured["ebar_measured"] <= self.ebar)
+                and (not unmatched_input or measured["ebar_measured"] <= self.ebar))
 
 
-def _initial_bounds(config, model, quiet: bool) -> _Bounds:
+def _initial_bounds(config, target: CalibrationTarget, quiet: bool) -> _Bounds:
     """wbar, dbar from the configuration, or from a PD run of the calibration episode."""
     dob = config.dob
     if dob.wbar is not None and dob.dbar is not None:
         return _Bounds(dob.wbar, dob.dbar, 0.0, "config")
     duration = dob.calibration_duration or config.duration
-    pd_run = run_full_once(calibration_episode(config), None, model, ("pd",), include_lqr=False, quiet=quiet,
-                           duration=duration, label="calibration (PD, other episode)")
-    measured = measured_bounds(pd_run.loops["pd"], model)
+    pd_run = target.run_once(calibration_episode(config), None, ("pd",), False, quiet, duration=duration,
+                             label="calibration (PD, other episode)")
+    measured = measured_bounds(pd_run.loops["pd"], target.model)
     bounds = _Bounds(0.0, 0.0, 0.0, "calibration")
-    bounds.inflate(dob, measured, floors=True)
+    bounds.inflate(dob, measured, floors=True, unmatched_input=target.unmatched_input)
     bounds.iterations.append({"run": "pd_calibration", "duration_s": duration, **measured,
                               "wbar_design": bounds.wbar, "dbar_design": bounds.dbar, "ebar_design": bounds.ebar})
     return bounds
@@ -120,16 +173,17 @@ def _candidate_bounds(bounds: _Bounds, previous: tuple[float, float] | None) -> 
                              for t in (0.5, 0.25)]
 
 
-def _feasible_design(config, model, bounds: _Bounds, previous, attempt: int):
+def _feasible_design(target: CalibrationTarget, bounds: _Bounds, previous, attempt: int):
     """The first feasible design among :func:`_candidate_bounds` (bounds updated to it), or
-    (None, the last LmiInfeasibleError)."""
-    from systems.lmi import LmiInfeasibleError
+    (None, the last error). A solution that fails the numpy re-check (``CertificateError``) counts
+    as no certified design at those bounds, like an infeasible LMI."""
+    from systems.lmi import CertificateError, LmiInfeasibleError
 
     last_error = None
     for w_try, d_try in _candidate_bounds(bounds, previous):
         try:
-            design = design_for(config, model, w_try, d_try, bounds.ebar)
-        except LmiInfeasibleError as error:
+            design = target.design(w_try, d_try, bounds.ebar)
+        except (LmiInfeasibleError, CertificateError) as error:
             last_error = error
             continue
         if (w_try, d_try) != (bounds.wbar, bounds.dbar):
@@ -140,14 +194,14 @@ def _feasible_design(config, model, bounds: _Bounds, previous, attempt: int):
     return None, last_error
 
 
-def _calibrated_design(config, model, bounds: _Bounds, quiet: bool, max_redesigns: int):
+def _calibrated_design(config, target: CalibrationTarget, bounds: _Bounds, quiet: bool, max_redesigns: int):
     """Design, check it on a DOB run of the calibration episode, redesign while the measurement
     exceeds the bounds; returns (design, reason it is not validated or None)."""
     episode = calibration_episode(config)
     duration = config.dob.calibration_duration or config.duration
     previous, design, reason = None, None, None
     for attempt in range(max_redesigns + 1):
-        candidate, error = _feasible_design(config, model, bounds, previous, attempt)
+        candidate, error = _feasible_design(target, bounds, previous, attempt)
         if candidate is None:
             if design is None:
                 raise error
@@ -160,17 +214,17 @@ def _calibrated_design(config, model, bounds: _Bounds, quiet: bool, max_redesign
         if bounds.source == "config":
             return design, None
         why = "first design" if attempt == 0 else f"redesign {attempt}"
-        run = run_full_once(episode, design, model, ("dob",), include_lqr=False, quiet=quiet, duration=duration,
-                            label=f"calibration (DOB, {why}, other episode)")
-        measured = measured_bounds(run.loops["dob"], model)
-        ok = bounds.covers(measured)
+        run = target.run_once(episode, design, ("dob",), False, quiet, duration=duration,
+                              label=f"calibration (DOB, {why}, other episode)")
+        measured = after_entry_bounds(run, target.model, design)
+        ok = bounds.covers(measured, target.unmatched_input)
         bounds.iterations.append({"run": f"dob_calibration_{attempt}", **measured, "wbar_design": bounds.wbar,
                                   "dbar_design": bounds.dbar, "ebar_design": bounds.ebar,
                                   "measured_within_design": ok})
         if ok:
             return design, None
         if attempt < max_redesigns:
-            bounds.inflate(config.dob, measured, floors=False)
+            bounds.inflate(config.dob, measured, floors=False, unmatched_input=target.unmatched_input)
     return design, "the calibration episode still exceeded the design bounds after the last redesign"
 
 
@@ -191,14 +245,18 @@ def run_full(config, controllers=None, include_lqr: bool = True, quiet: bool = T
              ) -> FullResult:
     """Calibrate the DOB bounds on another episode, design, run the full scenario and check the
     certificate's hypotheses on it (module docstring); ``result.calibration`` records every step."""
-    from diagrams.full import nominal_model
-
     if config.dob.preset == "paper":
         return _paper_preset_run(config, controllers, include_lqr, quiet)
-    model = nominal_model(config)
-    bounds = _initial_bounds(config, model, quiet)
-    design, reason = _calibrated_design(config, model, bounds, quiet, max_redesigns)
-    result = run_full_once(config, design, model, controllers, include_lqr, quiet, label="full scenario")
+    return run_calibrated(config, two_link_target(config), controllers, include_lqr, quiet, max_redesigns)
+
+
+def run_calibrated(config, target: CalibrationTarget, controllers=None, include_lqr: bool = True,
+                   quiet: bool = True, max_redesigns: int = 2, label: str = "full scenario") -> FullResult:
+    """The loop of the module docstring for any arm: bounds (config or the calibration episode),
+    design, the certified run of ``config`` with ``controllers``, and the hypotheses checked on it."""
+    bounds = _initial_bounds(config, target, quiet)
+    design, reason = _calibrated_design(config, target, bounds, quiet, max_redesigns)
+    result = target.run_once(config, design, controllers, include_lqr, quiet, label=label)
     calibration = {"iterations": bounds.iterations, "source": bounds.source, "wbar": bounds.wbar,
                    "dbar": bounds.dbar, "ebar": bounds.ebar,
                    "calibration_episode": {"exploration_seed": config.exploration.seed + CALIBRATION_SEED_OFFSET}

@@ -6,8 +6,9 @@ with its own environment profile), the reference smoother, a differential-IK joi
 the end-effector orientation held (``systems.task_space``), and one true plant per controller
 (bounded DOB, DOB off, PD + nominal gravity), each receiving fe at the end effector and an external
 joint torque d(t). The DOB design is the sector LMI above 4 joints (one LMI; the vertex form needs
-2^n) and the vertex LMI up to 4 (``robot.lmi_form`` overrides). Bounds wbar, dbar are measured on
-a PD calibration run of the same scenario, as for the two-link arm (docs/theory.md §7).
+2^n) and the vertex LMI up to 4 (``robot.lmi_form`` overrides). Bounds, design, certified run and
+the certificate's hypotheses come from the one calibration loop of ``diagrams.calibration`` (PD
+and DOB runs of another episode), as for the two-link arm (docs/certificate.md).
 
 ``two_link`` keeps its own path (``diagrams.full``, closed-form IK): its results do not move.
 
@@ -28,12 +29,12 @@ from pydrake.systems.primitives import (Adder, ConstantVectorSource, LogVectorOu
 from diagrams.cartesian import add_cartesian_loop, add_exosystem
 from diagrams.config import ScenarioConfig, config_from_dict
 from diagrams.full import CONTROLLERS, FullHandles, JointLoop
-from diagrams.metrics import FullResult, disturbance_bounds, joint_metrics, lumped_disturbance
+from diagrams.metrics import FullResult, joint_metrics
 from diagrams.monitor import Progress, Run
 from diagrams.simulate import collect_cartesian, configure_integrator, read_joint_loop
 from diagrams.writers import write_cartesian_csv, write_joint_csv, write_metrics
 from systems.dob import DobController, PdGravityController
-from systems.lmi import LmiInfeasibleError, default_disturbance_model, design_dob_gains
+from systems.lmi import default_disturbance_model, design_dob_gains
 from systems.lmi_sector import design_dob_gains_sector
 from systems.nominal_model import NominalModel, nominal_model_from_robot
 from systems.reference import ReferenceSmoother
@@ -42,16 +43,23 @@ from systems.sensors import ForceSensor
 from systems.task_space import DifferentialIkReference, EndEffectorSpatialForce, PlantInteractionTorque
 
 __all__ = ["robot_scenario", "pd_gains", "design_robot_controller", "build_robot_diagram", "run_robot_once",
-           "run_robot", "reproduce_robot", "record_robot_animation"]
+           "robot_target", "run_robot", "reproduce_robot", "record_robot_animation"]
 
 VERTEX_FORM_MAX_JOINTS = 4
+# Cut-off of the reference smoother on a robot [Hz] (docs/decisions.md): the exploration dither
+# through the 2 Hz smoother of the two-link arm asks the Panda's joints for ~1 rad/s^2 per sample;
+# through the inertia error of the true arm that torque rate is the rate delta of the lumped
+# disturbance, 0.55 N m per sample with the DOB at 2 Hz, 0.15 at 1 Hz.
+ROBOT_REFERENCE_FILTER_HZ = 1.0
 
 
 def robot_scenario(preset: str = "panda", duration: float = 130.0, seed: int = 0, overrides: dict | None = None
                    ) -> ScenarioConfig:
     """A 3-axis scenario for ``preset`` (set point 5 cm on every axis, the paper's eq. 69
-    environment on each), ``duration`` [s], exploration ``seed``; ``overrides`` nested as JSON."""
+    environment on each, reference smoother at ``ROBOT_REFERENCE_FILTER_HZ``), ``duration`` [s],
+    exploration ``seed``; ``overrides`` nested as JSON."""
     data = {"duration": duration, "robot": {"preset": preset}, "exploration": {"seed": seed},
+            "reference_filter_hz": ROBOT_REFERENCE_FILTER_HZ,
             "environment": {"x0": [0.0, 0.0, 0.0]}, "exosystem": {"sigma0": [[0.05], [0.05], [0.05]]}}
     config = config_from_dict(ScenarioConfig, data)
     return config_from_dict(ScenarioConfig, overrides, base=config) if overrides else config
@@ -207,58 +215,33 @@ def run_robot_once(config: ScenarioConfig, robot: RobotModel, design, model: Nom
     return result
 
 
-def run_robot(config: ScenarioConfig, quiet: bool = True, max_redesigns: int = 1) -> tuple[FullResult, RobotModel]:
-    """Calibrate (PD run: measured w, dbar, inflated by ``dob.margin``, floored), design, run the three
-    controllers; redesign with the DOB run's own measurement if it exceeds the design's bounds."""
-    robot = load_robot(config.robot)
+def robot_target(config: ScenarioConfig, robot: RobotModel, model: NominalModel):
+    """The :class:`diagrams.calibration.CalibrationTarget` of ``robot``: episodes through
+    :func:`run_robot_once`, designs through :func:`design_robot_controller` (the sector design has
+    no unmatched input: hypothesis (b) is checked on the run, docs/certificate.md)."""
+    from diagrams.calibration import CalibrationTarget
+
+    def run_once(episode, design, controllers, include_lqr, quiet, duration=None, label="robot"):
+        return run_robot_once(episode, robot, design, model, CONTROLLERS if controllers is None else tuple(controllers),
+                              include_lqr, quiet, duration=duration, label=label)
+
+    def design(wbar: float, dbar: float, ebar: float):
+        return design_robot_controller(config, robot, model, wbar, dbar)
+
+    return CalibrationTarget(model, run_once, design, unmatched_input=False)
+
+
+def run_robot(config: ScenarioConfig, quiet: bool = True, max_redesigns: int = 2, robot: RobotModel | None = None
+              ) -> tuple[FullResult, RobotModel]:
+    """The calibration loop of ``diagrams.calibration`` (bounds from another episode, design, the
+    certified run of the three controllers, hypotheses (a)-(d) checked on it) on ``config.robot``
+    (loaded unless ``robot`` is given)."""
+    from diagrams.calibration import run_calibrated
+
+    robot = load_robot(config.robot) if robot is None else robot
     model = nominal_model_from_robot(robot, config.T)
-    dob = config.dob
-    calibration: dict = {"iterations": []}
-    if dob.wbar is not None and dob.dbar is not None:
-        wbar, dbar, calibration["source"] = dob.wbar, dob.dbar, "config"
-    else:
-        duration = dob.calibration_duration or config.duration
-        pd_run = run_robot_once(config, robot, None, model, ("pd",), include_lqr=False, quiet=quiet,
-                                duration=duration, label="calibration (PD)")
-        measured = disturbance_bounds(lumped_disturbance(pd_run.loops["pd"], model)[1])
-        wbar = dob.wbar if dob.wbar is not None else max(dob.margin * measured["wbar_measured"], dob.wbar_floor)
-        dbar = dob.dbar if dob.dbar is not None else max(dob.margin * measured["dbar_measured"], dob.dbar_floor)
-        calibration["source"] = "measured"
-        calibration["iterations"].append({"run": "pd_calibration", "duration_s": duration, **measured,
-                                          "wbar_design": wbar, "dbar_design": dbar})
-    result, ok, previous = None, False, None
-    for attempt in range(max_redesigns + 1):
-        try:
-            design = design_robot_controller(config, robot, model, wbar, dbar)
-        except LmiInfeasibleError as error:
-            if result is None:
-                raise
-            # the DOB run's own w exceeds what any design covers: keep that run, uncertified
-            calibration["iterations"].append({"run": f"infeasible_{attempt}", "infeasible_wbar": wbar,
-                                              "infeasible_dbar": dbar, "error": str(error)})
-            calibration["uncertified_reason"] = (
-                f"the LMI is infeasible for the measured bounds wbar = {wbar:.4g}, dbar = {dbar:.4g}; the run "
-                f"kept the last feasible design (wbar = {previous[0]:.4g}, dbar = {previous[1]:.4g})")
-            wbar, dbar = previous
-            break
-        previous = (wbar, dbar)
-        result = run_robot_once(config, robot, design, model, quiet=quiet, label=f"{robot.config.preset} (DOB run)")
-        measured = result.metrics.get("lumped_disturbance", {})
-        ok = bool(measured) and measured["wbar_measured"] <= wbar and measured["dbar_measured"] <= dbar
-        calibration["iterations"].append({"run": f"dob_{attempt}", **measured, "wbar_design": wbar,
-                                          "dbar_design": dbar, "measured_within_design": ok,
-                                          "design_time_s": float(design.solve_time_s)})
-        if ok or calibration["source"] == "config":
-            break
-        wbar = max(wbar, dob.margin * measured["wbar_measured"])
-        dbar = max(dbar, dob.margin * measured["dbar_measured"])
-    calibration.update(wbar=wbar, dbar=dbar, certified=ok)
-    if not ok:
-        result.metrics["uncertified_design_bound"] = result.metrics.pop("certified_bound", None)
-        result.metrics["certified_bound"] = None
-        result.metrics["dob_inside_certified_bound_after_5s"] = False
-    result.metrics["certified"] = ok
-    result.calibration = calibration
+    result = run_calibrated(config, robot_target(config, robot, model), quiet=quiet, max_redesigns=max_redesigns,
+                            label=f"{robot.config.preset} (certified run)")
     return result, robot
 
 

@@ -71,6 +71,13 @@ def build_config(args: argparse.Namespace) -> ScenarioConfig:
             raise cli.ConfigError(str(error), source="--robot") from None
         base = robot_scenario(args.robot)
     config = cli.scenario_from_args(args, base=base)   # every check before anything is written
+    if args.robot != "two_link":
+        from systems.robot import RobotLoadError, load_robot
+
+        try:
+            load_robot(config.robot)               # the file, frames, base, joint counts
+        except RobotLoadError as error:
+            raise cli.ConfigError(str(error), source=args.config or "--robot") from None
     if args.mode == "contact" and args.seed is not None:   # --seed: the contact learner's exploration too
         config = dataclasses.replace(config, contact=dataclasses.replace(config.contact, exploration_seed=args.seed))
     return config

@@ -176,8 +176,8 @@ def _edited_description(path: Path, welded: tuple, scaled: tuple, mass_scale: fl
     joints = {j.get("name"): j for j in root.iter("joint")}
     for name, joint in joints.items():
         if joint.get("type") == "floating":
-            raise RobotLoadError(f"robot.path: {path.name} has a floating base (joint {name!r} of type floating); "
-                                 f"only fixed-base arms are supported")
+            raise RobotLoadError(f"robot.path: expected a fixed-base arm, got {path.name} with a floating base "
+                                 f"(joint {name!r} of type floating)")
     for name in welded:
         if name not in joints:
             raise RobotLoadError(f"robot.welded_joints: no joint {name!r} in {path} (joints: {sorted(joints)})")
@@ -228,7 +228,7 @@ def _add_from_file(plant, config: RobotConfig, true_plant: bool, drop_collisions
 
     path = Path(config.path).expanduser()
     if not path.is_file():
-        raise RobotLoadError(f"robot.path: no such file {str(path)!r}")
+        raise RobotLoadError(f"robot.path: expected an existing URDF or SDF file, got {str(path)!r} (no such file)")
     scaled = config.scaled_links if true_plant else ()
     text, efforts = _edited_description(path, config.welded_joints, scaled, config.mass_scale,
                                         config.inertia_scale, drop_collisions)
@@ -242,8 +242,8 @@ def _add_from_file(plant, config: RobotConfig, true_plant: bool, drop_collisions
     for joint_index in plant.GetJointIndices(instance):
         joint = plant.get_joint(joint_index)
         if "floating" in joint.type_name() or joint.num_positions() != joint.num_velocities():
-            raise RobotLoadError(f"robot.path: {path.name} has a floating base (joint {joint.name()!r} of type "
-                                 f"{joint.type_name()}); only fixed-base arms are supported")
+            raise RobotLoadError(f"robot.path: expected a fixed-base arm, got {path.name} with a floating base "
+                                 f"(joint {joint.name()!r} of type {joint.type_name()})")
     roots = _root_bodies(plant, instance)
     if config.base_link is not None:
         if not plant.HasBodyNamed(config.base_link, instance):
@@ -258,8 +258,8 @@ def _add_from_file(plant, config: RobotConfig, true_plant: bool, drop_collisions
         plant.WeldFrames(plant.world_frame(), base.body_frame())
     if len(roots) > 1:
         loose = [b.name() for b in roots if b.index() != base.index()]
-        raise RobotLoadError(f"robot.path: {path.name} has a floating base: bodies {loose} are not attached "
-                             f"to {base.name()!r}")
+        raise RobotLoadError(f"robot.path: expected a fixed-base arm, got {path.name} with a floating base "
+                             f"(bodies {loose} are not attached to {base.name()!r})")
     return instance, efforts
 
 
@@ -286,7 +286,7 @@ def _frame(plant, name: str):
         from pydrake.multibody.tree import FrameIndex
 
         names = sorted({plant.get_frame(FrameIndex(i)).name() for i in range(plant.num_frames())} - {""})
-        raise RobotLoadError(f"robot.end_effector_frame: no frame {name!r} in the model (frames: {names})")
+        raise RobotLoadError(f"robot.end_effector_frame: expected a frame of the model ({names}), got {name!r}")
     return plant.GetFrameByName(name)
 
 

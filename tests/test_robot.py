@@ -106,9 +106,9 @@ def test_model_error_applies_to_the_true_plant_only(two_link_urdf):
 
 
 def test_bad_robot_input_names_the_field(tmp_path, two_link_urdf):
-    with pytest.raises(RobotLoadError, match=r"robot.path: no such file .*missing.urdf"):
+    with pytest.raises(RobotLoadError, match=r"robot.path: expected an existing URDF or SDF file, got .*missing.urdf"):
         load_robot(RobotConfig(preset="file", path=str(tmp_path / "missing.urdf"), end_effector_frame="x"))
-    with pytest.raises(RobotLoadError, match=r"robot.end_effector_frame: no frame 'gripper'.*hand"):
+    with pytest.raises(RobotLoadError, match=r"robot.end_effector_frame: expected a frame of the model \(.*'hand'.*\), got 'gripper'"):
         load_robot(RobotConfig(preset="file", path=str(two_link_urdf), end_effector_frame="gripper"))
     with pytest.raises(RobotLoadError, match=r"robot.q0: expected 2 entries"):
         load_robot(RobotConfig(preset="file", path=str(two_link_urdf), end_effector_frame="hand", q0=(0.0,) * 7))
@@ -118,7 +118,7 @@ def test_bad_robot_input_names_the_field(tmp_path, two_link_urdf):
     floating.write_text(TWO_LINK_URDF.replace('<link name="base"/>', '<link name="world"/><link name="base"/>'
                                               '<joint name="free" type="floating"><parent link="world"/>'
                                               '<child link="base"/></joint>'))
-    with pytest.raises(RobotLoadError, match=r"floating base \(joint 'free'"):
+    with pytest.raises(RobotLoadError, match=r"robot.path: expected a fixed-base arm, got floating.urdf with a floating base \(joint 'free'"):
         load_robot(_file_config(floating))
     with pytest.raises(RobotLoadError, match=r"robot.path: expected a URDF or SDF file"):
         RobotConfig(preset="file")
@@ -155,3 +155,47 @@ def test_panda_loads_with_seven_actuated_joints_and_the_default_model_error():
         plant.SetPositions(context, robot.q0 - dq)
         down = plant.CalcPotentialEnergy(context)
         assert robot.gravity_torque(robot.q0)[i] == pytest.approx((up - down) / (2 * h), abs=1e-6)
+
+
+def _reproduce_panda(tmp_path, robot_section: dict):
+    """``scripts/reproduce_paper.py --robot panda --config`` with ``robot_section``, in ``tmp_path``."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    (tmp_path / "config.json").write_text(json.dumps({"robot": robot_section}))
+    script = Path(__file__).resolve().parents[1] / "scripts" / "reproduce_paper.py"
+    return subprocess.run([sys.executable, str(script), "--robot", "panda", "--config", "config.json",
+                           "--duration", "2", "--out", "out", "--quiet"], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=120, env=dict(os.environ, MPLBACKEND="Agg"))
+
+
+def _assert_one_line_refusal(process, tmp_path, *expected: str) -> None:
+    lines = process.stderr.splitlines()
+    assert process.returncode == 2, process.stderr
+    assert "Traceback" not in process.stderr and len(lines) == 1, process.stderr
+    assert lines[0].startswith("error: config.json: "), lines[0]
+    for text in expected:
+        assert text in lines[0], (text, lines[0])
+    assert not (tmp_path / "out").exists()            # nothing written
+
+
+@needs_panda
+def test_reproduce_refuses_a_missing_urdf_before_writing(tmp_path):
+    process = _reproduce_panda(tmp_path, {"preset": "file", "path": str(tmp_path / "missing.urdf"),
+                                          "end_effector_frame": "hand"})
+    _assert_one_line_refusal(process, tmp_path, "robot.path: expected an existing URDF or SDF file", "missing.urdf")
+
+
+@needs_panda
+def test_reproduce_refuses_a_floating_base_and_a_joint_count_mismatch_before_writing(tmp_path):
+    floating = tmp_path / "floating.urdf"
+    floating.write_text(TWO_LINK_URDF.replace('<link name="base"/>', '<link name="world"/><link name="base"/>'
+                                              '<joint name="free" type="floating"><parent link="world"/>'
+                                              '<child link="base"/></joint>'))
+    process = _reproduce_panda(tmp_path, {"preset": "file", "path": str(floating), "end_effector_frame": "hand"})
+    _assert_one_line_refusal(process, tmp_path, "robot.path: expected a fixed-base arm", "floating.urdf")
+    process = _reproduce_panda(tmp_path, {"q0": [0.0, 0.0, 0.0]})
+    _assert_one_line_refusal(process, tmp_path, "robot.q0: expected 7 entries", "got 3")
