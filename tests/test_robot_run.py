@@ -44,9 +44,9 @@ def _sector_certificate_min_eig(d: dict) -> float:
 def test_short_panda_run_writes_seven_joints_three_axes_and_a_sector_certificate(tmp_path):
     from diagrams.robot_run import reproduce_robot, robot_scenario
 
-    # wbar, dbar: 1.25 x the lumped disturbance a 130 s PD calibration run of this scenario measured
-    # (7.32 and 0.317 N m); given here so the test skips that run
-    config = robot_scenario("panda", duration=6.0, overrides={"dob": {"wbar": 9.15, "dbar": 0.4}})
+    # wbar, dbar: 1.25 x the lumped disturbance the 130 s PD run of the calibration episode measured
+    # (6.83 and 0.316 N m, docs/robots.md); given here so the test skips the calibration runs
+    config = robot_scenario("panda", duration=6.0, overrides={"dob": {"wbar": 8.53, "dbar": 0.395}})
     sections = reproduce_robot(config, tmp_path, quiet=True, meshcat=True)
     html = (tmp_path / "animation.html").read_text()
     assert len(html) > 1_000_000 and "<script src=\"http" not in html   # the Panda's meshes are embedded
@@ -68,6 +68,12 @@ def test_short_panda_run_writes_seven_joints_three_axes_and_a_sector_certificate
     assert rms["dob"] <= rms["no_dob"] / 2.5
     assert rms["dob"] < rms["pd"]
     assert max(joint["saturation_fraction_after_1s"].values()) == 0.0
+    # the four hypotheses, checked on this run's own signals (docs/certificate.md)
+    record = joint["certificate"]
+    assert record["reasons"] == [] and joint["certified"] is True
+    assert record["entry_sample"] is not None and record["max_level_after_entry"] <= 1.0
+    assert record["wbar_after_entry"] <= 8.53 and record["dbar_after_entry"] <= 0.395
+    assert record["max_error_after_entry"] <= design["bound"]
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["robot"]["n_joints"] == 7 and metrics["lmi"]["certificate"] == "sector"
     assert set(metrics["cartesian"]) == {"x", "y", "z"}
