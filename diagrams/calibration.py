@@ -31,6 +31,22 @@ from diagrams.certificate import check_run
 from diagrams.metrics import FullResult, disturbance_bounds, lumped_disturbance
 
 CALIBRATION_SEED_OFFSET = 1    # the calibration episode: exploration seed + 1
+MIN_CALIBRATION_SAMPLES = 3    # transitions k -> k+1 a calibration run needs (w and its change delta)
+
+
+def check_calibration_duration(config) -> None:
+    """Raise ``ValueError`` naming ``duration`` (or ``dob.calibration_duration``) when a calibration
+    run would log fewer than ``MIN_CALIBRATION_SAMPLES`` transitions (bounds given in the
+    configuration and the paper preset need none)."""
+    dob = config.dob
+    if dob.preset == "paper" or (dob.wbar is not None and dob.dbar is not None):
+        return
+    duration = dob.calibration_duration or config.duration
+    minimum = (MIN_CALIBRATION_SAMPLES + 1) * config.T
+    if duration < minimum - 1e-12:
+        field = "dob.calibration_duration" if dob.calibration_duration else "duration"
+        raise ValueError(f"{field}: expected at least {minimum:g} s ({MIN_CALIBRATION_SAMPLES + 1} samples of "
+                         f"T = {config.T:g} s for the calibration of the DOB bounds), got {duration:g}")
 
 
 def run_full_once(*args, **kwargs) -> FullResult:

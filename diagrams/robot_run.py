@@ -267,7 +267,8 @@ def _lmi_section(design) -> dict:
 
 def _saturation_after(result: FullResult, seconds: float = 1.0) -> dict:
     start = int(round(seconds / result.config.T))
-    return {name: float(np.mean(np.any(log.saturation[start:] > 0.5, axis=1))) for name, log in result.loops.items()}
+    return {name: float(np.mean(np.any(log.saturation[start:] > 0.5, axis=1))) if len(log.saturation) > start
+            else None for name, log in result.loops.items()}
 
 
 def reproduce_robot(config: ScenarioConfig, out_dir, quiet: bool = False, meshcat: bool = False) -> dict:

@@ -78,6 +78,16 @@ def build_config(args: argparse.Namespace) -> ScenarioConfig:
             load_robot(config.robot)               # the file, frames, base, joint counts
         except RobotLoadError as error:
             raise cli.ConfigError(str(error), source=args.config or "--robot") from None
+    if args.mode == "paper":
+        from diagrams.calibration import check_calibration_duration
+
+        try:
+            check_calibration_duration(config)
+        except ValueError as error:
+            field, detail = str(error).split(": ", 1)
+            from_option = args.duration is not None and field == "duration"
+            raise cli.ConfigError(detail, source="--duration" if from_option else args.config,
+                                  field=None if from_option else field) from None
     if args.mode == "contact" and args.seed is not None:   # --seed: the contact learner's exploration too
         config = dataclasses.replace(config, contact=dataclasses.replace(config.contact, exploration_seed=args.seed))
     return config

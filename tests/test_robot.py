@@ -157,7 +157,7 @@ def test_panda_loads_with_seven_actuated_joints_and_the_default_model_error():
         assert robot.gravity_torque(robot.q0)[i] == pytest.approx((up - down) / (2 * h), abs=1e-6)
 
 
-def _reproduce_panda(tmp_path, robot_section: dict):
+def _reproduce_panda(tmp_path, robot_section: dict, duration: str = "2"):
     """``scripts/reproduce_paper.py --robot panda --config`` with ``robot_section``, in ``tmp_path``."""
     import json
     import os
@@ -168,7 +168,7 @@ def _reproduce_panda(tmp_path, robot_section: dict):
     (tmp_path / "config.json").write_text(json.dumps({"robot": robot_section}))
     script = Path(__file__).resolve().parents[1] / "scripts" / "reproduce_paper.py"
     return subprocess.run([sys.executable, str(script), "--robot", "panda", "--config", "config.json",
-                           "--duration", "2", "--out", "out", "--quiet"], cwd=tmp_path, capture_output=True,
+                           "--duration", duration, "--out", "out", "--quiet"], cwd=tmp_path, capture_output=True,
                           text=True, timeout=120, env=dict(os.environ, MPLBACKEND="Agg"))
 
 
@@ -199,3 +199,19 @@ def test_reproduce_refuses_a_floating_base_and_a_joint_count_mismatch_before_wri
     _assert_one_line_refusal(process, tmp_path, "robot.path: expected a fixed-base arm", "floating.urdf")
     process = _reproduce_panda(tmp_path, {"q0": [0.0, 0.0, 0.0]})
     _assert_one_line_refusal(process, tmp_path, "robot.q0: expected 7 entries", "got 3")
+
+
+@needs_panda
+def test_reproduce_calibrates_a_2s_run_and_refuses_one_too_short_to_calibrate(tmp_path):
+    import json
+
+    process = _reproduce_panda(tmp_path, {})                 # --duration 2: PD and DOB calibration runs
+    assert process.returncode == 0 and "Traceback" not in process.stderr, process.stderr
+    joint = json.loads((tmp_path / "out" / "metrics.json").read_text())["joint"]
+    runs = [step["run"] for step in joint["calibration"]["iterations"]]
+    assert runs[0] == "pd_calibration" and runs[1] == "dob_calibration_0"
+    assert joint["certified"] == (joint["certificate"]["reasons"] == [])
+    process = _reproduce_panda(tmp_path, {}, duration="0.02")
+    assert process.returncode == 2 and process.stderr.splitlines() == [
+        "error: --duration: expected at least 0.04 s (4 samples of T = 0.01 s for the calibration of "
+        "the DOB bounds), got 0.02"], process.stderr
