@@ -58,9 +58,11 @@ def test_short_contact_run_writes_every_file_and_the_cost_settings(short_run):
 
 
 def test_exploration_above_nyquist_is_refused_before_anything_is_written(tmp_path):
-    config = ScenarioConfig(T=0.05, duration=1.0, dob=DobConfig(wbar=0.7, dbar=0.6))
     with pytest.raises(ValueError, match=r"contact\.exploration_f_max_hz.*Nyquist"):
-        reproduce_contact(config, tmp_path / "out", quiet=True)
+        ScenarioConfig(T=0.05, duration=1.0, dob=DobConfig(wbar=0.7, dbar=0.6))   # the scenario's own section
+    config = ScenarioConfig(duration=1.0, dob=DobConfig(wbar=0.7, dbar=0.6))
+    with pytest.raises(ValueError, match=r"contact\.exploration_f_max_hz.*Nyquist"):
+        reproduce_contact(config, tmp_path / "out", quiet=True, contact=ContactConfig(exploration_f_max_hz=60.0))
     assert not (tmp_path / "out").exists()
 
 
