@@ -110,7 +110,8 @@ def scenario(run: dict):
     return dataclasses.replace(
         base, duration=float(run["duration"]),
         environment=EnvironmentConfig(kind=run["profile"]),
-        learner=dataclasses.replace(LearnerConfig(), alpha=float(run["alpha"]), soft_update=float(run["soft_update"])),
+        learner=dataclasses.replace(LearnerConfig(), memory="fixed", alpha=float(run["alpha"]),
+                                    soft_update=float(run["soft_update"])),
         exploration=dataclasses.replace(ExplorationConfig(), seed=int(run["seed"])),
         arm=ArmParameters().scaled(1, mass_scale=scale, inertia_scale=scale),
         disturbance=DisturbanceConfig(offset=tuple(k * v for v in d.offset),

@@ -50,6 +50,7 @@ from systems.validation import (
 )
 
 METHODS = ("lstdq", "vi_stat", "paper")
+MEMORY_KINDS = ("fixed", "adaptive")
 EXPLORATION_KINDS = ("scheduled", "white", "sines", "none")
 
 
@@ -100,6 +101,20 @@ class LearnerConfig:
         or "greedy" (the last accepted greedy gain). With the acceptance guard (H_uu > 0 and a
         positive semidefinite minimised Q) both give the same errors on the paper environment
         (docs/exploration_study.md); without the guard both lost the loop at start-up.
+    memory: "adaptive" (default, lstdq / vi_stat; docs/environment_study.md): the forgetting factor
+        and the soft-update factor follow the measured drift of the applied gain,
+        ``factor = 1 - rho / lag_target`` (rho: relative drift per sample, from two low-passes of L
+        with time constants ``drift_windows`` = (fast, slow) samples), alpha clipped to
+        [alpha_min, alpha_max] and soft to [soft_min, soft_max]: short memory where the optimal gain
+        moves, long memory (robust to poorly conditioned windows) where it does not. "fixed": the
+        constant ``alpha`` and ``soft_update`` (the behaviour before the adaptive memory).
+    step_clip: the policy step ``L_greedy - L`` is clipped to ``step_clip`` times its running RMS
+        (time constant ``spread_window`` samples): isolated outliers of the greedy gain (a poorly
+        conditioned window) move L little; inf disables the clip.
+    trend_gain: the low-pass of the policy is Holt's linear filter: L also follows its own drift
+        per sample (trend), updated by ``trend_gain`` times the step, which removes the low-pass's lag
+        on a steadily moving optimum; 0 gives the plain low-pass. The trend starts after
+        ``warmup_steps + 2 drift_windows[1]`` samples (not fitted to the start-up transient from L0).
     """
 
     method: str = "lstdq"
@@ -118,9 +133,20 @@ class LearnerConfig:
     max_state: float = 10.0
     max_rejections: int = 2000
     evaluate: str = "applied"
+    memory: str = "adaptive"
+    alpha_min: float = 0.85
+    alpha_max: float = 0.95
+    soft_min: float = 0.95
+    soft_max: float = 0.98
+    drift_windows: tuple[float, float] = (30.0, 150.0)
+    lag_target: float = 1e-3
+    step_clip: float = 2.0
+    spread_window: float = 50.0
+    trend_gain: float = 0.03
 
     def __post_init__(self) -> None:
         require_choice("method", self.method, METHODS)
+        self._check_adaptive_memory()
         require_choice("evaluate", self.evaluate, ("applied", "greedy"))
         require_in_interval("gamma", self.gamma, 0.0, 1.0)
         require_nonnegative("S", self.S)
@@ -149,6 +175,24 @@ class LearnerConfig:
                 raise ValueError(f"initial_gain must be a 1-D tuple (1 + m values), got shape {gain.shape}")
             object.__setattr__(self, "initial_gain", tuple(float(v) for v in gain))
 
+
+    def _check_adaptive_memory(self) -> None:
+        require_choice("memory", self.memory, MEMORY_KINDS)
+        for low, high in (("alpha_min", "alpha_max"), ("soft_min", "soft_max")):
+            require_in_interval(low, getattr(self, low), 0.0, 1.0)
+            require_in_interval(high, getattr(self, high), 0.0, 1.0)
+            if getattr(self, high) < getattr(self, low):
+                raise ValueError(f"{high} must be >= {low} ({getattr(self, low):g}), got {getattr(self, high):g}")
+        windows = require_finite("drift_windows", self.drift_windows)
+        if windows.shape != (2,) or not 1.0 <= windows[0] < windows[1]:
+            raise ValueError(f"drift_windows must be (fast, slow) with 1 <= fast < slow, got {self.drift_windows}")
+        object.__setattr__(self, "drift_windows", (float(windows[0]), float(windows[1])))
+        require_positive("lag_target", self.lag_target)
+        step_clip = as_float_array("step_clip", self.step_clip)
+        if step_clip.shape != () or not step_clip > 0 or math.isnan(float(step_clip)):
+            raise ValueError(f"step_clip must be a scalar > 0 (inf allowed), got {self.step_clip}")
+        require_in_interval("spread_window", self.spread_window, 1.0, math.inf, low_open=False)
+        require_in_interval("trend_gain", self.trend_gain, 0.0, 1.0, low_open=False, high_open=True)
 
 @dataclass(frozen=True)
 class ExplorationConfig:
@@ -651,7 +695,15 @@ class AxisLearner:
             # sum alpha^(k-j) phi_i [phi', psi', r], so one rank-1 update refreshes all three
             self._STATS = slice(offset, offset + n * (n + q + 1)); offset += n * (n + q + 1)
             self._stats_width = n + q + 1
+        self._FAST = slice(offset, offset + e); offset += e      # drift filters of the applied gain
+        self._SLOW = slice(offset, offset + e); offset += e
+        self._ALPHA = offset; offset += 1                          # forgetting factor of the next update
+        self._SOFT = offset; offset += 1                           # soft-update factor of the next update
+        self._SPREAD = offset; offset += 1                         # running mean square of |L_greedy - L|
+        self._TREND = slice(offset, offset + e); offset += e     # drift per sample of the applied gain
         self.state_size = offset
+        # the trend follows the optimum's drift, not the start-up transient from L0
+        self._trend_start = self.config.warmup_steps + 2.0 * self.config.drift_windows[1]
         self._eye = np.eye(n)
         self._diag = np.arange(n) * (n + 1)
         self._z = np.zeros(self.p)
@@ -673,6 +725,12 @@ class AxisLearner:
         else:
             stats = state[self._STATS].reshape(self.n, self._stats_width)
             stats[:, : self.n] = self._eye / self.config.prior
+        state[self._FAST] = self.initial_gain
+        state[self._SLOW] = self.initial_gain
+        fixed = self.config.memory == "fixed"
+        state[self._ALPHA] = self.config.alpha if fixed else self.config.alpha_min
+        state[self._SOFT] = self.config.soft_update if fixed else self.config.soft_min
+        state[self._SPREAD] = -1.0                               # not measured yet
         return state
 
     def gain(self, state: np.ndarray) -> np.ndarray:
@@ -681,6 +739,10 @@ class AxisLearner:
 
     def greedy_gain(self, state: np.ndarray) -> np.ndarray:
         return np.array(state[self._LG])
+
+    def memory(self, state: np.ndarray) -> tuple[float, float]:
+        """(alpha, soft) that the next update uses (constant unless ``memory="adaptive"``)."""
+        return float(state[self._ALPHA]), float(state[self._SOFT])
 
     def theta(self, state: np.ndarray) -> np.ndarray:
         return np.array(state[self._THETA])
@@ -754,10 +816,34 @@ class AxisLearner:
             self._update_paper(new, phi, r, eta_next)
         else:
             self._update_statistics(new, phi, r, eta_next)
+            if self.config.memory == "adaptive":
+                new[self._ALPHA], new[self._SOFT] = self._adapt_memory(new)
         if not excited and new[2] > refusals:
             new[2] = refusals
         new[0] += 1.0
         return new
+
+    def _adapt_memory(self, new: np.ndarray) -> tuple[float, float]:
+        """Forgetting factor of the next update from the measured drift of the applied gain.
+
+        ``L_slow <- L_slow + (L - L_slow) / drift_window`` lags a gain drifting at v per sample by
+        ``drift_window v``, so ``rho = |L - L_slow| / (drift_window |L|)`` estimates the relative drift
+        rate. The memory ``W = lag_target / rho`` samples keeps the lag error of the statistics near
+        ``lag_target``; ``alpha = 1 - 1/W`` clipped to [alpha_min, alpha_max].
+        """
+        config = self.config
+        L = new[self._L]
+        fast_window, slow_window = config.drift_windows
+        fast, slow = new[self._FAST], new[self._SLOW]
+        fast += (L - fast) / fast_window
+        slow += (L - slow) / slow_window
+        norm = float(np.linalg.norm(L))
+        drift = float(np.linalg.norm(fast - slow)) / (slow_window - fast_window)
+        if not (norm > 0.0 and math.isfinite(drift)):
+            return config.alpha_min, config.soft_min
+        factor = 1.0 - drift / (config.lag_target * norm) if drift > 0.0 else 1.0
+        return (min(max(factor, config.alpha_min), config.alpha_max),
+                min(max(factor, config.soft_min), config.soft_max))
 
     def _greedy(self, theta: np.ndarray) -> np.ndarray | None:
         """Policy improvement eq. (27), ``L = H_uu^-1 H_u,eta``, or None when the estimate is unusable.
@@ -789,7 +875,7 @@ class AxisLearner:
 
     def _update_statistics(self, new: np.ndarray, phi: np.ndarray, r: float, eta_next: np.ndarray) -> None:
         config = self.config
-        alpha = config.alpha
+        alpha = new[self._ALPHA]
         n = self.n
         stats = new[self._STATS].reshape(n, self._stats_width)
         row = self._row
@@ -830,10 +916,26 @@ class AxisLearner:
         new[self._LG] = greedy
         new[2] = 0.0                              # consecutive refusals
         if new[0] + 1.0 >= config.warmup_steps:   # low-pass policy update
-            soft = config.soft_update
-            L = new[self._L]
-            L *= soft
-            L += (1.0 - soft) * greedy
+            L, trend = new[self._L], new[self._TREND]
+            step = (1.0 - new[self._SOFT]) * self._robust_step(new, greedy - L - trend)
+            L += trend + step                     # Holt's linear filter: level and trend
+            if new[0] >= self._trend_start:       # after the start-up transient
+                trend += config.trend_gain * step
+
+    def _robust_step(self, new: np.ndarray, step: np.ndarray) -> np.ndarray:
+        """The policy step ``L_greedy - L``, its norm clipped to ``step_clip`` times its running RMS."""
+        config = self.config
+        if not math.isfinite(config.step_clip):
+            return step
+        size = float(np.linalg.norm(step))
+        spread = new[self._SPREAD]
+        if spread < 0.0:
+            new[self._SPREAD] = size * size
+            return step
+        bound = config.step_clip * math.sqrt(spread)
+        clipped = min(size, bound)
+        new[self._SPREAD] = spread + (clipped * clipped - spread) / config.spread_window
+        return step if size <= bound else step * (bound / size)
 
     def _update_paper(self, new: np.ndarray, phi: np.ndarray, r: float, eta_next: np.ndarray) -> None:
         """Eqs. (30)-(38): EWRLS on rho = r + gamma theta' phi([eta_next; -L eta_next])."""
