@@ -137,38 +137,44 @@ def markdown_table(rows: list[dict]) -> str:
 
 
 def grid_figure(rows: list[dict], path: str | Path) -> Path:
-    """Relative gain error (block max, log scale) of every cell: rows = Ce_rate, columns = (Ke, Ce_offset)."""
+    """Relative gain error of every cell, worst axis per sample block, log scale.
+
+    Rows of panels = Ce_rate, columns = (Ke, Ce_offset); one curve per (learner, seed); learners
+    other than the first listed are drawn first, wider and lighter, so the default stays visible on top.
+    """
     fig, axes = plt.subplots(len(RATES), len(STIFFNESS_DAMPING), figsize=(16, 9.5), sharey=True, squeeze=False)
-    styles = {}
+    learners = list(dict.fromkeys(row["learner"] for row in rows))
+    keys = list(dict.fromkeys((row["learner"], row["seed"]) for row in rows))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for row in rows:
+    styles = {key: dict(color=colours[index % len(colours)],
+                        lw=0.7 if key[0] == learners[0] else 1.4, alpha=1.0 if key[0] == learners[0] else 0.55,
+                        zorder=3 if key[0] == learners[0] else 2)
+              for index, key in enumerate(keys)}
+    for row in sorted(rows, key=lambda r: r["learner"] == learners[0]):
         i = RATES.index(row["Ce_rate"])
         j = STIFFNESS_DAMPING.index((row["Ke"], row["Ce_offset"]))
         ax = axes[i][j]
-        for axis, trace in row["error_trace"].items():
-            key = (row["learner"], row["seed"], axis)
-            if key not in styles:
-                styles[key] = dict(color=colours[len(styles) % len(colours)], lw=0.7)
-            k = np.arange(len(trace)) * row["pool"]
-            ax.plot(k, 100 * np.maximum(np.asarray(trace), 1e-6),
-                    label=f"{row['learner']}, seed {row['seed']}, {axis}", **styles[key])
+        trace = np.max([np.asarray(t) for t in row["error_trace"].values()], axis=0)
+        k = np.arange(len(trace)) * row["pool"]
+        ax.plot(k, 100 * np.maximum(trace, 1e-6), label=f"{row['learner']}, seed {row['seed']}",
+                **styles[(row["learner"], row["seed"])])
         period = int(round(2 * math.pi / row["Ce_rate"]))
         ax.axvspan(period, 2 * period, color="0.92", zorder=0)
         ax.axhline(100 * TARGETS["max"], color="k", ls="--", lw=0.8)
         ax.axhline(100 * TARGETS["median"], color="k", ls=":", lw=0.8)
         ax.set_yscale("log")
         ax.set_ylim(1e-3, 50)
-        ax.set_title(f"rate {row['Ce_rate']:g}, Ke {row['Ke']:g}, Ce0 {row['Ce_offset']:g}", fontsize=9)
+        ax.set_title(f"Ce_rate {row['Ce_rate']:g}, Ke {row['Ke']:g}, Ce_offset {row['Ce_offset']:g}", fontsize=9)
         ax.grid(alpha=0.3)
         if j == 0:
             ax.set_ylabel("|L - L*| / |L*| [%]")
         if i == len(RATES) - 1:
             ax.set_xlabel("sample k")
     handles, labels = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=max(1, min(4, len(labels))), fontsize=8)
-    fig.suptitle("Relative gain error per cell (max over 20-sample blocks); grey: second period (scored); "
-                 "dashed 5 %, dotted 0.5 %", fontsize=10)
-    fig.tight_layout(rect=(0, 0.06, 1, 0.97))
+    fig.legend(handles, labels, loc="lower center", ncol=max(1, min(4, len(labels))), fontsize=9)
+    fig.suptitle(f"Relative gain error, worst of x / y, max over {rows[0]['pool']}-sample blocks; grey: second "
+                 "period (scored); dashed 5 %, dotted 0.5 %", fontsize=10)
+    fig.tight_layout(rect=(0, 0.05, 1, 0.97))
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return Path(path)
