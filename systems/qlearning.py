@@ -23,7 +23,9 @@ Methods (:class:`LearnerConfig.method`):
   ``G = sum alpha^(k-i) phi phi'``, ``F = sum alpha^(k-i) phi psi(eta_next)'``,
   ``c = sum alpha^(k-i) phi r``; each step LSTD-Q policy evaluation
   ``(G - gamma F C(L)') theta = c`` of the current greedy policy, then policy improvement with a
-  low-pass ``L <- soft L + (1 - soft) L_greedy``, accepted only when ``H_uu > 0``.
+  low-pass ``L <- soft L + (1 - soft) L_greedy``, accepted only when ``H_uu > 0``. Default
+  ``memory="adaptive"``: alpha and soft follow the measured drift of L, the step is clipped to a
+  multiple of its running RMS and the low-pass carries a trend (Holt); docs/environment_study.md.
 - ``"vi_stat"``: one value-iteration sweep per step on the same statistics,
   ``G theta_new = c + gamma F C(L)' theta_old``.
 - ``"paper"``: the paper's per-step exponentially weighted RLS value iteration, eqs. (30)-(38),
@@ -67,14 +69,17 @@ def _require_int(name: str, value: object, minimum: int) -> int:
 # ----------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class LearnerConfig:
-    """Q-learning settings for one axis. Defaults tuned in ``scripts/study_exploration.py``.
+    """Q-learning settings for one axis. Defaults tuned in ``scripts/study_exploration.py`` and
+    ``scripts/study_environments.py``.
 
     method: "lstdq" (default), "vi_stat" or "paper" (see the module docstring).
     gamma: discount in (0, 1) (erratum E2).
     S, R: tracking and force weights of eq. (9), S >= 0, R > 0.
-    alpha: forgetting factor of the statistics / of the paper's EWRLS (eq. 34), in (0, 1].
+    alpha: forgetting factor of the statistics / of the paper's EWRLS (eq. 34), in (0, 1]
+        (lstdq / vi_stat: with ``memory="fixed"`` only).
     soft_update: low-pass of the policy, ``L <- soft L + (1 - soft) L_greedy``, in [0, 1)
-        (lstdq / vi_stat; the paper method applies the greedy gain directly, eq. 27).
+        (lstdq / vi_stat with ``memory="fixed"``; the paper method applies the greedy gain
+        directly, eq. 27).
     prior: c0 > 0. lstdq / vi_stat: the statistics start at ``G = I / c0`` (forgotten like the
         data, so it only matters for the first ~100 samples). G is in the SI units of the features
         (m^2, m N, N^2 products: ~1e-6 .. 1e-10 here), so c0 must be large: 1e12 (a weak prior);
@@ -175,7 +180,6 @@ class LearnerConfig:
                 raise ValueError(f"initial_gain must be a 1-D tuple (1 + m values), got shape {gain.shape}")
             object.__setattr__(self, "initial_gain", tuple(float(v) for v in gain))
 
-
     def _check_adaptive_memory(self) -> None:
         require_choice("memory", self.memory, MEMORY_KINDS)
         for low, high in (("alpha_min", "alpha_max"), ("soft_min", "soft_max")):
@@ -193,6 +197,7 @@ class LearnerConfig:
             raise ValueError(f"step_clip must be a scalar > 0 (inf allowed), got {self.step_clip}")
         require_in_interval("spread_window", self.spread_window, 1.0, math.inf, low_open=False)
         require_in_interval("trend_gain", self.trend_gain, 0.0, 1.0, low_open=False, high_open=True)
+
 
 @dataclass(frozen=True)
 class ExplorationConfig:
@@ -824,12 +829,13 @@ class AxisLearner:
         return new
 
     def _adapt_memory(self, new: np.ndarray) -> tuple[float, float]:
-        """Forgetting factor of the next update from the measured drift of the applied gain.
+        """(alpha, soft) of the next update from the measured drift of the applied gain.
 
-        ``L_slow <- L_slow + (L - L_slow) / drift_window`` lags a gain drifting at v per sample by
-        ``drift_window v``, so ``rho = |L - L_slow| / (drift_window |L|)`` estimates the relative drift
-        rate. The memory ``W = lag_target / rho`` samples keeps the lag error of the statistics near
-        ``lag_target``; ``alpha = 1 - 1/W`` clipped to [alpha_min, alpha_max].
+        A low-pass ``F <- F + (L - F) / w`` lags a gain drifting at v per sample by ``w v``, so the
+        fast and slow filters (``drift_windows`` = (w_f, w_s)) give the relative drift per sample
+        ``rho = |F_f - F_s| / ((w_s - w_f) |L|)``, insensitive to isolated outliers of L. A memory of
+        ``W = lag_target / rho`` samples keeps the lag error near ``lag_target``:
+        ``factor = 1 - 1/W``, clipped to [alpha_min, alpha_max] and [soft_min, soft_max].
         """
         config = self.config
         L = new[self._L]
