@@ -200,7 +200,9 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=5)
     args = parser.parse_args()
     seeds = list(range(args.seeds))
-    base_l, base_e = LearnerConfig(), ExplorationConfig()
+    # the constant memory this table was measured with (decision 19; the default is adaptive)
+    base_l = LearnerConfig(memory="fixed", step_clip=math.inf, trend_gain=0.0)
+    base_e = ExplorationConfig()
     L_star = lqr_gains(2 * PERIOD, base_l)
     designs = [("default: lstdq, scheduled J=2 mm", base_l, base_e)]
     if not args.quick:
