@@ -25,8 +25,8 @@ def scipy_gain(Ce: float, Ke: float, T: float, S: float, R: float, gamma: float)
 
 
 @pytest.mark.parametrize("cell", [
-    Cell(1e-3, 0.4, 0.11),                                   # lag-dominated: the constant memory misses 5 % here
-    pytest.param(Cell(1e-3, 2.0, 0.3), marks=pytest.mark.slow),   # stiff, ill-conditioned regressors
+    Cell(1e-3, 0.4, 0.11),          # lag-dominated: the constant memory (alpha 0.88) misses 5 % here
+    Cell(1e-3, 2.0, 0.3),           # stiff, ill-conditioned regressors
 ], ids=["Ke0.4-Ce0.11-rate1e-3", "Ke2-Ce0.3-rate1e-3"])
 def test_default_learner_meets_targets_on_fastest_cells(cell):
     """Two periods at the fastest rate: median <= 0.5 %, max <= 5 % over the second period, steps <= 6 mm."""
