@@ -23,7 +23,9 @@ Methods (:class:`LearnerConfig.method`):
   ``G = sum alpha^(k-i) phi phi'``, ``F = sum alpha^(k-i) phi psi(eta_next)'``,
   ``c = sum alpha^(k-i) phi r``; each step LSTD-Q policy evaluation
   ``(G - gamma F C(L)') theta = c`` of the current greedy policy, then policy improvement with a
-  low-pass ``L <- soft L + (1 - soft) L_greedy``, accepted only when ``H_uu > 0``.
+  low-pass ``L <- soft L + (1 - soft) L_greedy``, accepted only when ``H_uu > 0``. Default
+  ``memory="adaptive"``: alpha and soft follow the measured drift of L, the step is clipped to a
+  multiple of its running RMS and the low-pass carries a trend (Holt); docs/environment_study.md.
 - ``"vi_stat"``: one value-iteration sweep per step on the same statistics,
   ``G theta_new = c + gamma F C(L)' theta_old``.
 - ``"paper"``: the paper's per-step exponentially weighted RLS value iteration, eqs. (30)-(38),
@@ -51,6 +53,7 @@ from systems.validation import (
 )
 
 METHODS = ("lstdq", "vi_stat", "paper")
+MEMORY_KINDS = ("fixed", "adaptive")
 EXPLORATION_KINDS = ("scheduled", "white", "sines", "none")
 
 
@@ -67,14 +70,17 @@ def _require_int(name: str, value: object, minimum: int) -> int:
 # ----------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class LearnerConfig:
-    """Q-learning settings for one axis. Defaults tuned in ``scripts/study_exploration.py``.
+    """Q-learning settings for one axis. Defaults tuned in ``scripts/study_exploration.py`` and
+    ``scripts/study_environments.py``.
 
     method: "lstdq" (default), "vi_stat" or "paper" (see the module docstring).
     gamma: discount in (0, 1) (erratum E2).
     S, R: tracking and force weights of eq. (9), S >= 0, R > 0.
-    alpha: forgetting factor of the statistics / of the paper's EWRLS (eq. 34), in (0, 1].
+    alpha: forgetting factor of the statistics / of the paper's EWRLS (eq. 34), in (0, 1]
+        (lstdq / vi_stat: with ``memory="fixed"`` only).
     soft_update: low-pass of the policy, ``L <- soft L + (1 - soft) L_greedy``, in [0, 1)
-        (lstdq / vi_stat; the paper method applies the greedy gain directly, eq. 27).
+        (lstdq / vi_stat with ``memory="fixed"``; the paper method applies the greedy gain
+        directly, eq. 27).
     prior: c0 > 0. lstdq / vi_stat: the statistics start at ``G = I / c0`` (forgotten like the
         data, so it only matters for the first ~100 samples). G is in the SI units of the features
         (m^2, m N, N^2 products: ~1e-6 .. 1e-10 here), so c0 must be large: 1e12 (a weak prior);
@@ -101,6 +107,20 @@ class LearnerConfig:
         or "greedy" (the last accepted greedy gain). With the acceptance guard (H_uu > 0 and a
         positive semidefinite minimised Q) both give the same errors on the paper environment
         (docs/exploration_study.md); without the guard both lost the loop at start-up.
+    memory: "adaptive" (default, lstdq / vi_stat; docs/environment_study.md): the forgetting factor
+        and the soft-update factor follow the measured drift of the applied gain,
+        ``factor = 1 - rho / lag_target`` (rho: relative drift per sample, from two low-passes of L
+        with time constants ``drift_windows`` = (fast, slow) samples), alpha clipped to
+        [alpha_min, alpha_max] and soft to [soft_min, soft_max]: short memory where the optimal gain
+        moves, long memory (robust to poorly conditioned windows) where it does not. "fixed": the
+        constant ``alpha`` and ``soft_update`` (the behaviour before the adaptive memory).
+    step_clip: the policy step ``L_greedy - L`` is clipped to ``step_clip`` times its running RMS
+        (time constant ``spread_window`` samples): isolated outliers of the greedy gain (a poorly
+        conditioned window) move L little; inf disables the clip.
+    trend_gain: the low-pass of the policy is Holt's linear filter: L also follows its own drift
+        per sample (trend), updated by ``trend_gain`` times the step, which removes the low-pass's lag
+        on a steadily moving optimum; 0 gives the plain low-pass. The trend starts after
+        ``warmup_steps + 2 drift_windows[1]`` samples (not fitted to the start-up transient from L0).
     """
 
     method: str = "lstdq"
@@ -119,9 +139,20 @@ class LearnerConfig:
     max_state: float = 10.0
     max_rejections: int = 2000
     evaluate: str = "applied"
+    memory: str = "adaptive"
+    alpha_min: float = 0.85
+    alpha_max: float = 0.95
+    soft_min: float = 0.95
+    soft_max: float = 0.98
+    drift_windows: tuple[float, float] = (30.0, 150.0)
+    lag_target: float = 1e-3
+    step_clip: float = 2.0
+    spread_window: float = 50.0
+    trend_gain: float = 0.03
 
     def __post_init__(self) -> None:
         require_choice("method", self.method, METHODS)
+        self._check_adaptive_memory()
         require_choice("evaluate", self.evaluate, ("applied", "greedy"))
         require_in_interval("gamma", self.gamma, 0.0, 1.0)
         require_nonnegative("S", self.S)
@@ -149,6 +180,24 @@ class LearnerConfig:
             if gain.ndim != 1:
                 raise ValueError(f"initial_gain must be a 1-D tuple (1 + m values), got shape {gain.shape}")
             object.__setattr__(self, "initial_gain", tuple(float(v) for v in gain))
+
+    def _check_adaptive_memory(self) -> None:
+        require_choice("memory", self.memory, MEMORY_KINDS)
+        for low, high in (("alpha_min", "alpha_max"), ("soft_min", "soft_max")):
+            require_in_interval(low, getattr(self, low), 0.0, 1.0)
+            require_in_interval(high, getattr(self, high), 0.0, 1.0)
+            if getattr(self, high) < getattr(self, low):
+                raise ValueError(f"{high} must be >= {low} ({getattr(self, low):g}), got {getattr(self, high):g}")
+        windows = require_finite("drift_windows", self.drift_windows)
+        if windows.shape != (2,) or not 1.0 <= windows[0] < windows[1]:
+            raise ValueError(f"drift_windows must be (fast, slow) with 1 <= fast < slow, got {self.drift_windows}")
+        object.__setattr__(self, "drift_windows", (float(windows[0]), float(windows[1])))
+        require_positive("lag_target", self.lag_target)
+        step_clip = as_float_array("step_clip", self.step_clip)
+        if step_clip.shape != () or not step_clip > 0 or math.isnan(float(step_clip)):
+            raise ValueError(f"step_clip must be a scalar > 0 (inf allowed), got {self.step_clip}")
+        require_in_interval("spread_window", self.spread_window, 1.0, math.inf, low_open=False)
+        require_in_interval("trend_gain", self.trend_gain, 0.0, 1.0, low_open=False, high_open=True)
 
 
 @dataclass(frozen=True)
@@ -652,7 +701,15 @@ class AxisLearner:
             # sum alpha^(k-j) phi_i [phi', psi', r], so one rank-1 update refreshes all three
             self._STATS = slice(offset, offset + n * (n + q + 1)); offset += n * (n + q + 1)
             self._stats_width = n + q + 1
+        self._FAST = slice(offset, offset + e); offset += e      # drift filters of the applied gain
+        self._SLOW = slice(offset, offset + e); offset += e
+        self._ALPHA = offset; offset += 1                          # forgetting factor of the next update
+        self._SOFT = offset; offset += 1                           # soft-update factor of the next update
+        self._SPREAD = offset; offset += 1                         # running mean square of |L_greedy - L|
+        self._TREND = slice(offset, offset + e); offset += e     # drift per sample of the applied gain
         self.state_size = offset
+        # the trend follows the optimum's drift, not the start-up transient from L0
+        self._trend_start = self.config.warmup_steps + 2.0 * self.config.drift_windows[1]
         self._eye = np.eye(n)
         self._diag = np.arange(n) * (n + 1)
         self._z = np.zeros(self.p)
@@ -672,11 +729,21 @@ class AxisLearner:
         else:
             stats = state[self._STATS].reshape(self.n, self._stats_width)
             stats[:, : self.n] = self._eye / self.config.prior
+        state[self._FAST] = self.initial_gain
+        state[self._SLOW] = self.initial_gain
+        fixed = self.config.memory == "fixed"
+        state[self._ALPHA] = self.config.alpha if fixed else self.config.alpha_min
+        state[self._SOFT] = self.config.soft_update if fixed else self.config.soft_min
+        state[self._SPREAD] = -1.0                               # not measured yet
         return state
 
     def gain(self, state: np.ndarray) -> np.ndarray:
         """Applied gain L (fe = -L eta), shape (1 + m,)."""
         return np.array(state[self._L])
+
+    def memory(self, state: np.ndarray) -> tuple[float, float]:
+        """(alpha, soft) that the next update uses (constant unless ``memory="adaptive"``)."""
+        return float(state[self._ALPHA]), float(state[self._SOFT])
 
     def theta(self, state: np.ndarray) -> np.ndarray:
         return np.array(state[self._THETA])
@@ -743,10 +810,35 @@ class AxisLearner:
             self._update_paper(new, phi, r, eta_next)
         else:
             self._update_statistics(new, phi, r, eta_next)
+            if self.config.memory == "adaptive":
+                new[self._ALPHA], new[self._SOFT] = self._adapt_memory(new)
         if not excited and new[2] > refusals:
             new[2] = refusals
         new[0] += 1.0
         return new
+
+    def _adapt_memory(self, new: np.ndarray) -> tuple[float, float]:
+        """(alpha, soft) of the next update from the measured drift of the applied gain.
+
+        A low-pass ``F <- F + (L - F) / w`` lags a gain drifting at v per sample by ``w v``, so the
+        fast and slow filters (``drift_windows`` = (w_f, w_s)) give the relative drift per sample
+        ``rho = |F_f - F_s| / ((w_s - w_f) |L|)``, insensitive to isolated outliers of L. A memory of
+        ``W = lag_target / rho`` samples keeps the lag error near ``lag_target``:
+        ``factor = 1 - 1/W``, clipped to [alpha_min, alpha_max] and [soft_min, soft_max].
+        """
+        config = self.config
+        L = new[self._L]
+        fast_window, slow_window = config.drift_windows
+        fast, slow = new[self._FAST], new[self._SLOW]
+        fast += (L - fast) / fast_window
+        slow += (L - slow) / slow_window
+        norm = float(np.linalg.norm(L))
+        drift = float(np.linalg.norm(fast - slow)) / (slow_window - fast_window)
+        if not (norm > 0.0 and math.isfinite(drift)):
+            return config.alpha_min, config.soft_min
+        factor = 1.0 - drift / (config.lag_target * norm) if drift > 0.0 else 1.0
+        return (min(max(factor, config.alpha_min), config.alpha_max),
+                min(max(factor, config.soft_min), config.soft_max))
 
     def _greedy(self, theta: np.ndarray) -> np.ndarray | None:
         """Policy improvement eq. (27), ``L = H_uu^-1 H_u,eta``, or None when the estimate is unusable.
@@ -778,7 +870,7 @@ class AxisLearner:
 
     def _update_statistics(self, new: np.ndarray, phi: np.ndarray, r: float, eta_next: np.ndarray) -> None:
         config = self.config
-        alpha = config.alpha
+        alpha = new[self._ALPHA]
         n = self.n
         stats = new[self._STATS].reshape(n, self._stats_width)
         row = self._row
@@ -819,10 +911,26 @@ class AxisLearner:
         new[self._LG] = greedy
         new[2] = 0.0                              # consecutive refusals
         if new[0] + 1.0 >= config.warmup_steps:   # low-pass policy update
-            soft = config.soft_update
-            L = new[self._L]
-            L *= soft
-            L += (1.0 - soft) * greedy
+            L, trend = new[self._L], new[self._TREND]
+            step = (1.0 - new[self._SOFT]) * self._robust_step(new, greedy - L - trend)
+            L += trend + step                     # Holt's linear filter: level and trend
+            if new[0] >= self._trend_start:       # after the start-up transient
+                trend += config.trend_gain * step
+
+    def _robust_step(self, new: np.ndarray, step: np.ndarray) -> np.ndarray:
+        """The policy step ``L_greedy - L``, its norm clipped to ``step_clip`` times its running RMS."""
+        config = self.config
+        if not math.isfinite(config.step_clip):
+            return step
+        size = float(np.linalg.norm(step))
+        spread = new[self._SPREAD]
+        if spread < 0.0:
+            new[self._SPREAD] = size * size
+            return step
+        bound = config.step_clip * math.sqrt(spread)
+        clipped = min(size, bound)
+        new[self._SPREAD] = spread + (clipped * clipped - spread) / config.spread_window
+        return step if size <= bound else step * (bound / size)
 
     def _update_paper(self, new: np.ndarray, phi: np.ndarray, r: float, eta_next: np.ndarray) -> None:
         """Eqs. (30)-(38): EWRLS on rho = r + gamma theta' phi([eta_next; -L eta_next])."""
