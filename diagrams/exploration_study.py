@@ -175,7 +175,10 @@ def summary(rows: list[dict]) -> str:
 
 def study_designs(quick: bool = False) -> list[tuple[str, LearnerConfig, ExplorationConfig]]:
     """The (name, learner, exploration) rows of docs/exploration_study.md (``quick``: the default only)."""
-    base_l, base_e = LearnerConfig(), ExplorationConfig()
+    # the constant memory this table was measured with (docs/decisions.md, adaptive memory; the
+    # library's default is ``memory="adaptive"``, docs/environment_study.md)
+    base_l = LearnerConfig(memory="fixed", step_clip=math.inf, trend_gain=0.0)
+    base_e = ExplorationConfig()
     designs = [("default: lstdq, scheduled J=2 mm", base_l, base_e)]
     if not quick:
         designs += [
