@@ -20,8 +20,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, Context, Diagram, DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import LinearSystem
+from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
 from systems.validation import require_finite, require_positive
 
@@ -165,61 +164,12 @@ def sample_index(time: float, T: float) -> int:
 # ----------------------------------------------------------------------------------------------
 # Drake block
 # ----------------------------------------------------------------------------------------------
-class EnvironmentLaw(LeafSystem):
-    """Eq. (1) without memory: inputs ``position`` x(k), ``interaction_force`` fe(k) (n_axes each);
-    outputs ``next_position`` Ae(k) x + Be(k) fe, ``oracle`` [Ae(k)..., Be(k)...] and
-    ``parameters`` [Ce(k)..., Ke(k)...] (2 n_axes each; time only)."""
-
-    def __init__(self, profile: Profile, T: float, n_axes: int):
-        super().__init__()
-        self.profile, self.T = profile, float(T)
-        self.n_axes = n = int(n_axes)
-        self._memo = None
-        self._position = self.DeclareVectorInputPort("position", n)
-        self._force = self.DeclareVectorInputPort("interaction_force", n)
-        self.DeclareVectorOutputPort(
-            "next_position", n, self._calc_next_position,
-            prerequisites_of_calc={self.time_ticket(), self._position.ticket(), self._force.ticket()})
-        self.DeclareVectorOutputPort("oracle", 2 * n, self._calc_oracle, prerequisites_of_calc={self.time_ticket()})
-        self.DeclareVectorOutputPort("parameters", 2 * n, self._calc_parameters,
-                                     prerequisites_of_calc={self.time_ticket()})
-
-    def matrices(self, k: int) -> tuple[list[float], list[float]]:
-        """(Ae(k), Be(k)) per axis, eq. (1) (memoised for the last sample: read by several outputs)."""
-        memo = self._memo
-        if memo is not None and memo[0] == k:
-            return memo[1], memo[2]
-        Ce, Ke = self.profile(k, self.n_axes)
-        pairs = [discrete_matrices(c, s, self.T) for c, s in zip(Ce, Ke)]
-        Ae, Be = [p[0] for p in pairs], [p[1] for p in pairs]
-        self._memo = (k, Ae, Be, list(Ce) + list(Ke))
-        return list(Ae), list(Be)
-
-    def _calc_next_position(self, context: Context, output: BasicVector) -> None:
-        Ae, Be = self.matrices(sample_index(context.get_time(), self.T))
-        x = self._position.Eval(context).tolist()
-        fe = self._force.Eval(context).tolist()
-        output.SetFromVector([Ae[i] * x[i] + Be[i] * fe[i] for i in range(self.n_axes)])
-
-    def _calc_oracle(self, context: Context, output: BasicVector) -> None:
-        Ae, Be = self.matrices(sample_index(context.get_time(), self.T))
-        output.SetFromVector(Ae + Be)
-
-    def _calc_parameters(self, context: Context, output: BasicVector) -> None:
-        self.matrices(sample_index(context.get_time(), self.T))
-        output.SetFromVector(self._memo[3])
-
-
-class Environment(Diagram):
+class Environment(LeafSystem):
     """Discrete damping-stiffness environment with period ``T``.
 
     Input ``interaction_force`` fe(k) [N] (n_axes). Outputs: ``position`` x(k) [m] (state),
     ``next_position`` x(k+1) = Ae x + Be fe (direct feedthrough from the force), ``oracle``
     [Ae(k)..., Be(k)...] (2 n_axes) and ``parameters`` [Ce(k)..., Ke(k)...] (2 n_axes).
-
-    Built from :class:`EnvironmentLaw` (Python, no state, no event) and a unit delay holding x(k)
-    (a Drake ``LinearSystem`` x(k+1) = u(k) with period T and default state ``x0``), so the
-    periodic update runs in C++ (docs/performance.md).
     """
 
     def __init__(self, profile: Profile | None = None, T: float = 0.01, x0: tuple = (0.0, 0.0)):
@@ -232,19 +182,50 @@ class Environment(Diagram):
         if x0.ndim != 1:
             raise ValueError(f"x0 must be a vector (one entry per axis), got shape {x0.shape}")
         self.n_axes = n = x0.size
-        builder = DiagramBuilder()
-        self.law = builder.AddNamedSystem("eq1", EnvironmentLaw(self.profile, self.T, n))
-        delay = builder.AddNamedSystem("state", LinearSystem(np.zeros((n, n)), np.eye(n), np.eye(n),
-                                                             np.zeros((n, n)), self.T))
-        delay.configure_default_state(x0)
-        builder.Connect(delay.get_output_port(), self.law.GetInputPort("position"))
-        builder.Connect(self.law.GetOutputPort("next_position"), delay.get_input_port())
-        builder.ExportInput(self.law.GetInputPort("interaction_force"), "interaction_force")
-        builder.ExportOutput(delay.get_output_port(), "position")
-        for name in ("next_position", "oracle", "parameters"):
-            builder.ExportOutput(self.law.GetOutputPort(name), name)
-        builder.BuildInto(self)
+        self._force = self.DeclareVectorInputPort("interaction_force", n)
+        state = self.DeclareDiscreteState(x0)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.T, 0.0, self._update)
+        self.DeclareStateOutputPort("position", state)
+        self._memo = None
+        self._next_out = self.DeclareVectorOutputPort(
+            "next_position", n, self._calc_next_position,
+            prerequisites_of_calc={self.xd_ticket(), self.time_ticket(), self._force.ticket()})
+        self.DeclareVectorOutputPort("oracle", 2 * n, self._calc_oracle,
+                                     prerequisites_of_calc={self.time_ticket()})
+        self.DeclareVectorOutputPort("parameters", 2 * n, self._calc_parameters,
+                                     prerequisites_of_calc={self.time_ticket()})
 
     def matrices(self, k: int) -> tuple[list[float], list[float]]:
-        """(Ae(k), Be(k)) per axis, eq. (1)."""
-        return self.law.matrices(k)
+        """(Ae(k), Be(k)) per axis, eq. (1) (memoised for the last sample: evaluated several times
+        per tick)."""
+        memo = self._memo
+        if memo is not None and memo[0] == k:
+            return memo[1], memo[2]
+        Ce, Ke = self.profile(k, self.n_axes)
+        pairs = [discrete_matrices(c, s, self.T) for c, s in zip(Ce, Ke)]
+        Ae, Be = [p[0] for p in pairs], [p[1] for p in pairs]
+        self._memo = (k, Ae, Be, list(Ce) + list(Ke))
+        return list(Ae), list(Be)
+
+    def _next(self, context: Context) -> list[float]:
+        k = sample_index(context.get_time(), self.T)
+        Ae, Be = self.matrices(k)
+        x = context.get_discrete_state_vector().value().tolist()
+        fe = self._force.Eval(context).tolist()
+        return [Ae[i] * x[i] + Be[i] * fe[i] for i in range(self.n_axes)]
+
+    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        # x(k+1) is the (cached) next_position output of the same tick
+        discrete_state.set_value(self._next_out.Eval(context))
+
+    def _calc_next_position(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(self._next(context))
+
+    def _calc_oracle(self, context: Context, output: BasicVector) -> None:
+        Ae, Be = self.matrices(sample_index(context.get_time(), self.T))
+        output.SetFromVector(Ae + Be)
+
+    def _calc_parameters(self, context: Context, output: BasicVector) -> None:
+        k = sample_index(context.get_time(), self.T)
+        self.matrices(k)
+        output.SetFromVector(self._memo[3])

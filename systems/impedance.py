@@ -22,8 +22,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem, ValueProducer
+from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
 from systems.environment import sample_index
 from systems.exosystem import ExosystemConfig
@@ -48,9 +47,9 @@ class LearnerDivergedError(RuntimeError):
 class _ImpedanceBlock(LeafSystem):
     """Shared ports, exploration and transition memory of the two impedance blocks.
 
-    The discrete state is one row per axis, read as an ``(n_axes, axis_size)`` view. Per tick
-    (docs/performance.md): fe(k) is computed once by the ``interaction_force`` output (Drake caches
-    it); ``cost_to_go`` and the discrete update read that cached value.
+    Speed (docs/performance.md): fe(k) is computed once per tick by the ``interaction_force``
+    output (Drake caches it); ``cost_to_go`` and the discrete update read that cached value
+    instead of recomputing it, and the hot callbacks use plain-float math on lists.
     """
 
     def __init__(self, exosystem: ExosystemConfig, exploration: ExplorationConfig, learner: LearnerConfig,
@@ -68,34 +67,31 @@ class _ImpedanceBlock(LeafSystem):
         self._signal = ExplorationSignal(exploration, n)
         self._scheduler = ExplorationScheduler(exploration)
         self._learner_size = learner_state_size
-        # one axis row: [learner | scheduler | eta(k-1) | fe(k-1) | valid]
-        self._learner_slice = slice(0, learner_state_size)
-        self._sched_slice = slice(learner_state_size, learner_state_size + self._scheduler.state_size)
-        self._eta_slice = slice(self._sched_slice.stop, self._sched_slice.stop + self.eta_size)
-        self._fe_index = self._eta_slice.stop
-        self._valid_index = self._fe_index + 1
-        self._axis_size = self._valid_index + 1
-        row = np.concatenate([np.asarray(initial_learner_state(), dtype=float), self._scheduler.initial_state(),
-                              np.zeros(self.eta_size), [0.0, 0.0]])
+        self._sched_size = self._scheduler.state_size
+        self._axis_size = learner_state_size + self._sched_size + self.eta_size + 2
+        self._bases = [axis * self._axis_size for axis in range(n)]
+        self._slice_table = [self._make_slices(axis) for axis in range(n)]
+        axis_state = []
+        for _ in range(n):
+            axis_state.append(np.concatenate([
+                np.asarray(initial_learner_state(), dtype=float),
+                self._scheduler.initial_state(),
+                np.zeros(self.eta_size), [0.0, 0.0]]))
         self._position = self.DeclareVectorInputPort("position", n)
         self._sigma = self.DeclareVectorInputPort("sigma", n * m)
-        self.DeclareDiscreteState(np.tile(row, n))
+        self.DeclareDiscreteState(np.concatenate(axis_state))
         self.DeclarePeriodicDiscreteUpdateEvent(self.T, 0.0, self._update)
         self._declare_extra_inputs()
-        # one cache entry per tick holds (eta(k), fe(k)) of every axis: the three readers (the
-        # force and cost-to-go outputs, the update) evaluate it instead of the inputs and the law
-        tick_tickets = {self.xd_ticket(), self.time_ticket(), self._position.ticket(), self._sigma.ticket(),
-                        *self._extra_tickets()}
-        self._tick = self.DeclareCacheEntry(
-            description="tick", value_producer=ValueProducer(allocate=lambda: AbstractValue.Make(None),
-                                                             calc=self._calc_tick),
-            prerequisites_of_calc=tick_tickets)
-        self.DeclareVectorOutputPort("interaction_force", n, self._calc_force,
-                                     prerequisites_of_calc={self._tick.ticket()})
+        self._force_out = self.DeclareVectorOutputPort(
+            "interaction_force", n, self._calc_force,
+            prerequisites_of_calc={self.xd_ticket(), self.time_ticket(), self._position.ticket(),
+                                   self._sigma.ticket(), *self._extra_tickets()})
         self.DeclareVectorOutputPort("gain", n * self.eta_size, self._calc_gain,
                                      prerequisites_of_calc={self.xd_ticket(), *self._gain_tickets()})
-        self.DeclareVectorOutputPort("cost_to_go", n, self._calc_cost_to_go,
-                                     prerequisites_of_calc={self._tick.ticket()})
+        self.DeclareVectorOutputPort(
+            "cost_to_go", n, self._calc_cost_to_go,
+            prerequisites_of_calc={self.xd_ticket(), self.time_ticket(), self._position.ticket(),
+                                   self._sigma.ticket(), *self._extra_tickets()})
 
     # -- hooks ------------------------------------------------------------------------------------
     def _declare_extra_inputs(self) -> None:
@@ -108,11 +104,15 @@ class _ImpedanceBlock(LeafSystem):
         """Prerequisites of the gain besides the discrete state (the LQR gain reads the oracle)."""
         return ()
 
-    def _gains(self, context: Context, axes: np.ndarray) -> np.ndarray:
-        """Lbar_i per axis, shape (n_axes, 1 + m) (``axes``: the state rows)."""
+    def _axis_gains(self, context: Context, state: list) -> list[list[float]]:
+        """Lbar_i per axis as lists of floats (state = the block's discrete state as a list)."""
         raise NotImplementedError
 
-    def _costs_to_go(self, context: Context, axes: np.ndarray, etas: np.ndarray, forces: np.ndarray) -> list:
+    def _axis_gains_arrays(self, context: Context) -> list[np.ndarray]:
+        """Lbar_i per axis as numpy vectors (for the policy dot product)."""
+        raise NotImplementedError
+
+    def _axis_costs_to_go(self, context: Context, state: list, etas: list, forces: list) -> list[float]:
         raise NotImplementedError
 
     def _axis_learn(self, context: Context, axis: int, learner_state: np.ndarray, eta_prev: np.ndarray,
@@ -120,65 +120,83 @@ class _ImpedanceBlock(LeafSystem):
         return learner_state
 
     # -- shared math ------------------------------------------------------------------------------
-    def _axes(self, context: Context) -> np.ndarray:
-        """The discrete state as rows per axis, shape (n_axes, axis_size) (a read-only view)."""
-        return context.get_discrete_state_vector().value().reshape(self.n_axes, self._axis_size)
+    def _make_slices(self, axis: int) -> tuple[slice, slice, slice, int]:
+        base = axis * self._axis_size
+        learner = slice(base, base + self._learner_size)
+        sched = slice(learner.stop, learner.stop + self._sched_size)
+        eta = slice(sched.stop, sched.stop + self.eta_size)
+        return learner, sched, eta, eta.stop
 
-    def _etas(self, context: Context) -> np.ndarray:
-        """eta_i(k) = [x_i(k); sigma_i(k)] per axis (eq. 12), shape (n_axes, 1 + m)."""
-        etas = np.empty((self.n_axes, self.eta_size))
-        etas[:, 0] = self._position.Eval(context)
-        etas[:, 1:] = self._sigma.Eval(context).reshape(self.n_axes, self.m)
-        return etas
+    def _slices(self, axis: int) -> tuple[slice, slice, slice, int]:
+        return self._slice_table[axis]
 
-    def _calc_tick(self, context: Context, value) -> None:
-        """(eta(k) (n_axes, 1 + m), fe(k) (n_axes,)) with fe_i(k) = -Lbar_i eta_i(k) + a_i(k) w_i(k)
-        (eq. 16 plus exploration).
+    def _etas(self, context: Context) -> list[list[float]]:
+        x = self._position.Eval(context).tolist()
+        sigma = self._sigma.Eval(context).tolist()
+        m = self.m
+        return [[x[i]] + sigma[i * m:(i + 1) * m] for i in range(self.n_axes)]
 
-        The policy term is one numpy dot per axis: BLAS's (fused multiply-add) rounding differs
-        from other summation orders in the last bit, and the learner's statistics amplify such
-        differences (docs/performance.md).
+    def _compute_forces(self, context: Context, state: list, etas: list) -> list[float]:
+        """fe_i(k) = -Lbar_i eta_i(k) + a_i(k) w_i(k) for every axis (eq. 16 plus exploration).
+
+        The policy term stays a numpy dot: BLAS's (fused multiply-add) rounding differs from a
+        Python sum in the last bit, and the learner's statistics amplify such differences.
         """
-        axes, etas = self._axes(context), self._etas(context)
-        w = self._signal.unit_list(sample_index(context.get_time(), self.T))
-        amplitude, sched = self._scheduler.amplitude, self._sched_slice
-        forces = np.array([-float(L @ eta) + amplitude(row[sched]) * w_i
-                           for L, eta, row, w_i in zip(self._gains(context, axes), etas, axes, w)])
-        value.set_value((etas, forces))
+        k = sample_index(context.get_time(), self.T)
+        w = self._signal.unit_list(k)
+        gains = self._axis_gains_arrays(context)
+        amplitude = self._scheduler.amplitude
+        forces = []
+        for i in range(self.n_axes):
+            sched = self._slice_table[i][1]
+            policy = float(gains[i] @ np.array(etas[i]))
+            forces.append(-policy + amplitude(state[sched]) * w[i])
+        return forces
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        axes = self._axes(context)
-        new = axes.copy()
-        etas, forces = self._tick.Eval(context)
-        learner, sched, eta_slice, fe_index = self._learner_slice, self._sched_slice, self._eta_slice, self._fe_index
-        for i, (row, eta) in enumerate(zip(axes, etas)):
-            if row[self._valid_index] > 0.5:   # a previous transition exists
-                eta_prev, fe_prev = row[eta_slice], float(row[fe_index])
+        values = context.get_discrete_state_vector().value()
+        state = values.tolist()
+        new_state = values.copy()
+        forces = self._force_out.Eval(context).tolist()      # cached fe(k) of this tick
+        etas = self._etas(context)
+        scheduler_update = self._scheduler.update
+        for i in range(self.n_axes):
+            learner, sched, eta_slice, fe_index = self._slice_table[i]
+            eta = etas[i]
+            if state[fe_index + 1] > 0.5:  # a previous transition exists
+                eta_prev = values[eta_slice]
+                fe_prev = state[fe_index]
                 if self._learner_size:
-                    new[i, learner] = self._axis_learn(context, i, row[learner], eta_prev, fe_prev, eta)
-                new[i, sched] = self._scheduler.update(row[sched], eta_prev[0], fe_prev, float(eta[0]))
-        new[:, eta_slice] = etas
-        new[:, fe_index] = forces
-        new[:, self._valid_index] = 1.0
-        if not math.isfinite(float(new.sum())) and not np.all(np.isfinite(new)):
+                    new_state[learner] = self._axis_learn(context, i, values[learner], eta_prev, fe_prev,
+                                                          np.array(eta))
+                new_state[sched] = scheduler_update(values[sched], eta_prev[0], fe_prev, eta[0])
+            new_state[eta_slice] = eta
+            new_state[fe_index] = forces[i]
+            new_state[fe_index + 1] = 1.0
+        if not math.isfinite(float(new_state.sum())) and not np.all(np.isfinite(new_state)):
             raise LearnerDivergedError(
                 f"{type(self).__name__}: non-finite memory at t = {context.get_time():.2f} s "
                 f"(sample {sample_index(context.get_time(), self.T)})")
-        discrete_state.set_value(new.reshape(-1))
+        discrete_state.set_value(new_state)
 
     def _calc_force(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(self._tick.Eval(context)[1])
+        state = context.get_discrete_state_vector().value().tolist()
+        output.SetFromVector(self._compute_forces(context, state, self._etas(context)))
 
     def _calc_gain(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(self._gains(context, self._axes(context)).reshape(-1))
+        state = context.get_discrete_state_vector().value().tolist()
+        gains = self._axis_gains(context, state)
+        output.SetFromVector([v for L in gains for v in L])
 
     def _calc_cost_to_go(self, context: Context, output: BasicVector) -> None:
-        etas, forces = self._tick.Eval(context)
-        output.SetFromVector(self._costs_to_go(context, self._axes(context), etas, forces))
+        state = context.get_discrete_state_vector().value().tolist()
+        forces = self._force_out.Eval(context).tolist()
+        output.SetFromVector(self._axis_costs_to_go(context, state, self._etas(context), forces))
 
     def learner_states(self, context: Context) -> list[np.ndarray]:
         """Per-axis learner memory (views of the block's discrete state in ``context``)."""
-        return list(self._axes(context)[:, self._learner_slice])
+        state = context.get_discrete_state_vector().value()
+        return [state[self._slices(i)[0]] for i in range(self.n_axes)]
 
 
 class QLearningImpedance(_ImpedanceBlock):
@@ -192,11 +210,17 @@ class QLearningImpedance(_ImpedanceBlock):
         self.learner = AxisLearner(learner, exosystem.Wd_matrix, exosystem.Ud_matrix)
         super().__init__(exosystem, exploration, learner, T, self.learner.state_size, self.learner.initial_state)
 
-    def _gains(self, context, axes):
-        return axes[:, self.learner._L]
+    def _axis_gains(self, context, state):
+        L = self.learner._L
+        return [state[base + L.start:base + L.stop] for base in self._bases]
 
-    def _costs_to_go(self, context, axes, etas, forces):
-        return self.learner.cost_to_go_axes(axes[:, self._learner_slice], etas, forces)
+    def _axis_gains_arrays(self, context):
+        values = context.get_discrete_state_vector().value()
+        L = self.learner._L
+        return [values[base + L.start:base + L.stop] for base in self._bases]
+
+    def _axis_costs_to_go(self, context, state, etas, forces):
+        return self.learner.cost_to_go_fast(state, self._bases, etas, forces)
 
     def _axis_learn(self, context, axis, learner_state, eta_prev, fe_prev, eta):
         new = self.learner.update(learner_state, eta_prev, fe_prev, eta)
@@ -218,7 +242,6 @@ class LqrImpedance(_ImpedanceBlock):
         exploration = exploration if exploration is not None else ExplorationConfig()
         self._Sbar, self._R = augmented_weights(learner.S, learner.R, exosystem.Ud_matrix)
         self._memo: dict[tuple[float, float], tuple[np.ndarray, np.ndarray]] = {}
-        self._last_oracle: tuple | None = None
         super().__init__(exosystem, exploration, learner, T, 0, lambda: np.zeros(0))
 
     def _declare_extra_inputs(self) -> None:
@@ -229,11 +252,11 @@ class LqrImpedance(_ImpedanceBlock):
 
     def lqr(self, Ae: float, Be: float) -> tuple[np.ndarray, np.ndarray]:
         """Frozen-time discounted LQR gain and value matrix for one axis (memoised on (Ae, Be))."""
-        L, P = self._lqr_entry(float(Ae), float(Be))
+        L, P, _, _ = self._lqr_entry(float(Ae), float(Be))
         return L.copy(), P.copy()
 
-    def _lqr_entry(self, Ae: float, Be: float) -> tuple[np.ndarray, np.ndarray]:
-        """(L, P) memoised on (Ae, Be) (the last 64 pairs).
+    def _lqr_entry(self, Ae: float, Be: float) -> tuple:
+        """(L, P, L as a list, P as nested lists), memoised on (Ae, Be) (the last 64 pairs).
 
         gamma < 1: the block-structured closed form :func:`~systems.qlearning.exogenous_lqr_gain`
         (stabilisability is structural there: Be != 0 and sqrt(gamma) |eig Wd| < 1, so no PBH
@@ -254,25 +277,32 @@ class LqrImpedance(_ImpedanceBlock):
             if L is None:
                 A, B = augmented_system(Ae, Be, self._Wd)
                 L, P = discounted_lqr_gain(A, B, self._Sbar, self._R, config.gamma)
-            value = self._memo[key] = (np.asarray(L, dtype=float).reshape(-1), np.asarray(P, dtype=float))
+            L = np.asarray(L, dtype=float).reshape(-1)
+            value = self._memo[key] = (L, P, L.tolist(), P.tolist())
         return value
 
     def _gain_tickets(self) -> tuple:
         return (self._oracle.ticket(),)
 
-    def _oracle_lqr(self, context) -> tuple[np.ndarray, np.ndarray]:
-        """(L (n_axes, 1+m), P (n_axes, 1+m, 1+m)) of this sample's oracle; the oracle is read by
-        three outputs per tick, so the stacked result is kept for the last oracle value."""
-        oracle = tuple(self._oracle.Eval(context).tolist())
-        if self._last_oracle is None or self._last_oracle[0] != oracle:
-            n = self.n_axes
-            entries = [self._lqr_entry(oracle[i], oracle[n + i]) for i in range(n)]
-            self._last_oracle = (oracle, np.array([L for L, _ in entries]), np.array([P for _, P in entries]))
-        return self._last_oracle[1], self._last_oracle[2]
+    def _oracle_lqr(self, context) -> list:
+        oracle = self._oracle.Eval(context).tolist()
+        n = self.n_axes
+        return [self._lqr_entry(oracle[i], oracle[n + i]) for i in range(n)]
 
-    def _gains(self, context, axes):
-        return self._oracle_lqr(context)[0]
+    def _axis_gains(self, context, state):
+        return [value[2] for value in self._oracle_lqr(context)]
 
-    def _costs_to_go(self, context, axes, etas, forces):
-        P = self._oracle_lqr(context)[1]
-        return np.einsum("ai,aij,aj->a", etas, P, etas)
+    def _axis_gains_arrays(self, context):
+        return [value[0] for value in self._oracle_lqr(context)]
+
+    def _axis_costs_to_go(self, context, state, etas, forces):
+        costs = []
+        for (_, _, _, P), eta in zip(self._oracle_lqr(context), etas):
+            total = 0.0
+            for i, row in enumerate(P):
+                inner = 0.0
+                for j, value in enumerate(row):
+                    inner += value * eta[j]
+                total += eta[i] * inner
+            costs.append(total)
+        return costs

@@ -661,6 +661,8 @@ class AxisLearner:
         self._selector[1:-1] = -self.Ud[0]
         self._ridge_scale = 1.0 / (self.n * self.config.covariance_cap)
         self._row = np.zeros(self.n + self.n_psi + 1)
+        self._rows_list = self.basis.rows.tolist()
+        self._cols_list = self.basis.cols.tolist()
 
     # -- state -----------------------------------------------------------------------------------
     def initial_state(self) -> np.ndarray:
@@ -692,12 +694,19 @@ class AxisLearner:
         z[-1] = fe
         return float(self.basis.features(z) @ state[self._THETA])
 
-    def cost_to_go_axes(self, states: np.ndarray, etas: np.ndarray, forces: np.ndarray) -> np.ndarray:
-        """:meth:`cost_to_go` of several axes at once: ``states`` (n_axes, state_size), ``etas``
-        (n_axes, 1 + m), ``forces`` (n_axes,); returns (n_axes,)."""
-        z = np.column_stack([etas, forces])
-        features = z[:, self.basis.rows] * z[:, self.basis.cols]
-        return np.einsum("ai,ai->a", features, states[:, self._THETA])
+    def cost_to_go_fast(self, state: list, bases: list, etas: list, forces: list) -> list[float]:
+        """:meth:`cost_to_go` for several axes of a flat state list (plain floats, same values)."""
+        rows, cols = self._rows_list, self._cols_list
+        start = self._THETA.start
+        values = []
+        for base, eta, fe in zip(bases, etas, forces):
+            z = list(eta) + [fe]
+            theta = state[base + start:base + start + self.n]
+            total = 0.0
+            for t, i, j in zip(theta, rows, cols):
+                total += z[i] * z[j] * t
+            values.append(total)
+        return values
 
     def stage_cost(self, eta: np.ndarray, fe: float) -> float:
         return stage_cost(eta, fe, self.Sbar, self.R)
