@@ -126,7 +126,11 @@ def outcome_metrics(result) -> dict:
     m = result.metrics
     out = {"certified": m.get("certified"), "certified_bound": m.get("certified_bound"),
            "uncertified_design_bound": m.get("uncertified_design_bound"),
-           "inside_certified_bound": m.get("dob_inside_certified_bound_after_5s")}
+           "inside_certified_bound": m.get("dob_inside_certified_bound_after_5s"),
+           # the certificate's own definition (docs/certificate.md): certified, and the whole run after
+           # the entry sample inside the bound
+           "inside_certified_bound_after_entry": bool(m.get("certified")
+                                                      and m.get("dob_inside_certified_bound_after_entry"))}
     for key in ("rms_error_after_5s", "max_error_after_5s", "saturation_fraction", "max_torque_Nm"):
         for name, value in m.get(key, {}).items():
             out[f"{key}_{name}"] = value
@@ -276,6 +280,8 @@ def _joint_entry(prefix: str, outcome: Outcome, loop: str, bound: float | None) 
     max_error = outcome.metrics.get(f"max_error_after_5s_{loop}") if outcome.ok else None
     bounded = bool(outcome.ok and max_error is not None and math.isfinite(max_error) and max_error < BOUNDED_ERROR_RAD)
     inside = bool(bounded and bound is not None and max_error <= bound)
+    if prefix == CORRECTED:   # the certified controller: the certificate's definition (after the entry sample)
+        inside = bool(bounded and outcome.metrics.get("inside_certified_bound_after_entry"))
     return {f"{prefix}_status": outcome.status if outcome.ok else outcome.error,
             f"{prefix}_bounded": bounded, f"{prefix}_inside_bound": inside, f"{prefix}_max_error": max_error,
             f"{prefix}_rms_error": outcome.metrics.get(f"rms_error_after_5s_{loop}") if outcome.ok else None,
@@ -352,8 +358,9 @@ def run_monte_carlo(runs: int, seed: int = 0, settings: MonteCarloSettings = Mon
 
 
 def summarise(rows: list[dict], controllers: tuple[str, ...] = CONTROLLERS) -> dict:
-    """Per controller: ``runs``, ``bounded_fraction``, ``inside_bound_fraction`` (max joint error after
-    5 s <= the run's certified bound of the corrected design), ``gain_rel_error_median`` (median over
+    """Per controller: ``runs``, ``bounded_fraction``, ``inside_bound_fraction`` (for ``dob``: the run is
+    certified and its error stays inside the certified bound from the entry sample on, docs/certificate.md;
+    for the baselines: max joint error after 5 s <= the run's certified bound of the corrected design), ``gain_rel_error_median`` (median over
     runs of the learner's median relative gain error over the second half of the run; the three
     joint controllers share one learner)."""
     summary = {}
