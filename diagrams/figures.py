@@ -32,6 +32,15 @@ def _legend_outside(ax, **kwargs) -> None:
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, fontsize=8, **kwargs)
 
 
+def _save_grid(fig, axes, path: str | Path) -> Path:
+    """Grid on every panel, one legend per row (outside the data, right of the last panel), save."""
+    for row in axes:
+        for ax in row:
+            ax.grid(alpha=0.3)
+        _legend_outside(row[-1])
+    return _save(fig, path)
+
+
 def _moving_mean(values: np.ndarray, T: float, seconds: float = 1.0) -> np.ndarray:
     """Centred moving mean over ``seconds``; near the ends, the mean of the samples that exist."""
     window = max(min(int(round(seconds / T)), len(values)), 1)   # runs shorter than the window
@@ -93,11 +102,7 @@ def fig4_interaction_force(result: CartesianResult, path: str | Path) -> Path:
                         label="1 s RMS")
         ax.set_ylabel("|x(Q-learning) - x(LQR)| [m]")
         ax.set_xlabel("t [s]")
-    for row in axes:
-        for ax in row:
-            ax.grid(alpha=0.3)
-        _legend_outside(row[-1])
-    return _save(fig, path)
+    return _save_grid(fig, axes, path)
 
 
 def fig5_cost_to_go(result: CartesianResult, path: str | Path) -> Path:
@@ -120,11 +125,7 @@ def fig5_cost_to_go(result: CartesianResult, path: str | Path) -> Path:
             axes[1][a].semilogy(result.t, np.maximum(relative, 1e-8), color="C1", lw=0.6, label="|learned - LQR| / LQR")
             axes[1][a].set_ylabel("relative difference")
         axes[-1][a].set_xlabel("t [s]")
-    for row in axes:
-        for ax in row:
-            ax.grid(alpha=0.3)
-        _legend_outside(row[-1])
-    return _save(fig, path)
+    return _save_grid(fig, axes, path)
 
 
 def gain_error_figure(result: CartesianResult, path: str | Path) -> Path:

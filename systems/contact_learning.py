@@ -33,18 +33,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from systems.qlearning import QuadraticBasis, _PolicyMap, discounted_lqr_gain, exosystem_matrices
-from systems.validation import (require_choice, require_finite, require_in_interval, require_nonnegative,
+from systems.validation import (require_choice, require_finite, require_in_interval, require_int, require_nonnegative,
                                 require_positive)
 
 FORCE_MODELS = ("fitted", "measured")
 
-
-def _int_at_least(name: str, value: object, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise TypeError(f"{name} must be an integer, got {value!r}")
-    if value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {value}")
-    return int(value)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -105,7 +98,7 @@ class ContactConfig:
 
     def __post_init__(self) -> None:
         require_in_interval("contact.alpha", self.alpha, 0.0, 1.0, high_open=False)
-        _int_at_least("contact.warmup_steps", self.warmup_steps, 0)
+        require_int("contact.warmup_steps", self.warmup_steps, 0)
         require_positive("contact.prior", self.prior)
         require_nonnegative("contact.ridge", self.ridge)
         gain = require_finite("contact.initial_gain", self.initial_gain)
@@ -116,7 +109,7 @@ class ContactConfig:
                              f"{self.max_gain_K1:g} (a stable initial policy), got {gain[0]:g}")
         object.__setattr__(self, "initial_gain", tuple(float(v) for v in gain))
         require_positive("contact.max_gain_K1", self.max_gain_K1)
-        _int_at_least("contact.max_rejections", self.max_rejections, 1)
+        require_int("contact.max_rejections", self.max_rejections, 1)
         require_positive("contact.max_state", self.max_state)
         require_choice("contact.force_model", self.force_model, FORCE_MODELS)
         require_positive("contact.fit_memory_min", self.fit_memory_min)
@@ -125,7 +118,7 @@ class ContactConfig:
                              f"{self.fit_memory_min:g} .. {self.fit_memory_max:g}")
         require_positive("contact.fit_target_rel_std", self.fit_target_rel_std)
         require_positive("contact.fit_trend_scale", self.fit_trend_scale)
-        _int_at_least("contact.exploration_n_sines", self.exploration_n_sines, 1)
+        require_int("contact.exploration_n_sines", self.exploration_n_sines, 1)
         require_positive("contact.exploration_f_min_hz", self.exploration_f_min_hz)
         if not float(self.exploration_f_max_hz) >= float(self.exploration_f_min_hz):
             raise ValueError(f"contact.exploration_f_max_hz must be >= contact.exploration_f_min_hz "
@@ -136,7 +129,7 @@ class ContactConfig:
             raise ValueError(f"contact.exploration_gain_max must be >= contact.exploration_gain_min "
                              f"({self.exploration_gain_min:g}), got {self.exploration_gain_max:g}")
         require_positive("contact.exploration_force_target_N", self.exploration_force_target_N)
-        _int_at_least("contact.exploration_seed", self.exploration_seed, 0)
+        require_int("contact.exploration_seed", self.exploration_seed, 0)
         require_positive("contact.max_step_m", self.max_step_m)
         require_positive("contact.max_step_change_m", self.max_step_change_m)
         require_finite("contact.force_bias_N", self.force_bias_N)

@@ -46,6 +46,7 @@ from systems.validation import (
     require_choice,
     require_finite,
     require_in_interval,
+    require_int,
     require_nonnegative,
     require_positive,
     require_shape,
@@ -56,13 +57,6 @@ METHODS = ("lstdq", "vi_stat", "paper")
 MEMORY_KINDS = ("fixed", "adaptive")
 EXPLORATION_KINDS = ("scheduled", "white", "sines", "none")
 
-
-def _require_int(name: str, value: object, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise TypeError(f"{name} must be an integer, got {value!r}")
-    if value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {value}")
-    return int(value)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -160,8 +154,8 @@ class LearnerConfig:
         require_in_interval("alpha", self.alpha, 0.0, 1.0, high_open=False)
         require_in_interval("soft_update", self.soft_update, 0.0, 1.0, low_open=False)
         require_positive("prior", self.prior)
-        _require_int("warmup_steps", self.warmup_steps, 0)
-        _require_int("max_rejections", self.max_rejections, 1)
+        require_int("warmup_steps", self.warmup_steps, 0)
+        require_int("max_rejections", self.max_rejections, 1)
         cap = as_float_array("covariance_cap", self.covariance_cap)
         if cap.shape != () or not cap > 0 or math.isnan(float(cap)):
             raise ValueError(f"covariance_cap must be a scalar > 0 (inf allowed), got {self.covariance_cap}")
@@ -234,7 +228,7 @@ class ExplorationConfig:
 
     def __post_init__(self) -> None:
         require_choice("kind", self.kind, EXPLORATION_KINDS)
-        _require_int("seed", self.seed, 0)
+        require_int("seed", self.seed, 0)
         require_positive("target_step_m", self.target_step_m)
         require_positive("min_amplitude", self.min_amplitude)
         require_positive("max_amplitude", self.max_amplitude)
@@ -244,9 +238,9 @@ class ExplorationConfig:
             )
         require_in_interval("rls_forgetting", self.rls_forgetting, 0.0, 1.0, high_open=False)
         require_positive("rls_prior", self.rls_prior)
-        _require_int("rls_warmup_steps", self.rls_warmup_steps, 0)
+        require_int("rls_warmup_steps", self.rls_warmup_steps, 0)
         require_nonnegative("std", self.std)
-        _require_int("n_sines", self.n_sines, 1)
+        require_int("n_sines", self.n_sines, 1)
         require_positive("f_min_hz", self.f_min_hz)
         require_positive("sample_period", self.sample_period)
         require_positive("f_max_hz", self.f_max_hz)
@@ -440,7 +434,7 @@ class QuadraticBasis:
     """
 
     def __init__(self, p: int) -> None:
-        self.p = _require_int("p", p, 1)
+        self.p = require_int("p", p, 1)
         self.rows, self.cols = np.triu_indices(self.p)
         self.size = self.rows.size
         self.off_diagonal = self.rows != self.cols
@@ -508,9 +502,9 @@ class ExplorationSequence:
     """
 
     def __init__(self, seed: int, n_axes: int, chunk: int = 4096) -> None:
-        self.seed = _require_int("seed", seed, 0)
-        self.n_axes = _require_int("n_axes", n_axes, 1)
-        self.chunk = _require_int("chunk", chunk, 1)
+        self.seed = require_int("seed", seed, 0)
+        self.n_axes = require_int("n_axes", n_axes, 1)
+        self.chunk = require_int("chunk", chunk, 1)
         self._cache: dict[int, np.ndarray] = {}
 
     def _block(self, index: int) -> np.ndarray:
@@ -554,7 +548,7 @@ class ExplorationSignal:
 
     def __init__(self, config: ExplorationConfig, n_axes: int) -> None:
         self.config = config
-        self.n_axes = _require_int("n_axes", n_axes, 1)
+        self.n_axes = require_int("n_axes", n_axes, 1)
         self.sequence = ExplorationSequence(config.seed, n_axes)
         n = config.n_sines
         self._omega = 2.0 * math.pi * np.geomspace(config.f_min_hz, config.f_max_hz, n) * config.sample_period

@@ -37,6 +37,13 @@ class SensorSequence:
         return block[0][offset], float(block[1][offset])
 
 
+def _sensor_settings(T: float, noise_std: float, dropout_probability: float) -> tuple[float, float, float]:
+    """Checked (T [s], noise std [N], dropout probability in [0, 1)) of a force sensor."""
+    return (float(require_positive("T", T)), float(require_nonnegative("faults.force_noise_std", noise_std)),
+            float(require_in_interval("faults.force_dropout_probability", dropout_probability, 0.0, 1.0,
+                                      low_open=False, high_open=True)))
+
+
 class ForceSensor(LeafSystem):
     """Noisy force measurement with dropouts (held last value). Input ``force`` (n_axes), output
     ``measured_force`` (direct feedthrough); discrete state = last output (period T)."""
@@ -44,10 +51,7 @@ class ForceSensor(LeafSystem):
     def __init__(self, n_axes: int, T: float, noise_std: float = 0.0, dropout_probability: float = 0.0,
                  seed: int = 0):
         super().__init__()
-        self.T = float(require_positive("T", T))
-        self.noise_std = float(require_nonnegative("faults.force_noise_std", noise_std))
-        self.dropout_probability = require_in_interval("faults.force_dropout_probability", dropout_probability,
-                                                       0.0, 1.0, low_open=False, high_open=True)
+        self.T, self.noise_std, self.dropout_probability = _sensor_settings(T, noise_std, dropout_probability)
         self.n_axes = int(n_axes)
         self._sequence = SensorSequence(seed, n_axes)
         self._force = self.DeclareVectorInputPort("force", n_axes)
@@ -94,10 +98,7 @@ class AveragingForceSensor(LeafSystem):
     def __init__(self, n_axes: int, T: float, noise_std: float = 0.0, bias=0.0, dropout_probability: float = 0.0,
                  seed: int = 0):
         super().__init__()
-        self.T = float(require_positive("T", T))
-        self.noise_std = float(require_nonnegative("faults.force_noise_std", noise_std))
-        self.dropout_probability = require_in_interval("faults.force_dropout_probability", dropout_probability,
-                                                       0.0, 1.0, low_open=False, high_open=True)
+        self.T, self.noise_std, self.dropout_probability = _sensor_settings(T, noise_std, dropout_probability)
         self.n_axes = n = int(n_axes)
         bias = np.broadcast_to(np.asarray(bias, dtype=float), (n,)).copy()
         if not np.all(np.isfinite(bias)):

@@ -70,6 +70,15 @@ def require_in_interval(
     return x
 
 
+def require_int(name: str, value: object, minimum: int) -> int:
+    """``value`` as an int >= ``minimum``; booleans and floats are refused (TypeError)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{name} must be an integer, got {value!r}")
+    if value < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {value}")
+    return int(value)
+
+
 def require_choice(name: str, value: object, choices: Sequence[str]) -> str:
     if value not in choices:
         raise ValueError(f"{name} must be one of {list(choices)}, got {value!r}")
