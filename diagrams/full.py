@@ -23,7 +23,7 @@ from pydrake.systems.primitives import (Adder, ConstantVectorSource, LogVectorOu
 from diagrams.cartesian import CartesianLoop, add_cartesian_loop, add_exosystem
 from diagrams.config import ScenarioConfig
 from systems.arm import add_arm_to_builder, build_arm_plant
-from systems.dob import DobController, PdGravityController
+from systems.dob import DobController, DobGains, PdGravityController
 from systems.exosystem import ReferenceExosystem
 from systems.lmi import DobDesign, default_disturbance_model, design_dob_gains
 from systems.nominal_model import NominalModel, nominal_model_from_arm
@@ -68,19 +68,10 @@ def nominal_model(config: ScenarioConfig) -> NominalModel:
 
 
 @dataclass(frozen=True, eq=False)
-class PresetGains:
+class PresetGains(DobGains):
     """Gains run as given, without LMI design or certificate (``dob.preset = "paper"``). Has the
     attributes :meth:`DobController.from_design` reads; ``bound`` is None (nothing is certified)."""
 
-    K1: np.ndarray
-    K2: np.ndarray
-    K3: np.ndarray
-    V1: np.ndarray
-    V2: np.ndarray
-    Wf: np.ndarray
-    Uf: np.ndarray
-    Phi: np.ndarray
-    Gamma: np.ndarray
     tau_max: np.ndarray
     name: str = "paper preset (Section 6, as printed)"
     bound: None = None
@@ -137,6 +128,33 @@ def add_joint_disturbance(builder: DiagramBuilder, config: ScenarioConfig):
     return total
 
 
+def wire_joint_loop(builder: DiagramBuilder, T: float, name: str, plant, controller, interaction, tip_force,
+                    reference, measured_force, held_force, disturbance) -> JointLoop:
+    """Connect one joint loop whose blocks are already in ``builder`` and add its loggers (period
+    ``T``): the controller reads the plant state, the joint reference (q_bar_r(k), q_bar_r(k+1)) and
+    ``interaction`` (J(q(kT))^T of the measured force); the plant gets the held torque, the held force
+    at its tip through ``tip_force`` (Drake's spatial-force port: J(q(t))^T fe at every integrator
+    stage) and the disturbance torque on its generalised-force port. Every robot uses this wiring."""
+    builder.Connect(plant.get_state_output_port(), interaction.GetInputPort("state"))
+    builder.Connect(measured_force, interaction.GetInputPort("interaction_force"))
+    builder.Connect(held_force.get_output_port(), tip_force.GetInputPort("interaction_force"))
+    builder.Connect(tip_force.GetOutputPort("spatial_forces"), plant.get_applied_spatial_force_input_port())
+    builder.Connect(disturbance.get_output_port(0), plant.get_applied_generalized_force_input_port())
+    builder.Connect(plant.get_state_output_port(), controller.GetInputPort("state"))
+    builder.Connect(reference.GetOutputPort("reference"), controller.GetInputPort("reference"))
+    builder.Connect(reference.GetOutputPort("next_reference"), controller.GetInputPort("next_reference"))
+    builder.Connect(interaction.GetOutputPort("generalized_force"), controller.GetInputPort("interaction_torque"))
+    builder.Connect(controller.GetOutputPort("torque"), plant.get_actuation_input_port())
+    return JointLoop(
+        name=name, plant=plant, controller=controller, interaction=interaction,
+        state_log=LogVectorOutput(plant.get_state_output_port(), builder, T),
+        torque_log=LogVectorOutput(controller.GetOutputPort("torque"), builder, T),
+        disturbance_estimate_log=LogVectorOutput(controller.GetOutputPort("disturbance_estimate"), builder, T),
+        saturation_log=LogVectorOutput(controller.GetOutputPort("saturation_active"), builder, T),
+        interaction_log=LogVectorOutput(interaction.GetOutputPort("generalized_force"), builder, T),
+    )
+
+
 def _add_joint_loop(builder: DiagramBuilder, config: ScenarioConfig, name: str, controller,
                     reference: JointReference, measured_force, held_force, disturbance, visual: bool):
     T = config.T
@@ -148,31 +166,12 @@ def _add_joint_loop(builder: DiagramBuilder, config: ScenarioConfig, name: str, 
         scene_graph = None
     plant.SetDefaultPositions(np.asarray(config.arm.q0, dtype=float))   # q(0), at rest
     controller = builder.AddNamedSystem(f"controller_{name}", controller)
-    # tau_e = J(q)^T fe twice, equal at t = kT: the controller gets J(q(kT))^T fe(k) of the measured
-    # force at its tick; the plant feels the held fe(k) at its tip through Drake's spatial-force
-    # port (J(q(t))^T fe in C++ at every integrator stage; the Python block depends only on the
-    # held force, so it runs once per sample and sub-steps never re-run the learner). The
-    # disturbance torque goes to the generalised-force port.
+    # tau_e = J(q)^T fe twice, equal at t = kT (see wire_joint_loop); the tip-force block depends only
+    # on the held force, so it runs once per sample and sub-steps never re-run the learner
     interaction = builder.AddNamedSystem(f"interaction_torque_{name}", InteractionTorque(config.arm.lengths))
     tip_force = builder.AddNamedSystem(f"tip_force_{name}", TipSpatialForce(plant))
-    builder.Connect(plant.get_state_output_port(), interaction.GetInputPort("state"))
-    builder.Connect(measured_force, interaction.GetInputPort("interaction_force"))
-    builder.Connect(held_force.get_output_port(), tip_force.GetInputPort("interaction_force"))
-    builder.Connect(tip_force.GetOutputPort("spatial_forces"), plant.get_applied_spatial_force_input_port())
-    builder.Connect(disturbance.get_output_port(0), plant.get_applied_generalized_force_input_port())
-    builder.Connect(plant.get_state_output_port(), controller.GetInputPort("state"))
-    builder.Connect(reference.GetOutputPort("reference"), controller.GetInputPort("reference"))
-    builder.Connect(reference.GetOutputPort("next_reference"), controller.GetInputPort("next_reference"))
-    builder.Connect(interaction.GetOutputPort("generalized_force"), controller.GetInputPort("interaction_torque"))
-    builder.Connect(controller.GetOutputPort("torque"), plant.get_actuation_input_port())
-    loop = JointLoop(
-        name=name, plant=plant, controller=controller, interaction=interaction,
-        state_log=LogVectorOutput(plant.get_state_output_port(), builder, T),
-        torque_log=LogVectorOutput(controller.GetOutputPort("torque"), builder, T),
-        disturbance_estimate_log=LogVectorOutput(controller.GetOutputPort("disturbance_estimate"), builder, T),
-        saturation_log=LogVectorOutput(controller.GetOutputPort("saturation_active"), builder, T),
-        interaction_log=LogVectorOutput(interaction.GetOutputPort("generalized_force"), builder, T),
-    )
+    loop = wire_joint_loop(builder, T, name, plant, controller, interaction, tip_force, reference, measured_force,
+                           held_force, disturbance)
     return loop, scene_graph
 
 

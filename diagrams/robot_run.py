@@ -28,7 +28,7 @@ from pydrake.systems.primitives import (Adder, ConstantVectorSource, LogVectorOu
 
 from diagrams.cartesian import add_cartesian_loop, add_exosystem
 from diagrams.config import ScenarioConfig, config_from_dict
-from diagrams.full import CONTROLLERS, FullHandles, JointLoop
+from diagrams.full import CONTROLLERS, FullHandles, JointLoop, wire_joint_loop
 from diagrams.metrics import FullResult, joint_metrics
 from diagrams.monitor import Progress, Run
 from diagrams.simulate import collect_cartesian, configure_integrator, read_joint_loop
@@ -130,23 +130,8 @@ def _add_robot_loop(builder, config, robot: RobotModel, name: str, controller, r
     interaction = builder.AddNamedSystem(f"interaction_torque_{name}",
                                          PlantInteractionTorque(robot.nominal_plant, frame))
     tip_force = builder.AddNamedSystem(f"tip_force_{name}", EndEffectorSpatialForce(plant, frame))
-    builder.Connect(plant.get_state_output_port(), interaction.GetInputPort("state"))
-    builder.Connect(measured_force, interaction.GetInputPort("interaction_force"))
-    builder.Connect(held_force.get_output_port(), tip_force.GetInputPort("interaction_force"))
-    builder.Connect(tip_force.GetOutputPort("spatial_forces"), plant.get_applied_spatial_force_input_port())
-    builder.Connect(disturbance.get_output_port(0), plant.get_applied_generalized_force_input_port())
-    builder.Connect(plant.get_state_output_port(), controller.GetInputPort("state"))
-    builder.Connect(reference.GetOutputPort("reference"), controller.GetInputPort("reference"))
-    builder.Connect(reference.GetOutputPort("next_reference"), controller.GetInputPort("next_reference"))
-    builder.Connect(interaction.GetOutputPort("generalized_force"), controller.GetInputPort("interaction_torque"))
-    builder.Connect(controller.GetOutputPort("torque"), plant.get_actuation_input_port())
-    return JointLoop(
-        name=name, plant=plant, controller=controller, interaction=interaction,
-        state_log=LogVectorOutput(plant.get_state_output_port(), builder, T),
-        torque_log=LogVectorOutput(controller.GetOutputPort("torque"), builder, T),
-        disturbance_estimate_log=LogVectorOutput(controller.GetOutputPort("disturbance_estimate"), builder, T),
-        saturation_log=LogVectorOutput(controller.GetOutputPort("saturation_active"), builder, T),
-        interaction_log=LogVectorOutput(interaction.GetOutputPort("generalized_force"), builder, T))
+    return wire_joint_loop(builder, T, name, plant, controller, interaction, tip_force, reference, measured_force,
+                           held_force, disturbance)
 
 
 def build_robot_diagram(config: ScenarioConfig, robot: RobotModel, design, model: NominalModel,

@@ -69,6 +69,29 @@ GravityTorque = Callable[[np.ndarray], np.ndarray]
 # ----------------------------------------------------------------------------------------------
 # Plain math
 # ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class DobGains:
+    """The gains a bounded DOB controller runs (eq. 53, 56) and the model they were designed on;
+    the attributes :meth:`DobController.from_design` reads. n joints, 2n states, m = dim w.
+
+    K1 (n, 2n) state feedback, K2 (n, m) disturbance feed-forward, K3 (m, 2n) observer gain, V1
+    (n, 2n) and V2 (n, m) the auxiliary feedback of the saturation lemma, Wf (m, m) and Uf (2n, m)
+    the disturbance exosystem F = Uf w, Phi (2n, 2n) and Gamma (2n, n) the nominal ZOH model (eq. 43).
+    The designs (``systems.lmi.DobDesign``, ``systems.lmi_sector.SectorDesign``) add their
+    certificates; ``diagrams.full.PresetGains`` the paper's printed gains (no certificate).
+    """
+
+    K1: np.ndarray
+    K2: np.ndarray
+    K3: np.ndarray
+    V1: np.ndarray
+    V2: np.ndarray
+    Wf: np.ndarray
+    Uf: np.ndarray
+    Phi: np.ndarray
+    Gamma: np.ndarray
+
+
 def saturate(value: np.ndarray, limit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Eq. (52): clip each joint to ``[-limit_i, limit_i]``; returns (clipped, active flags 0/1).
 

@@ -51,6 +51,7 @@ import numpy as np
 from scipy.linalg import block_diag
 from scipy.optimize import minimize_scalar
 
+from systems.dob import DobGains
 from systems.validation import (
     require_choice,
     require_finite,
@@ -379,7 +380,7 @@ def _check_design(d: "DobDesign", tol: float = 0.0) -> tuple[Certificate, list[s
 
 
 @dataclass(frozen=True, eq=False)
-class DobDesign:
+class DobDesign(DobGains):
     """Gains of the bounded DOB controller with their invariant-ellipsoid certificate.
 
     All matrices in original units (rad, rad/s, N m; ``w`` in the units of the disturbance model).
@@ -390,15 +391,6 @@ class DobDesign:
     ``diagrams.certificate.check_run`` (docs/certificate.md). Arrays are read-only.
     """
 
-    K1: np.ndarray
-    K2: np.ndarray
-    K3: np.ndarray
-    V1: np.ndarray
-    V2: np.ndarray
-    Wf: np.ndarray
-    Uf: np.ndarray
-    Phi: np.ndarray
-    Gamma: np.ndarray
     Q1: np.ndarray
     P1: np.ndarray
     P2: np.ndarray

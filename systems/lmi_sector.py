@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from systems.dob import DobGains
 from systems.lmi import CertificateError, DobDesign, LmiInfeasibleError
 
 __all__ = ["SectorDesign", "SectorCertificate", "design_dob_gains_sector", "sector_lmi_matrix"]
@@ -93,19 +94,10 @@ class SectorCertificate:
 
 
 @dataclass(frozen=True, eq=False)
-class SectorDesign:
+class SectorDesign(DobGains):
     """Gains of the bounded DOB with a sector certificate; the attributes ``DobController.from_design``
     reads (K1, K2, K3, Wf, Uf, tau_max) plus everything needed to re-check it. ``V1 = K1 - G``."""
 
-    K1: np.ndarray
-    K2: np.ndarray
-    K3: np.ndarray
-    V1: np.ndarray
-    V2: np.ndarray
-    Wf: np.ndarray
-    Uf: np.ndarray
-    Phi: np.ndarray
-    Gamma: np.ndarray
     Q1: np.ndarray
     P1: np.ndarray
     P2: np.ndarray
