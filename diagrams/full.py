@@ -175,6 +175,18 @@ def _add_joint_loop(builder: DiagramBuilder, config: ScenarioConfig, name: str, 
     return loop, scene_graph
 
 
+def add_reference_source(builder: DiagramBuilder, config: ScenarioConfig, learned: CartesianLoop):
+    """The task-space reference the joint loop follows: the learned loop's environment position,
+    through the ``config.reference_filter_hz`` smoother when one is set (docs/decisions.md item 11).
+    Returns the system whose ``position`` / ``next_position`` outputs the joint reference reads."""
+    if config.reference_filter_hz is None:
+        return learned.environment
+    smoother = builder.AddNamedSystem("reference_smoother", ReferenceSmoother(
+        config.reference_filter_hz, config.T, config.environment.x0))
+    builder.Connect(learned.environment.GetOutputPort("next_position"), smoother.GetInputPort("next_position"))
+    return smoother
+
+
 def build_full_diagram(config: ScenarioConfig, design: DobDesign, model: NominalModel,
                        controllers: tuple[str, ...] = CONTROLLERS, include_lqr: bool = True
                        ) -> tuple[Diagram, FullHandles]:
@@ -190,11 +202,7 @@ def build_full_diagram(config: ScenarioConfig, design: DobDesign, model: Nominal
     lqr = add_cartesian_loop(builder, config, exosystem, "lqr") if include_lqr else None
     reference = builder.AddNamedSystem(
         "joint_reference", JointReference(config.p_rest, config.nominal_arm.lengths, config.nominal_arm.q0, config.T))
-    source = learned.environment
-    if config.reference_filter_hz is not None:
-        source = builder.AddNamedSystem("reference_smoother", ReferenceSmoother(
-            config.reference_filter_hz, config.T, config.environment.x0))
-        builder.Connect(learned.environment.GetOutputPort("next_position"), source.GetInputPort("next_position"))
+    source = add_reference_source(builder, config, learned)
     builder.Connect(source.GetOutputPort("position"), reference.GetInputPort("position"))
     builder.Connect(source.GetOutputPort("next_position"), reference.GetInputPort("next_position"))
     disturbance = add_joint_disturbance(builder, config)

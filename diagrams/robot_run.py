@@ -28,7 +28,7 @@ from pydrake.systems.primitives import (Adder, ConstantVectorSource, LogVectorOu
 
 from diagrams.cartesian import add_cartesian_loop, add_exosystem
 from diagrams.config import ScenarioConfig, config_from_dict
-from diagrams.full import CONTROLLERS, FullHandles, JointLoop, wire_joint_loop
+from diagrams.full import CONTROLLERS, FullHandles, JointLoop, add_reference_source, wire_joint_loop
 from diagrams.metrics import FullResult, joint_metrics
 from diagrams.monitor import Progress, Run
 from diagrams.simulate import collect_cartesian, configure_integrator, read_joint_loop
@@ -37,7 +37,6 @@ from systems.dob import DobController, PdGravityController
 from systems.lmi import default_disturbance_model, design_dob_gains
 from systems.lmi_sector import design_dob_gains_sector
 from systems.nominal_model import NominalModel, nominal_model_from_robot
-from systems.reference import ReferenceSmoother
 from systems.robot import RobotModel, build_robot_plant, load_robot
 from systems.sensors import ForceSensor
 from systems.task_space import DifferentialIkReference, EndEffectorSpatialForce, PlantInteractionTorque
@@ -147,11 +146,7 @@ def build_robot_diagram(config: ScenarioConfig, robot: RobotModel, design, model
     p_rest = robot.end_effector_pose(robot.q0).translation()
     reference = builder.AddNamedSystem("joint_reference", DifferentialIkReference(
         robot.nominal_plant, robot.end_effector_frame, robot.q0, p_rest + np.zeros(3), config.T))
-    source = learned.environment
-    if config.reference_filter_hz is not None:
-        source = builder.AddNamedSystem("reference_smoother", ReferenceSmoother(
-            config.reference_filter_hz, config.T, config.environment.x0))
-        builder.Connect(learned.environment.GetOutputPort("next_position"), source.GetInputPort("next_position"))
+    source = add_reference_source(builder, config, learned)
     builder.Connect(source.GetOutputPort("next_position"), reference.GetInputPort("next_position"))
     disturbance = _add_disturbance(builder, robot)
     held_force = builder.AddNamedSystem("held_interaction_force", ZeroOrderHold(config.T, 3))
