@@ -1,4 +1,10 @@
-"""Contact-mode figures (PNG): learned policy vs the oracle, forces and tip penetration."""
+"""Contact-mode figures (PNG): learned policy vs the oracle, forces and tip penetration.
+
+The project's convention (``diagrams.figures``, docs/decisions.md "Figures"): the oracle's curve is
+a thick light-grey band drawn first, the learned loop's curve thin and coloured on top; where they
+coincide to the eye, a difference panel on a log scale shows by how much. Legends sit outside the
+data, to the right of each row.
+"""
 from __future__ import annotations
 
 from pathlib import Path
@@ -9,47 +15,44 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from diagrams.figures import DESIRED_STYLE, REFERENCE_STYLE, _legend_outside, _moving_mean, _save  # noqa: E402
 from diagrams.metrics import AXIS_NAMES  # noqa: E402
 
-
-def _save(fig, path: str | Path) -> Path:
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+FULL_RUN_MEAN_S = 10.0   # moving mean of the whole-run views [s] (the exploration's 2-20 Hz sines averaged out)
+MEASURED_STYLE = dict(color="#f0a040", lw=2.0, zorder=2)   # under the true force, over the oracle's band
 
 
 def fig_contact_policy(result, path: str | Path) -> Path:
-    """Learned greedy K_j (solid) against the oracle (dashed) per axis, and the relative error."""
+    """Learned greedy K_j (thin, coloured) on the oracle's (grey band) per axis, and their
+    relative difference |K - K*| / |K*| on a log scale."""
     from diagrams.contact_run import policy_error
 
     learned = result.loops["learned"].gain
     eta_size = learned.shape[2]
     error = policy_error(result)
-    fig, axes = plt.subplots(eta_size + 1, 2, figsize=(12, 2.6 * (eta_size + 1)), sharex=True, squeeze=False)
+    fig, axes = plt.subplots(eta_size + 1, 2, figsize=(13, 2.6 * (eta_size + 1)), sharex=True, squeeze=False)
     for a in range(2):
         for j in range(eta_size):
             ax = axes[j][a]
-            ax.plot(result.t, result.oracle_gain[:, a, j], "k--", lw=1.4, label="oracle (knows Ce, Ke)")
-            ax.plot(result.t, learned[:, a, j], lw=0.9, label="Q-learning (measured force and motion)")
+            ax.plot(result.t, result.oracle_gain[:, a, j], **REFERENCE_STYLE, label="oracle (knows Ce, Ke)")
+            ax.plot(result.t, learned[:, a, j], color="C0", lw=0.9, zorder=3,
+                    label="Q-learning (measured force and motion)")
             ax.set_ylabel(f"$K_{j + 1}$ ({AXIS_NAMES[a]} axis)")
-            ax.grid(alpha=0.3)
         ax = axes[eta_size][a]
-        ax.semilogy(result.t, np.maximum(error[:, a], 1e-6), lw=0.8, color="C3")
+        ax.semilogy(result.t, np.where(error[:, a] > 0, error[:, a], np.nan), lw=0.8, color="C3", label="$|K - K^*| / |K^*|$")
         ax.set_ylabel("|K - K*| / |K*|")
-        ax.grid(alpha=0.3, which="both")
         ax.set_xlabel("t [s]")
         axes[0][a].set_title(f"Position policy a = K1 x + K2 sigma, {AXIS_NAMES[a]} axis")
-    axes[min(1, eta_size - 1)][0].legend(loc="center", framealpha=0.8)   # K2 keeps the centre free
+    for row in axes:
+        for ax in row:
+            ax.grid(alpha=0.3, which="both")
+        _legend_outside(row[-1])
     return _save(fig, path)
 
 
-def _moving_mean(values: np.ndarray, window: int) -> np.ndarray:
-    """Centred moving mean over ``window`` samples (shorter at the ends), per column."""
-    window = max(1, min(int(window), len(values)))
-    kernel = np.ones(window)
-    counts = np.convolve(np.ones(len(values)), kernel, mode="same")
-    return np.stack([np.convolve(column, kernel, mode="same") / counts for column in values.T], axis=1)
+def _columns_mean(values: np.ndarray, T: float, seconds: float = FULL_RUN_MEAN_S) -> np.ndarray:
+    """Centred moving mean over ``seconds`` of each column (:func:`diagrams.figures._moving_mean`)."""
+    return np.stack([_moving_mean(column, T, seconds) for column in values.T], axis=1)
 
 
 def _zoom_window(result, seconds: float = 2.0) -> slice:
@@ -60,39 +63,72 @@ def _zoom_window(result, seconds: float = 2.0) -> slice:
     return slice(start, start + width)
 
 
-def fig_contact_force(result, path: str | Path) -> Path:
-    """Per axis: measured and true step-averaged force with the oracle policy's force (1 s moving
-    mean over the run, and raw over a 2 s zoom), then the tip penetration x with its reference, the
-    set point and the oracle loop's x (same two views)."""
-    learned = result.loops["learned"]
-    oracle = result.loops.get("oracle")
+def _log_difference(ax, t: np.ndarray, difference: np.ndarray, T: float, color: str, label: str) -> None:
+    """|difference| per sample (faint) and its 1 s RMS (solid) on a log scale (exact zeros are not
+    drawn); a difference that is 0 at every sample is said in the legend instead."""
+    magnitude = np.abs(difference)
+    if not np.any(magnitude > 0):
+        ax.plot([], [], " ", label=f"{label} = 0 at every sample")
+        return
+    ax.set_yscale("log")
+    ax.plot(t, np.where(magnitude > 0, magnitude, np.nan), color=color, lw=0.4, alpha=0.35)
+    rms = np.sqrt(_moving_mean(magnitude ** 2, T))
+    ax.plot(t, np.where(rms > 0, rms, np.nan), color=color, lw=1.2, label=f"{label} (1 s RMS; faint: per sample)")
+
+
+def _force_rows(axes, result, a: int, zoom: slice) -> None:
+    """Rows 0-2 of :func:`fig_contact_force` for axis ``a``."""
+    learned, oracle, T = result.loops["learned"], result.loops.get("oracle"), result.config.T
+    for row, (part, title) in enumerate(((slice(None), f"{FULL_RUN_MEAN_S:g} s moving mean"), (zoom, "raw, zoom"))):
+        view = (lambda v: _columns_mean(v, T)[part]) if row == 0 else (lambda v: v[part])
+        t, ax = result.t[part], axes[row][a]
+        if oracle is not None:
+            ax.plot(t, view(oracle.fe)[:, a], **REFERENCE_STYLE, label="oracle policy (same exploration)")
+        ax.plot(t, view(learned.fe_measured)[:, a], **MEASURED_STYLE, label="Q-learning: measured (sensor)")
+        ax.plot(t, view(learned.fe)[:, a], color="C0", lw=0.8, zorder=3, label="Q-learning: true, averaged over T")
+        ax.set_ylabel(f"$f_e$ ({AXIS_NAMES[a]}) [N]")
+        ax.set_title(f"Contact force, {AXIS_NAMES[a]} axis ({title})")
+    ax = axes[2][a]
+    if oracle is not None:
+        _log_difference(ax, result.t, learned.fe[:, a] - oracle.fe[:, a], T, "C3", "|fe(Q-learning) - fe(oracle)|")
+    _log_difference(ax, result.t, learned.fe_measured[:, a] - learned.fe[:, a], T, "C1", "|measured - true|")
+    ax.set_ylabel("force difference [N]")
+
+
+def _penetration_rows(axes, result, a: int, zoom: slice) -> None:
+    """Rows 3-5 of :func:`fig_contact_force` for axis ``a`` (x in mm)."""
+    learned, oracle, T = result.loops["learned"], result.loops.get("oracle"), result.config.T
     xd = result.sigma @ result.config.exosystem.Ud_matrix[0]
-    window = int(round(1.0 / result.config.T))
+    for row, (part, title) in enumerate(((slice(None), f"{FULL_RUN_MEAN_S:g} s moving mean"), (zoom, "raw, zoom"))):
+        view = (lambda v: _columns_mean(v, T)[part]) if row == 0 else (lambda v: v[part])
+        t, ax = result.t[part], axes[row + 3][a]
+        if oracle is not None:
+            ax.plot(t, 1e3 * view(oracle.x)[:, a], **REFERENCE_STYLE, label="oracle loop x")
+        ax.plot(t, 1e3 * view(xd)[:, a], **DESIRED_STYLE, label="set point $U_d\\sigma$")
+        ax.plot(t, 1e3 * view(learned.xr)[:, a], color="C1", lw=0.8, zorder=3, label="reference $x_r(k+1)$")
+        ax.plot(t, 1e3 * view(learned.x)[:, a], color="C0", lw=1.0, zorder=3, label="tip penetration x")
+        ax.set_ylabel("x [mm]")
+        ax.set_title(f"Tip penetration, {AXIS_NAMES[a]} axis ({title})")
+    ax = axes[5][a]
+    if oracle is not None:
+        _log_difference(ax, result.t, learned.x[:, a] - oracle.x[:, a], T, "C3", "|x(Q-learning) - x(oracle)|")
+    _log_difference(ax, result.t[1:], learned.x[1:, a] - learned.xr[:-1, a], T, "C0", "tracking |x(k+1) - x_r(k)|")
+    ax.set_ylabel("x difference [m]")
+    ax.set_xlabel("t [s]")
+
+
+def fig_contact_force(result, path: str | Path) -> Path:
+    """Per axis: the oracle policy's force (grey band), the measured (orange band) and true step-averaged force of the
+    learned loop (10 s moving mean over the run, raw over a 2 s zoom) and their differences (log);
+    then the tip penetration x with its reference, the set point and the oracle loop's x (same two
+    views) and the differences x - x_oracle, x(k+1) - x_r(k) (log)."""
     zoom = _zoom_window(result)
-    mean = lambda values: _moving_mean(values, window)   # noqa: E731
-    fig, axes = plt.subplots(4, 2, figsize=(12, 11), squeeze=False)
+    fig, axes = plt.subplots(6, 2, figsize=(13, 16), squeeze=False)
     for a in range(2):
-        for row, (part, title) in enumerate(((slice(None), "1 s moving mean"), (zoom, "raw, zoom"))):
-            view = (lambda v: mean(v)[part]) if row == 0 else (lambda v: v[part])
-            t = result.t[part]
-            ax = axes[row][a]
-            ax.plot(t, view(learned.fe_measured)[:, a], lw=2.0, color="0.75", label="measured (sensor)")
-            ax.plot(t, view(learned.fe)[:, a], lw=1.0, color="C0", label="true, averaged over the sample")
-            if oracle is not None:
-                ax.plot(t, view(oracle.fe)[:, a], "k--", lw=0.9, label="oracle policy (same exploration)")
-            ax.set_ylabel(f"$f_e$ ({AXIS_NAMES[a]}) [N]")
-            ax.set_title(f"Contact force, {AXIS_NAMES[a]} axis ({title})")
-            ax.grid(alpha=0.3)
-            ax = axes[row + 2][a]
-            ax.plot(t, 1e3 * view(xd)[:, a], color="C2", lw=1.0, label="set point $U_d\\sigma$")
-            ax.plot(t, 1e3 * view(learned.xr)[:, a], lw=0.8, color="C1", label="reference $x_r(k+1)$")
-            ax.plot(t, 1e3 * view(learned.x)[:, a], lw=1.0, color="C0", label="tip penetration x")
-            if oracle is not None:
-                ax.plot(t, 1e3 * view(oracle.x)[:, a], "k--", lw=0.9, label="oracle loop x")
-            ax.set_ylabel("x [mm]")
-            ax.set_title(f"Tip penetration, {AXIS_NAMES[a]} axis ({title})")
-            ax.grid(alpha=0.3)
-        axes[3][a].set_xlabel("t [s]")
-    axes[1][0].legend(loc="best", fontsize=8)
-    axes[3][0].legend(loc="best", fontsize=8)
+        _force_rows(axes, result, a, zoom)
+        _penetration_rows(axes, result, a, zoom)
+    for row in axes:
+        for ax in row:
+            ax.grid(alpha=0.3, which="both")
+        _legend_outside(row[-1])
     return _save(fig, path)

@@ -9,17 +9,20 @@ sensor's reading of it, ``K(k)`` the greedy learned gain in the loop at kT (with
 """
 from __future__ import annotations
 
-import math
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 
+from diagrams.calibration import (CALIBRATION_SEED_OFFSET, CalibrationTarget, check_calibration_duration,
+                                  run_calibrated, two_link_target)
 from diagrams.config import ScenarioConfig, config_to_dict
 from diagrams.contact import ContactHandles, build_contact_diagram
-from diagrams.full import design_controller, nominal_model, paper_controller
-from diagrams.metrics import AXIS_NAMES, disturbance_bounds, evaluation_window, lumped_disturbance
+from diagrams.full import paper_controller
+from diagrams.metrics import (AXIS_NAMES, FullResult, disturbance_bounds, evaluation_window,
+                              lumped_disturbance)
 from diagrams.monitor import Progress, Run, SimulationDiverged
 from diagrams.simulate import configure_integrator, read_joint_loop
 from diagrams.writers import write_metrics, write_table
@@ -128,33 +131,93 @@ def collect_contact(config, contact, handles: ContactHandles, context, n: int, d
                          oracle_gain=oracle_gain, loops=loops, design=design, model=model, wall_s=wall)
 
 
-def _design(config: ScenarioConfig, contact: ContactConfig, model, quiet: bool) -> tuple[object, dict]:
-    """DOB gains: the paper preset as printed, the configured bounds, or bounds measured on a PD
-    calibration run of the contact diagram (margin, floors and back-off as in the cascade)."""
-    from systems.lmi import LmiInfeasibleError
+@dataclass
+class ContactEpisode(FullResult):
+    """One contact run in the shape :mod:`diagrams.calibration` reads (``loops`` holds the learned
+    loop's joint log under the controller's name, ``"pd"`` or ``"dob"``; ``reference`` q_bar_r(k),
+    ``cartesian.t``); ``contact_result`` is the whole :class:`ContactResult`."""
 
-    dob = config.dob
-    if dob.wbar is not None and dob.dbar is not None:
-        return design_controller(config, model, dob.wbar, dob.dbar), {"source": "config", "wbar": dob.wbar,
-                                                                      "dbar": dob.dbar}
+    contact_result: ContactResult | None = None
+
+
+def contact_target(config: ScenarioConfig, contact: ContactConfig) -> CalibrationTarget:
+    """The calibration target of contact mode: the two-link arm's model and LMI design
+    (:func:`diagrams.calibration.two_link_target`) with episodes of the contact diagram. Another
+    episode (``episode.exploration.seed`` moved by ``CALIBRATION_SEED_OFFSET``) moves the contact
+    learner's ``exploration_seed`` by the same offset: another exploration sequence, another force
+    history and lumped disturbance. The oracle twin runs only in the certified run."""
+    base = two_link_target(config)
+
+    def run_once(episode, design, controllers, include_lqr, quiet, duration=None, label="contact"):
+        controller = "pd" if tuple(controllers or ()) == ("pd",) else "dob"
+        offset = episode.exploration.seed - config.exploration.seed
+        seeded = dataclasses.replace(contact, exploration_seed=contact.exploration_seed + offset)
+        result = run_contact_once(episode, seeded, design, base.model, controller,
+                                  include_oracle=None if include_lqr else False, duration=duration, quiet=quiet,
+                                  label=f"contact {label}")
+        learned = result.loops["learned"]
+        metrics = joint_contact_metrics(result) if controller == "dob" else {}
+        return ContactEpisode(config=episode, cartesian=SimpleNamespace(t=result.t), reference=learned.q_reference,
+                              loops={controller: learned.joint}, design=design, model=base.model,
+                              wall_s=result.wall_s, metrics=metrics, contact_result=result)
+
+    return dataclasses.replace(base, run_once=run_once)
+
+
+def calibration_config(config: ScenarioConfig, contact: ContactConfig) -> ScenarioConfig:
+    """``config`` with ``dob.calibration_duration`` = ``contact.calibration_duration`` (at most the
+    run) when the scenario does not set it: the length of the calibration episodes."""
+    if config.dob.calibration_duration is not None:
+        return config
     duration = min(contact.calibration_duration, config.duration)
-    pd_run = run_contact_once(config, contact, None, model, "pd", include_oracle=False, duration=duration,
-                              quiet=quiet, label="contact calibration (PD)")
-    _, w = lumped_disturbance(pd_run.loops["learned"].joint, model)
-    measured = disturbance_bounds(w)
-    wbar = dob.wbar if dob.wbar is not None else max(dob.margin * measured["wbar_measured"], dob.wbar_floor)
-    dbar = dob.dbar if dob.dbar is not None else max(dob.margin * measured["dbar_measured"], dob.dbar_floor)
-    calibration = {"source": "measured", "duration_s": duration, **measured}
-    error = None
-    for factor in (1.0, 0.9, 0.75, 0.5, 0.25):
-        try:
-            design = design_controller(config, model, wbar * factor, dbar * factor)
-        except LmiInfeasibleError as problem:
-            error = problem
-            continue
-        calibration.update(wbar=wbar * factor, dbar=dbar * factor, backoff_factor=factor)
-        return design, calibration
-    raise error
+    return dataclasses.replace(config, dob=dataclasses.replace(config.dob, calibration_duration=duration))
+
+
+def run_contact_certified(config: ScenarioConfig, contact: ContactConfig, quiet: bool = True) -> ContactResult:
+    """Contact mode through the one calibration loop (:func:`diagrams.calibration.run_calibrated`):
+    bounds from the configuration or from PD and DOB runs of another episode, the LMI design, the
+    certified run and the certificate's hypotheses (a)-(d) checked on its learned loop
+    (docs/certificate.md). ``result.metrics["joint"]`` carries the verdict and its reasons."""
+    calibrated = calibration_config(config, contact)
+    episode = run_calibrated(calibrated, contact_target(calibrated, contact), quiet=quiet, label="certified run")
+    result = episode.contact_result
+    result.config = config
+    calibration = episode.calibration
+    joint = dict(episode.metrics)
+    if calibration["source"] == "calibration":
+        seed = contact.exploration_seed + CALIBRATION_SEED_OFFSET
+        calibration["calibration_episode"] = {"contact_exploration_seed": seed}
+        joint["bounds_source"] = (f"calibration on another episode (contact exploration seed {seed}; the certified "
+                                  f"run has seed {contact.exploration_seed}): PD and DOB runs, x dob.margin")
+    if "calibration_warning" in calibration:
+        joint["calibration_warning"] = calibration["calibration_warning"]
+    if calibration["source"] == "calibration" and any(
+            reason.startswith("(c)") for reason in joint.get("certificate_reasons", [])):
+        joint["certificate_reasons"].append(_calibration_coverage(calibration, calibrated))
+    result.calibration = calibration
+    result.metrics = {"joint": {**joint, "calibration": calibration}}
+    return result
+
+
+def _calibration_coverage(calibration: dict, config: ScenarioConfig) -> str:
+    """Why (c) failed after a calibration: what the calibration measured, over how much of the run."""
+    last = [step for step in calibration["iterations"] if step["run"].startswith(("dob_calibration", "pd_calibration"))]
+    step = last[-1]
+    return (f"(c) the calibration episode covered {config.dob.calibration_duration:g} s of the {config.duration:g} s run "
+            f"(contact.calibration_duration) and measured max |w| = {step['wbar_measured']:.4g}, max |delta| = "
+            f"{step['dbar_measured']:.4g} N m ({step['run']}), less than the certified run reaches")
+
+
+def _paper_preset_contact(config: ScenarioConfig, contact: ContactConfig, quiet: bool) -> ContactResult:
+    """The paper's printed gains: no calibration, no LMI, nothing certified."""
+    design, model = paper_controller(config)
+    result = run_contact_once(config, contact, design, model, quiet=quiet)
+    result.calibration = {"source": "paper_preset"}
+    joint = {**joint_contact_metrics(result), "certified": False, "certified_bound": None, "bounds_source": None,
+             "initial_state_in_ellipsoid": None, "entry_time_s": None, "unmatched_F_max": None,
+             "certificate_reasons": ["no LMI design: the paper's printed gains"]}
+    result.metrics = {"joint": {**joint, "calibration": result.calibration}}
+    return result
 
 
 # ----------------------------------------------------------------------------------------------
@@ -206,8 +269,9 @@ def contact_metrics(result: ContactResult) -> dict:
 
 
 def joint_contact_metrics(result: ContactResult) -> dict:
-    """Joint RMS / max error after 5 s, saturation after 1 s, peak torque per loop; measured lumped
-    disturbance of the learned loop against the design's bounds (certified or not)."""
+    """Joint RMS / max error after 5 s, saturation after 1 s, peak torque per loop; the measured
+    lumped disturbance of the learned loop and the design's bound (``certified_bound``, which
+    :func:`diagrams.calibration.run_calibrated` keeps only when the certificate's hypotheses hold)."""
     T = result.config.T
     n = len(result.t)
     after5, after1 = min(int(round(5.0 / T)), n - 1), min(int(round(1.0 / T)), n - 1)
@@ -222,17 +286,12 @@ def joint_contact_metrics(result: ContactResult) -> dict:
         metrics["max_torque_Nm"][name] = float(np.max(np.abs(log.joint.torque)))
         metrics["max_torque_after_1s_Nm"][name] = float(np.max(np.abs(log.joint.torque[after1:])))
     metrics["saturation_after_1s"] = any(v > 0 for v in metrics["saturation_fraction_after_1s"].values())
-    design = result.design
-    bound = getattr(design, "bound", None)
-    metrics["certified"] = False
-    metrics["certified_bound"] = None
-    if bound is not None and design is not None:
+    bound = getattr(result.design, "bound", None)
+    metrics["certified_bound"] = None      # set by the certificate check (diagrams.calibration) when it holds
+    if bound is not None:
         _, w = lumped_disturbance(result.loops["learned"].joint, result.model)
-        measured = disturbance_bounds(w)
-        within = measured["wbar_measured"] <= design.wbar and measured["dbar_measured"] <= design.dbar
-        metrics["lumped_disturbance"] = measured
-        metrics["certified"] = bool(within)
-        metrics["certified_bound" if within else "uncertified_design_bound"] = float(bound)
+        metrics["lumped_disturbance"] = disturbance_bounds(w)
+        metrics["certified_bound"] = float(bound)
         metrics["inside_bound_after_5s"] = bool(metrics["max_error_after_5s"]["learned"] <= bound)
     return metrics
 
@@ -285,25 +344,21 @@ def reproduce_contact(config: ScenarioConfig, out_dir: str | Path, quiet: bool =
 
     contact = contact if contact is not None else getattr(config, "contact", None) or ContactConfig()
     contact.check_sample_period(config.T)
+    check_calibration_duration(calibration_config(config, contact))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     settings = {**config_to_dict(config), "contact": config_to_dict(contact), "mode": "contact",
                 "S": config.learner.S, "R": config.learner.R}
     try:
         if config.dob.preset == "paper":
-            design, model = paper_controller(config)
-            calibration = {"source": "paper_preset"}
+            result = _paper_preset_contact(config, contact, quiet)
         else:
-            model = nominal_model(config)
-            design, calibration = _design(config, contact, model, quiet)
-        result = run_contact_once(config, contact, design, model, quiet=quiet)
+            result = run_contact_certified(config, contact, quiet)
     except (LearnerDivergedError, SimulationDiverged, UnreachableError) as error:
         _write_settings_metrics(out / "metrics.json", config, settings,
                                 {"error": {"type": type(error).__name__, "message": str(error)}})
         raise
-    result.calibration = calibration
-    result.metrics = {"contact": contact_metrics(result), "joint": {**joint_contact_metrics(result),
-                                                                     "calibration": calibration},
+    result.metrics = {"contact": contact_metrics(result), **result.metrics,
                       "timing": {"contact_wall_s": result.wall_s}}
     write_contact_csv(result, out / "contact.csv")
     from diagrams.contact_figures import fig_contact_force, fig_contact_policy

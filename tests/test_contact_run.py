@@ -57,6 +57,56 @@ def test_short_contact_run_writes_every_file_and_the_cost_settings(short_run):
     assert "rms_error_after_5s" in data["joint"]
 
 
+CERTIFICATE_FIELDS = ("certified", "bounds_source", "initial_state_in_ellipsoid", "entry_time_s", "unmatched_F_max")
+
+
+def _assert_verdict_has_reasons(joint: dict) -> None:
+    """The certificate fields of the cascade, and a reason (with numbers) for every 'not certified'."""
+    for key in CERTIFICATE_FIELDS:
+        assert key in joint, key
+    assert isinstance(joint["certified"], bool)
+    if joint["certified"]:
+        assert "certificate_reasons" not in joint
+        record = joint["certificate"]
+        assert record["max_error_after_entry"] <= joint["certified_bound"]
+        assert record["max_level_after_entry"] <= 1.0
+    else:
+        reasons = joint["certificate_reasons"]
+        assert reasons and all(isinstance(r, str) and any(c.isdigit() for c in r) for r in reasons)
+        assert joint["certified_bound"] is None
+
+
+def test_short_contact_run_checks_the_certificate_hypotheses(short_run):
+    out, metrics = short_run
+    joint = json.loads((out / "metrics.json").read_text())["joint"]
+    _assert_verdict_has_reasons(joint)
+    assert joint["bounds_source"].startswith("a-priori")
+    assert joint["calibration"]["source"] == "config" and joint["calibration"]["iterations"] == []
+    # the check used the configured bounds, and (a) agrees with the recorded level V(0)
+    record = joint["certificate"]
+    assert record["wbar_design"] == pytest.approx(0.7) and record["dbar_design"] == pytest.approx(0.6)
+    assert joint["initial_state_in_ellipsoid"] == (record["initial_level"] <= 1.0)
+
+
+def test_calibrated_contact_run_measures_the_bounds_on_another_episode(tmp_path):
+    """No bounds given: PD and DOB runs of the episode with the next exploration seed fix them."""
+    config = ScenarioConfig(duration=3.0)
+    metrics = reproduce_contact(config, tmp_path, quiet=True,
+                                contact=ContactConfig(warmup_steps=100, include_oracle=False, exploration_seed=4))
+    joint = metrics["joint"]
+    _assert_verdict_has_reasons(joint)
+    calibration = joint["calibration"]
+    assert calibration["source"] == "calibration"
+    assert calibration["calibration_episode"] == {"contact_exploration_seed": 5}
+    assert "seed 5" in joint["bounds_source"] and "seed 4" in joint["bounds_source"]
+    runs = [step["run"] for step in calibration["iterations"]]
+    assert runs[0] == "pd_calibration" and calibration["iterations"][0]["duration_s"] == pytest.approx(3.0)
+    assert "dob_calibration_0" in runs
+    # the design used the bounds the loop settled on
+    assert joint["certificate"]["wbar_design"] == pytest.approx(calibration["wbar"])
+    assert joint["certificate"]["dbar_design"] == pytest.approx(calibration["dbar"])
+
+
 def test_exploration_above_nyquist_is_refused_before_anything_is_written(tmp_path):
     with pytest.raises(ValueError, match=r"contact\.exploration_f_max_hz.*Nyquist"):
         ScenarioConfig(T=0.05, duration=1.0, dob=DobConfig(wbar=0.7, dbar=0.6))   # the scenario's own section
