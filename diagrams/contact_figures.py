@@ -39,7 +39,7 @@ def fig_contact_policy(result, path: str | Path) -> Path:
                     label="Q-learning (measured force and motion)")
             ax.set_ylabel(f"$K_{j + 1}$ ({AXIS_NAMES[a]} axis)")
         ax = axes[eta_size][a]
-        ax.semilogy(result.t, np.where(error[:, a] > 0, error[:, a], np.nan), lw=0.8, color="C3", label="$|K - K^*| / |K^*|$")
+        _log_difference(ax, result.t, error[:, a], result.config.T, "C3", "$|K - K^*| / |K^*|$")
         ax.set_ylabel("|K - K*| / |K*|")
         ax.set_xlabel("t [s]")
         axes[0][a].set_title(f"Position policy a = K1 x + K2 sigma, {AXIS_NAMES[a]} axis")
@@ -63,6 +63,19 @@ def _zoom_window(result, seconds: float = 2.0) -> slice:
     return slice(start, start + width)
 
 
+def _settled_limits(ax, t: np.ndarray, curves: list[np.ndarray]) -> str:
+    """y range of a whole-run view from ``2 FULL_RUN_MEAN_S`` on (the start-up would squash the
+    rest; the difference panels show it); returns the title's note ('' when the run is too short)."""
+    settled = t >= 2 * FULL_RUN_MEAN_S
+    if np.count_nonzero(settled) < len(t) // 2:
+        return ""
+    values = np.concatenate([curve[settled] for curve in curves])
+    low, high = float(np.min(values)), float(np.max(values))
+    pad = 0.15 * (high - low) if high > low else 0.05 * max(abs(high), 1e-12)
+    ax.set_ylim(low - pad, high + pad)
+    return f", y from {2 * FULL_RUN_MEAN_S:g} s"
+
+
 def _log_difference(ax, t: np.ndarray, difference: np.ndarray, T: float, color: str, label: str) -> None:
     """|difference| per sample (faint) and its 1 s RMS (solid) on a log scale (exact zeros are not
     drawn); a difference that is 0 at every sample is said in the legend instead."""
@@ -79,13 +92,16 @@ def _log_difference(ax, t: np.ndarray, difference: np.ndarray, T: float, color: 
 def _force_rows(axes, result, a: int, zoom: slice) -> None:
     """Rows 0-2 of :func:`fig_contact_force` for axis ``a``."""
     learned, oracle, T = result.loops["learned"], result.loops.get("oracle"), result.config.T
-    for row, (part, title) in enumerate(((slice(None), f"{FULL_RUN_MEAN_S:g} s moving mean"), (zoom, "raw, zoom"))):
+    for row, (part, title) in enumerate(((slice(None), f"{FULL_RUN_MEAN_S:g} s mean"), (zoom, "raw, zoom"))):
         view = (lambda v: _columns_mean(v, T)[part]) if row == 0 else (lambda v: v[part])
         t, ax = result.t[part], axes[row][a]
         if oracle is not None:
             ax.plot(t, view(oracle.fe)[:, a], **REFERENCE_STYLE, label="oracle policy (same exploration)")
         ax.plot(t, view(learned.fe_measured)[:, a], **MEASURED_STYLE, label="Q-learning: measured (sensor)")
         ax.plot(t, view(learned.fe)[:, a], color="C0", lw=0.8, zorder=3, label="Q-learning: true, averaged over T")
+        if row == 0:
+            curves = [view(loop.fe)[:, a] for loop in (learned, oracle) if loop is not None]
+            title += _settled_limits(ax, t, curves + [view(learned.fe_measured)[:, a]])
         ax.set_ylabel(f"$f_e$ ({AXIS_NAMES[a]}) [N]")
         ax.set_title(f"Contact force, {AXIS_NAMES[a]} axis ({title})")
     ax = axes[2][a]
@@ -99,7 +115,7 @@ def _penetration_rows(axes, result, a: int, zoom: slice) -> None:
     """Rows 3-5 of :func:`fig_contact_force` for axis ``a`` (x in mm)."""
     learned, oracle, T = result.loops["learned"], result.loops.get("oracle"), result.config.T
     xd = result.sigma @ result.config.exosystem.Ud_matrix[0]
-    for row, (part, title) in enumerate(((slice(None), f"{FULL_RUN_MEAN_S:g} s moving mean"), (zoom, "raw, zoom"))):
+    for row, (part, title) in enumerate(((slice(None), f"{FULL_RUN_MEAN_S:g} s mean"), (zoom, "raw, zoom"))):
         view = (lambda v: _columns_mean(v, T)[part]) if row == 0 else (lambda v: v[part])
         t, ax = result.t[part], axes[row + 3][a]
         if oracle is not None:
@@ -107,6 +123,10 @@ def _penetration_rows(axes, result, a: int, zoom: slice) -> None:
         ax.plot(t, 1e3 * view(xd)[:, a], **DESIRED_STYLE, label="set point $U_d\\sigma$")
         ax.plot(t, 1e3 * view(learned.xr)[:, a], color="C1", lw=0.8, zorder=3, label="reference $x_r(k+1)$")
         ax.plot(t, 1e3 * view(learned.x)[:, a], color="C0", lw=1.0, zorder=3, label="tip penetration x")
+        if row == 0:
+            curves = [1e3 * view(v)[:, a] for v in (learned.x, learned.xr, xd)]
+            curves += [1e3 * view(oracle.x)[:, a]] if oracle is not None else []
+            title += _settled_limits(ax, t, curves)
         ax.set_ylabel("x [mm]")
         ax.set_title(f"Tip penetration, {AXIS_NAMES[a]} axis ({title})")
     ax = axes[5][a]

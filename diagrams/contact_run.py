@@ -179,7 +179,8 @@ def run_contact_certified(config: ScenarioConfig, contact: ContactConfig, quiet:
     certified run and the certificate's hypotheses (a)-(d) checked on its learned loop
     (docs/certificate.md). ``result.metrics["joint"]`` carries the verdict and its reasons."""
     calibrated = calibration_config(config, contact)
-    episode = run_calibrated(calibrated, contact_target(calibrated, contact), quiet=quiet, label="certified run")
+    target = contact_target(calibrated, contact)
+    episode = run_calibrated(calibrated, target, quiet=quiet, label="certified run")
     result = episode.contact_result
     result.config = config
     calibration = episode.calibration
@@ -193,19 +194,38 @@ def run_contact_certified(config: ScenarioConfig, contact: ContactConfig, quiet:
         joint["calibration_warning"] = calibration["calibration_warning"]
     if calibration["source"] == "calibration" and any(
             reason.startswith("(c)") for reason in joint.get("certificate_reasons", [])):
-        joint["certificate_reasons"].append(_calibration_coverage(calibration, calibrated))
+        joint["certificate_reasons"] += [_calibration_coverage(calibration, calibrated, joint["certificate"]),
+                                         _covering_design(target, joint["certificate"], calibrated)]
     result.calibration = calibration
     result.metrics = {"joint": {**joint, "calibration": calibration}}
     return result
 
 
-def _calibration_coverage(calibration: dict, config: ScenarioConfig) -> str:
-    """Why (c) failed after a calibration: what the calibration measured, over how much of the run."""
+def _calibration_coverage(calibration: dict, config: ScenarioConfig, record: dict) -> str:
+    """Why (c) failed after a calibration: what the calibration measured over how much of the run,
+    against what the certified run reached (``record``: :func:`diagrams.certificate.check_run`)."""
     last = [step for step in calibration["iterations"] if step["run"].startswith(("dob_calibration", "pd_calibration"))]
     step = last[-1]
     return (f"(c) the calibration episode covered {config.dob.calibration_duration:g} s of the {config.duration:g} s run "
-            f"(contact.calibration_duration) and measured max |w| = {step['wbar_measured']:.4g}, max |delta| = "
-            f"{step['dbar_measured']:.4g} N m ({step['run']}), less than the certified run reaches")
+            f"(contact.calibration_duration or dob.calibration_duration) and measured max |w| = "
+            f"{step['wbar_measured']:.4g}, max |delta| = {step['dbar_measured']:.4g} N m ({step['run']}); the certified "
+            f"run reached {record['wbar_after_entry']:.4g} and {record['dbar_after_entry']:.4g} N m")
+
+
+def _covering_design(target: CalibrationTarget, record: dict, config: ScenarioConfig) -> str:
+    """Whether a design covers the certified run: the LMI at ``dob.margin`` x the run's own bounds."""
+    from systems.lmi import CertificateError, LmiInfeasibleError
+
+    margin = config.dob.margin
+    wbar, dbar = margin * record["wbar_after_entry"], margin * record["dbar_after_entry"]
+    ebar = margin * record["unmatched_F_max"]
+    bounds = f"wbar = {wbar:.4g}, dbar = {dbar:.4g} N m, ebar = {ebar:.3g} (dob.margin x the run's)"
+    try:
+        design = target.design(wbar, dbar, ebar)
+    except (LmiInfeasibleError, CertificateError):
+        return f"(c) no design for this run: the LMI is infeasible at tau_max = {config.dob.tau_max} N m for {bounds}"
+    return (f"(c) the LMI is feasible for {bounds} (bound {design.bound:.4g} rad): a calibration as long as the run "
+            f"(dob.calibration_duration) could certify it")
 
 
 def _paper_preset_contact(config: ScenarioConfig, contact: ContactConfig, quiet: bool) -> ContactResult:
