@@ -23,8 +23,8 @@ from diagrams.contact import ContactHandles, build_contact_diagram
 from diagrams.full import paper_controller
 from diagrams.metrics import (AXIS_NAMES, FullResult, disturbance_bounds, evaluation_window,
                               lumped_disturbance)
-from diagrams.monitor import Progress, Run, SimulationDiverged
-from diagrams.simulate import configure_integrator, read_joint_loop
+from diagrams.monitor import SimulationDiverged
+from diagrams.simulate import read_joint_loop, run_scenario_diagram
 from diagrams.writers import write_metrics, write_table
 from systems.contact_learning import ContactConfig, contact_oracle_gain
 
@@ -76,11 +76,8 @@ def run_contact_once(config: ScenarioConfig, contact: ContactConfig, design, mod
     """
     duration = config.duration if duration is None else float(duration)
     diagram, handles = build_contact_diagram(config, contact, design, model, controller, include_oracle)
-    run = Run.create(diagram, config)
-    configure_integrator(run.simulator, config)
-    run.initialize()
-    wall = run.advance(duration, Progress(duration, label, quiet))
-    result = collect_contact(config, contact, handles, run.simulator.get_context(), int(round(duration / config.T)),
+    context, wall = run_scenario_diagram(diagram, config, duration, label, quiet)
+    result = collect_contact(config, contact, handles, context, int(round(duration / config.T)),
                              design, model, wall)
     for name, log in result.loops.items():
         for signal in ("x", "xr", "fe", "fe_measured", "gain"):

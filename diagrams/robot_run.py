@@ -30,8 +30,7 @@ from diagrams.cartesian import add_cartesian_loop, add_exosystem
 from diagrams.config import ScenarioConfig, config_from_dict
 from diagrams.full import CONTROLLERS, FullHandles, JointLoop, add_reference_source, wire_joint_loop
 from diagrams.metrics import FullResult, joint_metrics
-from diagrams.monitor import Progress, Run
-from diagrams.simulate import collect_cartesian, configure_integrator, read_joint_loop
+from diagrams.simulate import collect_cartesian, read_joint_loop, run_scenario_diagram
 from diagrams.writers import write_cartesian_csv, write_joint_csv, write_metrics
 from systems.dob import DobController, PdGravityController
 from systems.lmi import default_disturbance_model, design_dob_gains
@@ -179,11 +178,7 @@ def run_robot_once(config: ScenarioConfig, robot: RobotModel, design, model: Nom
     """Build the robot diagram with a given design and simulate it once (progress on stderr)."""
     duration = config.duration if duration is None else float(duration)
     diagram, handles = build_robot_diagram(config, robot, design, model, controllers, include_lqr)
-    run = Run.create(diagram, config)
-    configure_integrator(run.simulator, config)
-    run.initialize()
-    wall = run.advance(duration, Progress(duration, label, quiet))
-    context = run.simulator.get_context()
+    context, wall = run_scenario_diagram(diagram, config, duration, label, quiet)
     run_config = config if abs(duration - config.duration) < 1e-9 else dataclasses.replace(config, duration=duration)
     cartesian = collect_cartesian(run_config, handles, context, wall)
     n_samples = min(int(round(duration / config.T)) + 1, len(cartesian.t))

@@ -98,6 +98,22 @@ def configure_integrator(simulator: Simulator, config) -> None:
     integrator.set_target_accuracy(config.integrator_accuracy)
 
 
+def run_scenario_diagram(diagram, config, duration: float, label: str, quiet: bool = True,
+                         events: list | None = None):
+    """Simulate a scenario's diagram for ``duration`` [s]: a :class:`Run` with the divergence monitor
+    of ``config``, the integrator of :func:`configure_integrator`, progress lines labelled ``label``
+    and ``events`` ``(time, callback(context))``. Returns ``(context, wall_s)``; a stop is raised as
+    :class:`SimulationDiverged` naming the run."""
+    run = Run.create(diagram, config)
+    configure_integrator(run.simulator, config)
+    run.initialize()
+    try:
+        wall = run.advance(duration, Progress(duration, label, quiet), events)
+    except SimulationDiverged as error:   # say which run stopped (calibration or the scenario)
+        raise SimulationDiverged(f"[{label}] {error}", error.time, error.block, error.signal) from error
+    return run.simulator.get_context(), wall
+
+
 def run_full_once(config, design, model, controllers=None, include_lqr: bool = True, quiet: bool = True,
                   duration: float | None = None, label: str = "full scenario") -> FullResult:
     """Build the full diagram with a given design and simulate it once (``label`` names the run in
@@ -107,20 +123,12 @@ def run_full_once(config, design, model, controllers=None, include_lqr: bool = T
     controllers = CONTROLLERS if controllers is None else tuple(controllers)
     duration = config.duration if duration is None else float(duration)
     diagram, handles = build_full_diagram(config, design, model, controllers, include_lqr)
-    run = Run.create(diagram, config)
-    simulator = run.simulator
-    configure_integrator(simulator, config)
-    run.initialize()
     events = []
     faults = config.faults
     if faults.payload_mass > 0 and faults.payload_time is not None and faults.payload_time < duration:
         plants = [loop.plant for loop in handles.loops.values()]
         events.append((faults.payload_time, lambda context: add_tip_payload(plants, context, faults.payload_mass)))
-    try:
-        wall = run.advance(duration, Progress(duration, label, quiet), events)
-    except SimulationDiverged as error:   # say which run stopped (calibration or the scenario)
-        raise SimulationDiverged(f"[{label}] {error}", error.time, error.block, error.signal) from error
-    context = simulator.get_context()
+    context, wall = run_scenario_diagram(diagram, config, duration, label, quiet, events)
     n_samples = int(round(duration / config.T)) + 1
     cart_config = config if abs(duration - config.duration) < 1e-9 else dataclasses.replace(config, duration=duration)
     cartesian = collect_cartesian(cart_config, handles, context, wall)
