@@ -393,6 +393,11 @@ def reproduce_contact(config: ScenarioConfig, out_dir: str | Path, quiet: bool =
                                          cartesian=SimpleNamespace(learned=SimpleNamespace(position=learned.x,
                                                                                            force=learned.fe),
                                                                    sigma=result.sigma)), out / "animation.html")
+    from diagrams.visualization import write_diagram_picture
+
+    diagram = build_contact_diagram(config, contact, result.design, result.model)[0]   # the diagram that ran
+    pictures = write_diagram_picture(diagram, out, "diagram")
+    result.metrics["diagram_picture"] = {kind: path.name for kind, path in pictures.items()}
     _write_settings_metrics(out / "metrics.json", config, settings, result.metrics)
     if not quiet:
         for axis in AXIS_NAMES[:2]:

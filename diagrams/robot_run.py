@@ -251,6 +251,7 @@ def reproduce_robot(config: ScenarioConfig, out_dir, quiet: bool = False, meshca
     (3 axes), fig6/fig7 (n joints), cartesian.csv (``_x, _y, _z`` columns), joint.csv (``q1..qn``,
     ``qr1..``, ``e1..``, ``tau1..``, ``e*_nodob``, ``e*_pd``), dob_design.json (with ``"certificate"``)
     and metrics.json (the keys of the two-link run, plus ``robot``). Returns the metrics sections."""
+    from diagrams.visualization import write_diagram_picture
     from diagrams.figures import (fig3_impedance_gain, fig4_interaction_force, fig5_cost_to_go,
                                   fig6_joint_positions, fig7_joint_errors, gain_error_figure)
 
@@ -272,6 +273,10 @@ def reproduce_robot(config: ScenarioConfig, out_dir, quiet: bool = False, meshca
     with open(out / "dob_design.json", "w", encoding="utf-8") as handle:
         json.dump(full.design.to_json_dict(), handle, indent=2)
     Kp, Kd = pd_gains(robot, full.model)
+    diagram = build_robot_diagram(config, robot, full.design, full.model)[0]   # the diagram that ran
+    controller_only = build_robot_diagram(config, robot, full.design, full.model, ("dob",), include_lqr=False)[0]
+    write_diagram_picture(controller_only, out, "diagram_controller")
+    pictures = write_diagram_picture(diagram, out, "diagram")
     sections = {"cartesian": result.metrics,
                 "joint": {**full.metrics, "calibration": full.calibration,
                           "saturation_fraction_after_1s": _saturation_after(full)},
@@ -279,7 +284,8 @@ def reproduce_robot(config: ScenarioConfig, out_dir, quiet: bool = False, meshca
                 "robot": {"preset": config.robot.preset, "n_joints": robot.n, "joint_names": list(robot.joint_names),
                           "end_effector_frame": robot.end_effector_frame, "q0": robot.q0.tolist(),
                           "tau_limits_Nm": robot.tau_limits.tolist(), "pd_Kp": Kp.tolist(), "pd_Kd": Kd.tolist()},
-                "timing": {"full_wall_s": full.wall_s}}
+                "timing": {"full_wall_s": full.wall_s},
+                "diagram_picture": {kind: path.name for kind, path in pictures.items()}}
     write_metrics(out / "metrics.json", config, sections)
     if not quiet:
         for axis, entry in result.metrics.items():
