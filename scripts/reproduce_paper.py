@@ -26,7 +26,7 @@ from pathlib import Path
 
 from diagrams import cli
 from diagrams.cartesian import build_cartesian_diagram
-from diagrams.config import ScenarioConfig
+from diagrams.config import ScenarioConfig, read_json
 from diagrams.full import build_full_diagram
 from diagrams.robustness import DOCUMENTED_ERRORS
 from diagrams.figures import (fig3_impedance_gain, fig4_interaction_force, fig5_cost_to_go, fig6_joint_positions,
@@ -42,9 +42,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--mode", choices=("paper", "contact"), default="paper",
                         help="paper: the paper's cascade (default); contact: the arm touches the environment and "
                              "the learner learns from measured force (docs/contact.md)")
-    parser.add_argument("--robot", choices=("two_link", "panda"), default="two_link",
+    parser.add_argument("--robot", choices=("two_link", "panda"), default=None,
                         help="two_link: the paper's arm (default); panda: the Franka Panda from example-robot-data "
-                             "(docs/robots.md)")
+                             "(docs/robots.md); without it, the config file's robot.preset decides")
     cli.add_scenario_options(parser)
     parser.add_argument("--part", choices=("cartesian", "joint", "all"), default="all",
                         help="cartesian: Figs. 3-5 only; joint / all: the full diagram, Figs. 3-7 (default all)")
@@ -54,8 +54,22 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
+def _robot_of(args: argparse.Namespace) -> str:
+    """The arm to run: ``--robot``, else the config file's ``robot.preset``, else ``two_link``."""
+    if args.robot is not None:
+        return args.robot
+    if args.config:
+        data = read_json(args.config)                      # a syntax error names the file
+        section = data.get("robot") if isinstance(data, dict) else None
+        if isinstance(section, dict) and isinstance(section.get("preset"), str):
+            return section["preset"]
+    return "two_link"
+
+
 def build_config(args: argparse.Namespace) -> ScenarioConfig:
-    """The checked scenario of ``--mode`` / ``--robot`` / ``--config`` and the options."""
+    """The checked scenario of ``--mode`` / ``--robot`` / ``--config`` and the options (sets
+    ``args.robot`` to the arm that runs)."""
+    args.robot = _robot_of(args)
     if args.robot != "two_link" and (args.mode != "paper" or args.part != "all"):
         option = "--mode" if args.mode != "paper" else "--part"
         raise cli.ConfigError(f"{args.robot} runs the whole cascade only (--mode paper --part all), "
@@ -65,11 +79,12 @@ def build_config(args: argparse.Namespace) -> ScenarioConfig:
         from diagrams.robot_run import robot_scenario
         from systems.robot import RobotLoadError, example_robot_data_root
 
-        try:
-            example_robot_data_root()              # the optional package, before anything is written
-        except RobotLoadError as error:
-            raise cli.ConfigError(str(error), source="--robot") from None
-        base = robot_scenario(args.robot)
+        if args.robot == "panda":
+            try:
+                example_robot_data_root()          # the optional package, before anything is written
+            except RobotLoadError as error:
+                raise cli.ConfigError(str(error), source="--robot" if args.config is None else args.config) from None
+        base = robot_scenario("panda")             # 3 axes, 130 s; the file's robot section picks the arm
     config = cli.scenario_from_args(args, base=base)   # every check before anything is written
     if args.robot != "two_link":
         from systems.robot import RobotLoadError, load_robot

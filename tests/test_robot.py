@@ -157,7 +157,7 @@ def test_panda_loads_with_seven_actuated_joints_and_the_default_model_error():
         assert robot.gravity_torque(robot.q0)[i] == pytest.approx((up - down) / (2 * h), abs=1e-6)
 
 
-def _reproduce_panda(tmp_path, robot_section: dict, duration: str = "2"):
+def _reproduce_panda(tmp_path, robot_section: dict, duration: str = "2", robot_option: tuple = ("--robot", "panda")):
     """``scripts/reproduce_paper.py --robot panda --config`` with ``robot_section``, in ``tmp_path``."""
     import json
     import os
@@ -167,7 +167,7 @@ def _reproduce_panda(tmp_path, robot_section: dict, duration: str = "2"):
 
     (tmp_path / "config.json").write_text(json.dumps({"robot": robot_section}))
     script = Path(__file__).resolve().parents[1] / "scripts" / "reproduce_paper.py"
-    return subprocess.run([sys.executable, str(script), "--robot", "panda", "--config", "config.json",
+    return subprocess.run([sys.executable, str(script), *robot_option, "--config", "config.json",
                            "--duration", duration, "--out", "out", "--quiet"], cwd=tmp_path, capture_output=True,
                           text=True, timeout=120, env=dict(os.environ, MPLBACKEND="Agg"))
 
@@ -186,6 +186,14 @@ def _assert_one_line_refusal(process, tmp_path, *expected: str) -> None:
 def test_reproduce_refuses_a_missing_urdf_before_writing(tmp_path):
     process = _reproduce_panda(tmp_path, {"preset": "file", "path": str(tmp_path / "missing.urdf"),
                                           "end_effector_frame": "hand"})
+    _assert_one_line_refusal(process, tmp_path, "robot.path: expected an existing URDF or SDF file", "missing.urdf")
+
+
+def test_the_config_files_robot_section_picks_the_arm_without_the_option(tmp_path):
+    """No ``--robot``: a config whose robot.preset is 'file' runs the robot path, so its missing URDF
+    is refused (not silently ignored by a two-link run)."""
+    process = _reproduce_panda(tmp_path, {"preset": "file", "path": str(tmp_path / "missing.urdf"),
+                                          "end_effector_frame": "hand"}, robot_option=())
     _assert_one_line_refusal(process, tmp_path, "robot.path: expected an existing URDF or SDF file", "missing.urdf")
 
 
