@@ -41,11 +41,11 @@ def plot(rows: list[dict], summary: dict, path: Path) -> None:
     x = np.arange(len(names))
     axes[0].bar(x - 0.2, [summary[n]["bounded_fraction"] for n in names], 0.4, label="bounded (no NaN, no error)")
     axes[0].bar(x + 0.2, [summary[n]["inside_bound_fraction"] for n in names], 0.4,
-                label="max |e| after 5 s <= certified bound")
+                label="inside the certified bound\n(dob: certified, from entry;\nbaselines: max |e| after 5 s)")
     axes[0].set_xticks(x, names, rotation=20)
     axes[0].set_ylim(0, 1.05)
     axes[0].set_title(f"fraction of {len(rows)} runs")
-    axes[0].legend(fontsize=8, loc="lower left")
+    axes[0].legend(fontsize=8, loc="upper right")   # over the empty paper_* columns, not the bars
     ratio = [r["dob_max_error"] / r["certified_bound"] for r in rows
              if r.get("dob_max_error") is not None and r.get("certified_bound")]
     if ratio:
