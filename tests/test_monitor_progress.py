@@ -1,0 +1,22 @@
+"""Progress lines: labelled, and the final line printed once."""
+import io
+
+from diagrams.monitor import Progress
+
+
+def test_final_progress_line_is_printed_once_with_its_label():
+    stream = io.StringIO()
+    progress = Progress(10.0, "calibration (PD)", interval=0.0, stream=stream)
+    progress(5.0)
+    progress(10.0)               # the last chunk of advance()
+    progress(10.0, force=True)   # advance()'s closing call: not a second 100 % line
+    lines = stream.getvalue().splitlines()
+    assert len(lines) == 2
+    assert all(line.startswith("[calibration (PD)]") for line in lines)
+    assert "100.0 %" in lines[-1]
+
+
+def test_quiet_progress_prints_nothing():
+    stream = io.StringIO()
+    Progress(10.0, "x", quiet=True, stream=stream)(10.0, force=True)
+    assert stream.getvalue() == ""
