@@ -40,19 +40,18 @@ from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import ExternallyAppliedSpatialForce
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
+from pydrake.trajectories import PiecewisePolynomial
 from pydrake.systems.primitives import (AffineSystem, ConstantValueSource, ConstantVectorSource, Demultiplexer, LogVectorOutput,
-                                        MatrixGain, Multiplexer, ZeroOrderHold)
+                                        MatrixGain, Multiplexer, TrajectorySource, ZeroOrderHold)
+
+from diagrams.cartesian import build_cartesian_diagram
+from diagrams.config import ScenarioConfig
+from diagrams.full import add_joint_disturbance, build_full_diagram, design_controller, nominal_model
+from diagrams.simulate import DivergenceMonitor, configure_integrator
+from systems.arm import build_arm_plant
+from systems.reference import TipSpatialForce
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
-
-from diagrams.cartesian import build_cartesian_diagram  # noqa: E402
-from diagrams.config import ScenarioConfig  # noqa: E402
-from diagrams.full import add_joint_disturbance, build_full_diagram, design_controller, nominal_model  # noqa: E402
-from diagrams.simulate import DivergenceMonitor, configure_integrator  # noqa: E402
-from systems.arm import build_arm_plant  # noqa: E402
-from systems.reference import TipSpatialForce  # noqa: E402
 
 
 # ----------------------------------------------------------------------------------------------
@@ -109,9 +108,43 @@ def _floor_cartesian_loop(builder, config, sigma_port, suffix, lqr):
     return position, next_position, force
 
 
+def _trajectory_controller(builder, name: str, live: tuple, size: int, plant, Kp, Kd):
+    """The trajectory floor's controller: the live run's torque tau(k) plus a PD on the deviation
+    from the live run's state, ``tau(k) + Kp (q_live - q) + Kd (v_live - v)``, all Drake systems (a
+    ``TrajectorySource`` of [tau; q_live; v_live] with zero-order hold, a ``Multiplexer`` with the
+    plant state, an ``AffineSystem``), so the plant follows the live trajectory (an open-loop
+    replay drifts off it within 0.5 s). Returns the system whose output the held state samples.
+
+    ``live`` = (times (N,), torques (N, n), states (N, 2n)) of the live loop's loggers: the torque
+    logged at t_k is the held tau(k-1), so sample k+1 is tau(k); the state at t_k is sample k."""
+    times, torque, state = live
+    n = torque.shape[1]
+    samples = np.vstack([torque[1:].T, state[:-1].T])
+    source = builder.AddNamedSystem(f"controller_replay_{name}",
+                                    TrajectorySource(PiecewisePolynomial.ZeroOrderHold(times[:-1], samples)))
+    gains = np.hstack([np.diag(Kp), np.diag(Kd)])
+    D = np.zeros((size, 3 * n + 2 * n))
+    D[:n, :n] = np.eye(n)
+    D[:n, n:3 * n] = gains
+    D[:n, 3 * n:] = -gains
+    law = builder.AddNamedSystem(f"controller_law_{name}", AffineSystem(
+        np.zeros((0, 0)), np.zeros((0, D.shape[1])), np.zeros(0), np.zeros((size, 0)), D, np.zeros(size)))
+    mux = builder.AddNamedSystem(f"controller_mux_{name}", Multiplexer([3 * n, 2 * n]))
+    builder.Connect(source.get_output_port(), mux.get_input_port(0))
+    builder.Connect(plant.get_state_output_port(), mux.get_input_port(1))
+    builder.Connect(mux.get_output_port(), law.get_input_port())
+    return law
+
+
 def build_floor_diagram(config: ScenarioConfig, controllers=("dob", "no_dob", "pd"), include_lqr=True,
-                        joint=True):
-    """The full (or Cartesian-only, ``joint=False``) diagram with Drake systems in place of Python."""
+                        joint=True, torques: dict | None = None):
+    """The full (or Cartesian-only, ``joint=False``) diagram with Drake systems in place of Python.
+
+    ``torques`` (the *trajectory floor*): {loop name: (sample times (N,), logged torques (N, n),
+    logged states (N, 2n))} of a live run; each controller is then :func:`_trajectory_controller`
+    (the live torques plus a PD on the deviation from the live states, Drake systems only), so the
+    plants move as in the live run and the integrator does the live run's work (the PD law around
+    q(0) keeps them at rest: ~1 RK3 step per tick instead of ~3)."""
     T, n, m = config.T, 2, config.exosystem.m
     builder = DiagramBuilder()
     sigma_next = builder.AddNamedSystem("exosystem_next", MatrixGain(np.eye(n * m)))
@@ -160,14 +193,17 @@ def build_floor_diagram(config: ScenarioConfig, controllers=("dob", "no_dob", "p
             D[:n, 4:8] = np.hstack([np.diag(config.pd.Kp), np.diag(config.pd.Kd)])
             y0 = np.zeros(size)
             y0[:n] = g0
-            law = builder.AddNamedSystem(f"controller_law_{name}", AffineSystem(
-                np.zeros((0, 0)), np.zeros((0, D.shape[1])), np.zeros(0), np.zeros((size, 0)), D, y0))
-            mux = builder.AddNamedSystem(f"controller_mux_{name}", Multiplexer([4, 4, 4, n]))
-            builder.Connect(mux.get_output_port(), law.get_input_port())
-            builder.Connect(plant.get_state_output_port(), mux.get_input_port(0))
-            builder.Connect(reference.get_output_port(), mux.get_input_port(1))
-            builder.Connect(next_reference.get_output_port(), mux.get_input_port(2))
-            builder.Connect(interaction.get_output_port(), mux.get_input_port(3))
+            if torques is not None:
+                law = _trajectory_controller(builder, name, torques[name], size, plant, config.pd.Kp, config.pd.Kd)
+            else:
+                law = builder.AddNamedSystem(f"controller_law_{name}", AffineSystem(
+                    np.zeros((0, 0)), np.zeros((0, D.shape[1])), np.zeros(0), np.zeros((size, 0)), D, y0))
+                mux = builder.AddNamedSystem(f"controller_mux_{name}", Multiplexer([4, 4, 4, n]))
+                builder.Connect(mux.get_output_port(), law.get_input_port())
+                builder.Connect(plant.get_state_output_port(), mux.get_input_port(0))
+                builder.Connect(reference.get_output_port(), mux.get_input_port(1))
+                builder.Connect(next_reference.get_output_port(), mux.get_input_port(2))
+                builder.Connect(interaction.get_output_port(), mux.get_input_port(3))
             held = _held(builder, f"controller_{name}", T, size, law.get_output_port())
             split = builder.AddNamedSystem(f"controller_outputs_{name}", Demultiplexer(
                 [n, 2 * n, n, 2 * n] + ([n] if name == "dob" else [])))
@@ -184,17 +220,43 @@ def build_floor_diagram(config: ScenarioConfig, controllers=("dob", "no_dob", "p
 # ----------------------------------------------------------------------------------------------
 # timing
 # ----------------------------------------------------------------------------------------------
-def time_run(diagram, config, duration: float, monitor: bool) -> float:
-    """Wall seconds of Initialize + AdvanceTo(duration) on a fresh simulator (build excluded)."""
+def time_run(diagram, config, duration: float, monitor: bool) -> tuple[float, dict | None]:
+    """Wall seconds of Initialize + AdvanceTo(duration) on a fresh simulator (build excluded), and
+    the integrator's counts (None without continuous state)."""
     simulator = Simulator(diagram)
-    if diagram.CreateDefaultContext().num_continuous_states():
+    continuous = diagram.CreateDefaultContext().num_continuous_states() > 0
+    if continuous:
         configure_integrator(simulator, config)
     if monitor:
         simulator.set_monitor(DivergenceMonitor(diagram))
     start = time.perf_counter()
     simulator.Initialize()
     simulator.AdvanceTo(duration)
-    return time.perf_counter() - start
+    wall = time.perf_counter() - start
+    return wall, (integrator_counts(simulator) if continuous else None)
+
+
+def live_torques(config, design, model, duration: float) -> tuple[dict, dict]:
+    """The held torques of every loop of one live run of the full diagram (for the trajectory
+    floor) and that run's integrator counts."""
+    diagram, handles = build_full_diagram(config, design, model)
+    simulator = Simulator(diagram)
+    configure_integrator(simulator, config)
+    simulator.Initialize()
+    simulator.AdvanceTo(duration)
+    context = simulator.get_context()
+    torques = {}
+    for name, loop in handles.loops.items():
+        log = loop.torque_log.FindLog(context)
+        states = loop.state_log.FindLog(context).data().T.copy()
+        torques[name] = (log.sample_times().copy(), log.data().T.copy(), states)
+    return torques, integrator_counts(simulator)
+
+
+def integrator_counts(simulator) -> dict:
+    integrator = simulator.get_integrator()
+    return {"steps": int(integrator.get_num_steps_taken()),
+            "derivative_evaluations": int(integrator.get_num_derivative_evaluations())}
 
 
 def summary(values: list[float]) -> dict:
@@ -205,11 +267,12 @@ def summary(values: list[float]) -> dict:
 def measure(rows: dict, config, duration: float, repeats: int, warmup: float, log=print) -> dict:
     """Interleaved repeats (each row once per round, so background load hits all rows alike)."""
     walls: dict = {name: [] for name in rows}
+    counts: dict = {}
     for name, (factory, monitor) in rows.items():
         time_run(factory(), config, warmup, monitor)         # warm-up: imports, caches, JIT of numpy paths
     for round_index in range(repeats):
         for name, (factory, monitor) in rows.items():
-            wall = time_run(factory(), config, duration, monitor)
+            wall, counts[name] = time_run(factory(), config, duration, monitor)
             walls[name].append(wall)
             log(f"  round {round_index + 1}/{repeats} {name:16s} {wall:8.3f} s")
     n_ticks = int(round(duration / config.T))
@@ -217,7 +280,8 @@ def measure(rows: dict, config, duration: float, repeats: int, warmup: float, lo
     for name, values in walls.items():
         s = summary(values)
         result[name] = {"wall_s": s, "simulated_s": duration, "real_time_factor": duration / s["median"],
-                        "us_per_control_step": 1e6 * s["median"] / n_ticks, "control_steps": n_ticks}
+                        "us_per_control_step": 1e6 * s["median"] / n_ticks, "control_steps": n_ticks,
+                        "integrator": counts[name]}
     return result
 
 
@@ -318,7 +382,7 @@ def monte_carlo_time(runs: int, duration: float, workers: int) -> dict:
     import tempfile
 
     with tempfile.TemporaryDirectory() as out:
-        env = {**os.environ, "PYTHONPATH": str(ROOT), "MPLBACKEND": "Agg"}
+        env = {**os.environ, "MPLBACKEND": "Agg"}
         command = [sys.executable, str(ROOT / "scripts" / "robustness.py"), "--out", out, "--runs", str(runs),
                    "--duration", f"{duration:g}", "--workers", str(workers), "--quiet"]
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -345,7 +409,8 @@ def parse_args(argv=None):
     parser.add_argument("--mc-duration", type=float, default=None, help="Monte-Carlo seconds per run (default 20, "
                         "--quick 6)")
     parser.add_argument("--mc-workers", type=int, default=2, help="Monte-Carlo worker processes (default 2)")
-    parser.add_argument("--rows", default="full,dob_only,cartesian,floor,floor_dob_only,floor_cartesian",
+    parser.add_argument("--rows", default="full,dob_only,cartesian,floor,floor_dob_only,floor_cartesian,"
+                        "floor_trajectory,floor_trajectory_dob_only",
                         help="comma-separated rows to run")
     return parser.parse_args(argv)
 
@@ -369,6 +434,13 @@ def main(argv=None) -> int:
         "floor_cartesian": (lambda: build_floor_diagram(config, joint=False), False),
     }
     wanted = [name.strip() for name in args.rows.split(",") if name.strip()]
+    torques, live_counts = None, None
+    if any(name.startswith("floor_trajectory") for name in wanted):
+        print("  live run for the trajectory floor (torques of every loop)", flush=True)
+        torques, live_counts = live_torques(config, design, model, duration)
+    factories["floor_trajectory"] = (lambda: build_floor_diagram(config, torques=torques), False)
+    factories["floor_trajectory_dob_only"] = (
+        lambda: build_floor_diagram(config, ("dob",), include_lqr=False, torques=torques), False)
     rows = {name: factories[name] for name in wanted}
     print(f"benchmark: {duration:g} s simulated, {repeats} repeat(s), T = {config.T:g} s", flush=True)
     results = measure(rows, config, duration, repeats, warmup=min(1.0, duration), log=lambda s: print(s, flush=True))
@@ -388,9 +460,13 @@ def main(argv=None) -> int:
             "definitions": "docs/performance.md; full = build_full_diagram(ScenarioConfig()) with dob, no_dob, pd "
                            "and the LQR twin, RK3 accuracy 1e-6, DivergenceMonitor on; floor = same topology with "
                            "Drake systems in place of every Python block, no monitor"}
-    for name, floor in (("full", "floor"), ("dob_only", "floor_dob_only"), ("cartesian", "floor_cartesian")):
+    pairs = (("full", "floor", "over_floor"), ("dob_only", "floor_dob_only", "over_floor"),
+             ("cartesian", "floor_cartesian", "over_floor"), ("full", "floor_trajectory", "over_trajectory_floor"),
+             ("dob_only", "floor_trajectory_dob_only", "over_trajectory_floor"))
+    for name, floor, suffix in pairs:
         if name in results and floor in results:
-            data[f"{name}_over_floor"] = results[name]["wall_s"]["median"] / results[floor]["wall_s"]["median"]
+            data[f"{name}_{suffix}"] = results[name]["wall_s"]["median"] / results[floor]["wall_s"]["median"]
+    data["integrator_full_live_run"] = live_counts
     with open(out / "benchmark.json", "w", encoding="utf-8") as handle:
         json.dump(data, handle, indent=2)
     print()
@@ -400,7 +476,8 @@ def main(argv=None) -> int:
         w = row["wall_s"]
         print(f"| {name} | {w['median']:.3f} ({w['min']:.3f}-{w['max']:.3f}) | {row['simulated_s']:g} | "
               f"{row['real_time_factor']:.1f}x | {row['us_per_control_step']:.0f} |")
-    for key in ("full_over_floor", "dob_only_over_floor", "cartesian_over_floor"):
+    for key in ("full_over_floor", "dob_only_over_floor", "cartesian_over_floor", "full_over_trajectory_floor",
+                "dob_only_over_trajectory_floor"):
         if key in data:
             print(f"{key}: {data[key]:.2f}")
     print("per-block cost [us per tick]: " + ", ".join(f"{k} {v:.1f}" for k, v in blocks.items()))

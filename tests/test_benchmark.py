@@ -18,6 +18,12 @@ def test_benchmark_quick_writes_documented_keys(tmp_path):
         assert row["wall_s"]["min"] <= row["wall_s"]["median"] <= row["wall_s"]["max"]
         assert row["simulated_s"] == 0.5 and row["real_time_factor"] > 0
     assert data["full_over_floor"] > 0
+    assert data["full_over_trajectory_floor"] > 0 and data["dob_only_over_trajectory_floor"] > 0
+    # the trajectory floor follows the live run: its integrator does the live run's work (the PD
+    # floor around q(0) does not), so the ratio against it compares Python overhead only
+    live = data["full"]["integrator"]["steps"]
+    assert abs(data["floor_trajectory"]["integrator"]["steps"] - live) <= 0.05 * live
+    assert data["floor"]["integrator"]["steps"] < 0.8 * live
     for name in ("qlearning_block", "lqr_block", "dob_update", "ik_reference", "environment"):
         assert data["blocks_us_per_call"][name] >= 0
     assert data["lmi_design_s"] > 0 and data["peak_rss_mb"] > 0
