@@ -6,6 +6,10 @@ Bounds must be known before the run they certify. Unless ``config.dob`` gives ``
 of the scenario: the same configuration with exploration seed ``seed + CALIBRATION_SEED_OFFSET``
 (a different exploration sequence, hence a different reference and lumped disturbance):
 
+0. the Cartesian side of that episode (learner, reference, IK: nothing of it reads the joint loops)
+   is simulated once and recorded when the target can replay it (``CalibrationTarget.record``:
+   the two-link arm, ``diagrams.replay``); the runs below replay that recording (the same joint
+   logs as a live run, bit for bit);
 1. a PD run of that episode measures w(k) = pinv(Gamma) F(k), its change per sample and the
    unmatched part e(k) of F; the design uses ``margin`` x the measured maxima (wbar, dbar floored);
 2. a DOB-only run of that episode with the design measures them again (the disturbance depends on
@@ -73,25 +77,66 @@ class CalibrationTarget:
     ``design(wbar, dbar, ebar)``: the certified LMI design for those bounds (raises
     ``systems.lmi.LmiInfeasibleError``); ``unmatched_input``: whether that design takes the
     unmatched part of F as its own bounded input ``ebar`` (else it is checked by (b) of
-    ``diagrams.certificate`` on the run and ``ebar`` stays 0).
+    ``diagrams.certificate`` on the run and ``ebar`` stays 0); ``record(config, duration, quiet)``:
+    when the target's Cartesian side does not depend on its joint loops, one simulation of it
+    (a ``diagrams.replay.CartesianRecording``) that ``run_once(..., recording=...)`` replays instead
+    of simulating it again (None: every run is live).
     """
 
     model: object
     run_once: Callable
     design: Callable
     unmatched_input: bool = True
+    record: Callable | None = None
+
+
+class CalibrationEpisode:
+    """The runs of the calibration episode of ``config`` (:func:`calibration_episode`, over
+    ``dob.calibration_duration`` or the run): with ``target.record`` its Cartesian side is simulated
+    once, at the first run, and every run replays that recording."""
+
+    def __init__(self, config, target: CalibrationTarget, quiet: bool):
+        self.config = calibration_episode(config)
+        self.duration = config.dob.calibration_duration or config.duration
+        self.target, self.quiet = target, quiet
+        self._recording = None
+
+    def run(self, design, controllers: tuple[str, ...], what: str) -> FullResult:
+        """One run of the episode with ``design`` and ``controllers``, labelled ``calibration (what,
+        other episode)[, replay]``."""
+        if self.target.record is None:
+            return self.target.run_once(self.config, design, controllers, False, self.quiet, duration=self.duration,
+                                        label=f"calibration ({what}, other episode)")
+        if self._recording is None:
+            self._recording = self.target.record(self.config, self.duration, self.quiet)
+        return self.target.run_once(self.config, design, controllers, False, self.quiet, duration=self.duration,
+                                    label=f"calibration ({what}, other episode), replay", recording=self._recording)
 
 
 def two_link_target(config) -> CalibrationTarget:
-    """The paper's arm (``diagrams.full``): vertex LMI with the unmatched input."""
+    """The paper's arm (``diagrams.full``): vertex LMI with the unmatched input; runs of a recorded
+    episode replay its Cartesian side (``diagrams.replay``)."""
     from diagrams.full import nominal_model
 
     model = nominal_model(config)
 
-    def run_once(episode, design, controllers, include_lqr, quiet, duration=None, label="full scenario"):
+    def run_once(episode, design, controllers, include_lqr, quiet, duration=None, label="full scenario",
+                 recording=None):
+        if recording is not None:
+            from diagrams.replay import replay_once
+
+            return replay_once(episode, design, model, recording, controllers, include_lqr, quiet, duration=duration,
+                               label=label)
         return run_full_once(episode, design, model, controllers, include_lqr, quiet, duration=duration, label=label)
 
-    return CalibrationTarget(model, run_once, lambda wbar, dbar, ebar: design_for(config, model, wbar, dbar, ebar))
+    def record(episode, duration, quiet):
+        from diagrams.replay import record_cartesian
+
+        return record_cartesian(episode, duration, include_lqr=False, quiet=quiet,
+                                label="calibration episode (Cartesian, recorded)")
+
+    return CalibrationTarget(model, run_once, lambda wbar, dbar, ebar: design_for(config, model, wbar, dbar, ebar),
+                             record=record)
 
 
 def design_for(config, model, wbar: float, dbar: float, ebar: float = 0.0):
@@ -157,14 +202,13 @@ class _Bounds:
                 and (not unmatched_input or measured["ebar_measured"] <= self.ebar))
 
 
-def _initial_bounds(config, target: CalibrationTarget, quiet: bool) -> _Bounds:
+def _initial_bounds(config, target: CalibrationTarget, episode: CalibrationEpisode) -> _Bounds:
     """wbar, dbar from the configuration, or from a PD run of the calibration episode."""
     dob = config.dob
     if dob.wbar is not None and dob.dbar is not None:
         return _Bounds(dob.wbar, dob.dbar, 0.0, "config")
-    duration = dob.calibration_duration or config.duration
-    pd_run = target.run_once(calibration_episode(config), None, ("pd",), False, quiet, duration=duration,
-                             label="calibration (PD, other episode)")
+    duration = episode.duration
+    pd_run = episode.run(None, ("pd",), "PD")
     measured = measured_bounds(pd_run.loops["pd"], target.model)
     bounds = _Bounds(0.0, 0.0, 0.0, "calibration")
     bounds.inflate(dob, measured, floors=True, unmatched_input=target.unmatched_input)
@@ -210,11 +254,10 @@ def _feasible_design(target: CalibrationTarget, bounds: _Bounds, previous, attem
     return None, last_error
 
 
-def _calibrated_design(config, target: CalibrationTarget, bounds: _Bounds, quiet: bool, max_redesigns: int):
+def _calibrated_design(config, target: CalibrationTarget, bounds: _Bounds, episode: CalibrationEpisode,
+                       max_redesigns: int):
     """Design, check it on a DOB run of the calibration episode, redesign while the measurement
     exceeds the bounds; returns (design, reason it is not validated or None)."""
-    episode = calibration_episode(config)
-    duration = config.dob.calibration_duration or config.duration
     previous, design, reason = None, None, None
     for attempt in range(max_redesigns + 1):
         candidate, error = _feasible_design(target, bounds, previous, attempt)
@@ -230,8 +273,7 @@ def _calibrated_design(config, target: CalibrationTarget, bounds: _Bounds, quiet
         if bounds.source == "config":
             return design, None
         why = "first design" if attempt == 0 else f"redesign {attempt}"
-        run = target.run_once(episode, design, ("dob",), False, quiet, duration=duration,
-                              label=f"calibration (DOB, {why}, other episode)")
+        run = episode.run(design, ("dob",), f"DOB, {why}")
         measured = after_entry_bounds(run, target.model, design)
         ok = bounds.covers(measured, target.unmatched_input)
         bounds.iterations.append({"run": f"dob_calibration_{attempt}", **measured, "wbar_design": bounds.wbar,
@@ -244,12 +286,19 @@ def _calibrated_design(config, target: CalibrationTarget, bounds: _Bounds, quiet
     return design, "the calibration episode still exceeded the design bounds after the last redesign"
 
 
-def _paper_preset_run(config, controllers, include_lqr: bool, quiet: bool) -> FullResult:
+def _paper_preset_run(config, controllers, include_lqr: bool, quiet: bool, recording=None) -> FullResult:
     """The paper's printed gains on the real arm: no calibration, no LMI, nothing certified."""
     from diagrams.full import paper_controller
 
     gains, model = paper_controller(config)
-    result = run_full_once(config, gains, model, controllers, include_lqr, quiet, label="full scenario (paper preset)")
+    if recording is None:
+        result = run_full_once(config, gains, model, controllers, include_lqr, quiet,
+                               label="full scenario (paper preset)")
+    else:
+        from diagrams.replay import replay_once
+
+        result = replay_once(config, gains, model, recording, controllers, include_lqr, quiet,
+                             label="full scenario (paper preset), replay")
     result.calibration = {"source": "paper_preset", "iterations": [], **gains.summary()}
     result.metrics["certified"] = False
     result.metrics["bounds_source"] = None
@@ -257,22 +306,37 @@ def _paper_preset_run(config, controllers, include_lqr: bool, quiet: bool) -> Fu
     return result
 
 
-def run_full(config, controllers=None, include_lqr: bool = True, quiet: bool = True, max_redesigns: int = 2
-             ) -> FullResult:
+def run_full(config, controllers=None, include_lqr: bool = True, quiet: bool = True, max_redesigns: int = 2,
+             recording=None) -> FullResult:
     """Calibrate the DOB bounds on another episode, design, run the full scenario and check the
-    certificate's hypotheses on it (module docstring); ``result.calibration`` records every step."""
+    certificate's hypotheses on it (module docstring); ``result.calibration`` records every step.
+
+    ``recording``: the Cartesian side of this scenario's run (``FullResult.recording`` of a run of
+    the same scenario with other joint-side settings, e.g. another DOB design or the paper preset;
+    ``diagrams.replay.CartesianRecording.check``): the run replays it instead of simulating it again
+    (the calibration episode is another episode and is recorded on its own)."""
     if config.dob.preset == "paper":
-        return _paper_preset_run(config, controllers, include_lqr, quiet)
-    return run_calibrated(config, two_link_target(config), controllers, include_lqr, quiet, max_redesigns)
+        return _paper_preset_run(config, controllers, include_lqr, quiet, recording)
+    return run_calibrated(config, two_link_target(config), controllers, include_lqr, quiet, max_redesigns,
+                          recording=recording)
 
 
 def run_calibrated(config, target: CalibrationTarget, controllers=None, include_lqr: bool = True,
-                   quiet: bool = True, max_redesigns: int = 2, label: str = "full scenario") -> FullResult:
+                   quiet: bool = True, max_redesigns: int = 2, label: str = "full scenario", recording=None
+                   ) -> FullResult:
     """The loop of the module docstring for any arm: bounds (config or the calibration episode),
-    design, the certified run of ``config`` with ``controllers``, and the hypotheses checked on it."""
-    bounds = _initial_bounds(config, target, quiet)
-    design, reason = _calibrated_design(config, target, bounds, quiet, max_redesigns)
-    result = target.run_once(config, design, controllers, include_lqr, quiet, label=label)
+    design, the certified run of ``config`` with ``controllers`` (replaying ``recording`` when given,
+    see :func:`run_full`), and the hypotheses checked on it."""
+    if recording is not None and target.record is None:
+        raise ValueError("recording: this target's runs cannot replay a recording (its runs are live only)")
+    episode = CalibrationEpisode(config, target, quiet)
+    bounds = _initial_bounds(config, target, episode)
+    design, reason = _calibrated_design(config, target, bounds, episode, max_redesigns)
+    if recording is None:
+        result = target.run_once(config, design, controllers, include_lqr, quiet, label=label)
+    else:
+        result = target.run_once(config, design, controllers, include_lqr, quiet, label=f"{label}, replay",
+                                 recording=recording)
     calibration = {"iterations": bounds.iterations, "source": bounds.source, "wbar": bounds.wbar,
                    "dbar": bounds.dbar, "ebar": bounds.ebar,
                    "calibration_episode": {"exploration_seed": config.exploration.seed + CALIBRATION_SEED_OFFSET}

@@ -158,7 +158,7 @@ def contact_target(config: ScenarioConfig, contact: ContactConfig) -> Calibratio
                               loops={controller: learned.joint}, design=design, model=base.model,
                               wall_s=result.wall_s, metrics=metrics, contact_result=result)
 
-    return dataclasses.replace(base, run_once=run_once)
+    return dataclasses.replace(base, run_once=run_once, record=None)   # the force depends on the arm: live runs only
 
 
 def calibration_config(config: ScenarioConfig, contact: ContactConfig) -> ScenarioConfig:

@@ -22,12 +22,13 @@ from pydrake.systems.primitives import (Adder, ConstantVectorSource, LogVectorOu
 
 from diagrams.cartesian import CartesianLoop, add_cartesian_loop, add_exosystem
 from diagrams.config import ScenarioConfig
-from systems.arm import add_arm_to_builder, build_arm_plant
+from systems.arm import UnreachableError, add_arm_to_builder, build_arm_plant
 from systems.dob import DobController, DobGains, PdGravityController
 from systems.exosystem import ReferenceExosystem
 from systems.lmi import DobDesign, default_disturbance_model, design_dob_gains
 from systems.nominal_model import NominalModel, nominal_model_from_arm
 from systems.reference import InteractionTorque, JointReference, ReferenceSmoother, TipSpatialForce
+from systems.sampling import GuardedHold
 from systems.sensors import ForceSensor
 
 CONTROLLERS = ("dob", "no_dob", "pd")
@@ -60,6 +61,8 @@ class FullHandles:
     scene_graph: object = None
     nominal: NominalModel | None = None
     design: DobDesign | None = None
+    next_reference_log: VectorLogSink | None = None   # q_bar_r(k+1) held (for a replay of this run)
+    next_reference_sample: GuardedHold | ZeroOrderHold | None = None
 
 
 def nominal_model(config: ScenarioConfig) -> NominalModel:
@@ -187,16 +190,26 @@ def add_reference_source(builder: DiagramBuilder, config: ScenarioConfig, learne
     return smoother
 
 
-def build_full_diagram(config: ScenarioConfig, design: DobDesign, model: NominalModel,
-                       controllers: tuple[str, ...] = CONTROLLERS, include_lqr: bool = True
-                       ) -> tuple[Diagram, FullHandles]:
-    """Cartesian loop (+ LQR twin) + joint reference + one true plant per controller in ``controllers``
-    (``"dob"``, ``"no_dob"``, ``"pd"``). The DOB gains come from ``design`` (see
-    :func:`design_controller`), the controllers' model from ``model``."""
+def check_controllers(controllers) -> None:
+    """Raise ``ValueError`` naming ``controllers`` unless each is one of :data:`CONTROLLERS`."""
     for name in controllers:
         if name not in CONTROLLERS:
             raise ValueError(f"controllers must be a subset of {CONTROLLERS}, got {name!r}")
-    builder = DiagramBuilder()
+
+
+def add_cartesian_side(builder: DiagramBuilder, config: ScenarioConfig, include_lqr: bool = True,
+                       guard_next_reference: bool = True) -> FullHandles:
+    """Everything the joint loops read and nothing of them: the exosystem, the learned Cartesian loop
+    (+ its LQR twin), the reference source (:func:`add_reference_source`) and the IK
+    :class:`JointReference`, with the loggers of q_bar_r(k) (``reference``) and of q_bar_r(k+1)
+    (``next_reference``, sampled at kT). Nothing here reads a joint loop (each has its own plant, the
+    arm never touches the environment), which is what lets ``diagrams.replay`` record it once.
+
+    q_bar_r(k+1) is sampled at the update at kT, when the DOB controllers read it (a logger would read
+    it at the publish before, earlier than any block). ``guard_next_reference``: sample it with a
+    :class:`GuardedHold`, which keeps an unreachable IK target instead of raising (for a diagram in
+    which no controller reads it: a recording, a PD-only run); else with a ``ZeroOrderHold``, which
+    raises where the controllers would. Returns the handles (no loops yet)."""
     exosystem, sigma_log = add_exosystem(builder, config)
     learned = add_cartesian_loop(builder, config, exosystem, "learned")
     lqr = add_cartesian_loop(builder, config, exosystem, "lqr") if include_lqr else None
@@ -205,32 +218,71 @@ def build_full_diagram(config: ScenarioConfig, design: DobDesign, model: Nominal
     source = add_reference_source(builder, config, learned)
     builder.Connect(source.GetOutputPort("position"), reference.GetInputPort("position"))
     builder.Connect(source.GetOutputPort("next_position"), reference.GetInputPort("next_position"))
-    disturbance = add_joint_disturbance(builder, config)
-    held_force = builder.AddNamedSystem("held_interaction_force", ZeroOrderHold(config.T, learned.environment.n_axes))
-    builder.Connect(learned.impedance.GetOutputPort("interaction_force"), held_force.get_input_port())
-    measured_force = learned.impedance.GetOutputPort("interaction_force")
+    hold = GuardedHold(4, config.T, (UnreachableError,)) if guard_next_reference else ZeroOrderHold(config.T, 4)
+    next_reference = builder.AddNamedSystem("next_reference_sample", hold)
+    builder.Connect(reference.GetOutputPort("next_reference"), next_reference.get_input_port())
+    return FullHandles(exosystem, sigma_log, learned, lqr, reference,
+                       LogVectorOutput(reference.GetOutputPort("reference"), builder, config.T),
+                       next_reference_log=LogVectorOutput(next_reference.get_output_port(), builder, config.T),
+                       next_reference_sample=next_reference)
+
+
+def add_force_paths(builder: DiagramBuilder, config: ScenarioConfig, force) -> tuple[ZeroOrderHold, object]:
+    """The learned force fe(k) (output port ``force``) as the joint loops get it: held on
+    [kT, (k+1)T) by a ``ZeroOrderHold`` for the plants' tips, and measured for the controllers'
+    interaction torque (through the seeded :class:`ForceSensor` when ``config.faults.sensor_active``).
+    Returns ``(held_force system, measured-force output port)``."""
+    n_axes = force.size()
+    held_force = builder.AddNamedSystem("held_interaction_force", ZeroOrderHold(config.T, n_axes))
+    builder.Connect(force, held_force.get_input_port())
+    measured_force = force
     if config.faults.sensor_active:
         sensor = builder.AddNamedSystem("force_sensor", ForceSensor(
-            learned.environment.n_axes, config.T, config.faults.force_noise_std,
-            config.faults.force_dropout_probability, config.faults.seed))
+            n_axes, config.T, config.faults.force_noise_std, config.faults.force_dropout_probability,
+            config.faults.seed))
         builder.Connect(measured_force, sensor.GetInputPort("force"))
         measured_force = sensor.GetOutputPort("measured_force")
-    handles = FullHandles(exosystem, sigma_log, learned, lqr, reference,
-                          LogVectorOutput(reference.GetOutputPort("reference"), builder, config.T),
-                          nominal=model, design=design)
+    return held_force, measured_force
+
+
+def add_joint_loops(builder: DiagramBuilder, config: ScenarioConfig, design, model: NominalModel,
+                    controllers: tuple[str, ...], reference, measured_force, held_force) -> tuple[dict, object]:
+    """One controller + its own true plant per name in ``controllers``, all reading ``reference``
+    (a system with outputs ``reference`` and ``next_reference``), ``measured_force`` and
+    ``held_force`` (:func:`add_force_paths`), and the disturbance torque d(t). Returns
+    ``(loops by name, scene graph of the first loop's plant)``."""
+    disturbance = add_joint_disturbance(builder, config)
     # the PD baseline always compensates gravity with the nominal arm (the paper preset's model has
     # only a constant G_hat)
     pd_gravity = nominal_model(config).gravity_torque if isinstance(design, PresetGains) else model.gravity_torque
+    loops, scene_graphs = {}, []
     for index, name in enumerate(controllers):
         if name == "pd":
             controller = PdGravityController(pd_gravity, config.T, config.pd.Kp, config.pd.Kd)
         else:
             controller = DobController.from_design(design, model, T=config.T, use_observer=(name == "dob"))
-        loop, scene_graph = _add_joint_loop(builder, config, name, controller, reference, measured_force,
-                                            held_force, disturbance, visual=(index == 0))
-        handles.loops[name] = loop
-        if scene_graph is not None:
-            handles.scene_graph = scene_graph
+        loops[name], scene_graph = _add_joint_loop(builder, config, name, controller, reference, measured_force,
+                                                   held_force, disturbance, visual=(index == 0))
+        scene_graphs.append(scene_graph)
+    return loops, next((graph for graph in scene_graphs if graph is not None), None)
+
+
+def build_full_diagram(config: ScenarioConfig, design: DobDesign, model: NominalModel,
+                       controllers: tuple[str, ...] = CONTROLLERS, include_lqr: bool = True
+                       ) -> tuple[Diagram, FullHandles]:
+    """Cartesian side (:func:`add_cartesian_side`: learned loop + LQR twin + joint reference) + one
+    true plant per controller in ``controllers`` (``"dob"``, ``"no_dob"``, ``"pd"``). The DOB gains
+    come from ``design`` (see :func:`design_controller`), the controllers' model from ``model``."""
+    check_controllers(controllers)
+    builder = DiagramBuilder()
+    # the hold raises only where a controller reading q_bar_r(k+1) would (PD: "next_reference" unused)
+    handles = add_cartesian_side(builder, config, include_lqr,
+                                 guard_next_reference=all(name == "pd" for name in controllers))
+    held_force, measured_force = add_force_paths(
+        builder, config, handles.learned.impedance.GetOutputPort("interaction_force"))
+    handles.loops, handles.scene_graph = add_joint_loops(builder, config, design, model, controllers,
+                                                         handles.reference, measured_force, held_force)
+    handles.nominal, handles.design = model, design
     diagram = builder.Build()
     diagram.set_name("impedance_learning_with_dob")
     return diagram, handles

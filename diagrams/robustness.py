@@ -296,9 +296,12 @@ def monte_carlo_run(seed: int, settings: MonteCarloSettings = MonteCarloSettings
     config, row = sample_scenario(seed, settings)
     start = time.perf_counter()
     try:
-        main = run_guarded(config, f"mc{seed}")
+        main = run_guarded(config, f"mc{seed}", keep_result=True)
     except Exception as error:   # noqa: BLE001 - recorded, the study must go on
         main = Outcome(f"mc{seed}", "error", "crash", f"{type(error).__name__}: {error}\n{traceback.format_exc()}")
+    # the certified run's Cartesian side: the paper-DOB baseline (same scenario, other gains) replays it
+    recording = main.result.recording if main.ok else None
+    main.result = None
     bound = main.metrics.get("certified_bound") if main.ok else None
     row.update({"status": main.status if main.ok else main.error, "message": (main.message or "")[:300],
                 "certified": main.metrics.get("certified") if main.ok else False,
@@ -310,7 +313,7 @@ def monte_carlo_run(seed: int, settings: MonteCarloSettings = MonteCarloSettings
         row.update(_joint_entry(loop, main, loop, bound))
     if "paper_dob" in settings.baselines:
         paper = dataclasses.replace(config, dob=dataclasses.replace(config.dob, preset="paper"))
-        outcome = _guarded_quiet(paper, controllers=("dob",), include_lqr=True)
+        outcome = _guarded_quiet(paper, controllers=("dob",), include_lqr=True, recording=recording)
         row.update(_joint_entry("paper_dob", outcome, "dob", bound))
         row["paper_dob_message"] = (outcome.message or "")[:200]
     if "paper_learner" in settings.baselines:

@@ -66,7 +66,7 @@ def collect_cartesian(config: CartesianConfig, handles: CartesianHandles, contex
     return result
 
 
-def _held(sink, context, n_samples: int) -> np.ndarray:
+def held_rows(sink, context, n_samples: int) -> np.ndarray:
     """Rows k = 0..n-1 of a controller's held output: the value computed at sample k.
 
     A logger publishing at kT sees the held state *before* the update at kT, i.e. the value of
@@ -75,8 +75,9 @@ def _held(sink, context, n_samples: int) -> np.ndarray:
     """
     data = _log(sink, context)[1].T
     shifted = data[1:n_samples + 1]
-    if len(shifted) < n_samples:
-        shifted = np.vstack([shifted, np.repeat(shifted[-1:], n_samples - len(shifted), axis=0)])
+    if len(shifted) < n_samples:   # (a run stopped at its first sample repeats the initial value)
+        last = shifted[-1:] if len(shifted) else data[:1]
+        shifted = np.vstack([shifted, np.repeat(last, n_samples - len(shifted), axis=0)])
     return shifted
 
 
@@ -84,9 +85,9 @@ def read_joint_loop(loop, context, n_samples: int) -> JointLog:
     _, x = _log(loop.state_log, context)
     n = x.shape[0] // 2
     x = x.T[:n_samples]
-    return JointLog(q=x[:, :n], v=x[:, n:], torque=_held(loop.torque_log, context, n_samples),
-                    disturbance_estimate=_held(loop.disturbance_estimate_log, context, n_samples),
-                    saturation=_held(loop.saturation_log, context, n_samples),
+    return JointLog(q=x[:, :n], v=x[:, n:], torque=held_rows(loop.torque_log, context, n_samples),
+                    disturbance_estimate=held_rows(loop.disturbance_estimate_log, context, n_samples),
+                    saturation=held_rows(loop.saturation_log, context, n_samples),
                     interaction=_log(loop.interaction_log, context)[1].T[:n_samples])
 
 
@@ -98,48 +99,80 @@ def configure_integrator(simulator: Simulator, config) -> None:
     integrator.set_target_accuracy(config.integrator_accuracy)
 
 
+def start_scenario_run(diagram, config) -> Run:
+    """A :class:`Run` of a scenario's diagram: the divergence monitor of ``config`` and the
+    integrator of :func:`configure_integrator`, initialised."""
+    run = Run.create(diagram, config)
+    configure_integrator(run.simulator, config)
+    run.initialize()
+    return run
+
+
+def labelled(error: SimulationDiverged, label: str) -> SimulationDiverged:
+    """``error`` with its message prefixed by the run's ``label`` (which run stopped)."""
+    return SimulationDiverged(f"[{label}] {error}", error.time, error.block, error.signal)
+
+
 def run_scenario_diagram(diagram, config, duration: float, label: str, quiet: bool = True,
                          events: list | None = None):
     """Simulate a scenario's diagram for ``duration`` [s]: a :class:`Run` with the divergence monitor
     of ``config``, the integrator of :func:`configure_integrator`, progress lines labelled ``label``
-    and ``events`` ``(time, callback(context))``. Returns ``(context, wall_s)``; a stop is raised as
-    :class:`SimulationDiverged` naming the run."""
-    run = Run.create(diagram, config)
-    configure_integrator(run.simulator, config)
-    run.initialize()
+    and ``events`` ``(time, callback(context))``.
+    Returns ``(context, wall_s)``; a stop is raised as :class:`SimulationDiverged` naming the run."""
+    run = start_scenario_run(diagram, config)
     try:
         wall = run.advance(duration, Progress(duration, label, quiet), events)
     except SimulationDiverged as error:   # say which run stopped (calibration or the scenario)
-        raise SimulationDiverged(f"[{label}] {error}", error.time, error.block, error.signal) from error
+        raise labelled(error, label) from error
     return run.simulator.get_context(), wall
+
+
+def payload_events(config, loops: dict, duration: float) -> list:
+    """The ``(time, callback)`` of ``config.faults``' payload change on the plants of ``loops``
+    (none when no payload or after ``duration``)."""
+    faults = config.faults
+    if not (faults.payload_mass > 0 and faults.payload_time is not None and faults.payload_time < duration):
+        return []
+    plants = [loop.plant for loop in loops.values()]
+    return [(faults.payload_time, lambda context: add_tip_payload(plants, context, faults.payload_mass))]
+
+
+def run_config(config, duration: float):
+    """``config`` with ``duration`` [s] (itself when that is its duration): what a run of that length ran."""
+    return config if abs(duration - config.duration) < 1e-9 else dataclasses.replace(config, duration=duration)
+
+
+def full_result(cartesian: CartesianResult, reference: np.ndarray, loops: dict, context, design, model,
+                wall: float, recording=None) -> FullResult:
+    """The :class:`FullResult` of a finished run: the joint logs of ``loops`` read from ``context``
+    (as many samples as ``cartesian``), checked finite, with its metrics."""
+    config = cartesian.config
+    n_samples = min(int(round(config.duration / config.T)) + 1, len(cartesian.t))
+    logs = {name: read_joint_loop(loop, context, n_samples) for name, loop in loops.items()}
+    result = FullResult(config=config, cartesian=cartesian, reference=reference[:n_samples], loops=logs,
+                        design=design, model=model, wall_s=wall, recording=recording)
+    _require_finite_result(result)
+    result.metrics = joint_metrics(result)
+    return result
 
 
 def run_full_once(config, design, model, controllers=None, include_lqr: bool = True, quiet: bool = True,
                   duration: float | None = None, label: str = "full scenario") -> FullResult:
     """Build the full diagram with a given design and simulate it once (``label`` names the run in
-    the progress lines)."""
+    the progress lines). ``result.recording`` is the run's Cartesian side
+    (:class:`diagrams.replay.CartesianRecording`): another run of the same scenario's joint loops can
+    replay it (:func:`diagrams.replay.replay_once`)."""
     from diagrams.full import CONTROLLERS, build_full_diagram
+    from diagrams.replay import recording_from_context
 
     controllers = CONTROLLERS if controllers is None else tuple(controllers)
     duration = config.duration if duration is None else float(duration)
     diagram, handles = build_full_diagram(config, design, model, controllers, include_lqr)
-    events = []
-    faults = config.faults
-    if faults.payload_mass > 0 and faults.payload_time is not None and faults.payload_time < duration:
-        plants = [loop.plant for loop in handles.loops.values()]
-        events.append((faults.payload_time, lambda context: add_tip_payload(plants, context, faults.payload_mass)))
+    events = payload_events(config, handles.loops, duration)
     context, wall = run_scenario_diagram(diagram, config, duration, label, quiet, events)
-    n_samples = int(round(duration / config.T)) + 1
-    cart_config = config if abs(duration - config.duration) < 1e-9 else dataclasses.replace(config, duration=duration)
-    cartesian = collect_cartesian(cart_config, handles, context, wall)
-    n_samples = min(n_samples, len(cartesian.t))
-    loops = {name: read_joint_loop(loop, context, n_samples) for name, loop in handles.loops.items()}
-    reference = _log(handles.reference_log, context)[1].T[:n_samples]
-    result = FullResult(config=cart_config, cartesian=cartesian, reference=reference, loops=loops, design=design,
-                        model=model, wall_s=wall)
-    _require_finite_result(result)
-    result.metrics = joint_metrics(result)
-    return result
+    recording = recording_from_context(run_config(config, duration), handles, context, wall)
+    return full_result(recording.cartesian, recording.reference, handles.loops, context, design, model, wall,
+                       recording)
 
 
 def _require_finite_result(result) -> None:

@@ -1,0 +1,176 @@
+"""Joint loops on a recording of their Cartesian side (diagrams.replay) give the live run's logs bit
+for bit; the calibration loop and the Monte-Carlo paper-DOB baseline use it without moving a number."""
+import dataclasses
+import io
+import contextlib
+
+import numpy as np
+import pytest
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput
+
+from diagrams.calibration import run_calibrated, two_link_target
+from diagrams.config import FaultConfig, ScenarioConfig
+from diagrams.full import nominal_model, design_controller
+from diagrams.replay import CartesianRecording, record_cartesian, replay_once, replay_source
+from diagrams.robustness import fault_scenario
+from diagrams.simulate import SimulationDiverged, run_full, run_full_once, run_scenario_diagram
+from systems.impedance import LearnerDivergedError
+from systems.arm import UnreachableError
+
+# sensor noise + dropouts (the seeded ForceSensor stays live in the replay) and a payload mid-run
+FAULTY = ScenarioConfig(duration=6.0, faults=FaultConfig(force_noise_std=0.05, force_dropout_probability=0.2, seed=3,
+                                                         payload_mass=0.2, payload_time=3.0))
+JOINT_FIELDS = ("q", "v", "torque", "disturbance_estimate", "saturation", "interaction")
+
+
+def assert_same_loops(live, replay):
+    assert set(live.loops) == set(replay.loops)
+    for name, log in live.loops.items():
+        for field in JOINT_FIELDS:
+            a, b = getattr(log, field), getattr(replay.loops[name], field)
+            assert a.shape == b.shape and a.dtype == b.dtype, (name, field)
+            assert np.array_equal(a, b), (name, field, float(np.max(np.abs(a - b))))   # bit for bit
+
+
+@pytest.fixture(scope="module")
+def design_and_model():
+    model = nominal_model(FAULTY)
+    return design_controller(FAULTY, model, 0.3, 0.05), model
+
+
+@pytest.fixture(scope="module")
+def live(design_and_model):
+    design, model = design_and_model
+    return run_full_once(FAULTY, design, model, ("dob", "no_dob", "pd"), include_lqr=True)
+
+
+def test_zero_order_hold_source_gives_sample_k_at_break_k_and_after_it():
+    """At every break t_k (the last one too) the source shows sample k exactly, and holds it on
+    (t_k, t_k+1): the value the live diagram's blocks have at t = kT and between samples."""
+    T, n = 0.01, 400
+    t = np.arange(n) * T                                   # the doubles Drake's periodic events use: k * T
+    rng = np.random.default_rng(0)
+    recording = CartesianRecording(ScenarioConfig(duration=(n - 1) * T), t, rng.normal(size=(n, 4)),
+                                   rng.normal(size=(n, 4)), rng.normal(size=(n, 2)), None)
+    source = replay_source(recording)
+    context = source.CreateDefaultContext()
+    expected = recording.samples()
+    ports = [source.GetOutputPort(name) for name in ("reference", "next_reference", "interaction_force")]
+    for k in range(n):
+        for time, label in ((t[k], "at"), (t[k] + 0.5 * T, "after")):
+            context.SetTime(time)
+            value = np.concatenate([port.Eval(context) for port in ports])
+            assert np.array_equal(value, expected[k]), (k, label)
+
+
+def test_replay_sample_times_are_the_recorded_doubles(design_and_model):
+    """A replay's events happen at the recorded sample times, the same doubles."""
+    design, model = design_and_model
+    config = dataclasses.replace(FAULTY, duration=2.0)
+    recording = record_cartesian(config)
+    builder = DiagramBuilder()
+    source = builder.AddSystem(replay_source(recording))
+    log = LogVectorOutput(source.GetOutputPort("reference"), builder, config.T)
+    context, _ = run_scenario_diagram(builder.Build(), config, config.duration, "times")
+    logged = log.FindLog(context)
+    assert np.array_equal(logged.sample_times(), recording.t)
+    assert np.array_equal(logged.data().T, recording.reference)
+
+
+def test_replayed_joint_logs_equal_the_live_run_bit_for_bit(live, design_and_model):
+    design, model = design_and_model
+    recording = record_cartesian(FAULTY, include_lqr=True)
+    # the recording alone equals what the live run logged (sample times, signals, Cartesian logs)
+    for name in ("t", "reference", "next_reference", "interaction_force"):
+        assert np.array_equal(getattr(recording, name), getattr(live.recording, name)), name
+    assert np.array_equal(recording.cartesian.learned.gain, live.cartesian.learned.gain)
+    # next_reference(k) is what the DOB controllers read at kT: the IK of x(k+1), i.e. reference(k+1) here
+    assert np.allclose(recording.next_reference[:-1], recording.reference[1:], atol=1e-12)
+    replay = replay_once(FAULTY, design, model, recording, ("dob", "no_dob", "pd"), include_lqr=True)
+    assert_same_loops(live, replay)
+    assert np.array_equal(replay.reference, live.reference)
+    assert replay.metrics == live.metrics
+    assert replay.cartesian.metrics == live.cartesian.metrics
+    # the payload event fired in both (the tip mass changes the motion after t = 3 s)
+    assert FAULTY.faults.payload_time < FAULTY.duration
+
+
+def test_replay_of_one_loop_equals_that_loop_alone_live(design_and_model):
+    """Each calibration run has one loop (its own integrator steps): its replay is that live run."""
+    design, model = design_and_model
+    recording = record_cartesian(FAULTY)
+    for controllers, gains in ((("pd",), None), (("dob",), design)):
+        live = run_full_once(FAULTY, gains, model, controllers, include_lqr=False)
+        assert_same_loops(live, replay_once(FAULTY, gains, model, recording, controllers, include_lqr=False))
+
+
+def test_calibration_on_one_recording_equals_the_live_calibration():
+    config = ScenarioConfig(duration=5.0)
+    target = two_link_target(config)
+    stream = io.StringIO()
+    with contextlib.redirect_stderr(stream):
+        replayed = run_calibrated(config, target, quiet=False)
+    lines = stream.getvalue().splitlines()
+    live = run_calibrated(config, dataclasses.replace(target, record=None))
+    assert replayed.calibration == live.calibration          # every measured bound and design, exactly
+    assert replayed.metrics == live.metrics
+    assert_same_loops(live, replayed)
+    labels = {line.split("]")[0] + "]" for line in lines}
+    assert sum(label == "[calibration episode (Cartesian, recorded)]" for label in labels) == 1
+    assert "[calibration (PD, other episode), replay]" in labels
+    assert "[calibration (DOB, first design, other episode), replay]" in labels
+    assert "[full scenario]" in labels                        # the certified run is live
+
+
+def test_paper_preset_replaying_the_certified_run_stops_like_the_live_one():
+    """The Monte-Carlo paper-DOB baseline replays the certified run's Cartesian side; the printed
+    gains drive the arm beyond max_joint_speed at the same time, block and signal."""
+    config = ScenarioConfig(duration=5.0)
+    recording = record_cartesian(config, include_lqr=True)
+    paper = dataclasses.replace(config, dob=dataclasses.replace(config.dob, preset="paper"))
+    errors = []
+    for kwargs in ({}, {"recording": recording}):
+        with pytest.raises(SimulationDiverged) as caught:
+            run_full(paper, controllers=("dob",), include_lqr=True, **kwargs)
+        errors.append(caught.value)
+    live, replayed = errors
+    assert (replayed.time, replayed.block, replayed.signal) == (live.time, live.block, live.signal)
+    assert str(replayed).split("] ", 1)[1] == str(live).split("] ", 1)[1]
+    assert str(replayed).startswith("[full scenario (paper preset), replay]")
+
+
+def test_a_recorded_stop_is_raised_by_the_replay_at_its_time(design_and_model):
+    """The paper learner drives the reference out of the workspace. A DOB run stops at the sample
+    whose q_bar_r(k+1) is unreachable (its controller reads it at kT), a PD run one sample later
+    (its reference logger reads q_bar_r(k+1) at (k+1)T): each replay raises the live run's error."""
+    design, model = design_and_model
+    config = fault_scenario("paper_learner", ScenarioConfig(duration=20.0))
+    recording = record_cartesian(config)
+    assert isinstance(recording.error, UnreachableError) and recording.stop_time < config.duration
+    failed_at, error = recording.next_reference_failure
+    assert isinstance(error, UnreachableError) and failed_at == pytest.approx(recording.stop_time - config.T)
+    assert len(recording.t) == len(recording.reference) == len(recording.next_reference)
+    for controllers, gains in ((("pd",), None), (("dob",), design)):
+        with pytest.raises((LearnerDivergedError, UnreachableError, SimulationDiverged)) as live:
+            run_full_once(config, gains, model, controllers, include_lqr=False, label="x")
+        with pytest.raises(type(live.value)) as replayed:
+            replay_once(config, gains, model, recording, controllers, include_lqr=False, label="x")
+        assert str(replayed.value) == str(live.value)
+        assert recording.stop(controllers)[0] == (recording.stop_time if controllers == ("pd",) else failed_at)
+
+
+def test_a_recording_of_another_scenario_is_refused(design_and_model):
+    design, model = design_and_model
+    config = dataclasses.replace(FAULTY, duration=1.0)
+    recording = record_cartesian(config)
+    other = dataclasses.replace(config, environment=dataclasses.replace(config.environment, Ke=0.9))
+    with pytest.raises(ValueError, match=r"^recording: .*environment"):
+        replay_once(other, design, model, recording, ("dob",), include_lqr=False)
+    with pytest.raises(ValueError, match=r"^recording: expected a recording of 2 s, got 1 s"):
+        replay_once(dataclasses.replace(config, duration=2.0), design, model, recording, ("dob",), include_lqr=False)
+    with pytest.raises(ValueError, match=r"^recording: .*LQR"):
+        replay_once(config, design, model, recording, ("dob",), include_lqr=True)
+    # the joint side may differ: another arm, other faults, another DOB configuration
+    joint_side = dataclasses.replace(config, faults=FaultConfig(), arm=dataclasses.replace(config.arm, masses=(1.2, 0.8)))
+    assert replay_once(joint_side, design, model, recording, ("dob",), include_lqr=False).loops["dob"].q.shape == (101, 2)
