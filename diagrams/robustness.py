@@ -292,7 +292,8 @@ def _joint_entry(prefix: str, outcome: Outcome, loop: str, bound: float | None) 
 def monte_carlo_run(seed: int, settings: MonteCarloSettings = MonteCarloSettings()) -> dict:
     """One Monte-Carlo row: the corrected design and its in-diagram baselines (no_dob, pd: same
     learned reference, same true arm) on a sampled scenario, then the paper baselines on the same
-    scenario. Never raises: an unexpected exception is recorded as status "crash" (a bug)."""
+    scenario (the paper-DOB one replays the certified run's Cartesian side: the same learned loop,
+    ``diagrams.replay``). Never raises: an unexpected exception is recorded as status "crash" (a bug)."""
     config, row = sample_scenario(seed, settings)
     start = time.perf_counter()
     try:

@@ -2,8 +2,9 @@
 
 Split by concern: the divergence guard and progress are in :mod:`diagrams.monitor`, result types
 and metrics in :mod:`diagrams.metrics`, CSV/JSON writers in :mod:`diagrams.writers`, the
-calibration loop of :func:`run_full` in :mod:`diagrams.calibration`. The public names of those
-modules are re-exported here.
+calibration loop of :func:`run_full` in :mod:`diagrams.calibration`, the joint loops on a recording
+of their Cartesian side in :mod:`diagrams.replay`. The public names of the first four modules are
+re-exported here.
 
 Logs are read from :class:`VectorLogSink` s publishing at period T: the sample at t = kT is taken
 before the discrete updates at kT, i.e. it shows x(k), fe(k), Lbar(k) of the same tick.
