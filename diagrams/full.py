@@ -140,7 +140,8 @@ def wire_joint_loop(builder: DiagramBuilder, T: float, name: str, plant, control
     stage) and the disturbance torque on its generalised-force port. Every robot uses this wiring."""
     builder.Connect(plant.get_state_output_port(), interaction.GetInputPort("state"))
     builder.Connect(measured_force, interaction.GetInputPort("interaction_force"))
-    builder.Connect(held_force.get_output_port(), tip_force.GetInputPort("interaction_force"))
+    if not builder.IsConnectedOrExported(tip_force.GetInputPort("interaction_force")):   # shared by loops
+        builder.Connect(held_force.get_output_port(), tip_force.GetInputPort("interaction_force"))
     builder.Connect(tip_force.GetOutputPort("spatial_forces"), plant.get_applied_spatial_force_input_port())
     builder.Connect(disturbance.get_output_port(0), plant.get_applied_generalized_force_input_port())
     builder.Connect(plant.get_state_output_port(), controller.GetInputPort("state"))
@@ -159,7 +160,9 @@ def wire_joint_loop(builder: DiagramBuilder, T: float, name: str, plant, control
 
 
 def _add_joint_loop(builder: DiagramBuilder, config: ScenarioConfig, name: str, controller,
-                    reference: JointReference, measured_force, held_force, disturbance, visual: bool):
+                    reference: JointReference, measured_force, held_force, disturbance, visual: bool,
+                    tip_force: TipSpatialForce | None = None):
+    """One loop; ``tip_force``: a tip-force block to share (used when it matches this plant's tip)."""
     T = config.T
     if visual:
         plant, scene_graph = add_arm_to_builder(builder, config.arm, 0.0)
@@ -170,12 +173,15 @@ def _add_joint_loop(builder: DiagramBuilder, config: ScenarioConfig, name: str, 
     plant.SetDefaultPositions(np.asarray(config.arm.q0, dtype=float))   # q(0), at rest
     controller = builder.AddNamedSystem(f"controller_{name}", controller)
     # tau_e = J(q)^T fe twice, equal at t = kT (see wire_joint_loop); the tip-force block depends only
-    # on the held force, so it runs once per sample and sub-steps never re-run the learner
+    # on the held force, so it runs once per sample and sub-steps never re-run the learner. The
+    # loops' plants are copies of one arm: one block serves every plant whose tip is the same body
+    # index and point (one Python call per sample instead of one per loop)
     interaction = builder.AddNamedSystem(f"interaction_torque_{name}", InteractionTorque(config.arm.lengths))
-    tip_force = builder.AddNamedSystem(f"tip_force_{name}", TipSpatialForce(plant))
+    if tip_force is None or not tip_force.matches(plant):
+        tip_force = builder.AddNamedSystem(f"tip_force_{name}", TipSpatialForce(plant))
     loop = wire_joint_loop(builder, T, name, plant, controller, interaction, tip_force, reference, measured_force,
                            held_force, disturbance)
-    return loop, scene_graph
+    return loop, scene_graph, tip_force
 
 
 def add_reference_source(builder: DiagramBuilder, config: ScenarioConfig, learned: CartesianLoop):
@@ -255,14 +261,15 @@ def add_joint_loops(builder: DiagramBuilder, config: ScenarioConfig, design, mod
     # the PD baseline always compensates gravity with the nominal arm (the paper preset's model has
     # only a constant G_hat)
     pd_gravity = nominal_model(config).gravity_torque if isinstance(design, PresetGains) else model.gravity_torque
-    loops, scene_graphs = {}, []
+    loops, scene_graphs, tip_force = {}, [], None
     for index, name in enumerate(controllers):
         if name == "pd":
             controller = PdGravityController(pd_gravity, config.T, config.pd.Kp, config.pd.Kd)
         else:
             controller = DobController.from_design(design, model, T=config.T, use_observer=(name == "dob"))
-        loops[name], scene_graph = _add_joint_loop(builder, config, name, controller, reference, measured_force,
-                                                   held_force, disturbance, visual=(index == 0))
+        loops[name], scene_graph, tip_force = _add_joint_loop(builder, config, name, controller, reference,
+                                                              measured_force, held_force, disturbance,
+                                                              visual=(index == 0), tip_force=tip_force)
         scene_graphs.append(scene_graph)
     return loops, next((graph for graph in scene_graphs if graph is not None), None)
 

@@ -32,15 +32,17 @@ class Progress:
         self.stream = stream if stream is not None else sys.stderr
         self._start = time.perf_counter()
         self._last = -np.inf
-        self._last_simulated: float | None = None
+        self._last_simulated: str | None = None
 
     def __call__(self, simulated: float, force: bool = False) -> None:
-        if self.quiet or simulated == self._last_simulated:   # the final forced line, once
+        # the final forced line, once: compared as printed (the chunks' sum may differ from the
+        # duration in the last digits)
+        if self.quiet or f"{simulated:8.1f}" == self._last_simulated:
             return
         now = time.perf_counter()
         if not force and now - self._last < self.interval:
             return
-        self._last, self._last_simulated = now, simulated
+        self._last, self._last_simulated = now, f"{simulated:8.1f}"
         elapsed = now - self._start
         fraction = min(max(simulated / self.total, 0.0), 1.0) if self.total > 0 else 1.0
         eta = elapsed * (1.0 - fraction) / fraction if fraction > 0 else float("nan")

@@ -181,6 +181,13 @@ class TipSpatialForce(LeafSystem):
             "spatial_forces", lambda: AbstractValue.Make([ExternallyAppliedSpatialForce()]), self._calc,
             prerequisites_of_calc={self._force.ticket()})
 
+    def matches(self, plant, model_instance=None) -> bool:
+        """Whether this block's force also applies to ``plant``'s tip (same body index and point):
+        copies of one arm can share one block."""
+        frame = tip_frame(plant, model_instance)
+        return (frame.body().index() == self.body_index
+                and np.array_equal(np.asarray(frame.GetFixedPoseInBodyFrame().translation(), float), self.p_BoTip_B))
+
     def _calc(self, context: Context, output) -> None:
         fe = self._force.Eval(context)
         force = ExternallyAppliedSpatialForce()

@@ -242,3 +242,29 @@ def test_tip_spatial_force_is_computed_once_per_held_sample():
     stages = simulator.get_integrator().get_num_derivative_evaluations()
     assert stages > 300, stages                    # the plant's dynamics ran at several stages per sample
     assert len(calls) <= 101 + 2                   # the force was formed once per sample
+
+
+def test_one_tip_force_block_serves_every_loop_of_the_full_diagram():
+    # the three plants are copies of one arm: one TipSpatialForce feeds them all (the block maps fe to
+    # J(q)^T fe on each plant: test_tip_spatial_force_applies_closed_form_jacobian_transpose)
+    from diagrams.config import ScenarioConfig
+    from diagrams.full import build_full_diagram, design_controller, nominal_model
+    from systems.reference import TipSpatialForce
+
+    config = ScenarioConfig(duration=0.2)
+    model = nominal_model(config)
+    diagram, handles = build_full_diagram(config, design_controller(config, model, 1.0, 0.58), model)
+    blocks = [system for system in diagram.GetSystems() if isinstance(system, TipSpatialForce)]
+    assert len(blocks) == 1
+    assert blocks[0].matches(handles.loops["pd"].plant) and blocks[0].matches(handles.loops["dob"].plant)
+    simulator = Simulator(diagram)
+    simulator.AdvanceTo(0.15)
+    root = simulator.get_context()
+    held = diagram.GetSubsystemByName("held_interaction_force")
+    fe = held.get_output_port().Eval(held.GetMyContextFromRoot(root))
+    assert np.any(fe != 0.0)
+    for loop in handles.loops.values():
+        forces = loop.plant.get_applied_spatial_force_input_port().Eval(loop.plant.GetMyContextFromRoot(root))
+        assert len(forces) == 1 and forces[0].body_index == blocks[0].body_index
+        np.testing.assert_array_equal(forces[0].F_Bq_W.translational(), [fe[0], fe[1], 0.0])
+        np.testing.assert_array_equal(forces[0].p_BoBq_B, blocks[0].p_BoTip_B)
