@@ -166,11 +166,15 @@ def build_floor_diagram(config: ScenarioConfig, controllers=("dob", "no_dob", "p
         builder.Connect(smoother_next.get_output_port(), next_in[0])
         _held(builder, "joint_reference_memory", T, 4, reference.get_output_port())   # ~ [q_r(k-1), started]
         LogVectorOutput(reference.get_output_port(), builder, T)
+        # q_bar_r(k+1) sampled at kT for its logger (diagrams.full.add_cartesian_side)
+        LogVectorOutput(_held(builder, "next_reference_sample", T, 4, next_reference.get_output_port())
+                        .get_output_port(), builder, T)
         disturbance = add_joint_disturbance(builder, config)
         held_force = builder.AddNamedSystem("held_interaction_force", ZeroOrderHold(T, n))
         builder.Connect(force.get_output_port(), held_force.get_input_port())
         model = nominal_model(config)
         g0 = model.gravity_torque(q0)
+        tip_force = None        # one block for every plant, as in diagrams.full
         for name in controllers:
             plant = builder.AddNamedSystem(f"plant_{name}", build_arm_plant(config.arm, 0.0))
             plant.SetDefaultPositions(q0)
@@ -178,11 +182,12 @@ def build_floor_diagram(config: ScenarioConfig, controllers=("dob", "no_dob", "p
             builder.Connect(plant.get_state_output_port(), it_in[0])
             builder.Connect(force.get_output_port(), it_in[1])
             # the tip force as a constant spatial force (Drake still forms J^T F at every stage)
-            tip = TipSpatialForce(plant)
-            spatial = ExternallyAppliedSpatialForce()
-            spatial.body_index, spatial.p_BoBq_B = tip.body_index, tip.p_BoTip_B
-            spatial.F_Bq_W = SpatialForce(np.zeros(3), np.array([0.01, 0.01, 0.0]))
-            tip_force = builder.AddNamedSystem(f"tip_force_{name}", ConstantValueSource(AbstractValue.Make([spatial])))
+            if tip_force is None:
+                tip = TipSpatialForce(plant)
+                spatial = ExternallyAppliedSpatialForce()
+                spatial.body_index, spatial.p_BoBq_B = tip.body_index, tip.p_BoTip_B
+                spatial.F_Bq_W = SpatialForce(np.zeros(3), np.array([0.01, 0.01, 0.0]))
+                tip_force = builder.AddNamedSystem("tip_force", ConstantValueSource(AbstractValue.Make([spatial])))
             builder.Connect(tip_force.get_output_port(), plant.get_applied_spatial_force_input_port())
             builder.Connect(disturbance.get_output_port(0), plant.get_applied_generalized_force_input_port())
             # controller: held [torque, F_hat, saturation, xi_e (, b)] from a PD law around q0 with
