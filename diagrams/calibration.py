@@ -307,14 +307,23 @@ def _paper_preset_run(config, controllers, include_lqr: bool, quiet: bool, recor
 
 
 def run_full(config, controllers=None, include_lqr: bool = True, quiet: bool = True, max_redesigns: int = 2,
-             recording=None) -> FullResult:
+             recording=None, parallel: bool = False) -> FullResult:
     """Calibrate the DOB bounds on another episode, design, run the full scenario and check the
     certificate's hypotheses on it (module docstring); ``result.calibration`` records every step.
 
     ``recording``: the Cartesian side of this scenario's run (``FullResult.recording`` of a run of
     the same scenario with other joint-side settings, e.g. another DOB design or the paper preset;
     ``diagrams.replay.CartesianRecording.check``): the run replays it instead of simulating it again
-    (the calibration episode is another episode and is recorded on its own)."""
+    (the calibration episode is another episode and is recorded on its own).
+
+    ``parallel``: record this scenario's Cartesian side in a second process while the calibration
+    runs here (:class:`diagrams.replay.ParallelRecording`), then replay it; the logs are those of
+    the live run bit for bit (tests/test_replay.py). For a machine with a core to spare (the
+    paper's main job); a pool of scenario workers should leave it off."""
+    if parallel and recording is None and config.dob.preset != "paper":
+        from diagrams.replay import ParallelRecording
+
+        recording = ParallelRecording(config, include_lqr)
     if config.dob.preset == "paper":
         return _paper_preset_run(config, controllers, include_lqr, quiet, recording)
     return run_calibrated(config, two_link_target(config), controllers, include_lqr, quiet, max_redesigns,
@@ -332,6 +341,8 @@ def run_calibrated(config, target: CalibrationTarget, controllers=None, include_
     episode = CalibrationEpisode(config, target, quiet)
     bounds = _initial_bounds(config, target, episode)
     design, reason = _calibrated_design(config, target, bounds, episode, max_redesigns)
+    if hasattr(recording, "result"):          # recorded in parallel (run_full(parallel=True))
+        recording = recording.result()
     if recording is None:
         result = target.run_once(config, design, controllers, include_lqr, quiet, label=label)
     else:

@@ -241,3 +241,37 @@ def replay_once(config, design, model, recording: CartesianRecording, controller
 
 def _raise_end(context) -> None:
     raise _RecordingEnds()
+
+
+class ParallelRecording:
+    """:func:`record_cartesian` of ``config`` (with the LQR twin) in a second process, started now
+    and collected by :meth:`result`: on a machine with a free core, the certified run's Cartesian
+    side is simulated while this process runs the calibration loop (whose episode is another one).
+
+    :meth:`result` returns the :class:`CartesianRecording`, or ``None`` when the worker could not
+    deliver it (it could not start, crashed, or its recording does not pickle): the caller then runs
+    the scenario live. The worker prints no progress (its lines would interleave with this
+    process's); the replay that follows prints its own.
+    """
+
+    def __init__(self, config, include_lqr: bool = True):
+        import concurrent.futures
+        import multiprocessing
+
+        self.include_lqr = include_lqr
+        try:
+            self._pool = concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
+            self._future = self._pool.submit(record_cartesian, config, None, include_lqr, True,
+                                             "full scenario (Cartesian side, recorded in parallel)")
+        except (OSError, RuntimeError):
+            self._pool = self._future = None
+
+    def result(self) -> CartesianRecording | None:
+        if self._future is None:
+            return None
+        try:
+            return self._future.result()
+        except Exception:   # noqa: BLE001 - any failure of the worker: the caller runs live
+            return None
+        finally:
+            self._pool.shutdown()

@@ -154,7 +154,9 @@ def _reproduce(args: argparse.Namespace, config: ScenarioConfig, out: Path) -> i
         sections["timing"] = {"cartesian_wall_s": result.wall_s}
         diagram = build_cartesian_diagram(config)[0]
     else:
-        full = run_full(config, quiet=args.quiet)
+        # the certified run's Cartesian side is simulated on the second core during the calibration
+        # (docs/decisions.md: "The main job records in parallel")
+        full = run_full(config, quiet=args.quiet, parallel=True)
         result = full.cartesian
         fig6_joint_positions(full, out / "fig6_joint_positions.png")
         fig7_joint_errors(full, out / "fig7_joint_errors.png")
@@ -169,7 +171,7 @@ def _reproduce(args: argparse.Namespace, config: ScenarioConfig, out: Path) -> i
         else:
             sections["lmi"] = {"status": "none: dob.preset = 'paper' (printed gains, no LMI)", **full.design.summary()}
         sections["timing"] = {"full_wall_s": full.wall_s}
-        diagram = build_full_diagram(config, full.design, full.model)[0]   # the diagram that ran, for its picture
+        diagram = build_full_diagram(config, full.design, full.model)[0]   # the scenario's diagram, for its picture
         controller_only = build_full_diagram(config, full.design, full.model, ("dob",), include_lqr=False)[0]
         write_diagram_picture(controller_only, out, "diagram_controller")   # the paper's Figure 1
         if args.meshcat:

@@ -174,3 +174,34 @@ def test_a_recording_of_another_scenario_is_refused(design_and_model):
     # the joint side may differ: another arm, other faults, another DOB configuration
     joint_side = dataclasses.replace(config, faults=FaultConfig(), arm=dataclasses.replace(config.arm, masses=(1.2, 0.8)))
     assert replay_once(joint_side, design, model, recording, ("dob",), include_lqr=False).loops["dob"].q.shape == (101, 2)
+
+
+def test_parallel_recording_gives_the_live_run(monkeypatch):
+    # run_full(parallel=True): the certified run's Cartesian side is recorded in a second process
+    # during the calibration and replayed; every result equals the one-process live run's
+    config = ScenarioConfig(duration=4.0)
+    live = run_full(config)
+    parallel = run_full(config, parallel=True)
+    assert parallel.calibration == live.calibration and parallel.metrics == live.metrics
+    assert_same_loops(live, parallel)
+    for loop in ("learned", "lqr"):
+        a, b = getattr(live.cartesian, loop), getattr(parallel.cartesian, loop)
+        for field in ("position", "force", "gain", "cost_to_go"):
+            assert np.array_equal(getattr(a, field), getattr(b, field)), (loop, field)
+    assert parallel.cartesian.metrics == live.cartesian.metrics
+
+
+def test_parallel_recording_falls_back_to_the_live_run_when_the_worker_fails(monkeypatch):
+    import diagrams.replay as replay
+
+    class Broken(replay.ParallelRecording):
+        def __init__(self, config, include_lqr=True):
+            self._pool = self._future = None          # as if the worker could not start
+
+    monkeypatch.setattr(replay, "ParallelRecording", Broken)
+    config = ScenarioConfig(duration=3.0)
+    stream = io.StringIO()
+    with contextlib.redirect_stderr(stream):
+        result = run_full(config, quiet=False, parallel=True)
+    assert "[full scenario]" in {line.split("]")[0] + "]" for line in stream.getvalue().splitlines()}
+    assert_same_loops(run_full(config), result)
