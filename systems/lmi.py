@@ -112,15 +112,37 @@ def vertex_lmi(columns: list[tuple[np.ndarray, np.ndarray, np.ndarray]], Q1: np.
 
     ``columns``: one ``(L_j, Cxi_j, Cw_j)`` per signal, in the order xi, w~, w, [delta], [e]: its
     diagonal block and its entries in the xi(k+1) row (in Q1 coordinates) and the w~(k+1) row
-    (multiplied by P2). Used by the program and by the numpy check alike.
+    (multiplied by P2). Used by the program and by the numpy check alike. Any block may be a stack
+    ``(k, rows, cols)`` (the program evaluates all its probes at once, :func:`_affine_lmis`); the
+    result is then a stack of ``k`` LMIs.
     """
-    L = block_diag(*[column[0] for column in columns])
-    C = np.vstack([np.hstack([column[1] for column in columns]), np.hstack([column[2] for column in columns])])
-    return np.block([[L, C.T], [C, block_diag(Q1, P2)]])
+    L = _block_diag(*[column[0] for column in columns])
+    C = _block([[column[1] for column in columns], [column[2] for column in columns]])
+    return _block([[L, _T(C)], [C, _block_diag(Q1, P2)]])
+
+
+def _T(matrix: np.ndarray) -> np.ndarray:
+    """Transpose of a matrix or of each matrix of a stack ``(..., rows, cols)``."""
+    return np.swapaxes(matrix, -1, -2)
+
+
+def _block(rows: list[list[np.ndarray]]) -> np.ndarray:
+    """``np.block`` of matrices and stacks of matrices: 2-D blocks are repeated along the stack."""
+    blocks = [np.asarray(block, dtype=float) for row in rows for block in row]
+    lead = np.broadcast_shapes(*[block.shape[:-2] for block in blocks])
+    return np.block([[np.broadcast_to(block, lead + np.shape(block)[-2:]) for block in row] for row in rows])
+
+
+def _block_diag(*blocks: np.ndarray) -> np.ndarray:
+    """Block-diagonal matrix (or stack of them, see :func:`_block`) of square or rectangular blocks."""
+    rows = [block.shape[-2] for block in blocks]
+    cols = [block.shape[-1] for block in blocks]
+    return _block([[block if i == j else np.zeros((rows[i], cols[j])) for j, block in enumerate(blocks)]
+                   for i in range(len(blocks))])
 
 
 def _sym(matrix: np.ndarray) -> np.ndarray:
-    return 0.5 * (matrix + matrix.T)
+    return 0.5 * (matrix + _T(matrix))
 
 
 def _min_eig(matrix: np.ndarray) -> float:
@@ -470,18 +492,24 @@ class _Layout:
         self.size += 1
 
     def unpack(self, x: np.ndarray) -> dict:
+        """The named matrices and scalars of ``x`` (size,); of a stack ``x`` (k, size): stacks
+        ``(k, rows, cols)`` of matrices and ``(k, 1, 1)`` of scalars (they broadcast like a scalar)."""
+        if np.ndim(x) == 1:
+            return {name: float(value[0, 0, 0]) if self.entries[name][0] == "scalar" else value[0]
+                    for name, value in self.unpack(np.asarray(x)[None, :]).items()}
+        k = x.shape[0]
         out = {}
         for name, entry in self.entries.items():
             if entry[0] == "sym":
                 _, n, start, iu = entry
-                M = np.zeros((n, n))
-                M[iu] = x[start:start + len(iu[0])]
-                out[name] = M + np.triu(M, 1).T
+                M = np.zeros((k, n, n))
+                M[:, iu[0], iu[1]] = x[:, start:start + len(iu[0])]
+                out[name] = M + _T(np.triu(M, 1))
             elif entry[0] == "full":
                 _, shape, start = entry
-                out[name] = x[start:start + shape[0] * shape[1]].reshape(shape)
+                out[name] = x[:, start:start + shape[0] * shape[1]].reshape((k,) + shape)
             else:
-                out[name] = float(x[entry[1]])
+                out[name] = x[:, entry[1]].reshape(k, 1, 1)
         return out
 
     def index(self, name: str) -> int:
@@ -492,19 +520,19 @@ def _affine_lmis(layout: _Layout, assemble: Callable[[dict], list[np.ndarray]]) 
     """Turn an affine matrix-valued function of the decision vector into Drake ``F`` lists.
 
     ``assemble(vars) -> [M_1(x), ...]`` must be affine in ``x``; each ``M_j = F0 + sum x_i F_i`` is
-    recovered by probing with unit vectors. Returns, per matrix, ``(F list, indices of x used)``.
+    recovered by probing with the zero vector and the unit vectors, all in one call: ``vars`` holds
+    stacks over the ``1 + size`` probes (:meth:`_Layout.unpack`), so ``assemble`` must broadcast
+    (``@``, ``_block``, ``_T``). ``F0 = M_j(0)``, ``F_i = M_j(e_i) - M_j(0)``, both symmetrised.
+    Returns, per matrix, ``(F list, indices of x used)``.
     """
-    zero = np.zeros(layout.size)
-    base = assemble(layout.unpack(zero))
-    probes = []
-    for i in range(layout.size):
-        e = zero.copy()
-        e[i] = 1.0
-        probes.append([M - M0 for M, M0 in zip(assemble(layout.unpack(e)), base)])
+    probes = np.vstack([np.zeros((1, layout.size)), np.eye(layout.size)])
     out = []
-    for j, M0 in enumerate(base):
-        used = [i for i in range(layout.size) if np.any(probes[i][j] != 0.0)]
-        out.append(([_sym(M0)] + [_sym(probes[i][j]) for i in used], np.array(used, dtype=int)))
+    for M in assemble(layout.unpack(probes)):
+        M = np.broadcast_to(M, (len(probes),) + M.shape[-2:])
+        delta = M[1:] - M[0]
+        used = np.flatnonzero(np.any(delta != 0.0, axis=(1, 2)))
+        F = _sym(np.concatenate([M[:1], delta[used]]))
+        out.append((list(F), used))
     return out
 
 
@@ -577,17 +605,17 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, polish_
             columns = [(lam * Q1, A1, np.zeros((r, N))), (lam * P2, Y2, Aw)]
             columns += [(block, Y3 if xi_entry is None else xi_entry, w_entry) for block, xi_entry, w_entry in inputs]
             M = vertex_lmi(columns, Q1, P2)
-            mats.append(M - shift(M.shape[0]))
+            mats.append(M - shift(M.shape[-1]))
         # linear region of the saturation lemma, divided by its margin s_i (Lemma 4.2, eq. 54)
         for i in range(n):
-            row_x = X2[i:i + 1, :] / sc.s[i]
+            row_x = X2[..., i:i + 1, :] / sc.s[i]
             row_w = sc.c_rows[i:i + 1, :] / sc.s[i]
-            M = np.block([
+            M = _block([
                 [np.ones((1, 1)), row_x, row_w],
-                [row_x.T, Q1, np.zeros((N, r))],
+                [_T(row_x), Q1, np.zeros((N, r))],
                 [row_w.T, np.zeros((r, N)), P2],
             ])
-            mats.append(M - shift(M.shape[0]))
+            mats.append(M - shift(M.shape[-1]))
         # performance: Cz Q1 Cz' <= gamma I
         M = v["gamma"] * np.eye(p) - sc.Cz @ Q1 @ sc.Cz.T
         mats.append(M - shift(p))
@@ -597,7 +625,7 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, polish_
         # initial errors in the ellipsoid: [[1 - w0' P2 w0, xi0'], [xi0, Q1]] >= 0
         for row in sc.initial:
             xi0, w0 = row[:N, None], row[N:, None]
-            mats.append(np.block([[1.0 - w0.T @ P2 @ w0, xi0.T], [xi0, Q1]]))
+            mats.append(_block([[1.0 - w0.T @ P2 @ w0, xi0.T], [xi0, Q1]]))
         return mats
 
     prog, x = _lmi_program(layout, assemble, keep_constant=False)
@@ -1069,14 +1097,14 @@ def theorem_5_1(Phi, Gamma, Wf, Uf, K2, V2, eps: float = 1e-6, solver: str = "cl
             Y3 = Y2 + Uf
             Aw = P2 @ Wf + X3 @ Uf
             zNr, zrN, zrr = np.zeros((N, r)), np.zeros((r, N)), np.zeros((r, r))
-            S4 = np.block([
-                [-Q1, zNr, zNr, T1.T, zNr],
-                [zrN, -P2, zrr, Y2.T, Aw.T],
+            S4 = _block([
+                [-Q1, zNr, zNr, _T(T1), zNr],
+                [zrN, -P2, zrr, Y2.T, _T(Aw)],
                 [zrN, zrr, zrr, Y3.T, zrr],
                 [T1, Y2, Y3, -Q1, zNr],
                 [zrN, Aw, zrr, zrN, -P2],
             ])
-            mats.append(-S4 - eps * np.eye(S4.shape[0]))     # -S4 - eps I >= 0  <=>  S4 <= -eps I
+            mats.append(-S4 - eps * np.eye(S4.shape[-1]))     # -S4 - eps I >= 0  <=>  S4 <= -eps I
         mats.append(Q1 - eps * np.eye(N))
         mats.append(P2 - eps * np.eye(r))
         return mats
