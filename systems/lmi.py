@@ -45,13 +45,13 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
+from typing import Sequence
 
 import numpy as np
-from scipy.linalg import block_diag
 from scipy.optimize import minimize_scalar
 
 from systems.dob import DobGains
+from systems.lmi_program import Layout, block, block_diag, lmi_program, sym, transpose
 from systems.validation import (
     require_choice,
     require_finite,
@@ -113,40 +113,16 @@ def vertex_lmi(columns: list[tuple[np.ndarray, np.ndarray, np.ndarray]], Q1: np.
     ``columns``: one ``(L_j, Cxi_j, Cw_j)`` per signal, in the order xi, w~, w, [delta], [e]: its
     diagonal block and its entries in the xi(k+1) row (in Q1 coordinates) and the w~(k+1) row
     (multiplied by P2). Used by the program and by the numpy check alike. Any block may be a stack
-    ``(k, rows, cols)`` (the program evaluates all its probes at once, :func:`_affine_lmis`); the
-    result is then a stack of ``k`` LMIs.
+    ``(k, rows, cols)`` (the program evaluates all its probes at once,
+    :func:`systems.lmi_program.affine_lmis`); the result is then a stack of ``k`` LMIs.
     """
-    L = _block_diag(*[column[0] for column in columns])
-    C = _block([[column[1] for column in columns], [column[2] for column in columns]])
-    return _block([[L, _T(C)], [C, _block_diag(Q1, P2)]])
-
-
-def _T(matrix: np.ndarray) -> np.ndarray:
-    """Transpose of a matrix or of each matrix of a stack ``(..., rows, cols)``."""
-    return np.swapaxes(matrix, -1, -2)
-
-
-def _block(rows: list[list[np.ndarray]]) -> np.ndarray:
-    """``np.block`` of matrices and stacks of matrices: 2-D blocks are repeated along the stack."""
-    blocks = [np.asarray(block, dtype=float) for row in rows for block in row]
-    lead = np.broadcast_shapes(*[block.shape[:-2] for block in blocks])
-    return np.block([[np.broadcast_to(block, lead + np.shape(block)[-2:]) for block in row] for row in rows])
-
-
-def _block_diag(*blocks: np.ndarray) -> np.ndarray:
-    """Block-diagonal matrix (or stack of them, see :func:`_block`) of square or rectangular blocks."""
-    rows = [block.shape[-2] for block in blocks]
-    cols = [block.shape[-1] for block in blocks]
-    return _block([[block if i == j else np.zeros((rows[i], cols[j])) for j, block in enumerate(blocks)]
-                   for i in range(len(blocks))])
-
-
-def _sym(matrix: np.ndarray) -> np.ndarray:
-    return 0.5 * (matrix + _T(matrix))
+    L = block_diag(*[column[0] for column in columns])
+    C = block([[column[1] for column in columns], [column[2] for column in columns]])
+    return block([[L, transpose(C)], [C, block_diag(Q1, P2)]])
 
 
 def _min_eig(matrix: np.ndarray) -> float:
-    return float(np.linalg.eigvalsh(_sym(matrix))[0])
+    return float(np.linalg.eigvalsh(sym(matrix))[0])
 
 
 def _jacobi_min_eig(matrix: np.ndarray) -> float:
@@ -155,7 +131,7 @@ def _jacobi_min_eig(matrix: np.ndarray) -> float:
     Positive definiteness is invariant under congruence with a positive diagonal; the scaling makes
     the check meaningful when blocks are in very different units (rad vs rad/s vs N m).
     """
-    matrix = _sym(np.asarray(matrix, dtype=float))
+    matrix = sym(np.asarray(matrix, dtype=float))
     diagonal = np.diag(matrix)
     if np.any(diagonal <= 0.0):      # a non-positive diagonal entry: not positive definite
         return min(_min_eig(matrix), float(np.min(diagonal)))
@@ -302,8 +278,8 @@ def _vertex_conditions(d: "DobDesign", Q1: np.ndarray) -> tuple[list[float], lis
         inputs.append((d.mu_d * np.eye(r), np.zeros((N, r)), -np.eye(r)))
     if d.ebar > 0.0:
         inputs.append((d.mu_e * np.eye(N), np.eye(N), -d.K3))
-    D = block_diag(lam * P1, lam * P2, *[block for block, _, _ in inputs])
-    D_evals, D_vecs = np.linalg.eigh(_sym(D))
+    D = block_diag(lam * P1, lam * P2, *[diagonal for diagonal, _, _ in inputs])
+    D_evals, D_vecs = np.linalg.eigh(sym(D))
     D_inv_sqrt = D_vecs @ np.diag(1.0 / np.sqrt(np.maximum(D_evals, 1e-300))) @ D_vecs.T
 
     lmi_mins, diss, radii = [], [], []
@@ -373,7 +349,7 @@ def _check_design(d: "DobDesign", tol: float = 0.0) -> tuple[Certificate, list[s
             failures.append(
                 f"linear region of joint {i}: |V1 xi + V2 F_hat| can reach {reach:.4f} > tau_max[{i}] = {d.tau_max[i]:g}"
             )
-    bound = math.sqrt(max(0.0, float(np.linalg.eigvalsh(_sym(d.Cz @ Q1 @ d.Cz.T))[-1])))
+    bound = math.sqrt(max(0.0, float(np.linalg.eigvalsh(sym(d.Cz @ Q1 @ d.Cz.T))[-1])))
     if bound > d.bound * (1.0 + 1e-6) + 1e-12:
         failures.append(f"performance bound: recomputed {bound:.6g} exceeds the reported bound {d.bound:.6g}")
     levels = []
@@ -471,71 +447,6 @@ class DobDesign(DobGains):
 # ----------------------------------------------------------------------------------------------
 
 
-class _Layout:
-    """Decision vector layout: symmetric matrices by their upper triangles, then full matrices, scalars."""
-
-    def __init__(self):
-        self.size = 0
-        self.entries: dict[str, tuple] = {}
-
-    def add_sym(self, name: str, n: int):
-        iu = np.triu_indices(n)
-        self.entries[name] = ("sym", n, self.size, iu)
-        self.size += len(iu[0])
-
-    def add_full(self, name: str, rows: int, cols: int):
-        self.entries[name] = ("full", (rows, cols), self.size)
-        self.size += rows * cols
-
-    def add_scalar(self, name: str):
-        self.entries[name] = ("scalar", self.size)
-        self.size += 1
-
-    def unpack(self, x: np.ndarray) -> dict:
-        """The named matrices and scalars of ``x`` (size,); of a stack ``x`` (k, size): stacks
-        ``(k, rows, cols)`` of matrices and ``(k, 1, 1)`` of scalars (they broadcast like a scalar)."""
-        if np.ndim(x) == 1:
-            return {name: float(value[0, 0, 0]) if self.entries[name][0] == "scalar" else value[0]
-                    for name, value in self.unpack(np.asarray(x)[None, :]).items()}
-        k = x.shape[0]
-        out = {}
-        for name, entry in self.entries.items():
-            if entry[0] == "sym":
-                _, n, start, iu = entry
-                M = np.zeros((k, n, n))
-                M[:, iu[0], iu[1]] = x[:, start:start + len(iu[0])]
-                out[name] = M + _T(np.triu(M, 1))
-            elif entry[0] == "full":
-                _, shape, start = entry
-                out[name] = x[:, start:start + shape[0] * shape[1]].reshape((k,) + shape)
-            else:
-                out[name] = x[:, entry[1]].reshape(k, 1, 1)
-        return out
-
-    def index(self, name: str) -> int:
-        return self.entries[name][1]
-
-
-def _affine_lmis(layout: _Layout, assemble: Callable[[dict], list[np.ndarray]]) -> list[tuple[list[np.ndarray], np.ndarray]]:
-    """Turn an affine matrix-valued function of the decision vector into Drake ``F`` lists.
-
-    ``assemble(vars) -> [M_1(x), ...]`` must be affine in ``x``; each ``M_j = F0 + sum x_i F_i`` is
-    recovered by probing with the zero vector and the unit vectors, all in one call: ``vars`` holds
-    stacks over the ``1 + size`` probes (:meth:`_Layout.unpack`), so ``assemble`` must broadcast
-    (``@``, ``_block``, ``_T``). ``F0 = M_j(0)``, ``F_i = M_j(e_i) - M_j(0)``, both symmetrised.
-    Returns, per matrix, ``(F list, indices of x used)``.
-    """
-    probes = np.vstack([np.zeros((1, layout.size)), np.eye(layout.size)])
-    out = []
-    for M in assemble(layout.unpack(probes)):
-        M = np.broadcast_to(M, (len(probes),) + M.shape[-2:])
-        delta = M[1:] - M[0]
-        used = np.flatnonzero(np.any(delta != 0.0, axis=(1, 2)))
-        F = _sym(np.concatenate([M[:1], delta[used]]))
-        out.append((list(F), used))
-    return out
-
-
 @dataclass
 class _Scaled:
     Phi: np.ndarray
@@ -567,7 +478,7 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, polish_
     with_e = sc.E is not None
     joint = sc.K3_obs is None
     p = sc.Cz.shape[0]
-    layout = _Layout()
+    layout = Layout()
     layout.add_sym("Q1", N)
     layout.add_sym("P2", r)
     layout.add_full("X1", n, N)
@@ -610,9 +521,9 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, polish_
         for i in range(n):
             row_x = X2[..., i:i + 1, :] / sc.s[i]
             row_w = sc.c_rows[i:i + 1, :] / sc.s[i]
-            M = _block([
+            M = block([
                 [np.ones((1, 1)), row_x, row_w],
-                [_T(row_x), Q1, np.zeros((N, r))],
+                [transpose(row_x), Q1, np.zeros((N, r))],
                 [row_w.T, np.zeros((r, N)), P2],
             ])
             mats.append(M - shift(M.shape[-1]))
@@ -625,10 +536,10 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, polish_
         # initial errors in the ellipsoid: [[1 - w0' P2 w0, xi0'], [xi0, Q1]] >= 0
         for row in sc.initial:
             xi0, w0 = row[:N, None], row[N:, None]
-            mats.append(_block([[1.0 - w0.T @ P2 @ w0, xi0.T], [xi0, Q1]]))
+            mats.append(block([[1.0 - w0.T @ P2 @ w0, xi0.T], [xi0, Q1]]))
         return mats
 
-    prog, x = _lmi_program(layout, assemble, keep_constant=False)
+    prog, x = lmi_program(layout, assemble, keep_constant=False)
     i_mu_w = layout.index("mu_w")
     budget_vars = ([x[i_mu_w]] + ([x[layout.index("mu_d")]] if with_delta else [])
                    + ([x[layout.index("mu_e")]] if with_e else []))
@@ -643,23 +554,6 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, polish_
         prog.AddBoundingBoxConstraint(0.0, 1.0, x[i_t])
         prog.AddLinearCost([-1.0], 0.0, [x[i_t]])
     return prog, x, layout
-
-
-def _lmi_program(layout, assemble, keep_constant: bool):
-    """A ``MathematicalProgram`` over the packed variables of ``layout`` with one LMI per matrix of
-    ``assemble`` (affine in the variables, see :func:`_affine_lmis`). A matrix that uses no
-    variable is dropped, or with ``keep_constant`` kept visible to the solver (it is then feasible
-    only if already PSD)."""
-    from pydrake.solvers import MathematicalProgram
-
-    prog = MathematicalProgram()
-    x = prog.NewContinuousVariables(layout.size, "x")
-    for F, used in _affine_lmis(layout, assemble):
-        if len(used):
-            prog.AddLinearMatrixInequalityConstraint(list(F), x[used])
-        elif keep_constant:
-            prog.AddLinearMatrixInequalityConstraint([F[0], np.zeros_like(F[0])], x[:1])
-    return prog, x
 
 
 def _solve_once(sc: _Scaled, lam: float, eps: float, p2_floor: float, solver, polish_gamma: float | None = None):
@@ -931,19 +825,19 @@ def _recover_design(problem: _Problem, sol: dict, lam: float, scale: np.ndarray,
     V1 = np.linalg.solve(Q1s, sol["X2"].T).T @ S_inv
     K3 = wbar * np.linalg.solve(P2s, sol["X3"]) @ S_inv if p.K3_fixed is None else p.K3_fixed
     Q1 = S @ Q1s @ S
-    P1 = _sym(np.linalg.inv(Q1))
-    P2 = _sym(P2s) / wbar**2
+    P1 = sym(np.linalg.inv(Q1))
+    P2 = sym(P2s) / wbar**2
     mu_w = sol["mu_w"] / wbar**2
     mu_d = sol.get("mu_d", 0.0) / dbar**2 if dbar > 0 else 0.0
     mu_e = sol.get("mu_e", 0.0) / p.ebar**2 if p.ebar > 0 else 0.0
-    bound = math.sqrt(max(0.0, float(np.linalg.eigvalsh(_sym(p.Cz @ Q1 @ p.Cz.T))[-1])))
+    bound = math.sqrt(max(0.0, float(np.linalg.eigvalsh(sym(p.Cz @ Q1 @ p.Cz.T))[-1])))
     counts: dict[str, int] = {}
     for status in search.statuses:
         counts[status] = counts.get(status, 0) + 1
     design = DobDesign(
         K1=_frozen(K1), K2=_frozen(p.K2), K3=_frozen(K3), V1=_frozen(V1), V2=_frozen(p.V2),
         Wf=_frozen(p.Wf), Uf=_frozen(p.Uf), Phi=_frozen(p.Phi), Gamma=_frozen(p.Gamma),
-        Q1=_frozen(_sym(Q1)), P1=_frozen(P1), P2=_frozen(P2),
+        Q1=_frozen(sym(Q1)), P1=_frozen(P1), P2=_frozen(P2),
         lam=float(lam), mu_w=float(mu_w), mu_d=float(mu_d), wbar=wbar, dbar=dbar,
         tau_max=_frozen(p.tau_max), Cz=_frozen(p.Cz), bound=bound, solver=solver_name,
         solve_time_s=time.perf_counter() - start, n_solves=n_solves, k3_mode=p.k3_mode,
@@ -1078,7 +972,7 @@ def theorem_5_1(Phi, Gamma, Wf, Uf, K2, V2, eps: float = 1e-6, solver: str = "cl
     r = Wf.shape[0]
     eps = float(require_positive("eps", eps))
     solver_name = require_choice("solver", solver, SOLVERS)
-    layout = _Layout()
+    layout = Layout()
     layout.add_sym("Q1", N)
     layout.add_sym("P2", r)
     layout.add_full("X1", n, N)
@@ -1097,9 +991,9 @@ def theorem_5_1(Phi, Gamma, Wf, Uf, K2, V2, eps: float = 1e-6, solver: str = "cl
             Y3 = Y2 + Uf
             Aw = P2 @ Wf + X3 @ Uf
             zNr, zrN, zrr = np.zeros((N, r)), np.zeros((r, N)), np.zeros((r, r))
-            S4 = _block([
-                [-Q1, zNr, zNr, _T(T1), zNr],
-                [zrN, -P2, zrr, Y2.T, _T(Aw)],
+            S4 = block([
+                [-Q1, zNr, zNr, transpose(T1), zNr],
+                [zrN, -P2, zrr, Y2.T, transpose(Aw)],
                 [zrN, zrr, zrr, Y3.T, zrr],
                 [T1, Y2, Y3, -Q1, zNr],
                 [zrN, Aw, zrr, zrN, -P2],
@@ -1109,14 +1003,14 @@ def theorem_5_1(Phi, Gamma, Wf, Uf, K2, V2, eps: float = 1e-6, solver: str = "cl
         mats.append(P2 - eps * np.eye(r))
         return mats
 
-    prog, x = _lmi_program(layout, assemble, keep_constant=True)
+    prog, x = lmi_program(layout, assemble, keep_constant=True)
     result = _make_solver(solver_name).Solve(prog)
     status = result.get_solution_result()
     feasible = bool(result.is_success())
     if feasible:
         # never trust the status alone: check S4 < 0 at the returned point with numpy
         values = layout.unpack(np.asarray(result.GetSolution(x), dtype=float))
-        worst = max(float(np.linalg.eigvalsh(_sym(-M))[-1]) for M in assemble(values))
+        worst = max(float(np.linalg.eigvalsh(sym(-M))[-1]) for M in assemble(values))
         feasible = worst < 0.0
     return Theorem51Result(
         feasible=feasible,

@@ -36,28 +36,15 @@ import numpy as np
 
 from systems.dob import DobGains
 from systems.lmi import CertificateError, DobDesign, LmiInfeasibleError
+from systems.lmi_program import Layout, block, block_diag, lmi_program, sym, transpose
 
 __all__ = ["SectorDesign", "SectorCertificate", "design_dob_gains_sector", "sector_lmi_matrix"]
-
-
-def _sym(matrix: np.ndarray) -> np.ndarray:
-    return 0.5 * (matrix + matrix.T)
 
 
 def _scaled_min_eig(matrix: np.ndarray) -> float:
     """Min eigenvalue of ``D^-1/2 X D^-1/2`` with ``D = diag(X)`` (scale-free positivity test)."""
     d = np.sqrt(np.maximum(np.abs(np.diag(matrix)), 1e-300))
-    return float(np.linalg.eigvalsh(_sym(matrix / np.outer(d, d)))[0])
-
-
-def _blkdiag(*blocks: np.ndarray) -> np.ndarray:
-    size = sum(b.shape[0] for b in blocks)
-    out = np.zeros((size, size))
-    k = 0
-    for b in blocks:
-        out[k:k + b.shape[0], k:k + b.shape[0]] = b
-        k += b.shape[0]
-    return out
+    return float(np.linalg.eigvalsh(sym(matrix / np.outer(d, d)))[0])
 
 
 def sector_lmi_matrix(Phi, Gamma, Wf, Uf, K1, K2, K3, G, S, P1, P2, lam, mu_w, mu_d) -> np.ndarray:
@@ -66,14 +53,13 @@ def sector_lmi_matrix(Phi, Gamma, Wf, Uf, K1, K2, K3, G, S, P1, P2, lam, mu_w, m
     N, m = Gamma.shape
     r = Uf.shape[1]
     Y2 = Gamma @ K2 @ Uf
-    top = np.hstack([Phi + Gamma @ K1, Y2, Y2 + Uf, np.zeros((N, r)), -Gamma])
-    bottom = np.hstack([np.zeros((r, N)), Wf + K3 @ Uf, np.zeros((r, r)), -np.eye(r), np.zeros((r, m))])
-    M = np.vstack([top, bottom])
+    M = block([[Phi + Gamma @ K1, Y2, Y2 + Uf, np.zeros((N, r)), -Gamma],
+               [np.zeros((r, N)), Wf + K3 @ Uf, np.zeros((r, r)), -np.eye(r), np.zeros((r, m))]])
     S = np.diag(np.asarray(S, dtype=float))
-    W = _blkdiag(lam * P1, lam * P2, mu_w * np.eye(r), mu_d * np.eye(r), 2.0 * S)
+    W = block_diag(lam * P1, lam * P2, mu_w * np.eye(r), mu_d * np.eye(r), 2.0 * S)
     W[-m:, :N] = -S @ G
     W[:N, -m:] = -(S @ G).T
-    return _sym(W - M.T @ _blkdiag(P1, P2) @ M)
+    return sym(W - M.T @ block_diag(P1, P2) @ M)
 
 
 @dataclass(frozen=True)
@@ -125,7 +111,7 @@ class SectorDesign(DobGains):
         lmi_min = _scaled_min_eig(L)
         if not lmi_min > 0:
             failures.append(f"sector LMI W - M' Pbar M not positive definite (min scaled eigenvalue {lmi_min:.3e})")
-        positive = [float(np.linalg.eigvalsh(_sym(self.P1))[0]), float(np.linalg.eigvalsh(_sym(self.P2))[0]),
+        positive = [float(np.linalg.eigvalsh(sym(self.P1))[0]), float(np.linalg.eigvalsh(sym(self.P2))[0]),
                     float(np.min(self.Ssec)), self.mu_w, self.mu_d]
         if not (min(positive) > 0 and 0 < self.lam < 1):
             failures.append(f"P1, P2, S, mu_w, mu_d must be positive and 0 < lam < 1, got min eig P1 "
@@ -149,7 +135,7 @@ class SectorDesign(DobGains):
         observer = float(np.max(np.abs(np.linalg.eigvals(self.Wf + self.K3 @ self.Uf))))
         if not (closed < 1 and observer < 1):
             failures.append(f"spectral radius of Phi + Gamma K1 {closed:.5f}, of Wf + K3 Uf {observer:.5f} (must be < 1)")
-        bound = math.sqrt(max(0.0, float(np.linalg.eigvalsh(_sym(self.Cz @ Q1 @ self.Cz.T))[-1])))
+        bound = math.sqrt(max(0.0, float(np.linalg.eigvalsh(sym(self.Cz @ Q1 @ self.Cz.T))[-1])))
         if bound > self.bound * (1 + 1e-6) + 1e-12:
             failures.append(f"bound recomputed {bound:.6g} exceeds the reported {self.bound:.6g}")
         certificate = SectorCertificate(lmi_min, float(budget), tuple(margins), closed, observer,
@@ -188,62 +174,6 @@ class SectorDesign(DobGains):
 # ----------------------------------------------------------------------------------------------
 # synthesis (scaled coordinates: xi = Sx xi_s, w = wbar w_n, delta = dbar delta_n)
 # ----------------------------------------------------------------------------------------------
-class _Layout:
-    """Packing of the decision variables (symmetric: upper triangle) into one vector."""
-
-    def __init__(self):
-        self.slots, self.size = {}, 0
-
-    def add(self, name: str, shape: tuple, symmetric: bool = False, diagonal: bool = False):
-        count = shape[0] * (shape[0] + 1) // 2 if symmetric else shape[0] if diagonal else int(np.prod(shape))
-        self.slots[name] = (self.size, count, shape, symmetric, diagonal)
-        self.size += count
-
-    def unpack(self, x: np.ndarray) -> dict:
-        out = {}
-        for name, (start, count, shape, symmetric, diagonal) in self.slots.items():
-            values = x[start:start + count]
-            if symmetric:
-                M = np.zeros(shape)
-                M[np.triu_indices(shape[0])] = values
-                out[name] = M + np.triu(M, 1).T
-            elif diagonal:
-                out[name] = np.diag(values)
-            else:
-                out[name] = values.reshape(shape) if len(shape) > 0 else float(values[0])
-        return out
-
-
-def _program(layout: _Layout, matrices: list, vectors: list, objective: str):
-    """A Drake MathematicalProgram with one LMI per affine matrix function in ``matrices`` and
-    ``vector(x) >= 0`` for each affine vector function in ``vectors``; minimise ``objective``."""
-    from pydrake.solvers import MathematicalProgram
-
-    prog = MathematicalProgram()
-    x = prog.NewContinuousVariables(layout.size, "x")
-    zero = np.zeros(layout.size)
-    probes = [layout.unpack(zero)]
-    for i in range(layout.size):
-        e = zero.copy()
-        e[i] = 1.0
-        probes.append(layout.unpack(e))
-    for assemble in matrices:
-        F0 = _sym(assemble(probes[0]))
-        F, used = [F0], []
-        for i in range(layout.size):
-            Fi = _sym(assemble(probes[i + 1])) - F0
-            if np.any(Fi != 0.0):
-                F.append(Fi)
-                used.append(i)
-        prog.AddLinearMatrixInequalityConstraint(F, x[used])
-    for assemble in vectors:
-        b0 = np.atleast_1d(assemble(probes[0]))
-        A = np.column_stack([np.atleast_1d(assemble(p)) - b0 for p in probes[1:]])
-        prog.AddLinearConstraint(A, -b0, np.full(b0.size, np.inf), x)
-    prog.AddLinearCost(np.eye(layout.size)[layout.slots[objective][0]], 0.0, x)
-    return prog, x
-
-
 def _solve_at(data: dict, lam: float, solver, eps: float = 1e-7):
     """One synthesis at fixed ``lam``; the unpacked variables or None (infeasible)."""
     from pydrake.solvers import SolverOptions
@@ -252,41 +182,43 @@ def _solve_at(data: dict, lam: float, solver, eps: float = 1e-7):
     N, m = Gamma.shape
     r = Uf.shape[1]
     ratio_d = data["dbar"]
-    layout = _Layout()
-    layout.add("Q1", (N, N), symmetric=True)
-    layout.add("P2", (r, r), symmetric=True)
-    layout.add("Y", (m, N))
-    layout.add("X2", (m, N))
-    layout.add("U", (m,), diagonal=True)
-    layout.add("R", (m, m), symmetric=True)
-    layout.add("mu_w", ())
-    layout.add("mu_d", ())
-    layout.add("gz", ())
+    layout = Layout()
+    layout.add_sym("Q1", N)
+    layout.add_sym("P2", r)
+    layout.add_full("Y", m, N)
+    layout.add_full("X2", m, N)
+    layout.add_diag("U", m)
+    layout.add_sym("R", m)
+    for name in ("mu_w", "mu_d", "gz"):
+        layout.add_scalar(name)
     I_r = np.eye(r)
 
     def certificate(v):
         Q1, P2, Y, X2, U = v["Q1"], v["P2"], v["Y"], v["X2"], v["U"]
-        W = _blkdiag(lam * Q1, lam * P2, v["mu_w"] * I_r, v["mu_d"] * I_r, 2.0 * U)
-        W[-m:, :N] = X2 - Y
-        W[:N, -m:] = (X2 - Y).T
-        top = np.hstack([Phi @ Q1 + Gamma @ Y, Y2, Y3w, np.zeros((N, r)), -Gamma @ U])
-        bottom = np.hstack([np.zeros((r, N)), P2 @ AwF, np.zeros((r, r)), -ratio_d * P2, np.zeros((r, m))])
-        C = np.vstack([top, bottom])
-        big = np.block([[W, C.T], [C, _blkdiag(Q1, P2)]])
-        return big - eps * np.eye(big.shape[0])
+        W = block_diag(lam * Q1, lam * P2, v["mu_w"] * I_r, v["mu_d"] * I_r, 2.0 * U)
+        W[..., -m:, :N] = X2 - Y
+        W[..., :N, -m:] = transpose(X2 - Y)
+        C = block([[Phi @ Q1 + Gamma @ Y, Y2, Y3w, np.zeros((N, r)), -Gamma @ U],
+                   [np.zeros((r, N)), P2 @ AwF, np.zeros((r, r)), -ratio_d * P2, np.zeros((r, m))]])
+        big = block([[W, transpose(C)], [C, block_diag(Q1, P2)]])
+        return big - eps * np.eye(big.shape[-1])
 
-    def linear(v):   # the budget, R_ii <= 1 (region), S > 0, mu > 0
-        return np.concatenate([[1.0 - lam - v["mu_w"] - v["mu_d"]], 1.0 - np.diag(v["R"]),
-                               np.diag(v["U"]) - eps, [v["mu_w"] - eps, v["mu_d"] - eps]])
+    def linear(v):   # the budget, R_ii <= 1 (region), S > 0, mu > 0 (a row per probe of the stack v)
+        mu_w, mu_d = v["mu_w"][:, 0], v["mu_d"][:, 0]
+        return np.concatenate([1.0 - lam - mu_w - mu_d, 1.0 - np.diagonal(v["R"], axis1=1, axis2=2),
+                               np.diagonal(v["U"], axis1=1, axis2=2) - eps, mu_w - eps, mu_d - eps], axis=1)
 
     def region(v):   # every joint in one LMI: R >= D^-1 [X2 c] blkdiag(Q1, P2)^-1 [X2 c]' D^-1, R_ii <= 1
         Xs, cs = v["X2"] / s[:, None], c / s[:, None]
-        return np.block([[v["R"], Xs, cs], [Xs.T, v["Q1"], np.zeros((N, r))], [cs.T, np.zeros((r, N)), v["P2"]]])
+        return block([[v["R"], Xs, cs], [transpose(Xs), v["Q1"], np.zeros((N, r))], [cs.T, np.zeros((r, N)), v["P2"]]])
 
     def performance(v):
         return v["gz"] * np.eye(Cz.shape[0]) - Cz @ v["Q1"] @ Cz.T
 
-    prog, x = _program(layout, [certificate, region, performance], [linear], "gz")
+    prog, x = lmi_program(layout, lambda v: [certificate(v), region(v), performance(v)])
+    b = linear(layout.unpack(layout.probes()))          # linear(x) = b[0] + sum_i x_i (b[i + 1] - b[0]) >= 0
+    prog.AddLinearConstraint((b[1:] - b[0]).T, -b[0], np.full(b.shape[1], np.inf), x)
+    prog.AddLinearCost(np.eye(layout.size)[layout.index("gz")], 0.0, x)
     options = SolverOptions()
     options.SetOption(solver.solver_id(), "chordal_decomposition_compact", False)
     result = solver.Solve(prog, None, options)
@@ -310,11 +242,11 @@ def _recover(v: dict, lam: float, Sx: np.ndarray, data: dict, history: list, sta
     Q1_s = v["Q1"]
     K1 = np.linalg.solve(Q1_s, v["Y"].T).T * inv[None, :]
     G = np.linalg.solve(Q1_s, (v["Y"] - v["X2"]).T).T * inv[None, :]
-    Q1 = _sym(Sx[:, None] * Q1_s * Sx[None, :])
-    bound = math.sqrt(max(0.0, float(np.linalg.eigvalsh(_sym(Cz @ Q1 @ Cz.T))[-1])))
+    Q1 = sym(Sx[:, None] * Q1_s * Sx[None, :])
+    bound = math.sqrt(max(0.0, float(np.linalg.eigvalsh(sym(Cz @ Q1 @ Cz.T))[-1])))
     return SectorDesign(K1=K1, K2=data["K2"], K3=data["K3"], V1=K1 - G, V2=data["V2"], Wf=data["Wf"],
                         Uf=data["Uf_orig"], Phi=data["Phi_orig"], Gamma=data["Gamma_orig"], Q1=Q1,
-                        P1=_sym(np.linalg.inv(Q1)), P2=_sym(v["P2"]), G=G, Ssec=1.0 / np.diag(v["U"]),
+                        P1=sym(np.linalg.inv(Q1)), P2=sym(v["P2"]), G=G, Ssec=1.0 / np.diag(v["U"]),
                         lam=float(lam), mu_w=float(v["mu_w"]) / wbar ** 2,
                         mu_d=float(v["mu_d"]) / (dbar ** 2 if dbar > 0 else 1e-18), wbar=wbar, dbar=dbar,
                         tau_max=data["tau_max"], Cz=Cz, bound=bound * (1 + 1e-9), solver=data["solver"],

@@ -1,0 +1,140 @@
+"""Affine matrix functions of a packed decision vector as Drake LMI constraints (docs/theory.md §7, §11).
+
+Shared by the vertex-form design (``systems.lmi``) and the sector-form design (``systems.lmi_sector``).
+An LMI is written once, as a Python function ``assemble(vars) -> [M_1, M_2, ...]`` of named matrices
+(:class:`Layout`), affine in them. Its Drake form ``M_j(x) = F0 + sum_i x_i F_i`` is recovered by
+probing at ``x = 0`` and at every unit vector ``e_i`` -- all probes in one call: ``vars`` then holds
+stacks ``(1 + size, rows, cols)``, so ``assemble`` is written with broadcasting operations (``@``,
+:func:`block`, :func:`block_diag`, :func:`transpose`) and the same function evaluates one point
+(2-D matrices) for the numpy checks. Each probe's arithmetic is the one a single evaluation does
+(elementwise, or one ``matmul`` per matrix of the stack), so the coefficients do not depend on how
+many probes share the call.
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+__all__ = ["Layout", "affine_lmis", "lmi_program", "block", "block_diag", "sym", "transpose"]
+
+
+def transpose(matrix: np.ndarray) -> np.ndarray:
+    """Transpose of a matrix or of each matrix of a stack ``(..., rows, cols)``."""
+    return np.swapaxes(matrix, -1, -2)
+
+
+def sym(matrix: np.ndarray) -> np.ndarray:
+    """Symmetric part ``(M + M') / 2`` of a matrix or of each matrix of a stack."""
+    return 0.5 * (matrix + transpose(matrix))
+
+
+def block(rows: list[list[np.ndarray]]) -> np.ndarray:
+    """``np.block`` of matrices and stacks of matrices: 2-D blocks are repeated along the stack."""
+    blocks = [np.asarray(entry, dtype=float) for row in rows for entry in row]
+    lead = np.broadcast_shapes(*[entry.shape[:-2] for entry in blocks])
+    return np.block([[np.broadcast_to(entry, lead + np.shape(entry)[-2:]) for entry in row] for row in rows])
+
+
+def block_diag(*blocks: np.ndarray) -> np.ndarray:
+    """Block-diagonal matrix (or stack of them, see :func:`block`) of square or rectangular blocks."""
+    rows = [entry.shape[-2] for entry in blocks]
+    cols = [entry.shape[-1] for entry in blocks]
+    return block([[entry if i == j else np.zeros((rows[i], cols[j])) for j, entry in enumerate(blocks)]
+                  for i in range(len(blocks))])
+
+
+class Layout:
+    """Decision vector layout: named symmetric matrices (upper triangle, row by row), diagonal
+    matrices (the diagonal), full matrices (row-major) and scalars, in the order they are added."""
+
+    def __init__(self):
+        self.size = 0
+        self.entries: dict[str, tuple] = {}
+
+    def add_sym(self, name: str, n: int):
+        iu = np.triu_indices(n)
+        self.entries[name] = ("sym", n, self.size, iu)
+        self.size += len(iu[0])
+
+    def add_diag(self, name: str, n: int):
+        self.entries[name] = ("diag", n, self.size)
+        self.size += n
+
+    def add_full(self, name: str, rows: int, cols: int):
+        self.entries[name] = ("full", (rows, cols), self.size)
+        self.size += rows * cols
+
+    def add_scalar(self, name: str):
+        self.entries[name] = ("scalar", self.size)
+        self.size += 1
+
+    def index(self, name: str) -> int:
+        """Position of the first entry of ``name`` in the decision vector."""
+        return self.entries[name][2] if self.entries[name][0] != "scalar" else self.entries[name][1]
+
+    def probes(self) -> np.ndarray:
+        """The probe points ``[0; e_1; ...; e_size]``, shape ``(1 + size, size)``."""
+        return np.vstack([np.zeros((1, self.size)), np.eye(self.size)])
+
+    def unpack(self, x: np.ndarray) -> dict:
+        """The named matrices and scalars of ``x`` (size,); of a stack ``x`` (k, size): stacks
+        ``(k, rows, cols)`` of matrices and ``(k, 1, 1)`` of scalars (they broadcast like a scalar)."""
+        if np.ndim(x) == 1:
+            return {name: float(value[0, 0, 0]) if self.entries[name][0] == "scalar" else value[0]
+                    for name, value in self.unpack(np.asarray(x)[None, :]).items()}
+        k = x.shape[0]
+        out = {}
+        for name, entry in self.entries.items():
+            if entry[0] == "sym":
+                _, n, start, iu = entry
+                M = np.zeros((k, n, n))
+                M[:, iu[0], iu[1]] = x[:, start:start + len(iu[0])]
+                out[name] = M + transpose(np.triu(M, 1))
+            elif entry[0] == "diag":
+                _, n, start = entry
+                M = np.zeros((k, n, n))
+                M[:, np.arange(n), np.arange(n)] = x[:, start:start + n]
+                out[name] = M
+            elif entry[0] == "full":
+                _, shape, start = entry
+                out[name] = x[:, start:start + shape[0] * shape[1]].reshape((k,) + shape)
+            else:
+                out[name] = x[:, entry[1]].reshape(k, 1, 1)
+        return out
+
+
+def affine_lmis(layout: Layout, assemble: Callable[[dict], list[np.ndarray]]) -> list[tuple[list[np.ndarray], np.ndarray]]:
+    """Turn an affine matrix-valued function of the decision vector into Drake ``F`` lists.
+
+    ``assemble(vars) -> [M_1(x), ...]`` must be affine in ``x``; each ``M_j = F0 + sum x_i F_i`` is
+    recovered by probing with the zero vector and the unit vectors, all in one call on the stacks of
+    :meth:`Layout.probes` (module docstring). ``F0 = M_j(0)``, ``F_i = M_j(e_i) - M_j(0)``, both
+    symmetrised; only the ``i`` with ``F_i != 0`` are kept. Returns, per matrix, ``(F list, indices of x used)``.
+    """
+    probes = layout.probes()
+    out = []
+    for M in assemble(layout.unpack(probes)):
+        M = np.broadcast_to(M, (len(probes),) + M.shape[-2:])
+        delta = M[1:] - M[0]
+        used = np.flatnonzero(np.any(delta != 0.0, axis=(1, 2)))
+        F = sym(np.concatenate([M[:1], delta[used]]))
+        out.append((list(F), used))
+    return out
+
+
+def lmi_program(layout: Layout, assemble: Callable[[dict], list[np.ndarray]], keep_constant: bool = False):
+    """A ``MathematicalProgram`` over the packed variables of ``layout`` (returns ``(prog, x)``) with one
+    LMI ``M_j(x) >= 0`` per matrix of ``assemble`` (see :func:`affine_lmis`), in that order. A matrix
+    that uses no variable is dropped, or with ``keep_constant`` kept visible to the solver (it is
+    then feasible only if already PSD)."""
+    from pydrake.solvers import MathematicalProgram
+
+    prog = MathematicalProgram()
+    x = prog.NewContinuousVariables(layout.size, "x")
+    for F, used in affine_lmis(layout, assemble):
+        if len(used):
+            prog.AddLinearMatrixInequalityConstraint(F, x[used])
+        elif keep_constant:
+            prog.AddLinearMatrixInequalityConstraint([F[0], np.zeros_like(F[0])], x[:1])
+    return prog, x
