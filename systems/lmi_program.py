@@ -33,15 +33,20 @@ def block(rows: list[list[np.ndarray]]) -> np.ndarray:
     """``np.block`` of matrices and stacks of matrices: 2-D blocks are repeated along the stack."""
     blocks = [np.asarray(entry, dtype=float) for row in rows for entry in row]
     lead = np.broadcast_shapes(*[entry.shape[:-2] for entry in blocks])
-    return np.block([[np.broadcast_to(entry, lead + np.shape(entry)[-2:]) for entry in row] for row in rows])
+    return np.block([[entry if np.shape(entry)[:-2] == lead else np.broadcast_to(entry, lead + np.shape(entry)[-2:])
+                      for entry in row] for row in rows])
 
 
 def block_diag(*blocks: np.ndarray) -> np.ndarray:
     """Block-diagonal matrix (or stack of them, see :func:`block`) of square or rectangular blocks."""
-    rows = [entry.shape[-2] for entry in blocks]
-    cols = [entry.shape[-1] for entry in blocks]
-    return block([[entry if i == j else np.zeros((rows[i], cols[j])) for j, entry in enumerate(blocks)]
-                  for i in range(len(blocks))])
+    blocks = [np.asarray(entry, dtype=float) for entry in blocks]
+    lead = np.broadcast_shapes(*[entry.shape[:-2] for entry in blocks])
+    out = np.zeros(lead + (sum(entry.shape[-2] for entry in blocks), sum(entry.shape[-1] for entry in blocks)))
+    row = col = 0
+    for entry in blocks:
+        out[..., row:row + entry.shape[-2], col:col + entry.shape[-1]] = entry
+        row, col = row + entry.shape[-2], col + entry.shape[-1]
+    return out
 
 
 class Layout:
