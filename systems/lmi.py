@@ -31,7 +31,9 @@ velocities, ``S`` diagonal), ``w = wbar w_s``, ``w~ = wbar w~_s``, ``delta = dba
 linear-region LMI is divided by its margin ``s_i``; ``P2 >= p2_floor I`` (scaled); after the line
 search the best ``lam`` is re-solved once more maximising a strictness margin while keeping
 ``gamma_z`` within ``polish_slack`` of the optimum ("polish"), so that the certificate survives an
-independent eigenvalue check instead of sitting on the solver's tolerance.
+independent eigenvalue check instead of sitting on the solver's tolerance. Each LMI is written once as a
+function of the named decision matrices (:func:`vertex_lmi` and ``_build_program``); its Drake
+coefficient matrices come from one stacked evaluation at every probe (:mod:`systems.lmi_program`).
 
 Never trust a solver's status for a certificate: SCS has been seen to report success on violated
 LMIs (min eigenvalue -70). The status is only used to steer the line search; the certificate is
