@@ -31,7 +31,9 @@ velocities, ``S`` diagonal), ``w = wbar w_s``, ``w~ = wbar w~_s``, ``delta = dba
 linear-region LMI is divided by its margin ``s_i``; ``P2 >= p2_floor I`` (scaled); after the line
 search the best ``lam`` is re-solved once more maximising a strictness margin while keeping
 ``gamma_z`` within ``polish_slack`` of the optimum ("polish"), so that the certificate survives an
-independent eigenvalue check instead of sitting on the solver's tolerance.
+independent eigenvalue check instead of sitting on the solver's tolerance. Each LMI is written once as a
+function of the named decision matrices (:func:`vertex_lmi` and ``_build_program``); its Drake
+coefficient matrices come from one stacked evaluation at every probe (:mod:`systems.lmi_program`).
 
 Never trust a solver's status for a certificate: SCS has been seen to report success on violated
 LMIs (min eigenvalue -70). The status is only used to steer the line search; the certificate is
@@ -45,13 +47,13 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
+from typing import Sequence
 
 import numpy as np
-from scipy.linalg import block_diag
 from scipy.optimize import minimize_scalar
 
 from systems.dob import DobGains
+from systems.lmi_program import Layout, block, block_diag, lmi_program, sym, transpose
 from systems.validation import (
     require_choice,
     require_finite,
@@ -112,19 +114,17 @@ def vertex_lmi(columns: list[tuple[np.ndarray, np.ndarray, np.ndarray]], Q1: np.
 
     ``columns``: one ``(L_j, Cxi_j, Cw_j)`` per signal, in the order xi, w~, w, [delta], [e]: its
     diagonal block and its entries in the xi(k+1) row (in Q1 coordinates) and the w~(k+1) row
-    (multiplied by P2). Used by the program and by the numpy check alike.
+    (multiplied by P2). Used by the program and by the numpy check alike. Any block may be a stack
+    ``(k, rows, cols)`` (the program evaluates all its probes at once,
+    :func:`systems.lmi_program.affine_lmis`); the result is then a stack of ``k`` LMIs.
     """
     L = block_diag(*[column[0] for column in columns])
-    C = np.vstack([np.hstack([column[1] for column in columns]), np.hstack([column[2] for column in columns])])
-    return np.block([[L, C.T], [C, block_diag(Q1, P2)]])
-
-
-def _sym(matrix: np.ndarray) -> np.ndarray:
-    return 0.5 * (matrix + matrix.T)
+    C = block([[column[1] for column in columns], [column[2] for column in columns]])
+    return block([[L, transpose(C)], [C, block_diag(Q1, P2)]])
 
 
 def _min_eig(matrix: np.ndarray) -> float:
-    return float(np.linalg.eigvalsh(_sym(matrix))[0])
+    return float(np.linalg.eigvalsh(sym(matrix))[0])
 
 
 def _jacobi_min_eig(matrix: np.ndarray) -> float:
@@ -133,7 +133,7 @@ def _jacobi_min_eig(matrix: np.ndarray) -> float:
     Positive definiteness is invariant under congruence with a positive diagonal; the scaling makes
     the check meaningful when blocks are in very different units (rad vs rad/s vs N m).
     """
-    matrix = _sym(np.asarray(matrix, dtype=float))
+    matrix = sym(np.asarray(matrix, dtype=float))
     diagonal = np.diag(matrix)
     if np.any(diagonal <= 0.0):      # a non-positive diagonal entry: not positive definite
         return min(_min_eig(matrix), float(np.min(diagonal)))
@@ -280,8 +280,8 @@ def _vertex_conditions(d: "DobDesign", Q1: np.ndarray) -> tuple[list[float], lis
         inputs.append((d.mu_d * np.eye(r), np.zeros((N, r)), -np.eye(r)))
     if d.ebar > 0.0:
         inputs.append((d.mu_e * np.eye(N), np.eye(N), -d.K3))
-    D = block_diag(lam * P1, lam * P2, *[block for block, _, _ in inputs])
-    D_evals, D_vecs = np.linalg.eigh(_sym(D))
+    D = block_diag(lam * P1, lam * P2, *[diagonal for diagonal, _, _ in inputs])
+    D_evals, D_vecs = np.linalg.eigh(sym(D))
     D_inv_sqrt = D_vecs @ np.diag(1.0 / np.sqrt(np.maximum(D_evals, 1e-300))) @ D_vecs.T
 
     lmi_mins, diss, radii = [], [], []
@@ -351,7 +351,7 @@ def _check_design(d: "DobDesign", tol: float = 0.0) -> tuple[Certificate, list[s
             failures.append(
                 f"linear region of joint {i}: |V1 xi + V2 F_hat| can reach {reach:.4f} > tau_max[{i}] = {d.tau_max[i]:g}"
             )
-    bound = math.sqrt(max(0.0, float(np.linalg.eigvalsh(_sym(d.Cz @ Q1 @ d.Cz.T))[-1])))
+    bound = math.sqrt(max(0.0, float(np.linalg.eigvalsh(sym(d.Cz @ Q1 @ d.Cz.T))[-1])))
     if bound > d.bound * (1.0 + 1e-6) + 1e-12:
         failures.append(f"performance bound: recomputed {bound:.6g} exceeds the reported bound {d.bound:.6g}")
     levels = []
@@ -449,65 +449,6 @@ class DobDesign(DobGains):
 # ----------------------------------------------------------------------------------------------
 
 
-class _Layout:
-    """Decision vector layout: symmetric matrices by their upper triangles, then full matrices, scalars."""
-
-    def __init__(self):
-        self.size = 0
-        self.entries: dict[str, tuple] = {}
-
-    def add_sym(self, name: str, n: int):
-        iu = np.triu_indices(n)
-        self.entries[name] = ("sym", n, self.size, iu)
-        self.size += len(iu[0])
-
-    def add_full(self, name: str, rows: int, cols: int):
-        self.entries[name] = ("full", (rows, cols), self.size)
-        self.size += rows * cols
-
-    def add_scalar(self, name: str):
-        self.entries[name] = ("scalar", self.size)
-        self.size += 1
-
-    def unpack(self, x: np.ndarray) -> dict:
-        out = {}
-        for name, entry in self.entries.items():
-            if entry[0] == "sym":
-                _, n, start, iu = entry
-                M = np.zeros((n, n))
-                M[iu] = x[start:start + len(iu[0])]
-                out[name] = M + np.triu(M, 1).T
-            elif entry[0] == "full":
-                _, shape, start = entry
-                out[name] = x[start:start + shape[0] * shape[1]].reshape(shape)
-            else:
-                out[name] = float(x[entry[1]])
-        return out
-
-    def index(self, name: str) -> int:
-        return self.entries[name][1]
-
-
-def _affine_lmis(layout: _Layout, assemble: Callable[[dict], list[np.ndarray]]) -> list[tuple[list[np.ndarray], np.ndarray]]:
-    """Turn an affine matrix-valued function of the decision vector into Drake ``F`` lists.
-
-    ``assemble(vars) -> [M_1(x), ...]`` must be affine in ``x``; each ``M_j = F0 + sum x_i F_i`` is
-    recovered by probing with unit vectors. Returns, per matrix, ``(F list, indices of x used)``.
-    """
-    zero = np.zeros(layout.size)
-    base = assemble(layout.unpack(zero))
-    probes = []
-    for i in range(layout.size):
-        e = zero.copy()
-        e[i] = 1.0
-        probes.append([M - M0 for M, M0 in zip(assemble(layout.unpack(e)), base)])
-    out = []
-    for j, M0 in enumerate(base):
-        used = [i for i in range(layout.size) if np.any(probes[i][j] != 0.0)]
-        out.append(([_sym(M0)] + [_sym(probes[i][j]) for i in used], np.array(used, dtype=int)))
-    return out
-
-
 @dataclass
 class _Scaled:
     Phi: np.ndarray
@@ -539,7 +480,7 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, polish_
     with_e = sc.E is not None
     joint = sc.K3_obs is None
     p = sc.Cz.shape[0]
-    layout = _Layout()
+    layout = Layout()
     layout.add_sym("Q1", N)
     layout.add_sym("P2", r)
     layout.add_full("X1", n, N)
@@ -577,17 +518,17 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, polish_
             columns = [(lam * Q1, A1, np.zeros((r, N))), (lam * P2, Y2, Aw)]
             columns += [(block, Y3 if xi_entry is None else xi_entry, w_entry) for block, xi_entry, w_entry in inputs]
             M = vertex_lmi(columns, Q1, P2)
-            mats.append(M - shift(M.shape[0]))
+            mats.append(M - shift(M.shape[-1]))
         # linear region of the saturation lemma, divided by its margin s_i (Lemma 4.2, eq. 54)
         for i in range(n):
-            row_x = X2[i:i + 1, :] / sc.s[i]
+            row_x = X2[..., i:i + 1, :] / sc.s[i]
             row_w = sc.c_rows[i:i + 1, :] / sc.s[i]
-            M = np.block([
+            M = block([
                 [np.ones((1, 1)), row_x, row_w],
-                [row_x.T, Q1, np.zeros((N, r))],
+                [transpose(row_x), Q1, np.zeros((N, r))],
                 [row_w.T, np.zeros((r, N)), P2],
             ])
-            mats.append(M - shift(M.shape[0]))
+            mats.append(M - shift(M.shape[-1]))
         # performance: Cz Q1 Cz' <= gamma I
         M = v["gamma"] * np.eye(p) - sc.Cz @ Q1 @ sc.Cz.T
         mats.append(M - shift(p))
@@ -597,10 +538,10 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, polish_
         # initial errors in the ellipsoid: [[1 - w0' P2 w0, xi0'], [xi0, Q1]] >= 0
         for row in sc.initial:
             xi0, w0 = row[:N, None], row[N:, None]
-            mats.append(np.block([[1.0 - w0.T @ P2 @ w0, xi0.T], [xi0, Q1]]))
+            mats.append(block([[1.0 - w0.T @ P2 @ w0, xi0.T], [xi0, Q1]]))
         return mats
 
-    prog, x = _lmi_program(layout, assemble, keep_constant=False)
+    prog, x = lmi_program(layout, assemble, keep_constant=False)
     i_mu_w = layout.index("mu_w")
     budget_vars = ([x[i_mu_w]] + ([x[layout.index("mu_d")]] if with_delta else [])
                    + ([x[layout.index("mu_e")]] if with_e else []))
@@ -615,23 +556,6 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, polish_
         prog.AddBoundingBoxConstraint(0.0, 1.0, x[i_t])
         prog.AddLinearCost([-1.0], 0.0, [x[i_t]])
     return prog, x, layout
-
-
-def _lmi_program(layout, assemble, keep_constant: bool):
-    """A ``MathematicalProgram`` over the packed variables of ``layout`` with one LMI per matrix of
-    ``assemble`` (affine in the variables, see :func:`_affine_lmis`). A matrix that uses no
-    variable is dropped, or with ``keep_constant`` kept visible to the solver (it is then feasible
-    only if already PSD)."""
-    from pydrake.solvers import MathematicalProgram
-
-    prog = MathematicalProgram()
-    x = prog.NewContinuousVariables(layout.size, "x")
-    for F, used in _affine_lmis(layout, assemble):
-        if len(used):
-            prog.AddLinearMatrixInequalityConstraint(list(F), x[used])
-        elif keep_constant:
-            prog.AddLinearMatrixInequalityConstraint([F[0], np.zeros_like(F[0])], x[:1])
-    return prog, x
 
 
 def _solve_once(sc: _Scaled, lam: float, eps: float, p2_floor: float, solver, polish_gamma: float | None = None):
@@ -903,19 +827,19 @@ def _recover_design(problem: _Problem, sol: dict, lam: float, scale: np.ndarray,
     V1 = np.linalg.solve(Q1s, sol["X2"].T).T @ S_inv
     K3 = wbar * np.linalg.solve(P2s, sol["X3"]) @ S_inv if p.K3_fixed is None else p.K3_fixed
     Q1 = S @ Q1s @ S
-    P1 = _sym(np.linalg.inv(Q1))
-    P2 = _sym(P2s) / wbar**2
+    P1 = sym(np.linalg.inv(Q1))
+    P2 = sym(P2s) / wbar**2
     mu_w = sol["mu_w"] / wbar**2
     mu_d = sol.get("mu_d", 0.0) / dbar**2 if dbar > 0 else 0.0
     mu_e = sol.get("mu_e", 0.0) / p.ebar**2 if p.ebar > 0 else 0.0
-    bound = math.sqrt(max(0.0, float(np.linalg.eigvalsh(_sym(p.Cz @ Q1 @ p.Cz.T))[-1])))
+    bound = math.sqrt(max(0.0, float(np.linalg.eigvalsh(sym(p.Cz @ Q1 @ p.Cz.T))[-1])))
     counts: dict[str, int] = {}
     for status in search.statuses:
         counts[status] = counts.get(status, 0) + 1
     design = DobDesign(
         K1=_frozen(K1), K2=_frozen(p.K2), K3=_frozen(K3), V1=_frozen(V1), V2=_frozen(p.V2),
         Wf=_frozen(p.Wf), Uf=_frozen(p.Uf), Phi=_frozen(p.Phi), Gamma=_frozen(p.Gamma),
-        Q1=_frozen(_sym(Q1)), P1=_frozen(P1), P2=_frozen(P2),
+        Q1=_frozen(sym(Q1)), P1=_frozen(P1), P2=_frozen(P2),
         lam=float(lam), mu_w=float(mu_w), mu_d=float(mu_d), wbar=wbar, dbar=dbar,
         tau_max=_frozen(p.tau_max), Cz=_frozen(p.Cz), bound=bound, solver=solver_name,
         solve_time_s=time.perf_counter() - start, n_solves=n_solves, k3_mode=p.k3_mode,
@@ -1050,7 +974,7 @@ def theorem_5_1(Phi, Gamma, Wf, Uf, K2, V2, eps: float = 1e-6, solver: str = "cl
     r = Wf.shape[0]
     eps = float(require_positive("eps", eps))
     solver_name = require_choice("solver", solver, SOLVERS)
-    layout = _Layout()
+    layout = Layout()
     layout.add_sym("Q1", N)
     layout.add_sym("P2", r)
     layout.add_full("X1", n, N)
@@ -1069,26 +993,26 @@ def theorem_5_1(Phi, Gamma, Wf, Uf, K2, V2, eps: float = 1e-6, solver: str = "cl
             Y3 = Y2 + Uf
             Aw = P2 @ Wf + X3 @ Uf
             zNr, zrN, zrr = np.zeros((N, r)), np.zeros((r, N)), np.zeros((r, r))
-            S4 = np.block([
-                [-Q1, zNr, zNr, T1.T, zNr],
-                [zrN, -P2, zrr, Y2.T, Aw.T],
+            S4 = block([
+                [-Q1, zNr, zNr, transpose(T1), zNr],
+                [zrN, -P2, zrr, Y2.T, transpose(Aw)],
                 [zrN, zrr, zrr, Y3.T, zrr],
                 [T1, Y2, Y3, -Q1, zNr],
                 [zrN, Aw, zrr, zrN, -P2],
             ])
-            mats.append(-S4 - eps * np.eye(S4.shape[0]))     # -S4 - eps I >= 0  <=>  S4 <= -eps I
+            mats.append(-S4 - eps * np.eye(S4.shape[-1]))     # -S4 - eps I >= 0  <=>  S4 <= -eps I
         mats.append(Q1 - eps * np.eye(N))
         mats.append(P2 - eps * np.eye(r))
         return mats
 
-    prog, x = _lmi_program(layout, assemble, keep_constant=True)
+    prog, x = lmi_program(layout, assemble, keep_constant=True)
     result = _make_solver(solver_name).Solve(prog)
     status = result.get_solution_result()
     feasible = bool(result.is_success())
     if feasible:
         # never trust the status alone: check S4 < 0 at the returned point with numpy
         values = layout.unpack(np.asarray(result.GetSolution(x), dtype=float))
-        worst = max(float(np.linalg.eigvalsh(_sym(-M))[-1]) for M in assemble(values))
+        worst = max(float(np.linalg.eigvalsh(sym(-M))[-1]) for M in assemble(values))
         feasible = worst < 0.0
     return Theorem51Result(
         feasible=feasible,
