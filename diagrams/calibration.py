@@ -324,6 +324,11 @@ def run_full(config, controllers=None, include_lqr: bool = True, quiet: bool = T
         from diagrams.replay import ParallelRecording
 
         recording = ParallelRecording(config, include_lqr)
+        try:
+            return run_calibrated(config, two_link_target(config), controllers, include_lqr, quiet, max_redesigns,
+                                  recording=recording)
+        finally:
+            recording.close()       # the calibration stopped early: no recording is waited for
     if config.dob.preset == "paper":
         return _paper_preset_run(config, controllers, include_lqr, quiet, recording)
     return run_calibrated(config, two_link_target(config), controllers, include_lqr, quiet, max_redesigns,

@@ -250,28 +250,34 @@ class ParallelRecording:
 
     :meth:`result` returns the :class:`CartesianRecording`, or ``None`` when the worker could not
     deliver it (it could not start, crashed, or its recording does not pickle): the caller then runs
-    the scenario live. The worker prints no progress (its lines would interleave with this
-    process's); the replay that follows prints its own.
+    the scenario live. :meth:`close` stops a worker whose recording is no longer wanted (the
+    calibration stopped with an error). The worker prints no progress (its lines would interleave
+    with this process's); the replay that follows prints its own.
     """
 
     def __init__(self, config, include_lqr: bool = True):
-        import concurrent.futures
         import multiprocessing
 
         self.include_lqr = include_lqr
         try:
-            self._pool = concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
-            self._future = self._pool.submit(record_cartesian, config, None, include_lqr, True,
-                                             "full scenario (Cartesian side, recorded in parallel)")
+            self._pool = multiprocessing.get_context("spawn").Pool(1)
+            self._pending = self._pool.apply_async(record_cartesian, (config, None, include_lqr, True))
         except (OSError, RuntimeError):
-            self._pool = self._future = None
+            self._pool = self._pending = None
 
     def result(self) -> CartesianRecording | None:
-        if self._future is None:
+        if self._pending is None:
             return None
         try:
-            return self._future.result()
+            return self._pending.get()
         except Exception:   # noqa: BLE001 - any failure of the worker: the caller runs live
             return None
         finally:
-            self._pool.shutdown()
+            self.close()
+
+    def close(self) -> None:
+        """Stop the worker (at once, whether or not it finished)."""
+        if self._pool is not None:
+            self._pool.terminate()
+            self._pool.join()
+            self._pool = None

@@ -196,7 +196,7 @@ def test_parallel_recording_falls_back_to_the_live_run_when_the_worker_fails(mon
 
     class Broken(replay.ParallelRecording):
         def __init__(self, config, include_lqr=True):
-            self._pool = self._future = None          # as if the worker could not start
+            self._pool = self._pending = None         # as if the worker could not start
 
     monkeypatch.setattr(replay, "ParallelRecording", Broken)
     config = ScenarioConfig(duration=3.0)
@@ -205,3 +205,26 @@ def test_parallel_recording_falls_back_to_the_live_run_when_the_worker_fails(mon
         result = run_full(config, quiet=False, parallel=True)
     assert "[full scenario]" in {line.split("]")[0] + "]" for line in stream.getvalue().splitlines()}
     assert_same_loops(run_full(config), result)
+
+
+def test_parallel_recording_is_stopped_when_the_calibration_fails(monkeypatch):
+    # an LMI that cannot be designed stops the calibration; the worker is terminated, not left running
+    import multiprocessing
+
+    import diagrams.replay as replay
+    from systems.lmi import LmiInfeasibleError
+
+    made = []
+
+    class Tracked(replay.ParallelRecording):
+        def __init__(self, config, include_lqr=True):
+            super().__init__(config, include_lqr)
+            made.append(self)
+
+    monkeypatch.setattr(replay, "ParallelRecording", Tracked)
+    config = dataclasses.replace(ScenarioConfig(duration=200.0),
+                                 dob=dataclasses.replace(ScenarioConfig().dob, tau_max=0.01, wbar=1.0, dbar=0.58))
+    with pytest.raises(LmiInfeasibleError):
+        run_full(config, parallel=True)
+    assert made and made[0]._pool is None               # closed
+    assert not multiprocessing.active_children()        # the recording's worker is gone
