@@ -173,20 +173,23 @@ class TipSpatialForce(LeafSystem):
 
     def __init__(self, plant, model_instance=None):
         super().__init__()
-        frame = tip_frame(plant, model_instance)
-        self.body_index = frame.body().index()
-        self.p_BoTip_B = np.array(frame.GetFixedPoseInBodyFrame().translation(), dtype=float)
+        self.body_index, self.p_BoTip_B = self._tip(plant, model_instance)
         self._force = self.DeclareVectorInputPort("interaction_force", 2)
         self.DeclareAbstractOutputPort(
             "spatial_forces", lambda: AbstractValue.Make([ExternallyAppliedSpatialForce()]), self._calc,
             prerequisites_of_calc={self._force.ticket()})
 
+    @staticmethod
+    def _tip(plant, model_instance=None) -> tuple:
+        """(body index, tip point in that body's frame [m]) of ``plant``'s ``"tip"`` frame."""
+        frame = tip_frame(plant, model_instance)
+        return frame.body().index(), np.array(frame.GetFixedPoseInBodyFrame().translation(), dtype=float)
+
     def matches(self, plant, model_instance=None) -> bool:
         """Whether this block's force also applies to ``plant``'s tip (same body index and point):
         copies of one arm can share one block."""
-        frame = tip_frame(plant, model_instance)
-        return (frame.body().index() == self.body_index
-                and np.array_equal(np.asarray(frame.GetFixedPoseInBodyFrame().translation(), float), self.p_BoTip_B))
+        body_index, point = self._tip(plant, model_instance)
+        return body_index == self.body_index and np.array_equal(point, self.p_BoTip_B)
 
     def _calc(self, context: Context, output) -> None:
         fe = self._force.Eval(context)
