@@ -319,7 +319,8 @@ def run_full(config, controllers=None, include_lqr: bool = True, quiet: bool = T
     ``parallel``: record this scenario's Cartesian side in a second process while the calibration
     runs here (:class:`diagrams.replay.ParallelRecording`), then replay it; the logs are those of
     the live run bit for bit (tests/test_replay.py). For a machine with a core to spare (the
-    paper's main job); a pool of scenario workers should leave it off."""
+    paper's main job); a pool of scenario workers should leave it off. The worker is a spawned
+    process: a calling script needs the ``if __name__ == "__main__":`` guard."""
     if parallel and recording is None and config.dob.preset != "paper":
         from diagrams.replay import ParallelRecording
 
