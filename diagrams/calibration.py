@@ -321,19 +321,19 @@ def run_full(config, controllers=None, include_lqr: bool = True, quiet: bool = T
     the live run bit for bit (tests/test_replay.py). For a machine with a core to spare (the
     paper's main job); a pool of scenario workers should leave it off. The worker is a spawned
     process: a calling script needs the ``if __name__ == "__main__":`` guard."""
-    if parallel and recording is None and config.dob.preset != "paper":
-        from diagrams.replay import ParallelRecording
-
-        recording = ParallelRecording(config, include_lqr)
-        try:
-            return run_calibrated(config, two_link_target(config), controllers, include_lqr, quiet, max_redesigns,
-                                  recording=recording)
-        finally:
-            recording.close()       # the calibration stopped early: no recording is waited for
     if config.dob.preset == "paper":
         return _paper_preset_run(config, controllers, include_lqr, quiet, recording)
-    return run_calibrated(config, two_link_target(config), controllers, include_lqr, quiet, max_redesigns,
-                          recording=recording)
+    worker = None
+    if parallel and recording is None:
+        from diagrams.replay import ParallelRecording
+
+        recording = worker = ParallelRecording(config, include_lqr)
+    try:
+        return run_calibrated(config, two_link_target(config), controllers, include_lqr, quiet, max_redesigns,
+                              recording=recording)
+    finally:
+        if worker is not None:
+            worker.close()          # also when the calibration stopped early: nothing is waited for
 
 
 def run_calibrated(config, target: CalibrationTarget, controllers=None, include_lqr: bool = True,

@@ -258,7 +258,6 @@ class ParallelRecording:
     def __init__(self, config, include_lqr: bool = True):
         import multiprocessing
 
-        self.include_lqr = include_lqr
         try:
             self._pool = multiprocessing.get_context("spawn").Pool(1)
             self._pending = self._pool.apply_async(record_cartesian, (config, None, include_lqr, True))
