@@ -242,8 +242,8 @@ def time_run(diagram, config, duration: float, monitor: bool) -> tuple[float, di
 
 
 def live_torques(config, design, model, duration: float) -> tuple[dict, dict]:
-    """The held torques of every loop of one live run of the full diagram (for the trajectory
-    floor) and that run's integrator counts."""
+    """{loop: (sample times, logged torques, logged states)} of one live run of the full diagram
+    (for the trajectory floor, :func:`_trajectory_controller`) and that run's integrator counts."""
     diagram, handles = build_full_diagram(config, design, model)
     simulator = Simulator(diagram)
     configure_integrator(simulator, config)
