@@ -31,6 +31,7 @@ from systems.qlearning import ExplorationConfig, LearnerConfig
 from systems.contact_learning import ContactConfig
 from systems.robot import RobotConfig
 from systems.validation import require_choice, require_finite, require_nonnegative, require_positive
+from systems.arm import forward_kinematics
 
 PAPER_PERIOD_STEPS = 2.0 * math.pi / 5e-4  # eq. (69): one period of Ce(k), in samples
 DOB_PRESETS = ("arm", "paper")
@@ -199,7 +200,7 @@ class ScenarioConfig:
     ``exploration``; the joint-space loop adds ``arm`` (the simulated, true arm), ``nominal_arm``
     (the controller's model), ``dob``, ``disturbance``, ``pd``, ``faults``.
 
-    Divergence guards (``diagrams.simulate.DivergenceMonitor``): the run stops with
+    Divergence guards (``diagrams.run.simulate.DivergenceMonitor``): the run stops with
     ``SimulationDiverged`` when a plant's joint speed exceeds ``max_joint_speed`` [rad/s] (long before
     the error-controlled integrator would crawl on an exploding state) and, when ``max_wall_s`` [s]
     is given, when one simulation takes longer than that in wall time (no run can hang)."""
@@ -300,8 +301,6 @@ class ScenarioConfig:
         """World position of the environment's rest point (default: the nominal tip at q(0))."""
         if self.environment.p_rest is not None:
             return tuple(float(v) for v in self.environment.p_rest)
-        from systems.arm import forward_kinematics
-
         return tuple(float(v) for v in forward_kinematics(self.nominal_arm.q0, self.nominal_arm.lengths))
 
 

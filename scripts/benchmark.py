@@ -7,7 +7,7 @@
 Rows (every one simulated for ``--duration`` s, default 251.4 s = two environment periods):
 
 - ``full``: the default full scenario = the diagram of the *final* run of
-  ``scripts/reproduce_paper.py`` (``diagrams.full.build_full_diagram`` with ``ScenarioConfig()``:
+  ``scripts/reproduce_paper.py`` (``diagrams.build.full.build_full_diagram`` with ``ScenarioConfig()``:
   learned Cartesian loop + LQR twin + reference smoother + IK + three true plants ``dob``,
   ``no_dob``, ``pd``, all loggers), error-controlled RK3 at accuracy 1e-6, max step T, with the
   ``DivergenceMonitor`` as in production. The DOB design uses fixed bounds (``--wbar``,
@@ -44,12 +44,14 @@ from pydrake.trajectories import PiecewisePolynomial
 from pydrake.systems.primitives import (AffineSystem, ConstantValueSource, ConstantVectorSource, Demultiplexer, LogVectorOutput,
                                         MatrixGain, Multiplexer, TrajectorySource, ZeroOrderHold)
 
-from diagrams.cartesian import build_cartesian_diagram
+from diagrams.build.cartesian import build_cartesian_diagram
 from diagrams.config import ScenarioConfig
-from diagrams.full import add_joint_disturbance, build_full_diagram, design_controller, nominal_model
-from diagrams.simulate import DivergenceMonitor, configure_integrator
+from diagrams.build.full import add_joint_disturbance, build_full_diagram, design_controller, nominal_model
+from diagrams.run.monitor import DivergenceMonitor
+from diagrams.run.simulate import configure_integrator
 from systems.arm import build_arm_plant
 from systems.reference import TipSpatialForce
+from systems.qlearning import exogenous_lqr_gain
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -166,7 +168,7 @@ def build_floor_diagram(config: ScenarioConfig, controllers=("dob", "no_dob", "p
         builder.Connect(smoother_next.get_output_port(), next_in[0])
         _held(builder, "joint_reference_memory", T, 4, reference.get_output_port())   # ~ [q_r(k-1), started]
         LogVectorOutput(reference.get_output_port(), builder, T)
-        # q_bar_r(k+1) sampled at kT for its logger (diagrams.full.add_cartesian_side)
+        # q_bar_r(k+1) sampled at kT for its logger (diagrams.build.full.add_cartesian_side)
         LogVectorOutput(_held(builder, "next_reference_sample", T, 4, next_reference.get_output_port())
                         .get_output_port(), builder, T)
         disturbance = add_joint_disturbance(builder, config)
@@ -174,7 +176,7 @@ def build_floor_diagram(config: ScenarioConfig, controllers=("dob", "no_dob", "p
         builder.Connect(force.get_output_port(), held_force.get_input_port())
         model = nominal_model(config)
         g0 = model.gravity_torque(q0)
-        tip_force = None        # one block for every plant, as in diagrams.full
+        tip_force = None        # one block for every plant, as in diagrams.build.full
         for name in controllers:
             plant = builder.AddNamedSystem(f"plant_{name}", build_arm_plant(config.arm, 0.0))
             plant.SetDefaultPositions(q0)
@@ -362,7 +364,6 @@ def block_costs(config, design, model, count: int, repeats: int) -> dict:
     eta, eta_next = np.array([0.01, 0.05]), np.array([0.011, 0.05])
     costs["axis_learner_update_math"] = _time_calls(lambda i: learner.update(state, eta, 0.1, eta_next),
                                                     count, repeats)
-    from systems.qlearning import exogenous_lqr_gain
     Wd, Ud = config.exosystem.Wd_matrix, config.exosystem.Ud_matrix
     costs["lqr_gain_math"] = _time_calls(
         lambda i: exogenous_lqr_gain(1.0 - T * 0.4 / (0.11 + 1e-6 * i), -T / (0.11 + 1e-6 * i), Wd, Ud,

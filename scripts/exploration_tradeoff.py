@@ -3,7 +3,7 @@
 
     python scripts/exploration_tradeoff.py [--seeds 0 1 2] [--duration 251.4] [--out out/tradeoff]
 
-For each exploration design x seed it runs ``diagrams.simulate.run_cartesian`` (learned loop and
+For each exploration design x seed it runs ``diagrams.run.simulate.run_cartesian`` (learned loop and
 LQR twin on the paper's environment) and prints a Markdown table of median / max relative gain
 error over the second period, max reference step after 1 s and cost ratio (worst axis, worst
 seed); writes ``tradeoff.json`` with every run.
@@ -16,7 +16,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 from diagrams import cli
 from diagrams.config import ScenarioConfig, config_from_dict
-from diagrams.simulate import run_cartesian
+from diagrams.run.simulate import run_cartesian
 
 DESIGNS = {
     "scheduled J = 2 mm (default)": {},

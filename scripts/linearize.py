@@ -13,7 +13,7 @@ Writes, in ``--out``:
   analytic closed-loop prediction; the eigenvalue shifts under gravity and model error.
 - ``eigenvalues.png``: unit circle and the eigenvalues of each case, one panel per operating point.
 
-Cases (see ``diagrams/linearization.py`` for the derivation): ``lmi_vertex`` (As of the design at
+Cases (see ``diagrams/analysis/linearization.py`` for the derivation): ``lmi_vertex`` (As of the design at
 that point), ``drake_coinciding_horizontal`` (true = nominal, no in-plane gravity: must equal As),
 ``drake_coinciding_gravity`` (true = nominal, in-plane gravity: the sampled gravity compensation
 leaves a small shift), ``drake_model_error`` (the scenario's true arm, link 2 +20 %),
@@ -27,7 +27,7 @@ import argparse
 import sys
 
 from diagrams import cli
-from diagrams.linearization import analyze, plot_eigenvalues, write_report
+from diagrams.analysis.linearization import analyze, plot_eigenvalues, write_report
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -35,9 +35,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--out", default="out", help="output directory (default: out/)")
     cli.add_scenario_options(parser, ())
     parser.add_argument("--wbar", type=cli.positive_float, default=None,
-                        help="design bound on |w| [N m] (default: config dob.wbar, else diagrams.linearization.ANALYSIS_WBAR = 1.0)")
+                        help="design bound on |w| [N m] (default: config dob.wbar, else diagrams.analysis.linearization.ANALYSIS_WBAR = 1.0)")
     parser.add_argument("--dbar", type=cli.nonnegative_float, default=None,
-                        help="design bound on |delta| [N m] (default: config dob.dbar, else diagrams.linearization.ANALYSIS_DBAR = 0.58)")
+                        help="design bound on |delta| [N m] (default: config dob.dbar, else diagrams.analysis.linearization.ANALYSIS_DBAR = 0.58)")
     return parser.parse_args(argv)
 
 

@@ -25,15 +25,21 @@ import warnings
 from pathlib import Path
 
 from diagrams import cli
-from diagrams.cartesian import build_cartesian_diagram
+from diagrams.build.cartesian import build_cartesian_diagram
 from diagrams.config import ScenarioConfig, read_json
-from diagrams.full import build_full_diagram
-from diagrams.robustness import DOCUMENTED_ERRORS
-from diagrams.figures import (fig3_impedance_gain, fig4_interaction_force, fig5_cost_to_go, fig6_joint_positions,
+from diagrams.build.full import build_full_diagram
+from diagrams.studies.robustness import DOCUMENTED_ERRORS
+from diagrams.results.figures import (fig3_impedance_gain, fig4_interaction_force, fig5_cost_to_go, fig6_joint_positions,
                               fig7_joint_errors, gain_error_figure)
-from diagrams.simulate import (lmi_metrics, run_cartesian, run_full, write_cartesian_csv, write_joint_csv,
-                               write_metrics)
-from diagrams.visualization import graphviz_available, record_animation, write_diagram_picture
+from diagrams.run.calibration import run_full
+from diagrams.results.metrics import lmi_metrics
+from diagrams.results.writers import write_cartesian_csv, write_joint_csv, write_metrics
+from diagrams.run.simulate import run_cartesian
+from diagrams.results.visualization import graphviz_available, record_animation, write_diagram_picture
+from diagrams.run.calibration import check_calibration_duration
+from diagrams.run.contact_run import reproduce_contact
+from diagrams.run.robot_run import reproduce_robot, robot_scenario
+from systems.robot import RobotLoadError, example_robot_data_root, load_robot
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -76,9 +82,6 @@ def build_config(args: argparse.Namespace) -> ScenarioConfig:
                               f"got {option} {getattr(args, option[2:])}", source=option)
     base = None
     if args.robot != "two_link":
-        from diagrams.robot_run import robot_scenario
-        from systems.robot import RobotLoadError, example_robot_data_root
-
         if args.robot == "panda":
             try:
                 example_robot_data_root()          # the optional package, before anything is written
@@ -87,15 +90,11 @@ def build_config(args: argparse.Namespace) -> ScenarioConfig:
         base = robot_scenario("panda")             # 3 axes, 130 s; the file's robot section picks the arm
     config = cli.scenario_from_args(args, base=base)   # every check before anything is written
     if args.robot != "two_link":
-        from systems.robot import RobotLoadError, load_robot
-
         try:
             load_robot(config.robot)               # the file, frames, base, joint counts
         except RobotLoadError as error:
             raise cli.ConfigError(str(error), source=args.config or "--robot") from None
     if args.mode == "paper":
-        from diagrams.calibration import check_calibration_duration
-
         try:
             check_calibration_duration(config)
         except ValueError as error:
@@ -114,14 +113,10 @@ def main(argv: list[str] | None = None) -> int:
     out = cli.make_output_directory(args.out)
     try:
         if args.mode == "contact":
-            from diagrams.contact_run import reproduce_contact
-
             reproduce_contact(config, out, quiet=args.quiet, meshcat=args.meshcat)
             print(f"wrote {out}/")
             return 0
         if args.robot != "two_link":
-            from diagrams.robot_run import reproduce_robot
-
             reproduce_robot(config, out, quiet=args.quiet, meshcat=args.meshcat)
             print(f"wrote {out}/")
             return 0

@@ -25,8 +25,8 @@ import time
 from pathlib import Path
 
 from diagrams import cli
-from diagrams.robustness import CONTROLLERS, MonteCarloSettings, run_monte_carlo, summarise
-from diagrams.sweep import write_csv
+from diagrams.studies.robustness import CONTROLLERS, MonteCarloSettings, run_monte_carlo, summarise
+from diagrams.studies.sweep import write_csv
 
 
 def plot(rows: list[dict], summary: dict, path: Path) -> None:

@@ -11,7 +11,7 @@ import argparse
 import sys
 
 from diagrams.config import ScenarioConfig
-from diagrams.contact_study import NoiseCase, format_table, noise_study
+from diagrams.studies.contact_study import NoiseCase, format_table, noise_study
 from systems.contact_learning import FORCE_MODELS
 
 

@@ -5,7 +5,7 @@
                                          [--workers 1]
 
 Grid: Ce_rate in {2.5e-4, 5e-4, 1e-3} rad/sample x (Ke, Ce_offset) in {(0.2, 0.11), (0.4, 0.11),
-(0.2, 0.3), (2.0, 0.3)}, Ce_amplitude 0.1, two periods each (``diagrams/environment_study.py``).
+(0.2, 0.3), (2.0, 0.3)}, Ce_amplitude 0.1, two periods each (``diagrams/studies/environment_study.py``).
 Writes ``DIR/environments.csv`` (one row per learner, seed, cell and axis), ``DIR/environments.md``
 (worst axis per cell), ``DIR/environments.png`` (every cell's gain error) and ``DIR/metrics.json``
 (configuration and every plotted number). Exit 0 when the default learner meets the targets in
@@ -20,7 +20,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from diagrams.environment_study import (LEARNERS, grid_cells, grid_figure, markdown_table, run_cell, study_config,
+from diagrams.studies.environment_study import (LEARNERS, grid_cells, grid_figure, markdown_table, run_cell, study_config,
                                         write_csv)
 
 CHOICES = {"default": "default (adaptive memory)", "fixed": "fixed memory (alpha 0.88, soft 0.95)"}

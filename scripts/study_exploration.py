@@ -5,14 +5,14 @@
     python scripts/study_exploration.py --quick    # defaults only, 5 seeds
 
 The study itself (environment of eq. 69, learned loop against a frozen-time LQR loop driven by the
-same exploration, metrics) is ``diagrams/exploration_study.py``.
+same exploration, metrics) is ``diagrams/studies/exploration_study.py``.
 """
 from __future__ import annotations
 
 import sys
 
 from diagrams import cli
-from diagrams.exploration_study import run_study
+from diagrams.studies.exploration_study import run_study
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -9,7 +9,7 @@
 Writes ``DIR/sweep.csv`` (one row per run: its parameters, metrics, status, wall time),
 ``DIR/sweep_summary.png`` and ``DIR/sweep.json`` (spec, wall time, workers, parallel efficiency
 when ``--efficiency`` is given). Each worker builds its own diagram from the run's picklable dict
-(``diagrams/sweep.py``); rows do not depend on where they ran.
+(``diagrams/studies/sweep.py``); rows do not depend on where they ran.
 """
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ import os
 import sys
 
 from diagrams import cli
-from diagrams.sweep import SweepSpec, expand, identity_columns, run_sweep, summary_plot, write_csv
+from diagrams.studies.sweep import SweepSpec, expand, identity_columns, run_sweep, summary_plot, write_csv
 
 
 def parse_args(argv=None):

@@ -45,7 +45,7 @@ Contents
 - :class:`PdGravityController` -- PD + nominal gravity baseline with the same ports.
 - :data:`DobControllerT` (``DobControllerT_[T]``) -- ``@TemplateSystem`` twin of DobController
   (float / AutoDiffXd / Expression) for Drake's ``Linearize``; optional direct-feedthrough form
-  (see ``diagrams/linearization.py``).
+  (see ``diagrams/analysis/linearization.py``).
 
 Timing of the Drake blocks: one periodic discrete update at ``t = kT`` (offset 0) reads the plant
 state, the references q_bar_r(k), q_bar_r(k+1) and the interaction torque at ``kT``; it stores the
@@ -78,7 +78,7 @@ class DobGains:
     (n, 2n) and V2 (n, m) the auxiliary feedback of the saturation lemma, Wf (m, m) and Uf (2n, m)
     the disturbance exosystem F = Uf w, Phi (2n, 2n) and Gamma (2n, n) the nominal ZOH model (eq. 43).
     The designs (``systems.lmi.DobDesign``, ``systems.lmi_sector.SectorDesign``) add their
-    certificates; ``diagrams.full.PresetGains`` the paper's printed gains (no certificate).
+    certificates; ``diagrams.build.full.PresetGains`` the paper's printed gains (no certificate).
     """
 
     K1: np.ndarray

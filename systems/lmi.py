@@ -388,7 +388,7 @@ class DobDesign(DobGains):
     ``|w| <= wbar``, ``|delta| <= dbar`` and (when ``ebar > 0``) the unmatched part of the lumped
     disturbance ``|e| <= ebar`` the state stays in ``E``, the saturation stays in the convex hull
     of Lemma 4.2 and ``|Cz xi_e| <= bound``. Whether a run meets these hypotheses is checked by
-    ``diagrams.certificate.check_run`` (docs/certificate.md). Arrays are read-only.
+    ``diagrams.run.certificate.check_run`` (docs/certificate.md). Arrays are read-only.
     """
 
     Q1: np.ndarray

@@ -69,7 +69,7 @@ class RobotConfig:
             effort limits (``None`` for ``two_link``: the scenario's ``dob.tau_max``).
         gravity: world gravity [m/s^2] (3,), default -z (``two_link``: its own in-plane -y).
         pd_Kp, pd_Kd: PD baseline gains per joint (default: from the nominal mass matrix at q0,
-            checked stable when sampled, ``diagrams.robot_run.pd_gains``); ``two_link`` uses the
+            checked stable when sampled, ``diagrams.run.robot_run.pd_gains``); ``two_link`` uses the
             scenario's ``pd`` section.
         disturbance_offset, disturbance_amplitude: external joint torque d(t) [N m] per joint
             (scalar = every joint); ``two_link`` uses the scenario's ``disturbance`` section.

@@ -1,4 +1,4 @@
-"""A sample-and-hold that keeps the error of an input it cannot evaluate (recordings, ``diagrams.replay``).
+"""A sample-and-hold that keeps the error of an input it cannot evaluate (recordings, ``diagrams.run.replay``).
 
 :class:`GuardedHold` samples its input at t = kT and holds it on [kT, (k+1)T), like Drake's
 ``ZeroOrderHold``, with one difference: when evaluating the input raises one of ``errors`` (e.g. the

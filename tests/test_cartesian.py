@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from diagrams.config import EnvironmentConfig, ScenarioConfig
-from diagrams.simulate import run_cartesian, stage_costs
+from diagrams.results.metrics import stage_costs
+from diagrams.run.simulate import run_cartesian
 from systems.qlearning import ExplorationConfig
 
 ROOT = Path(__file__).resolve().parents[1]

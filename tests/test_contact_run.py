@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from diagrams.config import DobConfig, ScenarioConfig
-from diagrams.contact_run import FIGURES, reproduce_contact
+from diagrams.run.contact_run import FIGURES, reproduce_contact
 from systems.contact_learning import ContactConfig
 from systems.impedance import LearnerDivergedError
 

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from scipy.linalg import solve_discrete_are
 
-from diagrams.environment_study import Cell, cell_config
-from diagrams.simulate import run_cartesian
+from diagrams.studies.environment_study import Cell, cell_config
+from diagrams.run.simulate import run_cartesian
 from systems.qlearning import AxisLearner, LearnerConfig
 
 

@@ -1,4 +1,4 @@
-"""Faults and hard cases (diagrams/robustness.py): each ends with a valid result or a documented
+"""Faults and hard cases (diagrams/studies/robustness.py): each ends with a valid result or a documented
 error naming time / block / signal; none crashes or hangs (every run has a wall-time budget)."""
 import dataclasses
 
@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 
 from diagrams.config import ScenarioConfig
-from diagrams.robustness import DOCUMENTED_ERRORS, FAULT_SCENARIOS, fault_scenario, run_guarded
-from diagrams.simulate import SimulationDiverged, _require_finite_result, run_cartesian, simulate
+from diagrams.studies.robustness import DOCUMENTED_ERRORS, FAULT_SCENARIOS, fault_scenario, run_guarded
+from diagrams.errors import SimulationDiverged
+from diagrams.run.monitor import simulate
+from diagrams.run.simulate import _require_finite_result, run_cartesian
 from systems.impedance import LearnerDivergedError
 
 BASE = ScenarioConfig(duration=10.0, max_wall_s=120.0)

@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from diagrams.cartesian import build_cartesian_diagram
+from diagrams.build.cartesian import build_cartesian_diagram
 from diagrams.config import CartesianConfig
-from diagrams.simulate import run_cartesian
+from diagrams.run.simulate import run_cartesian
 from systems.exosystem import ExosystemConfig
 from systems.impedance import LqrImpedance
 from systems.qlearning import ExplorationConfig, LearnerConfig

@@ -1,4 +1,4 @@
-"""Linearisation of the plant and of the closed joint-space loop (diagrams/linearization.py).
+"""Linearisation of the plant and of the closed joint-space loop (diagrams/analysis/linearization.py).
 
 Never calls Drake's Linearize on a configuration it aborts on (mixed continuous/discrete, several
 discrete groups): those tests check that the guard raises first.
@@ -17,8 +17,8 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LinearSystem
 
 from diagrams.config import ScenarioConfig
-from diagrams.full import design_controller
-from diagrams.linearization import (
+from diagrams.build.full import design_controller
+from diagrams.analysis.linearization import (
     ANALYSIS_DBAR,
     ANALYSIS_WBAR,
     FlattenedDiscreteSystem,

@@ -1,7 +1,7 @@
 """Progress lines: labelled, and the final line printed once."""
 import io
 
-from diagrams.monitor import Progress
+from diagrams.run.monitor import Progress
 
 
 def test_final_progress_line_is_printed_once_with_its_label():

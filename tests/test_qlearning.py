@@ -33,7 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _study():
-    from diagrams import exploration_study
+    from diagrams.studies import exploration_study
 
     return exploration_study
 

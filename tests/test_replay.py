@@ -1,4 +1,4 @@
-"""Joint loops on a recording of their Cartesian side (diagrams.replay) give the live run's logs bit
+"""Joint loops on a recording of their Cartesian side (diagrams.run.replay) give the live run's logs bit
 for bit; the calibration loop and the Monte-Carlo paper-DOB baseline use it without moving a number."""
 import dataclasses
 import io
@@ -9,12 +9,15 @@ import pytest
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
-from diagrams.calibration import run_calibrated, two_link_target
+from diagrams.run.calibration import run_calibrated, two_link_target
 from diagrams.config import FaultConfig, ScenarioConfig
-from diagrams.full import nominal_model, design_controller
-from diagrams.replay import CartesianRecording, record_cartesian, replay_once, replay_source
-from diagrams.robustness import fault_scenario
-from diagrams.simulate import SimulationDiverged, run_full, run_full_once, run_scenario_diagram
+from diagrams.build.full import nominal_model, design_controller
+from diagrams.run.replay import CartesianRecording, record_cartesian, replay_once, replay_source
+from diagrams.studies.robustness import fault_scenario
+from diagrams.errors import SimulationDiverged
+from diagrams.run.simulate import run_scenario_diagram
+from diagrams.run.replay import run_full_once
+from diagrams.run.calibration import run_full
 from systems.impedance import LearnerDivergedError
 from systems.arm import UnreachableError
 
@@ -192,7 +195,7 @@ def test_parallel_recording_gives_the_live_run(monkeypatch):
 
 
 def test_parallel_recording_falls_back_to_the_live_run_when_the_worker_fails(monkeypatch):
-    import diagrams.replay as replay
+    import diagrams.run.replay as replay
 
     class Broken(replay.ParallelRecording):
         def __init__(self, config, include_lqr=True):
@@ -211,7 +214,7 @@ def test_parallel_recording_is_stopped_when_the_calibration_fails(monkeypatch):
     # an LMI that cannot be designed stops the calibration; the worker is terminated, not left running
     import multiprocessing
 
-    import diagrams.replay as replay
+    import diagrams.run.replay as replay
     from systems.lmi import LmiInfeasibleError
 
     made = []

@@ -42,7 +42,7 @@ def _sector_certificate_min_eig(d: dict) -> float:
 
 @needs_panda
 def test_short_panda_run_writes_seven_joints_three_axes_and_a_sector_certificate(tmp_path):
-    from diagrams.robot_run import reproduce_robot, robot_scenario
+    from diagrams.run.robot_run import reproduce_robot, robot_scenario
 
     # wbar, dbar: 1.25 x the lumped disturbance the 130 s PD run of the calibration episode measured
     # (6.83 and 0.316 N m, docs/robots.md); given here so the test skips the calibration runs

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from diagrams.robustness import sample_scenario, summarise
+from diagrams.studies.robustness import sample_scenario, summarise
 
 ROOT = Path(__file__).resolve().parents[1]
 

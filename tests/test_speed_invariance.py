@@ -13,8 +13,8 @@ import pytest
 import scipy.linalg
 
 from diagrams.config import ScenarioConfig
-from diagrams.full import build_full_diagram, design_controller, nominal_model
-from diagrams.simulate import run_cartesian
+from diagrams.build.full import build_full_diagram, design_controller, nominal_model
+from diagrams.run.simulate import run_cartesian
 from systems.environment import SinusoidProfile
 from systems.exosystem import ExosystemConfig
 from systems.qlearning import (AxisLearner, ExplorationScheduler, ExplorationSignal, augmented_system,
@@ -95,7 +95,7 @@ def test_dob_torques_equal_reference_law():
     model = nominal_model(config)
     design = design_controller(config, model, 1.0, 0.58)
     diagram, handles = build_full_diagram(config, design, model, ("dob", "no_dob"), include_lqr=False)
-    from diagrams.simulate import configure_integrator
+    from diagrams.run.simulate import configure_integrator
     from pydrake.systems.analysis import Simulator
 
     simulator = Simulator(diagram)

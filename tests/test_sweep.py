@@ -3,7 +3,7 @@ import csv
 
 import pytest
 
-from diagrams.sweep import SweepSpec, expand, identity_columns, run_sweep, summary_plot, write_csv
+from diagrams.studies.sweep import SweepSpec, expand, identity_columns, run_sweep, summary_plot, write_csv
 
 SPEC = SweepSpec(mass_error=(0.0, 0.4), seeds=(0, 1), duration=1.5, mode="full")
 

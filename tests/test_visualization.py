@@ -13,11 +13,11 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from diagrams import visualization
-from diagrams.cartesian import build_cartesian_diagram
+from diagrams.results import visualization
+from diagrams.build.cartesian import build_cartesian_diagram
 from diagrams.config import ScenarioConfig
-from diagrams.simulate import run_cartesian
-from diagrams.visualization import EXTERNAL_SCRIPT, record_animation, write_diagram_picture
+from diagrams.run.simulate import run_cartesian
+from diagrams.results.visualization import EXTERNAL_SCRIPT, record_animation, write_diagram_picture
 from systems.arm import inverse_kinematics_2link
 
 REPO = Path(__file__).resolve().parents[1]

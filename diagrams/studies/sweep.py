@@ -31,6 +31,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from diagrams.build.full import design_controller, nominal_model
+from diagrams.config import DisturbanceConfig, EnvironmentConfig, ScenarioConfig
+from diagrams.run.replay import run_full_once
+from diagrams.run.simulate import run_cartesian
+from systems.arm import ArmParameters
+from systems.qlearning import ExplorationConfig, LearnerConfig
 
 PROFILES = ("sinusoid", "constant", "step")
 MODES = ("full", "cartesian")
@@ -99,10 +105,6 @@ def expand(spec: SweepSpec) -> list[dict]:
 
 def scenario(run: dict):
     """The ScenarioConfig of one run (every field not swept is the default)."""
-    from diagrams.config import DisturbanceConfig, EnvironmentConfig, ScenarioConfig
-    from systems.arm import ArmParameters
-    from systems.qlearning import ExplorationConfig, LearnerConfig
-
     base = ScenarioConfig()
     scale = 1.0 + float(run["mass_error"])
     d = base.disturbance
@@ -123,8 +125,6 @@ _DESIGNS: dict = {}
 
 def _design(config, wbar: float, dbar: float):
     """DOB design for fixed bounds, memoised per worker process (the nominal model is not swept)."""
-    from diagrams.full import design_controller, nominal_model
-
     key = (wbar, dbar, config.T, config.dob)
     if key not in _DESIGNS:
         model = nominal_model(config)
@@ -134,8 +134,6 @@ def _design(config, wbar: float, dbar: float):
 
 def run_one(run: dict) -> dict:
     """Build and simulate one run in this process; return its row (parameters + metrics + status)."""
-    from diagrams.simulate import run_cartesian, run_full_once
-
     row = {key: run[key] for key in ("index", "mass_error", "disturbance_scale", "profile", "alpha",
                                      "soft_update", "seed", "duration", "mode")}
     start = time.perf_counter()

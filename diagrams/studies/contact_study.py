@@ -14,10 +14,10 @@ import time
 from pathlib import Path
 
 from diagrams.config import ScenarioConfig
-from diagrams.contact_run import contact_metrics, joint_contact_metrics, run_contact_once
-from diagrams.full import design_controller, nominal_model
-from diagrams.metrics import AXIS_NAMES
-from diagrams.monitor import SimulationDiverged
+from diagrams.run.contact_run import contact_metrics, joint_contact_metrics, run_contact_once
+from diagrams.build.full import design_controller, nominal_model
+from diagrams.results.metrics import AXIS_NAMES
+from diagrams.run.monitor import SimulationDiverged
 from systems.contact_learning import ContactConfig
 from systems.impedance import LearnerDivergedError
 

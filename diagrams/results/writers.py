@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from diagrams.config import config_to_dict
-from diagrams.metrics import AXIS_NAMES, CartesianResult, FullResult
+from diagrams.results.metrics import AXIS_NAMES, CartesianResult, FullResult
 
 def write_table(path: str | Path, header: list[str], columns: list[np.ndarray]) -> None:
     """One CSV of column blocks (each (N,) x k) stacked side by side, 10 significant digits."""

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from diagrams.config import CartesianConfig
-from diagrams.monitor import SimulationDiverged
+from diagrams.errors import SimulationDiverged
 from systems.qlearning import augmented_weights
 
 AXIS_NAMES = ("x", "y", "z")
@@ -135,7 +135,7 @@ class FullResult:
     wall_s: float
     calibration: dict = field(default_factory=dict)
     metrics: dict = field(default_factory=dict)
-    recording: object = None      # its Cartesian side as the joint loops read it (diagrams.replay)
+    recording: object = None      # its Cartesian side as the joint loops read it (diagrams.run.replay)
 
 
 def lumped_disturbance(log: JointLog, model) -> tuple[np.ndarray, np.ndarray]:
@@ -149,7 +149,7 @@ def lumped_disturbance(log: JointLog, model) -> tuple[np.ndarray, np.ndarray]:
     q_bar = np.hstack([log.q, log.v])
     G_hat = np.array([model.gravity_torque(q) for q in log.q])
     u = log.torque - G_hat
-    # the last row's torque is a repeat (see diagrams.simulate.held_rows), so the last transition is left out
+    # the last row's torque is a repeat (see diagrams.run.simulate.held_rows), so the last transition is left out
     F = q_bar[1:-1] - q_bar[:-2] @ model.Phi.T - (u[:-2] + log.interaction[:-2]) @ model.Gamma.T
     w = F @ np.linalg.pinv(model.Gamma).T
     return F, w

@@ -1,16 +1,16 @@
 """The whole controller on any arm loaded by ``systems.robot``: n joints, 3 Cartesian axes.
 
-The same cascade as ``diagrams.full`` (docs/theory.md §8), generalised: one learner per
-translational axis (x, y, z; the Cartesian loop of ``diagrams.cartesian`` with three axes, each
+The same cascade as ``diagrams.build.full`` (docs/theory.md §8), generalised: one learner per
+translational axis (x, y, z; the Cartesian loop of ``diagrams.build.cartesian`` with three axes, each
 with its own environment profile), the reference smoother, a differential-IK joint reference with
 the end-effector orientation held (``systems.task_space``), and one true plant per controller
 (bounded DOB, DOB off, PD + nominal gravity), each receiving fe at the end effector and an external
 joint torque d(t). The DOB design is the sector LMI above 4 joints (one LMI; the vertex form needs
 2^n) and the vertex LMI up to 4 (``robot.lmi_form`` overrides). Bounds, design, certified run and
-the certificate's hypotheses come from the one calibration loop of ``diagrams.calibration`` (PD
+the certificate's hypotheses come from the one calibration loop of ``diagrams.run.calibration`` (PD
 and DOB runs of another episode), as for the two-link arm (docs/certificate.md).
 
-``two_link`` keeps its own path (``diagrams.full``, closed-form IK): its results do not move.
+``two_link`` keeps its own path (``diagrams.build.full``, closed-form IK): its results do not move.
 
 Entry point: :func:`reproduce_robot` (files as ``scripts/reproduce_paper.py`` writes them).
 """
@@ -26,12 +26,12 @@ import numpy as np
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import (Adder, ConstantVectorSource, LogVectorOutput, Sine, ZeroOrderHold)
 
-from diagrams.cartesian import add_cartesian_loop, add_exosystem
+from diagrams.build.cartesian import add_cartesian_loop, add_exosystem
 from diagrams.config import ScenarioConfig, config_from_dict
-from diagrams.full import CONTROLLERS, FullHandles, JointLoop, add_reference_source, wire_joint_loop
-from diagrams.metrics import FullResult, joint_metrics
-from diagrams.simulate import collect_cartesian, read_joint_loop, run_scenario_diagram
-from diagrams.writers import write_cartesian_csv, write_joint_csv, write_metrics
+from diagrams.build.full import CONTROLLERS, FullHandles, JointLoop, add_reference_source, wire_joint_loop
+from diagrams.results.metrics import FullResult, joint_metrics
+from diagrams.run.simulate import collect_cartesian, read_joint_loop, run_scenario_diagram
+from diagrams.results.writers import write_cartesian_csv, write_joint_csv, write_metrics
 from systems.dob import DobController, PdGravityController
 from systems.lmi import default_disturbance_model, design_dob_gains
 from systems.lmi_sector import design_dob_gains_sector
@@ -39,6 +39,10 @@ from systems.nominal_model import NominalModel, nominal_model_from_robot
 from systems.robot import RobotModel, build_robot_plant, load_robot
 from systems.sensors import ForceSensor
 from systems.task_space import DifferentialIkReference, EndEffectorSpatialForce, PlantInteractionTorque
+from diagrams.results.figures import fig3_impedance_gain, fig4_interaction_force, fig5_cost_to_go, fig6_joint_positions, fig7_joint_errors, gain_error_figure
+from diagrams.results.visualization import EXTERNAL_SCRIPT, write_diagram_picture
+from diagrams.run.calibration import CalibrationTarget, run_calibrated
+from systems.robot import add_robot_to_builder
 
 __all__ = ["robot_scenario", "pd_gains", "design_robot_controller", "build_robot_diagram", "run_robot_once",
            "robot_target", "run_robot", "reproduce_robot", "record_robot_animation"]
@@ -135,7 +139,7 @@ def _add_robot_loop(builder, config, robot: RobotModel, name: str, controller, r
 def build_robot_diagram(config: ScenarioConfig, robot: RobotModel, design, model: NominalModel,
                         controllers: tuple = CONTROLLERS, include_lqr: bool = True):
     """Cartesian loop on 3 axes (+ LQR twin) -> smoother -> differential IK -> one true plant per
-    controller. Returns ``(diagram, FullHandles)`` (the handles of ``diagrams.full``)."""
+    controller. Returns ``(diagram, FullHandles)`` (the handles of ``diagrams.build.full``)."""
     if config.exosystem.n_axes != 3:
         raise ValueError(f"exosystem.sigma0: a robot scenario needs 3 axes (x, y, z), got {config.exosystem.n_axes}")
     builder = DiagramBuilder()
@@ -191,11 +195,9 @@ def run_robot_once(config: ScenarioConfig, robot: RobotModel, design, model: Nom
 
 
 def robot_target(config: ScenarioConfig, robot: RobotModel, model: NominalModel):
-    """The :class:`diagrams.calibration.CalibrationTarget` of ``robot``: episodes through
+    """The :class:`diagrams.run.calibration.CalibrationTarget` of ``robot``: episodes through
     :func:`run_robot_once`, designs through :func:`design_robot_controller` (the sector design has
     no unmatched input: hypothesis (b) is checked on the run, docs/certificate.md)."""
-    from diagrams.calibration import CalibrationTarget
-
     def run_once(episode, design, controllers, include_lqr, quiet, duration=None, label="robot"):
         return run_robot_once(episode, robot, design, model, CONTROLLERS if controllers is None else tuple(controllers),
                               include_lqr, quiet, duration=duration, label=label)
@@ -208,11 +210,9 @@ def robot_target(config: ScenarioConfig, robot: RobotModel, model: NominalModel)
 
 def run_robot(config: ScenarioConfig, quiet: bool = True, max_redesigns: int = 2, robot: RobotModel | None = None
               ) -> tuple[FullResult, RobotModel]:
-    """The calibration loop of ``diagrams.calibration`` (bounds from another episode, design, the
+    """The calibration loop of ``diagrams.run.calibration`` (bounds from another episode, design, the
     certified run of the three controllers, hypotheses (a)-(d) checked on it) on ``config.robot``
     (loaded unless ``robot`` is given)."""
-    from diagrams.calibration import run_calibrated
-
     robot = load_robot(config.robot) if robot is None else robot
     model = nominal_model_from_robot(robot, config.T)
     result = run_calibrated(config, robot_target(config, robot, model), quiet=quiet, max_redesigns=max_redesigns,
@@ -251,12 +251,8 @@ def reproduce_robot(config: ScenarioConfig, out_dir, quiet: bool = False, meshca
     (3 axes), fig6/fig7 (n joints), cartesian.csv (``_x, _y, _z`` columns), joint.csv (``q1..qn``,
     ``qr1..``, ``e1..``, ``tau1..``, ``e*_nodob``, ``e*_pd``), dob_design.json (with ``"certificate"``)
     and metrics.json (the keys of the two-link run, plus ``robot``). Returns the metrics sections."""
-    from diagrams.visualization import write_diagram_picture
-    from diagrams.figures import (fig3_impedance_gain, fig4_interaction_force, fig5_cost_to_go,
-                                  fig6_joint_positions, fig7_joint_errors, gain_error_figure)
-
     if config.robot.preset == "two_link":
-        raise ValueError("robot.preset: 'two_link' runs through diagrams.full (scripts/reproduce_paper.py default); "
+        raise ValueError("robot.preset: 'two_link' runs through diagrams.build.full (scripts/reproduce_paper.py default); "
                          "reproduce_robot takes 'panda' or 'file'")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -306,9 +302,6 @@ def record_robot_animation(full: FullResult, robot: RobotModel, out_path, fps: f
     self-contained ``StaticHtml`` to ``out_path``; ``speed`` x real time."""
     from pydrake.geometry import Meshcat, MeshcatParams, MeshcatVisualizer, MeshcatVisualizerParams, Rgba, Sphere
     from pydrake.math import RigidTransform
-
-    from diagrams.visualization import EXTERNAL_SCRIPT
-    from systems.robot import add_robot_to_builder
 
     q = np.asarray(full.loops[loop].q, dtype=float)
     x = np.asarray(full.cartesian.learned.position, dtype=float)

@@ -24,11 +24,14 @@ from typing import Callable
 import numpy as np
 
 from diagrams.config import DisturbanceConfig, EnvironmentConfig, FaultConfig, ScenarioConfig
-from diagrams.simulate import SimulationDiverged, gain_relative_error, run_full
+from diagrams.run.calibration import run_full
+from diagrams.errors import SimulationDiverged
+from diagrams.results.metrics import gain_relative_error
 from systems.arm import ArmParameters, UnreachableError
 from systems.impedance import LearnerDivergedError
 from systems.lmi import CertificateError, LmiInfeasibleError
 from systems.qlearning import ExplorationConfig
+from diagrams.build.full import CONTROLLERS as ALL
 
 #: errors a run may end with, each naming time / block / signal or the data at fault
 DOCUMENTED_ERRORS = (SimulationDiverged, LearnerDivergedError, UnreachableError, LmiInfeasibleError,
@@ -162,8 +165,6 @@ def run_guarded(config: ScenarioConfig, name: str = "scenario", keep_result: boo
     With ``isolate`` a baseline loop (``no_dob``, ``pd``) that diverges does not take the others down:
     the run is repeated without it and ``metrics["diverged_loops"]`` records its error (each loop
     has its own plant, so the others' trajectories are unchanged)."""
-    from diagrams.full import CONTROLLERS as ALL
-
     controllers = tuple(ALL if controllers is None else controllers)
     start = time.perf_counter()
     diverged: dict[str, str] = {}
@@ -293,7 +294,7 @@ def monte_carlo_run(seed: int, settings: MonteCarloSettings = MonteCarloSettings
     """One Monte-Carlo row: the corrected design and its in-diagram baselines (no_dob, pd: same
     learned reference, same true arm) on a sampled scenario, then the paper baselines on the same
     scenario (the paper-DOB one replays the certified run's Cartesian side: the same learned loop,
-    ``diagrams.replay``). Never raises: an unexpected exception is recorded as status "crash" (a bug)."""
+    ``diagrams.run.replay``). Never raises: an unexpected exception is recorded as status "crash" (a bug)."""
     config, row = sample_scenario(seed, settings)
     start = time.perf_counter()
     try:

@@ -9,7 +9,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from diagrams.simulate import AXIS_NAMES, CartesianResult  # noqa: E402
+from diagrams.results.metrics import AXIS_NAMES, CartesianResult  # noqa: E402
+from diagrams.results.metrics import gain_relative_error
 
 
 # Every figure draws the reference curve (LQR twin, desired trajectory, joint reference) as a thick
@@ -131,8 +132,6 @@ def fig5_cost_to_go(result: CartesianResult, path: str | Path) -> Path:
 def gain_error_figure(result: CartesianResult, path: str | Path) -> Path:
     """Relative gain error |L - L*| / |L*| (log scale), one panel per axis (the axes' errors are
     alike and would hide each other), with the environment damping on the right axis."""
-    from diagrams.simulate import gain_relative_error
-
     error = gain_relative_error(result)
     n_axes = error.shape[1]
     fig, axes = plt.subplots(n_axes, 1, figsize=(9, 2.8 * n_axes), sharex=True, squeeze=False)

@@ -20,7 +20,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import (Adder, ConstantVectorSource, LogVectorOutput, Sine, VectorLogSink,
                                         ZeroOrderHold)
 
-from diagrams.cartesian import CartesianLoop, add_cartesian_loop, add_exosystem
+from diagrams.build.cartesian import CartesianLoop, add_cartesian_loop, add_exosystem
 from diagrams.config import ScenarioConfig
 from systems.arm import UnreachableError, add_arm_to_builder, build_arm_plant
 from systems.dob import DobController, DobGains, PdGravityController
@@ -30,6 +30,7 @@ from systems.nominal_model import NominalModel, nominal_model_from_arm
 from systems.reference import InteractionTorque, JointReference, ReferenceSmoother, TipSpatialForce
 from systems.sampling import GuardedHold
 from systems.sensors import ForceSensor
+from systems.nominal_model import paper_preset
 
 CONTROLLERS = ("dob", "no_dob", "pd")
 
@@ -99,8 +100,6 @@ def paper_controller(config: ScenarioConfig) -> tuple[PresetGains, NominalModel]
     """The paper's printed DOB data (``systems.nominal_model.paper_preset``): its model (Phi_hat =
     0.1 I4, Gamma_hat = [I2; I2], constant G_hat) and gains K1, K2, K3 with Wf, Uf = I4, saturated
     at ``config.dob.tau_max``. No LMI: K1 is not stabilising even on its own model (erratum E9)."""
-    from systems.nominal_model import paper_preset
-
     preset = paper_preset()
     if abs(preset.T - config.T) > 1e-12:
         raise ValueError(f"dob.preset 'paper' is printed for T = {preset.T:g} s, got T = {config.T:g}")
@@ -209,7 +208,7 @@ def add_cartesian_side(builder: DiagramBuilder, config: ScenarioConfig, include_
     (+ its LQR twin), the reference source (:func:`add_reference_source`) and the IK
     :class:`JointReference`, with the loggers of q_bar_r(k) (``reference``) and of q_bar_r(k+1)
     (``next_reference``, sampled at kT). Nothing here reads a joint loop (each has its own plant, the
-    arm never touches the environment), which is what lets ``diagrams.replay`` record it once.
+    arm never touches the environment), which is what lets ``diagrams.run.replay`` record it once.
 
     q_bar_r(k+1) is sampled at the update at kT, when the DOB controllers read it (a logger would read
     it at the publish before, earlier than any block). ``guard_next_reference``: sample it with a

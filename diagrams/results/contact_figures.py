@@ -1,6 +1,6 @@
 """Contact-mode figures (PNG): learned policy vs the oracle, forces and tip penetration.
 
-The project's convention (``diagrams.figures``, docs/decisions.md "Figures"): the oracle's curve is
+The project's convention (``diagrams.results.figures``, docs/decisions.md "Figures"): the oracle's curve is
 a thick light-grey band drawn first, the learned loop's curve thin and coloured on top; where they
 coincide to the eye, a difference panel on a log scale shows by how much. Legends sit outside the
 data, to the right of each row.
@@ -15,8 +15,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from diagrams.figures import DESIRED_STYLE, REFERENCE_STYLE, _legend_outside, _moving_mean, _save  # noqa: E402
-from diagrams.metrics import AXIS_NAMES  # noqa: E402
+from diagrams.results.figures import DESIRED_STYLE, REFERENCE_STYLE, _legend_outside, _moving_mean, _save  # noqa: E402
+from diagrams.results.metrics import AXIS_NAMES  # noqa: E402
+from diagrams.results.contact_metrics import policy_error
 
 FULL_RUN_MEAN_S = 10.0   # moving mean of the whole-run views [s] (the exploration's 2-20 Hz sines averaged out)
 MEASURED_STYLE = dict(color="#f0a040", lw=2.0, zorder=2)   # under the true force, over the oracle's band
@@ -25,8 +26,6 @@ MEASURED_STYLE = dict(color="#f0a040", lw=2.0, zorder=2)   # under the true forc
 def fig_contact_policy(result, path: str | Path) -> Path:
     """Learned greedy K_j (thin, coloured) on the oracle's (grey band) per axis, and their
     relative difference |K - K*| / |K*| on a log scale."""
-    from diagrams.contact_run import policy_error
-
     learned = result.loops["learned"].gain
     eta_size = learned.shape[2]
     error = policy_error(result)
@@ -51,7 +50,7 @@ def fig_contact_policy(result, path: str | Path) -> Path:
 
 
 def _columns_mean(values: np.ndarray, T: float, seconds: float = FULL_RUN_MEAN_S) -> np.ndarray:
-    """Centred moving mean over ``seconds`` of each column (:func:`diagrams.figures._moving_mean`)."""
+    """Centred moving mean over ``seconds`` of each column (:func:`diagrams.results.figures._moving_mean`)."""
     return np.stack([_moving_mean(column, T, seconds) for column in values.T], axis=1)
 
 

@@ -1,10 +1,9 @@
 """Build and run the Cartesian and full diagrams; collect their logs into result arrays.
 
-Split by concern: the divergence guard and progress are in :mod:`diagrams.monitor`, result types
-and metrics in :mod:`diagrams.metrics`, CSV/JSON writers in :mod:`diagrams.writers`, the
-calibration loop of :func:`run_full` in :mod:`diagrams.calibration`, the joint loops on a recording
-of their Cartesian side in :mod:`diagrams.replay`. The public names of the first four modules are
-re-exported here.
+The divergence guard and progress are in :mod:`diagrams.run.monitor`, result types and metrics
+in :mod:`diagrams.results.metrics`, the live full run that keeps its recording and the joint loops
+on a recording in :mod:`diagrams.run.replay`, the calibration loop (:func:`run_full`) in
+:mod:`diagrams.run.calibration`.
 
 Logs are read from :class:`VectorLogSink` s publishing at period T: the sample at t = kT is taken
 before the discrete updates at kT, i.e. it shows x(k), fe(k), Lbar(k) of the same tick.
@@ -16,14 +15,12 @@ import dataclasses
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
-from diagrams.cartesian import CartesianHandles, CartesianLoop, build_cartesian_diagram
+from diagrams.build.cartesian import CartesianHandles, CartesianLoop, build_cartesian_diagram
 from diagrams.config import CartesianConfig
-from diagrams.metrics import (AXIS_NAMES, CartesianResult, FullResult, JointLog, LoopLog,  # noqa: F401
-                              cartesian_metrics, disturbance_bounds, evaluation_window, gain_relative_error,
-                              joint_metrics, lmi_metrics, lumped_disturbance, stage_costs, steps_to_within)
-from diagrams.monitor import (DivergenceMonitor, Progress, Run, SimulationDiverged, advance,  # noqa: F401
-                              monitor_for, simulate)
-from diagrams.writers import write_cartesian_csv, write_joint_csv, write_metrics  # noqa: F401
+from diagrams.errors import SimulationDiverged
+from diagrams.results.metrics import CartesianResult, FullResult, JointLog, LoopLog, cartesian_metrics, joint_metrics
+from diagrams.run.monitor import Progress, Run, simulate
+
 
 def _log(sink, context) -> tuple[np.ndarray, np.ndarray]:
     log = sink.FindLog(context)
@@ -157,25 +154,6 @@ def full_result(cartesian: CartesianResult, reference: np.ndarray, loops: dict, 
     return result
 
 
-def run_full_once(config, design, model, controllers=None, include_lqr: bool = True, quiet: bool = True,
-                  duration: float | None = None, label: str = "full scenario") -> FullResult:
-    """Build the full diagram with a given design and simulate it once (``label`` names the run in
-    the progress lines). ``result.recording`` is the run's Cartesian side
-    (:class:`diagrams.replay.CartesianRecording`): another run of the same scenario's joint loops can
-    replay it (:func:`diagrams.replay.replay_once`)."""
-    from diagrams.full import CONTROLLERS, build_full_diagram
-    from diagrams.replay import recording_from_context
-
-    controllers = CONTROLLERS if controllers is None else tuple(controllers)
-    duration = config.duration if duration is None else float(duration)
-    diagram, handles = build_full_diagram(config, design, model, controllers, include_lqr)
-    events = payload_events(config, handles.loops, duration)
-    context, wall = run_scenario_diagram(diagram, config, duration, label, quiet, events)
-    recording = recording_from_context(run_config(config, duration), handles, context, wall)
-    return full_result(recording.cartesian, recording.reference, handles.loops, context, design, model, wall,
-                       recording)
-
-
 def _require_finite_result(result) -> None:
     """Results are never returned with NaNs: raise :class:`SimulationDiverged` naming the first
     non-finite logged signal (block, signal, time)."""
@@ -219,5 +197,3 @@ def add_tip_payload(plants, root_context, mass: float) -> None:
         inertia += point
         body.SetSpatialInertiaInBodyFrame(context, inertia)
 
-
-from diagrams.calibration import run_full  # noqa: E402,F401  (re-export; it needs run_full_once)

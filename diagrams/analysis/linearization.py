@@ -78,6 +78,12 @@ from pydrake.systems.scalar_conversion import TemplateSystem
 from systems.arm import ArmParameters, build_arm_plant, inverse_kinematics_2link
 from systems.lmi import spectral_radius  # noqa: F401  (re-exported: one home, systems/lmi.py)
 from systems.validation import require_finite, require_positive
+from diagrams.build.full import design_controller
+from diagrams.config import ScenarioConfig
+from systems.dob import DobController, DobControllerT, DobLaw
+from systems.environment import discrete_matrices
+from systems.nominal_model import nominal_model_from_arm
+from systems.qlearning import augmented_system, augmented_weights, discounted_lqr_gain
 
 __all__ = [
     "NotLinearizableError",
@@ -387,8 +393,6 @@ def nominal_gravity_gradient(model, q) -> np.ndarray:
 def observer_equilibrium(model, design, q_op, u0) -> tuple[np.ndarray, np.ndarray]:
     """(b*, feedback*) such that the DOB at x = [q_op; 0], constant references x_op, no interaction,
     outputs tau = u0 and keeps b(k+1) = b*. Raises ValueError when there is none."""
-    from systems.dob import DobLaw
-
     law = DobLaw(model.Phi, model.Gamma, design.K1, design.K2, design.K3, design.Wf, design.Uf,
                  np.full(model.n_joints, 1e300), model.gravity_torque)
     n, m = law.n, law.m
@@ -445,8 +449,6 @@ def build_closed_loop(model, design, plant_params: ArmParameters, q_op, controll
     finite differences only). The context is set at the equilibrium.
     """
     from pydrake.systems.analysis import DiscreteTimeApproximation
-
-    from systems.dob import DobController, DobControllerT
 
     if controller not in ("template", "python"):
         raise ValueError(f"controller must be 'template' or 'python', got {controller!r}")
@@ -531,9 +533,6 @@ def match_eigenvalues(a, b) -> tuple[float, np.ndarray]:
 def final_operating_point(config, k: int | None = None) -> tuple[np.ndarray, dict]:
     """q at the learned set point (module doc): IK(p_rest + x*), x* the LQR-impedance steady state at
     the environment parameters of sample ``k`` (default: the last sample of the scenario)."""
-    from systems.environment import discrete_matrices
-    from systems.qlearning import augmented_system, augmented_weights, discounted_lqr_gain
-
     k = config.n_steps if k is None else int(k)
     n_axes = config.exosystem.n_axes
     Ce, Ke = config.environment.profile()(k, n_axes)
@@ -605,10 +604,6 @@ def analyze(config=None, wbar: float | None = None, dbar: float | None = None) -
     :data:`ANALYSIS_DBAR` (the scenario's calibration run is a full simulation; the linear analysis
     only needs a certified K1).
     """
-    from diagrams.config import ScenarioConfig
-    from diagrams.full import design_controller
-    from systems.nominal_model import nominal_model_from_arm
-
     start = time.perf_counter()
     config = ScenarioConfig() if config is None else config
     if wbar is None:

@@ -8,7 +8,7 @@ of the scenario: the same configuration with exploration seed ``seed + CALIBRATI
 
 0. the Cartesian side of that episode (learner, reference, IK: nothing of it reads the joint loops)
    is simulated once and recorded when the target can replay it (``CalibrationTarget.record``:
-   the two-link arm, ``diagrams.replay``); the runs below replay that recording (the same joint
+   the two-link arm, ``diagrams.run.replay``); the runs below replay that recording (the same joint
    logs as a live run, bit for bit);
 1. a PD run of that episode measures w(k) = pinv(Gamma) F(k), its change per sample and the
    unmatched part e(k) of F; the design uses ``margin`` x the measured maxima (wbar, dbar floored);
@@ -18,11 +18,11 @@ of the scenario: the same configuration with exploration seed ``seed + CALIBRATI
    design is redone with ``margin`` x the new measurement and the DOB calibration repeated (at
    most ``max_redesigns`` times);
 3. the full scenario (the certified episode) runs once with the last design, and
-   :func:`diagrams.certificate.check_run` checks every hypothesis on it.
+   :func:`diagrams.run.certificate.check_run` checks every hypothesis on it.
 
 Every step is recorded in ``result.calibration["iterations"]``. The loop is written once for any
 arm: a :class:`CalibrationTarget` says how to run one episode and how to design for given bounds
-(:func:`two_link_target` here; ``diagrams.robot_run.robot_target`` for an arm from a URDF, n
+(:func:`two_link_target` here; ``diagrams.run.robot_run.robot_target`` for an arm from a URDF, n
 joints, vertex or sector certificate).
 """
 from __future__ import annotations
@@ -31,8 +31,13 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Callable
 
-from diagrams.certificate import check_run
-from diagrams.metrics import FullResult, disturbance_bounds, lumped_disturbance
+import numpy as np
+
+from diagrams.build.full import design_controller, nominal_model, paper_controller
+from diagrams.run.certificate import check_run
+from diagrams.run.replay import ParallelRecording, record_cartesian, replay_once, run_full_once
+from diagrams.results.metrics import FullResult, disturbance_bounds, lumped_disturbance
+from systems.lmi import CertificateError, LmiInfeasibleError, default_disturbance_model, design_dob_gains
 
 CALIBRATION_SEED_OFFSET = 1    # the calibration episode: exploration seed + 1
 MIN_CALIBRATION_SAMPLES = 3    # transitions k -> k+1 a calibration run needs (w and its change delta)
@@ -53,14 +58,6 @@ def check_calibration_duration(config) -> None:
                          f"T = {config.T:g} s for the calibration of the DOB bounds), got {duration:g}")
 
 
-def run_full_once(*args, **kwargs) -> FullResult:
-    """:func:`diagrams.simulate.run_full_once` (imported at call time: ``diagrams.simulate``
-    re-exports :func:`run_full` from this module)."""
-    from diagrams.simulate import run_full_once as run_once
-
-    return run_once(*args, **kwargs)
-
-
 def calibration_episode(config):
     """The scenario with another exploration seed: an episode other than the certified one."""
     exploration = dataclasses.replace(config.exploration, seed=config.exploration.seed + CALIBRATION_SEED_OFFSET)
@@ -77,9 +74,9 @@ class CalibrationTarget:
     ``design(wbar, dbar, ebar)``: the certified LMI design for those bounds (raises
     ``systems.lmi.LmiInfeasibleError``); ``unmatched_input``: whether that design takes the
     unmatched part of F as its own bounded input ``ebar`` (else it is checked by (b) of
-    ``diagrams.certificate`` on the run and ``ebar`` stays 0); ``record(config, duration, quiet)``:
+    ``diagrams.run.certificate`` on the run and ``ebar`` stays 0); ``record(config, duration, quiet)``:
     when the target's Cartesian side does not depend on its joint loops, one simulation of it
-    (a ``diagrams.replay.CartesianRecording``) that ``run_once(..., recording=...)`` replays instead
+    (a ``diagrams.run.replay.CartesianRecording``) that ``run_once(..., recording=...)`` replays instead
     of simulating it again (None: every run is live).
     """
 
@@ -114,24 +111,18 @@ class CalibrationEpisode:
 
 
 def two_link_target(config) -> CalibrationTarget:
-    """The paper's arm (``diagrams.full``): vertex LMI with the unmatched input; runs of a recorded
-    episode replay its Cartesian side (``diagrams.replay``)."""
-    from diagrams.full import nominal_model
-
+    """The paper's arm (``diagrams.build.full``): vertex LMI with the unmatched input; runs of a recorded
+    episode replay its Cartesian side (``diagrams.run.replay``)."""
     model = nominal_model(config)
 
     def run_once(episode, design, controllers, include_lqr, quiet, duration=None, label="full scenario",
                  recording=None):
         if recording is not None:
-            from diagrams.replay import replay_once
-
             return replay_once(episode, design, model, recording, controllers, include_lqr, quiet, duration=duration,
                                label=label)
         return run_full_once(episode, design, model, controllers, include_lqr, quiet, duration=duration, label=label)
 
     def record(episode, duration, quiet):
-        from diagrams.replay import record_cartesian
-
         return record_cartesian(episode, duration, include_lqr=False, quiet=quiet,
                                 label="calibration episode (Cartesian, recorded)")
 
@@ -141,12 +132,8 @@ def two_link_target(config) -> CalibrationTarget:
 
 def design_for(config, model, wbar: float, dbar: float, ebar: float = 0.0):
     """Certified LMI design for the scenario's disturbance model with bounds wbar, dbar [N m] and
-    ebar (unmatched part of F, state units); ``ebar = 0`` is :func:`diagrams.full.design_controller`."""
-    from systems.lmi import default_disturbance_model, design_dob_gains
-
+    ebar (unmatched part of F, state units); ``ebar = 0`` is :func:`diagrams.build.full.design_controller`."""
     if ebar == 0.0:
-        from diagrams.full import design_controller
-
         return design_controller(config, model, wbar, dbar)
     Wf, Uf, K2, V2, K3 = default_disturbance_model(model.Gamma, config.dob.observer_pole)
     return design_dob_gains(model.Phi, model.Gamma, Wf, Uf, K2, V2, tau_max=config.dob.tau_max,
@@ -155,8 +142,6 @@ def design_for(config, model, wbar: float, dbar: float, ebar: float = 0.0):
 
 def measured_bounds(log, model) -> dict:
     """max |w|, max |w(k+1) - w(k)| (N m) and max |e| of the unmatched part (state units) of one loop."""
-    import numpy as np
-
     F, w = lumped_disturbance(log, model)
     e = F - F @ (model.Gamma @ np.linalg.pinv(model.Gamma)).T
     return {**disturbance_bounds(w), "ebar_measured": float(np.max(np.linalg.norm(e, axis=1)))}
@@ -237,8 +222,6 @@ def _feasible_design(target: CalibrationTarget, bounds: _Bounds, previous, attem
     """The first feasible design among :func:`_candidate_bounds` (bounds updated to it), or
     (None, the last error). A solution that fails the numpy re-check (``CertificateError``) counts
     as no certified design at those bounds, like an infeasible LMI."""
-    from systems.lmi import CertificateError, LmiInfeasibleError
-
     last_error = None
     for w_try, d_try in _candidate_bounds(bounds, previous):
         try:
@@ -288,15 +271,11 @@ def _calibrated_design(config, target: CalibrationTarget, bounds: _Bounds, episo
 
 def _paper_preset_run(config, controllers, include_lqr: bool, quiet: bool, recording=None) -> FullResult:
     """The paper's printed gains on the real arm: no calibration, no LMI, nothing certified."""
-    from diagrams.full import paper_controller
-
     gains, model = paper_controller(config)
     if recording is None:
         result = run_full_once(config, gains, model, controllers, include_lqr, quiet,
                                label="full scenario (paper preset)")
     else:
-        from diagrams.replay import replay_once
-
         result = replay_once(config, gains, model, recording, controllers, include_lqr, quiet,
                              label="full scenario (paper preset), replay")
     result.calibration = {"source": "paper_preset", "iterations": [], **gains.summary()}
@@ -313,11 +292,11 @@ def run_full(config, controllers=None, include_lqr: bool = True, quiet: bool = T
 
     ``recording``: the Cartesian side of this scenario's run (``FullResult.recording`` of a run of
     the same scenario with other joint-side settings, e.g. another DOB design or the paper preset;
-    ``diagrams.replay.CartesianRecording.check``): the run replays it instead of simulating it again
+    ``diagrams.run.replay.CartesianRecording.check``): the run replays it instead of simulating it again
     (the calibration episode is another episode and is recorded on its own).
 
     ``parallel``: record this scenario's Cartesian side in a second process while the calibration
-    runs here (:class:`diagrams.replay.ParallelRecording`), then replay it; the logs are those of
+    runs here (:class:`diagrams.run.replay.ParallelRecording`), then replay it; the logs are those of
     the live run bit for bit (tests/test_replay.py). For a machine with a core to spare (the
     paper's main job); a pool of scenario workers should leave it off. The worker is a spawned
     process: a calling script needs the ``if __name__ == "__main__":`` guard."""
@@ -325,8 +304,6 @@ def run_full(config, controllers=None, include_lqr: bool = True, quiet: bool = T
         return _paper_preset_run(config, controllers, include_lqr, quiet, recording)
     worker = None
     if parallel and recording is None:
-        from diagrams.replay import ParallelRecording
-
         recording = worker = ParallelRecording(config, include_lqr)
     try:
         return run_calibrated(config, two_link_target(config), controllers, include_lqr, quiet, max_redesigns,

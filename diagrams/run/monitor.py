@@ -16,6 +16,8 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, EventStatus
 
+from diagrams.errors import SimulationDiverged  # noqa: F401  (raised here; defined below the results)
+
 _TAG = "divergence:"
 _SUCCEEDED = EventStatus.Succeeded()
 
@@ -48,17 +50,6 @@ class Progress:
         eta = elapsed * (1.0 - fraction) / fraction if fraction > 0 else float("nan")
         print(f"[{self.label}] {simulated:8.1f} / {self.total:.1f} s simulated ({100 * fraction:5.1f} %), "
               f"wall {elapsed:6.1f} s, ETA {eta:6.1f} s", file=self.stream, flush=True)
-
-
-class SimulationDiverged(RuntimeError):
-    """The run stopped instead of returning NaNs: a state went non-finite, a plant's joint speed
-    left any physical range, or the run exceeded its wall-time budget. ``time`` [s], ``block`` and
-    ``signal`` say where (``None`` when unknown)."""
-
-    def __init__(self, message: str, time: float | None = None, block: str | None = None,
-                 signal: str | None = None):
-        super().__init__(message)
-        self.time, self.block, self.signal = time, block, signal
 
 
 class DivergenceMonitor:

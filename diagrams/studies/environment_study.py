@@ -2,7 +2,7 @@
 
 Each cell is ``Ce(k) = Ce_offset + 0.1 sin(Ce_rate k)`` with a constant ``Ke``; every cell keeps
 ``T Ke / Ce <= 0.4`` (``Ae >= 0.6``, as in the paper). A cell runs two periods of Ce in
-``diagrams.simulate.run_cartesian`` (learned loop + LQR twin, both axes) and is scored over the
+``diagrams.run.simulate.run_cartesian`` (learned loop + LQR twin, both axes) and is scored over the
 second period against the frozen-time discounted LQR gain (``cartesian_metrics``). Targets:
 median relative gain error <= 0.5 %, max <= 5 %, max reference step <= 6 mm per sample.
 Used by ``scripts/study_environments.py``; results in ``docs/environment_study.md``.
@@ -20,7 +20,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from diagrams.config import EnvironmentConfig, ScenarioConfig, config_to_dict  # noqa: E402
-from diagrams.simulate import AXIS_NAMES, gain_relative_error, run_cartesian  # noqa: E402
+from diagrams.results.metrics import gain_relative_error
+from diagrams.results.metrics import AXIS_NAMES
+from diagrams.run.simulate import run_cartesian
 from systems.qlearning import ExplorationConfig, LearnerConfig  # noqa: E402
 
 RATES = (2.5e-4, 5e-4, 1e-3)                                  # Ce_rate [rad/sample]

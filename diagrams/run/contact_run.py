@@ -10,56 +10,31 @@ sensor's reading of it, ``K(k)`` the greedy learned gain in the loop at kT (with
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 
-from diagrams.calibration import (CALIBRATION_SEED_OFFSET, CalibrationTarget, check_calibration_duration,
+from diagrams.run.calibration import (CALIBRATION_SEED_OFFSET, CalibrationTarget, check_calibration_duration,
                                   run_calibrated, two_link_target)
 from diagrams.config import ScenarioConfig, config_to_dict
-from diagrams.contact import ContactHandles, build_contact_diagram
-from diagrams.full import paper_controller
-from diagrams.metrics import (AXIS_NAMES, FullResult, disturbance_bounds, evaluation_window,
-                              lumped_disturbance)
-from diagrams.monitor import SimulationDiverged
-from diagrams.simulate import read_joint_loop, run_scenario_diagram
-from diagrams.writers import write_metrics, write_table
+from diagrams.build.contact import ContactHandles, build_contact_diagram
+from diagrams.build.full import paper_controller
+from diagrams.results.metrics import AXIS_NAMES, FullResult
+from diagrams.results.contact_metrics import ContactLog, ContactResult, contact_metrics, joint_contact_metrics
+from diagrams.run.monitor import SimulationDiverged
+from diagrams.run.simulate import read_joint_loop, run_scenario_diagram
+from diagrams.results.writers import write_metrics, write_table
 from systems.contact_learning import ContactConfig, contact_oracle_gain
+from diagrams.results.contact_figures import fig_contact_force, fig_contact_policy
+from diagrams.results.figures import fig6_joint_positions, fig7_joint_errors
+from diagrams.results.visualization import record_animation, write_diagram_picture
+from systems.arm import UnreachableError
+from systems.impedance import LearnerDivergedError
+from systems.lmi import CertificateError, LmiInfeasibleError
 
 FIGURES = ("fig_contact_policy.png", "fig_contact_force.png", "fig6_joint_positions.png", "fig7_joint_errors.png")
-
-
-@dataclass
-class ContactLog:
-    """Per-sample arrays of one contact loop (rows k = 0..N-1; see the module docstring)."""
-
-    x: np.ndarray               # (N, 2) [m]
-    xr: np.ndarray              # (N, 2) [m]
-    fe: np.ndarray              # (N, 2) [N]
-    fe_measured: np.ndarray     # (N, 2) [N]
-    gain: np.ndarray            # (N, 2, 1+m)
-    exploration: np.ndarray     # (N, 2) [m]
-    joint: object               # diagrams.simulate.JointLog (N rows)
-    q_reference: np.ndarray     # (N, 4) q_bar_r(k)
-
-
-@dataclass
-class ContactResult:
-    config: ScenarioConfig
-    contact: ContactConfig
-    t: np.ndarray               # (N,)
-    sigma: np.ndarray           # (N, 2, m)
-    Ce: np.ndarray              # (N, 2)
-    Ke: np.ndarray              # (N, 2)
-    oracle_gain: np.ndarray     # (N, 2, 1+m)
-    loops: dict
-    design: object
-    model: object
-    wall_s: float
-    calibration: dict = field(default_factory=dict)
-    metrics: dict = field(default_factory=dict)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -71,7 +46,7 @@ def run_contact_once(config: ScenarioConfig, contact: ContactConfig, design, mod
     """Build the contact diagram and simulate it for ``duration`` (default ``config.duration``).
 
     Stops with :class:`systems.impedance.LearnerDivergedError` (a learner failed),
-    :class:`diagrams.simulate.SimulationDiverged` (a plant or state exploded) or
+    :class:`diagrams.run.simulate.SimulationDiverged` (a plant or state exploded) or
     :class:`systems.arm.UnreachableError` (the reference left the workspace); never returns NaNs.
     """
     duration = config.duration if duration is None else float(duration)
@@ -130,7 +105,7 @@ def collect_contact(config, contact, handles: ContactHandles, context, n: int, d
 
 @dataclass
 class ContactEpisode(FullResult):
-    """One contact run in the shape :mod:`diagrams.calibration` reads (``loops`` holds the learned
+    """One contact run in the shape :mod:`diagrams.run.calibration` reads (``loops`` holds the learned
     loop's joint log under the controller's name, ``"pd"`` or ``"dob"``; ``reference`` q_bar_r(k),
     ``cartesian.t``); ``contact_result`` is the whole :class:`ContactResult`."""
 
@@ -139,7 +114,7 @@ class ContactEpisode(FullResult):
 
 def contact_target(config: ScenarioConfig, contact: ContactConfig) -> CalibrationTarget:
     """The calibration target of contact mode: the two-link arm's model and LMI design
-    (:func:`diagrams.calibration.two_link_target`) with episodes of the contact diagram. Another
+    (:func:`diagrams.run.calibration.two_link_target`) with episodes of the contact diagram. Another
     episode (``episode.exploration.seed`` moved by ``CALIBRATION_SEED_OFFSET``) moves the contact
     learner's ``exploration_seed`` by the same offset: another exploration sequence, another force
     history and lumped disturbance. The oracle twin runs only in the certified run."""
@@ -171,7 +146,7 @@ def calibration_config(config: ScenarioConfig, contact: ContactConfig) -> Scenar
 
 
 def run_contact_certified(config: ScenarioConfig, contact: ContactConfig, quiet: bool = True) -> ContactResult:
-    """Contact mode through the one calibration loop (:func:`diagrams.calibration.run_calibrated`):
+    """Contact mode through the one calibration loop (:func:`diagrams.run.calibration.run_calibrated`):
     bounds from the configuration or from PD and DOB runs of another episode, the LMI design, the
     certified run and the certificate's hypotheses (a)-(d) checked on its learned loop
     (docs/certificate.md). ``result.metrics["joint"]`` carries the verdict and its reasons."""
@@ -200,7 +175,7 @@ def run_contact_certified(config: ScenarioConfig, contact: ContactConfig, quiet:
 
 def _calibration_coverage(calibration: dict, config: ScenarioConfig, record: dict) -> str:
     """Why (c) failed after a calibration: what the calibration measured over how much of the run,
-    against what the certified run reached (``record``: :func:`diagrams.certificate.check_run`)."""
+    against what the certified run reached (``record``: :func:`diagrams.run.certificate.check_run`)."""
     last = [step for step in calibration["iterations"] if step["run"].startswith(("dob_calibration", "pd_calibration"))]
     step = last[-1]
     return (f"(c) the calibration episode covered {config.dob.calibration_duration:g} s of the {config.duration:g} s run "
@@ -211,8 +186,6 @@ def _calibration_coverage(calibration: dict, config: ScenarioConfig, record: dic
 
 def _covering_design(target: CalibrationTarget, record: dict, config: ScenarioConfig) -> str:
     """Whether a design covers the certified run: the LMI at ``dob.margin`` x the run's own bounds."""
-    from systems.lmi import CertificateError, LmiInfeasibleError
-
     margin = config.dob.margin
     wbar, dbar = margin * record["wbar_after_entry"], margin * record["dbar_after_entry"]
     ebar = margin * record["unmatched_F_max"]
@@ -235,82 +208,6 @@ def _paper_preset_contact(config: ScenarioConfig, contact: ContactConfig, quiet:
              "certificate_reasons": ["no LMI design: the paper's printed gains"]}
     result.metrics = {"joint": {**joint, "calibration": result.calibration}}
     return result
-
-
-# ----------------------------------------------------------------------------------------------
-# metrics
-# ----------------------------------------------------------------------------------------------
-def stage_cost(log: ContactLog, sigma: np.ndarray, S: float, R: float, Ud: np.ndarray) -> np.ndarray:
-    """r(k) = S (x - Ud sigma)^2 + R fe^2 per sample and axis (eq. 9), with the true averaged force."""
-    error = log.x - sigma @ Ud[0]
-    return S * error ** 2 + R * log.fe ** 2
-
-
-def policy_error(result: ContactResult) -> np.ndarray:
-    """(N, 2) |K - K_oracle| / |K_oracle| (2-norms) per sample and axis."""
-    K = result.loops["learned"].gain
-    return np.linalg.norm(K - result.oracle_gain, axis=2) / np.linalg.norm(result.oracle_gain, axis=2)
-
-
-def contact_metrics(result: ContactResult) -> dict:
-    config = result.config
-    n = len(result.t)
-    window = evaluation_window(config, n)
-    after = min(int(round(1.0 / config.T)), max(n - 2, 0))
-    learner, Ud = config.learner, config.exosystem.Ud_matrix
-    learned = result.loops["learned"]
-    error = policy_error(result)
-    cost = stage_cost(learned, result.sigma, learner.S, learner.R, Ud)
-    oracle = result.loops.get("oracle")
-    oracle_cost = stage_cost(oracle, result.sigma, learner.S, learner.R, Ud) if oracle is not None else None
-    metrics: dict = {"evaluation_window_samples": [int(window.start), int(window.stop)]}
-    for axis in range(2):
-        steps = np.abs(np.diff(np.concatenate([[0.0], learned.xr[:, axis]])))
-        entry = {
-            "policy_rel_error_median": float(np.median(error[window, axis])),
-            "policy_rel_error_max": float(np.max(error[window, axis])),
-            "policy_rel_error_final": float(error[-1, axis]),
-            "cost_ratio_vs_oracle": (float(np.sum(cost[window, axis]) / np.sum(oracle_cost[window, axis]))
-                                     if oracle_cost is not None else None),
-            "max_reference_step_m": float(np.max(steps[after:])),
-            "max_reference_step_all_m": float(np.max(steps)),
-            "tip_tracking_rms_m": float(np.sqrt(np.mean((learned.x[1:, axis] - learned.xr[:-1, axis]) ** 2))),
-            "force_mean_N": float(np.mean(learned.fe[window, axis])),
-            "oracle_force_mean_N": float(np.mean(oracle.fe[window, axis])) if oracle is not None else None,
-            "measured_minus_true_force_std_N": float(np.std(learned.fe_measured[window, axis]
-                                                            - learned.fe[window, axis])),
-            "x_final_m": float(learned.x[-1, axis]),
-        }
-        metrics[AXIS_NAMES[axis]] = entry
-    return metrics
-
-
-def joint_contact_metrics(result: ContactResult) -> dict:
-    """Joint RMS / max error after 5 s, saturation after 1 s, peak torque per loop; the measured
-    lumped disturbance of the learned loop and the design's bound (``certified_bound``, which
-    :func:`diagrams.calibration.run_calibrated` keeps only when the certificate's hypotheses hold)."""
-    T = result.config.T
-    n = len(result.t)
-    after5, after1 = min(int(round(5.0 / T)), n - 1), min(int(round(1.0 / T)), n - 1)
-    metrics: dict = {"rms_error_after_5s": {}, "max_error_after_5s": {}, "saturation_fraction_after_1s": {},
-                     "max_torque_Nm": {}, "max_torque_after_1s_Nm": {}}
-    for name, log in result.loops.items():
-        e = np.linalg.norm(log.joint.q - log.q_reference[:, :2], axis=1)[after5:]
-        metrics["rms_error_after_5s"][name] = float(np.sqrt(np.mean(e ** 2)))
-        metrics["max_error_after_5s"][name] = float(np.max(e))
-        metrics["saturation_fraction_after_1s"][name] = float(np.mean(np.any(log.joint.saturation[after1:] > 0.5,
-                                                                             axis=1)))
-        metrics["max_torque_Nm"][name] = float(np.max(np.abs(log.joint.torque)))
-        metrics["max_torque_after_1s_Nm"][name] = float(np.max(np.abs(log.joint.torque[after1:])))
-    metrics["saturation_after_1s"] = any(v > 0 for v in metrics["saturation_fraction_after_1s"].values())
-    bound = getattr(result.design, "bound", None)
-    metrics["certified_bound"] = None      # set by the certificate check (diagrams.calibration) when it holds
-    if bound is not None:
-        _, w = lumped_disturbance(result.loops["learned"].joint, result.model)
-        metrics["lumped_disturbance"] = disturbance_bounds(w)
-        metrics["certified_bound"] = float(bound)
-        metrics["inside_bound_after_5s"] = bool(metrics["max_error_after_5s"]["learned"] <= bound)
-    return metrics
 
 
 # ----------------------------------------------------------------------------------------------
@@ -338,7 +235,7 @@ def write_contact_csv(result: ContactResult, path: str | Path) -> Path:
 
 
 def _joint_view(result: ContactResult):
-    """The learned loop in the shape ``diagrams.figures.fig6/fig7`` read (a FullResult look-alike)."""
+    """The learned loop in the shape ``diagrams.results.figures.fig6/fig7`` read (a FullResult look-alike)."""
     learned = result.loops["learned"]
     return SimpleNamespace(cartesian=SimpleNamespace(t=result.t), reference=learned.q_reference,
                            loops={"dob": learned.joint}, design=result.design,
@@ -355,10 +252,6 @@ def reproduce_contact(config: ScenarioConfig, out_dir: str | Path, quiet: bool =
     ``ContactConfig()``. Returns the metrics sections. A documented stop (``LearnerDivergedError``,
     ``SimulationDiverged``, ``UnreachableError``) writes ``metrics.json`` with the error and re-raises.
     """
-    from diagrams.figures import fig6_joint_positions, fig7_joint_errors
-    from systems.arm import UnreachableError
-    from systems.impedance import LearnerDivergedError
-
     contact = contact if contact is not None else getattr(config, "contact", None) or ContactConfig()
     contact.check_sample_period(config.T)
     check_calibration_duration(calibration_config(config, contact))
@@ -378,23 +271,17 @@ def reproduce_contact(config: ScenarioConfig, out_dir: str | Path, quiet: bool =
     result.metrics = {"contact": contact_metrics(result), **result.metrics,
                       "timing": {"contact_wall_s": result.wall_s}}
     write_contact_csv(result, out / "contact.csv")
-    from diagrams.contact_figures import fig_contact_force, fig_contact_policy
-
     fig_contact_policy(result, out / FIGURES[0])
     fig_contact_force(result, out / FIGURES[1])
     view = _joint_view(result)
     fig6_joint_positions(view, out / FIGURES[2])
     fig7_joint_errors(view, out / FIGURES[3])
     if meshcat:
-        from diagrams.visualization import record_animation
-
         learned = result.loops["learned"]
         record_animation(SimpleNamespace(config=config, loops={"dob": learned.joint},
                                          cartesian=SimpleNamespace(learned=SimpleNamespace(position=learned.x,
                                                                                            force=learned.fe),
                                                                    sigma=result.sigma)), out / "animation.html")
-    from diagrams.visualization import write_diagram_picture
-
     diagram = build_contact_diagram(config, contact, result.design, result.model)[0]   # the diagram that ran
     pictures = write_diagram_picture(diagram, out, "diagram")
     result.metrics["diagram_picture"] = {kind: path.name for kind, path in pictures.items()}
@@ -409,7 +296,7 @@ def reproduce_contact(config: ScenarioConfig, out_dir: str | Path, quiet: bool =
 
 
 def _write_settings_metrics(path: Path, config, settings: dict, sections: dict) -> None:
-    """metrics.json via :func:`diagrams.simulate.write_metrics`, with the contact settings in ``config``."""
+    """metrics.json via :func:`diagrams.run.simulate.write_metrics`, with the contact settings in ``config``."""
     import json
 
     write_metrics(path, config, sections)

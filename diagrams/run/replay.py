@@ -2,7 +2,7 @@
 
 In the paper's cascade nothing of the Cartesian side reads the joint loops: the exosystem, the
 environment, the learner, the reference smoother and the IK :class:`systems.reference.JointReference`
-(:func:`diagrams.full.add_cartesian_side`) run the same whatever the arms do (each joint loop has
+(:func:`diagrams.build.full.add_cartesian_side`) run the same whatever the arms do (each joint loop has
 its own plant and the arm never touches the environment). The joint loops read three of its
 signals, each at the sample instants t = kT only:
 
@@ -15,7 +15,7 @@ So one simulation of the Cartesian side (:func:`record_cartesian`, or any live r
 diagram: ``FullResult.recording``) serves every run of the same episode's joint loops
 (:func:`replay_once`): a ``TrajectorySource`` of a zero-order-hold ``PiecewisePolynomial`` whose
 breaks are the loggers' own sample times, then the same force paths and loops as the live diagram
-(:func:`diagrams.full.add_force_paths`, :func:`diagrams.full.add_joint_loops`). The value at a
+(:func:`diagrams.build.full.add_force_paths`, :func:`diagrams.build.full.add_joint_loops`). The value at a
 break t_k is sample k (the segment [t_k, t_(k+1)) starts there; one break after the last sample
 holds it at the final time), and the replay's events happen at the same doubles t_k (Drake computes
 a periodic event's time from its index), so the plants, controllers and loggers see exactly the
@@ -33,12 +33,12 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.trajectories import PiecewisePolynomial
 from pydrake.systems.primitives import Demultiplexer, TrajectorySource
 
-from diagrams.full import (CONTROLLERS, FullHandles, add_cartesian_side, add_force_paths, add_joint_loops,
+from diagrams.build.full import (CONTROLLERS, FullHandles, add_cartesian_side, build_full_diagram, add_force_paths, add_joint_loops,
                            check_controllers)
-from diagrams.metrics import CartesianResult, FullResult, cartesian_metrics
-from diagrams.simulate import (SimulationDiverged, collect_cartesian, full_result, held_rows, labelled, payload_events,
-                               run_config, run_scenario_diagram, start_scenario_run)
-from diagrams.monitor import Progress
+from diagrams.results.metrics import CartesianResult, FullResult, cartesian_metrics
+from diagrams.errors import SimulationDiverged
+from diagrams.run.simulate import collect_cartesian, full_result, held_rows, labelled, payload_events, run_config, run_scenario_diagram, start_scenario_run
+from diagrams.run.monitor import Progress
 from systems.arm import UnreachableError
 from systems.impedance import LearnerDivergedError
 from systems.sampling import GuardedHold
@@ -131,7 +131,7 @@ def _rows(sink, context) -> tuple[np.ndarray, np.ndarray]:
 def recording_from_context(config, handles: FullHandles, context, wall: float, error: Exception | None = None
                            ) -> CartesianRecording:
     """The :class:`CartesianRecording` of a simulated diagram built on
-    :func:`diagrams.full.add_cartesian_side` (``handles``), ``config`` being the run as simulated.
+    :func:`diagrams.build.full.add_cartesian_side` (``handles``), ``config`` being the run as simulated.
     With ``error`` (the run stopped): the samples every logger has and no Cartesian result."""
     t, reference = _rows(handles.reference_log, context)
     _, force = _rows(handles.learned.force_log, context)
@@ -147,7 +147,7 @@ def recording_from_context(config, handles: FullHandles, context, wall: float, e
 
 def record_cartesian(config, duration: float | None = None, include_lqr: bool = False, quiet: bool = True,
                      label: str = "Cartesian side (recorded)") -> CartesianRecording:
-    """Simulate the Cartesian side of ``config`` alone (:func:`diagrams.full.add_cartesian_side`, no
+    """Simulate the Cartesian side of ``config`` alone (:func:`diagrams.build.full.add_cartesian_side`, no
     joint loop) for ``duration`` [s] (default ``config.duration``). A documented stop of the
     Cartesian side (:data:`RECORDED_STOPS`) is kept in the recording (its replays raise it), any
     other error propagates."""
@@ -165,6 +165,22 @@ def record_cartesian(config, duration: float | None = None, include_lqr: bool = 
             raise
         error = stop
     return recording_from_context(run_config(config, duration), handles, run.simulator.get_context(), wall, error)
+
+
+def run_full_once(config, design, model, controllers=None, include_lqr: bool = True, quiet: bool = True,
+                  duration: float | None = None, label: str = "full scenario") -> FullResult:
+    """Build the full diagram with a given design and simulate it once (``label`` names the run in
+    the progress lines). ``result.recording`` is the run's Cartesian side
+    (:class:`diagrams.run.replay.CartesianRecording`): another run of the same scenario's joint loops can
+    replay it (:func:`diagrams.run.replay.replay_once`)."""
+    controllers = CONTROLLERS if controllers is None else tuple(controllers)
+    duration = config.duration if duration is None else float(duration)
+    diagram, handles = build_full_diagram(config, design, model, controllers, include_lqr)
+    events = payload_events(config, handles.loops, duration)
+    context, wall = run_scenario_diagram(diagram, config, duration, label, quiet, events)
+    recording = recording_from_context(run_config(config, duration), handles, context, wall)
+    return full_result(recording.cartesian, recording.reference, handles.loops, context, design, model, wall,
+                       recording)
 
 
 def replay_source(recording: CartesianRecording) -> Diagram:
@@ -198,7 +214,7 @@ class ReplayHandles:
 
 def build_replay_diagram(config, design, model, recording: CartesianRecording,
                          controllers: tuple[str, ...] = CONTROLLERS) -> tuple[Diagram, ReplayHandles]:
-    """The joint loops of :func:`diagrams.full.build_full_diagram` (same force paths, same loops,
+    """The joint loops of :func:`diagrams.build.full.build_full_diagram` (same force paths, same loops,
     same wiring) driven by :func:`replay_source` instead of the Cartesian side."""
     check_controllers(controllers)
     builder = DiagramBuilder()
@@ -218,7 +234,7 @@ class _RecordingEnds(Exception):
 def replay_once(config, design, model, recording: CartesianRecording, controllers=None, include_lqr: bool = True,
                 quiet: bool = True, duration: float | None = None, label: str = "full scenario, replay"
                 ) -> FullResult:
-    """:func:`diagrams.simulate.run_full_once` of ``config`` with the Cartesian side played from
+    """:func:`diagrams.run.simulate.run_full_once` of ``config`` with the Cartesian side played from
     ``recording`` (its Cartesian side over ``duration``: :meth:`CartesianRecording.check`): the same
     :class:`FullResult` (same logs, same metrics keys). A recording that stopped with an error raises
     it once the joint loops reach its time (a joint loop that stops before raises its own error)."""

@@ -6,7 +6,7 @@ it still writes ``stem.dot`` (the Graphviz text) and draws a simpler block pictu
 diagram with matplotlib (one box per system, one arrow per connection, read from the diagram's
 ``connection_map()``), so ``stem.svg`` / ``stem.png`` always exist; a warning says so.
 
-:func:`record_animation` replays a finished :class:`~diagrams.simulate.FullResult` into a Meshcat
+:func:`record_animation` replays a finished :class:`~diagrams.run.simulate.FullResult` into a Meshcat
 bound to localhost, records it, and writes ``meshcat.StaticHtml()``: one self-contained HTML file
 (the viewer's JavaScript is inlined; it loads nothing from the network) with play/pause and a time
 slider under "Animations" in the control panel.
@@ -18,9 +18,15 @@ import re
 import shutil
 import subprocess
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from pydrake.geometry import Box, Meshcat, MeshcatParams, MeshcatVisualizer, MeshcatVisualizerParams, Rgba, Sphere
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import DiagramBuilder
+
+from systems.arm import add_arm_to_builder, forward_kinematics
 
 __all__ = ["write_diagram_picture", "record_animation", "graphviz_available", "EXTERNAL_SCRIPT"]
 
@@ -267,7 +273,7 @@ def record_animation(result, out_path: str | Path, fps: float = 30.0, loop: str 
       (default: the largest |fe| of the run draws 0.1 m).
 
     Args:
-        result: a :class:`diagrams.simulate.FullResult` (or an object with the same fields:
+        result: a :class:`diagrams.run.simulate.FullResult` (or an object with the same fields:
             ``config`` (T, arm, p_rest), ``loops[loop].q``, ``cartesian.learned.position`` /
             ``.force``, optionally ``cartesian.sigma``).
         out_path: the HTML file to write (parents created).
@@ -279,13 +285,6 @@ def record_animation(result, out_path: str | Path, fps: float = 30.0, loop: str 
     Returns:
         ``out_path``. Raises RuntimeError if the HTML would load a script from the network.
     """
-    from pydrake.geometry import (Box, Meshcat, MeshcatParams, MeshcatVisualizer, MeshcatVisualizerParams, Rgba,
-                                  Sphere)
-    from pydrake.math import RigidTransform
-    from pydrake.systems.framework import DiagramBuilder
-
-    from systems.arm import add_arm_to_builder, forward_kinematics
-
     if not fps > 0 or not speed > 0:
         raise ValueError(f"fps and speed must be > 0, got fps={fps}, speed={speed}")
     config = result.config
@@ -299,13 +298,22 @@ def record_animation(result, out_path: str | Path, fps: float = 30.0, loop: str 
     sigma = getattr(result.cartesian, "sigma", None)
     if sigma is not None:
         xd = np.asarray(sigma, float)[:n] @ config.exosystem.Ud_matrix[0]
-    p_rest = np.asarray(config.p_rest, float)
-    lengths = config.arm.lengths
-    reach = float(sum(lengths))
+    reach = float(sum(config.arm.lengths))
     if force_scale is None:
         peak = float(np.max(np.linalg.norm(fe[:n], axis=1))) if n else 0.0
         force_scale = 0.25 * reach / peak if peak > 0 else 1.0
 
+    meshcat, plant, plant_context, context, visualizer, markers = _arm_scene(config, fps, meshcat, xd is not None)
+    _record_frames(meshcat, plant, plant_context, context, visualizer, markers,
+                   _Replay(q[:n], x[:n], fe[:n], None if xd is None else xd[:n]), config, fps, speed, force_scale)
+    return _write_static_html(meshcat, visualizer, out_path)
+
+
+def _arm_scene(config, fps: float, meshcat, with_desired: bool):
+    """The Meshcat scene of :func:`record_animation`: the arm's plant with a visualiser, the
+    environment plate, rest point and spring, the reference and desired markers, the force arrow."""
+    reach = float(sum(config.arm.lengths))
+    p_rest = np.asarray(config.p_rest, float)
     if meshcat is None:
         meshcat = Meshcat(MeshcatParams(host="localhost", port=None))
     meshcat.Delete()
@@ -330,12 +338,34 @@ def record_animation(result, out_path: str | Path, fps: float = 30.0, loop: str 
     meshcat.SetTransform("/environment/rest_point", RigidTransform(_as_xyz(p_rest, z_back)))
     spring = _Segment(meshcat, "/environment/spring", 0.004 * reach, Rgba(0.5, 0.5, 0.5, 1.0))
     meshcat.SetObject("/reference", Sphere(0.03 * reach), Rgba(0.1, 0.8, 0.2, 0.6))
-    if xd is not None:
+    if with_desired:
         meshcat.SetObject("/desired", Sphere(0.015 * reach), Rgba(1.0, 1.0, 1.0, 0.9))
     force = _Segment(meshcat, "/force", 0.006 * reach, Rgba(0.9, 0.1, 0.1, 1.0), head=0.04 * reach)
     centre = 0.5 * (np.zeros(2) + p_rest)
     meshcat.SetCameraPose(np.array([centre[0], centre[1] - 0.02, 1.0 * reach]), _as_xyz(centre))
 
+    return meshcat, plant, plant_context, context, visualizer, (spring, force)
+
+
+@dataclass(frozen=True)
+class _Replay:
+    """The samples an animation shows: q (N, n) [rad], x, fe (N, 2) [m, N], xd (N, 2) [m] or None."""
+
+    q: np.ndarray
+    x: np.ndarray
+    fe: np.ndarray
+    xd: np.ndarray | None
+
+
+def _record_frames(meshcat, plant, plant_context, context, visualizer, markers, replay: _Replay, config,
+                   fps: float, speed: float, force_scale: float) -> None:
+    """One recorded frame per 1/fps s of playback (``speed`` x simulated time), samples picked."""
+    spring, force = markers
+    q, x, fe, xd = replay.q, replay.x, replay.fe, replay.xd
+    n = len(q)
+    p_rest = np.asarray(config.p_rest, float)
+    lengths = config.arm.lengths
+    z_back = -0.03
     T = float(config.T)
     duration = (n - 1) * T
     n_frames = int(math.floor(duration / speed * fps + 1e-9)) + 1
@@ -353,6 +383,10 @@ def record_animation(result, out_path: str | Path, fps: float = 30.0, loop: str 
         if xd is not None:
             meshcat.SetTransform("/desired", RigidTransform(_as_xyz(p_rest + xd[k], 0.005)), t)
         force.set(tip, tip + force_scale * _as_xyz(fe[k]), t)
+
+
+def _write_static_html(meshcat, visualizer, out_path) -> Path:
+    """Publish the recording and write Meshcat's self-contained HTML (refused if it needs the network)."""
     visualizer.StopRecording()
     visualizer.PublishRecording()
     html = meshcat.StaticHtml()

@@ -7,7 +7,7 @@ The LMI design (``systems.lmi.design_dob_gains``) guarantees, for the model
 
 that the ellipsoid E = {V <= 1}, V = xi' P1 xi + w~' P2 w~ (w~ = w_hat - w), is invariant and
 that |Cz xi| <= bound on E. On a run, F(k) is measured exactly (the residual of the nominal model,
-``diagrams.metrics.lumped_disturbance``); its matched part is w = pinv(Gamma) F and the rest,
+``diagrams.results.metrics.lumped_disturbance``); its matched part is w = pinv(Gamma) F and the rest,
 e = F - Gamma pinv(Gamma) F, is not in the model. :func:`check_run` records
 
 (a) V(k) along the run and the first sample ``entry`` with V <= 1 (the bound is claimed from there);
@@ -25,6 +25,7 @@ e = F - Gamma pinv(Gamma) F, is not in the model. :func:`check_run` records
 from __future__ import annotations
 
 import numpy as np
+from diagrams.results.metrics import lumped_disturbance
 
 UNMATCHED_FRACTION = 0.5   # the unmatched part may use at most this fraction of the design's slack
 
@@ -40,11 +41,9 @@ def lyapunov_levels(xi: np.ndarray, w_tilde: np.ndarray, design) -> np.ndarray:
 
 
 def check_run(log, reference: np.ndarray, t: np.ndarray, model, design) -> dict:
-    """The four hypotheses on the DOB loop ``log`` (``diagrams.metrics.JointLog``) of a run with
+    """The four hypotheses on the DOB loop ``log`` (``diagrams.results.metrics.JointLog``) of a run with
     joint reference ``reference`` (N, 2n) at times ``t`` [s]; returns the JSON-ready record with
     ``reasons`` (empty when every hypothesis holds)."""
-    from diagrams.metrics import lumped_disturbance
-
     F, w = lumped_disturbance(log, model)                 # transitions k -> k+1, k = 0..K-1
     K = len(w)
     xi = (np.hstack([log.q, log.v]) - reference)[:K]       # xi_e(k)

@@ -1,0 +1,1 @@
+"""Systems analysis: linearisation of the closed loop, eigenvalues."""

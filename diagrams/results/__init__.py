@@ -1,0 +1,1 @@
+"""Results: result types and metrics, CSV/JSON writers, figures and visualisation."""
