@@ -50,10 +50,9 @@ from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 
 from systems.dob import DobGains
-from systems.lmi_program import Layout, block, block_diag, lmi_program, sym, transpose
+from systems.lmi_program import Layout, block, block_diag, lmi_program, refined_lam, selection_weights, sym, transpose
 from systems.validation import (
     require_choice,
     require_finite,
@@ -466,13 +465,18 @@ class _Scaled:
     initial: np.ndarray      # scaled initial errors (k, N + r)
     E: np.ndarray | None = None      # ebar S^-1: the unmatched input e = ebar e_s in xi_s(k+1); None if ebar = 0
     K3_s: np.ndarray | None = None   # fixed K3 in scaled coordinates, K3 S / wbar (None if joint)
+    gamma_ref: float = 1.0           # gamma_z = gamma_ref gamma_s (the program's performance variable is O(1))
 
 
-def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, polish_gamma: float | None):
+def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, select_gamma: float | None,
+                   row_scales: dict | None = None):
     """MathematicalProgram of the corrected LMI at a fixed ``lam`` (scaled coordinates).
 
-    ``polish_gamma=None``: minimise ``gamma_z``. Otherwise: ``gamma_z <= polish_gamma`` and maximise
-    the strictness margin ``t`` of every LMI (``t <= 1``).
+    ``select_gamma=None``: minimise ``gamma_s`` (stage 1). Otherwise (stage 2, the selection rule of
+    docs/theory.md §7): ``gamma_s <= select_gamma`` and minimise the strictly convex
+    ``sum_k weight_k x_k^2`` of the scaled decision vector (:func:`systems.lmi_program.selection_weights`,
+    torque rows of ``X1``, ``X2`` divided by their linear-region margins ``row_scales``). Every LMI
+    is imposed ``>= eps I`` in both stages.
     """
     N, n = sc.Gamma.shape
     r = sc.Uf.shape[1]
@@ -493,16 +497,13 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, polish_
     if with_e:
         layout.add_scalar("mu_e")
     layout.add_scalar("gamma")
-    layout.add_scalar("t")
     I_n = np.eye(n)
 
     def assemble(v: dict) -> list[np.ndarray]:
         Q1, P2, X1, X2 = v["Q1"], v["P2"], v["X1"], v["X2"]
-        # strictness: a fixed eps in the first solve (constant term), the variable margin t when polishing
-        margin = v["t"] if polish_gamma is not None else eps
 
         def shift(size: int) -> np.ndarray:
-            return margin * np.eye(size)
+            return eps * np.eye(size)
 
         Aw = P2 @ sc.Wf + v["X3"] @ sc.Uf if joint else P2 @ sc.K3_obs
         mats = []
@@ -529,7 +530,7 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, polish_
                 [row_w.T, np.zeros((r, N)), P2],
             ])
             mats.append(M - shift(M.shape[-1]))
-        # performance: Cz Q1 Cz' <= gamma I
+        # performance: Cz Q1 Cz' <= gamma_ref gamma_s I (Cz_s carries 1 / sqrt(gamma_ref))
         M = v["gamma"] * np.eye(p) - sc.Cz @ Q1 @ sc.Cz.T
         mats.append(M - shift(p))
         # Q1 > 0, P2 >= floor
@@ -542,25 +543,41 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, polish_
         return mats
 
     prog, x = lmi_program(layout, assemble, keep_constant=False)
-    i_mu_w = layout.index("mu_w")
-    budget_vars = ([x[i_mu_w]] + ([x[layout.index("mu_d")]] if with_delta else [])
+    budget_vars = ([x[layout.index("mu_w")]] + ([x[layout.index("mu_d")]] if with_delta else [])
                    + ([x[layout.index("mu_e")]] if with_e else []))
-    i_t = layout.index("t")
-    if polish_gamma is None:
-        prog.AddLinearConstraint(np.ones((1, len(budget_vars))), [-np.inf], [1.0 - lam], budget_vars)
-        prog.AddBoundingBoxConstraint(0.0, 0.0, x[i_t])
-        prog.AddLinearCost([1.0], 0.0, [x[layout.index("gamma")]])
+    # the budget, strict by eps like every LMI (the solver meets a constraint to ~1e-8 only)
+    prog.AddLinearConstraint(np.ones((1, len(budget_vars))), [-np.inf], [1.0 - lam - eps], budget_vars)
+    prog.AddBoundingBoxConstraint(eps, np.inf, budget_vars)
+    i_gamma = layout.index("gamma")
+    if select_gamma is None:
+        prog.AddLinearCost([1.0], 0.0, [x[i_gamma]])
     else:
-        prog.AddLinearConstraint(np.ones((1, len(budget_vars) + 1)), [-np.inf], [1.0 - lam], budget_vars + [x[i_t]])
-        prog.AddBoundingBoxConstraint(-np.inf, polish_gamma, x[layout.index("gamma")])
-        prog.AddBoundingBoxConstraint(0.0, 1.0, x[i_t])
-        prog.AddLinearCost([-1.0], 0.0, [x[i_t]])
+        prog.AddBoundingBoxConstraint(-np.inf, select_gamma, x[i_gamma])
+        weights = selection_weights(layout, row_scales)
+        prog.AddQuadraticCost(np.diag(2.0 * weights), np.zeros(layout.size), x, is_convex=True)
     return prog, x, layout
 
 
-def _solve_once(sc: _Scaled, lam: float, eps: float, p2_floor: float, solver, polish_gamma: float | None = None):
-    prog, x, layout = _build_program(sc, lam, eps, p2_floor, polish_gamma)
-    result = solver.Solve(prog)
+SELECTION_TOLERANCE = 1e-10   # Clarabel's tol_gap_abs, tol_gap_rel, tol_feas (its defaults: 1e-8)
+
+
+def _solver_options(solver):
+    """Clarabel at tolerance :data:`SELECTION_TOLERANCE`: the selected point is as accurate as the
+    solver gets in these scaled coordinates (docs/theory.md §7); other solvers at their defaults."""
+    from pydrake.solvers import ClarabelSolver, SolverOptions
+
+    options = SolverOptions()
+    if solver.solver_id() == ClarabelSolver.id():
+        for name in ("tol_gap_abs", "tol_gap_rel", "tol_feas", "tol_ktratio"):
+            options.SetOption(solver.solver_id(), name, SELECTION_TOLERANCE)
+    return options
+
+
+def _solve_once(sc: _Scaled, lam: float, eps: float, p2_floor: float, solver, select_gamma: float | None = None,
+                row_scales: dict | None = None):
+    """One solve of :func:`_build_program`; (unpacked solution or None, solver status)."""
+    prog, x, layout = _build_program(sc, lam, eps, p2_floor, select_gamma, row_scales)
+    result = solver.Solve(prog, None, _solver_options(solver))
     status = result.get_solution_result()
     if not result.is_success():
         return None, status
@@ -703,8 +720,9 @@ def _scalar_error(name: str):
     raise ValueError(f"{name} must be a non-negative scalar")
 
 
-def _scaled(problem: _Problem, scale: np.ndarray) -> _Scaled:
-    """The program's data in scaled coordinates xi = S xi_s, w = wbar w_s, w~ = wbar w~_s, delta = dbar delta_s."""
+def _scaled(problem: _Problem, scale: np.ndarray, gamma_ref: float = 1.0) -> _Scaled:
+    """The program's data in scaled coordinates xi = S xi_s, w = wbar w_s, w~ = wbar w~_s, delta = dbar delta_s,
+    gamma_z = gamma_ref gamma_s (``scale`` (N,) the diagonal of S)."""
     p = problem
     N, n = p.Gamma.shape
     S, S_inv = np.diag(scale), np.diag(1.0 / scale)
@@ -715,12 +733,12 @@ def _scaled(problem: _Problem, scale: np.ndarray) -> _Scaled:
     Y2s = [Gamma_s @ ((Dl @ p.K2 + (I_n - Dl) @ p.V2) @ p.Uf) * p.wbar for Dl in vertices]
     initial = p.initial
     return _Scaled(
-        Phi=S_inv @ p.Phi @ S, Gamma=Gamma_s, Uf=Uf_s, Wf=p.Wf, Cz=p.Cz @ S, Y2=Y2s, Y3=[Y2 + Uf_s for Y2 in Y2s],
+        Phi=S_inv @ p.Phi @ S, Gamma=Gamma_s, Uf=Uf_s, Wf=p.Wf, Cz=p.Cz @ S / math.sqrt(gamma_ref), Y2=Y2s, Y3=[Y2 + Uf_s for Y2 in Y2s],
         vertices=vertices, c_rows=p.V2 @ p.Uf * p.wbar, s=p.margins, ratio_d=p.dbar / p.wbar,
         K3_obs=None if p.K3_fixed is None else p.Wf + p.K3_fixed @ p.Uf,
         initial=np.hstack([initial[:, :N] / scale, initial[:, N:] / p.wbar]) if len(initial) else initial,
         E=p.ebar * S_inv if p.ebar > 0 else None,
-        K3_s=None if p.K3_fixed is None else p.K3_fixed @ S / p.wbar,
+        K3_s=None if p.K3_fixed is None else p.K3_fixed @ S / p.wbar, gamma_ref=float(gamma_ref),
     )
 
 
@@ -741,49 +759,48 @@ def _solver_log_quiet():
 
 
 class _LamSearch:
-    """Solves of the corrected LMI at fixed decay rates ``lam`` (scaled problem ``sc``), cached,
-    with every (lam, sqrt(gamma_z)) and solver status recorded."""
+    """Stage-1 solves (minimise gamma_z) of the corrected LMI at fixed decay rates ``lam``, in the
+    current scaled coordinates, cached; every (lam, sqrt(gamma_z)) and solver status recorded."""
 
-    def __init__(self, sc: _Scaled, eps: float, p2_floor: float, solver):
-        self.sc, self.eps, self.p2_floor, self.solver = sc, eps, p2_floor, solver
-        self.cache: dict[float, tuple] = {}
+    def __init__(self, problem: _Problem, scale: np.ndarray, eps: float, p2_floor: float, solver):
+        self.problem, self.eps, self.p2_floor, self.solver = problem, eps, p2_floor, solver
         self.history: list[tuple[float, float]] = []
         self.statuses: list[str] = []
+        self.use(scale, 1.0)
 
-    def solve(self, lam: float, polish_gamma: float | None = None):
-        """One solve (uncached); returns (solution dict or None, status)."""
+    def use(self, scale: np.ndarray, gamma_ref: float) -> None:
+        """Solve from now on in the coordinates ``xi = diag(scale) xi_s``, ``gamma_z = gamma_ref gamma_s``."""
+        self.scale, self.sc = np.asarray(scale, dtype=float), _scaled(self.problem, scale, gamma_ref)
+        self.cache: dict[float, tuple] = {}
+
+    def solve(self, lam: float, select_gamma: float | None = None, row_scales: dict | None = None):
+        """One solve (uncached); returns (solution dict in the current coordinates or None, status)."""
         with _solver_log_quiet():
-            sol, status = _solve_once(self.sc, lam, self.eps, self.p2_floor, self.solver, polish_gamma=polish_gamma)
+            sol, status = _solve_once(self.sc, lam, self.eps, self.p2_floor, self.solver, select_gamma, row_scales)
         self.statuses.append(str(status))
         return sol, status
 
     def gamma(self, lam: float) -> float:
-        """gamma_z at ``lam`` (inf when infeasible), cached."""
+        """Optimal gamma_z at ``lam`` in original units (inf when infeasible), cached per coordinates."""
         if lam in self.cache:
             return self.cache[lam][0]
         sol, status = self.solve(lam)
-        gamma = sol["gamma"] if sol is not None and sol["gamma"] > 0 else math.inf
+        gamma = sol["gamma"] * self.sc.gamma_ref if sol is not None and sol["gamma"] > 0 else math.inf
         self.cache[lam] = (gamma, sol, status)
         self.history.append((lam, math.sqrt(gamma) if math.isfinite(gamma) else math.inf))
         return gamma
 
-    def best(self) -> float:
-        return min(self.cache, key=lambda k: self.cache[k][0])
 
-
-def _data_scaling(problem: _Problem, search: _LamSearch, scale: np.ndarray, lam, lam_grid, solver_name: str):
-    """Rescale positions vs velocities (and joint vs joint) from one feasible solve so that Q1 has a
-    unit diagonal; returns the new scale (the line search runs in these coordinates)."""
-    grid0 = [lam] if lam is not None else sorted({float(v) for v in lam_grid}, key=lambda v: abs(v - 0.8))
-    grid0 += [v for v in (0.05, 0.99) if v not in grid0]
-    statuses = []
-    for lam0 in grid0:
-        sol, status = search.solve(lam0)
-        search.history.append((lam0, math.sqrt(sol["gamma"]) if sol is not None and sol["gamma"] > 0 else math.inf))
-        statuses.append(str(status))
-        if sol is not None and np.all(np.diag(sol["Q1"]) > 0):
-            return scale * np.sqrt(np.diag(sol["Q1"])), len(statuses)
-    raise LmiInfeasibleError(_infeasible_message(problem, grid0, statuses, solver_name))
+def _reference_gamma(problem: _Problem, search: _LamSearch, lam, lam_grid, solver_name: str) -> float:
+    """Optimal gamma_z of one stage-1 solve (the fixed ``lam``, else the grid point nearest 0.8 that
+    is feasible): a value of the program, unique, used only to scale the coordinates of the next solves."""
+    trials = [lam] if lam is not None else sorted({float(v) for v in lam_grid}, key=lambda v: abs(v - 0.8))
+    trials += [v for v in (0.05, 0.99) if v not in trials]
+    for trial in trials:
+        gamma = search.gamma(trial)
+        if math.isfinite(gamma):
+            return gamma
+    raise LmiInfeasibleError(_infeasible_message(problem, trials, search.statuses, solver_name))
 
 
 def _infeasible_message(problem: _Problem, lams, statuses, solver_name: str) -> str:
@@ -792,27 +809,15 @@ def _infeasible_message(problem: _Problem, lams, statuses, solver_name: str) -> 
             f"(solver {solver_name}: {', '.join(sorted(set(statuses)))}); reduce wbar/dbar or raise tau_max")
 
 
-def _search_lam(search: _LamSearch, lam_grid, lam_tolerance: float) -> float:
-    """The decay rate minimising gamma_z: a coarse grid, then SciPy's bounded scalar minimisation
-    (Brent) between the grid neighbours of the best grid point, to ``lam_tolerance``; the best
-    of every solve is kept."""
-    grid = sorted(set(float(v) for v in lam_grid))
-    values = [search.gamma(v) for v in grid]
-    if not any(math.isfinite(v) for v in values):
-        # try the extremes before giving up
-        for extra in (0.05, 0.99):
-            values.append(search.gamma(extra))
-            grid.append(extra)
-        order = np.argsort(grid)
-        grid, values = [grid[i] for i in order], [values[i] for i in order]
-    best = int(np.argmin(values))
-    if math.isfinite(values[best]):
-        lo = grid[best - 1] if best > 0 else max(1e-3, grid[best] / 2)
-        hi = grid[best + 1] if best + 1 < len(grid) else 0.5 * (grid[best] + 1.0)
-        # gamma_z(lam) is quasi-convex near its minimum; inf (infeasible) is passed as a large value
-        minimize_scalar(lambda value: min(search.gamma(float(value)), 1e300), bounds=(lo, hi), method="bounded",
-                        options={"xatol": lam_tolerance})
-    return search.best()
+def _choose_lam(search: _LamSearch, lam, lam_grid, lam_tolerance: float) -> float | None:
+    """The fixed ``lam``, or :func:`systems.lmi_program.refined_lam` on ``lam_grid`` (then on the grid
+    with 0.05 and 0.99 added when no grid point is feasible)."""
+    if lam is not None:
+        return lam
+    best = refined_lam(search.gamma, lam_grid, lam_tolerance)
+    if best is None:
+        best = refined_lam(search.gamma, sorted(set(lam_grid) | {0.05, 0.99}), lam_tolerance)
+    return best
 
 
 def _recover_design(problem: _Problem, sol: dict, lam: float, scale: np.ndarray, solver_name: str,
@@ -869,11 +874,11 @@ def design_dob_gains(
     initial_errors=None,
     lam=None,
     lam_grid: Sequence[float] = (0.2, 0.4, 0.6, 0.8, 0.9, 0.95),
-    lam_tolerance: float = 0.01,
+    lam_tolerance: float = 0.02,
     state_scale="auto",
-    eps: float = 1e-9,
+    eps: float = 1e-6,
     p2_floor: float = 1e-6,
-    polish_slack: float = 0.01,
+    polish_slack: float = 1e-3,
     rescale: bool = True,
     ebar: float = 0.0,
 ) -> DobDesign:
@@ -906,31 +911,29 @@ def design_dob_gains(
     require_positive("lam_tolerance", lam_tolerance)
     require_nonnegative("eps", eps)
     require_positive("p2_floor", p2_floor)
-    require_nonnegative("polish_slack", polish_slack)
+    require_positive("polish_slack", polish_slack)
     solver_obj = _make_solver(solver_name)
-    # 1. scaled coordinates (positions vs velocities), optionally refined from one solve
+    # 1. coordinates from the data (positions vs velocities), times sqrt of one optimal value
     scale = _state_scale(problem.Gamma, state_scale)
-    search = _LamSearch(_scaled(problem, scale), eps, p2_floor, solver_obj)
-    n_pre = 0
+    search = _LamSearch(problem, scale, eps, p2_floor, solver_obj)
     if rescale:
-        scale, n_pre = _data_scaling(problem, search, scale, lam, lam_grid, solver_name)
-        search.sc = _scaled(problem, scale)
-    # 2. the decay rate: given, or the minimiser of gamma_z
-    if lam is not None:
-        search.gamma(lam)
-        best_lam = lam
-    else:
-        best_lam = _search_lam(search, lam_grid, lam_tolerance)
-    gamma_best, sol, _ = search.cache[best_lam]
-    if sol is None or not math.isfinite(gamma_best):
-        raise LmiInfeasibleError(_infeasible_message(problem, list(search.cache),
-                                                     [str(entry[2]) for entry in search.cache.values()], solver_name))
-    # 3. polish: maximise strictness at the best lam, gamma_z within polish_slack of the optimum
-    polished, _ = search.solve(best_lam, polish_gamma=gamma_best * (1.0 + polish_slack))
-    if polished is not None:
-        sol = polished
+        gamma_ref = _reference_gamma(problem, search, lam, lam_grid, solver_name)
+        search.use(scale * math.sqrt(gamma_ref), gamma_ref)
+    # 2. the decay rate: given, or the deterministic parabolic rule; its optimal gamma_z
+    best_lam = _choose_lam(search, lam, lam_grid, lam_tolerance)
+    gamma_best = search.gamma(best_lam) if best_lam is not None else math.inf
+    if not math.isfinite(gamma_best):
+        raise LmiInfeasibleError(_infeasible_message(problem, list(search.cache) or [lam], search.statuses,
+                                                     solver_name))
+    fallback = (search.cache[best_lam][1], search.scale)
+    # 3. selection: gamma_z <= (1 + polish_slack) gamma*, min of the strictly convex weighted |x|^2,
+    #    in coordinates scaled by sqrt(gamma*) (a value: unique, continuous in the data)
+    search.use(scale * math.sqrt(gamma_best), gamma_best)
+    selected, _ = search.solve(best_lam, select_gamma=1.0 + polish_slack,
+                               row_scales={"X1": problem.margins, "X2": problem.margins})
+    sol, sol_scale = (selected, search.scale) if selected is not None else fallback
     # 4. gains in original units, verified with numpy
-    return _recover_design(problem, sol, best_lam, scale, solver_name, search, n_pre + len(search.cache) + 1, start)
+    return _recover_design(problem, sol, best_lam, sol_scale, solver_name, search, len(search.statuses), start)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -12,11 +12,13 @@ many probes share the call.
 """
 from __future__ import annotations
 
-from typing import Callable
+import math
+from typing import Callable, Sequence
 
 import numpy as np
 
-__all__ = ["Layout", "affine_lmis", "lmi_program", "block", "block_diag", "sym", "transpose"]
+__all__ = ["Layout", "affine_lmis", "lmi_program", "block", "block_diag", "sym", "transpose", "parabola_vertex",
+           "refined_lam", "selection_weights"]
 
 
 def transpose(matrix: np.ndarray) -> np.ndarray:
@@ -143,3 +145,79 @@ def lmi_program(layout: Layout, assemble: Callable[[dict], list[np.ndarray]], ke
         elif keep_constant:
             prog.AddLinearMatrixInequalityConstraint([F[0], np.zeros_like(F[0])], x[:1])
     return prog, x
+
+
+# ----------------------------------------------------------------------------------------------
+# the decay-rate rule both designs share (docs/theory.md §7, "selection rule")
+# ----------------------------------------------------------------------------------------------
+def parabola_vertex(points: Sequence[float], values: Sequence[float]) -> float | None:
+    """Abscissa of the vertex of the parabola through three points ``(points[k], values[k])``.
+
+    ``None`` when a value is not finite or the parabola is not convex (no interior minimum). The
+    result is a smooth function of the six numbers where it is defined; the caller clips it.
+    """
+    (a, b, c), (fa, fb, fc) = points, values
+    if not all(math.isfinite(v) for v in (fa, fb, fc)):
+        return None
+    # divided differences: f = fa + d1 (x - a) + d2 (x - a)(x - b)
+    d1 = (fb - fa) / (b - a)
+    d2 = ((fc - fb) / (c - b) - d1) / (c - a)
+    if not d2 > 0.0:
+        return None
+    return 0.5 * (a + b) - 0.5 * d1 / d2
+
+
+def refined_lam(value_of: Callable[[float], float], grid: Sequence[float], half_width: float) -> float | None:
+    """The decay rate ``lam`` of a design: a deterministic two-stage parabolic rule, no comparisons
+    near the optimum, so the result moves continuously with the data.
+
+    1. ``value_of`` on the fixed ``grid`` (sorted); ``i`` its argmin (``None`` if nothing is finite).
+    2. ``lam1``: vertex of the parabola through grid points ``i - 1, i, i + 1``, clipped to that
+       interval (``grid[i]`` at an end of the grid or next to an infeasible point).
+    3. ``lam2``: vertex of the parabola through ``lam1 - h, lam1, lam1 + h`` (``h = half_width``,
+       inside (0, 1)), clipped to ``[lam1 - h, lam1 + h]``; when one of them is infeasible or the
+       parabola is not convex, the best of the three.
+
+    A flip of the coarse argmin (two grid values equal) moves ``lam1`` between two vertices of
+    nearby parabolas; step 3 then lands near the same minimiser either way. ``value_of`` returns
+    ``inf`` for an infeasible ``lam``.
+    """
+    grid = sorted(float(v) for v in grid)
+    values = [value_of(v) for v in grid]
+    if not any(math.isfinite(v) for v in values):
+        return None
+    i = int(np.argmin(values))
+    lam1 = grid[i]
+    if 0 < i < len(grid) - 1:
+        vertex = parabola_vertex(grid[i - 1:i + 2], values[i - 1:i + 2])
+        if vertex is not None:
+            lam1 = min(max(vertex, grid[i - 1]), grid[i + 1])
+    h = min(float(half_width), 0.5 * lam1, 0.5 * (1.0 - lam1))
+    stencil = [lam1 - h, lam1, lam1 + h]
+    local = [value_of(v) for v in stencil]
+    vertex = parabola_vertex(stencil, local)
+    if vertex is not None:
+        return min(max(vertex, stencil[0]), stencil[2])
+    finite = [(f, v) for f, v in zip(local, stencil) if math.isfinite(f)]
+    return min(finite)[1] if finite else grid[i]
+
+
+def selection_weights(layout: Layout, row_scales: dict[str, np.ndarray] | None = None) -> np.ndarray:
+    """Diagonal of the strictly convex selection cost ``sum_k weight_k x_k^2`` (docs/theory.md §7).
+
+    Each named matrix contributes its squared Frobenius norm (off-diagonal entries of a symmetric
+    matrix count twice); ``row_scales[name]`` (rows,) divides row ``i`` of a full matrix by
+    ``row_scales[name][i]`` (e.g. torque rows by their linear-region margin) so that every block
+    is of order one in the program's scaled coordinates. Shape ``(layout.size,)``.
+    """
+    row_scales = row_scales or {}
+    weights = np.ones(layout.size)
+    for name, entry in layout.entries.items():
+        if entry[0] == "sym":
+            _, n, start, iu = entry
+            weights[start:start + len(iu[0])] = np.where(iu[0] == iu[1], 1.0, 2.0)
+        elif entry[0] == "full" and name in row_scales:
+            (rows, cols), start = entry[1], entry[2]
+            scale = np.asarray(row_scales[name], dtype=float).reshape(rows, 1)
+            weights[start:start + rows * cols] = np.broadcast_to(1.0 / scale**2, (rows, cols)).ravel()
+    return weights
