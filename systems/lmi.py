@@ -791,15 +791,23 @@ class _LamSearch:
         return gamma
 
 
+REFERENCE_EPS = 1e-9   # strictness of the reference solve, in the unscaled coordinates (Q1 ~ bound^2)
+
+
 def _reference_gamma(problem: _Problem, search: _LamSearch, lam, lam_grid, solver_name: str) -> float:
     """Optimal gamma_z of one stage-1 solve (the fixed ``lam``, else the grid point nearest 0.8 that
-    is feasible): a value of the program, unique, used only to scale the coordinates of the next solves."""
+    is feasible) at strictness :data:`REFERENCE_EPS`: a value of the program, unique, used only to
+    scale the coordinates of the next solves."""
     trials = [lam] if lam is not None else sorted({float(v) for v in lam_grid}, key=lambda v: abs(v - 0.8))
     trials += [v for v in (0.05, 0.99) if v not in trials]
-    for trial in trials:
-        gamma = search.gamma(trial)
-        if math.isfinite(gamma):
-            return gamma
+    eps, search.eps = search.eps, REFERENCE_EPS
+    try:
+        for trial in trials:
+            gamma = search.gamma(trial)
+            if math.isfinite(gamma):
+                return gamma
+    finally:
+        search.eps = eps
     raise LmiInfeasibleError(_infeasible_message(problem, trials, search.statuses, solver_name))
 
 

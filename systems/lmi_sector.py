@@ -35,8 +35,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from systems.dob import DobGains
-from systems.lmi import CertificateError, DobDesign, LmiInfeasibleError
-from systems.lmi_program import Layout, block, block_diag, lmi_program, sym, transpose
+from systems.lmi import SELECTION_TOLERANCE, CertificateError, DobDesign, LmiInfeasibleError
+from systems.lmi_program import Layout, block, block_diag, lmi_program, refined_lam, selection_weights, sym, transpose
+
+REFERENCE_EPS = 1e-9   # strictness of the first solve, in unscaled coordinates (Q1 ~ bound^2)
+U_REFERENCE = 1.0   # the selection draws the scaled sector multiplier U = S^-1 to U_REFERENCE I
 
 __all__ = ["SectorDesign", "SectorCertificate", "design_dob_gains_sector", "sector_lmi_matrix"]
 
@@ -174,8 +177,14 @@ class SectorDesign(DobGains):
 # ----------------------------------------------------------------------------------------------
 # synthesis (scaled coordinates: xi = Sx xi_s, w = wbar w_n, delta = dbar delta_n)
 # ----------------------------------------------------------------------------------------------
-def _solve_at(data: dict, lam: float, solver, eps: float = 1e-7):
-    """One synthesis at fixed ``lam``; the unpacked variables or None (infeasible)."""
+def _solve_at(data: dict, lam: float, solver, eps: float, select_gz: float | None = None):
+    """One synthesis at fixed ``lam``; the unpacked variables or None (infeasible).
+
+    ``select_gz=None``: minimise ``gz`` (stage 1). Otherwise (stage 2, docs/theory.md §7 and §11):
+    ``gz <= select_gz`` and minimise the strictly convex ``sum_k weight_k x_k^2`` of the scaled
+    decision vector (torque rows of ``Y``, ``X2`` divided by their region margins ``s``). Every LMI
+    and the budget are imposed with the strictness ``eps``.
+    """
     from pydrake.solvers import SolverOptions
 
     Phi, Gamma, Uf, AwF, Y2, Y3w, c, s, Cz = (data[k] for k in ("Phi", "Gamma", "Uf", "Aw", "Y2", "Y3w", "c", "s", "Cz"))
@@ -205,22 +214,33 @@ def _solve_at(data: dict, lam: float, solver, eps: float = 1e-7):
 
     def linear(v):   # the budget, R_ii <= 1 (region), S > 0, mu > 0 (a row per probe of the stack v)
         mu_w, mu_d = v["mu_w"][:, 0], v["mu_d"][:, 0]
-        return np.concatenate([1.0 - lam - mu_w - mu_d, 1.0 - np.diagonal(v["R"], axis1=1, axis2=2),
+        return np.concatenate([1.0 - lam - eps - mu_w - mu_d, 1.0 - np.diagonal(v["R"], axis1=1, axis2=2),
                                np.diagonal(v["U"], axis1=1, axis2=2) - eps, mu_w - eps, mu_d - eps], axis=1)
 
     def region(v):   # every joint in one LMI: R >= D^-1 [X2 c] blkdiag(Q1, P2)^-1 [X2 c]' D^-1, R_ii <= 1
         Xs, cs = v["X2"] / s[:, None], c / s[:, None]
-        return block([[v["R"], Xs, cs], [transpose(Xs), v["Q1"], np.zeros((N, r))], [cs.T, np.zeros((r, N)), v["P2"]]])
+        M = block([[v["R"], Xs, cs], [transpose(Xs), v["Q1"], np.zeros((N, r))], [cs.T, np.zeros((r, N)), v["P2"]]])
+        return M - eps * np.eye(M.shape[-1])
 
-    def performance(v):
-        return v["gz"] * np.eye(Cz.shape[0]) - Cz @ v["Q1"] @ Cz.T
+    def performance(v):   # Cz Q1 Cz' <= gamma_ref gz I (data["Cz"] carries 1 / sqrt(gamma_ref))
+        return v["gz"] * np.eye(Cz.shape[0]) - Cz @ v["Q1"] @ Cz.T - eps * np.eye(Cz.shape[0])
 
     prog, x = lmi_program(layout, lambda v: [certificate(v), region(v), performance(v)])
     b = linear(layout.unpack(layout.probes()))          # linear(x) = b[0] + sum_i x_i (b[i + 1] - b[0]) >= 0
     prog.AddLinearConstraint((b[1:] - b[0]).T, -b[0], np.full(b.shape[1], np.inf), x)
-    prog.AddLinearCost(np.eye(layout.size)[layout.index("gz")], 0.0, x)
+    i_gz = layout.index("gz")
+    if select_gz is None:
+        prog.AddLinearCost(np.eye(layout.size)[i_gz], 0.0, x)
+    else:
+        prog.AddBoundingBoxConstraint(-np.inf, select_gz, x[i_gz])
+        weights = selection_weights(layout, {"Y": data["s_orig"], "X2": data["s_orig"]})
+        reference = np.zeros(layout.size)      # |x - x_ref|^2: the multiplier U = S^-1 is drawn to I, not to 0
+        reference[layout.index("U"):layout.index("U") + m] = U_REFERENCE
+        prog.AddQuadraticCost(np.diag(2.0 * weights), -2.0 * weights * reference, x, is_convex=True)
     options = SolverOptions()
     options.SetOption(solver.solver_id(), "chordal_decomposition_compact", False)
+    for name in ("tol_gap_abs", "tol_gap_rel", "tol_feas", "tol_ktratio"):
+        options.SetOption(solver.solver_id(), name, SELECTION_TOLERANCE)
     result = solver.Solve(prog, None, options)
     if not result.is_success():
         return None
@@ -233,6 +253,23 @@ def _state_scale(Gamma: np.ndarray) -> np.ndarray:
     N, m = Gamma.shape
     ratio = np.linalg.norm(Gamma[m:]) / np.linalg.norm(Gamma[:m])
     return np.concatenate([np.ones(m), np.full(N - m, ratio)])
+
+
+def _scaled_data(model: dict, Sx: np.ndarray, gamma_ref: float, region_fraction: float) -> dict:
+    """The program's data in the coordinates ``xi = diag(Sx) xi_s``, ``w = wbar w_n``,
+    ``delta = dbar delta_n``, ``gz = gz_orig / gamma_ref``; ``model`` holds the validated inputs in
+    original units (:func:`design_dob_gains_sector`), ``region_fraction`` the region LMI's tightening."""
+    Phi, Gamma, Wf, Uf, K2, K3, Cz = (model[k] for k in ("Phi", "Gamma", "Wf", "Uf", "K2", "K3", "Cz"))
+    inv = 1.0 / Sx
+    Y2 = Gamma @ K2 @ Uf
+    wbar, dbar = model["wbar"], model["dbar"]
+    return {"Phi": inv[:, None] * Phi * Sx[None, :], "Gamma": inv[:, None] * Gamma, "Uf": inv[:, None] * Uf,
+            "Aw": Wf + K3 @ Uf, "Y2": inv[:, None] * Y2, "Y3w": wbar * inv[:, None] * (Y2 + Uf), "c": model["c"],
+            "s": model["s"] * (1.0 - float(region_fraction)), "s_orig": model["s"],
+            "Cz": Cz * Sx[None, :] / math.sqrt(gamma_ref), "dbar": dbar if dbar > 0 else 1e-9,
+            "K2": K2, "K3": K3, "V2": model["V2"], "Wf": Wf, "Uf_orig": Uf, "Phi_orig": Phi,
+            "Gamma_orig": Gamma, "Cz_orig": Cz, "tau_max": model["tau_max"], "wbar": wbar, "dbar_orig": dbar,
+            "solver": model["solver"], "gamma_ref": float(gamma_ref)}
 
 
 def _recover(v: dict, lam: float, Sx: np.ndarray, data: dict, history: list, start: float) -> SectorDesign:
@@ -253,30 +290,14 @@ def _recover(v: dict, lam: float, Sx: np.ndarray, data: dict, history: list, sta
                         solve_time_s=time.perf_counter() - start, n_solves=len(history), lam_history=tuple(history))
 
 
-def design_dob_gains_sector(Phi, Gamma, Wf, Uf, K2, V2, K3, tau_max, wbar: float, dbar: float, Cz=None,
-                            solver: str = "clarabel", lams=None, region_margin: float = 1e-3) -> SectorDesign:
-    """Certified sector-form design of K1 (and G, S): minimise the position-error bound.
-
-    Args: ``Phi`` (N, N), ``Gamma`` (N, n), ``Wf`` (r, r), ``Uf`` (N, r), ``K2`` = ``V2`` (n, N),
-    ``K3`` (r, N) (fixed, e.g. by pole placement), ``tau_max`` (n,) [N m], ``wbar`` > 0, ``dbar`` >= 0
-    [w units], ``Cz`` (p, N) (default: the position rows). ``lams``: the trial values of ``lam``
-    (three of them are followed by one parabolic step); default (0.6, 0.75, 0.9) for n <= 4 and the
-    single value 0.75 above (one solve: the optimum sits at lam ~ 0.75 for the arms tried and the
-    bound is flat around it, docs/decisions.md). ``region_margin``: the region LMI is solved with
-    ``tau_i - wbar |(K2 Uf)_i|`` reduced by this fraction (Clarabel meets it to ~1e-4 relative; the
-    numpy re-check is exact), 1e-2 on a second try if the re-check fails. Raises ``systems.lmi.LmiInfeasibleError``
-    when no trial is feasible, ``CertificateError`` when the numpy re-check fails.
-    """
-    from pydrake.solvers import ClarabelSolver
-
+def _validated(Phi, Gamma, Wf, Uf, K2, V2, K3, tau_max, wbar, dbar, Cz, solver) -> dict:
+    """The inputs of :func:`design_dob_gains_sector` as arrays in original units, with the region
+    margins ``s = tau_max - wbar |(K2 Uf)_i|`` (N m); ``ValueError`` / ``LmiInfeasibleError`` naming the input."""
     Phi, Gamma, Wf, Uf, K2, K3 = (np.asarray(a, dtype=float) for a in (Phi, Gamma, Wf, Uf, K2, K3))
     N, m = Gamma.shape
     tau_max = np.broadcast_to(np.asarray(tau_max, dtype=float), (m,)).copy()
     Cz = np.hstack([np.eye(m), np.zeros((m, N - m))]) if Cz is None else np.asarray(Cz, dtype=float)
     wbar, dbar = float(wbar), float(dbar)
-    lams = ((0.6, 0.75, 0.9) if m <= 4 else (0.75,)) if lams is None else tuple(float(v) for v in lams)
-    if not lams or not all(0.0 < v < 1.0 for v in lams):
-        raise ValueError(f"lams must be values in (0, 1), got {lams}")
     if not (wbar > 0 and dbar >= 0):
         raise ValueError(f"wbar must be > 0 and dbar >= 0, got wbar = {wbar}, dbar = {dbar}")
     c = K2 @ Uf
@@ -285,48 +306,91 @@ def design_dob_gains_sector(Phi, Gamma, Wf, Uf, K2, V2, K3, tau_max, wbar: float
         raise LmiInfeasibleError(f"tau_max too small for wbar = {wbar:g}: tau_max - wbar |(K2 Uf)_i| = {s.tolist()}")
     if solver != "clarabel":
         raise ValueError(f"solver must be 'clarabel' for the sector design (SCS is never trusted), got {solver!r}")
-    Sx = _state_scale(Gamma)
-    inv = 1.0 / Sx
-    Y2 = Gamma @ K2 @ Uf
-    data = {"Phi": inv[:, None] * Phi * Sx[None, :], "Gamma": inv[:, None] * Gamma, "Uf": inv[:, None] * Uf,
-            "Aw": Wf + K3 @ Uf, "Y2": inv[:, None] * Y2, "Y3w": wbar * inv[:, None] * (Y2 + Uf), "c": c,
-            "s": s * (1.0 - float(region_margin)), "Cz": Cz * Sx[None, :], "dbar": dbar if dbar > 0 else 1e-9,
-            "K2": K2, "K3": K3, "V2": np.asarray(V2, dtype=float), "Wf": Wf, "Uf_orig": Uf, "Phi_orig": Phi,
-            "Gamma_orig": Gamma, "Cz_orig": Cz, "tau_max": tau_max, "wbar": wbar, "dbar_orig": dbar,
-            "solver": solver}
+    return {"Phi": Phi, "Gamma": Gamma, "Wf": Wf, "Uf": Uf, "K2": K2, "K3": K3, "V2": np.asarray(V2, dtype=float),
+            "Cz": Cz, "tau_max": tau_max, "wbar": wbar, "dbar": dbar, "c": c, "s": s, "solver": solver}
+
+
+def design_dob_gains_sector(Phi, Gamma, Wf, Uf, K2, V2, K3, tau_max, wbar: float, dbar: float, Cz=None,
+                            solver: str = "clarabel", lams=None, region_margin: float = 1e-3,
+                            eps: float = 1e-5, select_slack: float = 1e-3,
+                            lam_half_width: float = 0.02) -> SectorDesign:
+    """Certified sector-form design of K1 (and G, S): minimise the position-error bound, then select
+    one point of the optimal face (docs/theory.md §7, §11).
+
+    Args: ``Phi`` (N, N), ``Gamma`` (N, n), ``Wf`` (r, r), ``Uf`` (N, r), ``K2`` = ``V2`` (n, N),
+    ``K3`` (r, N) (fixed, e.g. by pole placement), ``tau_max`` (n,) [N m], ``wbar`` > 0, ``dbar`` >= 0
+    [w units], ``Cz`` (p, N) (default: the position rows). ``lams``: one value fixes the decay rate;
+    several are the coarse grid of :func:`systems.lmi_program.refined_lam` (stencil half-width
+    ``lam_half_width``); default (0.6, 0.75, 0.9) for n <= 4 and the single value 0.75 above (one
+    stage-1 solve: the bound is flat around it, docs/decisions.md). Coordinates: positions 1,
+    velocities |Gamma_v| / |Gamma_q|, all times sqrt of the optimal gz of a first solve (a value).
+    At the chosen ``lam``: ``gz* = min gz``, then ``gz <= (1 + select_slack) gz*`` and the minimum
+    of the weighted |x|^2 of the scaled decision vector (unique, continuous in the data); every LMI
+    strict by ``eps``. ``region_margin``: the region LMI is solved with ``tau_i - wbar |(K2 Uf)_i|``
+    reduced by this fraction, 1e-2 on a second try if the numpy re-check fails. Raises
+    ``systems.lmi.LmiInfeasibleError`` when no trial is feasible, ``CertificateError`` when the numpy
+    re-check fails.
+    """
+    from pydrake.solvers import ClarabelSolver
+
+    model = _validated(Phi, Gamma, Wf, Uf, K2, V2, K3, tau_max, wbar, dbar, Cz, solver)
+    m = model["Gamma"].shape[1]
+    lams = ((0.6, 0.75, 0.9) if m <= 4 else (0.75,)) if lams is None else tuple(float(v) for v in lams)
+    if not lams or not all(0.0 < v < 1.0 for v in lams):
+        raise ValueError(f"lams must be values in (0, 1), got {lams}")
     engine = ClarabelSolver()
     start = time.perf_counter()
-    history, solutions = [], {}
+    history = []
+    S0 = _state_scale(model["Gamma"])
+    coordinates = {"Sx": S0, "data": _scaled_data(model, S0, 1.0, region_margin)}
 
-    def trial(lam: float) -> float:
-        v = _solve_at(data, lam, engine)
-        value = math.inf if v is None else math.sqrt(max(v["gz"], 0.0))
-        history.append((float(lam), value))
+    def use(gamma_ref: float, fraction: float = region_margin) -> None:
+        coordinates["Sx"] = S0 * math.sqrt(gamma_ref)
+        coordinates["data"] = _scaled_data(model, coordinates["Sx"], gamma_ref, fraction)
+
+    def trial(lam: float, select_gz: float | None = None, strictness: float = eps):
+        v = _solve_at(coordinates["data"], lam, engine, strictness, select_gz)
+        gz = math.inf if v is None else max(v["gz"], 0.0) * coordinates["data"]["gamma_ref"]
+        if select_gz is None:
+            history.append((float(lam), math.sqrt(gz)))
+        return v, gz
+
+    cache: dict[float, float] = {}
+
+    def optimum(lam: float) -> float:
+        if lam not in cache:
+            cache[lam] = trial(lam)[1]
+        return cache[lam]
+
+    # 1. coordinates: one stage-1 solve's optimal value (widened when the single default trial fails)
+    first = [lams[len(lams) // 2]] + [v for v in lams if v != lams[len(lams) // 2]]
+    first += [v for v in (0.5, 0.9) if len(lams) == 1 and v not in lams]
+    gamma_ref = next((g for g in (trial(v, strictness=REFERENCE_EPS)[1] for v in first) if math.isfinite(g)), math.inf)
+    if not math.isfinite(gamma_ref):
+        raise LmiInfeasibleError(f"sector LMI infeasible at lam = {first} (wbar = {model['wbar']:g}, "
+                                 f"dbar = {model['dbar']:g})")
+    use(gamma_ref)
+    # 2. the decay rate: fixed, or the deterministic parabolic rule
+    if len(lams) == 1 and math.isfinite(history[0][1]):
+        lam = lams[0]
+    else:
+        lam = refined_lam(optimum, lams if len(lams) > 1 else (lams[0], 0.5, 0.9), lam_half_width)
+    gz_star = optimum(lam) if lam is not None else math.inf
+    if not math.isfinite(gz_star):
+        raise LmiInfeasibleError(f"sector LMI infeasible at lam = {list(lams)} (wbar = {model['wbar']:g}, "
+                                 f"dbar = {model['dbar']:g})")
+    # 3. selection in coordinates scaled by sqrt(gz*); 4. recovery, re-check, one tighter retry
+    design = None
+    for fraction in (region_margin, 1e-2):
+        use(gz_star, fraction)
+        v, _ = trial(lam, select_gz=1.0 + select_slack)
+        if v is None:
+            v, _ = trial(lam)                      # the selection failed numerically: the stage-1 point
         if v is not None:
-            solutions[float(lam)] = v
-        return value
-
-    values = [trial(lam) for lam in lams]
-    if len(lams) == 1 and not math.isfinite(values[0]):
-        lams = (lams[0], 0.5, 0.9)                  # the single default trial failed: widen the search
-        values += [trial(lam) for lam in lams[1:]]
-    finite = [(f, l) for f, l in zip(values, lams) if math.isfinite(f)]
-    if not finite:
-        raise LmiInfeasibleError(f"sector LMI infeasible at lam = {list(lams)} (wbar = {wbar:g}, dbar = {dbar:g})")
-    if len(finite) == 3:
-        (f0, l0), (f1, l1), (f2, l2) = finite
-        denominator = (l1 - l0) * (f1 - f2) - (l1 - l2) * (f1 - f0)
-        if denominator != 0:
-            step = l1 - 0.5 * ((l1 - l0) ** 2 * (f1 - f2) - (l1 - l2) ** 2 * (f1 - f0)) / denominator
-            if min(lams) < step < max(lams):
-                trial(step)
-    lam = min(solutions, key=lambda key: solutions[key]["gz"])
-    design = _recover(solutions[lam], lam, Sx, data, history, start)
-    if not design.check()[0].passed:
-        # Clarabel meets the (non-strict) region LMI to ~1e-4 relative: tighten it and solve again
-        data["s"] = s * (1.0 - 1e-2)
-        trial(lam)
-        if lam in solutions:
-            design = _recover(solutions[lam], lam, Sx, data, history, start)
+            design = _recover(v, lam, coordinates["Sx"], coordinates["data"], history, start)
+            if design.check()[0].passed:
+                break
+    if design is None:
+        raise LmiInfeasibleError(f"sector LMI: no solution at lam = {lam:.4f} (wbar = {model['wbar']:g})")
     design.verify()
     return design
