@@ -429,6 +429,7 @@ class DobDesign(DobGains):
             return np.asarray(a, dtype=float).tolist()
 
         return {
+            "certificate": "vertex",
             "Phi": lst(self.Phi), "Gamma": lst(self.Gamma), "Wf": lst(self.Wf), "Uf": lst(self.Uf),
             "K1": lst(self.K1), "K2": lst(self.K2), "K3": lst(self.K3), "V1": lst(self.V1), "V2": lst(self.V2),
             "P1": lst(self.P1), "P2": lst(self.P2),

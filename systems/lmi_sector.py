@@ -39,6 +39,7 @@ from systems.lmi import SELECTION_TOLERANCE, CertificateError, DobDesign, LmiInf
 from systems.lmi_program import Layout, block, block_diag, lmi_program, refined_lam, selection_weights, sym, transpose
 
 REFERENCE_EPS = 1e-9   # strictness of the first solve, in unscaled coordinates (Q1 ~ bound^2)
+U_MIN = 1e-3   # lower bound of the scaled sector multiplier U = S^-1 (the optimum drives U to it; docs/theory.md §11)
 U_REFERENCE = 1.0   # the selection draws the scaled sector multiplier U = S^-1 to U_REFERENCE I
 
 __all__ = ["SectorDesign", "SectorCertificate", "design_dob_gains_sector", "sector_lmi_matrix"]
@@ -215,7 +216,7 @@ def _solve_at(data: dict, lam: float, solver, eps: float, select_gz: float | Non
     def linear(v):   # the budget, R_ii <= 1 (region), S > 0, mu > 0 (a row per probe of the stack v)
         mu_w, mu_d = v["mu_w"][:, 0], v["mu_d"][:, 0]
         return np.concatenate([1.0 - lam - eps - mu_w - mu_d, 1.0 - np.diagonal(v["R"], axis1=1, axis2=2),
-                               np.diagonal(v["U"], axis1=1, axis2=2) - eps, mu_w - eps, mu_d - eps], axis=1)
+                               np.diagonal(v["U"], axis1=1, axis2=2) - max(eps, U_MIN), mu_w - eps, mu_d - eps], axis=1)
 
     def region(v):   # every joint in one LMI: R >= D^-1 [X2 c] blkdiag(Q1, P2)^-1 [X2 c]' D^-1, R_ii <= 1
         Xs, cs = v["X2"] / s[:, None], c / s[:, None]
@@ -351,11 +352,13 @@ def design_dob_gains_sector(Phi, Gamma, Wf, Uf, K2, V2, K3, tau_max, wbar: float
     def trial(lam: float, select_gz: float | None = None, strictness: float = eps):
         v = _solve_at(coordinates["data"], lam, engine, strictness, select_gz)
         gz = math.inf if v is None else max(v["gz"], 0.0) * coordinates["data"]["gamma_ref"]
+        solves[0] += 1
         if select_gz is None:
             history.append((float(lam), math.sqrt(gz)))
         return v, gz
 
     cache: dict[float, float] = {}
+    solves = [0]
 
     def optimum(lam: float) -> float:
         if lam not in cache:
@@ -393,4 +396,6 @@ def design_dob_gains_sector(Phi, Gamma, Wf, Uf, K2, V2, K3, tau_max, wbar: float
     if design is None:
         raise LmiInfeasibleError(f"sector LMI: no solution at lam = {lam:.4f} (wbar = {model['wbar']:g})")
     design.verify()
+    object.__setattr__(design, "n_solves", solves[0])
+    object.__setattr__(design, "solve_time_s", time.perf_counter() - start)
     return design

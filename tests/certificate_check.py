@@ -1,9 +1,18 @@
-"""Independent numpy re-check of a DOB certificate (written from docs/theory.md §7, not from
-systems/lmi.py): every vertex LMI's eigenvalues, the budget, the linear-region margins, the bound.
+"""Independent numpy re-check of a DOB certificate, test-side oracle (written from docs/theory.md §7
+and §11 and docs/certificate.md, not from systems/): every matrix inequality rebuilt here with numpy
+from the exported matrices (no production LMI builder is called), the region condition, positivity,
+the budget, the bound.
 
-``d`` is any object with the design's fields (a ``DobDesign`` or :func:`from_json` of the exported
-``dob_design.json``). The unmatched input e (bound ``ebar``, weight ``mu_e``) enters as
-xi(k+1) += e, w~(k+1) -= K3 e; without it (``ebar`` = 0) its row and column are absent.
+``d`` is any object with the design's fields (a ``DobDesign`` / ``SectorDesign`` or :func:`from_json`
+of the exported ``dob_design.json``). Vertex form: the unmatched input e (bound ``ebar``, weight
+``mu_e``) enters as xi(k+1) += e, w~(k+1) -= K3 e; without it (``ebar`` = 0) its row and column are
+absent. :func:`recheck_exported` re-checks an exported dict of either form completely and returns
+the list of failed conditions (empty: certified).
+
+Tolerances (stated where used): the LMIs are strict in the designs (eps I in scaled coordinates), so
+their Jacobi-scaled minimum eigenvalue must be > 0 with no allowance; equalities the designs produce
+in floating point (V1 = K1 - G, the reported bound) are compared at 1e-9 relative (a few roundings
+of the recovery's linear solves; the sector design reports bound (1 + 1e-9)).
 """
 from __future__ import annotations
 
@@ -57,8 +66,7 @@ def independent_check(d) -> dict:
             [Z((r, N)), Aw, Z((r, r)), -P2, -(P2 @ K3)[:, :ne], Z((r, N)), P2],
         ])
         assert np.allclose(big, big.T, atol=1e-9 * np.abs(big).max())
-        scale = 1.0 / np.sqrt(np.diag(big))          # congruence with a positive diagonal
-        out["lmi_min"].append(float(np.linalg.eigvalsh(big * scale[:, None] * scale[None, :]).min()))
+        out["lmi_min"].append(jacobi_min_eig(big))    # congruence with a positive diagonal
         out["vertex_rho"].append(rho(Phi + Gamma @ (Dl @ K1 + Dm @ V1)))
         out["n_vertices"] += 1
     out["observer_rho"] = rho(Wf + K3 @ Uf)
@@ -66,7 +74,7 @@ def independent_check(d) -> dict:
     V2Uf = V2 @ Uf
     out["linear_margin"] = [
         float(d.tau_max[i] - d.wbar * np.linalg.norm(V2Uf[i])
-              - math.sqrt(V1[i] @ Q1 @ V1[i] + V2Uf[i] @ np.linalg.inv(P2) @ V2Uf[i]))
+              - math.sqrt(max(0.0, V1[i] @ Q1 @ V1[i] + V2Uf[i] @ np.linalg.inv(P2) @ V2Uf[i])))
         for i in range(n)
     ]
     out["bound"] = math.sqrt(np.linalg.eigvalsh(d.Cz @ Q1 @ d.Cz.T).max())
@@ -85,3 +93,106 @@ def assert_certified(d):
     assert min(c["linear_margin"]) > 0
     assert c["bound"] <= d.bound * (1 + 1e-9)
     return c
+
+
+# ---------------------------------------------------------------------------------------------
+# complete re-check of an exported certificate (vertex or sector)
+# ---------------------------------------------------------------------------------------------
+BOUND_RTOL = 1e-6     # exported bound vs sqrt(lambda_max(Cz P1^-1 Cz')): ~1e-12 roundings (inverse of P1), 1e-9 sector factor
+V1_RTOL = 1e-9        # V1 = K1 - G: one subtraction in the recovery
+
+
+def jacobi_min_eig(matrix: np.ndarray) -> float:
+    """min eigenvalue of D^-1/2 M D^-1/2, D = diag(M) (congruence with a positive diagonal keeps the
+    sign of the eigenvalues; -inf when a diagonal entry is not positive)."""
+    matrix = 0.5 * (matrix + matrix.T)
+    diagonal = np.diag(matrix)
+    if np.any(diagonal <= 0):
+        return -math.inf
+    scale = 1.0 / np.sqrt(diagonal)
+    return float(np.linalg.eigvalsh(matrix * scale[:, None] * scale[None, :]).min())
+
+
+def sector_check(d) -> dict:
+    """The sector certificate of docs/theory.md §11 rebuilt with numpy: with z = [xi; w~; w; delta; psi],
+    M = [[Phi + Gamma K1, Y2, Y2 + Uf, 0, -Gamma], [0, Wf + K3 Uf, 0, -I, 0]], Y2 = Gamma K2 Uf,
+    W = blkdiag(lam P1, lam P2, mu_w I, mu_d I, 2 S), W(psi, xi) = -S G; W - M' blkdiag(P1, P2) M > 0."""
+    Phi, Gamma, Wf, Uf = (np.asarray(a, dtype=float) for a in (d.Phi, d.Gamma, d.Wf, d.Uf))
+    K1, K2, K3, G = (np.asarray(a, dtype=float) for a in (d.K1, d.K2, d.K3, d.G))
+    P1, P2 = np.asarray(d.P1, dtype=float), np.asarray(d.P2, dtype=float)
+    S = np.diag(np.asarray(d.Ssec, dtype=float).reshape(-1))
+    N, n = Gamma.shape
+    r = Uf.shape[1]
+    Z = np.zeros
+    Y2 = Gamma @ K2 @ Uf
+    M = np.block([[Phi + Gamma @ K1, Y2, Y2 + Uf, Z((N, r)), -Gamma],
+                  [Z((r, N)), Wf + K3 @ Uf, Z((r, r)), -np.eye(r), Z((r, n))]])
+    W = np.block([
+        [d.lam * P1, Z((N, r)), Z((N, r)), Z((N, r)), -(S @ G).T],
+        [Z((r, N)), d.lam * P2, Z((r, r)), Z((r, r)), Z((r, n))],
+        [Z((r, N)), Z((r, r)), d.mu_w * np.eye(r), Z((r, r)), Z((r, n))],
+        [Z((r, N)), Z((r, r)), Z((r, r)), d.mu_d * np.eye(r), Z((r, n))],
+        [-(S @ G), Z((n, r)), Z((n, r)), Z((n, r)), 2.0 * S],
+    ])
+    Pbar = np.block([[P1, Z((N, r))], [Z((r, N)), P2]])
+    Q1 = np.linalg.inv(P1)
+    c = K2 @ Uf
+    V1 = K1 - G
+    return {
+        "lmi_min": jacobi_min_eig(W - M.T @ Pbar @ M),
+        "closed_rho": rho(Phi + Gamma @ K1),
+        "observer_rho": rho(Wf + K3 @ Uf),
+        "budget": 1.0 - d.lam - d.wbar**2 * d.mu_w - d.dbar**2 * d.mu_d,
+        "linear_margin": [float(d.tau_max[i] - d.wbar * np.linalg.norm(c[i])
+                                - math.sqrt(V1[i] @ Q1 @ V1[i] + c[i] @ np.linalg.inv(P2) @ c[i])) for i in range(n)],
+        "bound": math.sqrt(np.linalg.eigvalsh(d.Cz @ Q1 @ np.asarray(d.Cz).T).max()),
+        "min_S": float(np.min(np.diag(S))),
+        "V1_error": float(np.abs(np.asarray(d.V1) - V1).max() / max(1.0, np.abs(K1).max())),
+    }
+
+
+def _common_failures(d, c: dict) -> list[str]:
+    failures = []
+    if not 0.0 < d.lam < 1.0:
+        failures.append(f"lam = {d.lam} not in (0, 1)")
+    for name in ("P1", "P2"):
+        if not np.linalg.eigvalsh(0.5 * (np.asarray(getattr(d, name)) + np.asarray(getattr(d, name)).T)).min() > 0:
+            failures.append(f"{name} not positive definite")
+    if not (d.mu_w > 0 and d.mu_d > 0):
+        failures.append(f"mu_w = {d.mu_w}, mu_d = {d.mu_d} not positive")
+    if not c["budget"] >= 0.0:     # the designs impose it strictly (eps), no allowance
+        failures.append(f"budget violated by {-c['budget']:.3e}")
+    if not min(c["linear_margin"]) > 0:
+        failures.append(f"region: reachable torque exceeds tau_max (margins {c['linear_margin']})")
+    if not c["observer_rho"] < 1:
+        failures.append(f"observer spectral radius {c['observer_rho']:.4f} >= 1")
+    if not abs(d.bound - c["bound"]) <= BOUND_RTOL * c["bound"]:     # P1^-1 vs the design's Q1: roundings only
+        failures.append(f"bound: exported {d.bound:.6g}, recomputed {c['bound']:.6g}")
+    return failures
+
+
+def recheck_exported(data: dict) -> list[str]:
+    """Every condition of an exported certificate (``dob_design.json`` of either form), re-checked
+    from the dict alone; returns the failures (empty list: certified)."""
+    d = from_json(data)
+    if data.get("certificate", "vertex") == "sector":
+        c = sector_check(d)
+        failures = _common_failures(d, c)
+        if not c["lmi_min"] > 0:
+            failures.append(f"sector LMI W - M' Pbar M min eigenvalue {c['lmi_min']:.3e}")
+        if not c["min_S"] > 0:
+            failures.append(f"sector multiplier S not positive (min {c['min_S']:.3e})")
+        if not c["V1_error"] <= V1_RTOL:
+            failures.append(f"V1 != K1 - G (relative error {c['V1_error']:.3e})")
+        if not c["closed_rho"] < 1:
+            failures.append(f"Phi + Gamma K1 spectral radius {c['closed_rho']:.4f} >= 1")
+        return failures
+    c = independent_check(d)
+    failures = _common_failures(d, c)
+    if c["n_vertices"] != 2 ** np.asarray(d.Gamma).shape[1]:
+        failures.append(f"{c['n_vertices']} vertices checked")
+    if not min(c["lmi_min"]) > 0:
+        failures.append(f"vertex LMI min eigenvalues {c['lmi_min']}")
+    if not max(c["vertex_rho"]) < 1:
+        failures.append(f"vertex closed loop spectral radius {max(c['vertex_rho']):.4f} >= 1")
+    return failures
