@@ -120,7 +120,8 @@ def sector_check(d) -> dict:
     Phi, Gamma, Wf, Uf = (np.asarray(a, dtype=float) for a in (d.Phi, d.Gamma, d.Wf, d.Uf))
     K1, K2, K3, G = (np.asarray(a, dtype=float) for a in (d.K1, d.K2, d.K3, d.G))
     P1, P2 = np.asarray(d.P1, dtype=float), np.asarray(d.P2, dtype=float)
-    S = np.diag(np.asarray(d.Ssec, dtype=float).reshape(-1))
+    S = np.asarray(d.Ssec, dtype=float)       # the design's (n,) diagonal, or the exported diag matrix
+    S = np.diag(S) if S.ndim == 1 else S
     N, n = Gamma.shape
     r = Uf.shape[1]
     Z = np.zeros
@@ -146,7 +147,7 @@ def sector_check(d) -> dict:
         "linear_margin": [float(d.tau_max[i] - d.wbar * np.linalg.norm(c[i])
                                 - math.sqrt(V1[i] @ Q1 @ V1[i] + c[i] @ np.linalg.inv(P2) @ c[i])) for i in range(n)],
         "bound": math.sqrt(np.linalg.eigvalsh(d.Cz @ Q1 @ np.asarray(d.Cz).T).max()),
-        "min_S": float(np.min(np.diag(S))),
+        "min_S": float(np.min(np.diag(S))) if np.count_nonzero(S - np.diag(np.diag(S))) == 0 else -math.inf,
         "V1_error": float(np.abs(np.asarray(d.V1) - V1).max() / max(1.0, np.abs(K1).max())),
     }
 

@@ -23,7 +23,7 @@ from systems.lmi import (
     theorem_5_1,
 )
 from systems.nominal_model import nominal_model_from_arm, paper_preset
-from certificate_check import assert_certified, independent_check, rho
+from certificate_check import assert_certified, independent_check, recheck_exported, rho
 
 T = 0.01
 WBAR, DBAR, TAU_MAX = 1.0, 0.58, 5.0   # design inputs of these tests (a feasible pair for tau_max = 5 N m)
@@ -172,6 +172,36 @@ def test_json_dict_round_trip(arm_design):
         np.testing.assert_allclose(np.array(data[key]), np.asarray(getattr(arm_design, key)), rtol=0, atol=0)
     for key in ("lam", "mu_w", "mu_d", "wbar", "dbar", "bound"):
         assert data[key] == getattr(arm_design, key)
+
+
+def test_exported_vertex_certificate_rechecks(arm_design):
+    """The exported dict (dob_design.json) re-checked completely from the JSON alone."""
+    exported = json.loads(json.dumps(arm_design.to_json_dict()))
+    assert exported["certificate"] == "vertex" and recheck_exported(exported) == []
+
+
+@pytest.mark.parametrize("key, change, word", [
+    ("tau_max", lambda v: 0.5 * v, "region"),
+    ("bound", lambda v: v / 10.0, "bound"),
+    ("K1", lambda v: 1.3 * v, "vertex LMI"),
+    ("V1", lambda v: 1.3 * v, "vertex LMI|region"),
+    ("P1", lambda v: 0.5 * v, "vertex LMI|region|budget"),
+    ("P2", lambda v: -v, "P2 not positive"),
+    ("lam", lambda v: 1.0, "lam"),
+    ("mu_w", lambda v: 0.0, "mu_w"),
+    ("dbar", lambda v: 10.0 * v, "budget"),
+    ("K3", lambda v: 0.0 * v, "observer|vertex LMI"),
+])
+def test_any_single_mutated_vertex_field_fails_the_recheck(arm_design, key, change, word):
+    import copy
+    import re
+
+    exported = json.loads(json.dumps(arm_design.to_json_dict()))
+    mutated = copy.deepcopy(exported)
+    value = mutated[key]
+    mutated[key] = change(np.asarray(value, dtype=float)).tolist() if isinstance(value, list) else change(value)
+    failures = recheck_exported(mutated)
+    assert failures and any(re.search(word, f) for f in failures), failures
 
 
 def test_default_disturbance_model(arm_model):

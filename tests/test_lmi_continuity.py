@@ -81,6 +81,5 @@ def test_sector_design_moves_continuously(sector_case, name, step):
     assert_close(design, base, step)
     # G enters only as V1 = K1 - G (|G| ~ 1e-3 |K1|): its change is measured against |K1|
     assert np.linalg.norm(design.G - base.G) <= GAIN_TOL[step] * np.linalg.norm(base.K1)
-    # the sector multiplier S is a certificate variable, not a gain: it sits where the selection's pull
-    # meets the LMI and reproduces to ~3e-3 (measured); 1e-2 for both steps
-    assert relative(design.Ssec, base.Ssec) <= 1e-2
+    # the sector multiplier S: the optimum drives U = S^-1 to its lower bound (systems.lmi_sector.U_MIN)
+    assert relative(design.Ssec, base.Ssec) <= GAIN_TOL[step]

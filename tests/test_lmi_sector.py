@@ -1,13 +1,20 @@
 """Sector-form LMI (systems.lmi_sector) against the vertex form (systems.lmi) where both apply (n = 2),
-and the numpy re-check of its certificate: eigenvalues recomputed here, never the solver's status."""
+and the numpy re-check of its exported certificate by the test-side oracle (tests/certificate_check.py:
+the inequality rebuilt there with numpy, never the production ``sector_lmi_matrix``, never the
+solver's status)."""
 from __future__ import annotations
+
+import copy
+import json
 
 import numpy as np
 import pytest
 
+from certificate_check import recheck_exported, sector_check
+
 from systems.arm import ArmParameters
 from systems.lmi import CertificateError, default_disturbance_model, design_dob_gains
-from systems.lmi_sector import design_dob_gains_sector, sector_lmi_matrix
+from systems.lmi_sector import design_dob_gains_sector
 from systems.nominal_model import nominal_model_from_arm
 
 
@@ -37,17 +44,45 @@ def test_sector_and_vertex_forms_agree_at_n2(two_link_case, sector):
 
 
 def test_sector_certificate_rechecks_with_numpy(sector):
-    L = sector_lmi_matrix(sector.Phi, sector.Gamma, sector.Wf, sector.Uf, sector.K1, sector.K2, sector.K3,
-                          sector.G, sector.Ssec, sector.P1, sector.P2, sector.lam, sector.mu_w, sector.mu_d)
-    assert np.linalg.eigvalsh(L)[0] > -1e-12 * np.abs(L).max()
-    assert np.max(np.abs(np.linalg.eigvals(sector.Phi + sector.Gamma @ sector.K1))) < 1
-    Q1 = np.linalg.inv(sector.P1)
-    assert np.sqrt(np.linalg.eigvalsh(Q1[:2, :2])[-1]) == pytest.approx(sector.bound, rel=1e-6)
-    exported = sector.to_json_dict()
+    exported = json.loads(json.dumps(sector.to_json_dict()))
     assert exported["certificate"] == "sector"
-    for key in ("G", "Ssec", "P1", "P2", "V1", "K1", "lam", "mu_w", "mu_d"):
-        assert key in exported
-    np.testing.assert_allclose(np.array(exported["V1"]), np.array(exported["K1"]) - np.array(exported["G"]))
+    assert recheck_exported(exported) == []
+    c = sector_check(sector)
+    # strict LMI: the design imposes every block >= eps I (eps = 1e-5 in scaled units), so the
+    # Jacobi-scaled minimum eigenvalue is positive with no allowance
+    assert c["lmi_min"] > 0 and c["closed_rho"] < 1 and c["min_S"] > 0
+    Q1 = np.linalg.inv(sector.P1)
+    # the bound from the exported matrices: sqrt(lambda_max) of the position block of P1^-1; 1e-6
+    # relative (the design reports it x (1 + 1e-9), P1^-1 vs its Q1 differs by roundings)
+    assert np.sqrt(np.linalg.eigvalsh(Q1[:2, :2])[-1]) == pytest.approx(sector.bound, rel=1e-6)
+    np.testing.assert_allclose(np.array(exported["V1"]), np.array(exported["K1"]) - np.array(exported["G"]),
+                               rtol=0, atol=1e-9 * np.abs(exported["K1"]).max())
+
+
+def _mutated(exported: dict, key: str, change) -> dict:
+    out = copy.deepcopy(exported)
+    out[key] = change(np.asarray(out[key], dtype=float)).tolist() if isinstance(out[key], list) else change(out[key])
+    return out
+
+
+@pytest.mark.parametrize("key, change, word", [
+    ("tau_max", lambda v: 0.5 * v, "region"),
+    ("bound", lambda v: v / 10.0, "bound"),
+    ("K1", lambda v: 1.5 * v, "sector LMI"),
+    ("G", lambda v: v + 0.05 * np.abs(v).max(), "V1 != K1 - G"),
+    ("V1", lambda v: v * (1 + 1e-6), "V1 != K1 - G"),
+    ("Ssec", lambda v: -v, "multiplier S"),
+    ("P1", lambda v: 0.5 * v, "sector LMI|region"),
+    ("P2", lambda v: -v, "P2 not positive"),
+    ("lam", lambda v: 1.0, "lam"),
+    ("mu_d", lambda v: 0.0, "mu_w"),
+    ("wbar", lambda v: 10.0 * v, "budget|region"),
+    ("Phi", lambda v: v * 1.01, "sector LMI"),
+])
+def test_any_single_mutated_sector_field_fails_the_recheck(sector, key, change, word):
+    exported = json.loads(json.dumps(sector.to_json_dict()))
+    failures = recheck_exported(_mutated(exported, key, change))
+    assert failures and any(__import__("re").search(word, f) for f in failures), failures
 
 
 def test_a_violated_sector_certificate_is_refused(sector):
