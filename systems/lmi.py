@@ -554,31 +554,59 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, select_
         prog.AddLinearCost([1.0], 0.0, [x[i_gamma]])
     else:
         prog.AddBoundingBoxConstraint(-np.inf, select_gamma, x[i_gamma])
+        # min |W^1/2 x| as a second-order cone (same minimiser as |W^1/2 x|^2; Clarabel solves the
+        # cone form to its tolerance, the quadratic-cost form stops at "AlmostSolved" here)
         weights = selection_weights(layout, row_scales)
-        prog.AddQuadraticCost(np.diag(2.0 * weights), np.zeros(layout.size), x, is_convex=True)
+        prog.AddL2NormCostUsingConicConstraint(np.diag(np.sqrt(weights)), np.zeros(layout.size), x)
     return prog, x, layout
 
 
-SELECTION_TOLERANCE = 1e-10   # Clarabel's tol_gap_abs, tol_gap_rel, tol_feas (its defaults: 1e-8)
+STEP_FRACTIONS = (0.95, 0.9, 0.8)   # Clarabel's max_step_fraction (default 0.99), tried in turn
 
 
-def _solver_options(solver):
-    """Clarabel at tolerance :data:`SELECTION_TOLERANCE`: the selected point is as accurate as the
-    solver gets in these scaled coordinates (docs/theory.md §7); other solvers at their defaults."""
+def clarabel_options(solver, step_fraction: float, extra: dict | None = None):
+    """Drake ``SolverOptions``: Clarabel's interior-point step limited to ``step_fraction`` of the
+    distance to the boundary (its tolerances stay at their defaults, 1e-8) plus ``extra`` options;
+    other solvers get only ``extra``."""
     from pydrake.solvers import ClarabelSolver, SolverOptions
 
     options = SolverOptions()
     if solver.solver_id() == ClarabelSolver.id():
-        for name in ("tol_gap_abs", "tol_gap_rel", "tol_feas", "tol_ktratio"):
-            options.SetOption(solver.solver_id(), name, SELECTION_TOLERANCE)
+        options.SetOption(solver.solver_id(), "max_step_fraction", float(step_fraction))
+    for name, value in (extra or {}).items():
+        options.SetOption(solver.solver_id(), name, value)
     return options
+
+
+def _fully_solved(result) -> bool:
+    """Success, and for Clarabel its own status ``Solved`` (Drake also reports its ``AlmostSolved``,
+    met only to the reduced tolerances ~5e-5, as success)."""
+    if not result.is_success():
+        return False
+    status = getattr(result.get_solver_details(), "status", "Solved")
+    return not isinstance(status, str) or status == "Solved"
+
+
+def solve_accurately(solver, prog, extra: dict | None = None):
+    """Solve ``prog`` with Clarabel's step fraction 0.95, else 0.9, else 0.8 (:data:`STEP_FRACTIONS`)
+    until Clarabel reports ``Solved``: at its default 0.99 the selection program of docs/theory.md §7
+    ends ``AlmostSolved`` for some data, and its point then reproduces only to ~1e-3. Returns the
+    first fully solved result, else the last successful one, else the last result."""
+    best = None
+    for fraction in STEP_FRACTIONS:
+        result = solver.Solve(prog, None, clarabel_options(solver, fraction, extra))
+        if _fully_solved(result):
+            return result
+        if result.is_success() or best is None:
+            best = result
+    return best
 
 
 def _solve_once(sc: _Scaled, lam: float, eps: float, p2_floor: float, solver, select_gamma: float | None = None,
                 row_scales: dict | None = None):
     """One solve of :func:`_build_program`; (unpacked solution or None, solver status)."""
     prog, x, layout = _build_program(sc, lam, eps, p2_floor, select_gamma, row_scales)
-    result = solver.Solve(prog, None, _solver_options(solver))
+    result = solve_accurately(solver, prog)
     status = result.get_solution_result()
     if not result.is_success():
         return None, status

@@ -167,39 +167,55 @@ def parabola_vertex(points: Sequence[float], values: Sequence[float]) -> float |
     return 0.5 * (a + b) - 0.5 * d1 / d2
 
 
-def refined_lam(value_of: Callable[[float], float], grid: Sequence[float], half_width: float) -> float | None:
-    """The decay rate ``lam`` of a design: a deterministic two-stage parabolic rule, no comparisons
-    near the optimum, so the result moves continuously with the data.
-
-    1. ``value_of`` on the fixed ``grid`` (sorted); ``i`` its argmin (``None`` if nothing is finite).
-    2. ``lam1``: vertex of the parabola through grid points ``i - 1, i, i + 1``, clipped to that
-       interval (``grid[i]`` at an end of the grid or next to an infeasible point).
-    3. ``lam2``: vertex of the parabola through ``lam1 - h, lam1, lam1 + h`` (``h = half_width``,
-       inside (0, 1)), clipped to ``[lam1 - h, lam1 + h]``; when one of them is infeasible or the
-       parabola is not convex, the best of the three.
-
-    A flip of the coarse argmin (two grid values equal) moves ``lam1`` between two vertices of
-    nearby parabolas; step 3 then lands near the same minimiser either way. ``value_of`` returns
-    ``inf`` for an infeasible ``lam``.
-    """
-    grid = sorted(float(v) for v in grid)
-    values = [value_of(v) for v in grid]
-    if not any(math.isfinite(v) for v in values):
-        return None
-    i = int(np.argmin(values))
-    lam1 = grid[i]
-    if 0 < i < len(grid) - 1:
-        vertex = parabola_vertex(grid[i - 1:i + 2], values[i - 1:i + 2])
+def _grid_vertex(grid: list[float], values: list[float], i: int) -> float:
+    """Vertex of the parabola through three neighbouring finite grid points around the argmin ``i``
+    (centred if possible, else the three on the finite side), clipped to their span; ``grid[i]``
+    when no such parabola is convex."""
+    for lo in (i - 1, i - 2, i):
+        if lo < 0 or lo + 3 > len(grid):
+            continue
+        vertex = parabola_vertex(grid[lo:lo + 3], values[lo:lo + 3])
         if vertex is not None:
-            lam1 = min(max(vertex, grid[i - 1]), grid[i + 1])
-    h = min(float(half_width), 0.5 * lam1, 0.5 * (1.0 - lam1))
-    stencil = [lam1 - h, lam1, lam1 + h]
+            return min(max(vertex, grid[lo]), grid[lo + 2])
+    return grid[i]
+
+
+def _stencil_vertex(value_of: Callable[[float], float], centre: float, half_width: float) -> float:
+    """Vertex of the parabola through ``centre - h, centre, centre + h`` (h inside (0, 1)), clipped to
+    that interval; the best finite point of the three when the parabola is not convex or a point is infeasible."""
+    h = min(float(half_width), 0.5 * centre, 0.5 * (1.0 - centre))
+    stencil = [centre - h, centre, centre + h]
     local = [value_of(v) for v in stencil]
     vertex = parabola_vertex(stencil, local)
     if vertex is not None:
         return min(max(vertex, stencil[0]), stencil[2])
     finite = [(f, v) for f, v in zip(local, stencil) if math.isfinite(f)]
-    return min(finite)[1] if finite else grid[i]
+    return min(finite)[1] if finite else centre
+
+
+def refined_lam(value_of: Callable[[float], float], grid: Sequence[float], half_width: float) -> float | None:
+    """The decay rate ``lam`` of a design: a deterministic parabolic rule with a fixed number of
+    steps, so that the result moves continuously with the data (docs/theory.md §7).
+
+    1. ``value_of`` on the fixed ``grid`` (sorted); ``i`` its argmin (``None`` if nothing is finite).
+    2. ``lam1``: vertex of the parabola through three neighbouring finite grid points around ``i``.
+    3. ``lam2``, ``lam3``: vertex of the parabola through ``c - h, c, c + h`` around ``c = lam1``
+       (``h = half_width``), then around ``lam2`` with ``h / 2``, each clipped to its stencil.
+
+    A flip of the coarse argmin (two grid values equal) moves ``lam1`` between the vertices of two
+    nearby parabolas; steps 3 land near the same minimiser either way. ``value_of`` returns ``inf``
+    for an infeasible ``lam``.
+    """
+    grid = sorted(float(v) for v in grid)
+    values = [value_of(v) for v in grid]
+    finite = [k for k, v in enumerate(values) if math.isfinite(v)]
+    if not finite:
+        return None
+    i = int(np.argmin(values))
+    lam = _grid_vertex(grid, values, i)
+    for h in (half_width, 0.5 * half_width):
+        lam = _stencil_vertex(value_of, lam, h)
+    return lam
 
 
 def selection_weights(layout: Layout, row_scales: dict[str, np.ndarray] | None = None) -> np.ndarray:

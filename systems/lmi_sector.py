@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from systems.dob import DobGains
-from systems.lmi import SELECTION_TOLERANCE, CertificateError, DobDesign, LmiInfeasibleError
+from systems.lmi import CertificateError, DobDesign, LmiInfeasibleError, solve_accurately
 from systems.lmi_program import Layout, block, block_diag, lmi_program, refined_lam, selection_weights, sym, transpose
 
 REFERENCE_EPS = 1e-9   # strictness of the first solve, in unscaled coordinates (Q1 ~ bound^2)
@@ -186,8 +186,6 @@ def _solve_at(data: dict, lam: float, solver, eps: float, select_gz: float | Non
     decision vector (torque rows of ``Y``, ``X2`` divided by their region margins ``s``). Every LMI
     and the budget are imposed with the strictness ``eps``.
     """
-    from pydrake.solvers import SolverOptions
-
     Phi, Gamma, Uf, AwF, Y2, Y3w, c, s, Cz = (data[k] for k in ("Phi", "Gamma", "Uf", "Aw", "Y2", "Y3w", "c", "s", "Cz"))
     N, m = Gamma.shape
     r = Uf.shape[1]
@@ -235,14 +233,11 @@ def _solve_at(data: dict, lam: float, solver, eps: float, select_gz: float | Non
     else:
         prog.AddBoundingBoxConstraint(-np.inf, select_gz, x[i_gz])
         weights = selection_weights(layout, {"Y": data["s_orig"], "X2": data["s_orig"]})
-        reference = np.zeros(layout.size)      # |x - x_ref|^2: the multiplier U = S^-1 is drawn to I, not to 0
+        reference = np.zeros(layout.size)      # |x - x_ref|: the multiplier U = S^-1 is drawn to I, not to 0
         reference[layout.index("U"):layout.index("U") + m] = U_REFERENCE
-        prog.AddQuadraticCost(np.diag(2.0 * weights), -2.0 * weights * reference, x, is_convex=True)
-    options = SolverOptions()
-    options.SetOption(solver.solver_id(), "chordal_decomposition_compact", False)
-    for name in ("tol_gap_abs", "tol_gap_rel", "tol_feas", "tol_ktratio"):
-        options.SetOption(solver.solver_id(), name, SELECTION_TOLERANCE)
-    result = solver.Solve(prog, None, options)
+        root = np.sqrt(weights)                # min |W^1/2 (x - x_ref)| as a second-order cone (systems.lmi)
+        prog.AddL2NormCostUsingConicConstraint(np.diag(root), -root * reference, x)
+    result = solve_accurately(solver, prog, {"chordal_decomposition_compact": False})
     if not result.is_success():
         return None
     values = np.asarray(result.GetSolution(x), dtype=float)

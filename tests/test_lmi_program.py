@@ -1,7 +1,10 @@
 """Affine LMIs by probing (systems.lmi_program): the coefficients recovered from one stacked evaluation
-against a known affine function, and against one probe at a time on the design's own programs (bit
-for bit: the designs' certificates must not depend on how the probes are evaluated, docs/decisions.md)."""
+against a known affine function, and against one probe at a time on the design's own programs (to
+floating-point rounding: the program the solver sees does not depend on how the probes are evaluated;
+the designs' continuity is tested in tests/test_lmi_continuity.py), and the parabolic decay-rate rule."""
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import pytest
@@ -9,7 +12,7 @@ import pytest
 import systems.lmi as lmi
 from systems.arm import ArmParameters
 from systems.lmi import default_disturbance_model
-from systems.lmi_program import Layout, affine_lmis, block, transpose
+from systems.lmi_program import Layout, affine_lmis, block, parabola_vertex, refined_lam, transpose
 from systems.nominal_model import nominal_model_from_arm
 
 
@@ -74,31 +77,74 @@ def _one_probe_at_a_time(layout: Layout, assemble) -> list:
     return out
 
 
+# Coefficients are sums of a few products of the (scaled) data with 0/1 probes; a stacked matmul may
+# order them differently from a 2-D one. Allowed difference: 1e-13 of the largest coefficient of the
+# matrix (about 500 ulp); a wrong or missing probe changes a coefficient by O(1) of its size.
+COEFF_RTOL = 1e-13
+
+
+def _dense(F: list, used, size: int) -> np.ndarray:
+    """(1 + size, rows, cols): F0 and every probe's coefficient, zero for the probes not listed."""
+    out = np.zeros((1 + size,) + np.shape(F[0]))
+    out[0] = F[0]
+    for i, Fi in zip(used, F[1:]):
+        out[1 + i] = Fi
+    return out
+
+
 @pytest.mark.parametrize("options", [dict(), dict(K3="joint", initial_errors=[[0.01, -0.02, 0.0, 0.1]]),
                                      dict(ebar=1e-4)])
-@pytest.mark.parametrize("polish_gamma", [None, 0.05])
-def test_stacked_probing_equals_one_probe_at_a_time_bit_for_bit(monkeypatch, options, polish_gamma):
+@pytest.mark.parametrize("select_gamma", [None, 1.001])
+def test_stacked_probing_recovers_the_program(monkeypatch, options, select_gamma):
     model = nominal_model_from_arm(ArmParameters(), 0.01)
     Wf, Uf, K2, V2, K3 = default_disturbance_model(model.Gamma)
     K3 = options.pop("K3", K3)
     problem = lmi._problem(model.Phi, model.Gamma, Wf, Uf, K2, V2, 5.0, 0.37, 0.12, None, K3, 0.5,
                            options.get("initial_errors"), options.get("ebar", 0.0))
-    sc = lmi._scaled(problem, lmi._state_scale(problem.Gamma, "auto"))
+    sc = lmi._scaled(problem, lmi._state_scale(problem.Gamma, "auto") * 3e-3, 1e-5)
     captured = []
     real = lmi.lmi_program
     monkeypatch.setattr(lmi, "lmi_program", lambda layout, assemble, **kw: captured.append((layout, assemble))
                         or real(layout, assemble, **kw))
-    prog, _, _ = lmi._build_program(sc, 0.83, 1e-9, 1e-6, polish_gamma)
+    prog, _, _ = lmi._build_program(sc, 0.83, 1e-6, 1e-6, select_gamma)
     layout, assemble = captured[0]
     stacked = affine_lmis(layout, assemble)
     reference = _one_probe_at_a_time(layout, assemble)
     assert len(stacked) == len(reference)
     for (F, used), (F_ref, used_ref) in zip(stacked, reference):
-        assert list(used) == used_ref
-        assert len(F) == len(F_ref) and all(np.array_equal(a, b) for a, b in zip(F, F_ref))
-    # and that is what Drake holds: every LMI of the program, in order, the same floats
+        a, b = _dense(F, used, layout.size), _dense(F_ref, used_ref, layout.size)
+        np.testing.assert_allclose(a, b, rtol=0, atol=COEFF_RTOL * np.abs(b).max())
+    # and that is what Drake holds: every LMI of the program, in order, on the variables listed
     bindings = prog.linear_matrix_inequality_constraints()
-    kept = [F for F, used in stacked if len(used)]
+    kept = [(F, used) for F, used in stacked if len(used)]
     assert len(bindings) == len(kept)
-    for binding, F in zip(bindings, kept):
-        assert all(np.array_equal(a, b) for a, b in zip(binding.evaluator().F(), F))
+    for binding, (F, used) in zip(bindings, kept):
+        held = binding.evaluator().F()
+        assert len(held) == len(F)
+        for a, b in zip(held, F):
+            np.testing.assert_allclose(a, b, rtol=0, atol=COEFF_RTOL * max(np.abs(F[0]).max(), 1.0))
+
+
+def test_parabola_vertex_and_the_lam_rule():
+    """The vertex of a parabola through three points (closed form here: f = (x - 0.37)^2 + 2 has its
+    vertex at 0.37 for any three abscissae); the rule on a smooth quasi-convex curve lands on its
+    minimiser to the stencil's quadratic accuracy and is a continuous function of the data."""
+    def f(x):
+        return (x - 0.37) ** 2 + 2.0
+
+    for pts in ((0.1, 0.2, 0.9), (0.3, 0.35, 0.5)):
+        assert parabola_vertex(pts, [f(x) for x in pts]) == pytest.approx(0.37, abs=1e-12)
+    assert parabola_vertex((0.1, 0.2, 0.3), [1.0, 0.0, math.inf]) is None
+    assert parabola_vertex((0.1, 0.2, 0.3), [0.0, 1.0, 0.0]) is None        # concave: no minimum
+
+    def g(x, shift=0.0):        # not quadratic; minimiser 0.71 + shift
+        return math.exp(3 * (x - 0.71 - shift)) - 3 * (x - 0.71 - shift)
+
+    grid = (0.2, 0.4, 0.6, 0.8, 0.9, 0.95)
+    lam = refined_lam(g, grid, 0.02)
+    # stencil of half-width h = 0.02: vertex error ~ h^2 |g3| / (6 g2) ~ 2e-4 at most; measured below 1e-4
+    assert lam == pytest.approx(0.71, abs=2e-4)
+    # continuity: a 1e-6 shift of the curve moves the rule's output by ~1e-6, not by a grid step
+    assert abs(refined_lam(lambda x: g(x, 1e-6), grid, 0.02) - lam) <= 2e-6
+    # infeasible points (inf) are skipped
+    assert refined_lam(lambda x: g(x) if x < 0.85 else math.inf, grid, 0.02) == pytest.approx(0.71, abs=2e-4)
