@@ -22,21 +22,22 @@ What is implemented (docs/theory.md §7):
   ``wbar^2 mu_w + dbar^2 mu_d (+ ebar^2 mu_e) <= 1 - lam`` (so ``E = {V <= 1}`` is invariant; ``e``
   is the optional unmatched input, ``xi(k+1) += e``, ``w~(k+1) -= K3 e``), the linear-region
   condition of the saturation lemma (Lemma 4.2, Definition 4.1) on ``E`` for every joint and the
-  performance bound ``|Cz xi| <= sqrt(gamma_z)`` on ``E``; ``gamma_z`` is minimised with a line
-  search over ``lam`` (SciPy's bounded ``minimize_scalar``). Every design is verified independently with numpy eigenvalues
-  (:meth:`DobDesign.verify`); an uncertified design raises :class:`CertificateError`.
+  performance bound ``|Cz xi| <= sqrt(gamma_z)`` on ``E``. Every design is verified independently
+  with numpy eigenvalues (:meth:`DobDesign.verify`); an uncertified design raises :class:`CertificateError`.
 
-Numerics (docs/theory.md §7): the program is solved in scaled coordinates ``xi = S xi_s`` (positions vs
-velocities, ``S`` diagonal), ``w = wbar w_s``, ``w~ = wbar w~_s``, ``delta = dbar delta_s``; the
-linear-region LMI is divided by its margin ``s_i``; ``P2 >= p2_floor I`` (scaled); after the line
-search the best ``lam`` is re-solved once more maximising a strictness margin while keeping
-``gamma_z`` within ``polish_slack`` of the optimum ("polish"), so that the certificate survives an
-independent eigenvalue check instead of sitting on the solver's tolerance. Each LMI is written once as a
-function of the named decision matrices (:func:`vertex_lmi` and ``_build_program``); its Drake
-coefficient matrices come from one stacked evaluation at every probe (:mod:`systems.lmi_program`).
+Selection rule (docs/theory.md §7): the optimum of ``gamma_z`` is a flat face, so the design is
+defined by deterministic steps that move continuously with the data: coordinates ``xi = c S0 xi_s``
+(``S0`` positions vs velocities from ``Gamma``, ``c^2`` the optimal value of one first solve),
+``w = wbar w_s``, ``w~ = wbar w~_s``, ``delta = dbar delta_s``; the decay rate ``lam`` by the fixed
+parabolic rule :func:`systems.lmi_program.refined_lam`; ``gamma* = min gamma_z`` there; then, with
+``gamma_z <= (1 + polish_slack) gamma*``, the minimiser of the strictly convex weighted norm of the
+scaled decision vector (unique). Every LMI and the budget are strict by ``eps``; Clarabel runs until
+it reports ``Solved`` (:func:`solve_accurately`). Each LMI is written once as a function of the named
+decision matrices (:func:`vertex_lmi` and ``_build_program``); its Drake coefficient matrices come
+from one stacked evaluation at every probe (:mod:`systems.lmi_program`).
 
 Never trust a solver's status for a certificate: SCS has been seen to report success on violated
-LMIs (min eigenvalue -70). The status is only used to steer the line search; the certificate is
+LMIs (min eigenvalue -70). The status only steers the design (which solves count); the certificate is
 the numpy check.
 """
 from __future__ import annotations
@@ -932,7 +933,12 @@ def design_dob_gains(
     ``Wf + K3 Uf = observer_pole I``, an (r, N) array -> fixed, ``"joint"`` -> designed with the LMI
     (``X3 = P2 K3``); ``initial_errors``: rows ``[xi_e(0), w~(0)]`` (width N + r) or ``xi_e(0)``
     (width N, ``w~(0) = 0``) that must lie in the certificate ellipsoid; ``lam``: fix the decay rate
-    instead of searching (``lam_grid`` coarse grid, then a bounded scalar minimisation to ``lam_tolerance``).
+    instead of the parabolic rule (:func:`systems.lmi_program.refined_lam` on the coarse ``lam_grid``
+    with stencil half-width ``lam_tolerance``); ``state_scale``: the diagonal S0 of the coordinates
+    (``"auto"``: positions 1, velocities |Gamma_v| / |Gamma_q|); ``rescale``: multiply it by the
+    square root of one optimal value of gamma_z (module docstring); ``polish_slack`` (> 0): the
+    selection keeps ``gamma_z <= (1 + polish_slack) gamma*`` (the bound rises by at most half of it);
+    ``eps``: strictness of every LMI and of the budget in the scaled units; ``p2_floor``: ``P2 >= p2_floor I`` (scaled).
 
     Returns a verified :class:`DobDesign`. Raises ``ValueError`` naming a bad parameter,
     :class:`LmiInfeasibleError` when no ``lam`` gives a feasible LMI, :class:`CertificateError` when

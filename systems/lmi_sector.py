@@ -19,8 +19,9 @@ Loop: ``u = sat(v) = v - psi``, ``psi = dz(v)``, ``v = K1 xi + K2 Uf (w + w~)``.
 With ``V = xi' P1 xi + w~' P2 w~`` this gives ``V(k+1) <= lam V(k) + mu_w |w|^2 + mu_d |delta|^2
 <= 1`` on ``E = {V <= 1}``: ``E`` is invariant, and ``|Cz xi| <= sqrt(lambda_max(Cz Q1 Cz'))``
 (``Q1 = P1^-1``). Synthesis by the congruence ``diag(Q1, I, I, I, S^-1)`` with ``Y = K1 Q1``,
-``X2 = (K1 - G) Q1``, ``U = S^-1`` (linear at fixed ``lam``; ``K2``, ``K3`` fixed beforehand), a
-line search over ``lam``. Every design is re-checked with numpy in original units
+``X2 = (K1 - G) Q1``, ``U = S^-1`` (linear at fixed ``lam``; ``K2``, ``K3`` fixed beforehand), and
+the selection rule of docs/theory.md §7 (value-based scaling, parabolic ``lam`` rule, minimum of a
+strictly convex norm at ``gz <= (1 + select_slack) gz*``). Every design is re-checked with numpy in original units
 (:meth:`SectorDesign.verify`); an uncertified design raises.
 
 With ``V1 = K1 - G`` (exported), the sector certificate is also a vertex certificate of §7:
