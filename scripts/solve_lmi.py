@@ -36,7 +36,7 @@ def show_design(title: str, design) -> None:
     print(f"\n=== {title} ===")
     print(f"lam = {design.lam:.4f}, mu_w = {design.mu_w:.4g}, mu_d = {design.mu_d:.4g}, "
           f"wbar = {design.wbar:g}, dbar = {design.dbar:g}, tau_max = {design.tau_max}")
-    print(f"guaranteed bound |Cz xi_e| <= {design.bound:.4f} (sqrt(gamma_z)); "
+    print(f"guaranteed bound |Cz xi_e| <= {design.bound:.6g} (sqrt(gamma_z)); "
           f"{design.n_solves} solves with {design.solver} in {design.solve_time_s:.2f} s (K3 mode: {design.k3_mode})")
     print("K1 =\n" + fmt(design.K1))
     print("V1 =\n" + fmt(design.V1))
