@@ -103,7 +103,9 @@ def test_arm_design_feasible_and_certified(arm_design):
     Wf, Uf, K2, V2, _ = default_disturbance_model(d.Gamma)
     for other in (d.lam - 0.05, d.lam + 0.05):
         fixed = design_dob_gains(d.Phi, d.Gamma, Wf, Uf, K2, V2, TAU_MAX, WBAR, DBAR, lam=other)
-        assert fixed.bound >= d.bound * (1 - 0.02), (other, fixed.bound, d.bound)   # 0.02: polish_slack + tolerance
+        # 0.02: the rule's lam is within ~1e-3 of the minimiser and its selection keeps the bound within
+        # 0.05 % (polish_slack 1e-3) of the optimum at that lam; measured: lam -+ 0.05 are 5.6 % and 6.0 % worse
+        assert fixed.bound >= d.bound * (1 - 0.02), (other, fixed.bound, d.bound)
     print(f"\narm design: lam {d.lam:.3f}, bound {d.bound:.4f} rad, {d.solve_time_s:.2f} s, "
           f"{d.n_solves} solves, worst LMI eig {min(c['lmi_min']):.2e}, max vertex rho {max(c['vertex_rho']):.3f}")
 
