@@ -12,11 +12,13 @@ many probes share the call.
 """
 from __future__ import annotations
 
-from typing import Callable
+import math
+from typing import Callable, Sequence
 
 import numpy as np
 
-__all__ = ["Layout", "affine_lmis", "lmi_program", "block", "block_diag", "sym", "transpose"]
+__all__ = ["Layout", "affine_lmis", "lmi_program", "block", "block_diag", "sym", "transpose", "parabola_vertex",
+           "refined_lam", "selection_weights"]
 
 
 def transpose(matrix: np.ndarray) -> np.ndarray:
@@ -143,3 +145,95 @@ def lmi_program(layout: Layout, assemble: Callable[[dict], list[np.ndarray]], ke
         elif keep_constant:
             prog.AddLinearMatrixInequalityConstraint([F[0], np.zeros_like(F[0])], x[:1])
     return prog, x
+
+
+# ----------------------------------------------------------------------------------------------
+# the decay-rate rule both designs share (docs/theory.md §7, "selection rule")
+# ----------------------------------------------------------------------------------------------
+def parabola_vertex(points: Sequence[float], values: Sequence[float]) -> float | None:
+    """Abscissa of the vertex of the parabola through three points ``(points[k], values[k])``.
+
+    ``None`` when a value is not finite or the parabola is not convex (no interior minimum). The
+    result is a smooth function of the six numbers where it is defined; the caller clips it.
+    """
+    (a, b, c), (fa, fb, fc) = points, values
+    if not all(math.isfinite(v) for v in (fa, fb, fc)):
+        return None
+    # divided differences: f = fa + d1 (x - a) + d2 (x - a)(x - b)
+    d1 = (fb - fa) / (b - a)
+    d2 = ((fc - fb) / (c - b) - d1) / (c - a)
+    if not d2 > 0.0:
+        return None
+    return 0.5 * (a + b) - 0.5 * d1 / d2
+
+
+def _grid_vertex(grid: list[float], values: list[float], i: int) -> float:
+    """Vertex of the parabola through three neighbouring finite grid points around the argmin ``i``
+    (centred if possible, else the three on the finite side), clipped to their span; ``grid[i]``
+    when no such parabola is convex."""
+    for lo in (i - 1, i - 2, i):
+        if lo < 0 or lo + 3 > len(grid):
+            continue
+        vertex = parabola_vertex(grid[lo:lo + 3], values[lo:lo + 3])
+        if vertex is not None:
+            return min(max(vertex, grid[lo]), grid[lo + 2])
+    return grid[i]
+
+
+def _stencil_vertex(value_of: Callable[[float], float], centre: float, half_width: float) -> float:
+    """Vertex of the parabola through ``centre - h, centre, centre + h`` (h inside (0, 1)), clipped to
+    that interval; the best finite point of the three when the parabola is not convex or a point is infeasible."""
+    h = min(float(half_width), 0.5 * centre, 0.5 * (1.0 - centre))
+    stencil = [centre - h, centre, centre + h]
+    local = [value_of(v) for v in stencil]
+    vertex = parabola_vertex(stencil, local)
+    if vertex is not None:
+        return min(max(vertex, stencil[0]), stencil[2])
+    finite = [(f, v) for f, v in zip(local, stencil) if math.isfinite(f)]
+    return min(finite)[1] if finite else centre
+
+
+def refined_lam(value_of: Callable[[float], float], grid: Sequence[float], half_width: float) -> float | None:
+    """The decay rate ``lam`` of a design: a deterministic parabolic rule with a fixed number of
+    steps, so that the result moves continuously with the data (docs/theory.md §7).
+
+    1. ``value_of`` on the fixed ``grid`` (sorted); ``i`` its argmin (``None`` if nothing is finite).
+    2. ``lam1``: vertex of the parabola through three neighbouring finite grid points around ``i``.
+    3. ``lam2``, ``lam3``: vertex of the parabola through ``c - h, c, c + h`` around ``c = lam1``
+       (``h = half_width``), then around ``lam2`` with ``h / 2``, each clipped to its stencil.
+
+    A flip of the coarse argmin (two grid values equal) moves ``lam1`` between the vertices of two
+    nearby parabolas; steps 3 land near the same minimiser either way. ``value_of`` returns ``inf``
+    for an infeasible ``lam``.
+    """
+    grid = sorted(float(v) for v in grid)
+    values = [value_of(v) for v in grid]
+    finite = [k for k, v in enumerate(values) if math.isfinite(v)]
+    if not finite:
+        return None
+    i = int(np.argmin(values))
+    lam = _grid_vertex(grid, values, i)
+    for h in (half_width, 0.5 * half_width):
+        lam = _stencil_vertex(value_of, lam, h)
+    return lam
+
+
+def selection_weights(layout: Layout, row_scales: dict[str, np.ndarray] | None = None) -> np.ndarray:
+    """Diagonal of the strictly convex selection cost ``sum_k weight_k x_k^2`` (docs/theory.md §7).
+
+    Each named matrix contributes its squared Frobenius norm (off-diagonal entries of a symmetric
+    matrix count twice); ``row_scales[name]`` (rows,) divides row ``i`` of a full matrix by
+    ``row_scales[name][i]`` (e.g. torque rows by their linear-region margin) so that every block
+    is of order one in the program's scaled coordinates. Shape ``(layout.size,)``.
+    """
+    row_scales = row_scales or {}
+    weights = np.ones(layout.size)
+    for name, entry in layout.entries.items():
+        if entry[0] == "sym":
+            _, n, start, iu = entry
+            weights[start:start + len(iu[0])] = np.where(iu[0] == iu[1], 1.0, 2.0)
+        elif entry[0] == "full" and name in row_scales:
+            (rows, cols), start = entry[1], entry[2]
+            scale = np.asarray(row_scales[name], dtype=float).reshape(rows, 1)
+            weights[start:start + rows * cols] = np.broadcast_to(1.0 / scale**2, (rows, cols)).ravel()
+    return weights
