@@ -32,6 +32,7 @@ __all__ = [
     "tip_frame",
     "forward_kinematics",
     "tip_jacobian",
+    "tip_jacobian_rows",
     "inverse_kinematics_2link",
     "TIP_FRAME_NAME",
 ]
@@ -306,8 +307,14 @@ def forward_kinematics(q: Sequence[float], lengths: Sequence[float]) -> np.ndarr
     return np.array([x, y])
 
 
-def tip_jacobian(q: Sequence[float], lengths: Sequence[float]) -> np.ndarray:
-    """J(q) = d p_tip / d q [m/rad], shape (2, n); tau_e = J^T f_e."""
+def tip_jacobian_rows(q: Sequence[float], lengths: Sequence[float]) -> tuple[list[float], list[float]]:
+    """Rows (dx/dq, dy/dq) of the tip Jacobian J(q) [m/rad] as plain-float lists of length n.
+
+    The one implementation of J(q) (eq. 3 differentiated): link i points along theta_i = q_1 + ... + q_i,
+    joint i moves links i..n-1, so ``J[0, i] = -sum_{j>=i} l_j sin(theta_j)``, ``J[1, i] = sum_{j>=i}
+    l_j cos(theta_j)``. Plain floats because the interaction-torque and contact blocks call it at every
+    integrator stage; :func:`tip_jacobian` is the array form.
+    """
     n = len(lengths)
     if len(q) != n:
         raise ValueError(f"q must have one angle per link ({n}), got {len(q)}")
@@ -318,15 +325,21 @@ def tip_jacobian(q: Sequence[float], lengths: Sequence[float]) -> np.ndarray:
         theta += float(q[i])
         dx[i] = lengths[i] * math.cos(theta)
         dy[i] = lengths[i] * math.sin(theta)
-    J = np.empty((2, n))
+    row_x = [0.0] * n
+    row_y = [0.0] * n
     sx = 0.0
     sy = 0.0
     for i in range(n - 1, -1, -1):  # joint i moves links i..n-1
         sx += dx[i]
         sy += dy[i]
-        J[0, i] = -sy
-        J[1, i] = sx
-    return J
+        row_x[i] = -sy
+        row_y[i] = sx
+    return row_x, row_y
+
+
+def tip_jacobian(q: Sequence[float], lengths: Sequence[float]) -> np.ndarray:
+    """J(q) = d p_tip / d q [m/rad], shape (2, n); tau_e = J^T f_e (rows of :func:`tip_jacobian_rows`)."""
+    return np.array(tip_jacobian_rows(q, lengths))
 
 
 class UnreachableError(ValueError):

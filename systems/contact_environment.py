@@ -18,9 +18,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, Context, LeafSystem
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, Context, LeafSystem, ValueProducer
 
-from systems.arm import forward_kinematics, tip_jacobian
+from systems.arm import forward_kinematics, tip_jacobian, tip_jacobian_rows
 from systems.environment import Profile, SinusoidProfile, sample_index
 from systems.validation import require_positive, require_shape
 
@@ -57,10 +58,18 @@ class ContactEnvironment(LeafSystem):
             raise ValueError(f"lengths must be a vector of link lengths, got shape {lengths.shape}")
         self.lengths = tuple(float(v) for v in lengths)
         self.n = n = len(self.lengths)
-        self._memo: tuple | None = None
-        self._stage: tuple | None = None
         self._state = self.DeclareVectorInputPort("state", 2 * n)
+        # Drake cache entries (per context, thread-safe): (Ce, Ke) of the sample k = floor(t / T), and the
+        # contact force with its generalised force, computed once per (time, state) for both outputs and
+        # every integrator stage.
+        self._sample_parameters = self.DeclareCacheEntry(
+            "sample_parameters", ValueProducer(allocate=lambda: AbstractValue.Make(((), ())),
+                                               calc=self._calc_sample_parameters),
+            prerequisites_of_calc={self.time_ticket()})
         tickets = {self._state.ticket(), self.time_ticket()}
+        self._contact_entry = self.DeclareCacheEntry(
+            "contact", ValueProducer(allocate=lambda: AbstractValue.Make(([], [])), calc=self._calc_contact),
+            prerequisites_of_calc=tickets)
         self.DeclareVectorOutputPort("generalized_force", n, self._calc_generalized, prerequisites_of_calc=tickets)
         self.DeclareVectorOutputPort("force", 2, self._calc_force, prerequisites_of_calc=tickets)
         self.DeclareVectorOutputPort("penetration", 2, self._calc_penetration,
@@ -71,14 +80,12 @@ class ContactEnvironment(LeafSystem):
                                      prerequisites_of_calc={self.time_ticket()})
 
     def parameters(self, k: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
-        """(Ce, Ke) of sample k per axis (memoised for the last sample: read at every stage)."""
-        memo = self._memo
-        if memo is None or memo[0] != k:
-            Ce, Ke = self.profile(k, 2)
-            if not all(c > 0 and math.isfinite(c) for c in Ce):
-                raise ValueError(f"environment profile: Ce must be > 0, got {Ce} at sample k = {k}")
-            memo = self._memo = (k, tuple(Ce), tuple(Ke))
-        return memo[1], memo[2]
+        """(Ce, Ke) of sample k per axis (a pure function of k; the block reads it through its
+        ``sample_parameters`` cache entry)."""
+        Ce, Ke = self.profile(k, 2)
+        if not all(c > 0 and math.isfinite(c) for c in Ce):
+            raise ValueError(f"environment profile: Ce must be > 0, got {Ce} at sample k = {k}")
+        return tuple(Ce), tuple(Ke)
 
     def kinematics(self, state) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(x, xdot, J) from a plant state [q; v] (closed-form FK and Jacobian of ``systems.arm``)."""
@@ -86,41 +93,30 @@ class ContactEnvironment(LeafSystem):
         J = tip_jacobian(q, self.lengths)
         return forward_kinematics(q, self.lengths) - self.p_rest, J @ v, J
 
-    def _contact(self, context: Context) -> tuple[list[float], list[float]]:
-        """(f, J^T f) as plain floats, computed once per (time, state): both outputs and every
-        integrator stage read it. Same operations as :meth:`kinematics` and
-        :func:`kelvin_voigt_force` (``tests/test_contact_physics.py`` checks them against the plant)."""
+    def _calc_sample_parameters(self, context: Context, value: AbstractValue) -> None:
+        value.set_value(self.parameters(sample_index(context.get_time(), self.T)))
+
+    def _calc_contact(self, context: Context, value: AbstractValue) -> None:
+        """(f, J^T f) as plain floats (cache entry ``contact``): the Kelvin-Voigt force of
+        :func:`kelvin_voigt_force` with J from :func:`systems.arm.tip_jacobian_rows` and the tip from
+        :func:`systems.arm.forward_kinematics` (``tests/test_contact_physics.py`` checks them against the plant)."""
         state = self._state.Eval(context).tolist()
-        key = (context.get_time(), state)
-        memo = self._stage
-        if memo is not None and memo[0] == key:
-            return memo[1]
-        Ce, Ke = self.parameters(sample_index(key[0], self.T))
+        Ce, Ke = self._sample_parameters.Eval(context)
         n = self.n
-        theta, dx, dy = 0.0, [0.0] * n, [0.0] * n
-        for i in range(n):
-            theta += state[i]
-            dx[i], dy[i] = self.lengths[i] * math.cos(theta), self.lengths[i] * math.sin(theta)
-        J0, J1 = [0.0] * n, [0.0] * n               # rows of J(q): joint i moves links i..n-1
-        sx = sy = 0.0
-        for i in range(n - 1, -1, -1):
-            sx += dx[i]
-            sy += dy[i]
-            J0[i], J1[i] = -sy, sx
-        v = state[n:]
-        vx = sum(a * b for a, b in zip(J0, v))
-        vy = sum(a * b for a, b in zip(J1, v))
-        fx = -(Ce[0] * vx + Ke[0] * (sx - self.p_rest[0]))
-        fy = -(Ce[1] * vy + Ke[1] * (sy - self.p_rest[1]))
-        value = ([fx, fy], [J0[i] * fx + J1[i] * fy for i in range(n)])
-        self._stage = (key, value)
-        return value
+        q, v = state[:n], state[n:]
+        row_x, row_y = tip_jacobian_rows(q, self.lengths)
+        tip = forward_kinematics(q, self.lengths)
+        vx = sum(a * b for a, b in zip(row_x, v))
+        vy = sum(a * b for a, b in zip(row_y, v))
+        fx = -(Ce[0] * vx + Ke[0] * (float(tip[0]) - self.p_rest[0]))
+        fy = -(Ce[1] * vy + Ke[1] * (float(tip[1]) - self.p_rest[1]))
+        value.set_value(([fx, fy], [row_x[i] * fx + row_y[i] * fy for i in range(n)]))
 
     def _calc_generalized(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(self._contact(context)[1])
+        output.SetFromVector(self._contact_entry.Eval(context)[1])
 
     def _calc_force(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(self._contact(context)[0])
+        output.SetFromVector(self._contact_entry.Eval(context)[0])
 
     def _calc_penetration(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(self.kinematics(self._state.Eval(context))[0])
@@ -129,5 +125,5 @@ class ContactEnvironment(LeafSystem):
         output.SetFromVector(self.kinematics(self._state.Eval(context))[1])
 
     def _calc_parameters(self, context: Context, output: BasicVector) -> None:
-        Ce, Ke = self.parameters(sample_index(context.get_time(), self.T))
+        Ce, Ke = self._sample_parameters.Eval(context)
         output.SetFromVector(list(Ce) + list(Ke))

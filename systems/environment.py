@@ -20,7 +20,8 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem, ValueProducer
 
 from systems.validation import require_finite, require_positive
 
@@ -186,7 +187,12 @@ class Environment(LeafSystem):
         state = self.DeclareDiscreteState(x0)
         self.DeclarePeriodicDiscreteUpdateEvent(self.T, 0.0, self._update)
         self.DeclareStateOutputPort("position", state)
-        self._memo = None
+        # Drake cache entry (per context): Ae(k), Be(k) and [Ce, Ke] of the sample k = floor(t / T),
+        # evaluated once per tick for next_position, oracle and parameters.
+        self._sample = self.DeclareCacheEntry(
+            "sample_matrices", ValueProducer(allocate=lambda: AbstractValue.Make(([], [], [])),
+                                             calc=self._calc_sample),
+            prerequisites_of_calc={self.time_ticket()})
         self._next_out = self.DeclareVectorOutputPort(
             "next_position", n, self._calc_next_position,
             prerequisites_of_calc={self.xd_ticket(), self.time_ticket(), self._force.ticket()})
@@ -195,21 +201,22 @@ class Environment(LeafSystem):
         self.DeclareVectorOutputPort("parameters", 2 * n, self._calc_parameters,
                                      prerequisites_of_calc={self.time_ticket()})
 
-    def matrices(self, k: int) -> tuple[list[float], list[float]]:
-        """(Ae(k), Be(k)) per axis, eq. (1) (memoised for the last sample: evaluated several times
-        per tick)."""
-        memo = self._memo
-        if memo is not None and memo[0] == k:
-            return memo[1], memo[2]
+    def sample(self, k: int) -> tuple[list[float], list[float], list[float]]:
+        """(Ae(k), Be(k), [Ce(k)..., Ke(k)...]) per axis, eq. (1): a pure function of k."""
         Ce, Ke = self.profile(k, self.n_axes)
         pairs = [discrete_matrices(c, s, self.T) for c, s in zip(Ce, Ke)]
-        Ae, Be = [p[0] for p in pairs], [p[1] for p in pairs]
-        self._memo = (k, Ae, Be, list(Ce) + list(Ke))
-        return list(Ae), list(Be)
+        return [p[0] for p in pairs], [p[1] for p in pairs], list(Ce) + list(Ke)
+
+    def matrices(self, k: int) -> tuple[list[float], list[float]]:
+        """(Ae(k), Be(k)) per axis, eq. (1)."""
+        Ae, Be, _ = self.sample(k)
+        return Ae, Be
+
+    def _calc_sample(self, context: Context, value: AbstractValue) -> None:
+        value.set_value(self.sample(sample_index(context.get_time(), self.T)))
 
     def _next(self, context: Context) -> list[float]:
-        k = sample_index(context.get_time(), self.T)
-        Ae, Be = self.matrices(k)
+        Ae, Be, _ = self._sample.Eval(context)
         x = context.get_discrete_state_vector().value().tolist()
         fe = self._force.Eval(context).tolist()
         return [Ae[i] * x[i] + Be[i] * fe[i] for i in range(self.n_axes)]
@@ -222,10 +229,8 @@ class Environment(LeafSystem):
         output.SetFromVector(self._next(context))
 
     def _calc_oracle(self, context: Context, output: BasicVector) -> None:
-        Ae, Be = self.matrices(sample_index(context.get_time(), self.T))
+        Ae, Be, _ = self._sample.Eval(context)
         output.SetFromVector(Ae + Be)
 
     def _calc_parameters(self, context: Context, output: BasicVector) -> None:
-        k = sample_index(context.get_time(), self.T)
-        self.matrices(k)
-        output.SetFromVector(self._memo[3])
+        output.SetFromVector(self._sample.Eval(context)[2])

@@ -13,6 +13,7 @@ import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import LinearSystem, MatrixGain
 
+from systems.lmi import spectral_radius
 from systems.validation import as_tuple, require_finite, require_positive, require_square
 
 
@@ -36,9 +37,10 @@ class ExosystemConfig:
         if np.any(np.all(sigma0 == 0.0, axis=1)):
             raise ValueError(f"exosystem.sigma0 must be nonzero on every axis (zero set point makes the "
                              f"learner's regressors vanish), got {sigma0.tolist()}")
-        if np.max(np.abs(np.linalg.eigvals(Wd))) > 1.0 + 1e-9:
+        radius = spectral_radius(Wd)
+        if radius > 1.0 + 1e-9:
             raise ValueError("exosystem.Wd must not be unstable (spectral radius <= 1: the desired trajectory is "
-                             f"bounded, Assumption 3.2), got spectral radius {np.max(np.abs(np.linalg.eigvals(Wd))):.4g}")
+                             f"bounded, Assumption 3.2), got spectral radius {radius:.4g}")
         object.__setattr__(self, "Wd", as_tuple(Wd))
         object.__setattr__(self, "Ud", as_tuple(Ud))
         object.__setattr__(self, "sigma0", as_tuple(sigma0))

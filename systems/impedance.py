@@ -19,6 +19,7 @@ Ports (n = number of axes, m = exosystem dimension):
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -241,7 +242,9 @@ class LqrImpedance(_ImpedanceBlock):
         learner = learner if learner is not None else LearnerConfig()
         exploration = exploration if exploration is not None else ExplorationConfig()
         self._Sbar, self._R = augmented_weights(learner.S, learner.R, exosystem.Ud_matrix)
-        self._memo: dict[tuple[float, float], tuple[np.ndarray, np.ndarray]] = {}
+        # A bounded memo of a pure function of its arguments (Ae, Be) (the block's configuration is
+        # fixed at construction), not tied to a context: functools.lru_cache is thread-safe.
+        self._lqr_entry = functools.lru_cache(maxsize=64)(self._solve_lqr)
         super().__init__(exosystem, exploration, learner, T, 0, lambda: np.zeros(0))
 
     def _declare_extra_inputs(self) -> None:
@@ -255,31 +258,26 @@ class LqrImpedance(_ImpedanceBlock):
         L, P, _, _ = self._lqr_entry(float(Ae), float(Be))
         return L.copy(), P.copy()
 
-    def _lqr_entry(self, Ae: float, Be: float) -> tuple:
-        """(L, P, L as a list, P as nested lists), memoised on (Ae, Be) (the last 64 pairs).
+    def _solve_lqr(self, Ae: float, Be: float) -> tuple:
+        """(L, P, L as a list, P as nested lists) for one axis (pure in (Ae, Be); memoised by
+        ``_lqr_entry``, the last 64 pairs; callers must not modify the arrays).
 
         gamma < 1: the block-structured closed form :func:`~systems.qlearning.exogenous_lqr_gain`
         (stabilisability is structural there: Be != 0 and sqrt(gamma) |eig Wd| < 1, so no PBH
         test per sample); otherwise the general :func:`~systems.qlearning.discounted_lqr_gain`.
         """
-        key = (Ae, Be)
-        value = self._memo.get(key)
-        if value is None:
-            if len(self._memo) > 64:
-                self._memo.clear()
-            config = self.learner_config
-            L = None
-            if config.gamma < 1.0:
-                try:
-                    L, P = exogenous_lqr_gain(Ae, Be, self._Wd, self._Ud, config.S, config.R, config.gamma)
-                except ValueError:
-                    L = None
-            if L is None:
-                A, B = augmented_system(Ae, Be, self._Wd)
-                L, P = discounted_lqr_gain(A, B, self._Sbar, self._R, config.gamma)
-            L = np.asarray(L, dtype=float).reshape(-1)
-            value = self._memo[key] = (L, P, L.tolist(), P.tolist())
-        return value
+        config = self.learner_config
+        L = None
+        if config.gamma < 1.0:
+            try:
+                L, P = exogenous_lqr_gain(Ae, Be, self._Wd, self._Ud, config.S, config.R, config.gamma)
+            except ValueError:
+                L = None
+        if L is None:
+            A, B = augmented_system(Ae, Be, self._Wd)
+            L, P = discounted_lqr_gain(A, B, self._Sbar, self._R, config.gamma)
+        L = np.asarray(L, dtype=float).reshape(-1)
+        return L, P, L.tolist(), P.tolist()
 
     def _gain_tickets(self) -> tuple:
         return (self._oracle.ticket(),)

@@ -24,6 +24,8 @@ Discrete state per axis: ``[learner | exploration gain (2) | xr(k) | step(k-1) |
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
@@ -212,7 +214,9 @@ class OraclePositionPolicy(_PositionPolicyBlock):
         exosystem = exosystem if exosystem is not None else ExosystemConfig()
         contact = contact if contact is not None else ContactConfig()
         self.gamma, self.S, self.R = float(gamma), float(S), float(R)
-        self._memo: dict = {}
+        # A bounded memo of a pure function of (Ce, Ke) (the rest is fixed at construction), not tied to
+        # a context; functools.lru_cache is thread-safe.
+        self._oracle_gain = functools.lru_cache(maxsize=64)(self._solve_oracle_gain)
         super().__init__(exosystem, contact, T, 0, lambda: np.zeros(0), x0)
 
     def _declare_inputs(self) -> None:
@@ -229,14 +233,12 @@ class OraclePositionPolicy(_PositionPolicyBlock):
         return (self._parameters.ticket(),)
 
     def oracle_gain(self, Ce: float, Ke: float) -> np.ndarray:
-        key = (float(Ce), float(Ke))
-        K = self._memo.get(key)
-        if K is None:
-            if len(self._memo) > 64:
-                self._memo.clear()
-            K = self._memo[key] = contact_oracle_gain(Ce, Ke, self.T, self.S, self.R, self.gamma,
-                                                      self.exosystem.Wd_matrix, self.exosystem.Ud_matrix)
-        return K
+        """Frozen-time oracle gain of (Ce, Ke) (memoised: the last 64 pairs; do not modify it)."""
+        return self._oracle_gain(float(Ce), float(Ke))
+
+    def _solve_oracle_gain(self, Ce: float, Ke: float) -> np.ndarray:
+        return contact_oracle_gain(Ce, Ke, self.T, self.S, self.R, self.gamma,
+                                   self.exosystem.Wd_matrix, self.exosystem.Ud_matrix)
 
     def _gains(self, context):
         p = self._parameters.Eval(context)

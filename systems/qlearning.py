@@ -35,6 +35,7 @@ Methods (:class:`LearnerConfig.method`):
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -494,28 +495,30 @@ class _PolicyMap:
 # ----------------------------------------------------------------------------------------------
 # Exploration
 # ----------------------------------------------------------------------------------------------
+@functools.lru_cache(maxsize=32)
+def _uniform_block(seed: int, n_axes: int, chunk: int, index: int) -> np.ndarray:
+    """Chunk ``index`` of the exploration sequence: ``default_rng([seed, index])`` uniform in [-1, 1],
+    shape (chunk, n_axes), read-only. A bounded memo of a pure function of its arguments (shared by every
+    block and context with the same seed; functools.lru_cache is thread-safe)."""
+    block = np.random.default_rng([seed, index]).uniform(-1.0, 1.0, size=(chunk, n_axes))
+    block.setflags(write=False)
+    return block
+
+
 class ExplorationSequence:
     """Deterministic w(k) uniform in [-1, 1] per axis, a function of (seed, k) only.
 
-    Generated lazily in chunks of ``chunk`` samples, chunk c from ``default_rng([seed, c])``, so any
-    access order gives the same values. ``value(k)`` costs one dict lookup in the steady state.
+    Generated lazily in chunks of ``chunk`` samples, chunk c from ``default_rng([seed, c])``
+    (:func:`_uniform_block`, memoised on its arguments), so any access order gives the same values.
     """
 
     def __init__(self, seed: int, n_axes: int, chunk: int = 4096) -> None:
         self.seed = require_int("seed", seed, 0)
         self.n_axes = require_int("n_axes", n_axes, 1)
         self.chunk = require_int("chunk", chunk, 1)
-        self._cache: dict[int, np.ndarray] = {}
 
     def _block(self, index: int) -> np.ndarray:
-        block = self._cache.get(index)
-        if block is None:
-            if len(self._cache) >= 8:
-                self._cache.pop(next(iter(self._cache)))
-            rng = np.random.default_rng([self.seed, index])
-            block = rng.uniform(-1.0, 1.0, size=(self.chunk, self.n_axes))
-            self._cache[index] = block
-        return block
+        return _uniform_block(self.seed, self.n_axes, self.chunk, index)
 
     def value(self, k: int) -> np.ndarray:
         k = int(k)
@@ -526,13 +529,11 @@ class ExplorationSequence:
 
     def value_list(self, k: int) -> list[float]:
         """``value(k)`` as a list of floats (hot path of the impedance blocks)."""
-        index, offset = divmod(int(k), self.chunk)
-        block = self._cache.get(index)
-        if block is None:
-            if k < 0:
-                raise ValueError(f"k must be >= 0, got {k}")
-            block = self._block(index)
-        return block[offset].tolist()
+        k = int(k)
+        if k < 0:
+            raise ValueError(f"k must be >= 0, got {k}")
+        index, offset = divmod(k, self.chunk)
+        return _uniform_block(self.seed, self.n_axes, self.chunk, index)[offset].tolist()
 
     def values(self, k0: int, count: int) -> np.ndarray:
         """Rows w(k0) .. w(k0 + count - 1), shape (count, n_axes)."""

@@ -33,7 +33,7 @@ from pydrake.multibody.plant import ExternallyAppliedSpatialForce
 from pydrake.systems.framework import BasicVector, Context, Diagram, DiagramBuilder, DiscreteValues, LeafSystem
 from pydrake.systems.primitives import Demultiplexer, LinearSystem
 
-from systems.arm import UnreachableError, inverse_kinematics_2link, tip_frame, tip_jacobian
+from systems.arm import UnreachableError, inverse_kinematics_2link, tip_frame, tip_jacobian_rows
 from systems.validation import require_positive, require_shape
 
 _TWO_PI = 2.0 * math.pi
@@ -129,7 +129,7 @@ class InteractionTorque(LeafSystem):
 
     Inputs ``state`` (plant state [q; v], 2n) and ``interaction_force`` fe (2,) [N], the force the
     environment exerts on the tip (world x-y); output ``generalized_force`` (n) [N m] with J from
-    :func:`systems.arm.tip_jacobian` (closed form).
+    :func:`systems.arm.tip_jacobian_rows` (closed form).
     """
 
     def __init__(self, lengths):
@@ -147,18 +147,9 @@ class InteractionTorque(LeafSystem):
     def _calc(self, context: Context, output: BasicVector) -> None:
         q = self._state.Eval(context)
         fe = self._force.Eval(context)
-        if self.n == 2:
-            # Plain-float J(q) of systems.arm.tip_jacobian for two links (same operations); the
-            # product J^T fe stays a numpy matmul on the transposed view, bit-identical to
-            # ``tip_jacobian(q).T @ fe`` (BLAS rounding), ~2x cheaper. Runs at every integrator stage.
-            l1, l2 = self.lengths
-            t1 = float(q[0])
-            t2 = t1 + float(q[1])
-            dx2, dy2 = l2 * math.cos(t2), l2 * math.sin(t2)
-            sx1, sy1 = dx2 + l1 * math.cos(t1), dy2 + l1 * math.sin(t1)
-            output.SetFromVector(np.array(((-sy1, -dy2), (sx1, dx2))).T @ fe)
-            return
-        output.SetFromVector(tip_jacobian(q[:self.n], self.lengths).T @ fe)
+        # J(q)^T fe with J from systems.arm.tip_jacobian_rows (the one implementation); the product stays
+        # a numpy matmul on the transposed (2, n) array, bit-identical to ``tip_jacobian(q).T @ fe``.
+        output.SetFromVector(np.array(tip_jacobian_rows(q[:self.n], self.lengths)).T @ fe)
 
 
 class TipSpatialForce(LeafSystem):

@@ -406,3 +406,54 @@ def test_bad_parameters_raise_named_errors():
         DEFAULT.scaled(0, mass_scale=-1.0)
     with pytest.raises(ValueError, match="time_step"):
         build_arm_plant(DEFAULT, time_step=-0.01)
+
+
+def test_every_block_uses_the_one_tip_jacobian(monkeypatch):
+    """One home for J(q): InteractionTorque and ContactEnvironment read systems.arm.tip_jacobian_rows
+    (the same function object), so a wrong Jacobian there shows in both blocks. The values are checked
+    against Spong's closed form (tests/reference_dynamics.py) to round-off (1e-12, a few ulps of 0.4 m).
+    Mutation check: an inlined copy in either module (the defect) leaves its output unchanged when the
+    shared function is replaced, and the second half fails."""
+    import systems.arm as arm
+    import systems.contact_environment as contact_module
+    import systems.reference as reference_module
+    from systems.contact_environment import ContactEnvironment
+    from systems.reference import InteractionTorque
+
+    assert reference_module.tip_jacobian_rows is arm.tip_jacobian_rows
+    assert contact_module.tip_jacobian_rows is arm.tip_jacobian_rows
+    lengths = (0.25, 0.15)
+    q, v, fe = np.array([0.4, -1.1]), np.array([0.3, -0.2]), np.array([0.7, -1.3])
+    J_ref = ref.tip_jacobian_2link(q, lengths)
+    np.testing.assert_allclose(tip_jacobian(q, lengths), J_ref, atol=1e-12)
+
+    def outputs():
+        torque = InteractionTorque(lengths)
+        context = torque.CreateDefaultContext()
+        torque.GetInputPort("state").FixValue(context, np.concatenate([q, v]))
+        torque.GetInputPort("interaction_force").FixValue(context, fe)
+        contact = ContactEnvironment(T=0.01, p_rest=(0.3, 0.1), lengths=lengths)
+        contact_context = contact.CreateDefaultContext()
+        contact.GetInputPort("state").FixValue(contact_context, np.concatenate([q, v]))
+        return (torque.get_output_port().Eval(context),
+                contact.GetOutputPort("tip_velocity").Eval(contact_context),
+                contact.GetOutputPort("generalized_force").Eval(contact_context),
+                contact.GetOutputPort("force").Eval(contact_context))
+
+    torque, velocity, generalized, force = outputs()
+    np.testing.assert_allclose(torque, J_ref.T @ fe, atol=1e-12)
+    np.testing.assert_allclose(velocity, J_ref @ v, atol=1e-12)
+    np.testing.assert_allclose(generalized, J_ref.T @ force, atol=1e-12)
+
+    original = arm.tip_jacobian_rows
+
+    def doubled(q_, lengths_):
+        row_x, row_y = original(q_, lengths_)
+        return [2.0 * value for value in row_x], [2.0 * value for value in row_y]
+
+    for module in (arm, reference_module, contact_module):
+        monkeypatch.setattr(module, "tip_jacobian_rows", doubled)
+    torque2, velocity2, generalized2, force2 = outputs()
+    np.testing.assert_allclose(torque2, 2.0 * J_ref.T @ fe, atol=1e-12)
+    np.testing.assert_allclose(velocity2, 2.0 * J_ref @ v, atol=1e-12)
+    np.testing.assert_allclose(generalized2, 2.0 * J_ref.T @ force2, atol=1e-12)

@@ -436,3 +436,23 @@ def test_unexcited_refusals_hold_the_gain_without_divergence():
     state = _feed(learner, 1.2, 0.1, 0.0, 300, np.random.default_rng(0))
     assert learner.diverged(state) is None and state[0] == 300 and state[2] == 0
     np.testing.assert_array_equal(learner.gain(state), np.zeros(2))
+
+
+def test_exosystem_checks_wd_with_the_one_spectral_radius(monkeypatch):
+    """ExosystemConfig's Assumption-3.2 check uses systems.lmi.spectral_radius (one home). A rotation
+    scaled by 1.001 (complex pair, |lambda| = 1.001 by construction, no eigen-solver in the test) is
+    refused, the unit rotation accepted. Mutation check: replacing the shared function by one that
+    returns 2 must make a stable Wd fail; an inlined copy (the defect) would ignore the replacement."""
+    import systems.exosystem as exosystem_module
+    import systems.lmi as lmi
+    from systems.exosystem import ExosystemConfig
+
+    angle = 0.3
+    rotation = [[math.cos(angle), -math.sin(angle)], [math.sin(angle), math.cos(angle)]]
+    ExosystemConfig(Wd=rotation, Ud=[[1.0, 0.0]], sigma0=[[1.0, 0.0], [1.0, 0.0]])
+    with pytest.raises(ValueError, match="spectral radius 1.001"):
+        ExosystemConfig(Wd=(1.001 * np.array(rotation)).tolist(), Ud=[[1.0, 0.0]], sigma0=[[1.0, 0.0], [1.0, 0.0]])
+    assert exosystem_module.spectral_radius is lmi.spectral_radius
+    monkeypatch.setattr(exosystem_module, "spectral_radius", lambda matrix: 2.0)
+    with pytest.raises(ValueError, match="spectral radius 2"):
+        ExosystemConfig(Wd=rotation, Ud=[[1.0, 0.0]], sigma0=[[1.0, 0.0], [1.0, 0.0]])
