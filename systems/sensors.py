@@ -7,34 +7,58 @@ applied force fe(k) and the controllers' :class:`~systems.reference.InteractionT
     measured(k) = fe(k) + noise(k)      noise ~ N(0, noise_std^2) per axis, seeded
     measured(k) = measured(k-1)         with probability dropout_probability (held last value)
 
-The noise and dropout draws depend only on (seed, k), like the exploration sequence, so a run is
-reproducible and two loops can share one sensor sequence. The plant always receives the true force.
+The noise and dropout draws depend only on (sequence key, k), like the exploration sequence, so a
+run is reproducible and two loops can share one sensor sequence. The plant always receives the true
+force.
+
+Randomness (``systems.sampling.ContextSeed``): each sensor is a small Diagram of the measuring leaf
+block and a Drake ``RandomSource`` whose draw selects the sequence of the context. In a default
+context the key is ``(seed,)``: the sequence of the constructor's ``seed``, as before;
+``diagram.SetRandomContext(context, RandomGenerator(s))`` gives another sequence per generator seed
+(the same one for the same s), ``SetDefaultContext`` the constructor's again.
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
-from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
+from pydrake.systems.framework import BasicVector, Context, Diagram, DiagramBuilder, DiscreteValues, LeafSystem
 
 from systems.environment import sample_index
+from systems.sampling import ContextSeed, default_draw, seed_source
 from systems.validation import require_in_interval, require_nonnegative, require_positive
+
+_CHUNK = 4096   # samples per generated block of draws
+
+
+@functools.lru_cache(maxsize=16)
+def _sensor_block(key: tuple[int, ...], n_axes: int, chunk: int, index: int) -> tuple[np.ndarray, np.ndarray]:
+    """Draws of samples [index chunk, (index + 1) chunk): (noise (chunk, n_axes) ~ N(0, 1), dropout
+    uniforms (chunk,)), from ``default_rng([key[0], 0xF0CE, index, *key[1:]])``. A bounded memo of a pure
+    function of its arguments (functools.lru_cache: thread-safe); the arrays are read-only."""
+    rng = np.random.default_rng([key[0], 0xF0CE, index, *key[1:]])
+    noise, uniform = rng.standard_normal((chunk, n_axes)), rng.uniform(size=chunk)
+    noise.setflags(write=False)
+    uniform.setflags(write=False)
+    return noise, uniform
+
+
+def sensor_draw(key: tuple[int, ...], n_axes: int, k: int, chunk: int = _CHUNK) -> tuple[np.ndarray, float]:
+    """(noise (n_axes,), dropout uniform) of sample k for the sequence ``key`` (see :class:`SensorSequence`)."""
+    index, offset = divmod(int(k), chunk)
+    noise, uniform = _sensor_block(tuple(key), int(n_axes), int(chunk), index)
+    return noise[offset], float(uniform[offset])
 
 
 class SensorSequence:
-    """Deterministic (noise, dropout) draws per sample k: a function of (seed, k) only."""
+    """Deterministic (noise, dropout) draws per sample k: a function of (seed, k) only (the sequence of
+    a sensor in a default context)."""
 
-    def __init__(self, seed: int, n_axes: int, chunk: int = 4096):
+    def __init__(self, seed: int, n_axes: int, chunk: int = _CHUNK):
         self.seed, self.n_axes, self.chunk = int(seed), int(n_axes), int(chunk)
-        self._blocks: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def draw(self, k: int) -> tuple[np.ndarray, float]:
-        index, offset = divmod(int(k), self.chunk)
-        block = self._blocks.get(index)
-        if block is None:
-            if len(self._blocks) >= 4:
-                self._blocks.pop(next(iter(self._blocks)))
-            rng = np.random.default_rng([self.seed, 0xF0CE, index])
-            block = self._blocks[index] = (rng.standard_normal((self.chunk, self.n_axes)), rng.uniform(size=self.chunk))
-        return block[0][offset], float(block[1][offset])
+        return sensor_draw((self.seed,), self.n_axes, k, self.chunk)
 
 
 def _sensor_settings(T: float, noise_std: float, dropout_probability: float) -> tuple[float, float, float]:
@@ -44,26 +68,40 @@ def _sensor_settings(T: float, noise_std: float, dropout_probability: float) -> 
                                       low_open=False, high_open=True)))
 
 
-class ForceSensor(LeafSystem):
-    """Noisy force measurement with dropouts (held last value). Input ``force`` (n_axes), output
-    ``measured_force`` (direct feedthrough); discrete state = last output (period T)."""
+def _build_sensor(diagram: Diagram, make_core, outputs: tuple[str, ...]) -> LeafSystem:
+    """Wire a measuring block and its seed source into ``diagram`` (input ``force``, the named outputs);
+    ``make_core(default_draw)`` builds the block for that source's default draw. Returns the block."""
+    builder = DiagramBuilder()
+    source = builder.AddNamedSystem("seed_draw", seed_source())
+    core = builder.AddNamedSystem("sensor", make_core(default_draw(source)))
+    builder.Connect(source.get_output_port(0), core.GetInputPort("seed_draw"))
+    builder.ExportInput(core.GetInputPort("force"), "force")
+    for name in outputs:
+        builder.ExportOutput(core.GetOutputPort(name), name)
+    builder.BuildInto(diagram)
+    return core
 
-    def __init__(self, n_axes: int, T: float, noise_std: float = 0.0, dropout_probability: float = 0.0,
-                 seed: int = 0):
+
+class _ForceSensorCore(LeafSystem):
+    """The measuring block of :class:`ForceSensor`: inputs ``force`` (n_axes), ``seed_draw`` (1);
+    output ``measured_force`` (direct feedthrough); discrete state: last output, the seed latch."""
+
+    def __init__(self, n_axes: int, T: float, noise_std: float, dropout_probability: float, seed: int,
+                 draw: float):
         super().__init__()
         self.T, self.noise_std, self.dropout_probability = _sensor_settings(T, noise_std, dropout_probability)
         self.n_axes = int(n_axes)
-        self._sequence = SensorSequence(seed, n_axes)
         self._force = self.DeclareVectorInputPort("force", n_axes)
+        self._seed = ContextSeed(self, seed, draw)
         self._last = self.DeclareDiscreteState(n_axes)
         self.DeclarePeriodicDiscreteUpdateEvent(self.T, 0.0, self._update)
         self.DeclareVectorOutputPort("measured_force", n_axes, self._calc,
                                      prerequisites_of_calc={self._force.ticket(), self.time_ticket(),
-                                                            self.xd_ticket()})
+                                                            self.xd_ticket(), *self._seed.tickets()})
 
     def _measure(self, context: Context) -> np.ndarray:
         k = sample_index(context.get_time(), self.T)
-        noise, u = self._sequence.draw(k)
+        noise, u = sensor_draw(self._seed.key(context), self.n_axes, k)
         if k > 0 and u < self.dropout_probability:
             return context.get_discrete_state(self._last).value().copy()
         return self._force.Eval(context) + self.noise_std * noise
@@ -75,28 +113,26 @@ class ForceSensor(LeafSystem):
         discrete_state.set_value(self._last, self._measure(context))
 
 
-class AveragingForceSensor(LeafSystem):
-    """Force sensor of contact mode: the sample-averaged true force, with noise, bias and dropouts.
+class ForceSensor(Diagram):
+    """Noisy force measurement with dropouts (held last value). Input ``force`` (n_axes), output
+    ``measured_force`` (direct feedthrough); period T. A Diagram of :class:`_ForceSensorCore` and its
+    seed source (module docstring: the sequence is the context's, ``seed`` in a default context)."""
 
-    The measurement attributed to sample k (the action taken at kT) is the boxcar average of the
-    true force over [kT, (k+1)T] (an anti-alias filter; docs/theory.md §10)::
-
-        f_avg(k)      = (I((k+1)T) - I(kT)) / T,        I(t) = integral_0^t force dt
-        measured(k)   = f_avg(k) + bias + noise_std n(k) n(k) ~ N(0, 1) per axis, seeded (seed, k)
-        measured(k)   = measured(k-1)                      with probability dropout_probability
-
-    I is the block's continuous state (integrated with the plant by the error-controlled
-    integrator, so the average is exact to the integrator's accuracy). Both outputs are available at
-    the sample instant (k+1)T, when the interval is complete: ``measured_force`` and ``average_force``
-    (f_avg without noise, bias or dropout; for evaluation) at time t = (k+1)T show sample k. Before
-    the first interval is complete (t = 0) they show ``bias`` and 0. Read them at sample instants
-    only (between samples they show a partial average).
-
-    Input ``force`` (n_axes) [N]; discrete state [I(kT) (n_axes); measured(k-1) (n_axes)].
-    """
-
-    def __init__(self, n_axes: int, T: float, noise_std: float = 0.0, bias=0.0, dropout_probability: float = 0.0,
+    def __init__(self, n_axes: int, T: float, noise_std: float = 0.0, dropout_probability: float = 0.0,
                  seed: int = 0):
+        super().__init__()
+        core = _build_sensor(self, lambda draw: _ForceSensorCore(n_axes, T, noise_std, dropout_probability, seed,
+                                                                  draw), ("measured_force",))
+        self.core = core
+        self.T, self.noise_std, self.dropout_probability, self.n_axes = (
+            core.T, core.noise_std, core.dropout_probability, core.n_axes)
+
+class _AveragingSensorCore(LeafSystem):
+    """The measuring block of :class:`AveragingForceSensor`: inputs ``force`` (n_axes) [N],
+    ``seed_draw`` (1); continuous state I; discrete state [I(kT); measured(k-1)] and the seed latch."""
+
+    def __init__(self, n_axes: int, T: float, noise_std: float, bias, dropout_probability: float, seed: int,
+                 draw: float):
         super().__init__()
         self.T, self.noise_std, self.dropout_probability = _sensor_settings(T, noise_std, dropout_probability)
         self.n_axes = n = int(n_axes)
@@ -104,8 +140,8 @@ class AveragingForceSensor(LeafSystem):
         if not np.all(np.isfinite(bias)):
             raise ValueError(f"contact.force_bias_N must be finite, got {bias.tolist()}")
         self.bias = bias
-        self._sequence = SensorSequence(seed, n)
         self._force = self.DeclareVectorInputPort("force", n)
+        self._seed = ContextSeed(self, seed, draw)
         self.DeclareContinuousState(n)
         self._memory = self.DeclareDiscreteState(np.concatenate([np.zeros(n), bias]))
         self.DeclarePeriodicDiscreteUpdateEvent(self.T, 0.0, self._update)
@@ -113,7 +149,7 @@ class AveragingForceSensor(LeafSystem):
         self._average = self.DeclareVectorOutputPort("average_force", n, self._calc_average,
                                                      prerequisites_of_calc=tickets)
         self._measured = self.DeclareVectorOutputPort("measured_force", n, self._calc_measured,
-                                                      prerequisites_of_calc=tickets)
+                                                      prerequisites_of_calc=tickets | self._seed.tickets())
 
     def DoCalcTimeDerivatives(self, context: Context, derivatives) -> None:
         derivatives.get_mutable_vector().SetFromVector(self._force.Eval(context))
@@ -134,7 +170,7 @@ class AveragingForceSensor(LeafSystem):
         if k == 0:
             output.SetFromVector(last)
             return
-        noise, u = self._sequence.draw(k - 1)          # the draw of the sample being averaged
+        noise, u = sensor_draw(self._seed.key(context), self.n_axes, k - 1)   # the draw of the averaged sample
         if u < self.dropout_probability:
             output.SetFromVector(last)
             return
@@ -143,3 +179,34 @@ class AveragingForceSensor(LeafSystem):
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
         integral = context.get_continuous_state_vector().CopyToVector()
         discrete_state.set_value(self._memory, np.concatenate([integral, self._measured.Eval(context)]))
+
+
+class AveragingForceSensor(Diagram):
+    """Force sensor of contact mode: the sample-averaged true force, with noise, bias and dropouts.
+
+    The measurement attributed to sample k (the action taken at kT) is the boxcar average of the
+    true force over [kT, (k+1)T] (an anti-alias filter; docs/theory.md §10)::
+
+        f_avg(k)      = (I((k+1)T) - I(kT)) / T,        I(t) = integral_0^t force dt
+        measured(k)   = f_avg(k) + bias + noise_std n(k) n(k) ~ N(0, 1) per axis, seeded (sequence key, k)
+        measured(k)   = measured(k-1)                      with probability dropout_probability
+
+    I is the block's continuous state (integrated with the plant by the error-controlled
+    integrator, so the average is exact to the integrator's accuracy). Both outputs are available at
+    the sample instant (k+1)T, when the interval is complete: ``measured_force`` and ``average_force``
+    (f_avg without noise, bias or dropout; for evaluation) at time t = (k+1)T show sample k. Before
+    the first interval is complete (t = 0) they show ``bias`` and 0. Read them at sample instants
+    only (between samples they show a partial average).
+
+    Input ``force`` (n_axes) [N]. A Diagram of :class:`_AveragingSensorCore` (continuous state I,
+    discrete state [I(kT) (n_axes); measured(k-1) (n_axes)]) and its seed source (module docstring).
+    """
+
+    def __init__(self, n_axes: int, T: float, noise_std: float = 0.0, bias=0.0, dropout_probability: float = 0.0,
+                 seed: int = 0):
+        super().__init__()
+        core = _build_sensor(self, lambda draw: _AveragingSensorCore(n_axes, T, noise_std, bias, dropout_probability,
+                                                                      seed, draw), ("average_force", "measured_force"))
+        self.core = core
+        self.T, self.noise_std, self.dropout_probability, self.n_axes, self.bias = (
+            core.T, core.noise_std, core.dropout_probability, core.n_axes, core.bias)
