@@ -455,3 +455,52 @@ def test_bad_pd_arguments_name_the_parameter(kwargs, name):
     arguments.update(kwargs)
     with pytest.raises(ValueError, match=name):
         PdGravityController(**arguments)
+
+
+def test_one_dob_block_for_the_diagrams_and_linearize():
+    """DobController is the float instantiation of the one template DobControllerT_ (not a second
+    block): same class, same declarations (ports, held groups, period) as the twin with a constant
+    gravity, and not scalar-convertible (its gravity is a Python callable). The held update of both
+    equals eq. (53)/(56) written out in this file's ``eq53_56`` (1e-12: round-off of 4x4 products).
+    Mutation check: the previous separate ``_HeldTorqueController`` subclass fails the issubclass
+    line; dropping ``converter=SystemScalarConverter()`` fails the convertibility line."""
+    from systems.dob import DobControllerT, DobControllerT_
+
+    Phi, Gamma = zoh_double_integrator()
+    gains = default_gains(Phi, Gamma)
+    G = np.array([0.3, -0.2])
+    controller = DobController(Phi, Gamma, **gains, tau_max=1.0, gravity_torque=lambda q: G.copy(), T=T)
+    twin = DobControllerT(Phi, Gamma, gains["K1"], gains["K2"], gains["K3"], gains["Wf"], gains["Uf"], 1.0, G, T)
+    assert issubclass(DobController, DobControllerT_[float]) and isinstance(controller, DobControllerT_[float])
+    assert controller.ToAutoDiffXdMaybe() is None and twin.ToAutoDiffXdMaybe() is not None
+    for system in (controller, twin):
+        assert [system.get_input_port(i).get_name() for i in range(system.num_input_ports())] == [
+            "state", "reference", "next_reference", "interaction_torque"]
+        assert [system.get_output_port(i).get_name() for i in range(system.num_output_ports())] == [
+            "torque", "disturbance_estimate", "saturation_active", "tracking_error"]
+        assert system.GetUniquePeriodicDiscreteUpdateAttribute().period_sec() == T
+    law = DobLaw(Phi, Gamma, **gains, tau_max=1.0, gravity_torque=lambda q: G.copy())
+    rng = np.random.default_rng(11)
+    q_bar, tau_int, b = rng.normal(scale=0.1, size=4), rng.normal(size=2), rng.normal(scale=0.1, size=2)
+    expected = eq53_56(law, b, q_bar, smooth_reference(3), smooth_reference(4), tau_int)
+    for system in (controller, twin):
+        context = system.CreateDefaultContext()
+        _fix_inputs(system, context, q_bar, smooth_reference(3), smooth_reference(4), tau_int)
+        context.SetDiscreteState(4, b)
+        update = system.EvalUniquePeriodicDiscreteUpdate(context)
+        np.testing.assert_allclose(update.get_vector(0).CopyToVector(),
+                                   expected["torque"] - gravity_hat(q_bar[:2]) + G, atol=1e-12)   # oracle's G_hat -> G
+        np.testing.assert_allclose(update.get_vector(4).CopyToVector(), expected["b_next"], atol=1e-12)
+
+
+def test_dob_module_functions_stay_short():
+    """Style rule (functions <= ~80 lines) for systems/dob.py; the former template definition was 127."""
+    import ast
+    import inspect
+
+    import systems.dob
+
+    tree = ast.parse(inspect.getsource(systems.dob))
+    lengths = {node.name: node.end_lineno - node.lineno + 1 for node in ast.walk(tree)
+               if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef))}
+    assert max(lengths.values()) <= 80, {name: n for name, n in lengths.items() if n > 80}
