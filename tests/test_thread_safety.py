@@ -1,0 +1,210 @@
+"""One diagram, several contexts: the blocks of systems/ keep nothing of a context on ``self``
+(Drake cache entries per context, or bounded memos of pure functions), so two contexts advanced
+alternately, or in two threads, give exactly the logs of each advanced alone.
+
+Exact equality is expected: the same floating-point operations in the same order in each context
+(every AdvanceTo ends at a sample instant n T, where the integrator stops anyway, so chunking
+does not change its steps); state leaking between contexts would show as differences of the order
+of the signals (the two contexts start from different states and different times, so different
+samples k, or the same instants with other states)."""
+import sys
+import threading
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
+
+from systems.arm import ArmParameters, build_arm_plant, forward_kinematics
+from systems.contact_environment import ContactEnvironment
+from systems.environment import Environment, SinusoidProfile
+from systems.exosystem import ExosystemConfig, ReferenceExosystem
+from systems.impedance import LqrImpedance, QLearningImpedance
+from systems.sensors import AveragingForceSensor, ForceSensor
+
+T = 0.01
+
+
+def cartesian_diagram():
+    """Exosystem -> (Environment <-> QLearningImpedance) and (Environment <-> LqrImpedance), a seeded
+    ForceSensor on the learned force; loggers on every output the memos fed."""
+    builder = DiagramBuilder()
+    exosystem = builder.AddSystem(ReferenceExosystem(ExosystemConfig(), T))
+    logs = {}
+    for kind, block_type in (("learned", QLearningImpedance), ("lqr", LqrImpedance)):
+        environment = builder.AddNamedSystem(f"environment_{kind}", Environment(SinusoidProfile(), T, (0.0, 0.0)))
+        impedance = builder.AddNamedSystem(f"impedance_{kind}", block_type(T=T))
+        builder.Connect(environment.GetOutputPort("position"), impedance.GetInputPort("position"))
+        builder.Connect(exosystem.GetOutputPort("sigma"), impedance.GetInputPort("sigma"))
+        builder.Connect(impedance.GetOutputPort("interaction_force"), environment.GetInputPort("interaction_force"))
+        if kind == "lqr":
+            builder.Connect(environment.GetOutputPort("oracle"), impedance.GetInputPort("oracle"))
+        for name in ("parameters", "oracle", "next_position"):
+            logs[f"{kind}.{name}"] = LogVectorOutput(environment.GetOutputPort(name), builder, T)
+        for name in ("interaction_force", "gain", "cost_to_go"):
+            logs[f"{kind}.{name}"] = LogVectorOutput(impedance.GetOutputPort(name), builder, T)
+        if kind == "learned":
+            sensor = builder.AddSystem(ForceSensor(2, T, noise_std=0.05, dropout_probability=0.2, seed=4))
+            builder.Connect(impedance.GetOutputPort("interaction_force"), sensor.GetInputPort("force"))
+            logs["sensor"] = LogVectorOutput(sensor.GetOutputPort("measured_force"), builder, T)
+    return builder.Build(), logs
+
+
+def cartesian_setup(diagram, context, variant: int) -> None:
+    """Variant 1: start at another time (other samples k) and from another environment position."""
+    if variant:
+        context.SetTime(START_SAMPLE["cartesian"] * T)
+        for kind in ("learned", "lqr"):
+            environment = diagram.GetSubsystemByName(f"environment_{kind}")
+            environment.GetMyMutableContextFromRoot(context).SetDiscreteState(0, [0.01, -0.02])
+
+
+def contact_diagram():
+    """A continuous two-link arm (no actuation) held by a Kelvin-Voigt contact at a point near its
+    tip, an averaging force sensor with noise and dropouts; loggers on the contact's outputs."""
+    params = ArmParameters()
+    builder = DiagramBuilder()
+    plant = builder.AddNamedSystem("plant", build_arm_plant(params, 0.0))
+    plant.SetDefaultPositions(np.asarray(params.q0, dtype=float))
+    p_rest = forward_kinematics(params.q0, params.lengths) + np.array([0.01, -0.005])
+    contact = builder.AddNamedSystem("contact", ContactEnvironment(SinusoidProfile(), T, p_rest, params.lengths))
+    sensor = builder.AddSystem(AveragingForceSensor(2, T, noise_std=0.05, dropout_probability=0.2, seed=2))
+    zero = builder.AddSystem(ConstantVectorSource(np.zeros(plant.num_actuators())))
+    builder.Connect(zero.get_output_port(), plant.get_actuation_input_port())
+    builder.Connect(plant.get_state_output_port(), contact.GetInputPort("state"))
+    builder.Connect(contact.GetOutputPort("generalized_force"), plant.get_applied_generalized_force_input_port())
+    builder.Connect(contact.GetOutputPort("force"), sensor.GetInputPort("force"))
+    logs = {name: LogVectorOutput(contact.GetOutputPort(name), builder, T)
+            for name in ("force", "generalized_force", "parameters", "penetration")}
+    logs["measured"] = LogVectorOutput(sensor.GetOutputPort("measured_force"), builder, T)
+    return builder.Build(), logs
+
+
+def contact_setup(diagram, context, variant: int) -> None:
+    if variant:
+        context.SetTime(START_SAMPLE["contact"] * T)
+        plant = diagram.GetSubsystemByName("plant")
+        plant.SetVelocities(plant.GetMyMutableContextFromRoot(context), [0.3, -0.4])
+
+
+# the second context's first sample: the Cartesian one at other samples k (other profile values),
+# the contact one at the same instants with another arm state (a memo keyed on time alone would mix them)
+START_SAMPLE = {"cartesian": 730, "contact": 0}
+# (diagram, setup, samples to simulate: a multiple of CHUNKS)
+CASES = {"cartesian": (cartesian_diagram, cartesian_setup, 150), "contact": (contact_diagram, contact_setup, 30)}
+CHUNKS = 10
+
+
+def end_time(start_sample: int, samples: int) -> float:
+    """t = n T [s] of sample n = start_sample + samples (the periodic events' own instants)."""
+    return (start_sample + samples) * T
+
+
+def simulators(build, setup, count: int = 2):
+    diagram, logs = build()
+    sims = []
+    for variant in range(count):
+        simulator = Simulator(diagram)
+        setup(diagram, simulator.get_mutable_context(), variant)
+        simulator.Initialize()
+        sims.append(simulator)
+    return diagram, logs, sims
+
+
+def read(logs, simulator) -> dict:
+    return {name: logger.FindLog(simulator.get_context()).data().copy() for name, logger in logs.items()}
+
+
+def alone(case: str) -> list[dict]:
+    build, setup, samples = CASES[case]
+    results = []
+    for variant in range(2):
+        _, logs, sims = simulators(build, setup, 1 + variant)
+        simulator = sims[variant]
+        simulator.AdvanceTo(end_time(START_SAMPLE[case] * variant, samples))
+        results.append(read(logs, simulator))
+    return results
+
+
+def assert_same(expected: list[dict], got: list[dict]) -> None:
+    for one, other in zip(expected, got):
+        assert one.keys() == other.keys()
+        for name in one:
+            assert one[name].shape == other[name].shape, name
+            np.testing.assert_array_equal(one[name], other[name], err_msg=name)
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_two_contexts_advanced_alternately_equal_each_alone(case):
+    build, setup, samples = CASES[case]
+    expected = alone(case)
+    _, logs, sims = simulators(build, setup)
+    for i in range(1, CHUNKS + 1):
+        for variant, sim in enumerate(sims):          # interleaved, a few samples at a time
+            sim.AdvanceTo(end_time(START_SAMPLE[case] * variant, samples * i // CHUNKS))
+    assert_same(expected, [read(logs, sim) for sim in sims])
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_two_contexts_in_two_threads_equal_each_alone(case):
+    """The same in two Python threads (switch interval 1 us: the threads' callbacks interleave
+    inside the blocks' methods)."""
+    build, setup, samples = CASES[case]
+    expected = alone(case)
+    _, logs, sims = simulators(build, setup)
+    errors = []
+
+    def advance(variant):
+        try:
+            sims[variant].AdvanceTo(end_time(START_SAMPLE[case] * variant, samples))
+        except BaseException as error:   # noqa: BLE001 - reported below
+            errors.append(error)
+
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)
+    try:
+        threads = [threading.Thread(target=advance, args=(variant,)) for variant in range(2)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+    finally:
+        sys.setswitchinterval(interval)
+    assert not errors, errors
+    assert_same(expected, [read(logs, sim) for sim in sims])
+
+
+def test_environment_parameters_in_two_threads():
+    """Two threads evaluate one Environment's ``parameters`` output, each in its own context at other
+    samples k, 20000 times each: every value is eq. (69) of its own k (exact: the same profile
+    call). Mutation check: the former ``self._memo`` (written by one context, read back by another
+    between ``matrices(k)`` and ``self._memo[3]``) failed this within the first ~50 evaluations in
+    3 of 3 runs."""
+    environment = Environment(SinusoidProfile(), T, (0.0, 0.0))
+    profile = SinusoidProfile()
+    wrong = []
+
+    def work(offset: int) -> None:
+        context = environment.CreateDefaultContext()
+        environment.GetInputPort("interaction_force").FixValue(context, [0.0, 0.0])
+        port = environment.GetOutputPort("parameters")
+        for i in range(20000):
+            k = offset + i % 50
+            context.SetTime(k * T)
+            Ce, Ke = profile(k, 2)
+            if not np.array_equal(port.Eval(context), list(Ce) + list(Ke)):
+                wrong.append(k)
+                return
+
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)
+    try:
+        threads = [threading.Thread(target=work, args=(offset,)) for offset in (0, 5000)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+    finally:
+        sys.setswitchinterval(interval)
+    assert wrong == []
