@@ -321,8 +321,8 @@ def _law_inputs(system, context) -> np.ndarray:
     parts = [system._state_in.Eval(context), system._reference_in.Eval(context),
              system._next_reference_in.Eval(context), system._interaction_in.Eval(context)]
     if system._b_index is not None:
-        parts.append(context.get_discrete_state(system._b_index).CopyToVector())
-    return np.concatenate([np.asarray(p) for p in parts])
+        parts.append(context.get_discrete_state(system._b_index).value())
+    return np.concatenate(parts)
 
 
 class PdGravityController(LeafSystem):
@@ -517,7 +517,7 @@ class _DobMethods:
             return self.law.evaluate(_law_inputs(self, context), self._saturate, self._gravity)[:5]
 
     def _update_held(self, context, discrete_state) -> None:
-        _store_held(self, discrete_state, self._compute(context))
+        _store_held(self, discrete_state, self._compute(context))   # eq. (53), (56) held until (k+1)T
 
     def _update_feedthrough(self, context, discrete_state) -> None:
         discrete_state.set_value(self._b_index, self._compute(context)[4])
