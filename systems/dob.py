@@ -321,7 +321,8 @@ def _law_inputs(system, context) -> np.ndarray:
     parts = [system._state_in.Eval(context), system._reference_in.Eval(context),
              system._next_reference_in.Eval(context), system._interaction_in.Eval(context)]
     if system._b_index is not None:
-        parts.append(context.get_discrete_state(system._b_index).value())
+        b = context.get_discrete_state(system._b_index)
+        parts.append(b.value() if system._scalar is float else b.CopyToVector())   # object arrays are copied
     return np.concatenate(parts)
 
 
