@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.common import RandomDistribution
 from pydrake.common.value import AbstractValue, Value
-from pydrake.systems.framework import Context, DiagramBuilder, DiscreteValues, InputPort, LeafSystem, State, ValueProducer
+from pydrake.systems.framework import Context, DiscreteValues, LeafSystem, State, ValueProducer
 from pydrake.systems.primitives import RandomSource
 
 from systems.validation import require_positive
@@ -88,8 +88,9 @@ class ContextSeed:
     group ``[draw, latched]`` set by an initialization discrete-update event, and the cache entry
     ``sequence_key`` (:func:`seed_key` of the draw in use). Before the initialization (a context
     evaluated outside a ``Simulator``) the source's current draw is used: the same value, since the
-    source redraws only at its periodic update at t = 0, which follows the initialization. ``seed``: the constructor's seed;
-    ``default_draw``: the source's draw in a default context (:func:`default_draw`).
+    source redraws only at its periodic update at t = 0, which follows the initialization.
+    ``seed``: the constructor's seed; ``default_draw_value``: the source's draw in a default context
+    (:func:`default_draw`).
     """
 
     def __init__(self, system: LeafSystem, seed: int, default_draw_value: float):
@@ -107,7 +108,7 @@ class ContextSeed:
         return {self.entry.ticket()}
 
     def draw(self, context: Context) -> float:
-        """The latched draw, or the source's current one before the first update."""
+        """The latched draw, or the source's current one before the initialization event."""
         latched = context.get_discrete_state(self.state).value()
         return float(latched[0]) if latched[1] > 0.5 else float(self.input.Eval(context)[0])
 

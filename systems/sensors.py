@@ -127,6 +127,7 @@ class ForceSensor(Diagram):
         self.T, self.noise_std, self.dropout_probability, self.n_axes = (
             core.T, core.noise_std, core.dropout_probability, core.n_axes)
 
+
 class _AveragingSensorCore(LeafSystem):
     """The measuring block of :class:`AveragingForceSensor`: inputs ``force`` (n_axes) [N],
     ``seed_draw`` (1); continuous state I; discrete state [I(kT); measured(k-1)] and the seed latch."""
