@@ -15,6 +15,7 @@ Units: SI (kg, m, s, rad, N m). Shapes: ``q`` is ``(n,)``, positions are ``(2,)`
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass, replace
 from typing import Sequence
 
@@ -26,6 +27,7 @@ __all__ = [
     "ArmParameters",
     "UnreachableError",
     "PlantKinematics",
+    "PlantScratch",
     "add_arm",
     "build_arm_plant",
     "add_arm_to_builder",
@@ -226,6 +228,24 @@ def add_arm_to_builder(builder, params: ArmParameters | None = None, time_step: 
     )
     plant.Finalize()
     return plant, scene_graph
+
+
+class PlantScratch:
+    """A scratch ``Context`` of ``plant`` per thread, for pure functions of q evaluated inside a
+    block's callbacks (set the positions, evaluate, read back): one context per thread
+    (``threading.local``), so two threads never interleave their set/evaluate pairs; within a
+    thread the pair runs without a callback in between, so simulation contexts cannot interfere."""
+
+    def __init__(self, plant) -> None:
+        self.plant = plant
+        self._local = threading.local()
+
+    def context(self):
+        """This thread's scratch context (created on first use)."""
+        context = getattr(self._local, "context", None)
+        if context is None:
+            context = self._local.context = self.plant.CreateDefaultContext()
+        return context
 
 
 def tip_frame(plant, model_instance=None):

@@ -68,7 +68,7 @@ from pydrake.symbolic import if_then_else
 from pydrake.systems.framework import BasicVector_, Context, DiscreteValues, LeafSystem, LeafSystem_
 from pydrake.systems.scalar_conversion import SystemScalarConverter, TemplateSystem
 
-from systems.arm import ArmParameters, build_arm_plant
+from systems.arm import ArmParameters, PlantScratch, build_arm_plant
 from systems.validation import require_finite, require_positive, require_shape
 
 GravityTorque = Callable[[np.ndarray], np.ndarray]
@@ -412,24 +412,27 @@ def _generic_saturate(T, value, limit: np.ndarray):
 def _plant_gravity(T, params: ArmParameters, n: int):
     """(float, T-generic) callables G_hat(q) = -CalcGravityGeneralizedForces of the nominal plant built
     from ``params`` (exactly :meth:`NominalModel.gravity_torque`), the plant converted to T
-    (``ToAutoDiffXd`` / ``ToSymbolic``) and evaluated in a scratch context owned by the block."""
+    (``ToAutoDiffXd`` / ``ToSymbolic``) and evaluated in a scratch context per thread
+    (:class:`systems.arm.PlantScratch`)."""
     if params.n_joints != n:
         raise ValueError(f"gravity must describe {n} joints, got an ArmParameters with {params.n_joints}")
     plant_float = build_arm_plant(params)
-    context_float = plant_float.CreateDefaultContext()
+    scratch_float = PlantScratch(plant_float)
 
     def float_gravity(q):
-        plant_float.SetPositions(context_float, np.asarray(q, dtype=float))
-        return -np.asarray(plant_float.CalcGravityGeneralizedForces(context_float), dtype=float)
+        context = scratch_float.context()
+        plant_float.SetPositions(context, np.asarray(q, dtype=float))
+        return -np.asarray(plant_float.CalcGravityGeneralizedForces(context), dtype=float)
 
     if T is float:
         return float_gravity, float_gravity
     plant_T = plant_float.ToAutoDiffXd() if T.__name__ == "AutoDiffXd" else plant_float.ToSymbolic()
-    context_T = plant_T.CreateDefaultContext()
+    scratch_T = PlantScratch(plant_T)
 
     def generic_gravity(q):
-        plant_T.SetPositions(context_T, np.asarray(q, dtype=object))
-        return -np.asarray(plant_T.CalcGravityGeneralizedForces(context_T))
+        context = scratch_T.context()
+        plant_T.SetPositions(context, np.asarray(q, dtype=object))
+        return -np.asarray(plant_T.CalcGravityGeneralizedForces(context))
 
     return float_gravity, generic_gravity
 

@@ -29,22 +29,27 @@ from pydrake.multibody.plant import ExternallyAppliedSpatialForce
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
-from systems.arm import UnreachableError
+from systems.arm import PlantScratch, UnreachableError
 from systems.validation import require_positive, require_shape
 
 __all__ = ["DifferentialIkReference", "PlantInteractionTorque", "EndEffectorSpatialForce"]
 
 
 class _EndEffector:
-    """Pose and Jacobians of one frame of a finalized plant, in a private context."""
+    """Pose and Jacobians of one frame of a finalized plant, in a scratch context per thread
+    (:class:`systems.arm.PlantScratch`: ``set(q)`` then a query, in the same thread)."""
 
     def __init__(self, plant, frame_name: str):
         self.plant = plant
-        self.context = plant.CreateDefaultContext()
+        self._scratch = PlantScratch(plant)
         self.frame = plant.GetFrameByName(frame_name)
         self.world = plant.world_frame()
         self.n = plant.num_positions()
         self._origin = np.zeros(3)
+
+    @property
+    def context(self):
+        return self._scratch.context()
 
     def set(self, q) -> None:
         self.plant.SetPositions(self.context, q)

@@ -208,3 +208,88 @@ def test_environment_parameters_in_two_threads():
     finally:
         sys.setswitchinterval(interval)
     assert wrong == []
+
+
+def test_plant_gravity_of_the_dob_in_two_threads():
+    """The DOB block's G_hat(q) from ``ArmParameters`` sets q in a scratch plant context and reads the
+    gravity back; two threads at two configurations, 5000 updates each (switch interval 1 us), give
+    exactly the torques computed alone. Mutation check: one scratch context shared by the threads
+    (the former ``context_float`` of the closure) mixes the two configurations."""
+    from systems.dob import DobControllerT
+
+    n = 2
+    Phi, Gamma = np.eye(2 * n), np.vstack([np.zeros((n, n)), 0.01 * np.eye(n)])
+    zeros = np.zeros((n, 2 * n))
+    controller = DobControllerT(Phi, Gamma, zeros, zeros, np.zeros((n, 2 * n)), np.eye(n), Gamma, 1e3,
+                                ArmParameters(), T)
+    configurations = ([0.3, 0.9, 0.0, 0.0], [-1.2, 2.0, 0.0, 0.0])
+
+    def make_context(q_bar):
+        context = controller.CreateDefaultContext()
+        for name, size in (("state", 2 * n), ("reference", 2 * n), ("next_reference", 2 * n),
+                           ("interaction_torque", n)):
+            controller.GetInputPort(name).FixValue(context, q_bar if name == "state" else np.zeros(size))
+        return context
+
+    def torque(context, i):
+        context.SetTime(i * 1e-9)                       # invalidates the cached update
+        return controller.EvalUniquePeriodicDiscreteUpdate(context).get_vector(0).CopyToVector()
+
+    expected = [torque(make_context(np.array(q)), 0) for q in configurations]
+    assert not np.allclose(expected[0], expected[1])
+    wrong = []
+
+    def work(index: int) -> None:
+        context = make_context(np.array(configurations[index]))
+        for i in range(5000):
+            if not np.array_equal(torque(context, i), expected[index]):
+                wrong.append((index, i))
+                return
+
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)
+    try:
+        threads = [threading.Thread(target=work, args=(index,)) for index in range(2)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+    finally:
+        sys.setswitchinterval(interval)
+    assert wrong == []
+
+
+def test_differential_ik_in_two_threads():
+    """DifferentialIkReference's Gauss-Newton sets q in a scratch plant context and reads the tip
+    pose and Jacobian back; two threads solving two targets 300 times each (switch interval 1 us)
+    get exactly the solutions computed alone. Mutation check: one scratch context shared by the
+    threads (the former ``_EndEffector.context``) mixes the two iterations."""
+    from systems.task_space import DifferentialIkReference
+
+    params = ArmParameters()
+    plant = build_arm_plant(params)
+    q0 = np.asarray(params.q0, dtype=float)
+    p_rest = np.concatenate([forward_kinematics(q0, params.lengths), [0.0]])
+    block = DifferentialIkReference(plant, "tip", q0, p_rest, T, posture_gain=0.0)
+    targets = (np.array([0.02, -0.01, 0.0]), np.array([-0.03, 0.015, 0.0]))
+    expected = [block.solve(x, q0) for x in targets]
+    assert not np.allclose(expected[0], expected[1])
+    wrong = []
+
+    def work(index: int) -> None:
+        for i in range(300):
+            if not np.array_equal(block.solve(targets[index], q0), expected[index]):
+                wrong.append((index, i))
+                return
+
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)
+    try:
+        threads = [threading.Thread(target=work, args=(index,)) for index in range(2)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+    finally:
+        sys.setswitchinterval(interval)
+    assert wrong == []
