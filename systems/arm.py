@@ -15,6 +15,7 @@ Units: SI (kg, m, s, rad, N m). Shapes: ``q`` is ``(n,)``, positions are ``(2,)`
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass, replace
 from typing import Sequence
 
@@ -26,12 +27,14 @@ __all__ = [
     "ArmParameters",
     "UnreachableError",
     "PlantKinematics",
+    "PlantScratch",
     "add_arm",
     "build_arm_plant",
     "add_arm_to_builder",
     "tip_frame",
     "forward_kinematics",
     "tip_jacobian",
+    "tip_jacobian_rows",
     "inverse_kinematics_2link",
     "TIP_FRAME_NAME",
 ]
@@ -227,6 +230,24 @@ def add_arm_to_builder(builder, params: ArmParameters | None = None, time_step: 
     return plant, scene_graph
 
 
+class PlantScratch:
+    """A scratch ``Context`` of ``plant`` per thread, for pure functions of q evaluated inside a
+    block's callbacks (set the positions, evaluate, read back): one context per thread
+    (``threading.local``), so two threads never interleave their set/evaluate pairs; within a
+    thread the pair runs without a callback in between, so simulation contexts cannot interfere."""
+
+    def __init__(self, plant) -> None:
+        self.plant = plant
+        self._local = threading.local()
+
+    def context(self):
+        """This thread's scratch context (created on first use)."""
+        context = getattr(self._local, "context", None)
+        if context is None:
+            context = self._local.context = self.plant.CreateDefaultContext()
+        return context
+
+
 def tip_frame(plant, model_instance=None):
     """The ``"tip"`` frame of the arm (of ``model_instance`` if the plant holds several arms)."""
     if model_instance is None:
@@ -306,8 +327,14 @@ def forward_kinematics(q: Sequence[float], lengths: Sequence[float]) -> np.ndarr
     return np.array([x, y])
 
 
-def tip_jacobian(q: Sequence[float], lengths: Sequence[float]) -> np.ndarray:
-    """J(q) = d p_tip / d q [m/rad], shape (2, n); tau_e = J^T f_e."""
+def tip_jacobian_rows(q: Sequence[float], lengths: Sequence[float]) -> tuple[list[float], list[float]]:
+    """Rows (dx/dq, dy/dq) of the tip Jacobian J(q) [m/rad] as plain-float lists of length n.
+
+    The one implementation of J(q) (eq. 3 differentiated): link i points along theta_i = q_1 + ... + q_i,
+    joint i moves links i..n-1, so ``J[0, i] = -sum_{j>=i} l_j sin(theta_j)``, ``J[1, i] = sum_{j>=i}
+    l_j cos(theta_j)``. Plain floats because the interaction-torque and contact blocks call it at every
+    integrator stage; :func:`tip_jacobian` is the array form.
+    """
     n = len(lengths)
     if len(q) != n:
         raise ValueError(f"q must have one angle per link ({n}), got {len(q)}")
@@ -318,15 +345,21 @@ def tip_jacobian(q: Sequence[float], lengths: Sequence[float]) -> np.ndarray:
         theta += float(q[i])
         dx[i] = lengths[i] * math.cos(theta)
         dy[i] = lengths[i] * math.sin(theta)
-    J = np.empty((2, n))
+    row_x = [0.0] * n
+    row_y = [0.0] * n
     sx = 0.0
     sy = 0.0
     for i in range(n - 1, -1, -1):  # joint i moves links i..n-1
         sx += dx[i]
         sy += dy[i]
-        J[0, i] = -sy
-        J[1, i] = sx
-    return J
+        row_x[i] = -sy
+        row_y[i] = sx
+    return row_x, row_y
+
+
+def tip_jacobian(q: Sequence[float], lengths: Sequence[float]) -> np.ndarray:
+    """J(q) = d p_tip / d q [m/rad], shape (2, n); tau_e = J^T f_e (rows of :func:`tip_jacobian_rows`)."""
+    return np.array(tip_jacobian_rows(q, lengths))
 
 
 class UnreachableError(ValueError):
