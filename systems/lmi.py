@@ -486,19 +486,7 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, select_
     with_e = sc.E is not None
     joint = sc.K3_obs is None
     p = sc.Cz.shape[0]
-    layout = Layout()
-    layout.add_sym("Q1", N)
-    layout.add_sym("P2", r)
-    layout.add_full("X1", n, N)
-    layout.add_full("X2", n, N)
-    if joint:
-        layout.add_full("X3", r, N)
-    layout.add_scalar("mu_w")
-    if with_delta:
-        layout.add_scalar("mu_d")
-    if with_e:
-        layout.add_scalar("mu_e")
-    layout.add_scalar("gamma")
+    layout = _program_layout(sc)
     I_n = np.eye(n)
 
     def assemble(v: dict) -> list[np.ndarray]:
@@ -545,9 +533,36 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, select_
         return mats
 
     prog, x = lmi_program(layout, assemble, keep_constant=False)
-    budget_vars = ([x[layout.index("mu_w")]] + ([x[layout.index("mu_d")]] if with_delta else [])
-                   + ([x[layout.index("mu_e")]] if with_e else []))
-    # the budget, strict by eps like every LMI (the solver meets a constraint to ~1e-8 only)
+    _add_budget_and_cost(prog, x, layout, lam, eps, select_gamma, row_scales)
+    return prog, x, layout
+
+
+def _program_layout(sc: _Scaled) -> Layout:
+    """The packed decision vector of the corrected LMI: Q1, P2, X1, X2 (X3 for a joint observer),
+    the budget multipliers mu_w (mu_d with a mismatch bound, mu_e with the unmatched input), gamma."""
+    N, n = sc.Gamma.shape
+    r = sc.Uf.shape[1]
+    layout = Layout()
+    layout.add_sym("Q1", N)
+    layout.add_sym("P2", r)
+    layout.add_full("X1", n, N)
+    layout.add_full("X2", n, N)
+    if sc.K3_obs is None:
+        layout.add_full("X3", r, N)
+    layout.add_scalar("mu_w")
+    if sc.ratio_d > 0.0:
+        layout.add_scalar("mu_d")
+    if sc.E is not None:
+        layout.add_scalar("mu_e")
+    layout.add_scalar("gamma")
+    return layout
+
+
+def _add_budget_and_cost(prog, x, layout: Layout, lam: float, eps: float, select_gamma: float | None,
+                         row_scales: dict | None) -> None:
+    """The budget sum(mu) <= 1 - lam (strict by eps like every LMI: the solver meets a constraint
+    to ~1e-8 only), and the cost of the stage: min gamma_s, or the selection at gamma_s <= select_gamma."""
+    budget_vars = [x[layout.index(name)] for name in ("mu_w", "mu_d", "mu_e") if name in layout.entries]
     prog.AddLinearConstraint(np.ones((1, len(budget_vars))), [-np.inf], [1.0 - lam - eps], budget_vars)
     prog.AddBoundingBoxConstraint(eps, np.inf, budget_vars)
     i_gamma = layout.index("gamma")
@@ -559,7 +574,6 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, select_
         # cone form to its tolerance, the quadratic-cost form stops at "AlmostSolved" here)
         weights = selection_weights(layout, row_scales)
         prog.AddL2NormCostUsingConicConstraint(np.diag(np.sqrt(weights)), np.zeros(layout.size), x)
-    return prog, x, layout
 
 
 STEP_FRACTIONS = (0.95, 0.9, 0.8)   # Clarabel's max_step_fraction (default 0.99), tried in turn
@@ -946,15 +960,7 @@ def design_dob_gains(
     """
     start = time.perf_counter()
     problem = _problem(Phi, Gamma, Wf, Uf, K2, V2, tau_max, wbar, dbar, Cz, K3, observer_pole, initial_errors, ebar)
-    solver_name = require_choice("solver", solver, SOLVERS)
-    if lam is not None:
-        lam = require_in_interval("lam", lam, 0.0, 1.0)
-    for value in lam_grid:
-        require_in_interval("lam_grid", value, 0.0, 1.0)
-    require_positive("lam_tolerance", lam_tolerance)
-    require_nonnegative("eps", eps)
-    require_positive("p2_floor", p2_floor)
-    require_positive("polish_slack", polish_slack)
+    solver_name, lam = _check_search_options(solver, lam, lam_grid, lam_tolerance, eps, p2_floor, polish_slack)
     solver_obj = _make_solver(solver_name)
     # 1. coordinates from the data (positions vs velocities), times sqrt of one optimal value
     scale = _state_scale(problem.Gamma, state_scale)
@@ -977,6 +983,20 @@ def design_dob_gains(
     sol, sol_scale = (selected, search.scale) if selected is not None else fallback
     # 4. gains in original units, verified with numpy
     return _recover_design(problem, sol, best_lam, sol_scale, solver_name, search, len(search.statuses), start)
+
+
+def _check_search_options(solver, lam, lam_grid, lam_tolerance, eps, p2_floor, polish_slack) -> tuple[str, float | None]:
+    """The solver name and ``lam`` (None: the parabolic rule) of :func:`design_dob_gains`, checked by name."""
+    solver_name = require_choice("solver", solver, SOLVERS)
+    if lam is not None:
+        lam = require_in_interval("lam", lam, 0.0, 1.0)
+    for value in lam_grid:
+        require_in_interval("lam_grid", value, 0.0, 1.0)
+    require_positive("lam_tolerance", lam_tolerance)
+    require_nonnegative("eps", eps)
+    require_positive("p2_floor", p2_floor)
+    require_positive("polish_slack", polish_slack)
+    return solver_name, lam
 
 
 # ----------------------------------------------------------------------------------------------

@@ -328,70 +328,86 @@ def design_dob_gains_sector(Phi, Gamma, Wf, Uf, K2, V2, K3, tau_max, wbar: float
     ``systems.lmi.LmiInfeasibleError`` when no trial is feasible, ``CertificateError`` when the numpy
     re-check fails.
     """
-    from pydrake.solvers import ClarabelSolver
-
     model = _validated(Phi, Gamma, Wf, Uf, K2, V2, K3, tau_max, wbar, dbar, Cz, solver)
     m = model["Gamma"].shape[1]
     lams = ((0.6, 0.75, 0.9) if m <= 4 else (0.75,)) if lams is None else tuple(float(v) for v in lams)
     if not lams or not all(0.0 < v < 1.0 for v in lams):
         raise ValueError(f"lams must be values in (0, 1), got {lams}")
-    engine = ClarabelSolver()
-    start = time.perf_counter()
-    history = []
-    S0 = _state_scale(model["Gamma"])
-    coordinates = {"Sx": S0, "data": _scaled_data(model, S0, 1.0, region_margin)}
-
-    def use(gamma_ref: float, fraction: float = region_margin) -> None:
-        coordinates["Sx"] = S0 * math.sqrt(gamma_ref)
-        coordinates["data"] = _scaled_data(model, coordinates["Sx"], gamma_ref, fraction)
-
-    def trial(lam: float, select_gz: float | None = None, strictness: float = eps):
-        v = _solve_at(coordinates["data"], lam, engine, strictness, select_gz)
-        gz = math.inf if v is None else max(v["gz"], 0.0) * coordinates["data"]["gamma_ref"]
-        solves[0] += 1
-        if select_gz is None:
-            history.append((float(lam), math.sqrt(gz)))
-        return v, gz
-
-    cache: dict[float, float] = {}
-    solves = [0]
-
-    def optimum(lam: float) -> float:
-        if lam not in cache:
-            cache[lam] = trial(lam)[1]
-        return cache[lam]
-
+    search = _SectorSearch(model, eps, region_margin)
+    infeasible = (f"sector LMI infeasible at lam = {list(lams)} (wbar = {model['wbar']:g}, "
+                  f"dbar = {model['dbar']:g})")
     # 1. coordinates: one stage-1 solve's optimal value (widened when the single default trial fails)
     first = [lams[len(lams) // 2]] + [v for v in lams if v != lams[len(lams) // 2]]
     first += [v for v in (0.5, 0.9) if len(lams) == 1 and v not in lams]
-    gamma_ref = next((g for g in (trial(v, strictness=REFERENCE_EPS)[1] for v in first) if math.isfinite(g)), math.inf)
+    gamma_ref = next((g for g in (search.trial(v, strictness=REFERENCE_EPS)[1] for v in first) if math.isfinite(g)),
+                     math.inf)
     if not math.isfinite(gamma_ref):
-        raise LmiInfeasibleError(f"sector LMI infeasible at lam = {first} (wbar = {model['wbar']:g}, "
-                                 f"dbar = {model['dbar']:g})")
-    use(gamma_ref)
+        raise LmiInfeasibleError(infeasible)
+    search.use(gamma_ref)
     # 2. the decay rate: fixed, or the deterministic parabolic rule
-    if len(lams) == 1 and math.isfinite(history[0][1]):
+    if len(lams) == 1 and math.isfinite(search.history[0][1]):
         lam = lams[0]
     else:
-        lam = refined_lam(optimum, lams if len(lams) > 1 else (lams[0], 0.5, 0.9), lam_half_width)
-    gz_star = optimum(lam) if lam is not None else math.inf
+        lam = refined_lam(search.optimum, lams if len(lams) > 1 else (lams[0], 0.5, 0.9), lam_half_width)
+    gz_star = search.optimum(lam) if lam is not None else math.inf
     if not math.isfinite(gz_star):
-        raise LmiInfeasibleError(f"sector LMI infeasible at lam = {list(lams)} (wbar = {model['wbar']:g}, "
-                                 f"dbar = {model['dbar']:g})")
-    # 3. selection in coordinates scaled by sqrt(gz*); 4. recovery, re-check, one tighter retry
-    design = None
-    for fraction in (region_margin, 1e-2):
-        use(gz_star, fraction)
-        v, _ = trial(lam, select_gz=1.0 + select_slack)
-        if v is None:
-            v, _ = trial(lam)                      # the selection failed numerically: the stage-1 point
-        if v is not None:
-            design = _recover(v, lam, coordinates["Sx"], coordinates["data"], history, start)
-            if design.check()[0].passed:
-                break
-    if design is None:
-        raise LmiInfeasibleError(f"sector LMI: no solution at lam = {lam:.4f} (wbar = {model['wbar']:g})")
+        raise LmiInfeasibleError(infeasible)
+    design = search.select(lam, gz_star, select_slack, (region_margin, 1e-2))
     design.verify()
-    object.__setattr__(design, "n_solves", solves[0])
-    object.__setattr__(design, "solve_time_s", time.perf_counter() - start)
+    object.__setattr__(design, "n_solves", search.solves)
+    object.__setattr__(design, "solve_time_s", time.perf_counter() - search.start)
     return design
+
+
+class _SectorSearch:
+    """The solves of one sector design: the scaled coordinates in use, the stage-1 optimum per lam
+    (cached), the (lam, bound) history and the solve count."""
+
+    def __init__(self, model: dict, eps: float, region_margin: float):
+        from pydrake.solvers import ClarabelSolver
+
+        self.model, self.eps, self.region_margin = model, eps, region_margin
+        self.engine = ClarabelSolver()
+        self.start = time.perf_counter()
+        self.history: list[tuple[float, float]] = []
+        self.cache: dict[float, float] = {}
+        self.solves = 0
+        self.S0 = _state_scale(model["Gamma"])
+        self.Sx, self.data = self.S0, _scaled_data(model, self.S0, 1.0, region_margin)
+
+    def use(self, gamma_ref: float, fraction: float | None = None) -> None:
+        """Coordinates scaled by sqrt(gamma_ref); the region LMI's margin reduced by ``fraction``."""
+        self.Sx = self.S0 * math.sqrt(gamma_ref)
+        self.data = _scaled_data(self.model, self.Sx, gamma_ref, self.region_margin if fraction is None else fraction)
+
+    def trial(self, lam: float, select_gz: float | None = None, strictness: float | None = None):
+        """One solve at ``lam`` (stage 1, or the selection at gz <= select_gz): (solution or None, gz)."""
+        v = _solve_at(self.data, lam, self.engine, self.eps if strictness is None else strictness, select_gz)
+        gz = math.inf if v is None else max(v["gz"], 0.0) * self.data["gamma_ref"]
+        self.solves += 1
+        if select_gz is None:
+            self.history.append((float(lam), math.sqrt(gz)))
+        return v, gz
+
+    def optimum(self, lam: float) -> float:
+        """The stage-1 optimal gz at ``lam`` (cached)."""
+        if lam not in self.cache:
+            self.cache[lam] = self.trial(lam)[1]
+        return self.cache[lam]
+
+    def select(self, lam: float, gz_star: float, select_slack: float, fractions: tuple[float, ...]) -> SectorDesign:
+        """Selection in coordinates scaled by sqrt(gz*), recovery and numpy re-check; a tighter region
+        margin on a second try."""
+        design = None
+        for fraction in fractions:
+            self.use(gz_star, fraction)
+            v, _ = self.trial(lam, select_gz=1.0 + select_slack)
+            if v is None:
+                v, _ = self.trial(lam)                      # the selection failed numerically: the stage-1 point
+            if v is not None:
+                design = _recover(v, lam, self.Sx, self.data, self.history, self.start)
+                if design.check()[0].passed:
+                    break
+        if design is None:
+            raise LmiInfeasibleError(f"sector LMI: no solution at lam = {lam:.4f} (wbar = {self.model['wbar']:g})")
+        return design
