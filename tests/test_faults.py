@@ -78,7 +78,7 @@ def test_long_saturation_is_a_valid_uncertified_run(outcomes):
     longest = max(len(run) for run in "".join(map(str, active)).split("0"))
     assert longest >= 50                                    # >= 0.5 s in one stretch
     assert result.calibration["source"] == "config"
-    assert result.calibration["measured_within_design"] is False   # the certificate does not apply
+    assert result.calibration["certified_run_within_design"] is False   # the certificate does not apply
     # and it is reported so: no certified bound, not "inside"; the design's bound is kept apart
     assert result.metrics["certified"] is False and result.metrics["certified_bound"] is None
     assert result.metrics["dob_inside_certified_bound_after_5s"] is False

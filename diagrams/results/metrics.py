@@ -155,9 +155,23 @@ def lumped_disturbance(log: JointLog, model) -> tuple[np.ndarray, np.ndarray]:
     return F, w
 
 
-def disturbance_bounds(w: np.ndarray) -> dict:
-    """wbar = max |w(k)|, dbar = max |w(k+1) - w(k)| (2-norms), measured."""
-    steps = np.linalg.norm(np.diff(w, axis=0), axis=1)
+def unmatched_part(F: np.ndarray, Gamma: np.ndarray) -> np.ndarray:
+    """e(k) = F(k) - Gamma pinv(Gamma) F(k) (K, 2n): the part of the lumped disturbance outside
+    range(Gamma), which the matched model F = Uf w (docs/certificate.md, hypothesis (b)) leaves out."""
+    return F - F @ (Gamma @ np.linalg.pinv(Gamma)).T
+
+
+def disturbance_change(w: np.ndarray, Wf: np.ndarray | None = None) -> np.ndarray:
+    """delta(k) = w(k+1) - Wf w(k) (K-1, r) of the disturbance model w(k+1) = Wf w(k) + delta(k)
+    (docs/certificate.md; ``Wf`` (r, r), None: the identity of ``default_disturbance_model``) [N m]."""
+    if Wf is None:
+        return w[1:] - w[:-1]
+    return w[1:] - w[:-1] @ np.asarray(Wf, dtype=float).T
+
+
+def disturbance_bounds(w: np.ndarray, Wf: np.ndarray | None = None) -> dict:
+    """wbar = max |w(k)|, dbar = max |delta(k)| (2-norms, :func:`disturbance_change` with ``Wf``), measured."""
+    steps = np.linalg.norm(disturbance_change(w, Wf), axis=1)
     return {"wbar_measured": float(np.max(np.linalg.norm(w, axis=1))),
             "dbar_measured": float(np.max(steps)) if len(steps) else 0.0,
             "dbar_measured_after_1s": float(np.max(steps[100:])) if len(steps) > 100 else None}
@@ -187,7 +201,7 @@ def joint_metrics(result: FullResult) -> dict:
             metrics["dob_inside_certified_bound_after_5s"] = bool(
                 metrics["max_error_after_5s"]["dob"] <= result.design.bound)
             _, w = lumped_disturbance(result.loops["dob"], result.model)
-            metrics["lumped_disturbance"] = disturbance_bounds(w)
+            metrics["lumped_disturbance"] = disturbance_bounds(w, getattr(result.design, "Wf", None))
     rms = metrics["rms_error_after_5s"]
     if "dob" in rms and "no_dob" in rms and rms["dob"]:
         metrics["rms_ratio_no_dob_over_dob"] = rms["no_dob"] / rms["dob"]

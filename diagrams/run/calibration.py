@@ -36,7 +36,7 @@ import numpy as np
 from diagrams.build.full import design_controller, nominal_model, paper_controller
 from diagrams.run.certificate import check_run
 from diagrams.run.replay import ParallelRecording, record_cartesian, replay_once, run_full_once
-from diagrams.results.metrics import FullResult, disturbance_bounds, lumped_disturbance
+from diagrams.results.metrics import FullResult, disturbance_bounds, lumped_disturbance, unmatched_part
 from systems.lmi import CertificateError, LmiInfeasibleError, default_disturbance_model, design_dob_gains
 
 CALIBRATION_SEED_OFFSET = 1    # the calibration episode: exploration seed + 1
@@ -140,11 +140,13 @@ def design_for(config, model, wbar: float, dbar: float, ebar: float = 0.0):
                             wbar=wbar, dbar=dbar, solver=config.dob.solver, K3=K3, ebar=ebar)
 
 
-def measured_bounds(log, model) -> dict:
-    """max |w|, max |w(k+1) - w(k)| (N m) and max |e| of the unmatched part (state units) of one loop."""
+def measured_bounds(log, model, Wf: np.ndarray | None = None) -> dict:
+    """max |w|, max |delta| = max |w(k+1) - Wf w(k)| (N m; ``Wf`` None: the identity, the PD run's
+    default disturbance model) and max |e| of the unmatched part (state units) of one loop
+    (``diagrams.results.metrics``: the same equations as the certificate's check)."""
     F, w = lumped_disturbance(log, model)
-    e = F - F @ (model.Gamma @ np.linalg.pinv(model.Gamma)).T
-    return {**disturbance_bounds(w), "ebar_measured": float(np.max(np.linalg.norm(e, axis=1)))}
+    e = unmatched_part(F, model.Gamma)
+    return {**disturbance_bounds(w, Wf), "ebar_measured": float(np.max(np.linalg.norm(e, axis=1)))}
 
 
 def after_entry_bounds(run: FullResult, model, design) -> dict:
@@ -152,7 +154,7 @@ def after_entry_bounds(run: FullResult, model, design) -> dict:
     ``dbar_measured`` taken from the run's entry sample into the design's ellipsoid on, the samples
     over which the certificate needs them (hypothesis (c), docs/certificate.md); the whole-run maxima
     are kept as ``*_whole_run``. A run that never enters keeps the whole-run maxima."""
-    measured = measured_bounds(run.loops["dob"], model)
+    measured = measured_bounds(run.loops["dob"], model, getattr(design, "Wf", None))
     record = check_run(run.loops["dob"], run.reference, run.cartesian.t, model, design)
     measured.update(wbar_measured_whole_run=measured["wbar_measured"], dbar_measured_whole_run=measured["dbar_measured"],
                     entry_sample=record["entry_sample"])
@@ -240,19 +242,20 @@ def _feasible_design(target: CalibrationTarget, bounds: _Bounds, previous, attem
 def _calibrated_design(config, target: CalibrationTarget, bounds: _Bounds, episode: CalibrationEpisode,
                        max_redesigns: int):
     """Design, check it on a DOB run of the calibration episode, redesign while the measurement
-    exceeds the bounds; returns (design, reason it is not validated or None)."""
-    previous, design, reason = None, None, None
+    exceeds the bounds; returns (design, reason it is not validated or None). When a redesign is
+    infeasible the bounds (wbar, dbar and ebar) go back to those of the design that is kept."""
+    previous, previous_ebar, design = None, 0.0, None
     for attempt in range(max_redesigns + 1):
         candidate, error = _feasible_design(target, bounds, previous, attempt)
         if candidate is None:
             if design is None:
                 raise error
             bounds.iterations.append({"run": f"infeasible_{attempt}", "infeasible_wbar": bounds.wbar,
-                                      "infeasible_dbar": bounds.dbar})
-            bounds.wbar, bounds.dbar = previous
+                                      "infeasible_dbar": bounds.dbar, "infeasible_ebar": bounds.ebar})
+            (bounds.wbar, bounds.dbar), bounds.ebar = previous, previous_ebar
             return design, (f"the LMI is infeasible for the calibrated bounds; the run kept the last feasible design "
-                            f"(wbar = {previous[0]:.4g}, dbar = {previous[1]:.4g} N m)")
-        design, previous = candidate, (bounds.wbar, bounds.dbar)
+                            f"(wbar = {previous[0]:.4g}, dbar = {previous[1]:.4g} N m, ebar = {previous_ebar:.4g})")
+        design, previous, previous_ebar = candidate, (bounds.wbar, bounds.dbar), bounds.ebar
         if bounds.source == "config":
             return design, None
         why = "first design" if attempt == 0 else f"redesign {attempt}"
@@ -324,8 +327,9 @@ def run_calibrated(config, target: CalibrationTarget, controllers=None, include_
     episode = CalibrationEpisode(config, target, quiet)
     bounds = _initial_bounds(config, target, episode)
     design, reason = _calibrated_design(config, target, bounds, episode, max_redesigns)
-    if hasattr(recording, "result"):          # recorded in parallel (run_full(parallel=True))
-        recording = recording.result()
+    parallel = recording if hasattr(recording, "result") else None   # recorded in parallel (run_full(parallel=True))
+    if parallel is not None:
+        recording = parallel.result()
     if recording is None:
         result = target.run_once(config, design, controllers, include_lqr, quiet, label=label)
     else:
@@ -337,7 +341,12 @@ def run_calibrated(config, target: CalibrationTarget, controllers=None, include_
                    if bounds.source == "calibration" else None}
     if reason is not None:
         calibration["calibration_warning"] = reason
+    # the calibration's own verdict: the last DOB calibration run within the kept design's bounds (None: no such run)
+    dob_runs = [step for step in bounds.iterations if step["run"].startswith("dob_calibration")]
+    calibration["measured_within_design"] = dob_runs[-1]["measured_within_design"] if dob_runs else None
     _conclude(result, calibration, config)
+    if parallel is not None:        # where the certified run's Cartesian side came from (a fallback says why)
+        result.metrics["recording"] = parallel.summary()
     return result
 
 
@@ -361,7 +370,7 @@ def _conclude(result: FullResult, calibration: dict, config) -> None:
     metrics["unmatched_F_max"] = record["unmatched_F_max"]
     reasons = list(record["reasons"])
     metrics["certified"] = not reasons
-    calibration["measured_within_design"] = not any(reason.startswith("(c)") for reason in reasons)
+    calibration["certified_run_within_design"] = not any(reason.startswith("(c)") for reason in reasons)
     if reasons:
         metrics["certificate_reasons"] = reasons
         # the hypotheses failed: there is no certificate to be inside

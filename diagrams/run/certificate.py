@@ -25,7 +25,7 @@ e = F - Gamma pinv(Gamma) F, is not in the model. :func:`check_run` records
 from __future__ import annotations
 
 import numpy as np
-from diagrams.results.metrics import lumped_disturbance
+from diagrams.results.metrics import disturbance_change, lumped_disturbance, unmatched_part
 
 UNMATCHED_FRACTION = 0.5   # the unmatched part may use at most this fraction of the design's slack
 
@@ -50,9 +50,9 @@ def check_run(log, reference: np.ndarray, t: np.ndarray, model, design) -> dict:
     w_hat = log.disturbance_estimate[:K] @ np.linalg.pinv(design.Uf).T   # F_hat = Uf w_hat
     w_tilde = w_hat - w
     V = lyapunov_levels(xi, w_tilde, design)
-    delta = w[1:] - w[:-1] @ design.Wf.T
+    delta = disturbance_change(w, design.Wf)
     # (b) the unmatched part and its effect on the Lyapunov level
-    e = F - F @ (design.Gamma @ np.linalg.pinv(design.Gamma)).T
+    e = unmatched_part(F, design.Gamma)
     e_level = np.sqrt(_quadratic(e, design.P1) + _quadratic(e @ design.K3.T, design.P2))
     budget_margin = 1.0 - design.lam - design.mu_w * design.wbar ** 2 - design.mu_d * design.dbar ** 2
     tolerance = 1.0 - np.sqrt(max(0.0, 1.0 - budget_margin))

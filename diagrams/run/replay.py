@@ -26,6 +26,7 @@ Contact mode (the force depends on the arm) and the URDF robots stay on their li
 from __future__ import annotations
 
 import dataclasses
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -265,30 +266,56 @@ class ParallelRecording:
     side is simulated while this process runs the calibration loop (whose episode is another one).
 
     :meth:`result` returns the :class:`CartesianRecording`, or ``None`` when the worker could not
-    deliver it (it could not start, crashed, or its recording does not pickle): the caller then runs
-    the scenario live. :meth:`close` stops a worker whose recording is no longer wanted (the
-    calibration stopped with an error). The worker prints no progress (its lines would interleave
-    with this process's); the replay that follows prints its own.
+    deliver it (it could not start, raised, crashed, or its recording does not pickle): the caller
+    then runs the scenario live. Such a fallback is never silent: :meth:`result` prints one
+    ``note:`` line on stderr naming the exception, and :meth:`summary` (``metrics["recording"]`` of
+    the run) says where the run's Cartesian side came from and why. :meth:`close` stops a worker
+    whose recording is no longer wanted (the calibration stopped with an error). The worker prints
+    no progress (its lines would interleave with this process's); the replay that follows prints its own.
     """
 
     def __init__(self, config, include_lqr: bool = True):
         import multiprocessing
 
+        self.failure: str | None = None          # why the recording was not delivered (None: not failed)
+        self._delivered = False
         try:
             self._pool = multiprocessing.get_context("spawn").Pool(1)
             self._pending = self._pool.apply_async(record_cartesian, (config, None, include_lqr, True))
-        except (OSError, RuntimeError):
+        except (OSError, RuntimeError) as error:
             self._pool = self._pending = None
+            self._fail("could not start", error)
+
+    def _fail(self, what: str, error: BaseException) -> None:
+        self.failure = f"the parallel recording worker {what}: {type(error).__name__}: {error}"
 
     def result(self) -> CartesianRecording | None:
-        if self._pending is None:
-            return None
+        """The worker's recording, or None (with a ``note:`` line on stderr and :attr:`failure` set)."""
         try:
-            return self._pending.get()
-        except Exception:   # noqa: BLE001 - any failure of the worker: the caller runs live
-            return None
+            if self._pending is None:
+                if self.failure is None:
+                    self.failure = "the parallel recording worker was not started"
+                return self._note()
+            try:
+                recording = self._pending.get()
+            except Exception as error:   # noqa: BLE001 - any failure of the worker: the caller runs live, and says why
+                self._fail("failed", error)
+                return self._note()
+            self._delivered = True
+            return recording
         finally:
             self.close()
+
+    def _note(self) -> None:
+        print(f"note: {self.failure}; the run simulates its Cartesian side live", file=sys.stderr, flush=True)
+        return None
+
+    def summary(self) -> dict:
+        """Where the run's Cartesian side came from: ``{"source": "parallel", ...}`` (replayed from the
+        worker's recording) or ``{"source": "live", "reason": ...}`` (the worker failed)."""
+        if self._delivered:
+            return {"source": "parallel", "detail": "recorded by the worker process and replayed"}
+        return {"source": "live", "reason": self.failure or "the recording was not collected"}
 
     def close(self) -> None:
         """Stop the worker (at once, whether or not it finished)."""

@@ -1,0 +1,213 @@
+"""Each hypothesis of the run certificate (diagrams/run/certificate.py, docs/certificate.md) on a
+synthetic run that violates exactly that one, and a run that satisfies all four.
+
+The run is one joint (a unit-inertia double integrator sampled at T, gravity 0), built here sample by
+sample from chosen signals: the lumped disturbance F(k) = Gamma w(k) + e(k) with w(k+1) = Wf w(k) +
+delta(k) (Wf != I), the observer's estimate w_hat(k), the torque u(k) = -Kfb xi(k) - w_hat(k) (plus a
+kick where a test wants one), and xi(k+1) = Phi xi + Gamma u + F. So every number the check reports
+(entry sample, max |e|, max |w|, max |delta|, V, |Cz xi|) has an independent value here: the
+signals the run was built from, V from P1, P2 by numpy. The "design" carries what ``check_run``
+reads (P1, P2, Wf, Uf, Gamma, K3, lam, mu_w, mu_d, wbar, dbar, ebar, Cz, bound): its numbers are
+chosen, not solved (the LMI's own certificate is tests/test_lmi*.py's subject).
+"""
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+from diagrams.results.metrics import JointLog
+from diagrams.run.calibration import measured_bounds
+from diagrams.run.certificate import check_run
+
+T = 0.01
+N_SAMPLES = 400
+PHI = np.array([[1.0, T], [0.0, 1.0]])
+GAMMA = np.array([[0.5 * T * T], [T]])
+WF = np.array([[0.9]])                        # not the identity: delta(k) = w(k+1) - 0.9 w(k)
+# the unit vector orthogonal to range(Gamma): where the unmatched part e lives
+E_DIRECTION = np.array([T, -0.5 * T * T]) / np.hypot(T, 0.5 * T * T)
+
+
+def _feedback() -> np.ndarray:
+    """A stabilising state feedback of the double integrator (SciPy's DARE, Q = diag(1e4, 1e2), R = 1)."""
+    Q, R = np.diag([1e4, 1e2]), np.eye(1)
+    P = scipy.linalg.solve_discrete_are(PHI, GAMMA, Q, R)
+    return np.linalg.solve(R + GAMMA.T @ P @ GAMMA, GAMMA.T @ P @ PHI)
+
+
+KFB = _feedback()
+A_CL = PHI - GAMMA @ KFB
+
+
+def make_design(ebar: float = 1e-4, scale: float = 2.0, K3: np.ndarray | None = None) -> SimpleNamespace:
+    """E = {xi' P1 xi + w~' P2 w~ <= 1}: P1 the closed loop's Lyapunov matrix (A' P A - P = -I) over
+    ``scale``; wbar 0.5, dbar 0.1 N m; lam 0.9, mu_w = 0.08 / wbar^2, mu_d = 0.01 / dbar^2 (budget
+    margin 0.01); bound = sqrt(lambda_max(Cz P1^-1 Cz')) for Cz = [1 0] (docs/certificate.md)."""
+    P1 = scipy.linalg.solve_discrete_lyapunov(A_CL.T, np.eye(2)) / scale
+    P2 = np.array([[1.0]])
+    Cz = np.array([[1.0, 0.0]])
+    wbar, dbar = 0.5, 0.1
+    return SimpleNamespace(P1=P1, P2=P2, Wf=WF, Uf=GAMMA, Gamma=GAMMA, Phi=PHI,
+                           K3=np.zeros((1, 2)) if K3 is None else K3, lam=0.9, mu_w=0.08 / wbar ** 2,
+                           mu_d=0.01 / dbar ** 2, wbar=wbar, dbar=dbar, ebar=ebar, Cz=Cz,
+                           bound=float(np.sqrt(np.max(np.linalg.eigvalsh(Cz @ np.linalg.inv(P1) @ Cz.T)))))
+
+
+MODEL = SimpleNamespace(Phi=PHI, Gamma=GAMMA, gravity_torque=lambda q: np.zeros(1))
+
+
+def synthetic_run(xi0=(0.0, 0.0), w0: float = 0.1, delta=None, e: float = 1e-5, w_error: float = 0.0,
+                  kick: tuple[int, float] | None = None):
+    """(log, reference, t, signals) of the run of the module docstring: N_SAMPLES rows, the last
+    torque row a repeat (as ``held_rows`` logs it). ``delta(k)`` (default 0.02 sin(0.05 k)) drives
+    w(k+1) = Wf w(k) + delta(k); e(k) = ``e`` along E_DIRECTION; w_hat = w + ``w_error``; ``kick``
+    (k, u) adds u [N m] to the torque of sample k."""
+    n = N_SAMPLES
+    k = np.arange(n)
+    delta = 0.02 * np.sin(0.05 * k) if delta is None else np.broadcast_to(delta, (n,)).astype(float)
+    w = np.empty(n)
+    w[0] = w0
+    for i in range(n - 1):
+        w[i + 1] = WF[0, 0] * w[i] + delta[i]
+    w_hat = w + w_error
+    xi = np.zeros((n, 2))
+    xi[0] = xi0
+    u = np.zeros(n)
+    for i in range(n - 1):
+        u[i] = float(-(KFB @ xi[i])[0]) - w_hat[i] + (kick[1] if kick is not None and kick[0] == i else 0.0)
+        F = GAMMA[:, 0] * w[i] + e * E_DIRECTION
+        xi[i + 1] = PHI @ xi[i] + GAMMA[:, 0] * u[i] + F
+    u[-1] = u[-2]
+    log = JointLog(q=xi[:, :1], v=xi[:, 1:], torque=u[:, None], disturbance_estimate=w_hat[:, None] @ GAMMA.T,
+                   saturation=np.zeros((n, 1)), interaction=np.zeros((n, 1)))
+    K = n - 2                                   # transitions the check sees (the last torque is a repeat)
+    signals = SimpleNamespace(xi=xi[:K], w=w[:K], w_hat=w_hat[:K], delta=w[1:K] - WF[0, 0] * w[:K - 1], e=e, K=K)
+    return log, np.zeros((n, 2)), k * T, signals
+
+
+def levels(signals, design) -> np.ndarray:
+    """V(k) = xi' P1 xi + w~' P2 w~ with numpy, w~ = w_hat - w."""
+    xi, w_tilde = signals.xi, (signals.w_hat - signals.w)[:, None]
+    return np.einsum("ki,ij,kj->k", xi, design.P1, xi) + np.einsum("ki,ij,kj->k", w_tilde, design.P2, w_tilde)
+
+
+def letters(record: dict) -> list[str]:
+    return [reason[:3] for reason in record["reasons"]]
+
+
+def test_a_run_that_satisfies_every_hypothesis_is_certified_with_the_run_s_own_numbers():
+    design = make_design()
+    log, reference, t, s = synthetic_run(xi0=(0.001, 0.0))
+    record = check_run(log, reference, t, MODEL, design)
+    V = levels(s, design)
+    assert np.max(V) <= 1.0 and V[0] <= 1.0                            # the premise: inside E throughout
+    assert record["reasons"] == []
+    assert record["initial_state_in_ellipsoid"] is True and record["entry_sample"] == 0
+    # the reported numbers are the signals the run was built from (tolerance: the residual F of the
+    # log is a difference of O(1e-2) rows, round-off ~1e-15 relative to |xi| ~ 1e-3)
+    assert record["initial_level"] == pytest.approx(V[0], rel=1e-9)
+    assert record["max_level_after_entry"] == pytest.approx(np.max(V), rel=1e-9)
+    assert record["unmatched_F_max"] == pytest.approx(s.e, rel=1e-6)
+    assert record["wbar_run"] == pytest.approx(np.max(np.abs(s.w)), rel=1e-9)
+    assert record["dbar_run"] == pytest.approx(np.max(np.abs(s.delta)), rel=1e-6)
+    assert record["max_error_after_entry"] == pytest.approx(np.max(np.abs(s.xi[:, 0])), rel=1e-9)
+    assert record["unmatched_check"].startswith("design input")
+
+
+def test_delta_is_w_next_minus_wf_w_in_the_certificate_and_in_the_calibration():
+    """One equation: the calibration's measured dbar and the certificate's are both max |w(k+1) - Wf w(k)|;
+    with Wf = 0.9 the plain difference w(k+1) - w(k) (what the calibration used) is another number."""
+    design = make_design()
+    log, reference, t, s = synthetic_run(xi0=(0.001, 0.0), w0=0.4)
+    record = check_run(log, reference, t, MODEL, design)
+    measured = measured_bounds(log, MODEL, design.Wf)
+    expected = np.max(np.abs(s.delta))
+    plain = np.max(np.abs(np.diff(s.w)))
+    assert abs(plain - expected) > 0.01                                    # the premise: the two differ here
+    assert record["dbar_run"] == pytest.approx(expected, rel=1e-6)
+    assert measured["dbar_measured"] == pytest.approx(expected, rel=1e-6)
+    assert measured["wbar_measured"] == pytest.approx(record["wbar_run"], rel=1e-12)
+    assert measured["ebar_measured"] == pytest.approx(record["unmatched_F_max"], rel=1e-12)
+
+
+def test_a_start_outside_the_ellipsoid_is_claimed_only_from_the_entry_sample():
+    """(a) V(0) > 1 and the state enters later: certified from the entry sample, nothing before it."""
+    design = make_design()
+    log, reference, t, s = synthetic_run(xi0=(0.3, 0.0))
+    V = levels(s, design)
+    entry = int(np.flatnonzero(V <= 1.0)[0])
+    assert V[0] > 1.0 and entry > 0 and np.max(V[entry:]) <= 1.0          # the premise
+    record = check_run(log, reference, t, MODEL, design)
+    assert record["initial_state_in_ellipsoid"] is False
+    assert record["initial_level"] == pytest.approx(V[0], rel=1e-9)
+    assert record["entry_sample"] == entry and record["entry_time_s"] == pytest.approx(entry * T, abs=1e-12)
+    assert record["reasons"] == []
+    assert np.max(np.abs(s.xi[:entry, 0])) > design.bound                  # outside the bound before entry
+
+
+def test_a_state_that_never_enters_the_ellipsoid_is_not_certified_by_a():
+    """(a) V(k) > 1 at every sample (the observer error w~ stays large): reason (a) alone, with min V."""
+    design = make_design()
+    log, reference, t, s = synthetic_run(xi0=(0.001, 0.0), w_error=1.5)
+    V = levels(s, design)
+    assert np.min(V) > 1.0                                                   # the premise
+    record = check_run(log, reference, t, MODEL, design)
+    assert record["entry_sample"] is None and record["initial_state_in_ellipsoid"] is False
+    assert letters(record) == ["(a)"]
+    assert f"{np.min(V):.4g}" in record["reasons"][0]
+
+
+def test_an_unmatched_part_beyond_ebar_and_the_slack_fails_b():
+    """(b) max |e| above the design's ebar, and its Pbar-level (through K3 e) above the step slack: the
+    state itself stays inside E and the bound, w and delta inside theirs."""
+    K3 = np.array([[1e4, 0.0]])
+    design = make_design(ebar=1e-6, K3=K3)
+    e = 1e-5
+    log, reference, t, s = synthetic_run(xi0=(0.001, 0.0), e=e)
+    V = levels(s, design)
+    level = float(np.sqrt(e ** 2 * E_DIRECTION @ design.P1 @ E_DIRECTION + (K3 @ E_DIRECTION * e)[0] ** 2 * design.P2[0, 0]))
+    slack = 1.0 - np.sqrt(design.lam)                    # the largest the per-step slack can be (w = delta = 0)
+    assert np.max(V) <= 1.0 and e > design.ebar and level > slack             # the premise
+    record = check_run(log, reference, t, MODEL, design)
+    assert letters(record) == ["(b)"]
+    assert record["unmatched_F_max"] == pytest.approx(e, rel=1e-6)
+    assert record["unmatched_level_max"] == pytest.approx(level, rel=1e-6)
+    assert record["unmatched_check"] == "failed" and record["min_step_slack"] < 0
+
+
+def test_the_same_unmatched_part_without_the_k3_path_passes_b_by_the_step_condition():
+    """The contrast of the test above: ebar 0 (no e input), K3 = 0, so |(e, -K3 e)|_Pbar is tiny and
+    (b) holds by the fraction of the design's slack."""
+    design = make_design(ebar=0.0)
+    log, reference, t, _ = synthetic_run(xi0=(0.001, 0.0), e=1e-5)
+    record = check_run(log, reference, t, MODEL, design)
+    assert record["reasons"] == [] and record["unmatched_check"].startswith("below the stated fraction")
+
+
+def test_a_disturbance_beyond_wbar_after_entry_fails_c():
+    """(c) |w| reaches 0.9 > wbar = 0.5 (cancelled by the observer: the state stays inside E)."""
+    design = make_design()
+    log, reference, t, s = synthetic_run(xi0=(0.001, 0.0), w0=0.0, delta=0.09)
+    V = levels(s, design)
+    assert np.max(V) <= 1.0 and np.max(np.abs(s.w)) > design.wbar and np.max(np.abs(s.delta)) <= design.dbar
+    record = check_run(log, reference, t, MODEL, design)
+    assert letters(record) == ["(c)"]
+    assert record["wbar_after_entry"] == pytest.approx(np.max(np.abs(s.w)), rel=1e-9)
+
+
+def test_a_run_that_leaves_the_ellipsoid_after_entry_fails_d():
+    """(d) a torque kick at sample 200 (not a disturbance: F, w, delta, e unchanged) throws the state
+    out of E and beyond the bound after it had entered at sample 0."""
+    design = make_design()
+    log, reference, t, s = synthetic_run(xi0=(0.001, 0.0), kick=(200, 2000.0))
+    V = levels(s, design)
+    assert V[0] <= 1.0 and np.max(V) > 1.0                                    # the premise
+    record = check_run(log, reference, t, MODEL, design)
+    assert letters(record) == ["(d)"]
+    assert record["entry_sample"] == 0
+    assert record["max_level_after_entry"] == pytest.approx(np.max(V), rel=1e-9)
+    assert record["max_error_after_entry"] == pytest.approx(np.max(np.abs(s.xi[:, 0])), rel=1e-9)
+    assert record["max_error_after_entry"] > design.bound
