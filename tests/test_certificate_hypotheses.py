@@ -18,8 +18,11 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from diagrams.results.metrics import JointLog
-from diagrams.run.calibration import measured_bounds
+from systems.lmi import LmiInfeasibleError
+
+from diagrams.config import DobConfig, ScenarioConfig
+from diagrams.results.metrics import FullResult, JointLog
+from diagrams.run.calibration import CalibrationTarget, measured_bounds, run_calibrated
 from diagrams.run.certificate import check_run
 
 T = 0.01
@@ -42,14 +45,14 @@ KFB = _feedback()
 A_CL = PHI - GAMMA @ KFB
 
 
-def make_design(ebar: float = 1e-4, scale: float = 2.0, K3: np.ndarray | None = None) -> SimpleNamespace:
+def make_design(ebar: float = 1e-4, scale: float = 2.0, K3: np.ndarray | None = None, wbar: float = 0.5,
+                dbar: float = 0.1) -> SimpleNamespace:
     """E = {xi' P1 xi + w~' P2 w~ <= 1}: P1 the closed loop's Lyapunov matrix (A' P A - P = -I) over
     ``scale``; wbar 0.5, dbar 0.1 N m; lam 0.9, mu_w = 0.08 / wbar^2, mu_d = 0.01 / dbar^2 (budget
     margin 0.01); bound = sqrt(lambda_max(Cz P1^-1 Cz')) for Cz = [1 0] (docs/certificate.md)."""
     P1 = scipy.linalg.solve_discrete_lyapunov(A_CL.T, np.eye(2)) / scale
     P2 = np.array([[1.0]])
     Cz = np.array([[1.0, 0.0]])
-    wbar, dbar = 0.5, 0.1
     return SimpleNamespace(P1=P1, P2=P2, Wf=WF, Uf=GAMMA, Gamma=GAMMA, Phi=PHI,
                            K3=np.zeros((1, 2)) if K3 is None else K3, lam=0.9, mu_w=0.08 / wbar ** 2,
                            mu_d=0.01 / dbar ** 2, wbar=wbar, dbar=dbar, ebar=ebar, Cz=Cz,
@@ -211,3 +214,81 @@ def test_a_run_that_leaves_the_ellipsoid_after_entry_fails_d():
     assert record["max_level_after_entry"] == pytest.approx(np.max(V), rel=1e-9)
     assert record["max_error_after_entry"] == pytest.approx(np.max(np.abs(s.xi[:, 0])), rel=1e-9)
     assert record["max_error_after_entry"] > design.bound
+
+
+# ----------------------------------------------------------------------------------------------
+# the calibration loop (diagrams/run/calibration.py) driven by a fake target on synthetic runs
+# ----------------------------------------------------------------------------------------------
+CALIBRATION = ScenarioConfig(duration=4.0, dob=DobConfig(margin=1.25, wbar_floor=0.0, dbar_floor=0.0))
+
+
+def fake_target(runs: dict, feasible_up_to: float) -> tuple[CalibrationTarget, list]:
+    """A :class:`CalibrationTarget` whose episodes are ``synthetic_run(**runs[kind])`` (kind "pd",
+    "dob_0", "dob_1", ..., "certified", in call order) and whose design is :func:`make_design` at the
+    requested bounds, infeasible (``LmiInfeasibleError``) when wbar > ``feasible_up_to``. Returns the
+    target and the list of the designs it made."""
+    made, dob_calls = [], []
+
+    def run_once(config, design, controllers, include_lqr, quiet, duration=None, label="", recording=None):
+        if controllers == ("pd",):
+            kind = "pd"
+        elif label.startswith("calibration"):
+            kind = f"dob_{len(dob_calls)}"
+            dob_calls.append(label)
+        else:
+            kind = "certified"
+        log, reference, t, _ = synthetic_run(**runs[kind])
+        name = "pd" if kind == "pd" else "dob"
+        return FullResult(config=config, cartesian=SimpleNamespace(t=t), reference=reference, loops={name: log},
+                          design=design, model=MODEL, wall_s=0.0)
+
+    def design(wbar, dbar, ebar):
+        if wbar > feasible_up_to:
+            raise LmiInfeasibleError(f"wbar: infeasible above {feasible_up_to} (fake)")
+        made.append(make_design(ebar=ebar, wbar=wbar, dbar=dbar))
+        return made[-1]
+
+    return CalibrationTarget(MODEL, run_once, design), made
+
+
+QUIET = dict(xi0=(0.001, 0.0))
+
+
+def test_an_infeasible_redesign_keeps_the_first_design_and_reports_its_bounds_ebar_included():
+    """PD run: max |w| 0.3, |e| 1e-5 -> design at wbar 0.375, ebar 1.25e-5. The DOB run measures
+    |w| 0.45 and |e| 3e-5 (beyond both) -> redesign at 0.5625 / 3.75e-5, infeasible above wbar 0.4 at
+    every candidate: the run keeps the first design, and the reported bounds are that design's."""
+    runs = {"pd": dict(w0=0.3, e=1e-5, **QUIET), "dob_0": dict(w0=0.45, e=3e-5, **QUIET),
+            "certified": dict(w0=0.3, e=1e-5, **QUIET)}
+    target, made = fake_target(runs, feasible_up_to=0.4)
+    result = run_calibrated(CALIBRATION, target, include_lqr=False)
+    first = made[0]
+    assert len(made) == 1 and result.design is first
+    assert first.wbar == pytest.approx(1.25 * 0.3) and first.ebar == pytest.approx(1.25 * 1e-5, rel=1e-6)
+    calibration = result.calibration
+    assert (calibration["wbar"], calibration["dbar"], calibration["ebar"]) == (first.wbar, first.dbar, first.ebar)
+    runs_made = [step["run"] for step in calibration["iterations"]]
+    assert runs_made == ["pd_calibration", "dob_calibration_0", "infeasible_1"]
+    infeasible = calibration["iterations"][-1]
+    assert infeasible["infeasible_ebar"] == pytest.approx(1.25 * 3e-5, rel=1e-6)     # what was tried
+    assert "infeasible" in calibration["calibration_warning"]
+    # the calibration's DOB run exceeded the kept design: its flag says so, and so does the summary
+    assert calibration["iterations"][1]["measured_within_design"] is False
+    assert calibration["measured_within_design"] is False
+
+
+def test_the_calibration_verdict_is_not_overwritten_by_the_certified_run():
+    """The DOB calibration run stays within the design (flag True); the certified run then meets a
+    disturbance beyond wbar: (c) fails on it. The calibration keeps its own True, the certified run's
+    result is reported apart (certified_run_within_design False)."""
+    runs = {"pd": dict(w0=0.3, e=1e-5, **QUIET), "dob_0": dict(w0=0.35, e=1e-5, **QUIET),
+            "certified": dict(w0=0.9, e=1e-5, **QUIET)}
+    target, made = fake_target(runs, feasible_up_to=10.0)
+    result = run_calibrated(CALIBRATION, target, include_lqr=False)
+    calibration = result.calibration
+    assert [step["run"] for step in calibration["iterations"]] == ["pd_calibration", "dob_calibration_0"]
+    assert calibration["iterations"][1]["measured_within_design"] is True
+    assert calibration["measured_within_design"] is True
+    assert calibration["certified_run_within_design"] is False
+    assert result.metrics["certified"] is False
+    assert [reason[:3] for reason in result.metrics["certificate_reasons"]] == ["(c)"]
