@@ -10,6 +10,8 @@ from diagrams.run.contact_run import FIGURES, reproduce_contact
 from systems.contact_learning import ContactConfig
 from systems.impedance import LearnerDivergedError
 
+from scipy_oracles import contact_oracle_gain
+
 CSV_COLUMNS = ("t, Ce_x, Ke_x, Ce_y, Ke_y, x_x, x_y, sigma_x, sigma_y, xr_x, xr_y, fe_x, fe_y, fe_measured_x, "
                "fe_measured_y, K1_x, K2_x, K1_y, K2_y, K1_oracle_x, K2_oracle_x, K1_oracle_y, K2_oracle_y, e1, e2")
 # design bounds given (no PD calibration run: keeps the test short)
@@ -39,9 +41,43 @@ def test_short_contact_run_learns_the_oracle_policy(short_run):
         entry = metrics["contact"][axis]
         assert entry["max_reference_step_m"] <= 0.003
         assert entry["cost_ratio_vs_oracle"] == pytest.approx(1.0, abs=0.01)
-        # the tip presses into the environment near the oracle's set point compromise
-        assert 0.04 < table[-1, column[f"x_{axis}"]] < 0.055
+        # the tip presses into the environment at the cost's compromise, derived here from the CSV's
+        # sigma, Ke and the scenario's S, R: at rest (fe = -Ke x) S (x - sigma)^2 + R Ke^2 x^2 is least at
+        # x_static = S sigma / (S + R Ke^2); the discounted optimum's fixed point (independent scipy
+        # oracle of tests/scipy_oracles.py) x_fp = K2 sigma / (1 - K1) sits below it (moving costs force
+        # through Ce). The mean over the last 2 s (200 samples of 2.3 mm RMS exploration motion: standard
+        # error ~0.16 mm uncorrelated) must be within 0.5 mm (3 standard errors) of x_fp, and x_fp
+        # within 1 mm of x_static (measured: x_static 48.45 mm, x_fp 47.88 mm, means 48.02 / 47.87 mm)
+        x = table[-200:, column[f"x_{axis}"]]
+        sigma, Ke, Ce = (table[-1, column[f"{name}_{axis}"]] for name in ("sigma", "Ke", "Ce"))
+        learner = SHORT.learner
+        x_static = learner.S * sigma / (learner.S + learner.R * Ke ** 2)
+        K1, K2 = contact_oracle_gain(Ce, Ke, SHORT.T, learner.S, learner.R, learner.gamma,
+                                     SHORT.exosystem.Wd_matrix, SHORT.exosystem.Ud_matrix)
+        x_fp = K2 * sigma / (1.0 - K1)
+        assert abs(np.mean(x) - x_fp) < 0.5e-3, (np.mean(x), x_fp)
+        assert 0.0 < x_static - x_fp < 1e-3, (x_static, x_fp)
     assert not metrics["joint"]["saturation_after_1s"]
+
+
+def test_logged_oracle_gains_equal_an_independent_scipy_oracle(short_run):
+    """The oracle columns of contact.csv against the sampled-contact LQR with its cross term built
+    in tests/scipy_oracles.py from Ce, Ke (the CSV's), T, S, R, gamma (scipy's DARE with s=N).
+    Tolerance 1e-8 relative: the CSV's 10 significant digits on Ce, Ke and the gains (measured
+    5.5e-10); the production solver clips its reduced weight by 1e-12 (gain change ~1e-12)."""
+    out, _ = short_run
+    with open(out / "contact.csv", encoding="utf-8") as handle:
+        rows = list(csv.reader(handle))
+    column = {name: i for i, name in enumerate(rows[0])}
+    table = np.array(rows[1:], dtype=float)
+    learner, exosystem = SHORT.learner, SHORT.exosystem
+    for k in (0, 1, 100, 399, 600, len(table) - 1):
+        for axis in ("x", "y"):
+            Ce, Ke = table[k, column[f"Ce_{axis}"]], table[k, column[f"Ke_{axis}"]]
+            expected = contact_oracle_gain(Ce, Ke, SHORT.T, learner.S, learner.R, learner.gamma,
+                                           exosystem.Wd_matrix, exosystem.Ud_matrix)
+            logged = table[k, [column[f"K1_oracle_{axis}"], column[f"K2_oracle_{axis}"]]]
+            np.testing.assert_allclose(logged, expected, rtol=1e-8, atol=0, err_msg=f"k={k} {axis}")
 
 
 def test_short_contact_run_writes_every_file_and_the_cost_settings(short_run):
@@ -60,26 +96,41 @@ def test_short_contact_run_writes_every_file_and_the_cost_settings(short_run):
 CERTIFICATE_FIELDS = ("certified", "bounds_source", "initial_state_in_ellipsoid", "entry_time_s", "unmatched_F_max")
 
 
-def _assert_verdict_has_reasons(joint: dict) -> None:
-    """The certificate fields of the cascade, and a reason (with numbers) for every 'not certified'."""
+def _assert_certified(joint: dict, table: np.ndarray | None = None, column: dict | None = None) -> dict:
+    """The verdict these runs must have: certified, every hypothesis met with the record's own
+    numbers, and (with the run's contact.csv) the largest |e| = |q - q_r| from the entry sample on,
+    recomputed from the CSV's e1, e2 columns, equal to the record's and inside the certified bound
+    (tolerance 1e-8 relative: the CSV's 10 significant digits)."""
     for key in CERTIFICATE_FIELDS:
         assert key in joint, key
-    assert isinstance(joint["certified"], bool)
-    if joint["certified"]:
-        assert "certificate_reasons" not in joint
-        record = joint["certificate"]
-        assert record["max_error_after_entry"] <= joint["certified_bound"]
-        assert record["max_level_after_entry"] <= 1.0
-    else:
-        reasons = joint["certificate_reasons"]
-        assert reasons and all(isinstance(r, str) and any(c.isdigit() for c in r) for r in reasons)
-        assert joint["certified_bound"] is None
+    record = joint["certificate"]
+    assert joint["certified"] is True and record["reasons"] == [], joint.get("certificate_reasons")
+    assert "certificate_reasons" not in joint
+    assert joint["initial_state_in_ellipsoid"] is True and record["entry_sample"] == 0
+    assert record["initial_level"] <= record["max_level_after_entry"] <= 1.0                  # (a), (d)
+    assert record["wbar_after_entry"] <= record["wbar_design"]                                 # (c)
+    assert record["dbar_after_entry"] <= record["dbar_design"]
+    assert record["max_error_after_entry"] <= joint["certified_bound"]                         # (d)
+    if table is not None:
+        K = len(table) - 2                                  # the transitions the check sees
+        error = np.hypot(table[:K, column["e1"]], table[:K, column["e2"]])
+        assert np.max(error[record["entry_sample"]:]) == pytest.approx(record["max_error_after_entry"], rel=1e-8)
+    return record
 
 
 def test_short_contact_run_checks_the_certificate_hypotheses(short_run):
     out, metrics = short_run
     joint = json.loads((out / "metrics.json").read_text())["joint"]
-    _assert_verdict_has_reasons(joint)
+    with open(out / "contact.csv", encoding="utf-8") as handle:
+        rows = list(csv.reader(handle))
+    record = _assert_certified(joint, np.array(rows[1:], dtype=float), {name: i for i, name in enumerate(rows[0])})
+    # bounds given, so the design has no e input (ebar 0): (b) holds by the per-step condition with
+    # the run's own |w|, |delta| (measured: min slack 0.046, max |e| 1.3e-5; the 0.5 x slack fraction,
+    # 3.2e-6, is below the unmatched Pbar-level 4.0e-4)
+    assert record["ebar_design"] == 0.0
+    assert record["unmatched_check"] == "per-step condition with the run's own |w|, |delta|"
+    assert record["unmatched_level_max"] > record["unmatched_fraction_allowed"] * record["unmatched_tolerance"]
+    assert record["min_step_slack"] > 0.0
     assert joint["bounds_source"].startswith("a-priori")
     assert joint["calibration"]["source"] == "config" and joint["calibration"]["iterations"] == []
     # the check used the configured bounds, and (a) agrees with the recorded level V(0)
@@ -94,7 +145,10 @@ def test_calibrated_contact_run_measures_the_bounds_on_another_episode(tmp_path)
     metrics = reproduce_contact(config, tmp_path, quiet=True,
                                 contact=ContactConfig(warmup_steps=100, include_oracle=False, exploration_seed=4))
     joint = metrics["joint"]
-    _assert_verdict_has_reasons(joint)
+    record = _assert_certified(joint)
+    # the calibrated design takes e as its own input: (b) by max |e| <= ebar (measured 1.9e-5 <= 2.0e-5)
+    assert record["unmatched_check"] == "design input: max |e| <= ebar"
+    assert 0.0 < record["unmatched_F_max"] <= record["ebar_design"]
     calibration = joint["calibration"]
     assert calibration["source"] == "calibration"
     assert calibration["calibration_episode"] == {"contact_exploration_seed": 5}

@@ -1,5 +1,5 @@
-"""Joint loops on a recording of their Cartesian side (diagrams.run.replay) give the live run's logs bit
-for bit; the calibration loop and the Monte-Carlo paper-DOB baseline use it without moving a number."""
+"""Joint loops on a recording of their Cartesian side (diagrams.run.replay) give the live run's logs to
+integrator round-off; the calibration loop and the Monte-Carlo paper-DOB baseline use it without moving a number."""
 import dataclasses
 import io
 import contextlib
@@ -18,6 +18,7 @@ from diagrams.errors import SimulationDiverged
 from diagrams.run.simulate import run_scenario_diagram
 from diagrams.run.replay import run_full_once
 from diagrams.run.calibration import run_full
+import diagrams.run.calibration as calibration
 from systems.impedance import LearnerDivergedError
 from systems.arm import UnreachableError
 
@@ -25,15 +26,41 @@ from systems.arm import UnreachableError
 FAULTY = ScenarioConfig(duration=6.0, faults=FaultConfig(force_noise_std=0.05, force_dropout_probability=0.2, seed=3,
                                                          payload_mass=0.2, payload_time=3.0))
 JOINT_FIELDS = ("q", "v", "torque", "disturbance_estimate", "saturation", "interaction")
+# A replay integrates the same inputs over the same steps as the live run: the only legitimate
+# difference is round-off, far below what the integrator itself accepts (RK3, accuracy 1e-6, max
+# step T). Tolerance per signal: 1e-9 x (1 + max |signal|), i.e. 1000x below the integrator's
+# accuracy (measured difference: 0). A replay one sample off moves q by |v| T ~ 1e-4 rad, the torque
+# by ~1e-2 N m: far above it.
+REPLAY_TOLERANCE = 1e-9
+# discrete computations (Cartesian side, metrics) repeated in another process or on a recording:
+# float64 round-off of the same operations, 1e-12 relative (measured difference: 0)
+ROUND_OFF = 1e-12
 
 
-def assert_same_loops(live, replay):
+def assert_same_loops(live, replay, tolerance: float = REPLAY_TOLERANCE):
     assert set(live.loops) == set(replay.loops)
     for name, log in live.loops.items():
         for field in JOINT_FIELDS:
             a, b = getattr(log, field), getattr(replay.loops[name], field)
-            assert a.shape == b.shape and a.dtype == b.dtype, (name, field)
-            assert np.array_equal(a, b), (name, field, float(np.max(np.abs(a - b))))   # bit for bit
+            assert a.shape == b.shape, (name, field)
+            scale = 1.0 + float(np.max(np.abs(a)))
+            np.testing.assert_allclose(b, a, rtol=0, atol=tolerance * scale, err_msg=f"{name} {field}")
+
+
+def assert_close(a, b, rel: float = ROUND_OFF, path: str = "") -> None:
+    """Nested dicts / lists of numbers equal to ``rel`` relative (strings, None, booleans exactly)."""
+    if isinstance(a, dict):
+        assert isinstance(b, dict) and set(a) == set(b), (path, set(a) ^ set(b))
+        for key in a:
+            assert_close(a[key], b[key], rel, f"{path}.{key}")
+    elif isinstance(a, (list, tuple)):
+        assert isinstance(b, (list, tuple)) and len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b)):
+            assert_close(x, y, rel, f"{path}[{i}]")
+    elif isinstance(a, (bool, str, type(None))) or isinstance(b, (bool, str, type(None))):
+        assert a == b, (path, a, b)
+    else:
+        assert b == pytest.approx(a, rel=rel, abs=rel), (path, a, b)
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +91,9 @@ def test_zero_order_hold_source_gives_sample_k_at_break_k_and_after_it():
         for time, label in ((t[k], "at"), (t[k] + 0.5 * T, "after")):
             context.SetTime(time)
             value = np.concatenate([port.Eval(context) for port in ports])
-            assert np.array_equal(value, expected[k]), (k, label)
+            # a degree-0 piece returns its stored sample (no arithmetic): round-off at most; the
+            # neighbouring samples are independent normals, O(1) away
+            np.testing.assert_allclose(value, expected[k], rtol=0, atol=ROUND_OFF, err_msg=f"{k} {label}")
 
 
 def test_replay_sample_times_are_the_recorded_doubles(design_and_model):
@@ -77,26 +106,42 @@ def test_replay_sample_times_are_the_recorded_doubles(design_and_model):
     log = LogVectorOutput(source.GetOutputPort("reference"), builder, config.T)
     context, _ = run_scenario_diagram(builder.Build(), config, config.duration, "times")
     logged = log.FindLog(context)
-    assert np.array_equal(logged.sample_times(), recording.t)
-    assert np.array_equal(logged.data().T, recording.reference)
+    # the times to 1e-9 T (a shifted event would be T off), the samples to round-off
+    np.testing.assert_allclose(logged.sample_times(), recording.t, rtol=0, atol=1e-9 * config.T)
+    np.testing.assert_allclose(logged.data().T, recording.reference, rtol=0, atol=ROUND_OFF)
 
 
-def test_replayed_joint_logs_equal_the_live_run_bit_for_bit(live, design_and_model):
+def test_replayed_joint_logs_equal_the_live_run_to_integrator_round_off(live, design_and_model):
     design, model = design_and_model
     recording = record_cartesian(FAULTY, include_lqr=True)
-    # the recording alone equals what the live run logged (sample times, signals, Cartesian logs)
+    # the recording alone equals what the live run logged (sample times, signals, Cartesian logs):
+    # discrete signals, equal to round-off
     for name in ("t", "reference", "next_reference", "interaction_force"):
-        assert np.array_equal(getattr(recording, name), getattr(live.recording, name)), name
-    assert np.array_equal(recording.cartesian.learned.gain, live.cartesian.learned.gain)
+        np.testing.assert_allclose(getattr(recording, name), getattr(live.recording, name), rtol=ROUND_OFF,
+                                   atol=ROUND_OFF, err_msg=name)
+    np.testing.assert_allclose(recording.cartesian.learned.gain, live.cartesian.learned.gain, rtol=ROUND_OFF,
+                               atol=ROUND_OFF)
     # next_reference(k) is what the DOB controllers read at kT: the IK of x(k+1), i.e. reference(k+1) here
     assert np.allclose(recording.next_reference[:-1], recording.reference[1:], atol=1e-12)
     replay = replay_once(FAULTY, design, model, recording, ("dob", "no_dob", "pd"), include_lqr=True)
     assert_same_loops(live, replay)
-    assert np.array_equal(replay.reference, live.reference)
-    assert replay.metrics == live.metrics
-    assert replay.cartesian.metrics == live.cartesian.metrics
-    # the payload event fired in both (the tip mass changes the motion after t = 3 s)
-    assert FAULTY.faults.payload_time < FAULTY.duration
+    np.testing.assert_allclose(replay.reference, live.reference, rtol=0, atol=ROUND_OFF)
+    assert_close(live.metrics, replay.metrics)
+    assert_close(live.cartesian.metrics, replay.cartesian.metrics)
+
+
+def test_the_replay_runs_the_payload_event(live, design_and_model):
+    """The payload (0.2 kg at the tip from t = 3 s) is a joint-side event the replay keeps live: the
+    same recording replayed without it matches the live run up to t = 3 s and leaves it after
+    (its gravity, 0.2 kg x 9.81 m/s^2 ~ 2 N at the tip, moves every loop's q by far more than round-off)."""
+    design, model = design_and_model
+    no_payload = dataclasses.replace(FAULTY, faults=dataclasses.replace(FAULTY.faults, payload_mass=0.0))
+    replay = replay_once(no_payload, design, model, live.recording, ("dob", "no_dob", "pd"), include_lqr=True)
+    k_payload = int(round(FAULTY.faults.payload_time / FAULTY.T))
+    for name in ("dob", "no_dob", "pd"):
+        a, b = live.loops[name].q, replay.loops[name].q
+        np.testing.assert_allclose(b[:k_payload + 1], a[:k_payload + 1], rtol=0, atol=REPLAY_TOLERANCE * 10)
+        assert np.max(np.abs(b[k_payload + 1:] - a[k_payload + 1:])) > 1e-4, name
 
 
 def test_replay_of_one_loop_equals_that_loop_alone_live(design_and_model):
@@ -116,8 +161,8 @@ def test_calibration_on_one_recording_equals_the_live_calibration():
         replayed = run_calibrated(config, target, quiet=False)
     lines = stream.getvalue().splitlines()
     live = run_calibrated(config, dataclasses.replace(target, record=None))
-    assert replayed.calibration == live.calibration          # every measured bound and design, exactly
-    assert replayed.metrics == live.metrics
+    assert_close(live.calibration, replayed.calibration)   # every measured bound and design, to round-off
+    assert_close(live.metrics, replayed.metrics)
     assert_same_loops(live, replayed)
     labels = {line.split("]")[0] + "]" for line in lines}
     assert sum(label == "[calibration episode (Cartesian, recorded)]" for label in labels) == 1
@@ -185,28 +230,57 @@ def test_parallel_recording_gives_the_live_run(monkeypatch):
     config = ScenarioConfig(duration=4.0)
     live = run_full(config)
     parallel = run_full(config, parallel=True)
-    assert parallel.calibration == live.calibration and parallel.metrics == live.metrics
+    assert parallel.metrics.pop("recording")["source"] == "parallel" and "recording" not in live.metrics
+    assert_close(live.calibration, parallel.calibration)
+    assert_close(live.metrics, parallel.metrics)
     assert_same_loops(live, parallel)
     for loop in ("learned", "lqr"):
         a, b = getattr(live.cartesian, loop), getattr(parallel.cartesian, loop)
         for field in ("position", "force", "gain", "cost_to_go"):
-            assert np.array_equal(getattr(a, field), getattr(b, field)), (loop, field)
-    assert parallel.cartesian.metrics == live.cartesian.metrics
+            np.testing.assert_allclose(getattr(b, field), getattr(a, field), rtol=ROUND_OFF, atol=ROUND_OFF,
+                                       err_msg=f"{loop} {field}")
+    assert_close(live.cartesian.metrics, parallel.cartesian.metrics)
+
+
+def _raising_recording(replay):
+    """A ParallelRecording whose worker raises: record_cartesian(None) fails in the spawned process
+    (AttributeError: None has no ``duration``), and the exception comes back through the pool."""
+
+    class Raising(replay.ParallelRecording):
+        def __init__(self, config, include_lqr=True):
+            super().__init__(None, include_lqr)
+
+    return Raising
+
+
+def test_a_worker_that_raises_falls_back_with_a_note_naming_the_exception(capsys):
+    import diagrams.run.replay as replay
+
+    worker = _raising_recording(replay)(ScenarioConfig(duration=1.0))
+    assert worker.result() is None
+    err = capsys.readouterr().err
+    notes = [line for line in err.splitlines() if line.startswith("note:")]
+    assert len(notes) == 1 and "AttributeError" in notes[0] and "live" in notes[0], err
+    summary = worker.summary()
+    assert summary["source"] == "live" and summary["reason"].startswith("the parallel recording worker failed: "
+                                                                        "AttributeError")
+    assert worker._pool is None                                   # the worker is closed
 
 
 def test_parallel_recording_falls_back_to_the_live_run_when_the_worker_fails(monkeypatch):
     import diagrams.run.replay as replay
 
-    class Broken(replay.ParallelRecording):
-        def __init__(self, config, include_lqr=True):
-            self._pool = self._pending = None         # as if the worker could not start
-
-    monkeypatch.setattr(replay, "ParallelRecording", Broken)
+    # run_full reads the name from diagrams.run.calibration (its import)
+    monkeypatch.setattr(calibration, "ParallelRecording", _raising_recording(replay))
     config = ScenarioConfig(duration=3.0)
     stream = io.StringIO()
     with contextlib.redirect_stderr(stream):
         result = run_full(config, quiet=False, parallel=True)
-    assert "[full scenario]" in {line.split("]")[0] + "]" for line in stream.getvalue().splitlines()}
+    lines = stream.getvalue().splitlines()
+    assert "[full scenario]" in {line.split("]")[0] + "]" for line in lines}     # the certified run is live
+    assert any(line.startswith("note: ") and "AttributeError" in line for line in lines)
+    recording = result.metrics["recording"]
+    assert recording["source"] == "live" and "AttributeError" in recording["reason"]
     assert_same_loops(run_full(config), result)
 
 
@@ -224,7 +298,7 @@ def test_parallel_recording_is_stopped_when_the_calibration_fails(monkeypatch):
             super().__init__(config, include_lqr)
             made.append(self)
 
-    monkeypatch.setattr(replay, "ParallelRecording", Tracked)
+    monkeypatch.setattr(calibration, "ParallelRecording", Tracked)
     config = dataclasses.replace(ScenarioConfig(duration=200.0),
                                  dob=dataclasses.replace(ScenarioConfig().dob, tau_max=0.01, wbar=1.0, dbar=0.58))
     with pytest.raises(LmiInfeasibleError):

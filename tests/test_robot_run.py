@@ -12,6 +12,7 @@ import json
 import numpy as np
 import pytest
 
+from scipy_oracles import cartesian_lqr_gain
 from tests.test_robot import needs_panda
 
 
@@ -40,14 +41,24 @@ def _sector_certificate_min_eig(d: dict) -> float:
     return float(np.linalg.eigvalsh(L / np.outer(scale, scale))[0])
 
 
-@needs_panda
-def test_short_panda_run_writes_seven_joints_three_axes_and_a_sector_certificate(tmp_path):
+# wbar, dbar [N m]: dob.margin 1.25 x the lumped disturbance the 130 s PD run of the calibration
+# episode measured (6.83 and 0.316 N m, docs/robots.md); given so the test skips the calibration runs
+PANDA_BOUNDS = {"wbar": 1.25 * 6.83, "dbar": 1.25 * 0.316}
+
+
+@pytest.fixture(scope="module")
+def panda_run(tmp_path_factory):
+    """One short Panda run (6 s, bounds given) and its output directory, shared by the tests below."""
     from diagrams.run.robot_run import reproduce_robot, robot_scenario
 
-    # wbar, dbar: 1.25 x the lumped disturbance the 130 s PD run of the calibration episode measured
-    # (6.83 and 0.316 N m, docs/robots.md); given here so the test skips the calibration runs
-    config = robot_scenario("panda", duration=6.0, overrides={"dob": {"wbar": 8.53, "dbar": 0.395}})
-    sections = reproduce_robot(config, tmp_path, quiet=True, meshcat=True)
+    out = tmp_path_factory.mktemp("panda")
+    config = robot_scenario("panda", duration=6.0, overrides={"dob": dict(PANDA_BOUNDS)})
+    return config, out, reproduce_robot(config, out, quiet=True, meshcat=True)
+
+
+@needs_panda
+def test_short_panda_run_writes_seven_joints_three_axes_and_a_sector_certificate(panda_run):
+    config, tmp_path, sections = panda_run
     html = (tmp_path / "animation.html").read_text()
     assert len(html) > 1_000_000 and "<script src=\"http" not in html   # the Panda's meshes are embedded
     with open(tmp_path / "joint.csv") as handle:
@@ -72,11 +83,40 @@ def test_short_panda_run_writes_seven_joints_three_axes_and_a_sector_certificate
     record = joint["certificate"]
     assert record["reasons"] == [] and joint["certified"] is True
     assert record["entry_sample"] is not None and record["max_level_after_entry"] <= 1.0
-    assert record["wbar_after_entry"] <= 8.53 and record["dbar_after_entry"] <= 0.395
+    # (c) against the bounds the exported design was solved for, which are the configured ones
+    assert (design["wbar"], design["dbar"]) == pytest.approx((config.dob.wbar, config.dob.dbar), rel=1e-12)
+    assert record["wbar_design"] == design["wbar"] and record["dbar_design"] == design["dbar"]
+    assert record["wbar_after_entry"] <= design["wbar"] and record["dbar_after_entry"] <= design["dbar"]
     assert record["max_error_after_entry"] <= design["bound"]
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["robot"]["n_joints"] == 7 and metrics["lmi"]["certificate"] == "sector"
     assert set(metrics["cartesian"]) == {"x", "y", "z"}
+
+
+@needs_panda
+def test_panda_lqr_gain_equals_an_independent_discounted_dare_per_axis(panda_run):
+    """The LQR twin's logged gain (cartesian.csv, L*_lqr_<axis>) at a few samples against SciPy's DARE
+    of (sqrt(gamma) A, sqrt(gamma) B) built in tests/scipy_oracles.py from the logged Ce, Ke and the
+    run's T, gamma, S, R (metrics.json). Tolerance 1e-8 relative: the CSV's 10 significant digits on
+    Ce, Ke and the gain (the production closed form agrees with a DARE to 1e-10, test_speed_invariance)."""
+    config, out, _ = panda_run
+    settings = json.loads((out / "metrics.json").read_text())["config"]
+    T, learner = settings["T"], settings["learner"]
+    with open(out / "cartesian.csv") as handle:
+        rows = list(csv.reader(handle))
+    column = {name: i for i, name in enumerate(rows[0])}
+    table = np.array(rows[1:], dtype=float)
+    eta_size = 1 + config.exosystem.m
+    checked = 0
+    for k in (0, 1, 250, len(table) // 2, len(table) - 1):
+        for axis in ("x", "y", "z"):
+            Ce, Ke = table[k, column[f"Ce_{axis}"]], table[k, column[f"Ke_{axis}"]]
+            expected = cartesian_lqr_gain(Ce, Ke, T, learner["S"], learner["R"], learner["gamma"],
+                                          config.exosystem.Wd_matrix, config.exosystem.Ud_matrix)
+            logged = table[k, [column[f"L{j + 1}_lqr_{axis}"] for j in range(eta_size)]]
+            np.testing.assert_allclose(logged, expected, rtol=1e-8, atol=0, err_msg=f"k={k} {axis}")
+            checked += 1
+    assert checked == 15
 
 
 @needs_panda

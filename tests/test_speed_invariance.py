@@ -3,7 +3,8 @@
 - Cartesian loop: the learned loop and its LQR twin are re-simulated here as a plain recursion
   (environment eq. 1, exosystem eq. 7, the library's AxisLearner / ExplorationScheduler /
   ExplorationSignal math called directly, the LQR gain from scipy's DARE) and compared with the
-  diagram's logs sample by sample (1e-12; the learned loop agrees bit for bit).
+  diagram's logs sample by sample (1e-12 absolute: float64 round-off of the same recursion; the
+  learned loop's statistics amplify last-bit differences, so this is tight, measured 0).
 - Joint loop: the fused, fast DobController torques are recomputed from the logged inputs with the
   readable reference law ``DobLaw.step``.
 - The closed-form LQR of the impedance block equals Drake's DARE (``discounted_lqr_gain``).
@@ -83,11 +84,9 @@ def test_cartesian_loops_equal_independent_recursion():
     expected = recompute_cartesian(config, len(result.t))
     for kind, log in (("learned", result.learned), ("lqr", result.lqr)):
         for name in ("position", "force", "gain"):
+            # 1e-12: round-off of the same float64 operations (no integrator on the Cartesian side)
             np.testing.assert_allclose(getattr(log, name), expected[kind][name], rtol=0, atol=1e-12,
                                        err_msg=f"{kind} {name}")
-    # the learned loop is bit-identical (the learner's statistics amplify last-bit differences)
-    assert np.array_equal(result.learned.gain, expected["learned"]["gain"])
-    assert np.array_equal(result.learned.position, expected["learned"]["position"])
 
 
 def test_dob_torques_equal_reference_law():

@@ -9,7 +9,7 @@ of the scenario: the same configuration with exploration seed ``seed + CALIBRATI
 0. the Cartesian side of that episode (learner, reference, IK: nothing of it reads the joint loops)
    is simulated once and recorded when the target can replay it (``CalibrationTarget.record``:
    the two-link arm, ``diagrams.run.replay``); the runs below replay that recording (the same joint
-   logs as a live run, bit for bit);
+   logs as a live run, to integrator round-off);
 1. a PD run of that episode measures w(k) = pinv(Gamma) F(k), its change per sample and the
    unmatched part e(k) of F; the design uses ``margin`` x the measured maxima (wbar, dbar floored);
 2. a DOB-only run of that episode with the design measures them again (the disturbance depends on
@@ -300,9 +300,11 @@ def run_full(config, controllers=None, include_lqr: bool = True, quiet: bool = T
 
     ``parallel``: record this scenario's Cartesian side in a second process while the calibration
     runs here (:class:`diagrams.run.replay.ParallelRecording`), then replay it; the logs are those of
-    the live run bit for bit (tests/test_replay.py). For a machine with a core to spare (the
+    the live run to integrator round-off (tests/test_replay.py). For a machine with a core to spare (the
     paper's main job); a pool of scenario workers should leave it off. The worker is a spawned
-    process: a calling script needs the ``if __name__ == "__main__":`` guard."""
+    process: a calling script needs the ``if __name__ == "__main__":`` guard. ``metrics["recording"]``
+    says where the certified run's Cartesian side came from (``"parallel"``, or ``"live"`` with the
+    reason: the worker's exception, also printed as a ``note:`` line)."""
     if config.dob.preset == "paper":
         return _paper_preset_run(config, controllers, include_lqr, quiet, recording)
     worker = None

@@ -19,7 +19,8 @@ breaks are the loggers' own sample times, then the same force paths and loops as
 break t_k is sample k (the segment [t_k, t_(k+1)) starts there; one break after the last sample
 holds it at the final time), and the replay's events happen at the same doubles t_k (Drake computes
 a periodic event's time from its index), so the plants, controllers and loggers see exactly the
-values of the live run: the joint logs are equal bit for bit (tests/test_replay.py).
+values of the live run: the joint logs equal the live run's to integrator round-off (tests/test_replay.py:
+1e-9 x (1 + max |signal|); measured: identical).
 
 Contact mode (the force depends on the arm) and the URDF robots stay on their live diagrams.
 """
