@@ -1,4 +1,20 @@
-"""Matplotlib figures of simulation results (PNG), one function per figure of the paper."""
+"""Matplotlib figures of simulation results (PNG), one function per figure of the paper.
+
+Conventions (every figure, every mode, any number of joints / axes; tests/test_figures.py):
+
+- the reference curve (LQR twin, oracle, joint reference q_r) is drawn *thin and dashed, in black,
+  on top* (:data:`REFERENCE_STYLE`) of the learned / controlled curve, which is solid, coloured and
+  wider: where they coincide both stay visible (the dashes show the colour between them); where
+  they coincide everywhere, a difference panel (log scale) shows what the eye cannot;
+- one legend per figure (:func:`save_with_legend`: the distinct labels of all panels, under the
+  panels), not one per panel;
+- every y axis has a unit in brackets (``[-]`` for ratios), the bottom row ``t [s]``;
+- log axes only draw positive values (zeros are left out, not floored to a tick at 0); no symlog;
+- a certified bound is drawn on every panel where the joint error is drawn (``gid="bound"``).
+
+Each function saves the PNG at ``path`` and returns the (closed) ``matplotlib.figure.Figure``, so
+that its properties can be checked.
+"""
 from __future__ import annotations
 
 from pathlib import Path
@@ -8,181 +24,223 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
 
 from diagrams.results.metrics import AXIS_NAMES, CartesianResult  # noqa: E402
 from diagrams.results.metrics import gain_relative_error
 
+REFERENCE_STYLE = dict(color="k", ls=(0, (4, 3)), lw=0.9, zorder=4)   # thin, dashed, on top
+LEARNED_STYLE = dict(color="C0", lw=1.6, zorder=3)                    # wider, solid, under the dashes
+DESIRED_STYLE = dict(color="C3", ls=(0, (1, 1.5)), lw=1.3, zorder=5)  # set point x_d: dotted red
+PER_SAMPLE_STYLE = dict(color="C0", lw=0.4, alpha=0.3, zorder=2)      # raw samples under the means
+BOUND_STYLE = dict(color="r", ls="--", lw=1.2, zorder=10, gid="bound")
+MEASURED_AFTER_S = 5.0   # errors are measured after this time [s] (diagrams.results.metrics)
 
-# Every figure draws the reference curve (LQR twin, desired trajectory, joint reference) as a thick
-# light-grey band underneath and the learned / controlled curve thin and coloured on top, so that
-# both stay visible where they coincide; where they coincide everywhere, a difference panel shows
-# what the eye cannot. Legends sit outside the data, to the right of each row.
-REFERENCE_STYLE = dict(color="0.65", lw=3.0, solid_capstyle="butt", zorder=1)
-DESIRED_STYLE = dict(color="k", ls="--", lw=1.0, zorder=4)
 
-
-def _save(fig, path: str | Path) -> Path:
+def save_with_legend(fig: Figure, path: str | Path, ncol: int = 3) -> Figure:
+    """Grid on every panel, one legend for the whole figure (the distinct labels of all panels,
+    in drawing order, under the panels), save ``path`` (PNG, 120 dpi), close, return ``fig``."""
+    handles, labels = [], []
+    for ax in fig.get_axes():
+        ax.grid(alpha=0.3, which="major")
+        legend = ax.get_legend()
+        if legend is not None:
+            legend.remove()
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            if label not in labels and not label.startswith("_"):
+                handles.append(handle)
+                labels.append(label)
     fig.tight_layout()
+    if handles:
+        fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=min(ncol, len(handles)),
+                   fontsize=8, frameon=False)
     fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
-    return Path(path)
+    return fig
 
 
-def _legend_outside(ax, **kwargs) -> None:
-    """Legend to the right of ``ax``, outside the data."""
-    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, fontsize=8, **kwargs)
+def positive(values: np.ndarray) -> np.ndarray:
+    """``values`` with the entries <= 0 (or not finite) replaced by NaN: what a log axis can draw."""
+    values = np.asarray(values, float)
+    return np.where(np.isfinite(values) & (values > 0), values, np.nan)
 
 
-def _save_grid(fig, axes, path: str | Path) -> Path:
-    """Grid on every panel, one legend per row (outside the data, right of the last panel), save."""
-    for row in axes:
-        for ax in row:
-            ax.grid(alpha=0.3)
-        _legend_outside(row[-1])
-    return _save(fig, path)
-
-
-def _moving_mean(values: np.ndarray, T: float, seconds: float = 1.0) -> np.ndarray:
-    """Centred moving mean over ``seconds``; near the ends, the mean of the samples that exist."""
+def moving_mean(values: np.ndarray, T: float, seconds: float = 1.0) -> np.ndarray:
+    """Centred moving mean over ``seconds`` [s] of samples ``T`` [s] apart; near the ends, the mean
+    of the samples that exist. ``values``: (N,)."""
     window = max(min(int(round(seconds / T)), len(values)), 1)   # runs shorter than the window
     kernel = np.ones(window)
     return np.convolve(values, kernel, mode="same") / np.convolve(np.ones(len(values)), kernel, mode="same")
 
 
-def fig3_impedance_gain(result: CartesianResult, path: str | Path) -> Path:
-    """Fig. 3: learned Lbar = [L1, L2] (on top) against the frozen-time LQR gain, both axes."""
+_moving_mean = moving_mean   # the old private name
+
+
+def log_difference(ax, t: np.ndarray, difference: np.ndarray, T: float, color: str, label: str) -> None:
+    """|difference| per sample (faint) and its 1 s RMS (solid) on a log scale, zeros left out; a
+    difference that is 0 at every sample is written in the panel (no legend entry without a line)."""
+    magnitude = np.abs(np.asarray(difference, float))
+    if not np.any(magnitude > 0):
+        ax.text(0.5, 0.5, f"{label} = 0 at every sample", transform=ax.transAxes, ha="center", va="center",
+                fontsize=9, color=color)
+        return
+    ax.set_yscale("log")
+    ax.plot(t, positive(magnitude), color=color, lw=0.4, alpha=0.35, zorder=2)
+    ax.plot(t, positive(np.sqrt(moving_mean(magnitude ** 2, T))), color=color, lw=1.2, zorder=3,
+            label=f"{label} (1 s RMS; faint: per sample)")
+
+
+def _subplots(rows: int, cols: int, width: float, height: float):
+    """A grid of ``rows`` x ``cols`` panels sharing t, each ``width`` x ``height`` inches."""
+    return plt.subplots(rows, cols, figsize=(width * cols, height * rows), sharex=True, squeeze=False)
+
+
+def fig3_impedance_gain(result: CartesianResult, path: str | Path) -> Figure:
+    """Fig. 3: learned Lbar = [L1, L2] [N/m] (fe = -Lbar eta, eta = [x; sigma] in m) against the
+    frozen-time LQR gain (dashed, on top), and the relative gain error per axis (log)."""
     n_axes = result.learned.position.shape[1]
     eta_size = result.learned.gain.shape[2]
-    fig, axes = plt.subplots(eta_size, n_axes, figsize=(6.5 * n_axes, 2.6 * eta_size), sharex=True, squeeze=False)
+    fig, axes = _subplots(eta_size + (result.lqr is not None), n_axes, 6.5, 2.4)
     for a in range(n_axes):
         for j in range(eta_size):
             ax = axes[j][a]
+            ax.plot(result.t, result.learned.gain[:, a, j], **LEARNED_STYLE, label="Q-learning")
             if result.lqr is not None:
                 ax.plot(result.t, result.lqr.gain[:, a, j], **REFERENCE_STYLE, label="LQR (knows Ae, Be)")
-            ax.plot(result.t, result.learned.gain[:, a, j], color="C0", lw=0.9, zorder=3, label="Q-learning")
-            ax.set_ylabel(f"$L_{j + 1}$ ({AXIS_NAMES[a]} axis)")
-            ax.grid(alpha=0.3)
+            ax.set_ylabel(f"$L_{j + 1}$ ({AXIS_NAMES[a]}) [N/m]")
+        if result.lqr is not None:
+            ax = axes[eta_size][a]
+            ax.semilogy(result.t, positive(gain_relative_error(result)[:, a]), color="C3", lw=0.8,
+                        label="$|L - L^*| / |L^*|$ (Q-learning vs LQR)")
+            ax.set_ylabel("gain error [-]")
         axes[0][a].set_title(f"Impedance gain, {AXIS_NAMES[a]} axis")
         axes[-1][a].set_xlabel("t [s]")
-    for j in range(eta_size):
-        _legend_outside(axes[j][-1])
-    return _save(fig, path)
+    return save_with_legend(fig, path)
 
 
-def fig4_interaction_force(result: CartesianResult, path: str | Path) -> Path:
-    """Fig. 4: interaction force fe, the environment position x against x_d, and the difference of
-    the learned and LQR positions (the two loops coincide to the eye)."""
-    n_axes = result.learned.position.shape[1]
-    fig, axes = plt.subplots(3, n_axes, figsize=(6.5 * n_axes, 8.0), sharex=True, squeeze=False)
-    Ud = result.config.exosystem.Ud_matrix[0]
+def _cartesian_rows(axes, result: CartesianResult, a: int) -> None:
+    """Force and position rows of :func:`fig4_interaction_force` for axis ``a``: per sample
+    (faint), 1 s means of Q-learning (solid) and LQR (dashed, on top), the set point."""
     T = result.config.T
-    for a in range(n_axes):
-        ax = axes[0][a]
-        ax.plot(result.t, result.learned.force[:, a], color="C0", lw=0.4, alpha=0.3,
-                label="Q-learning, per sample (with exploration)")
+    Ud = result.config.exosystem.Ud_matrix[0]
+    for row, (signal, name, unit) in enumerate((("force", "$f_e$", "N"), ("position", "x", "m"))):
+        ax, learned = axes[row][a], getattr(result.learned, signal)[:, a]
+        ax.plot(result.t, learned, **PER_SAMPLE_STYLE, label="Q-learning, per sample (with exploration)")
+        ax.plot(result.t, moving_mean(learned, T), **LEARNED_STYLE, label="Q-learning, 1 s mean")
         if result.lqr is not None:
-            ax.plot(result.t, _moving_mean(result.lqr.force[:, a], T), **REFERENCE_STYLE, label="LQR, 1 s mean")
-        ax.plot(result.t, _moving_mean(result.learned.force[:, a], T), color="C0", lw=1.0, zorder=3,
-                label="Q-learning, 1 s mean")
-        ax.set_ylabel(f"$f_e$ [N] ({AXIS_NAMES[a]})")
-        ax.set_title(f"Interaction force and position, {AXIS_NAMES[a]} axis")
-        ax = axes[1][a]
-        ax.plot(result.t, result.learned.position[:, a], color="C0", lw=0.4, alpha=0.3,
-                label="x (Q-learning), per sample")
-        if result.lqr is not None:
-            ax.plot(result.t, _moving_mean(result.lqr.position[:, a], T), **REFERENCE_STYLE, label="x (LQR), 1 s mean")
-        ax.plot(result.t, _moving_mean(result.learned.position[:, a], T), color="C0", lw=1.0, zorder=3,
-                label="x (Q-learning), 1 s mean")
-        ax.plot(result.t, result.sigma[:, a, :] @ Ud, **DESIRED_STYLE, label="$x_d = U_d\\sigma$")
-        ax.set_ylabel(f"x [m] ({AXIS_NAMES[a]})")
-        ax = axes[2][a]
-        if result.lqr is not None:   # the loops coincide to the eye: their difference, log scale
-            difference = np.abs(result.learned.position[:, a] - result.lqr.position[:, a])
-            ax.semilogy(result.t, np.maximum(difference, 1e-9), color="C1", lw=0.4, alpha=0.5, label="per sample")
-            ax.semilogy(result.t, np.maximum(np.sqrt(_moving_mean(difference ** 2, T)), 1e-9), color="C3", lw=1.2,
-                        label="1 s RMS")
-        ax.set_ylabel("|x(Q-learning) - x(LQR)| [m]")
-        ax.set_xlabel("t [s]")
-    return _save_grid(fig, axes, path)
+            ax.plot(result.t, moving_mean(getattr(result.lqr, signal)[:, a], T), **REFERENCE_STYLE,
+                    label="LQR, 1 s mean")
+        if signal == "position":
+            ax.plot(result.t, result.sigma[:, a, :] @ Ud, **DESIRED_STYLE, label="set point $x_d = U_d\\sigma$")
+        ax.set_ylabel(f"{name} ({AXIS_NAMES[a]}) [{unit}]")
 
 
-def fig5_cost_to_go(result: CartesianResult, path: str | Path) -> Path:
-    """Fig. 5: cost-to-go estimate z'Hz of the learner (on top) and eta'P eta of the LQR twin, and
-    their relative difference (log scale: it spans decades)."""
+def fig4_interaction_force(result: CartesianResult, path: str | Path) -> Figure:
+    """Fig. 4: interaction force fe [N], environment position x [m] against x_d, and the difference
+    of the learned and LQR positions (the two loops coincide to the eye; log)."""
     n_axes = result.learned.position.shape[1]
-    rows = 2 if result.lqr is not None else 1
-    fig, axes = plt.subplots(rows, n_axes, figsize=(6.5 * n_axes, 3.2 * rows), sharex=True, squeeze=False)
+    fig, axes = _subplots(2 + (result.lqr is not None), n_axes, 6.5, 2.7)
+    for a in range(n_axes):
+        _cartesian_rows(axes, result, a)
+        axes[0][a].set_title(f"Interaction force and position, {AXIS_NAMES[a]} axis")
+        if result.lqr is not None:
+            log_difference(axes[2][a], result.t, result.learned.position[:, a] - result.lqr.position[:, a],
+                           result.config.T, "C1", "|x(Q-learning) - x(LQR)|")
+            axes[2][a].set_ylabel("|x difference| [m]")
+        axes[-1][a].set_xlabel("t [s]")
+    return save_with_legend(fig, path)
+
+
+def fig5_cost_to_go(result: CartesianResult, path: str | Path) -> Figure:
+    """Fig. 5: cost-to-go estimate z'Hz of the learner and eta'P eta of the LQR twin (dashed, on
+    top) [m^2: S = 1 weighs (x - x_d)^2 in m^2, R = 0.2 m^2/N^2 weighs fe^2], log scale, and their
+    relative difference (log: it spans decades)."""
+    n_axes = result.learned.position.shape[1]
+    fig, axes = _subplots(1 + (result.lqr is not None), n_axes, 6.5, 3.0)
     for a in range(n_axes):
         ax = axes[0][a]
+        ax.semilogy(result.t, positive(result.learned.cost_to_go[:, a]), **LEARNED_STYLE,
+                    label="Q-learning $z^T H z$")
         if result.lqr is not None:
-            ax.plot(result.t, result.lqr.cost_to_go[:, a], **REFERENCE_STYLE, label="LQR $\\eta^T P \\eta$")
-        ax.plot(result.t, result.learned.cost_to_go[:, a], color="C0", lw=0.8, zorder=3, label="Q-learning $z^T H z$")
-        ax.set_yscale("symlog", linthresh=1e-4)
-        ax.set_ylabel(f"cost-to-go ({AXIS_NAMES[a]} axis)")
+            ax.semilogy(result.t, positive(result.lqr.cost_to_go[:, a]), **REFERENCE_STYLE, label="LQR $\\eta^T P \\eta$")
+        ax.set_ylabel(f"cost-to-go ({AXIS_NAMES[a]}) [m$^2$]")
         ax.set_title(f"Cost-to-go, {AXIS_NAMES[a]} axis")
         if result.lqr is not None:
             lqr = result.lqr.cost_to_go[:, a]
             relative = np.abs(result.learned.cost_to_go[:, a] - lqr) / np.maximum(np.abs(lqr), 1e-12)
-            axes[1][a].semilogy(result.t, np.maximum(relative, 1e-8), color="C1", lw=0.6, label="|learned - LQR| / LQR")
-            axes[1][a].set_ylabel("relative difference")
+            axes[1][a].semilogy(result.t, positive(relative), color="C1", lw=0.6, label="|learned - LQR| / LQR")
+            axes[1][a].set_ylabel("relative difference [-]")
         axes[-1][a].set_xlabel("t [s]")
-    return _save_grid(fig, axes, path)
+    return save_with_legend(fig, path)
 
 
-def gain_error_figure(result: CartesianResult, path: str | Path) -> Path:
-    """Relative gain error |L - L*| / |L*| (log scale), one panel per axis (the axes' errors are
-    alike and would hide each other), with the environment damping on the right axis."""
+def gain_error_figure(result: CartesianResult, path: str | Path) -> Figure:
+    """Relative gain error |L - L*| / |L*| [-] (log), one panel per axis (the axes' errors are alike
+    and would hide each other), with the environment damping Ce [N s/m] on the right axis."""
     error = gain_relative_error(result)
     n_axes = error.shape[1]
-    fig, axes = plt.subplots(n_axes, 1, figsize=(9, 2.8 * n_axes), sharex=True, squeeze=False)
+    fig, axes = _subplots(n_axes, 1, 9.0, 2.8)
     for a in range(n_axes):
         ax = axes[a][0]
-        ax.semilogy(result.t, np.maximum(error[:, a], 1e-8), color=f"C{a}", lw=0.6, label=f"{AXIS_NAMES[a]} axis")
+        ax.semilogy(result.t, positive(error[:, a]), color=f"C{a}", lw=0.6, label=f"$|L - L^*| / |L^*|$, {AXIS_NAMES[a]} axis")
         ax.axhline(0.01, color="k", ls=":", lw=1, label="1 %")
-        ax.set_ylabel(f"$|L - L^*| / |L^*|$ ({AXIS_NAMES[a]})")
+        ax.set_ylabel(f"gain error ({AXIS_NAMES[a]}) [-]")
         ax2 = ax.twinx()
         ax2.plot(result.t, result.learned.Ce[:, a], color="gray", lw=0.8, alpha=0.6, label="$C_e$ (right axis)")
         ax2.set_ylabel("$C_e$ [N s/m]", color="gray")
-        handles = ax.get_legend_handles_labels()[0] + ax2.get_legend_handles_labels()[0]
-        ax.legend(handles=handles, loc="lower left", bbox_to_anchor=(0.0, 1.02), ncol=len(handles), fontsize=8,
-                  borderaxespad=0.0)
-        ax.grid(alpha=0.3)
     axes[-1][0].set_xlabel("t [s]")
-    return _save(fig, path)
+    return save_with_legend(fig, path)
 
 
-def fig6_joint_positions(result, path: str | Path) -> Path:
-    """Fig. 6: joint angles q of the DOB loop (on top) against the virtual reference q_r (their
-    difference is Fig. 7)."""
+def _draw_bound(ax, result, signed: bool) -> None:
+    """The design's bound on |e| [rad] (eq. 61) as a dashed red line, and -bound when ``signed``
+    (|e_j| <= |e|, so it bounds each joint's error too); nothing when the design has none."""
+    bound = getattr(getattr(result, "design", None), "bound", None)
+    if bound is None:
+        return
+    certified = result.metrics.get("certified", True)
+    label = "certified bound on |e|" if certified else "design bound on |e| (not certified: bounds exceeded)"
+    ax.axhline(bound, **BOUND_STYLE, label=label)
+    if signed:
+        ax.axhline(-bound, **BOUND_STYLE)
+
+
+def fig6_joint_positions(result, path: str | Path) -> Figure:
+    """Fig. 6: joint angles q [rad] of the DOB loop (solid) and the virtual reference q_r (dashed, on
+    top), one panel per joint, and |q - q_r| [rad] (log) with the bound (per loop: Fig. 7)."""
     t = result.cartesian.t
     n = result.reference.shape[1] // 2
     log = result.loops["dob"]
-    fig, axes = plt.subplots(n, 1, figsize=(9, 2.6 * n), sharex=True, squeeze=False)
+    fig, axes = _subplots(n + 1, 1, 9.0, 2.0 if n > 3 else 2.5)
     for j in range(n):
         ax = axes[j][0]
-        ax.plot(t, result.reference[:, j], **REFERENCE_STYLE, label=f"$q_{{r{j + 1}}}$ (reference)")
-        ax.plot(t, log.q[:, j], color="C0", lw=0.7, zorder=3, label=f"$q_{j + 1}$ (DOB)")
-        ax.set_ylabel(f"$q_{j + 1}$ [rad]")
-        ax.grid(alpha=0.3)
-        _legend_outside(ax)
+        ax.plot(t, log.q[:, j], **LEARNED_STYLE, label="$q_j$ (bounded DOB)")
+        ax.plot(t, result.reference[:, j], **REFERENCE_STYLE, label="$q_{rj}$ (virtual reference)")
+        ax.set_ylabel(f"$q_{{{j + 1}}}$ [rad]")
+    ax = axes[n][0]
+    ax.semilogy(t, positive(np.linalg.norm(log.q - result.reference[:, :n], axis=1)), color="C0", lw=0.7,
+                label="$|q - q_r|$ (bounded DOB)")
+    _draw_bound(ax, result, signed=False)
+    ax.set_ylabel("$|q - q_r|$ [rad]")
     axes[0][0].set_title("Joint positions: bounded DOB tracking the learned virtual reference (errors: Fig. 7)")
     axes[-1][0].set_xlabel("t [s]")
-    return _save(fig, path)
+    return save_with_legend(fig, path)
 
 
 JOINT_LOOPS = (   # drawn in this order: the largest errors first, the DOB on top
-    ("pd", "PD + nominal gravity", dict(color="C2", lw=0.6)),
-    ("no_dob", "same controller, DOB off", dict(color="C1", lw=0.6)),
-    ("dob", "bounded DOB", dict(color="C0", lw=0.6)),
+    ("pd", "PD + nominal gravity", dict(color="C2", lw=0.7)),
+    ("no_dob", "same controller, DOB off", dict(color="C1", lw=0.7)),
+    ("dob", "bounded DOB", dict(color="C0", lw=0.9)),
 )
 
 
-def fig7_joint_errors(result, path: str | Path) -> Path:
-    """Fig. 7: joint tracking errors e = q - q_r of the DOB loop and the baselines, and |e| (log
-    scale) with the certified bound and the 5 s mark after which errors are measured."""
+def fig7_joint_errors(result, path: str | Path) -> Figure:
+    """Fig. 7: joint tracking errors e_j = q_j - q_rj [rad] of the DOB loop and the baselines, and |e|
+    [rad] (log), with the design's bound on every panel and the 5 s mark after which errors are
+    measured."""
     t = result.cartesian.t
     n = result.reference.shape[1] // 2
-    fig, axes = plt.subplots(n + 1, 1, figsize=(9, 2.5 * (n + 1)), sharex=True, squeeze=False)
+    fig, axes = _subplots(n + 1, 1, 9.0, 2.0 if n > 3 else 2.5)
     known = {name for name, _, _ in JOINT_LOOPS}
     loops = [entry for entry in JOINT_LOOPS if entry[0] in result.loops]
     loops += [(name, name, {}) for name in result.loops if name not in known]
@@ -190,18 +248,15 @@ def fig7_joint_errors(result, path: str | Path) -> Path:
         error = result.loops[name].q - result.reference[:, :n]
         for j in range(n):
             axes[j][0].plot(t, error[:, j], zorder=2 + z, label=label, **style)
-        axes[n][0].semilogy(t, np.maximum(np.linalg.norm(error, axis=1), 1e-9), zorder=2 + z, label=label, **style)
+        axes[n][0].semilogy(t, positive(np.linalg.norm(error, axis=1)), zorder=2 + z, label=label, **style)
     for j in range(n):
-        axes[j][0].set_ylabel(f"$e_{j + 1}$ [rad]")
-    if getattr(result.design, "bound", None) is not None:
-        certified = result.metrics.get("certified", True)
-        axes[n][0].axhline(result.design.bound, color="r", ls="--", lw=1.2, zorder=10,
-                           label="certified bound" if certified else "design bound (not certified: bounds exceeded)")
+        axes[j][0].set_ylabel(f"$e_{{{j + 1}}}$ [rad]")
+        _draw_bound(axes[j][0], result, signed=True)
+    _draw_bound(axes[n][0], result, signed=False)
     for ax in axes[:, 0]:
-        ax.axvline(5.0, color="k", ls=":", lw=1, zorder=10, label="t = 5 s: errors measured after this")
-        ax.grid(alpha=0.3)
-        _legend_outside(ax)
+        ax.axvline(MEASURED_AFTER_S, color="k", ls=":", lw=1, zorder=10,
+                   label=f"t = {MEASURED_AFTER_S:g} s: errors measured after this")
     axes[n][0].set_ylabel("|e| [rad]")
     axes[n][0].set_xlabel("t [s]")
     axes[0][0].set_title("Joint tracking errors")
-    return _save(fig, path)
+    return save_with_legend(fig, path)
