@@ -7,7 +7,8 @@ raises :class:`~diagrams.config.ConfigError` instead of printing the usage), val
 ``error: <file or option>: <field>: <expected ..., got ...>`` on stderr and returns exit code 2
 (``--debug``: the traceback instead).
 
-Scenario options (``--config``, ``--duration``, ``--seed``, ``--method``) are declared once in
+Scenario options (``--config`` FILE: JSON, or YAML for ``.yaml`` / ``.yml`` (Drake's scenario-file
+convention; :func:`diagrams.config.read_config_file`), ``--duration``, ``--seed``, ``--method``) are declared once in
 :data:`SCENARIO_OPTIONS` as :class:`ScenarioOption` (flag -> dotted config field); a script adds
 them with :func:`add_scenario_options` and gets the checked ``ScenarioConfig`` from
 :func:`scenario_from_args`. A new scenario option is one more entry, e.g.
@@ -24,7 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from diagrams.config import ConfigError, ScenarioConfig, config_from_dict, read_json
+from diagrams.config import ConfigError, ScenarioConfig, config_from_dict, read_config_file
 
 __all__ = ["ArgumentParser", "ConfigError", "ScenarioOption", "SCENARIO_OPTIONS", "add_scenario_options",
            "scenario_from_args", "output_directory", "output_file", "make_output_directory", "run", "positive_float",
@@ -120,7 +121,8 @@ SCENARIO_OPTIONS: tuple[ScenarioOption, ...] = (
 
 
 def add_scenario_options(parser: argparse.ArgumentParser, options: Sequence[ScenarioOption] = SCENARIO_OPTIONS,
-                         *, config_help: str = "JSON file of scenario fields, nested by block (see README)") -> None:
+                         *, config_help: str = "JSON or YAML (.yaml/.yml) file of scenario fields, nested by block "
+                                                "(see README)") -> None:
     """Add ``--config FILE`` and one option per :class:`ScenarioOption` (default: not given)."""
     parser.add_argument("--config", default=None, metavar="FILE", help=config_help)
     for option in options:
@@ -139,7 +141,7 @@ def scenario_from_args(args: argparse.Namespace, options: Sequence[ScenarioOptio
     option. Raises :class:`ConfigError` naming the file (or the option) and the field."""
     config = cls() if base is None else base
     if getattr(args, "config", None):
-        config = config_from_dict(cls, read_json(args.config), base=config, source=args.config)
+        config = config_from_dict(cls, read_config_file(args.config), base=config, source=args.config)
     for option in options:
         value = getattr(args, option.dest, None)
         if value is not None:

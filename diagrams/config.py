@@ -20,9 +20,12 @@ import types
 import typing
 
 import numpy as np
+import yaml
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from pydrake.common.yaml import yaml_load
 
 from systems.arm import ArmParameters
 from systems.environment import ConstantProfile, Profile, SinusoidProfile, StepProfile
@@ -410,6 +413,14 @@ def _check_list(value: Any, depth: int, length: int | None, path: str) -> tuple:
     return tuple(items)
 
 
+def _yaml_exponent_hint(value: Any) -> str:
+    """A hint for ``1e-3`` read as a string by YAML 1.1 (no dot in the mantissa); '' otherwise."""
+    if isinstance(value, str) and re.fullmatch(r"[-+]?\d+[eE][-+]?\d+", value.strip()):
+        mantissa, _, exponent = value.strip().lower().partition("e")
+        return f" (YAML reads {value} as a string: write {mantissa}.0e{exponent})"
+    return ""
+
+
 def _check_type(hint: Any, value: Any, default: Any, path: str) -> Any:
     """``value`` converted to the field type ``hint`` (float, int, str, tuple[...], Optional,
     unions); raises :class:`_Mismatch` or :class:`ConfigError`."""
@@ -427,7 +438,7 @@ def _check_type(hint: Any, value: Any, default: Any, path: str) -> Any:
         raise _Mismatch(" or ".join(expected))
     if hint is float:
         if not _is_number(value):
-            raise _Mismatch("a number")
+            raise _Mismatch("a number" + _yaml_exponent_hint(value))
         return float(value)
     if hint is int:
         if not _is_integer(value):
@@ -506,34 +517,87 @@ def _from_dict(cls: type, data: Any, base: Any, prefix: str) -> Any:
         if isinstance(error, ConfigError):
             raise
         field_path, message = _field_of_message(str(error), cls, prefix)
+        blamed = _set_field_in_conflict(field_path, data, base, prefix)
+        if blamed is not None:
+            raise ConfigError(f"{blamed[1]} ({message})", field=blamed[0]) from error
         raise ConfigError(message, field=field_path) from error
+
+
+def _set_field_in_conflict(field_path: str | None, data: dict, base: Any, prefix: str) -> tuple[str, str] | None:
+    """When a block's check names a list field the file did *not* set (``arm.lengths must have one
+    entry per link (1, the length of masses)``) while the file set a list of another length in the
+    same section (``arm.masses: [1.0]``), the field to blame is the one the file set: returns its
+    dotted path and what to do (set the fields of the old length too), else None."""
+    name = field_path[len(prefix):] if field_path and field_path.startswith(prefix) else None
+    unset = getattr(base, name, None) if name is not None and name not in data else None
+    if not isinstance(unset, tuple):
+        return None
+    for key, value in data.items():
+        if isinstance(value, (list, tuple)) and len(value) != len(unset):
+            same = [f"{prefix}{f.name}" for f in dataclasses.fields(base) if f.name not in data
+                    and isinstance(getattr(base, f.name), tuple) and len(getattr(base, f.name)) == len(unset)]
+            return (f"{prefix}{key}", f"expected {len(unset)} entries like {', '.join(same)} (not set in this file), "
+                                      f"got {len(value)}; give those {len(value)} entr{'y' if len(value) == 1 else 'ies'} each too")
+    return None
+
+
+YAML_SUFFIXES = (".yaml", ".yml")
+
+
+def _read_text(path: str | Path, kind: str) -> str:
+    """The text of a configuration file; a missing or unreadable file is a one-line :class:`ConfigError`."""
+    name = str(path)
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError("no such file", source=name) from None
+    except IsADirectoryError:
+        raise ConfigError(f"is a directory, expected a {kind} file", source=name) from None
+    except (OSError, UnicodeDecodeError) as error:
+        raise ConfigError(f"cannot be read ({error.__class__.__name__}: {error})", source=name) from None
 
 
 def read_json(path: str | Path) -> Any:
     """The parsed JSON of ``path``; a missing file or a syntax error is a one-line :class:`ConfigError`
     naming the file (and the line and column)."""
-    name = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError("no such file", source=name) from None
-    except IsADirectoryError:
-        raise ConfigError("is a directory, expected a JSON file", source=name) from None
-    except (OSError, UnicodeDecodeError) as error:
-        raise ConfigError(f"cannot be read ({error.__class__.__name__}: {error})", source=name) from None
+    text = _read_text(path, "JSON")
     try:
         return json.loads(text)
     except json.JSONDecodeError as error:
-        raise ConfigError(f"invalid JSON: {error.msg}", source=f"{name}: line {error.lineno}, column {error.colno}") \
+        raise ConfigError(f"invalid JSON: {error.msg}", source=f"{path}: line {error.lineno}, column {error.colno}") \
             from None
 
 
+def read_yaml(path: str | Path) -> Any:
+    """The plain data (dicts, lists, numbers, strings) of the YAML file ``path``, read with Drake's
+    loader (``pydrake.common.yaml.yaml_load``, the one ``yaml_load_typed`` uses for scenario files;
+    root keys starting with ``_`` are dropped: YAML anchors). ``yaml_load_typed`` itself cannot
+    build the frozen dataclasses (their tuple fields), so the data goes through the same strict
+    checker as JSON (:func:`config_from_dict`). A syntax error is a one-line :class:`ConfigError`
+    naming the file, line and column. YAML 1.1 reads ``1e-3`` (no dot) as a string: write
+    ``1.0e-3``; the checker says so."""
+    text = _read_text(path, "YAML")
+    try:
+        return yaml_load(data=text) if text.strip() else {}
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        where = f"{path}: line {mark.line + 1}, column {mark.column + 1}" if mark is not None else str(path)
+        problem = getattr(error, "problem", None) or str(error).splitlines()[0]
+        raise ConfigError(f"invalid YAML: {problem}", source=where) from None
+
+
+def read_config_file(path: str | Path) -> Any:
+    """The parsed data of a configuration file: YAML for ``.yaml`` / ``.yml`` (:func:`read_yaml`),
+    JSON otherwise (:func:`read_json`)."""
+    return read_yaml(path) if Path(path).suffix.lower() in YAML_SUFFIXES else read_json(path)
+
+
 def load_config(cls: type, path: str | Path | None = None, overrides: dict | None = None) -> Any:
-    """``cls`` from an optional JSON file, then optional overrides (same nested form); every mistake
+    """``cls`` from an optional JSON or YAML file (:func:`read_config_file`), then optional overrides (same nested form); every mistake
     is a :class:`ConfigError` naming the file and the field."""
     config = cls()
     if path is not None:
-        config = config_from_dict(cls, read_json(path), base=config, source=str(path))
+        config = config_from_dict(cls, read_config_file(path), base=config, source=str(path))
     if overrides:
         config = config_from_dict(cls, overrides, base=config)
     return config

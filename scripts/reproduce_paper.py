@@ -26,7 +26,7 @@ from pathlib import Path
 
 from diagrams import cli
 from diagrams.build.cartesian import build_cartesian_diagram
-from diagrams.config import ScenarioConfig, read_json
+from diagrams.config import ScenarioConfig, read_config_file
 from diagrams.build.full import build_full_diagram
 from diagrams.studies.robustness import DOCUMENTED_ERRORS
 from diagrams.results.figures import (fig3_impedance_gain, fig4_interaction_force, fig5_cost_to_go, fig6_joint_positions,
@@ -65,7 +65,7 @@ def _robot_of(args: argparse.Namespace) -> str:
     if args.robot is not None:
         return args.robot
     if args.config:
-        data = read_json(args.config)                      # a syntax error names the file
+        data = read_config_file(args.config)               # a syntax error names the file
         section = data.get("robot") if isinstance(data, dict) else None
         if isinstance(section, dict) and isinstance(section.get("preset"), str):
             return section["preset"]
