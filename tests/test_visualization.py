@@ -12,9 +12,11 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from matplotlib.transforms import Bbox
 
 from diagrams.results import visualization
 from diagrams.build.cartesian import build_cartesian_diagram
+from diagrams.build.full import build_full_diagram, design_controller, nominal_model
 from diagrams.config import ScenarioConfig
 from diagrams.run.simulate import run_cartesian
 from diagrams.results.visualization import EXTERNAL_SCRIPT, record_animation, write_diagram_picture
@@ -47,13 +49,56 @@ def test_diagram_picture_without_graphviz(cartesian_diagram, tmp_path, monkeypat
     assert "digraph" in paths["dot"].read_text()
 
 
-def test_fallback_draws_one_labelled_arrow_per_connected_pair(cartesian_diagram):
-    names, edges = visualization._system_graph(cartesian_diagram, include_loggers=False)
-    merged = visualization._merged_edges(edges)
-    by_name = {(names[src], names[dst]): label for (src, dst), label in merged.items()}
-    assert len(merged) == len({(src, dst) for src, dst, _ in edges}) < len(edges)   # the LQR twin has two ports
-    assert by_name[("environment_lqr", "lqr_impedance")] == "position, oracle"
-    assert by_name[("qlearning_impedance", "environment")] == "interaction_force"
+@pytest.fixture(scope="module")
+def controller_diagram():
+    """The paper's Figure 1 diagram (one DOB loop), the fallback drawing's densest common case."""
+    config = ScenarioConfig(duration=1.0)
+    model = nominal_model(config)
+    design = design_controller(config, model, wbar=1.0, dbar=0.58)
+    return build_full_diagram(config, design, model, ("dob",), include_lqr=False)[0]
+
+
+def _inside(point, box, tol=1e-9):
+    return box[0] + tol < point[0] < box[2] - tol and box[1] + tol < point[1] < box[3] - tol
+
+
+def _crosses(p, q, box) -> bool:
+    """An axis-aligned segment p-q passes through the interior of ``box``."""
+    (x0, y0), (x1, y1) = p, q
+    if abs(y0 - y1) < 1e-12:   # horizontal
+        return box[1] < y0 < box[3] and min(x0, x1) < box[2] and max(x0, x1) > box[0]
+    return box[0] < x0 < box[2] and min(y0, y1) < box[3] and max(y0, y1) > box[1]
+
+
+@pytest.mark.parametrize("which", ["cartesian_diagram", "controller_diagram"])
+def test_fallback_arrows_reach_their_ports_and_labels_do_not_overlap(which, request):
+    diagram = request.getfixturevalue(which)
+    fig, layout = visualization._block_figure(diagram, include_loggers=False)
+    names, _ = visualization._system_graph(diagram, include_loggers=False)
+    connections = [(dst, src) for (dst, _), (src, _) in diagram.connection_map().items()
+                   if id(src) in names and id(dst) in names]
+    assert len(layout.arrows) == len(layout.routes) == len(layout.wires) == len(connections)   # one per connection
+    for wire, vertices, arrow in zip(layout.wires, layout.routes, layout.arrows):
+        drawn = arrow.get_path().vertices   # data coordinates (1 unit = 1 inch), with the head
+        # the head's tip reaches the port within 1 pt: matplotlib pulls a filled head back by ~half its 0.7 pt line
+        assert np.min(np.linalg.norm(drawn - vertices[-1], axis=1)) < 1 / 72
+        src, dst = layout.boxes[wire.src], layout.boxes[wire.dst]
+        assert vertices[0][0] == pytest.approx(src[2]) and src[1] < vertices[0][1] < src[3]    # leaves the source's edge
+        assert vertices[-1][0] == pytest.approx(dst[0]) and dst[1] < vertices[-1][1] < dst[3]  # ends on the target's edge
+        for p, q in zip(vertices[:-1], vertices[1:]):
+            assert abs(p[0] - q[0]) < 1e-12 or abs(p[1] - q[1]) < 1e-12
+            assert not any(_crosses(p, q, box) for box in layout.boxes.values()), (wire.label, p, q)
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    extents = [label.get_window_extent(renderer) for label in layout.labels]
+    to_display = fig.axes[0].transData.transform
+    boxes = [Bbox(to_display([[b[0], b[1]], [b[2], b[3]]])) for b in layout.boxes.values()]
+    for i, a in enumerate(extents):
+        assert not any(a.overlaps(b) for b in extents[i + 1:]), layout.labels[i].get_text()
+        assert not any(a.overlaps(b) for b in boxes), layout.labels[i].get_text()
+    assert {label.get_text() for label in layout.labels} == {wire.label for wire in layout.wires}
+    if which == "controller_diagram":
+        assert "disturbance_torque" in {names[w.src] for w in layout.wires}   # the block of the user's report
 
 
 def test_loggers_left_out_unless_asked(cartesian_diagram, tmp_path, monkeypatch):

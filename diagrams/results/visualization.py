@@ -21,7 +21,13 @@ import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import FancyArrowPatch, FancyBboxPatch  # noqa: E402
+from matplotlib.path import Path as MplPath  # noqa: E402
 from pydrake.geometry import Box, Meshcat, MeshcatParams, MeshcatVisualizer, MeshcatVisualizerParams, Rgba, Sphere
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import DiagramBuilder
@@ -100,73 +106,193 @@ def _layers(nodes: list, edges: list) -> dict:
     return column
 
 
-def _merged_edges(edges: list) -> dict:
-    """One arrow per (source, target) pair, its label the port names joined (no overprinting)."""
-    merged: dict = {}
-    for src, dst, label in edges:
-        merged.setdefault((src, dst), [])
-        if label not in merged[(src, dst)]:
-            merged[(src, dst)].append(label)
-    return {pair: ", ".join(labels) for pair, labels in merged.items()}
+@dataclass(frozen=True)
+class _Wire:
+    """One connection of the fallback drawing: output port ``out_index`` of block ``src`` to input
+    port ``in_index`` of block ``dst`` (keys of :func:`_system_graph`'s names)."""
+
+    src: int
+    out_index: int
+    dst: int
+    in_index: int
+    label: str   # the output port's name
+
+
+def _wires(diagram, names: dict) -> list[_Wire]:
+    """The diagram's connections between the drawn blocks, port to port."""
+    wires = []
+    for (dst, in_index), (src, out_index) in diagram.connection_map().items():
+        if id(src) in names and id(dst) in names:
+            label = src.get_output_port(int(out_index)).get_name()
+            wires.append(_Wire(id(src), int(out_index), id(dst), int(in_index), label))
+    return sorted(wires, key=lambda w: (w.src, w.out_index, w.dst, w.in_index))
 
 
 def _block_positions(names: dict, edges: list) -> tuple[dict, int, int]:
-    """(x, y) of each block: columns by distance from the sources, each column ordered by the
-    mean row of the blocks feeding it. Returns the positions, the number of columns and rows."""
+    """(column, row) of each block: columns by distance from the sources, each column ordered by
+    the mean row of the blocks feeding it. Returns the grid cells, the number of columns and rows."""
     nodes = list(names)
     column = _layers(nodes, edges)
     rows: dict[int, list] = {}
     for key in nodes:
         rows.setdefault(column[key], []).append(key)
-    position = {}
+    cell = {}
     for c in sorted(rows):
         def mean_row(key):
-            fed_by = [position[s][1] for s, d, _ in edges if d == key and s in position]
-            return -float(np.mean(fed_by)) if fed_by else 0.0
+            fed_by = [cell[s][1] for s, d, _ in edges if d == key and s in cell]
+            return float(np.mean(fed_by)) if fed_by else 0.0
         for r, key in enumerate(sorted(rows[c], key=mean_row)):
-            position[key] = (_COLUMN_SPACING * c, -_ROW_SPACING * r)
-    return position, max(rows) + 1, max(len(keys) for keys in rows.values())
+            cell[key] = (c, r)
+    return cell, max(rows) + 1, max(len(keys) for keys in rows.values())
 
 
-_COLUMN_SPACING, _ROW_SPACING = 3.2, 1.3   # block grid [data units]: room for labels between columns
+_ROW_SPACING = 1.8      # distance of two rows [data units = inches of the figure]
+_PORT_SPACING = 0.26    # distance of two ports on a block's edge [data units]
+_LABEL_FONT, _NAME_FONT = 7.0, 9.5   # [pt]
+
+
+@dataclass
+class _Layout:
+    """What the fallback drawing placed (data coordinates): each block's box (x0, y0, x1, y1), each
+    port's point, the arrows (one per wire), the port labels (one per used output port)."""
+
+    boxes: dict
+    out_ports: dict
+    in_ports: dict
+    wires: list
+    routes: list   # (k, 2) polyline per wire, from its output port to its input port
+    arrows: list   # FancyArrowPatch drawn along each route
+    labels: list   # matplotlib Text per used output port
+
+
+def _text_width(ax, text: str, size: float) -> float:
+    """Width of ``text`` at ``size`` pt in data units (the axes map one data unit to one inch)."""
+    artist = ax.text(0, 0, text, fontsize=size)
+    extent = artist.get_window_extent(renderer=ax.figure.canvas.get_renderer())
+    artist.remove()
+    return extent.width / ax.figure.dpi
+
+
+def _box_geometry(ax, names: dict, wires: list[_Wire], cell: dict) -> tuple[dict, dict, dict]:
+    """Boxes sized to their name and their used ports, columns spaced to fit the widest box and the
+    longest output label of the column; returns boxes, output- and input-port points."""
+    used_out = {key: sorted({w.out_index for w in wires if w.src == key}) for key in names}
+    used_in = {key: sorted({w.in_index for w in wires if w.dst == key}) for key in names}
+    width = {key: _text_width(ax, names[key], _NAME_FONT) + 0.3 for key in names}
+    label = _label_widths(ax, wires, names)
+    n_columns = max(c for c, _ in cell.values()) + 1
+    col_width = [max(width[k] for k in names if cell[k][0] == c) for c in range(n_columns)]
+    col_label = [max(label[k] for k in names if cell[k][0] == c) for c in range(n_columns)]
+    x, centre = 0.0, []
+    for c in range(n_columns):
+        centre.append(x)
+        if c + 1 < n_columns:
+            x += 0.5 * col_width[c] + col_label[c] + 0.6 + 0.5 * col_width[c + 1]
+    boxes, out_ports, in_ports = {}, {}, {}
+    for key, (c, r) in cell.items():
+        ports = max(len(used_out[key]), len(used_in[key]), 1)
+        half_h = 0.5 * (_PORT_SPACING * ports + 0.14)
+        cx, cy = centre[c], -_ROW_SPACING * r
+        boxes[key] = (cx - 0.5 * width[key], cy - half_h, cx + 0.5 * width[key], cy + half_h)
+        for side, used, points in ((boxes[key][2], used_out[key], out_ports), (boxes[key][0], used_in[key], in_ports)):
+            for i, port in enumerate(used):
+                points[(key, port)] = (side, cy + _PORT_SPACING * (0.5 * (len(used) - 1) - i))
+    return boxes, out_ports, in_ports
+def _gaps(boxes: dict, cell: dict, labels: dict) -> list[tuple[float, float]]:
+    """The free x interval right of each column's boxes and their output labels [data units];
+    index -1 (the last entry) is the margin left of column 0."""
+    n_columns = max(c for c, _ in cell.values()) + 1
+    right = [max(boxes[k][2] + labels[k] for k in boxes if cell[k][0] == c) for c in range(n_columns)]
+    left = [min(boxes[k][0] for k in boxes if cell[k][0] == c) for c in range(n_columns)]
+    gaps = [(right[c] + 0.05, (left[c + 1] if c + 1 < n_columns else right[c] + 0.6) - 0.05) for c in range(n_columns)]
+    return gaps + [(left[0] - 0.6, left[0] - 0.05)]
+
+
+def _spread(low: float, high: float, index: int, count: int) -> float:
+    """The ``index``-th of ``count`` evenly spread values strictly inside (low, high)."""
+    return low + (high - low) * (index + 1) / (count + 1)
+
+
+def _routes(wires: list[_Wire], cell: dict, boxes: dict, points: tuple[dict, dict], labels: dict) -> list[np.ndarray]:
+    """One orthogonal polyline per wire, from its output port (right edge of the source box) to its
+    input port (left edge of the target box): right into the free gap after the source column,
+    then, unless the target is the next column, along the free channel between two rows to the
+    gap before the target column, then into the port. Vertical segments sit in the gaps, beyond
+    the labels; horizontal ones in channels: no segment crosses a box. Parallel runs are spread."""
+    out_ports, in_ports = points
+    gaps = _gaps(boxes, cell, labels)
+    by_gap: dict[int, list] = {}
+    by_channel: dict[int, list] = {}
+    plans = []
+    for w in wires:
+        (c0, r0), (c1, r1) = cell[w.src], cell[w.dst]
+        direct = c1 == c0 + 1
+        channel = None if direct else (r1 if r0 <= r1 else r1 + 1)   # channel above row r1 (or below it)
+        plans.append((w, c0, c1 - 1, channel))
+        by_gap.setdefault(c0, []).append(("d" if direct else "a", w))
+        if not direct:
+            by_gap.setdefault(c1 - 1, []).append(("b", w))
+            by_channel.setdefault(channel, []).append(w)
+    for entries in by_gap.values():   # in each gap: jogs that leave, then direct ones, then those that arrive,
+        entries.sort(key=lambda entry: "adb".index(entry[0]))   # so no horizontal run overlaps another
+    routes = []
+    for w, gap_a, gap_b, channel in plans:
+        start, end = out_ports[(w.src, w.out_index)], in_ports[(w.dst, w.in_index)]
+        first = next(i for i, (_kind, other) in enumerate(by_gap[gap_a]) if other == w)
+        xa = _spread(*gaps[gap_a], first, len(by_gap[gap_a]))
+        if channel is None:
+            routes.append(np.array([start, (xa, start[1]), (xa, end[1]), end]))
+            continue
+        xb = _spread(*gaps[gap_b], by_gap[gap_b].index(("b", w)), len(by_gap[gap_b]))
+        yc = -_ROW_SPACING * (channel - 0.5) + _spread(-0.15, 0.15, by_channel[channel].index(w), len(by_channel[channel]))
+        routes.append(np.array([start, (xa, start[1]), (xa, yc), (xb, yc), (xb, end[1]), end]))
+    return routes
+
+
+def _block_figure(diagram, include_loggers: bool):
+    """The fallback drawing of :func:`write_diagram_picture` and what it placed (:class:`_Layout`):
+    one box per system (its name; as tall as its used ports), one arrow per connection from the
+    output port's point on the source's right edge to the input port's point on the target's left
+    edge (ports top-down by index), one label per used output port (its name, right of the port,
+    above its wire). One data unit is one inch."""
+    names, edges = _system_graph(diagram, include_loggers)
+    wires = _wires(diagram, names)
+    cell, _n_columns, _n_rows = _block_positions(names, edges)
+    fig = plt.figure(dpi=120)
+    ax = fig.add_axes((0.0, 0.0, 1.0, 1.0))
+    boxes, out_ports, in_ports = _box_geometry(ax, names, wires, cell)
+    label_width = _label_widths(ax, wires, names)
+    port_label = {(w.src, w.out_index): w.label for w in wires}
+    routes = _routes(wires, cell, boxes, (out_ports, in_ports), label_width)
+    x0 = min(b[0] for b in boxes.values()) - 0.8
+    x1 = max(b[2] for b in boxes.values()) + max(label_width.values()) + 0.8
+    y0, y1 = min(b[1] for b in boxes.values()) - 1.0, max(b[3] for b in boxes.values()) + 1.1
+    fig.set_size_inches(x1 - x0, y1 - y0)
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.axis("off")
+    arrows = [ax.add_patch(FancyArrowPatch(path=MplPath(route), arrowstyle="-|>", mutation_scale=8, lw=0.7,
+                                           color="0.4", shrinkA=0, shrinkB=0, zorder=1)) for route in routes]
+    for key, (bx0, by0, bx1, by1) in boxes.items():
+        ax.add_patch(FancyBboxPatch((bx0, by0), bx1 - bx0, by1 - by0, boxstyle="round,pad=0,rounding_size=0.06",
+                                    facecolor="#dde6f5", edgecolor="#335", lw=0.9, zorder=3))
+        ax.text(0.5 * (bx0 + bx1), 0.5 * (by0 + by1), names[key], ha="center", va="center", fontsize=_NAME_FONT, zorder=4)
+    labels = [ax.text(x + 0.04, y + 0.015, port_label[(key, port)], fontsize=_LABEL_FONT, color="0.2",
+                      ha="left", va="bottom", zorder=5) for (key, port), (x, y) in sorted(out_ports.items())]
+    fig.text(0.5, 1.0 - 0.25 / (y1 - y0), f"{diagram.get_name()}: systems and connections (labels: output ports)\n"
+             "simplified picture; install Graphviz for the one with every port", ha="center", va="top", fontsize=10)
+    return fig, _Layout(boxes, out_ports, in_ports, wires, routes, arrows, labels)
+
+
+def _label_widths(ax, wires: list[_Wire], names: dict) -> dict:
+    """Per block, the width [data units] of its longest output-port label plus its offset."""
+    return {key: max([_text_width(ax, w.label, _LABEL_FONT) + 0.1 for w in wires if w.src == key] or [0.0])
+            for key in names}
 
 
 def _draw_blocks(diagram, include_loggers: bool, paths: list[Path]) -> None:
-    """Fallback picture without Graphviz: systems in columns by their distance from the sources,
-    one arrow per connected pair (curved when it feeds back to an earlier column), labelled with
-    the output port names on a white background, staggered so that labels do not overprint."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    names, edges = _system_graph(diagram, include_loggers)
-    position, n_columns, n_rows = _block_positions(names, edges)
-    fig, ax = plt.subplots(figsize=(max(7.0, 3.4 * n_columns), max(3.5, 1.4 * n_rows + 1.5)))
-    half = 0.9   # half the width of a block's box, where arrows start and end
-    for index, ((src, dst), label) in enumerate(sorted(_merged_edges(edges).items(),
-                                                       key=lambda item: position[item[0][0]])):
-        (x0, y0), (x1, y1) = position[src], position[dst]
-        forward = x1 > x0
-        start = (x0 + half, y0) if forward else (x0, y0 - 0.3)
-        end = (x1 - half, y1) if forward else (x1, y1 - 0.3)
-        ax.annotate("", xy=end, xytext=start, zorder=1,
-                    arrowprops=dict(arrowstyle="->", color="0.45", lw=0.8,
-                                    connectionstyle="arc3,rad=0.0" if forward else "arc3,rad=-0.25"))
-        fraction = 0.3 + 0.4 * ((index * 0.618) % 1.0)   # staggered along the arrow
-        lx = start[0] + fraction * (end[0] - start[0])
-        ly = start[1] + fraction * (end[1] - start[1]) + (0.2 if forward else -0.35 - 0.1 * abs(x1 - x0) / _COLUMN_SPACING)
-        ax.text(lx, ly, label, fontsize=7.5, color="0.2", ha="center", va="center", zorder=2,
-                bbox=dict(boxstyle="round,pad=0.15", facecolor="white", edgecolor="none", alpha=0.85))
-    for key, (x, y) in position.items():
-        ax.text(x, y, names[key], ha="center", va="center", fontsize=10, zorder=3,
-                bbox=dict(boxstyle="round", facecolor="#dde6f5", edgecolor="#335"))
-    ax.set_title(f"{diagram.get_name()}: systems and connections (arrow labels: output ports)\n"
-                 "simplified picture; install Graphviz for the one with every port", fontsize=10)
-    ax.set_xlim(-1.6, _COLUMN_SPACING * (n_columns - 1) + 1.6)
-    ax.set_ylim(-_ROW_SPACING * (n_rows - 1) - 1.2, 0.8)
-    ax.axis("off")
-    fig.tight_layout()
+    """Fallback picture without Graphviz (:func:`_block_figure`), saved to each of ``paths``."""
+    fig, _layout = _block_figure(diagram, include_loggers)
     for path in paths:
         fig.savefig(path, dpi=120)
     plt.close(fig)
