@@ -1,8 +1,12 @@
 #!/usr/bin/env python
-"""Timing benchmark of the diagrams (issue "speed"; definitions in docs/performance.md).
+"""How fast the diagrams simulate: wall time per row, real-time factor, cost per block and of the
+LMI design (what is measured and how: docs/performance.md).
 
-    python scripts/benchmark.py --out out/            # full figures (several minutes)
+    python scripts/benchmark.py --out out/            # the full benchmark (several minutes)
     python scripts/benchmark.py --quick --out out/    # reduced: 2 s simulated, 1 repeat (CI)
+
+Output: the header and the result table on stdout, progress (one line per timed run) on stderr
+(``--quiet``: none), ``DIR/benchmark.json`` with every number.
 
 Rows (every one simulated for ``--duration`` s, default 251.4 s = two environment periods):
 
@@ -22,7 +26,6 @@ Rows (every one simulated for ``--duration`` s, default 251.4 s = two environmen
 
 Per-block costs are microseconds per tick of one block on a context taken from a simulated state
 (inputs fixed, time advanced by T before each call so nothing is served from the cache).
-Writes ``DIR/benchmark.json`` and prints a table.
 """
 from __future__ import annotations
 
@@ -44,6 +47,7 @@ from pydrake.trajectories import PiecewisePolynomial
 from pydrake.systems.primitives import (AffineSystem, ConstantValueSource, ConstantVectorSource, Demultiplexer, LogVectorOutput,
                                         MatrixGain, Multiplexer, TrajectorySource, ZeroOrderHold)
 
+from diagrams import cli
 from diagrams.build.cartesian import build_cartesian_diagram
 from diagrams.config import ScenarioConfig
 from diagrams.build.full import add_joint_disturbance, build_full_diagram, design_controller, nominal_model
@@ -271,8 +275,9 @@ def summary(values: list[float]) -> dict:
             "runs": [float(v) for v in values]}
 
 
-def measure(rows: dict, config, duration: float, repeats: int, warmup: float, log=print) -> dict:
-    """Interleaved repeats (each row once per round, so background load hits all rows alike)."""
+def measure(rows: dict, config, duration: float, repeats: int, warmup: float, log=lambda text: None) -> dict:
+    """Interleaved repeats (each row once per round, so background load hits all rows alike);
+    ``log(text)`` receives one progress line per timed run."""
     walls: dict = {name: [] for name in rows}
     counts: dict = {}
     for name, (factory, monitor) in rows.items():
@@ -402,32 +407,52 @@ def monte_carlo_time(runs: int, duration: float, workers: int) -> dict:
     return {"runs": runs, "duration_s": duration, "workers": workers, "wall_s": wall, "cpu_s": cpu}
 
 
-def parse_args(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+ROWS = ("full", "dob_only", "cartesian", "floor", "floor_dob_only", "floor_cartesian", "floor_trajectory",
+        "floor_trajectory_dob_only")
+
+
+def _rows(text: str) -> list[str]:
+    """``--rows``: comma-separated names of :data:`ROWS`."""
+    wanted = [name.strip() for name in text.split(",") if name.strip()]
+    unknown = [name for name in wanted if name not in ROWS]
+    if unknown or not wanted:
+        raise argparse.ArgumentTypeError(f"expected row names among {', '.join(ROWS)}, got {text!r}")
+    return wanted
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    parser = cli.ArgumentParser(description=__doc__)
     parser.add_argument("--out", default="out", help="output directory (default out/)")
     parser.add_argument("--quick", action="store_true", help="reduced: 2 s simulated, 1 repeat (CI)")
-    parser.add_argument("--duration", type=float, default=None, help="simulated seconds (default 251.4)")
-    parser.add_argument("--repeats", type=int, default=None, help="repeats per row (default 3)")
-    parser.add_argument("--wbar", type=float, default=1.0, help="DOB design bound wbar [N m] (default 1.0)")
-    parser.add_argument("--dbar", type=float, default=0.58, help="DOB design bound dbar [N m] (default 0.58)")
-    parser.add_argument("--mc-runs", type=int, default=None,
+    parser.add_argument("--duration", type=cli.positive_float, default=None, help="simulated seconds (default 251.4)")
+    parser.add_argument("--repeats", type=cli.positive_int, default=None, help="repeats per row (default 3)")
+    parser.add_argument("--wbar", type=cli.positive_float, default=1.0, help="DOB design bound wbar [N m] (default 1.0)")
+    parser.add_argument("--dbar", type=cli.nonnegative_float, default=0.58,
+                        help="DOB design bound dbar [N m] (default 0.58)")
+    parser.add_argument("--mc-runs", type=cli.nonnegative_int, default=None,
                         help="Monte-Carlo row: runs of scripts/robustness.py (default 40, --quick 2; 0 skips it)")
-    parser.add_argument("--mc-duration", type=float, default=None, help="Monte-Carlo seconds per run (default 20, "
-                        "--quick 6)")
-    parser.add_argument("--mc-workers", type=int, default=2, help="Monte-Carlo worker processes (default 2)")
-    parser.add_argument("--rows", default="full,dob_only,cartesian,floor,floor_dob_only,floor_cartesian,"
-                        "floor_trajectory,floor_trajectory_dob_only",
-                        help="comma-separated rows to run")
+    parser.add_argument("--mc-duration", type=cli.positive_float, default=None,
+                        help="Monte-Carlo seconds per run (default 20, --quick 6)")
+    parser.add_argument("--mc-workers", type=cli.positive_int, default=2, help="Monte-Carlo worker processes (default 2)")
+    parser.add_argument("--rows", type=_rows, default=list(ROWS), help=f"comma-separated rows to run (default: all: "
+                        f"{','.join(ROWS)})")
+    parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
     return parser.parse_args(argv)
+
+
+def _progress(quiet: bool):
+    """The progress printer: one line on stderr (nothing with ``--quiet``)."""
+    return (lambda text: None) if quiet else (lambda text: print(text, file=sys.stderr, flush=True))
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    progress = _progress(args.quiet)
     duration = args.duration if args.duration is not None else (2.0 if args.quick else 251.4)
     repeats = args.repeats if args.repeats is not None else (1 if args.quick else 3)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = cli.make_output_directory(args.out)
     config = ScenarioConfig(duration=duration)
+    print(f"benchmark: {duration:g} s simulated, {repeats} repeat(s), T = {config.T:g} s", flush=True)
     model = nominal_model(config)
     lmi = lmi_time(config, model, args.wbar, args.dbar, repeats)
     design = design_controller(config, model, args.wbar, args.dbar)
@@ -439,25 +464,24 @@ def main(argv=None) -> int:
         "floor_dob_only": (lambda: build_floor_diagram(config, ("dob",), include_lqr=False), False),
         "floor_cartesian": (lambda: build_floor_diagram(config, joint=False), False),
     }
-    wanted = [name.strip() for name in args.rows.split(",") if name.strip()]
+    wanted = args.rows
     torques, live_counts = None, None
     if any(name.startswith("floor_trajectory") for name in wanted):
-        print("  live run for the trajectory floor (torques of every loop)", flush=True)
+        progress("  live run for the trajectory floor (torques of every loop)")
         torques, live_counts = live_torques(config, design, model, duration)
     factories["floor_trajectory"] = (lambda: build_floor_diagram(config, torques=torques), False)
     factories["floor_trajectory_dob_only"] = (
         lambda: build_floor_diagram(config, ("dob",), include_lqr=False, torques=torques), False)
     rows = {name: factories[name] for name in wanted}
-    print(f"benchmark: {duration:g} s simulated, {repeats} repeat(s), T = {config.T:g} s", flush=True)
-    results = measure(rows, config, duration, repeats, warmup=min(1.0, duration), log=lambda s: print(s, flush=True))
+    results = measure(rows, config, duration, repeats, warmup=min(1.0, duration), log=progress)
     blocks = block_costs(config, design, model, count=200 if args.quick else 2000, repeats=max(3, repeats))
     mc_runs = args.mc_runs if args.mc_runs is not None else (2 if args.quick else 40)
     mc_duration = args.mc_duration if args.mc_duration is not None else (6.0 if args.quick else 20.0)
     monte_carlo = None
     if mc_runs > 0:
-        print(f"  monte_carlo: {mc_runs} runs x {mc_duration:g} s on {args.mc_workers} workers", flush=True)
+        progress(f"  monte_carlo: {mc_runs} runs x {mc_duration:g} s on {args.mc_workers} workers")
         monte_carlo = monte_carlo_time(mc_runs, mc_duration, args.mc_workers)
-        print(f"  monte_carlo {monte_carlo['wall_s']:8.1f} s", flush=True)
+        progress(f"  monte_carlo {monte_carlo['wall_s']:8.1f} s")
     data = {**results,
             "duration_s": duration, "repeats": repeats, "quick": bool(args.quick),
             "blocks_us_per_call": blocks, "lmi_design_s": lmi["median"], "lmi_design_s_stats": lmi,
@@ -497,4 +521,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    sys.exit(cli.run(main))

@@ -17,8 +17,10 @@ from systems.qlearning import ExplorationConfig, LearnerConfig
 
 def main(argv=None) -> int:
     parser = cli.ArgumentParser(description=__doc__)
-    parser.add_argument("--out", default="out/custom", help="output directory")
-    parser.add_argument("--duration", type=cli.positive_float, default=120.0, help="simulated seconds")
+    parser.add_argument("--out", default="out/custom", help="output directory; the figure is DIR/custom_diagram.png "
+                        "(default: %(default)s)")
+    parser.add_argument("--duration", type=cli.positive_float, default=120.0,
+                        help="simulated seconds; the stiffness steps at half of it (default: %(default)g)")
     args = parser.parse_args(argv)
     out = cli.output_directory(args.out)
     T, steps = 0.01, int(round(args.duration / 0.01))   # sample period [s], number of samples
@@ -67,9 +69,11 @@ def main(argv=None) -> int:
     axes[2].set_xlabel("t [s]")
     cli.make_output_directory(out)
     fig.tight_layout(), fig.savefig(out / "custom_diagram.png", dpi=110)
+    plt.close(fig)
     L, L_lqr = data["qlearning"]["gain"][:, -1], data["lqr"]["gain"][:, -1]
     rms = np.sqrt(np.mean((data["qlearning"]["position"][0] - xd)[-steps // 4:] ** 2))   # last quarter of the run
     print(f"final gain: Q-learning {np.round(L, 3)}, LQR {np.round(L_lqr, 3)}; RMS(x - xd) {rms:.4f} m")
+    print(f"wrote {out / 'custom_diagram.png'}")
     return 0
 
 

@@ -13,6 +13,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 from matplotlib.transforms import Bbox
+from scipy.linalg import solve_discrete_are
 
 from diagrams.results import visualization
 from diagrams.build.cartesian import build_cartesian_diagram
@@ -173,3 +174,53 @@ def test_custom_diagram_script_runs(tmp_path):
     assert done.returncode == 0, done.stderr
     assert "final gain" in done.stdout
     assert (tmp_path / "custom_diagram.png").stat().st_size > 0
+    assert f"wrote {tmp_path / 'custom_diagram.png'}" in done.stdout   # says where the figure went
+
+
+def test_custom_diagram_help_shows_the_defaults():
+    done = subprocess.run([sys.executable, str(REPO / "scripts" / "custom_diagram.py"), "--help"], capture_output=True,
+                          text=True, timeout=60, cwd=REPO, env=dict(os.environ, PYTHONPATH=str(REPO)))
+    assert done.returncode == 0, done.stderr
+    help_text = " ".join(done.stdout.split())
+    assert "(default: out/custom)" in help_text and "(default: 120)" in help_text
+
+
+SNIPPET = re.compile(r"<!-- snippet:custom -->\s*```python\n(.*?)```\s*<!-- /snippet -->", re.DOTALL)
+
+
+def readme_snippet() -> str:
+    """The "Build your own diagram" code: from README.md between the markers, else from the pending
+    note that proposes it (docs/pending/newcomer.md)."""
+    for path in (REPO / "README.md", REPO / "docs" / "pending" / "newcomer.md"):
+        match = SNIPPET.search(path.read_text(encoding="utf-8")) if path.exists() else None
+        if match:
+            return match.group(1)
+    raise AssertionError("no <!-- snippet:custom --> block in README.md or docs/pending/newcomer.md")
+
+
+def _discounted_lqr_gain(Ke: float, Ce: float = 0.11, T: float = 0.01, gamma: float = 0.99, S: float = 1.0,
+                         R: float = 0.2, frequency_hz: float = 0.05) -> np.ndarray:
+    """Oracle: the DARE gain (SciPy) of eta = [x; sigma], A = blkdiag(1 - T Ke/Ce, Wd), B = [-T/Ce; 0],
+    Sbar = S [1, -Ud]'[1, -Ud], discounted by gamma (docs/theory.md §4), written out here."""
+    w = 2 * np.pi * frequency_hz * T
+    A = np.zeros((3, 3))
+    A[0, 0], A[1:, 1:] = 1 - T * Ke / Ce, [[np.cos(w), np.sin(w)], [-np.sin(w), np.cos(w)]]
+    B = np.array([[-T / Ce], [0.0], [0.0]])
+    C = np.array([[1.0, -1.0, 0.0]])
+    P = solve_discrete_are(np.sqrt(gamma) * A, np.sqrt(gamma) * B, S * C.T @ C, np.array([[R]]))
+    return np.linalg.solve(R + gamma * B.T @ P @ B, gamma * B.T @ P @ A).ravel()
+
+
+def test_readme_snippet_runs_and_learns_the_lqr_gain(tmp_path):
+    code = readme_snippet()
+    env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=str(REPO))
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env,
+                          cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    match = re.search(r"Lbar = \[([-\d.\se+]+)\]", done.stdout)
+    assert match, done.stdout
+    learned = np.array([float(v) for v in match.group(1).split()])
+    # 20 s after the step to Ke = 1.2 the LSTD-Q gain equals the DARE gain to 1e-4 (measured); 1 %
+    # leaves room for the printed rounding (4 decimals) and the exploration's finite-sample error
+    np.testing.assert_allclose(learned, _discounted_lqr_gain(Ke=1.2), rtol=0.01, atol=1e-3)
+    assert not np.allclose(learned, _discounted_lqr_gain(Ke=0.4), rtol=0.01, atol=1e-3)   # it did adapt

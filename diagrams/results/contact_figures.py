@@ -21,7 +21,8 @@ from diagrams.results.figures import (DESIRED_STYLE, LEARNED_STYLE, REFERENCE_ST
 from diagrams.results.metrics import AXIS_NAMES  # noqa: E402
 from diagrams.results.contact_metrics import policy_error
 
-FULL_RUN_MEAN_S = 10.0   # moving mean of the whole-run views [s] (the exploration's 2-20 Hz sines averaged out)
+FULL_RUN_MEAN_S = 2.0   # moving mean of the whole-run views [s]: >= 4 periods of the exploration's 2-20 Hz
+#                         sines (averaged out), short enough to keep the start-up transient's shape
 MEASURED_STYLE = dict(color="#f0a040", lw=2.6, zorder=2)   # wider, under the true force
 
 
@@ -110,7 +111,7 @@ def _penetration_rows(axes, result, a: int, zoom: slice) -> None:
 
 def fig_contact_force(result, path: str | Path) -> Figure:
     """Per axis: the measured (orange, wide) and true step-averaged force of the learned loop and the
-    oracle policy's force (dashed) [N], as a 10 s moving mean over the whole run and raw over a 2 s
+    oracle policy's force (dashed) [N], as a 2 s moving mean over the whole run and raw over a 2 s
     zoom, and their differences (log); then the tip penetration x [mm] with its reference, the set
     point and the oracle loop's x (same two views) and the differences x - x_oracle,
     x(k+1) - x_r(k) [m] (log)."""

@@ -81,8 +81,8 @@ def log_difference(ax, t: np.ndarray, difference: np.ndarray, T: float, color: s
     difference that is 0 at every sample is written in the panel (no legend entry without a line)."""
     magnitude = np.abs(np.asarray(difference, float))
     if not np.any(magnitude > 0):
-        ax.text(0.5, 0.5, f"{label} = 0 at every sample", transform=ax.transAxes, ha="center", va="center",
-                fontsize=9, color=color)
+        ax.text(0.99, 0.97, f"{label} = 0 at every sample", transform=ax.transAxes, ha="right", va="top",
+                fontsize=8, color=color, zorder=20, bbox=dict(facecolor="white", edgecolor="none", alpha=0.9, pad=1.5))
         return
     ax.set_yscale("log")
     ax.plot(t, positive(magnitude), color=color, lw=0.4, alpha=0.35, zorder=2)
