@@ -20,6 +20,10 @@ leaves a small shift), ``drake_model_error`` (the scenario's true arm, link 2 +2
 ``drake_model_error_deployed_at_final`` (the design of q(0), as the scenario runs it, at the final
 point), ``held_outputs_model_error_at_q0`` (DobController's held outputs on a sampled plant: a
 one-sample delay; finite differences of the plain-Python block vs Linearize of its twin).
+
+Each printed case ends with its verdict: ``stable`` (rho < 1), or ``UNSTABLE`` with why. Only
+``held_outputs_model_error_at_q0`` is expected to be unstable (rho about 1.34): it is not the loop
+that runs (see :data:`EXPECTED_UNSTABLE`); any other unstable case is a real failure.
 """
 from __future__ import annotations
 
@@ -41,6 +45,23 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
+# Cases whose spectral radius is expected to exceed 1, and why (docs/linearization.md, last row).
+EXPECTED_UNSTABLE = {
+    "held_outputs_model_error_at_q0": "expected: not the deployed loop; a discrete plant updated at the same instants "
+                                      "as the controller's held torque applies tau(k) one sample late, and that delay "
+                                      "destabilises the loop (the simulated plant is continuous: no such delay)",
+}
+
+
+def verdict(name: str, rho: float) -> str:
+    """What a case's spectral radius ``rho`` means: stable, expected unstable (and why), or a failure."""
+    if rho < 1.0:
+        return "stable"
+    if name in EXPECTED_UNSTABLE:
+        return f"UNSTABLE, {EXPECTED_UNSTABLE[name]}"
+    return "UNSTABLE, NOT EXPECTED: every other case is a deployed or design loop and must have rho < 1"
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     config = cli.scenario_from_args(args, ())
@@ -56,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
             extra += f"  max|eig - As| {case['max_eig_difference_vs_lmi_vertex']:.3e}"
         if "finite_difference_max_error" in case:
             extra += f"  FD err {case['finite_difference_max_error']:.2e}"
-        print(f"{name:42s} rho {case['spectral_radius']:.6f}{extra}")
+        print(f"{name:42s} rho {case['spectral_radius']:.6f}{extra}  {verdict(name, case['spectral_radius'])}")
     print(f"wrote {out / 'linearization.json'} and {out / 'eigenvalues.png'} ({report['wall_s']:.1f} s)")
     return 0
 

@@ -3,6 +3,7 @@
 simulation, so each case takes only the start-up time of the script."""
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import subprocess
@@ -129,3 +130,116 @@ def test_loader_accepts_integers_for_floats_and_lists_for_tuples():
                                                "dob": {"tau_max": [5, 4]}})
     assert config.environment.Ke == 1.0 and isinstance(config.environment.Ke, float)
     assert config.arm.masses == (1.0, 1.3) and config.dob.tau_max == (5.0, 4.0)
+
+
+# ----------------------------------------------------------------------------------------------
+# YAML configurations (Drake's scenario-file convention): the same checker, the same one-line errors
+# ----------------------------------------------------------------------------------------------
+def _yaml(tmp_path: Path, text: str, name: str = "scenario.yaml") -> str:
+    (tmp_path / name).write_text(text)
+    return name
+
+
+def test_yaml_typo_key_suggests_the_closest_field(tmp_path):
+    name = _yaml(tmp_path, "environment:\n  Kee: 0.4\n")
+    line = _assert_refused(_run(tmp_path, "--config", name, "--out", "out"))
+    assert line == "error: scenario.yaml: unknown configuration key 'environment.Kee'; did you mean 'environment.Ke'?"
+    assert not (tmp_path / "out").exists()
+
+
+def test_yaml_quoted_number_is_refused(tmp_path):
+    name = _yaml(tmp_path, 'environment:\n  Ke: "0.4"\n', name="scenario.yml")
+    line = _assert_refused(_run(tmp_path, "--config", name, "--out", "out"))
+    assert line == 'error: scenario.yml: environment.Ke: expected a number, got the string "0.4"'
+    assert not (tmp_path / "out").exists()
+
+
+def test_yaml_exponent_without_a_dot_gets_a_hint(tmp_path):
+    name = _yaml(tmp_path, "learner:\n  gamma: 1e-3\n")   # YAML 1.1: a string, not a float
+    line = _assert_refused(_run(tmp_path, "--config", name, "--out", "out"))
+    assert line == ('error: scenario.yaml: learner.gamma: expected a number (YAML reads 1e-3 as a string: '
+                    'write 1.0e-3), got the string "1e-3"')
+
+
+def test_yaml_syntax_error_names_file_line_and_column(tmp_path):
+    name = _yaml(tmp_path, "environment:\n  Ke: [0.4\nlearner: {}\n")
+    line = _assert_refused(_run(tmp_path, "--config", name, "--out", "out"))
+    assert line.startswith("error: scenario.yaml: line 3, column 8: invalid YAML: ")
+    assert not (tmp_path / "out").exists()
+
+
+def test_yaml_range_check_names_the_field(tmp_path):
+    name = _yaml(tmp_path, "learner:\n  gamma: 1.5\n")
+    _assert_refused(_run(tmp_path, "--config", name, "--out", "out"), "scenario.yaml: learner.gamma", "(0, 1)", "1.5")
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("suffix", [".json", ".yaml"])
+def test_list_of_another_length_blames_the_field_the_file_set(tmp_path, suffix):
+    text = json.dumps({"arm": {"masses": [1.0]}}) if suffix == ".json" else "arm:\n  masses: [1.0]\n"
+    (tmp_path / f"one_mass{suffix}").write_text(text)
+    line = _assert_refused(_run(tmp_path, "--config", f"one_mass{suffix}", "--out", "out"))
+    assert line.startswith(f"error: one_mass{suffix}: arm.masses: expected 2 entries like arm.lengths, "
+                           "arm.com_distances, arm.inertias, arm.q0 (not set in this file), got 1")
+    assert not (tmp_path / "out").exists()
+
+
+def test_list_lengths_set_together_are_accepted():
+    one_link = {"masses": [1.0], "lengths": [0.3], "com_distances": [0.15], "inertias": [0.01], "q0": [0.5]}
+    with pytest.raises(ConfigError) as caught:   # the arm is consistent; the scenario's 2-joint sections are not
+        config_from_dict(ScenarioConfig, {"arm": one_link}, source="c.json")
+    assert caught.value.field != "arm.masses" and "arm.lengths" not in str(caught.value)
+
+
+def test_yaml_scenario_runs_and_its_values_reach_metrics_json(tmp_path):
+    name = _yaml(tmp_path, "# Drake-style scenario file\nduration: 0.5\nenvironment:\n  Ke: 0.8\n  x0: [0.0, 0.001]\n"
+                           "learner:\n  gamma: 0.98\nexploration:\n  seed: 7\n")
+    process = _run(tmp_path, "--config", name, "--out", "out", "--part", "cartesian")
+    assert process.returncode == 0, process.stderr
+    assert process.stderr == ""   # --quiet: nothing on stderr (Graphviz present or not: a note line at most)
+    config = json.loads((tmp_path / "out" / "metrics.json").read_text())["config"]
+    assert config["duration"] == 0.5 and config["environment"]["Ke"] == 0.8
+    assert config["environment"]["x0"] == [0.0, 0.001]
+    assert config["learner"]["gamma"] == 0.98 and config["exploration"]["seed"] == 7
+
+
+# ----------------------------------------------------------------------------------------------
+# the other scripts' output conventions
+# ----------------------------------------------------------------------------------------------
+def _script(name: str):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_linearize_says_which_unstable_case_is_expected_and_why():
+    verdict = _script("linearize").verdict
+    assert verdict("drake_model_error_at_q0", 0.749949) == "stable"
+    expected = verdict("held_outputs_model_error_at_q0", 1.342773)   # the measured rho (docs/linearization.md)
+    assert expected.startswith("UNSTABLE, expected") and "one sample late" in expected
+    assert "NOT EXPECTED" in verdict("drake_model_error_at_q0", 1.01)
+
+
+def test_benchmark_header_on_stdout_progress_on_stderr(tmp_path):
+    env = dict(os.environ, MPLBACKEND="Agg")
+    process = subprocess.run([sys.executable, str(ROOT / "scripts" / "benchmark.py"), "--quick", "--duration", "0.2",
+                              "--rows", "cartesian", "--mc-runs", "0", "--out", str(tmp_path / "b")],
+                             capture_output=True, text=True, timeout=300, env=env)
+    assert process.returncode == 0, process.stderr
+    lines = process.stdout.splitlines()
+    assert lines[0] == "benchmark: 0.2 s simulated, 1 repeat(s), T = 0.01 s"   # the header comes first
+    assert not any("round" in line for line in lines) and "| cartesian |" in process.stdout
+    assert "round 1/1 cartesian" in process.stderr
+    assert (tmp_path / "b" / "benchmark.json").exists()
+
+
+def test_benchmark_usage_error_is_one_line(tmp_path):
+    process = subprocess.run([sys.executable, str(ROOT / "scripts" / "benchmark.py"), "--rows", "fulll",
+                              "--out", str(tmp_path / "b")], capture_output=True, text=True, timeout=120)
+    lines = process.stderr.splitlines()
+    assert process.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: --rows: expected row names")
+    assert not (tmp_path / "b").exists()
+    helped = subprocess.run([sys.executable, str(ROOT / "scripts" / "benchmark.py"), "--help"], capture_output=True,
+                            text=True, timeout=120)
+    assert "--debug" in helped.stdout and "issue" not in helped.stdout
