@@ -142,6 +142,15 @@ def _trajectory_controller(builder, name: str, live: tuple, size: int, plant, Kp
     return law
 
 
+def _constant_tip_force(builder, plant):
+    """The tip force as a constant spatial force source (Drake still forms J^T F at every stage)."""
+    tip = TipSpatialForce(plant)
+    spatial = ExternallyAppliedSpatialForce()
+    spatial.body_index, spatial.p_BoBq_B = tip.body_index, tip.p_BoTip_B
+    spatial.F_Bq_W = SpatialForce(np.zeros(3), np.array([0.01, 0.01, 0.0]))
+    return builder.AddNamedSystem("tip_force", ConstantValueSource(AbstractValue.Make([spatial])))
+
+
 def build_floor_diagram(config: ScenarioConfig, controllers=("dob", "no_dob", "pd"), include_lqr=True,
                         joint=True, torques: dict | None = None):
     """The full (or Cartesian-only, ``joint=False``) diagram with Drake systems in place of Python.
@@ -187,13 +196,7 @@ def build_floor_diagram(config: ScenarioConfig, controllers=("dob", "no_dob", "p
             interaction, it_in = _static(builder, f"interaction_torque_{name}", [4, n], n)
             builder.Connect(plant.get_state_output_port(), it_in[0])
             builder.Connect(force.get_output_port(), it_in[1])
-            # the tip force as a constant spatial force (Drake still forms J^T F at every stage)
-            if tip_force is None:
-                tip = TipSpatialForce(plant)
-                spatial = ExternallyAppliedSpatialForce()
-                spatial.body_index, spatial.p_BoBq_B = tip.body_index, tip.p_BoTip_B
-                spatial.F_Bq_W = SpatialForce(np.zeros(3), np.array([0.01, 0.01, 0.0]))
-                tip_force = builder.AddNamedSystem("tip_force", ConstantValueSource(AbstractValue.Make([spatial])))
+            tip_force = tip_force or _constant_tip_force(builder, plant)
             builder.Connect(tip_force.get_output_port(), plant.get_applied_spatial_force_input_port())
             builder.Connect(disturbance.get_output_port(0), plant.get_applied_generalized_force_input_port())
             # controller: held [torque, F_hat, saturation, xi_e (, b)] from a PD law around q0 with

@@ -73,9 +73,6 @@ def moving_mean(values: np.ndarray, T: float, seconds: float = 1.0) -> np.ndarra
     return np.convolve(values, kernel, mode="same") / np.convolve(np.ones(len(values)), kernel, mode="same")
 
 
-_moving_mean = moving_mean   # the old private name
-
-
 def log_difference(ax, t: np.ndarray, difference: np.ndarray, T: float, color: str, label: str) -> None:
     """|difference| per sample (faint) and its 1 s RMS (solid) on a log scale, zeros left out; a
     difference that is 0 at every sample is written in the panel (no legend entry without a line)."""
