@@ -169,3 +169,14 @@ def test_bound_on_every_panel_where_the_error_is_drawn(made, n):
 def test_fig7_without_a_design_bound_draws_none(tmp_path):
     fig = figures.fig7_joint_errors(full_result(2, bound=None), tmp_path / "7.png")
     assert not [line for ax in fig.get_axes() for line in ax.get_lines() if line.get_gid() == "bound"]
+
+
+def test_round_off_samples_do_not_squash_the_error_log_axes(tmp_path):
+    result = full_result(2)
+    for log in result.loops.values():
+        log.q[0] = result.reference[0, :2] + 1e-15   # t = 0: the loops start on the reference (round-off)
+    for fig in (figures.fig6_joint_positions(result, tmp_path / "6.png"), figures.fig7_joint_errors(result, tmp_path / "7.png")):
+        log_axes = [ax for ax in fig.get_axes() if ax.get_yscale() == "log"]
+        assert len(log_axes) == 1
+        # the errors are >= ~1e-6 rad (1e-4 rad noise) except the one sample: the axis starts near there
+        assert log_axes[0].get_ylim()[0] > 1e-9

@@ -65,6 +65,14 @@ def positive(values: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(values) & (values > 0), values, np.nan)
 
 
+def log_floor(ax, values: np.ndarray, decades: float = 1.0) -> None:
+    """Bottom of a log axis ``decades`` below the 1st percentile of the positive ``values``, so a few
+    round-off samples (|e| = 1e-15 at t = 0) do not squash the decades that matter."""
+    values = positive(np.ravel(values))
+    if np.any(np.isfinite(values)):
+        ax.set_ylim(bottom=float(np.nanpercentile(values, 1.0)) * 10.0 ** -decades)
+
+
 def moving_mean(values: np.ndarray, T: float, seconds: float = 1.0) -> np.ndarray:
     """Centred moving mean over ``seconds`` [s] of samples ``T`` [s] apart; near the ends, the mean
     of the samples that exist. ``values``: (N,)."""
@@ -215,9 +223,10 @@ def fig6_joint_positions(result, path: str | Path) -> Figure:
         ax.plot(t, result.reference[:, j], **REFERENCE_STYLE, label="$q_{rj}$ (virtual reference)")
         ax.set_ylabel(f"$q_{{{j + 1}}}$ [rad]")
     ax = axes[n][0]
-    ax.semilogy(t, positive(np.linalg.norm(log.q - result.reference[:, :n], axis=1)), color="C0", lw=0.7,
-                label="$|q - q_r|$ (bounded DOB)")
+    error = np.linalg.norm(log.q - result.reference[:, :n], axis=1)
+    ax.semilogy(t, positive(error), color="C0", lw=0.7, label="$|q - q_r|$ (bounded DOB)")
     _draw_bound(ax, result, signed=False)
+    log_floor(ax, error)
     ax.set_ylabel("$|q - q_r|$ [rad]")
     axes[0][0].set_title("Joint positions: bounded DOB tracking the learned virtual reference (errors: Fig. 7)")
     axes[-1][0].set_xlabel("t [s]")
@@ -241,15 +250,18 @@ def fig7_joint_errors(result, path: str | Path) -> Figure:
     known = {name for name, _, _ in JOINT_LOOPS}
     loops = [entry for entry in JOINT_LOOPS if entry[0] in result.loops]
     loops += [(name, name, {}) for name in result.loops if name not in known]
+    norms = []
     for z, (name, label, style) in enumerate(loops):
         error = result.loops[name].q - result.reference[:, :n]
         for j in range(n):
             axes[j][0].plot(t, error[:, j], zorder=2 + z, label=label, **style)
-        axes[n][0].semilogy(t, positive(np.linalg.norm(error, axis=1)), zorder=2 + z, label=label, **style)
+        norms.append(np.linalg.norm(error, axis=1))
+        axes[n][0].semilogy(t, positive(norms[-1]), zorder=2 + z, label=label, **style)
     for j in range(n):
         axes[j][0].set_ylabel(f"$e_{{{j + 1}}}$ [rad]")
         _draw_bound(axes[j][0], result, signed=True)
     _draw_bound(axes[n][0], result, signed=False)
+    log_floor(axes[n][0], np.concatenate(norms))
     for ax in axes[:, 0]:
         ax.axvline(MEASURED_AFTER_S, color="k", ls=":", lw=1, zorder=10,
                    label=f"t = {MEASURED_AFTER_S:g} s: errors measured after this")
