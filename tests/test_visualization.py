@@ -89,6 +89,10 @@ def test_fallback_arrows_reach_their_ports_and_labels_do_not_overlap(which, requ
         for p, q in zip(vertices[:-1], vertices[1:]):
             assert abs(p[0] - q[0]) < 1e-12 or abs(p[1] - q[1]) < 1e-12
             assert not any(_crosses(p, q, box) for box in layout.boxes.values()), (wire.label, p, q)
+    boxes = list(layout.boxes.values())
+    for i, a in enumerate(boxes):   # no two boxes overlap, with a channel of >= 0.5 in between vertically
+        for b in boxes[i + 1:]:
+            assert a[2] <= b[0] or b[2] <= a[0] or a[3] + 0.5 <= b[1] or b[3] + 0.5 <= a[1], (a, b)
     fig.canvas.draw()
     renderer = fig.canvas.get_renderer()
     extents = [label.get_window_extent(renderer) for label in layout.labels]

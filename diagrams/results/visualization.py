@@ -3,7 +3,8 @@
 :func:`write_diagram_picture` renders ``Diagram.GetGraphvizString()`` to ``stem.svg`` and
 ``stem.png`` with Graphviz ``dot`` (CI installs it: ``apt-get install graphviz``). Without ``dot``
 it still writes ``stem.dot`` (the Graphviz text) and draws a simpler block picture of the same
-diagram with matplotlib (one box per system, one arrow per connection, read from the diagram's
+diagram with matplotlib (one box per system, one arrow per connection from its output port to its
+input port, routed around the boxes, one label per used output port; read from the diagram's
 ``connection_map()``), so ``stem.svg`` / ``stem.png`` always exist; a warning says so.
 
 :func:`record_animation` replays a finished :class:`~diagrams.run.simulate.FullResult` into a Meshcat
@@ -146,7 +147,7 @@ def _block_positions(names: dict, edges: list) -> tuple[dict, int, int]:
     return cell, max(rows) + 1, max(len(keys) for keys in rows.values())
 
 
-_ROW_SPACING = 1.8      # distance of two rows [data units = inches of the figure]
+_ROW_SPACING = 1.8      # least distance of two rows [data units = inches of the figure]
 _PORT_SPACING = 0.26    # distance of two ports on a block's edge [data units]
 _LABEL_FONT, _NAME_FONT = 7.0, 9.5   # [pt]
 
@@ -173,9 +174,10 @@ def _text_width(ax, text: str, size: float) -> float:
     return extent.width / ax.figure.dpi
 
 
-def _box_geometry(ax, names: dict, wires: list[_Wire], cell: dict) -> tuple[dict, dict, dict]:
+def _box_geometry(ax, names: dict, wires: list[_Wire], cell: dict) -> tuple[dict, dict, dict, float]:
     """Boxes sized to their name and their used ports, columns spaced to fit the widest box and the
-    longest output label of the column; returns boxes, output- and input-port points."""
+    longest output label of the column, rows to leave a channel of at least 0.6 between the
+    tallest boxes; returns boxes, output- and input-port points and the row spacing."""
     used_out = {key: sorted({w.out_index for w in wires if w.src == key}) for key in names}
     used_in = {key: sorted({w.in_index for w in wires if w.dst == key}) for key in names}
     width = {key: _text_width(ax, names[key], _NAME_FONT) + 0.3 for key in names}
@@ -188,16 +190,17 @@ def _box_geometry(ax, names: dict, wires: list[_Wire], cell: dict) -> tuple[dict
         centre.append(x)
         if c + 1 < n_columns:
             x += 0.5 * col_width[c] + col_label[c] + 0.6 + 0.5 * col_width[c + 1]
+    ports = {key: max(len(used_out[key]), len(used_in[key]), 1) for key in names}
+    row_spacing = max(_ROW_SPACING, _PORT_SPACING * max(ports.values()) + 0.14 + 0.6)
     boxes, out_ports, in_ports = {}, {}, {}
     for key, (c, r) in cell.items():
-        ports = max(len(used_out[key]), len(used_in[key]), 1)
-        half_h = 0.5 * (_PORT_SPACING * ports + 0.14)
-        cx, cy = centre[c], -_ROW_SPACING * r
+        half_h = 0.5 * (_PORT_SPACING * ports[key] + 0.14)
+        cx, cy = centre[c], -row_spacing * r
         boxes[key] = (cx - 0.5 * width[key], cy - half_h, cx + 0.5 * width[key], cy + half_h)
         for side, used, points in ((boxes[key][2], used_out[key], out_ports), (boxes[key][0], used_in[key], in_ports)):
             for i, port in enumerate(used):
                 points[(key, port)] = (side, cy + _PORT_SPACING * (0.5 * (len(used) - 1) - i))
-    return boxes, out_ports, in_ports
+    return boxes, out_ports, in_ports, row_spacing
 def _gaps(boxes: dict, cell: dict, labels: dict) -> list[tuple[float, float]]:
     """The free x interval right of each column's boxes and their output labels [data units];
     index -1 (the last entry) is the margin left of column 0."""
@@ -213,7 +216,8 @@ def _spread(low: float, high: float, index: int, count: int) -> float:
     return low + (high - low) * (index + 1) / (count + 1)
 
 
-def _routes(wires: list[_Wire], cell: dict, boxes: dict, points: tuple[dict, dict], labels: dict) -> list[np.ndarray]:
+def _routes(wires: list[_Wire], cell: dict, boxes: dict, points: tuple[dict, dict], labels: dict,
+            row_spacing: float) -> list[np.ndarray]:
     """One orthogonal polyline per wire, from its output port (right edge of the source box) to its
     input port (left edge of the target box): right into the free gap after the source column,
     then, unless the target is the next column, along the free channel between two rows to the
@@ -244,7 +248,7 @@ def _routes(wires: list[_Wire], cell: dict, boxes: dict, points: tuple[dict, dic
             routes.append(np.array([start, (xa, start[1]), (xa, end[1]), end]))
             continue
         xb = _spread(*gaps[gap_b], by_gap[gap_b].index(("b", w)), len(by_gap[gap_b]))
-        yc = -_ROW_SPACING * (channel - 0.5) + _spread(-0.15, 0.15, by_channel[channel].index(w), len(by_channel[channel]))
+        yc = -row_spacing * (channel - 0.5) + _spread(-0.15, 0.15, by_channel[channel].index(w), len(by_channel[channel]))
         routes.append(np.array([start, (xa, start[1]), (xa, yc), (xb, yc), (xb, end[1]), end]))
     return routes
 
@@ -260,10 +264,10 @@ def _block_figure(diagram, include_loggers: bool):
     cell, _n_columns, _n_rows = _block_positions(names, edges)
     fig = plt.figure(dpi=120)
     ax = fig.add_axes((0.0, 0.0, 1.0, 1.0))
-    boxes, out_ports, in_ports = _box_geometry(ax, names, wires, cell)
+    boxes, out_ports, in_ports, row_spacing = _box_geometry(ax, names, wires, cell)
     label_width = _label_widths(ax, wires, names)
     port_label = {(w.src, w.out_index): w.label for w in wires}
-    routes = _routes(wires, cell, boxes, (out_ports, in_ports), label_width)
+    routes = _routes(wires, cell, boxes, (out_ports, in_ports), label_width, row_spacing)
     x0 = min(b[0] for b in boxes.values()) - 0.8
     x1 = max(b[2] for b in boxes.values()) + max(label_width.values()) + 0.8
     y0, y1 = min(b[1] for b in boxes.values()) - 1.0, max(b[3] for b in boxes.values()) + 1.1
