@@ -12,9 +12,12 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from matplotlib.transforms import Bbox
+from scipy.linalg import solve_discrete_are
 
 from diagrams.results import visualization
 from diagrams.build.cartesian import build_cartesian_diagram
+from diagrams.build.full import build_full_diagram, design_controller, nominal_model
 from diagrams.config import ScenarioConfig
 from diagrams.run.simulate import run_cartesian
 from diagrams.results.visualization import EXTERNAL_SCRIPT, record_animation, write_diagram_picture
@@ -47,13 +50,60 @@ def test_diagram_picture_without_graphviz(cartesian_diagram, tmp_path, monkeypat
     assert "digraph" in paths["dot"].read_text()
 
 
-def test_fallback_draws_one_labelled_arrow_per_connected_pair(cartesian_diagram):
-    names, edges = visualization._system_graph(cartesian_diagram, include_loggers=False)
-    merged = visualization._merged_edges(edges)
-    by_name = {(names[src], names[dst]): label for (src, dst), label in merged.items()}
-    assert len(merged) == len({(src, dst) for src, dst, _ in edges}) < len(edges)   # the LQR twin has two ports
-    assert by_name[("environment_lqr", "lqr_impedance")] == "position, oracle"
-    assert by_name[("qlearning_impedance", "environment")] == "interaction_force"
+@pytest.fixture(scope="module")
+def controller_diagram():
+    """The paper's Figure 1 diagram (one DOB loop), the fallback drawing's densest common case."""
+    config = ScenarioConfig(duration=1.0)
+    model = nominal_model(config)
+    design = design_controller(config, model, wbar=1.0, dbar=0.58)
+    return build_full_diagram(config, design, model, ("dob",), include_lqr=False)[0]
+
+
+def _inside(point, box, tol=1e-9):
+    return box[0] + tol < point[0] < box[2] - tol and box[1] + tol < point[1] < box[3] - tol
+
+
+def _crosses(p, q, box) -> bool:
+    """An axis-aligned segment p-q passes through the interior of ``box``."""
+    (x0, y0), (x1, y1) = p, q
+    if abs(y0 - y1) < 1e-12:   # horizontal
+        return box[1] < y0 < box[3] and min(x0, x1) < box[2] and max(x0, x1) > box[0]
+    return box[0] < x0 < box[2] and min(y0, y1) < box[3] and max(y0, y1) > box[1]
+
+
+@pytest.mark.parametrize("which", ["cartesian_diagram", "controller_diagram"])
+def test_fallback_arrows_reach_their_ports_and_labels_do_not_overlap(which, request):
+    diagram = request.getfixturevalue(which)
+    fig, layout = visualization._block_figure(diagram, include_loggers=False)
+    names, _ = visualization._system_graph(diagram, include_loggers=False)
+    connections = [(dst, src) for (dst, _), (src, _) in diagram.connection_map().items()
+                   if id(src) in names and id(dst) in names]
+    assert len(layout.arrows) == len(layout.routes) == len(layout.wires) == len(connections)   # one per connection
+    for wire, vertices, arrow in zip(layout.wires, layout.routes, layout.arrows):
+        drawn = arrow.get_path().vertices   # data coordinates (1 unit = 1 inch), with the head
+        # the head's tip reaches the port within 1 pt: matplotlib pulls a filled head back by ~half its 0.7 pt line
+        assert np.min(np.linalg.norm(drawn - vertices[-1], axis=1)) < 1 / 72
+        src, dst = layout.boxes[wire.src], layout.boxes[wire.dst]
+        assert vertices[0][0] == pytest.approx(src[2]) and src[1] < vertices[0][1] < src[3]    # leaves the source's edge
+        assert vertices[-1][0] == pytest.approx(dst[0]) and dst[1] < vertices[-1][1] < dst[3]  # ends on the target's edge
+        for p, q in zip(vertices[:-1], vertices[1:]):
+            assert abs(p[0] - q[0]) < 1e-12 or abs(p[1] - q[1]) < 1e-12
+            assert not any(_crosses(p, q, box) for box in layout.boxes.values()), (wire.label, p, q)
+    boxes = list(layout.boxes.values())
+    for i, a in enumerate(boxes):   # no two boxes overlap, with a channel of >= 0.5 in between vertically
+        for b in boxes[i + 1:]:
+            assert a[2] <= b[0] or b[2] <= a[0] or a[3] + 0.5 <= b[1] or b[3] + 0.5 <= a[1], (a, b)
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    extents = [label.get_window_extent(renderer) for label in layout.labels]
+    to_display = fig.axes[0].transData.transform
+    boxes = [Bbox(to_display([[b[0], b[1]], [b[2], b[3]]])) for b in layout.boxes.values()]
+    for i, a in enumerate(extents):
+        assert not any(a.overlaps(b) for b in extents[i + 1:]), layout.labels[i].get_text()
+        assert not any(a.overlaps(b) for b in boxes), layout.labels[i].get_text()
+    assert {label.get_text() for label in layout.labels} == {wire.label for wire in layout.wires}
+    if which == "controller_diagram":
+        assert "disturbance_torque" in {names[w.src] for w in layout.wires}   # the block of the user's report
 
 
 def test_loggers_left_out_unless_asked(cartesian_diagram, tmp_path, monkeypatch):
@@ -128,3 +178,53 @@ def test_custom_diagram_script_runs(tmp_path):
     assert done.returncode == 0, done.stderr
     assert "final gain" in done.stdout
     assert (tmp_path / "custom_diagram.png").stat().st_size > 0
+    assert f"wrote {tmp_path / 'custom_diagram.png'}" in done.stdout   # says where the figure went
+
+
+def test_custom_diagram_help_shows_the_defaults():
+    done = subprocess.run([sys.executable, str(REPO / "scripts" / "custom_diagram.py"), "--help"], capture_output=True,
+                          text=True, timeout=60, cwd=REPO, env=dict(os.environ, PYTHONPATH=str(REPO)))
+    assert done.returncode == 0, done.stderr
+    help_text = " ".join(done.stdout.split())
+    assert "(default: out/custom)" in help_text and "(default: 120)" in help_text
+
+
+SNIPPET = re.compile(r"<!-- snippet:custom -->\s*```python\n(.*?)```\s*<!-- /snippet -->", re.DOTALL)
+
+
+def readme_snippet() -> str:
+    """The "Build your own diagram" code: from README.md between the markers, else from the pending
+    note that proposes it (docs/pending/newcomer.md)."""
+    for path in (REPO / "README.md", REPO / "docs" / "pending" / "newcomer.md"):
+        match = SNIPPET.search(path.read_text(encoding="utf-8")) if path.exists() else None
+        if match:
+            return match.group(1)
+    raise AssertionError("no <!-- snippet:custom --> block in README.md or docs/pending/newcomer.md")
+
+
+def _discounted_lqr_gain(Ke: float, Ce: float = 0.11, T: float = 0.01, gamma: float = 0.99, S: float = 1.0,
+                         R: float = 0.2, frequency_hz: float = 0.05) -> np.ndarray:
+    """Oracle: the DARE gain (SciPy) of eta = [x; sigma], A = blkdiag(1 - T Ke/Ce, Wd), B = [-T/Ce; 0],
+    Sbar = S [1, -Ud]'[1, -Ud], discounted by gamma (docs/theory.md §4), written out here."""
+    w = 2 * np.pi * frequency_hz * T
+    A = np.zeros((3, 3))
+    A[0, 0], A[1:, 1:] = 1 - T * Ke / Ce, [[np.cos(w), np.sin(w)], [-np.sin(w), np.cos(w)]]
+    B = np.array([[-T / Ce], [0.0], [0.0]])
+    C = np.array([[1.0, -1.0, 0.0]])
+    P = solve_discrete_are(np.sqrt(gamma) * A, np.sqrt(gamma) * B, S * C.T @ C, np.array([[R]]))
+    return np.linalg.solve(R + gamma * B.T @ P @ B, gamma * B.T @ P @ A).ravel()
+
+
+def test_readme_snippet_runs_and_learns_the_lqr_gain(tmp_path):
+    code = readme_snippet()
+    env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=str(REPO))
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env,
+                          cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    match = re.search(r"Lbar = \[([-\d.\se+]+)\]", done.stdout)
+    assert match, done.stdout
+    learned = np.array([float(v) for v in match.group(1).split()])
+    # 20 s after the step to Ke = 1.2 the LSTD-Q gain equals the DARE gain to 1e-4 (measured); 1 %
+    # leaves room for the printed rounding (4 decimals) and the exploration's finite-sample error
+    np.testing.assert_allclose(learned, _discounted_lqr_gain(Ke=1.2), rtol=0.01, atol=1e-3)
+    assert not np.allclose(learned, _discounted_lqr_gain(Ke=0.4), rtol=0.01, atol=1e-3)   # it did adapt
