@@ -19,27 +19,19 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
-import warnings
-from pathlib import Path
 
 from diagrams import cli
-from diagrams.build.cartesian import build_cartesian_diagram
 from diagrams.config import ScenarioConfig, read_json
-from diagrams.build.full import build_full_diagram
+from diagrams.results.report import summary_lines, write_error_metrics, write_report
+from diagrams.results.visualization import graphviz_available
+from diagrams.run.robot_run import robot_scenario
+from diagrams.run.scenario import check_scenario, run_scenario
 from diagrams.studies.robustness import DOCUMENTED_ERRORS
-from diagrams.results.figures import (fig3_impedance_gain, fig4_interaction_force, fig5_cost_to_go, fig6_joint_positions,
-                              fig7_joint_errors, gain_error_figure)
-from diagrams.run.calibration import run_full
-from diagrams.results.metrics import lmi_metrics
-from diagrams.results.writers import write_cartesian_csv, write_joint_csv, write_metrics
-from diagrams.run.simulate import run_cartesian
-from diagrams.results.visualization import graphviz_available, record_animation, write_diagram_picture
-from diagrams.run.calibration import check_calibration_duration
-from diagrams.run.contact_run import reproduce_contact
-from diagrams.run.robot_run import reproduce_robot, robot_scenario
 from systems.robot import RobotLoadError, example_robot_data_root, load_robot
+
+GRAPHVIZ_NOTE = ("note: Graphviz 'dot' is not installed, so diagram*.svg/.png are simplified drawings "
+                 "(install graphviz for the pictures with every port; README, optional system packages)")
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -80,6 +72,7 @@ def build_config(args: argparse.Namespace) -> ScenarioConfig:
         option = "--mode" if args.mode != "paper" else "--part"
         raise cli.ConfigError(f"{args.robot} runs the whole cascade only (--mode paper --part all), "
                               f"got {option} {getattr(args, option[2:])}", source=option)
+    args.part = "all" if args.part == "joint" else args.part   # the joint loops need the whole diagram
     base = None
     if args.robot != "two_link":
         if args.robot == "panda":
@@ -94,102 +87,39 @@ def build_config(args: argparse.Namespace) -> ScenarioConfig:
             load_robot(config.robot)               # the file, frames, base, joint counts
         except RobotLoadError as error:
             raise cli.ConfigError(str(error), source=args.config or "--robot") from None
-    if args.mode == "paper":
-        try:
-            check_calibration_duration(config)
-        except ValueError as error:
-            field, detail = str(error).split(": ", 1)
-            from_option = args.duration is not None and field == "duration"
-            raise cli.ConfigError(detail, source="--duration" if from_option else args.config,
-                                  field=None if from_option else field) from None
     if args.mode == "contact" and args.seed is not None:   # --seed: the contact learner's exploration too
         config = dataclasses.replace(config, contact=dataclasses.replace(config.contact, exploration_seed=args.seed))
+    try:
+        check_scenario(config, args.mode, args.part)
+    except ValueError as error:
+        field, _, detail = str(error).partition(": ")
+        from_option = args.duration is not None and field == "duration"
+        raise cli.ConfigError(detail or str(error), source="--duration" if from_option else args.config,
+                              field=None if from_option or not detail else field) from None
     return config
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Parse, build the checked config, run the one pipeline, write the report, print the summary
+    (stdout; progress and notes on stderr, nothing but ``note:`` lines there under ``--quiet``)."""
     args = parse_args(argv)
     config = build_config(args)
     out = cli.make_output_directory(args.out)
+    if not graphviz_available():   # one line per run instead of a warning per picture
+        print(GRAPHVIZ_NOTE, file=sys.stderr)
     try:
-        if args.mode == "contact":
-            reproduce_contact(config, out, quiet=args.quiet, meshcat=args.meshcat)
-            print(f"wrote {out}/")
-            return 0
-        if args.robot != "two_link":
-            reproduce_robot(config, out, quiet=args.quiet, meshcat=args.meshcat)
-            print(f"wrote {out}/")
-            return 0
-        return _reproduce(args, config, out)
+        # the certified run's Cartesian side is simulated on the second core during the calibration
+        # when the target replays it (docs/decisions.md: "The main job records in parallel")
+        result = run_scenario(config, args.mode, args.part, quiet=args.quiet, parallel=True)
     except DOCUMENTED_ERRORS as error:
         # a documented stop (docs/robustness.md): say it in one line and keep the provenance
-        if args.mode == "paper":   # contact mode writes its own metrics.json with the error
-            write_metrics(out / "metrics.json", config, {"error": {"type": type(error).__name__,
-                                                                    "message": str(error)}})
+        write_error_metrics(out / "metrics.json", config, args.mode, error)
         print(f"reproduce_paper: the run stopped with {type(error).__name__}: {error}\n"
               f"(configuration and error in {out / 'metrics.json'}; no figures written)", file=sys.stderr)
         return 2
-
-
-def _note_missing_graphviz(quiet: bool) -> None:
-    """One line instead of a warning per picture when Graphviz is absent (README: optional packages)."""
-    if graphviz_available():
-        return
-    warnings.filterwarnings("ignore", message="Graphviz 'dot' not found", category=UserWarning)
-    if not quiet:
-        print("note: Graphviz 'dot' is not installed, so diagram*.svg/.png are simplified drawings "
-              "(install graphviz for the pictures with every port; README, optional system packages)", file=sys.stderr)
-
-
-def _reproduce(args: argparse.Namespace, config: ScenarioConfig, out: Path) -> int:
-    _note_missing_graphviz(args.quiet)
-    sections: dict = {}
-    if args.part == "cartesian":
-        result = run_cartesian(config, include_lqr=True, quiet=args.quiet)
-        sections["timing"] = {"cartesian_wall_s": result.wall_s}
-        diagram = build_cartesian_diagram(config)[0]
-    else:
-        # the certified run's Cartesian side is simulated on the second core during the calibration
-        # (docs/decisions.md: "The main job records in parallel")
-        full = run_full(config, quiet=args.quiet, parallel=True)
-        result = full.cartesian
-        fig6_joint_positions(full, out / "fig6_joint_positions.png")
-        fig7_joint_errors(full, out / "fig7_joint_errors.png")
-        write_joint_csv(full, out / "joint.csv")
-        with open(out / "dob_design.json", "w", encoding="utf-8") as handle:
-            json.dump(full.design.to_json_dict(), handle, indent=2)
-        sections["joint"] = {**full.metrics, "calibration": full.calibration}
-        # the LMI certificate is the design's; whether it applies to this run is the run's own
-        # measurement of w against the design's bounds (docs/decisions.md item 18)
-        if hasattr(full.design, "verify"):
-            sections["lmi"] = {**lmi_metrics(full.design), "applies_to_run": bool(full.metrics.get("certified", False))}
-        else:
-            sections["lmi"] = {"status": "none: dob.preset = 'paper' (printed gains, no LMI)", **full.design.summary()}
-        sections["timing"] = {"full_wall_s": full.wall_s}
-        diagram = build_full_diagram(config, full.design, full.model)[0]   # the scenario's diagram, for its picture
-        controller_only = build_full_diagram(config, full.design, full.model, ("dob",), include_lqr=False)[0]
-        write_diagram_picture(controller_only, out, "diagram_controller")   # the paper's Figure 1
-        if args.meshcat:
-            record_animation(full, out / "animation.html")
-    if args.part in ("cartesian", "all"):
-        fig3_impedance_gain(result, out / "fig3_impedance_gain.png")
-        fig4_interaction_force(result, out / "fig4_interaction_force.png")
-        fig5_cost_to_go(result, out / "fig5_cost_to_go.png")
-        gain_error_figure(result, out / "gain_error.png")
-        write_cartesian_csv(result, out / "cartesian.csv")
-    pictures = write_diagram_picture(diagram, out, "diagram")
-    sections["diagram_picture"] = {kind: path.name for kind, path in pictures.items()}
-    sections = {"cartesian": result.metrics, **sections}
-    write_metrics(out / "metrics.json", config, sections)
-    if not args.quiet:
-        for axis, entry in result.metrics.items():
-            print(f"{axis}: " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
-                                          for k, v in entry.items()), file=sys.stderr)
-        if "joint" in sections:
-            joint = sections["joint"]
-            bound = joint.get("certified_bound")
-            print(f"joint: rms after 5 s {joint['rms_error_after_5s']}, certified bound "
-                  f"{'none (uncertified design)' if bound is None else f'{bound:.4g} rad'}", file=sys.stderr)
+    sections = write_report(result, out, meshcat=args.meshcat and args.part == "all")
+    for line in summary_lines(result, sections):
+        print(line)
     print(f"wrote {out}/")
     return 0
 

@@ -8,7 +8,9 @@ from pathlib import Path
 import numpy as np
 
 from diagrams.config import config_to_dict
+from diagrams.results.contact_metrics import ContactResult
 from diagrams.results.metrics import AXIS_NAMES, CartesianResult, FullResult
+
 
 def write_table(path: str | Path, header: list[str], columns: list[np.ndarray]) -> None:
     """One CSV of column blocks (each (N,) x k) stacked side by side, 10 significant digits."""
@@ -43,12 +45,14 @@ def write_cartesian_csv(result: CartesianResult, path: str | Path) -> None:
     write_table(path, header, columns)
 
 
-def write_metrics(path: str | Path, config, sections: dict) -> None:
-    """metrics.json = {"config": every effective parameter, **sections}."""
+def write_metrics(path: str | Path, config, sections: dict, extra_settings: dict | None = None) -> None:
+    """metrics.json = {"config": every effective parameter (and ``extra_settings``, e.g. the mode's),
+    **sections}."""
     settings = config_to_dict(config)
     learner = settings.get("learner")
     if isinstance(learner, dict) and "gamma" in learner:
         settings["gamma"] = learner["gamma"]  # the discount, also at the top level for quick reading
+    settings.update(extra_settings or {})
     data = {"config": settings, **sections}
     with open(path, "w", encoding="utf-8") as handle:
         json.dump(data, handle, indent=2, default=float)
@@ -69,3 +73,24 @@ def write_joint_csv(result: FullResult, path: str | Path) -> None:
             header += [f"e{j}_{suffix}" for j in idx]
             columns.append(result.loops[name].q - q_r)
     write_table(path, header, columns)
+
+
+def write_contact_csv(result: ContactResult, path: str | Path) -> Path:
+    """``t, Ce_x, Ke_x, Ce_y, Ke_y, x_x, x_y, sigma_x, sigma_y, xr_x, xr_y, fe_x, fe_y, fe_measured_x,
+    fe_measured_y, K1_x, K2_x, K1_y, K2_y, K1_oracle_x, K2_oracle_x, K1_oracle_y, K2_oracle_y, e1, e2``
+    (one K column per entry of eta; sigma = Ud sigma; e = q - q_r of the learned loop)."""
+    learned = result.loops["learned"]
+    eta_size = learned.gain.shape[2]
+    axes = AXIS_NAMES[:2]
+    header = ["t"] + [f"{p}_{a}" for a in axes for p in ("Ce", "Ke")]
+    header += [f"{p}_{a}" for p in ("x", "sigma", "xr", "fe", "fe_measured") for a in axes]
+    header += [f"K{j + 1}_{a}" for a in axes for j in range(eta_size)]
+    header += [f"K{j + 1}_oracle_{a}" for a in axes for j in range(eta_size)]
+    header += ["e1", "e2"]
+    n = len(result.t)
+    columns = [result.t[:, None], np.stack([result.Ce, result.Ke], axis=2).reshape(n, -1), learned.x,
+               result.sigma @ result.config.exosystem.Ud_matrix[0], learned.xr, learned.fe, learned.fe_measured,
+               learned.gain.reshape(n, -1), result.oracle_gain.reshape(n, -1),
+               learned.joint.q - learned.q_reference[:, :2]]
+    write_table(path, header, columns)
+    return Path(path)

@@ -1,6 +1,8 @@
 """Run contact mode: DOB design, simulation, logs, metrics, ``contact.csv`` and the figures.
 
-Entry point: :func:`reproduce_contact` (``scripts/reproduce_paper.py --mode contact``). Sample
+The contact mode's side of the one pipeline (:func:`diagrams.run.scenario.run_scenario`): one episode
+(:func:`run_contact_once`), the calibration target (:func:`contact_target`) and the verdict of the
+certified run (:func:`conclude_contact`); files are written by ``diagrams.results.report``. Sample
 convention of the arrays (rows k = 0..N-1, N = duration / T): ``x(k)`` true tip penetration at kT,
 ``xr(k)`` the reference for x(k+1) (computed at kT), ``fe(k)`` the true force averaged over
 [kT, (k+1)T] (the sensor's interval attributed to the action of sample k), ``fe_measured(k)`` the
@@ -11,31 +13,20 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 
-from diagrams.run.calibration import (CALIBRATION_SEED_OFFSET, CalibrationTarget, check_calibration_duration,
-                                  run_calibrated, two_link_target)
-from diagrams.config import ScenarioConfig, config_to_dict
 from diagrams.build.contact import ContactHandles, build_contact_diagram
 from diagrams.build.full import paper_controller
-from diagrams.results.metrics import AXIS_NAMES, FullResult
-from diagrams.results.contact_metrics import ContactLog, ContactResult, contact_metrics, joint_contact_metrics
+from diagrams.config import ScenarioConfig
+from diagrams.results.contact_metrics import ContactLog, ContactResult, joint_contact_metrics
+from diagrams.results.metrics import FullResult
+from diagrams.run.calibration import CALIBRATION_SEED_OFFSET, CalibrationTarget, two_link_target
 from diagrams.run.monitor import SimulationDiverged
 from diagrams.run.simulate import read_joint_loop, run_scenario_diagram
-from diagrams.results.writers import write_metrics, write_table
 from systems.contact_learning import ContactConfig, contact_oracle_gain
-from diagrams.results.contact_figures import fig_contact_force, fig_contact_policy
-from diagrams.results.figures import fig6_joint_positions, fig7_joint_errors
-from diagrams.results.visualization import record_animation, write_diagram_picture
-from systems.arm import UnreachableError
-from systems.impedance import LearnerDivergedError
 from systems.lmi import CertificateError, LmiInfeasibleError
-
-FIGURES = ("fig_contact_policy.png", "fig_contact_force.png", "fig6_joint_positions.png", "fig7_joint_errors.png")
-
 
 # ----------------------------------------------------------------------------------------------
 # running
@@ -126,7 +117,7 @@ def contact_target(config: ScenarioConfig, contact: ContactConfig) -> Calibratio
         seeded = dataclasses.replace(contact, exploration_seed=contact.exploration_seed + offset)
         result = run_contact_once(episode, seeded, design, base.model, controller,
                                   include_oracle=None if include_lqr else False, duration=duration, quiet=quiet,
-                                  label=f"contact {label}")
+                                  label=label)
         learned = result.loops["learned"]
         metrics = joint_contact_metrics(result) if controller == "dob" else {}
         return ContactEpisode(config=episode, cartesian=SimpleNamespace(t=result.t), reference=learned.q_reference,
@@ -145,14 +136,14 @@ def calibration_config(config: ScenarioConfig, contact: ContactConfig) -> Scenar
     return dataclasses.replace(config, dob=dataclasses.replace(config.dob, calibration_duration=duration))
 
 
-def run_contact_certified(config: ScenarioConfig, contact: ContactConfig, quiet: bool = True) -> ContactResult:
-    """Contact mode through the one calibration loop (:func:`diagrams.run.calibration.run_calibrated`):
-    bounds from the configuration or from PD and DOB runs of another episode, the LMI design, the
-    certified run and the certificate's hypotheses (a)-(d) checked on its learned loop
-    (docs/certificate.md). ``result.metrics["joint"]`` carries the verdict and its reasons."""
-    calibrated = calibration_config(config, contact)
-    target = contact_target(calibrated, contact)
-    episode = run_calibrated(calibrated, target, quiet=quiet, label="certified run")
+def conclude_contact(config: ScenarioConfig, contact: ContactConfig, calibrated: ScenarioConfig,
+                     target: CalibrationTarget, episode: ContactEpisode) -> ContactResult:
+    """The :class:`ContactResult` of the certified run ``episode`` of
+    :func:`diagrams.run.calibration.run_calibrated` on ``target`` (:func:`contact_target` of
+    ``calibrated`` = :func:`calibration_config`): bounds, LMI design, the certificate's hypotheses
+    (a)-(d) checked on its learned loop (docs/certificate.md), with the contact learner's calibration
+    seed and, when (c) failed after a calibration, why. ``result.metrics["joint"]`` carries the verdict
+    and its reasons."""
     result = episode.contact_result
     result.config = config
     calibration = episode.calibration
@@ -198,108 +189,14 @@ def _covering_design(target: CalibrationTarget, record: dict, config: ScenarioCo
             f"(dob.calibration_duration) could certify it")
 
 
-def _paper_preset_contact(config: ScenarioConfig, contact: ContactConfig, quiet: bool) -> ContactResult:
+def paper_preset_contact(config: ScenarioConfig, contact: ContactConfig, quiet: bool,
+                         label: str = "contact (paper preset)") -> ContactResult:
     """The paper's printed gains: no calibration, no LMI, nothing certified."""
     design, model = paper_controller(config)
-    result = run_contact_once(config, contact, design, model, quiet=quiet)
+    result = run_contact_once(config, contact, design, model, quiet=quiet, label=label)
     result.calibration = {"source": "paper_preset"}
     joint = {**joint_contact_metrics(result), "certified": False, "certified_bound": None, "bounds_source": None,
              "initial_state_in_ellipsoid": None, "entry_time_s": None, "unmatched_F_max": None,
              "certificate_reasons": ["no LMI design: the paper's printed gains"]}
     result.metrics = {"joint": {**joint, "calibration": result.calibration}}
     return result
-
-
-# ----------------------------------------------------------------------------------------------
-# writers and the entry point
-# ----------------------------------------------------------------------------------------------
-def write_contact_csv(result: ContactResult, path: str | Path) -> Path:
-    """``t, Ce_x, Ke_x, Ce_y, Ke_y, x_x, x_y, sigma_x, sigma_y, xr_x, xr_y, fe_x, fe_y, fe_measured_x,
-    fe_measured_y, K1_x, K2_x, K1_y, K2_y, K1_oracle_x, K2_oracle_x, K1_oracle_y, K2_oracle_y, e1, e2``
-    (one K column per entry of eta; sigma = Ud sigma; e = q - q_r of the learned loop)."""
-    learned = result.loops["learned"]
-    eta_size = learned.gain.shape[2]
-    axes = AXIS_NAMES[:2]
-    header = ["t"] + [f"{p}_{a}" for a in axes for p in ("Ce", "Ke")]
-    header += [f"{p}_{a}" for p in ("x", "sigma", "xr", "fe", "fe_measured") for a in axes]
-    header += [f"K{j + 1}_{a}" for a in axes for j in range(eta_size)]
-    header += [f"K{j + 1}_oracle_{a}" for a in axes for j in range(eta_size)]
-    header += ["e1", "e2"]
-    n = len(result.t)
-    columns = [result.t[:, None], np.stack([result.Ce, result.Ke], axis=2).reshape(n, -1), learned.x,
-               result.sigma @ result.config.exosystem.Ud_matrix[0], learned.xr, learned.fe, learned.fe_measured,
-               learned.gain.reshape(n, -1), result.oracle_gain.reshape(n, -1),
-               learned.joint.q - learned.q_reference[:, :2]]
-    write_table(path, header, columns)
-    return Path(path)
-
-
-def _joint_view(result: ContactResult):
-    """The learned loop in the shape ``diagrams.results.figures.fig6/fig7`` read (a FullResult look-alike)."""
-    learned = result.loops["learned"]
-    return SimpleNamespace(cartesian=SimpleNamespace(t=result.t), reference=learned.q_reference,
-                           loops={"dob": learned.joint}, design=result.design,
-                           metrics={"certified": result.metrics.get("joint", {}).get("certified", False)})
-
-
-def reproduce_contact(config: ScenarioConfig, out_dir: str | Path, quiet: bool = False, meshcat: bool = False,
-                      contact: ContactConfig | None = None) -> dict:
-    """Run contact mode for ``config`` and write ``contact.csv``, ``metrics.json``,
-    ``fig_contact_policy.png``, ``fig_contact_force.png``, ``fig6_joint_positions.png``,
-    ``fig7_joint_errors.png`` (and ``animation.html`` with ``meshcat``) into ``out_dir``.
-
-    ``contact`` defaults to ``config.contact`` when the scenario has that section, else
-    ``ContactConfig()``. Returns the metrics sections. A documented stop (``LearnerDivergedError``,
-    ``SimulationDiverged``, ``UnreachableError``) writes ``metrics.json`` with the error and re-raises.
-    """
-    contact = contact if contact is not None else getattr(config, "contact", None) or ContactConfig()
-    contact.check_sample_period(config.T)
-    check_calibration_duration(calibration_config(config, contact))
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    settings = {**config_to_dict(config), "contact": config_to_dict(contact), "mode": "contact",
-                "S": config.learner.S, "R": config.learner.R}
-    try:
-        if config.dob.preset == "paper":
-            result = _paper_preset_contact(config, contact, quiet)
-        else:
-            result = run_contact_certified(config, contact, quiet)
-    except (LearnerDivergedError, SimulationDiverged, UnreachableError) as error:
-        _write_settings_metrics(out / "metrics.json", config, settings,
-                                {"error": {"type": type(error).__name__, "message": str(error)}})
-        raise
-    result.metrics = {"contact": contact_metrics(result), **result.metrics,
-                      "timing": {"contact_wall_s": result.wall_s}}
-    write_contact_csv(result, out / "contact.csv")
-    fig_contact_policy(result, out / FIGURES[0])
-    fig_contact_force(result, out / FIGURES[1])
-    view = _joint_view(result)
-    fig6_joint_positions(view, out / FIGURES[2])
-    fig7_joint_errors(view, out / FIGURES[3])
-    if meshcat:
-        learned = result.loops["learned"]
-        record_animation(SimpleNamespace(config=config, loops={"dob": learned.joint},
-                                         cartesian=SimpleNamespace(learned=SimpleNamespace(position=learned.x,
-                                                                                           force=learned.fe),
-                                                                   sigma=result.sigma)), out / "animation.html")
-    diagram = build_contact_diagram(config, contact, result.design, result.model)[0]   # the diagram that ran
-    pictures = write_diagram_picture(diagram, out, "diagram")
-    result.metrics["diagram_picture"] = {kind: path.name for kind, path in pictures.items()}
-    _write_settings_metrics(out / "metrics.json", config, settings, result.metrics)
-    if not quiet:
-        for axis in AXIS_NAMES[:2]:
-            entry = result.metrics["contact"][axis]
-            print(f"contact {axis}: policy error median {100 * entry['policy_rel_error_median']:.3f} %, "
-                  f"max {100 * entry['policy_rel_error_max']:.2f} %, cost ratio {entry['cost_ratio_vs_oracle']}, "
-                  f"max reference step {1e3 * entry['max_reference_step_m']:.2f} mm")
-    return result.metrics
-
-
-def _write_settings_metrics(path: Path, config, settings: dict, sections: dict) -> None:
-    """metrics.json via :func:`diagrams.run.simulate.write_metrics`, with the contact settings in ``config``."""
-    import json
-
-    write_metrics(path, config, sections)
-    data = json.loads(path.read_text(encoding="utf-8"))
-    data["config"] = {**data["config"], **settings}
-    path.write_text(json.dumps(data, indent=2, default=float), encoding="utf-8")

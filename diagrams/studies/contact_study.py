@@ -14,7 +14,8 @@ import time
 from pathlib import Path
 
 from diagrams.config import ScenarioConfig
-from diagrams.run.contact_run import contact_metrics, joint_contact_metrics, run_contact_once
+from diagrams.results.contact_metrics import contact_metrics, joint_contact_metrics
+from diagrams.run.contact_run import run_contact_once
 from diagrams.build.full import design_controller, nominal_model
 from diagrams.results.metrics import AXIS_NAMES
 from diagrams.run.monitor import SimulationDiverged

@@ -1,0 +1,189 @@
+"""The one runner for any robot x mode: :func:`run_scenario` -> :class:`ScenarioResult`.
+
+The robot (the two-link arm of ``systems.arm`` or an n-joint arm of ``systems.robot.load_robot``)
+supplies the plants, kinematics, nominal model and limits; the mode (``"paper"``: the paper's cascade,
+``"contact"``: the arm touches the medium) supplies the Cartesian side. :func:`scenario_side` pairs
+them into a :class:`ScenarioSide` (the calibration target of ``diagrams.run.calibration``, the preset
+run and how the certified episode becomes a result), from :data:`SIDES`:
+
+========== ========================================= ==========================================
+robot      paper                                     contact
+========== ========================================= ==========================================
+two_link   :func:`_two_link_paper` (recorded/replayed) :func:`_two_link_contact` (live)
+urdf       :func:`_urdf_paper` (live)                  not written: :func:`_urdf_contact` refuses
+========== ========================================= ==========================================
+
+Then one path for all: the paper preset (``dob.preset = "paper"``: printed gains, nothing certified)
+or :func:`diagrams.run.calibration.run_calibrated` (bounds from another episode, design, certified
+run, the certificate's hypotheses checked on it), with the certified run's Cartesian side recorded
+in a second process when the target can replay it and ``parallel`` (the main job's speed trick,
+:class:`diagrams.run.replay.ParallelRecording`). Files are written by
+``diagrams.results.report.write_report``.
+
+Adding contact mode on a URDF arm: write ``diagrams.build.scenario.build_robot_contact_diagram`` (the
+diagram) and a ``SIDES[("urdf", "contact")]`` entry like :func:`_two_link_contact` whose target's
+``run_once`` simulates that diagram and returns a ``ContactEpisode`` (docs/pending/pipeline.md).
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Callable
+
+from diagrams.build.scenario import check_mode, robot_kind
+from diagrams.config import ScenarioConfig
+from diagrams.results.metrics import FullResult
+from diagrams.results.scenario_result import ScenarioResult
+from diagrams.run.calibration import (CalibrationTarget, check_calibration_duration, run_calibrated, run_full,
+                                      two_link_target)
+from diagrams.run.contact_run import (calibration_config, conclude_contact, contact_target, paper_preset_contact)
+from diagrams.run.replay import ParallelRecording
+from diagrams.run.robot_run import robot_target
+from diagrams.run.simulate import run_cartesian
+from systems.nominal_model import nominal_model_from_robot
+from systems.robot import RobotModel, load_robot
+
+PARTS = ("cartesian", "all")
+
+
+@dataclass(frozen=True)
+class ScenarioSide:
+    """One robot x mode, as the runner needs it.
+
+    ``target``: the calibration target (episodes of this diagram, designs for bounds);
+    ``calibration_config``: the scenario the calibration loop runs (contact mode: its calibration
+    duration); ``preset(quiet, label)``: the certified episode with the paper's printed gains;
+    ``result(episode)``: ``(Cartesian part, joint loops as a FullResult)`` of the certified episode;
+    ``timing``: the name of its wall time in metrics.json's ``timing``."""
+
+    target: CalibrationTarget
+    calibration_config: ScenarioConfig
+    preset: Callable
+    result: Callable
+    timing: str
+
+
+def robot_name(config: ScenarioConfig) -> str:
+    """The arm's name in labels and the summary: ``two_link``, ``panda`` or the robot file's stem."""
+    preset = config.robot.preset
+    return Path(config.robot.path).stem if preset == "file" and config.robot.path else preset
+
+
+def _cascade_result(episode: FullResult):
+    return episode.cartesian, episode
+
+
+def _two_link_paper(config: ScenarioConfig, robot: None) -> ScenarioSide:
+    return ScenarioSide(two_link_target(config), config,
+                        lambda quiet, label: run_full(config, quiet=quiet), _cascade_result,
+                        "full_wall_s")
+
+
+def _urdf_paper(config: ScenarioConfig, robot: RobotModel) -> ScenarioSide:
+    def preset(quiet, label):
+        raise ValueError(f"dob.preset: the paper's printed gains are for the two-link arm, got robot.preset "
+                         f"{config.robot.preset!r}")
+
+    target = robot_target(config, robot, nominal_model_from_robot(robot, config.T))
+    return ScenarioSide(target, config, preset, _cascade_result, "full_wall_s")
+
+
+def _contact_joint(result) -> FullResult:
+    """The learned contact loop's joint side as a :class:`FullResult` (its controller under ``"dob"``)."""
+    learned = result.loops["learned"]
+    joint = {key: value for key, value in result.metrics["joint"].items() if key != "calibration"}
+    return FullResult(config=result.config, cartesian=SimpleNamespace(t=result.t), reference=learned.q_reference,
+                      loops={"dob": learned.joint}, design=result.design, model=result.model, wall_s=result.wall_s,
+                      calibration=result.calibration, metrics=joint)
+
+
+def _two_link_contact(config: ScenarioConfig, robot: None) -> ScenarioSide:
+    contact = config.contact
+    calibrated = calibration_config(config, contact)
+    target = contact_target(calibrated, contact)
+
+    def result(episode):
+        contact_result = episode if hasattr(episode, "oracle_gain") else conclude_contact(
+            config, contact, calibrated, target, episode)
+        return contact_result, _contact_joint(contact_result)
+
+    return ScenarioSide(target, calibrated, lambda quiet, label: paper_preset_contact(config, contact, quiet, label),
+                        result, "contact_wall_s")
+
+
+def _urdf_contact(config: ScenarioConfig, robot: RobotModel) -> ScenarioSide:
+    raise ValueError(f"robot.preset: contact mode runs on the two-link arm only, got {config.robot.preset!r} "
+                     "(diagrams.build.scenario.build_robot_contact_diagram is not written)")
+
+
+#: (robot kind, mode) -> the side of that scenario
+SIDES: dict[tuple[str, str], Callable] = {
+    ("two_link", "paper"): _two_link_paper, ("two_link", "contact"): _two_link_contact,
+    ("urdf", "paper"): _urdf_paper, ("urdf", "contact"): _urdf_contact}
+
+
+def scenario_side(config: ScenarioConfig, mode: str, robot: RobotModel | None) -> ScenarioSide:
+    """The :class:`ScenarioSide` of ``config``'s robot in ``mode`` (``robot``: the loaded URDF arm)."""
+    check_mode(mode)
+    return SIDES[(robot_kind(config), mode)](config, robot)
+
+
+def _named(target: CalibrationTarget, name: str) -> CalibrationTarget:
+    """``target`` whose runs' progress labels start with ``name`` (``[panda paper: calibration ...]``)."""
+    def run_once(*args, label: str = "run", **kwargs):
+        return target.run_once(*args, label=f"{name}: {label}", **kwargs)
+
+    return dataclasses.replace(target, run_once=run_once)
+
+
+def check_scenario(config: ScenarioConfig, mode: str = "paper", part: str = "all") -> None:
+    """Raise ``ValueError`` naming the field when ``config`` cannot run in ``mode`` / ``part`` (before
+    anything is simulated): the mode, the part, a robot x mode without a side, the calibration length."""
+    check_mode(mode)
+    if part not in PARTS:
+        raise ValueError(f"part must be one of {PARTS}, got {part!r}")
+    if part == "cartesian" and (mode != "paper" or robot_kind(config) != "two_link"):
+        raise ValueError("part: 'cartesian' (the cascade's Cartesian loop alone) runs on the two-link arm in "
+                         f"mode 'paper', got robot {config.robot.preset!r}, mode {mode!r}")
+    if robot_kind(config) == "urdf" and mode == "contact":
+        _urdf_contact(config, None)
+    if mode == "contact":
+        config.contact.check_sample_period(config.T)
+        check_calibration_duration(calibration_config(config, config.contact))
+    elif part == "all":
+        check_calibration_duration(config)
+
+
+def _certified_episode(side: ScenarioSide, config: ScenarioConfig, quiet: bool, parallel: bool, label: str):
+    """The preset run, or the calibration loop (with the parallel recording when the target replays)."""
+    if config.dob.preset == "paper":
+        return side.preset(quiet, label)
+    worker = ParallelRecording(config, True) if parallel and side.target.record is not None else None
+    try:
+        return run_calibrated(side.calibration_config, _named(side.target, label), quiet=quiet,
+                              label="certified run", recording=worker)
+    finally:
+        if worker is not None:
+            worker.close()          # also when the calibration stopped early: nothing is waited for
+
+
+def run_scenario(config: ScenarioConfig, mode: str = "paper", part: str = "all", quiet: bool = True,
+                 parallel: bool = False) -> ScenarioResult:
+    """Run ``config`` in ``mode`` (``"paper"`` / ``"contact"``) on its robot (``config.robot``):
+    ``part = "cartesian"``: the cascade's Cartesian loop alone (two-link arm); ``"all"``: calibrate,
+    design, run the certified episode and check the certificate (module docstring). ``parallel``:
+    record the certified run's Cartesian side in a second process during the calibration (needs a
+    spare core and the caller's ``if __name__ == "__main__":`` guard; the logs do not change).
+    Raises the documented stops (``diagrams.studies.robustness.DOCUMENTED_ERRORS``) as they come."""
+    check_scenario(config, mode, part)
+    name = robot_name(config)
+    if part == "cartesian":
+        cartesian = run_cartesian(config, include_lqr=True, quiet=quiet)
+        return ScenarioResult(config, mode, name, cartesian, timing={"cartesian_wall_s": cartesian.wall_s})
+    robot = load_robot(config.robot) if robot_kind(config) == "urdf" else None
+    side = scenario_side(config, mode, robot)
+    episode = _certified_episode(side, config, quiet, parallel, f"{name} {mode}")
+    cartesian, joint = side.result(episode)
+    return ScenarioResult(config, mode, name, cartesian, joint, robot, timing={side.timing: joint.wall_s})
