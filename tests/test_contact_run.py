@@ -1,14 +1,26 @@
 """A short contact-mode run that learns, its files, and its documented stops."""
 import csv
+import dataclasses
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from diagrams.config import DobConfig, ScenarioConfig
-from diagrams.run.contact_run import FIGURES, reproduce_contact
+from diagrams.config import DobConfig, ScenarioConfig, config_to_dict
+from diagrams.results.report import CONTACT_FIGURES, JOINT_FIGURES, write_report
+from diagrams.run.scenario import run_scenario
 from systems.contact_learning import ContactConfig
-from systems.impedance import LearnerDivergedError
+
+FIGURES = CONTACT_FIGURES + JOINT_FIGURES
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def reproduce_contact(config: ScenarioConfig, out, contact: ContactConfig) -> dict:
+    """The one pipeline in contact mode on ``config`` with its ``contact`` section replaced."""
+    return write_report(run_scenario(dataclasses.replace(config, contact=contact), mode="contact"), out)
 
 CSV_COLUMNS = ("t, Ce_x, Ke_x, Ce_y, Ke_y, x_x, x_y, sigma_x, sigma_y, xr_x, xr_y, fe_x, fe_y, fe_measured_x, "
                "fe_measured_y, K1_x, K2_x, K1_y, K2_y, K1_oracle_x, K2_oracle_x, K1_oracle_y, K2_oracle_y, e1, e2")
@@ -19,7 +31,7 @@ SHORT = ScenarioConfig(duration=8.0, dob=DobConfig(wbar=0.7, dbar=0.6))
 @pytest.fixture(scope="module")
 def short_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("contact")
-    metrics = reproduce_contact(SHORT, out, quiet=True, contact=ContactConfig(warmup_steps=200))
+    metrics = reproduce_contact(SHORT, out, contact=ContactConfig(warmup_steps=200))
     return out, metrics
 
 
@@ -91,7 +103,7 @@ def test_short_contact_run_checks_the_certificate_hypotheses(short_run):
 def test_calibrated_contact_run_measures_the_bounds_on_another_episode(tmp_path):
     """No bounds given: PD and DOB runs of the episode with the next exploration seed fix them."""
     config = ScenarioConfig(duration=3.0)
-    metrics = reproduce_contact(config, tmp_path, quiet=True,
+    metrics = reproduce_contact(config, tmp_path,
                                 contact=ContactConfig(warmup_steps=100, include_oracle=False, exploration_seed=4))
     joint = metrics["joint"]
     _assert_verdict_has_reasons(joint)
@@ -112,16 +124,20 @@ def test_exploration_above_nyquist_is_refused_before_anything_is_written(tmp_pat
         ScenarioConfig(T=0.05, duration=1.0, dob=DobConfig(wbar=0.7, dbar=0.6))   # the scenario's own section
     config = ScenarioConfig(duration=1.0, dob=DobConfig(wbar=0.7, dbar=0.6))
     with pytest.raises(ValueError, match=r"contact\.exploration_f_max_hz.*Nyquist"):
-        reproduce_contact(config, tmp_path / "out", quiet=True, contact=ContactConfig(exploration_f_max_hz=60.0))
+        reproduce_contact(config, tmp_path / "out", contact=ContactConfig(exploration_f_max_hz=60.0))
     assert not (tmp_path / "out").exists()
 
 
 def test_a_diverging_learner_stops_the_run_with_a_documented_error(tmp_path):
     """max_state below the set point: the learned loop 'leaves' its sane region once it presses in."""
-    config = ScenarioConfig(duration=6.0, dob=DobConfig(wbar=0.7, dbar=0.6))
-    with pytest.raises(LearnerDivergedError, match="max_state"):
-        reproduce_contact(config, tmp_path, quiet=True,
-                          contact=ContactConfig(warmup_steps=100, max_state=0.02, include_oracle=False))
-    error = json.loads((tmp_path / "metrics.json").read_text())["error"]
+    config = ScenarioConfig(duration=6.0, dob=DobConfig(wbar=0.7, dbar=0.6),
+                            contact=ContactConfig(warmup_steps=100, max_state=0.02, include_oracle=False))
+    (tmp_path / "config.json").write_text(json.dumps(config_to_dict(config)))
+    process = subprocess.run([sys.executable, str(ROOT / "scripts" / "reproduce_paper.py"), "--mode", "contact",
+                              "--config", str(tmp_path / "config.json"), "--out", str(tmp_path / "out"), "--quiet"],
+                             cwd=ROOT, timeout=600, capture_output=True, text=True)
+    assert process.returncode == 2 and "stopped with LearnerDivergedError" in process.stderr, process.stderr
+    assert "max_state" in process.stderr
+    error = json.loads((tmp_path / "out" / "metrics.json").read_text())["error"]
     assert error["type"] == "LearnerDivergedError" and "max_state" in error["message"]
-    assert not (tmp_path / "contact.csv").exists()
+    assert not (tmp_path / "out" / "contact.csv").exists()

@@ -42,12 +42,14 @@ def _sector_certificate_min_eig(d: dict) -> float:
 
 @needs_panda
 def test_short_panda_run_writes_seven_joints_three_axes_and_a_sector_certificate(tmp_path):
-    from diagrams.run.robot_run import reproduce_robot, robot_scenario
+    from diagrams.results.report import write_report
+    from diagrams.run.robot_run import robot_scenario
+    from diagrams.run.scenario import run_scenario
 
     # wbar, dbar: 1.25 x the lumped disturbance the 130 s PD run of the calibration episode measured
     # (6.83 and 0.316 N m, docs/robots.md); given here so the test skips the calibration runs
     config = robot_scenario("panda", duration=6.0, overrides={"dob": {"wbar": 8.53, "dbar": 0.395}})
-    sections = reproduce_robot(config, tmp_path, quiet=True, meshcat=True)
+    sections = write_report(run_scenario(config, quiet=True), tmp_path, meshcat=True)
     html = (tmp_path / "animation.html").read_text()
     assert len(html) > 1_000_000 and "<script src=\"http" not in html   # the Panda's meshes are embedded
     with open(tmp_path / "joint.csv") as handle:
