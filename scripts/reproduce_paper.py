@@ -5,15 +5,19 @@
     python scripts/reproduce_paper.py --mode contact --out out/    # the arm touches the environment
     python scripts/reproduce_paper.py --robot panda --out out/     # the cascade on the Franka Panda
 
-``--mode contact`` (docs/contact.md) writes contact.csv, fig_contact_policy.png,
-fig_contact_force.png, the joint figures and metrics.json; ``--robot panda`` (docs/robots.md, needs
-``pip install -e ".[robots]"``) writes the files below for 7 joints and 3 axes (130 s by default).
+One pipeline for every robot and mode: ``diagrams.run.scenario.run_scenario`` (calibrate, design,
+certified run, certificate check) then ``diagrams.results.report.write_report`` (every file from the
+result), then the summary on stdout (4 significant digits, relative errors in %, labelled
+``[<robot> <mode>]``) and ``wrote DIR/``. Progress and notes go to stderr (``--quiet``: only ``note:``).
 
 Writes, in ``--out``: fig3_impedance_gain.png, fig4_interaction_force.png, fig5_cost_to_go.png,
-gain_error.png, cartesian.csv (``--part cartesian``); fig6_joint_positions.png,
-fig7_joint_errors.png, joint.csv, dob_design.json (``--part joint``); metrics.json with the
-configuration and the numbers plotted. ``--part all`` (default) runs the full diagram once: its
-Cartesian loop gives Figures 3-5, its joint loops Figures 6-7.
+gain_error.png, cartesian.csv (``--part cartesian``: these alone); fig6_joint_positions.png,
+fig7_joint_errors.png, joint.csv, dob_design.json, diagram_controller.*, diagram.*, metrics.json with
+the configuration and the numbers plotted (``--part joint`` / ``all``, default: the full diagram once;
+its Cartesian loop gives Figures 3-5, its joint loops Figures 6-7). ``--mode contact``
+(docs/contact.md) writes contact.csv, fig_contact_policy.png and fig_contact_force.png instead of the
+cascade's Cartesian files; ``--robot panda`` (docs/robots.md, needs ``pip install -e ".[robots]"``)
+writes the same files for 7 joints and 3 axes (130 s by default).
 """
 from __future__ import annotations
 
@@ -117,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"reproduce_paper: the run stopped with {type(error).__name__}: {error}\n"
               f"(configuration and error in {out / 'metrics.json'}; no figures written)", file=sys.stderr)
         return 2
-    sections = write_report(result, out, meshcat=args.meshcat and args.part == "all")
+    sections = write_report(result, out, meshcat=args.meshcat)   # (no animation without joint loops)
     for line in summary_lines(result, sections):
         print(line)
     print(f"wrote {out}/")

@@ -2,7 +2,8 @@
 mode that exists: the files, CSV headers and metrics.json keys each writes, and the summary convention.
 
 Each combination runs once (2 s, the calibration included) as the main job does, in a subprocess with
-``--quiet`` and no Graphviz on PATH. The expected lists below are those of the separate pipelines before
+``--quiet`` and no Graphviz on PATH (the two-link ones with ``--meshcat``: Drake's Meshcat must not
+announce itself on stderr). The expected lists below are those of the separate pipelines before
 they were merged (same files, columns and keys), plus the additions docs/pending/pipeline.md lists:
 ``lmi.certificate`` for the two-link arm; for contact mode ``joint.csv``, ``dob_design.json``,
 ``diagram_controller.*`` and the ``lmi`` section, which every joint side now writes.
@@ -68,11 +69,12 @@ CONTACT_CSV = ("t Ce_x Ke_x Ce_y Ke_y x_x x_y sigma_x sigma_y xr_x xr_y fe_x fe_
 
 #: name -> (options, robot x mode label, files, {csv: header}, {section: keys}, metrics.json config extras)
 COMBINATIONS = {
-    "two_link_paper": ((), "two_link paper", CASCADE_FILES | JOINT_FILES | PICTURES,
+    "two_link_paper": (("--meshcat",), "two_link paper", CASCADE_FILES | JOINT_FILES | PICTURES | {"animation.html"},
                        {"cartesian.csv": _cascade_csv("xy"), "joint.csv": _joint_csv(2)},
                        {"cartesian": {"x", "y"}, "joint": JOINT_KEYS | {"saturation_fraction"}, "lmi": VERTEX_LMI_KEYS,
                         "timing": {"full_wall_s"}, "diagram_picture": {"dot", "svg", "png"}}, set()),
-    "two_link_contact": (("--mode", "contact"), "two_link contact", CONTACT_FILES | JOINT_FILES | PICTURES,
+    "two_link_contact": (("--mode", "contact", "--meshcat"), "two_link contact",
+                         CONTACT_FILES | JOINT_FILES | PICTURES | {"animation.html"},
                          {"contact.csv": CONTACT_CSV, "joint.csv": _joint_csv(2, ())},
                          {"contact": {"evaluation_window_samples", "x", "y"},
                           "joint": JOINT_KEYS | {"inside_bound_after_5s", "lumped_disturbance", "max_torque_after_1s_Nm",
