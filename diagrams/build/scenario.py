@@ -14,7 +14,7 @@ urdf       :func:`diagrams.build.robot.build_robot_diagram`   :func:`build_robot
 Every builder takes ``(config, design, model, controllers, include_twin, robot)``: ``controllers`` a
 subset of :data:`diagrams.build.full.CONTROLLERS` (contact mode: ``("pd",)`` runs the PD controller on
 the learned loop, anything else the DOB), ``include_twin`` the LQR twin (paper) or the oracle twin
-(contact; ``None``: the scenario's ``contact.include_oracle``), ``robot`` the loaded
+(contact); ``None``: the mode's default (paper: with the twin; contact: ``contact.include_oracle``), ``robot`` the loaded
 ``systems.robot.RobotModel`` (``None`` for the two-link arm).
 """
 from __future__ import annotations
@@ -44,8 +44,13 @@ def contact_controller(controllers) -> str:
     return "pd" if tuple(controllers or ()) == ("pd",) else "dob"
 
 
+def _default_twin(include_twin: bool | None) -> bool:
+    """The cascade's LQR twin: on unless ``include_twin`` is False."""
+    return include_twin is None or bool(include_twin)
+
+
 def _two_link_paper(config, design, model, controllers, include_twin, robot):
-    return build_full_diagram(config, design, model, tuple(controllers), include_lqr=bool(include_twin))
+    return build_full_diagram(config, design, model, tuple(controllers), include_lqr=_default_twin(include_twin))
 
 
 def _two_link_contact(config, design, model, controllers, include_twin, robot):
@@ -54,7 +59,8 @@ def _two_link_contact(config, design, model, controllers, include_twin, robot):
 
 
 def _urdf_paper(config, design, model, controllers, include_twin, robot):
-    return build_robot_diagram(config, robot, design, model, tuple(controllers), include_lqr=bool(include_twin))
+    return build_robot_diagram(config, robot, design, model, tuple(controllers),
+                               include_lqr=_default_twin(include_twin))
 
 
 def build_robot_contact_diagram(config: ScenarioConfig, design, model, controllers, include_twin,
@@ -84,7 +90,7 @@ def check_mode(mode: str) -> None:
 
 
 def build_scenario_diagram(config: ScenarioConfig, design, model, controllers: tuple[str, ...] = CONTROLLERS,
-                           mode: str = "paper", include_twin: bool | None = True, robot: RobotModel | None = None
+                           mode: str = "paper", include_twin: bool | None = None, robot: RobotModel | None = None
                            ) -> tuple[Diagram, object]:
     """The diagram of ``config``'s robot in ``mode`` with the DOB gains of ``design`` (``None`` for a
     PD-only run) and the controllers' nominal ``model``; returns ``(diagram, handles)`` (the handles

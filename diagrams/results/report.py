@@ -167,8 +167,7 @@ def _diagrams(result: ScenarioResult) -> dict:
     if result.joint is None:
         return {"diagram": build_cartesian_diagram(result.config)[0]}
     config, design, model = result.config, result.design, result.model
-    ran = build_scenario_diagram(config, design, model, CONTROLLERS, result.mode, None if result.mode == "contact"
-                                 else True, result.robot)[0]
+    ran = build_scenario_diagram(config, design, model, CONTROLLERS, result.mode, None, result.robot)[0]
     alone = build_scenario_diagram(config, design, model, ("dob",), result.mode, False, result.robot)[0]
     return {"diagram_controller": alone, "diagram": ran}
 

@@ -17,8 +17,9 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from diagrams.build.contact import ContactHandles, build_contact_diagram
+from diagrams.build.contact import ContactHandles
 from diagrams.build.full import paper_controller
+from diagrams.build.scenario import build_scenario_diagram
 from diagrams.config import ScenarioConfig
 from diagrams.results.contact_metrics import ContactLog, ContactResult, joint_contact_metrics
 from diagrams.results.metrics import FullResult
@@ -27,21 +28,28 @@ from diagrams.run.monitor import SimulationDiverged
 from diagrams.run.simulate import read_joint_loop, run_scenario_diagram
 from systems.contact_learning import ContactConfig, contact_oracle_gain
 from systems.lmi import CertificateError, LmiInfeasibleError
+from systems.robot import RobotModel
 
 # ----------------------------------------------------------------------------------------------
 # running
 # ----------------------------------------------------------------------------------------------
 def run_contact_once(config: ScenarioConfig, contact: ContactConfig, design, model, controller: str = "dob",
                      include_oracle: bool | None = None, duration: float | None = None, quiet: bool = True,
-                     label: str = "contact") -> ContactResult:
-    """Build the contact diagram and simulate it for ``duration`` (default ``config.duration``).
+                     label: str = "contact", robot: RobotModel | None = None) -> ContactResult:
+    """Build the contact diagram of ``config``'s robot (``robot``: the loaded URDF arm, else the two-link
+    arm) with the contact settings ``contact`` through
+    :func:`diagrams.build.scenario.build_scenario_diagram` and simulate it for ``duration`` (default
+    ``config.duration``); ``controller``: ``"dob"`` or ``"pd"`` on the learned loop.
 
     Stops with :class:`systems.impedance.LearnerDivergedError` (a learner failed),
     :class:`diagrams.run.simulate.SimulationDiverged` (a plant or state exploded) or
     :class:`systems.arm.UnreachableError` (the reference left the workspace); never returns NaNs.
     """
+    if controller not in ("dob", "pd"):
+        raise ValueError(f"controller must be 'dob' or 'pd', got {controller!r}")
     duration = config.duration if duration is None else float(duration)
-    diagram, handles = build_contact_diagram(config, contact, design, model, controller, include_oracle)
+    scenario = config if contact == config.contact else dataclasses.replace(config, contact=contact)
+    diagram, handles = build_scenario_diagram(scenario, design, model, (controller,), "contact", include_oracle, robot)
     context, wall = run_scenario_diagram(diagram, config, duration, label, quiet)
     result = collect_contact(config, contact, handles, context, int(round(duration / config.T)),
                              design, model, wall)
@@ -103,13 +111,15 @@ class ContactEpisode(FullResult):
     contact_result: ContactResult | None = None
 
 
-def contact_target(config: ScenarioConfig, contact: ContactConfig) -> CalibrationTarget:
-    """The calibration target of contact mode: the two-link arm's model and LMI design
-    (:func:`diagrams.run.calibration.two_link_target`) with episodes of the contact diagram. Another
-    episode (``episode.exploration.seed`` moved by ``CALIBRATION_SEED_OFFSET``) moves the contact
-    learner's ``exploration_seed`` by the same offset: another exploration sequence, another force
-    history and lumped disturbance. The oracle twin runs only in the certified run."""
-    base = two_link_target(config)
+def contact_target(config: ScenarioConfig, contact: ContactConfig, base: CalibrationTarget | None = None,
+                   robot: RobotModel | None = None) -> CalibrationTarget:
+    """The calibration target of contact mode: the robot's model and LMI design (``base``, default
+    the two-link arm's :func:`diagrams.run.calibration.two_link_target`; a URDF arm: its
+    ``diagrams.run.robot_run.robot_target`` and the loaded ``robot``) with episodes of the contact
+    diagram. Another episode (``episode.exploration.seed`` moved by ``CALIBRATION_SEED_OFFSET``) moves
+    the contact learner's ``exploration_seed`` by the same offset: another exploration sequence,
+    another force history and lumped disturbance. The oracle twin runs only in the certified run."""
+    base = two_link_target(config) if base is None else base
 
     def run_once(episode, design, controllers, include_lqr, quiet, duration=None, label="contact"):
         controller = "pd" if tuple(controllers or ()) == ("pd",) else "dob"
@@ -117,7 +127,7 @@ def contact_target(config: ScenarioConfig, contact: ContactConfig) -> Calibratio
         seeded = dataclasses.replace(contact, exploration_seed=contact.exploration_seed + offset)
         result = run_contact_once(episode, seeded, design, base.model, controller,
                                   include_oracle=None if include_lqr else False, duration=duration, quiet=quiet,
-                                  label=label)
+                                  label=label, robot=robot)
         learned = result.loops["learned"]
         metrics = joint_contact_metrics(result) if controller == "dob" else {}
         return ContactEpisode(config=episode, cartesian=SimpleNamespace(t=result.t), reference=learned.q_reference,

@@ -2,7 +2,8 @@
 
 Its scenario (:func:`robot_scenario`), its certified DOB design (the sector LMI above 4 joints, one
 LMI; the vertex LMI up to 4, ``robot.lmi_form`` overrides), one episode of its diagram
-(:func:`run_robot_once` on :func:`diagrams.build.robot.build_robot_diagram`) and its
+(:func:`run_robot_once` on :func:`diagrams.build.robot.build_robot_diagram`, through
+:func:`diagrams.build.scenario.build_scenario_diagram`) and its
 :class:`diagrams.run.calibration.CalibrationTarget` (:func:`robot_target`): bounds, design, certified
 run and the certificate's hypotheses come from the one calibration loop of ``diagrams.run.calibration``
 (PD and DOB runs of another episode), as for the two-link arm (docs/certificate.md). The one runner
@@ -15,7 +16,8 @@ import dataclasses
 import numpy as np
 
 from diagrams.build.full import CONTROLLERS
-from diagrams.build.robot import build_robot_diagram, per_joint
+from diagrams.build.robot import per_joint
+from diagrams.build.scenario import build_scenario_diagram
 from diagrams.config import ScenarioConfig, config_from_dict
 from diagrams.results.metrics import FullResult, joint_metrics
 from diagrams.run.calibration import CalibrationTarget
@@ -68,7 +70,7 @@ def run_robot_once(config: ScenarioConfig, robot: RobotModel, design, model: Nom
                    duration: float | None = None, label: str = "robot") -> FullResult:
     """Build the robot diagram with a given design and simulate it once (progress on stderr)."""
     duration = config.duration if duration is None else float(duration)
-    diagram, handles = build_robot_diagram(config, robot, design, model, controllers, include_lqr)
+    diagram, handles = build_scenario_diagram(config, design, model, controllers, "paper", include_lqr, robot)
     context, wall = run_scenario_diagram(diagram, config, duration, label, quiet)
     run_config = config if abs(duration - config.duration) < 1e-9 else dataclasses.replace(config, duration=duration)
     cartesian = collect_cartesian(run_config, handles, context, wall)

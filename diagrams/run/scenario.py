@@ -71,17 +71,20 @@ def robot_name(config: ScenarioConfig) -> str:
     return Path(config.robot.path).stem if preset == "file" and config.robot.path else preset
 
 
-def _cascade_result(episode: FullResult):
+def _cascade_result(episode: FullResult) -> tuple:
+    """The cascade's certified episode as ``(CartesianResult, FullResult)``."""
     return episode.cartesian, episode
 
 
 def _two_link_paper(config: ScenarioConfig, robot: None) -> ScenarioSide:
+    """The paper's cascade on the two-link arm: its Cartesian side is recorded and replayed."""
     return ScenarioSide(two_link_target(config), config,
                         lambda quiet, label: run_full(config, quiet=quiet), _cascade_result,
                         "full_wall_s")
 
 
 def _urdf_paper(config: ScenarioConfig, robot: RobotModel) -> ScenarioSide:
+    """The cascade on a URDF arm (n joints, 3 axes; live runs); no printed gains for it."""
     def preset(quiet, label):
         raise ValueError(f"dob.preset: the paper's printed gains are for the two-link arm, got robot.preset "
                          f"{config.robot.preset!r}")
@@ -100,6 +103,7 @@ def _contact_joint(result) -> FullResult:
 
 
 def _two_link_contact(config: ScenarioConfig, robot: None) -> ScenarioSide:
+    """Contact mode on the two-link arm (live runs; the calibration over ``contact.calibration_duration``)."""
     contact = config.contact
     calibrated = calibration_config(config, contact)
     target = contact_target(calibrated, contact)
@@ -113,7 +117,8 @@ def _two_link_contact(config: ScenarioConfig, robot: None) -> ScenarioSide:
                         result, "contact_wall_s")
 
 
-def _urdf_contact(config: ScenarioConfig, robot: RobotModel) -> ScenarioSide:
+def _urdf_contact(config: ScenarioConfig, robot: RobotModel | None) -> ScenarioSide:
+    """Not written: the hook of the module docstring (refuses, naming ``robot.preset``)."""
     raise ValueError(f"robot.preset: contact mode runs on the two-link arm only, got {config.robot.preset!r} "
                      "(diagrams.build.scenario.build_robot_contact_diagram is not written)")
 
