@@ -187,3 +187,21 @@ def test_summary_one_convention_and_quiet_stderr(run):
             assert printed == "none", joint
         else:
             _check_printed(printed, value)
+
+
+def test_the_runner_refuses_what_has_no_side_before_simulating():
+    """A robot x mode without a side, a part the mode lacks, an unknown mode: refused by name, nothing run."""
+    from diagrams.build.scenario import build_scenario_diagram
+    from diagrams.config import ScenarioConfig
+    from diagrams.run.scenario import check_scenario
+    from systems.robot import RobotConfig
+
+    panda = ScenarioConfig(robot=RobotConfig(preset="panda"))
+    with pytest.raises(ValueError, match=r"^robot\.preset: contact mode runs on the two-link arm only, got 'panda'"):
+        check_scenario(panda, "contact")
+    with pytest.raises(ValueError, match=r"^part: 'cartesian'"):
+        check_scenario(ScenarioConfig(), "contact", "cartesian")
+    with pytest.raises(ValueError, match=r"^mode must be one of \('paper', 'contact'\), got 'touch'"):
+        check_scenario(ScenarioConfig(), "touch")
+    with pytest.raises(ValueError, match=r"^robot: a 'panda' scenario needs its loaded RobotModel"):
+        build_scenario_diagram(panda, None, None, ("pd",))
