@@ -49,11 +49,13 @@ PANDA_BOUNDS = {"wbar": 1.25 * 6.83, "dbar": 1.25 * 0.316}
 @pytest.fixture(scope="module")
 def panda_run(tmp_path_factory):
     """One short Panda run (6 s, bounds given) and its output directory, shared by the tests below."""
-    from diagrams.run.robot_run import reproduce_robot, robot_scenario
+    from diagrams.results.report import write_report
+    from diagrams.run.robot_run import robot_scenario
+    from diagrams.run.scenario import run_scenario
 
     out = tmp_path_factory.mktemp("panda")
     config = robot_scenario("panda", duration=6.0, overrides={"dob": dict(PANDA_BOUNDS)})
-    return config, out, reproduce_robot(config, out, quiet=True, meshcat=True)
+    return config, out, write_report(run_scenario(config, quiet=True), out, meshcat=True)
 
 
 @needs_panda
