@@ -171,9 +171,12 @@ class FaultConfig:
     payload_mass: float = 0.0
     payload_time: float | None = None
     seed: int = 0
+    status_stop_at: float | None = None   # [s] the LCM station stops publishing its status (docs/hardware.md)
 
     def __post_init__(self) -> None:
         require_nonnegative("faults.force_noise_std", self.force_noise_std)
+        if self.status_stop_at is not None:
+            require_nonnegative("faults.status_stop_at", self.status_stop_at)
         p = float(require_finite("faults.force_dropout_probability", self.force_dropout_probability))
         if not 0.0 <= p < 1.0:
             raise ValueError(f"faults.force_dropout_probability must be in [0, 1), got {p:g}")
@@ -186,6 +189,23 @@ class FaultConfig:
     @property
     def sensor_active(self) -> bool:
         return self.force_noise_std > 0 or self.force_dropout_probability > 0
+
+
+@dataclass(frozen=True)
+class HardwareConfig:
+    """The Panda boundary over LCM (docs/hardware.md): ``status_timeout_s`` [s] a status older than
+    this stops the controller; ``q0_tolerance_rad`` [rad] the largest |q - q0| the real-time
+    controller accepts at start; ``first_status_timeout_s`` [s] its wait for the first status;
+    ``expire_s`` [s] the driver's ``--expire_sec`` (the station drops older commands)."""
+
+    status_timeout_s: float = 0.05
+    q0_tolerance_rad: float = 0.05
+    first_status_timeout_s: float = 5.0
+    expire_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        for name in ("status_timeout_s", "q0_tolerance_rad", "first_status_timeout_s", "expire_s"):
+            require_positive(f"hardware.{name}", getattr(self, name))
 
 
 def _true_arm() -> ArmParameters:
@@ -219,6 +239,7 @@ class ScenarioConfig:
     faults: FaultConfig = field(default_factory=FaultConfig)
     contact: ContactConfig = field(default_factory=ContactConfig)   # contact mode's learner (docs/contact.md)
     robot: RobotConfig = field(default_factory=RobotConfig)   # which arm (two_link: ``arm`` / ``nominal_arm``)
+    hardware: HardwareConfig = field(default_factory=HardwareConfig)   # the LCM boundary (docs/hardware.md)
     integrator_accuracy: float = 1e-6
     reference_filter_hz: float | None = 2.0
     max_joint_speed: float = 100.0
@@ -307,7 +328,8 @@ class ScenarioConfig:
 _SECTIONS = {"environment": EnvironmentConfig, "exosystem": ExosystemConfig, "learner": LearnerConfig,
              "exploration": ExplorationConfig, "arm": ArmParameters, "nominal_arm": ArmParameters, "dob": DobConfig,
              "disturbance": DisturbanceConfig, "pd": PdConfig, "faults": FaultConfig,
-             "contact": ContactConfig, "robot": RobotConfig}
+             "contact": ContactConfig, "robot": RobotConfig,
+             "hardware": HardwareConfig}
 
 CartesianConfig = ScenarioConfig  # the Cartesian loop reads a subset of the scenario
 

@@ -1,0 +1,93 @@
+"""Python-side LCM messages of the Panda boundary (docs/hardware.md).
+
+``PandaCommandSender`` stamps ``utime`` with the *context* time and its C++ message is not readable
+from Python, so a real-time controller (context time from 0, wall-clock stamps) cannot use it: the
+torque command is encoded here (:class:`TorqueCommandEncoder`, the same wire bytes as the sender in
+torque mode at the same stamp, ``tests/test_lcm_messages.py``) and decoded on the robot side by
+Drake's ``PandaCommandReceiver``. The tip force of the paper's virtual environment travels on a
+simulation-only channel (``lcmt_force_torque``): on a robot the environment itself applies it.
+
+Blocks: :class:`TorqueCommandEncoder` (torque (n) -> ``lcmt_panda_command``),
+:class:`TipForceEncoder` (fe (3) -> ``lcmt_force_torque``), :class:`TipForceDecoder` (the reverse).
+"""
+from __future__ import annotations
+
+import numpy as np
+from drake import lcmt_force_torque, lcmt_panda_command
+from pydrake.common.value import AbstractValue
+from pydrake.manipulation import PandaControlMode
+from pydrake.systems.framework import Context, LeafSystem
+
+from systems.validation import require_finite
+
+COMMAND_CHANNEL = "PANDA_COMMAND"
+STATUS_CHANNEL = "PANDA_STATUS"
+TIP_FORCE_CHANNEL = "PANDA_SIM_TIP_FORCE"   # simulation only: the virtual environment's force
+TORQUE_MODE = int(PandaControlMode.kTorque)   # 4, drake-franka-driver's control_mode_expected
+
+
+def utime(seconds: float) -> int:
+    """A time [s] as an LCM ``utime`` [us] (rounded to the microsecond)."""
+    return int(round(float(seconds) * 1e6))
+
+
+def torque_command(tau: np.ndarray, stamp_s: float) -> lcmt_panda_command:
+    """The torque-mode ``lcmt_panda_command`` of drake-franka-driver: ``control_mode_expected`` 4,
+    no position or velocity entries, ``tau`` (n) [N m], ``utime`` from ``stamp_s`` [s]."""
+    message = lcmt_panda_command()
+    message.utime = utime(stamp_s)
+    message.control_mode_expected = TORQUE_MODE
+    message.num_joint_position = 0
+    message.joint_position = []
+    message.num_joint_velocity = 0
+    message.joint_velocity = []
+    message.num_joint_torque = len(tau)
+    message.joint_torque = [float(v) for v in tau]
+    return message
+
+
+class TorqueCommandEncoder(LeafSystem):
+    """Input ``torque`` (n) [N m]; output ``lcmt_panda_command`` (Python message) stamped with
+    ``context time + clock_offset_s`` [s] (0 in lock-step; the wall clock at start in real time)."""
+
+    def __init__(self, n: int, clock_offset_s: float = 0.0):
+        super().__init__()
+        self.n = int(n)
+        self.clock_offset_s = float(require_finite("clock_offset_s", clock_offset_s))
+        self._torque = self.DeclareVectorInputPort("torque", self.n)
+        self.DeclareAbstractOutputPort("lcmt_panda_command", lambda: AbstractValue.Make(lcmt_panda_command()),
+                                       self._calc)
+
+    def _calc(self, context: Context, output) -> None:
+        output.set_value(torque_command(self._torque.Eval(context), context.get_time() + self.clock_offset_s))
+
+
+class TipForceEncoder(LeafSystem):
+    """Input ``force`` fe (3) [N] (world); output ``lcmt_force_torque`` (torques 0), stamped [us]."""
+
+    def __init__(self, clock_offset_s: float = 0.0):
+        super().__init__()
+        self.clock_offset_s = float(clock_offset_s)
+        self._force = self.DeclareVectorInputPort("force", 3)
+        self.DeclareAbstractOutputPort("lcmt_force_torque", lambda: AbstractValue.Make(lcmt_force_torque()), self._calc)
+
+    def _calc(self, context: Context, output) -> None:
+        fx, fy, fz = (float(v) for v in self._force.Eval(context))
+        message = lcmt_force_torque()
+        message.timestamp = utime(context.get_time() + self.clock_offset_s)
+        message.fx, message.fy, message.fz = fx, fy, fz
+        output.set_value(message)
+
+
+class TipForceDecoder(LeafSystem):
+    """Input ``lcmt_force_torque`` (the latest message; zeros before the first); output ``force``
+    (3) [N]. A non-finite force is kept (the plant's integrator then fails and names it)."""
+
+    def __init__(self):
+        super().__init__()
+        self._message = self.DeclareAbstractInputPort("lcmt_force_torque", AbstractValue.Make(lcmt_force_torque()))
+        self.DeclareVectorOutputPort("force", 3, self._calc)
+
+    def _calc(self, context: Context, output) -> None:
+        message = self._message.Eval(context)
+        output.SetFromVector(np.array([message.fx, message.fy, message.fz], dtype=float))
