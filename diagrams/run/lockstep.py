@@ -37,6 +37,7 @@ from diagrams.config import ScenarioConfig
 from diagrams.results.metrics import FullResult, JointLog, joint_metrics
 from diagrams.run.calibration import CalibrationTarget, run_calibrated
 from diagrams.run.monitor import Progress
+from diagrams.run.robot_run import design_robot_controller, pd_gains as robot_pd_gains
 from diagrams.run.simulate import collect_cartesian, configure_integrator, held_rows, run_config
 from systems.nominal_model import NominalModel, nominal_model_from_robot
 from systems.panda_safety import STOP_REASONS, StaleStatusError
@@ -152,3 +153,153 @@ def run_lockstep(config: ScenarioConfig, station: StationHandles, controller: Lc
             raise error
     step.wall_s = time.perf_counter() - wall
     return step
+
+
+def lcm_episode(config: ScenarioConfig, robot: RobotModel, design, model: NominalModel, name: str,
+                duration: float, include_lqr: bool, status_stop_at: float | None, quiet: bool, label: str,
+                pd_gains=None) -> Lockstep:
+    """One lock-step episode of joint controller ``name`` on a fresh station and ``memq://`` bus."""
+    lcm = DrakeLcm("memq://")
+    station = build_station(config, robot, lcm)
+    controller = build_lcm_controller(config, robot, design, model, name, lcm, pd_gains, include_lqr)
+    return run_lockstep(config, station, controller, duration, status_stop_at,
+                        Progress(duration, f"{label} [{name}, lcm]", quiet))
+
+
+def joint_log(step: Lockstep, n_samples: int) -> JointLog:
+    """The ``JointLog`` of an episode: q, v from the station's plant, the controller's held outputs."""
+    _, x = _log(step.station.state_log, step.station_context)
+    n = x.shape[0] // 2
+    x = x.T[:n_samples]
+    c, context = step.controller, step.controller_context
+    return JointLog(q=x[:, :n], v=x[:, n:], torque=held_rows(c.torque_log, context, n_samples),
+                    disturbance_estimate=held_rows(c.disturbance_estimate_log, context, n_samples),
+                    saturation=held_rows(c.saturation_log, context, n_samples),
+                    interaction=_log(c.interaction_log, context)[1].T[:n_samples])
+
+
+def transport_metrics(steps: dict) -> dict:
+    """``metrics.json["transport"]`` of episodes ``{controller: Lockstep}`` (per controller, and
+    the DOB run's numbers at the top): message counts, the largest status age [s] the controller
+    saw, the commands the station dropped (received but not used; the tick before the first
+    command is not a drop), the controller's cost per tick [us]."""
+    per = {}
+    for name, step in steps.items():
+        log = step.station_log()
+        received = ~np.isnan(log.command_age_s)
+        ticks_us = 1e6 * np.asarray(step.tick_wall_s)
+        per[name] = {"status_messages": int(step.status_messages), "command_messages": int(step.command_messages),
+                     "max_status_age_s": float(step.max_status_age_s),
+                     "commands_dropped": int(np.sum(received & (log.used < 0.5))),
+                     "max_command_age_s": float(np.nanmax(log.command_age_s)) if np.any(received) else None,
+                     "controller_tick_us_median": float(np.median(ticks_us)) if len(ticks_us) else None,
+                     "controller_tick_us_max": float(np.max(ticks_us)) if len(ticks_us) else None,
+                     "wall_s": float(step.wall_s)}
+    main = per.get("dob") or next(iter(per.values()))
+    return {**{key: main[key] for key in ("status_messages", "command_messages", "max_status_age_s",
+                                          "commands_dropped")}, "channel_url": "memq://", "per_controller": per}
+
+
+def write_station_csv(step: Lockstep, path) -> Path:
+    """``station.csv``: t, q1..qn, tau_commanded1..n (as received), command_age_s (StationLog)."""
+    log = step.station_log()
+    n = log.q.shape[1]
+    path = Path(path)
+    with open(path, "w", newline="", encoding="utf-8") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(["t"] + [f"q{i + 1}" for i in range(n)] + [f"tau_commanded{i + 1}" for i in range(n)]
+                        + ["command_age_s"])
+        for k in range(len(log.t)):
+            writer.writerow([f"{log.t[k]:.6f}"] + [f"{v:.10g}" for v in log.q[k]]
+                            + [f"{v:.10g}" for v in log.tau_received[k]] + [f"{log.command_age_s[k]:.6g}"])
+    return path
+
+
+class LcmEpisodes:
+    """The episodes an LCM target ran, by label: ``{label: {controller: Lockstep}}`` (the last
+    certified one is what ``station.csv`` and ``metrics["transport"]`` describe)."""
+
+    def __init__(self):
+        self.runs: dict = {}
+        self.last: dict = {}
+
+
+def run_lcm_once(config: ScenarioConfig, robot: RobotModel, design, model: NominalModel, controllers=CONTROLLERS,
+                 include_lqr: bool = True, quiet: bool = True, duration: float | None = None, label: str = "lcm",
+                 status_stop_at: float | None = None, episodes: LcmEpisodes | None = None) -> FullResult:
+    """One episode over LCM, each joint controller on its own station (one robot runs one
+    controller); the Cartesian side (with the LQR twin when asked) is read from the first run."""
+    duration = config.duration if duration is None else float(duration)
+    n_samples = int(round(duration / config.T)) + 1
+    steps = {}
+    for i, name in enumerate(controllers):
+        gains = robot_pd_gains(robot, model) if name == "pd" else None
+        try:
+            steps[name] = lcm_episode(config, robot, design, model, name, duration, include_lqr and i == 0,
+                                      status_stop_at, quiet, label, gains)
+        except StaleStatusError as error:
+            steps[name] = error.lockstep
+            raise
+        finally:
+            if episodes is not None:
+                episodes.last = episodes.runs[label] = steps
+    first = steps[controllers[0]]
+    run = run_config(config, duration)
+    cartesian = collect_cartesian(run, first.controller.cartesian, first.controller_context, first.wall_s)
+    reference = first.controller.cartesian.reference_log.FindLog(first.controller_context).data().T[:n_samples]
+    loops = {name: joint_log(step, n_samples) for name, step in steps.items()}
+    result = FullResult(config=run, cartesian=cartesian, reference=reference, loops=loops, design=design,
+                        model=model, wall_s=sum(step.wall_s for step in steps.values()))
+    result.metrics = joint_metrics(result)
+    return result
+
+
+def lcm_target(config: ScenarioConfig, robot: RobotModel, model: NominalModel,
+               episodes: LcmEpisodes | None = None) -> CalibrationTarget:
+    """The ``CalibrationTarget`` of ``robot`` whose episodes run over LCM (:func:`run_lcm_once`);
+    designs as the single robot diagram's. ``faults.status_stop_at`` acts on the certified episode
+    only (the calibration episodes are other episodes: their seed differs)."""
+    def run_once(episode, design, controllers, include_lqr, quiet, duration=None, label="lcm"):
+        certified = episode.exploration.seed == config.exploration.seed
+        return run_lcm_once(episode, robot, design, model, CONTROLLERS if controllers is None else tuple(controllers),
+                            include_lqr, quiet, duration, label,
+                            config.faults.status_stop_at if certified else None, episodes)
+
+    def design(wbar: float, dbar: float, ebar: float):
+        return design_robot_controller(config, robot, model, wbar, dbar)
+
+    return CalibrationTarget(model, run_once, design, unmatched_input=False)
+
+
+@dataclass
+class LcmRun:
+    """The certified run over LCM: ``full`` (the ``FullResult`` of the single diagram's fields),
+    ``robot``, ``episodes`` (every episode's lock-step), ``transport`` (``metrics["transport"]``)."""
+
+    full: FullResult
+    robot: RobotModel
+    episodes: LcmEpisodes
+    transport: dict
+
+
+def run_lcm(config: ScenarioConfig, quiet: bool = True, max_redesigns: int = 2, robot: RobotModel | None = None
+            ) -> LcmRun:
+    """The calibration loop of ``diagrams.run.calibration`` with every episode over LCM. A stop of
+    the controller raises ``StaleStatusError`` with ``error.lockstep`` (its episode) and
+    ``error.transport`` (the transport metrics so far)."""
+    robot = load_robot(config.robot) if robot is None else robot
+    model = nominal_model_from_robot(robot, config.T)
+    episodes = LcmEpisodes()
+    try:
+        full = run_calibrated(config, lcm_target(config, robot, model, episodes), quiet=quiet,
+                              max_redesigns=max_redesigns, label=f"{robot.config.preset} (certified run)")
+    except StaleStatusError as error:
+        error.transport = transport_metrics(episodes.last)
+        raise
+    return LcmRun(full, robot, episodes, transport_metrics(episodes.last))
+
+
+def stop_metrics(error: StaleStatusError) -> dict:
+    """The ``"stop"`` section of metrics.json for a stopped run."""
+    return {"error": type(error).__name__, "time_s": error.time, "reason": error.reason, "status_age_s": error.age_s,
+            "message": str(error)}
