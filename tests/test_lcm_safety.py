@@ -1,0 +1,201 @@
+"""The Panda boundary's safety rules and pacing, without a simulation (docs/hardware.md).
+
+References are independent of the production code: hand-computed limits, Drake's inverse dynamics
+for the gravity hold, the bytes of Drake's own ``PandaCommandSender``, a fake clock for pacing.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from drake import lcmt_panda_command, lcmt_panda_status
+from pydrake.common.value import AbstractValue
+from pydrake.lcm import DrakeLcm
+from pydrake.manipulation import PandaCommandSender, PandaControlMode
+from pydrake.multibody.tree import MultibodyForces
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.lcm import LcmPublisherSystem
+
+from diagrams.run.realtime import pace, start_problem
+from systems.panda_lcm import COMMAND_CHANNEL, TORQUE_MODE, torque_command
+from systems.panda_safety import CommandSafety, DriverCommandRule, command_problem, limit_command
+from systems.robot import RobotConfig, load_robot
+from tests.test_robot import needs_panda
+
+N = 7
+EFFORT = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])   # the Panda URDF's effort limits [N m]
+
+
+def test_limit_command_rate_then_effort():
+    previous = np.array([0.0, 0.0, 0.0, 80.0, 11.0, -5.0, 0.0])
+    tau = np.array([20.0, -20.0, 3.0, 100.0, 30.0, -5.5, 0.0])
+    # by hand: steps clipped to +-10 N m (1 N m per ms over 10 ms), then +-effort
+    expected = np.array([10.0, -10.0, 3.0, 87.0, 12.0, -5.5, 0.0])
+    np.testing.assert_allclose(limit_command(tau, previous, EFFORT, 10.0), expected, rtol=0, atol=1e-12)
+    bad = tau.copy()
+    bad[2] = math.nan
+    assert np.all(limit_command(bad, previous, EFFORT, 10.0) == 0.0)
+
+
+def _status(q, utime=10_000, v=None) -> lcmt_panda_status:
+    message = lcmt_panda_status()
+    message.utime, message.num_joints = utime, N
+    message.joint_position = list(q)
+    message.joint_velocity = list(np.zeros(N) if v is None else v)
+    for name in ("joint_position_desired", "joint_velocity_desired", "joint_acceleration_desired",
+                 "joint_torque", "joint_torque_desired", "joint_torque_external"):
+        setattr(message, name, [0.0] * N)
+    return message
+
+
+def test_driver_drops_what_the_driver_drops():
+    ok = torque_command(np.ones(N), 1.0)
+    assert ok.control_mode_expected == 4 and ok.num_joint_position == 0 and ok.num_joint_torque == N
+    assert command_problem(ok, N, 1.0 + 0.049, 0.05) is None
+    assert "expired" in command_problem(ok, N, 1.0 + 0.051, 0.05)
+    assert "expired" in command_problem(ok, N, 1.0 - 0.051, 0.05)    # a stamp from the future too
+    wrong_mode = torque_command(np.ones(N), 1.0)
+    wrong_mode.control_mode_expected = int(PandaControlMode.kPosition)
+    assert command_problem(wrong_mode, N, 1.0, 0.05) is not None
+    short = torque_command(np.ones(N - 1), 1.0)
+    assert command_problem(short, N, 1.0, 0.05) is not None
+
+
+def test_command_encoder_bytes_equal_drakes_panda_command_sender():
+    """Our wall-clock-stampable encoder writes what PandaCommandSender (torque mode) writes."""
+    lcm = DrakeLcm("memq://")
+    received = []
+    lcm.Subscribe(COMMAND_CHANNEL, received.append)
+    tau = np.array([0.5, -1.25, 3.0, 0.0, 1e-3, -2.0, 7.0])
+    builder = DiagramBuilder()
+    sender = builder.AddSystem(PandaCommandSender(N, PandaControlMode.kTorque))
+    publisher = builder.AddSystem(LcmPublisherSystem.Make(COMMAND_CHANNEL, lcmt_panda_command, lcm, use_cpp_serializer=True))
+    builder.Connect(sender.get_output_port(), publisher.get_input_port())
+    builder.ExportInput(sender.get_input_port(), "torque")
+    diagram = builder.Build()
+    root = diagram.CreateDefaultContext()
+    root.SetTime(1.25)
+    diagram.get_input_port(0).FixValue(root, tau)
+    publisher.ForcedPublish(publisher.GetMyContextFromRoot(root))
+    lcm.HandleSubscriptions(0)
+    assert len(received) == 1
+    assert torque_command(tau, 1.25).encode() == received[0]
+    assert lcmt_panda_command.decode(received[0]).control_mode_expected == TORQUE_MODE
+
+
+@needs_panda
+def test_driver_hold_is_gravity_plus_damping():
+    robot = load_robot(RobotConfig(preset="panda"))
+    rule = DriverCommandRule(N, robot.gravity_torque, expire_s=0.05, damping=5.0)
+    context = rule.CreateDefaultContext()
+    q, v = robot.q0 + 0.1, np.linspace(-0.3, 0.3, N)
+    rule.GetInputPort("state").FixValue(context, np.concatenate([q, v]))
+    rule.GetInputPort("torque_commanded").FixValue(context, np.full(N, 2.0))
+    rule.GetInputPort("command").FixValue(context, AbstractValue.Make(torque_command(np.full(N, 2.0), 1.0)))
+    context.SetTime(1.04)
+    np.testing.assert_array_equal(rule.GetOutputPort("actuation").Eval(context), np.full(N, 2.0))
+    context.SetTime(1.06)   # expired: the robot holds itself
+    plant = robot.nominal_plant
+    plant_context = plant.CreateDefaultContext()
+    plant.SetPositions(plant_context, q)
+    # gravity compensation by inverse dynamics at rest, the force elements (gravity) applied:
+    # M 0 + C(q, 0) 0 - tau_g(q)
+    forces = MultibodyForces(plant)
+    plant.CalcForceElementsContribution(plant_context, forces)
+    gravity = plant.CalcInverseDynamics(plant_context, np.zeros(N), forces)
+    np.testing.assert_allclose(rule.GetOutputPort("actuation").Eval(context), gravity - 5.0 * v, rtol=0, atol=1e-9)
+    log = rule.GetOutputPort("log").Eval(context)
+    assert log[N] == pytest.approx(0.06, abs=1e-12) and log[N + 1] == 0.0
+
+
+def _update(system, context, t: float) -> None:
+    context.SetTime(t)
+    context.SetDiscreteState(system.EvalUniquePeriodicDiscreteUpdate(context).value())
+
+
+def _safety(timeout: float = 0.05):
+    gravity = lambda q: 3.0 * np.asarray(q)   # noqa: E731 (a stand-in model: 3 N m per rad)
+    system = CommandSafety(N, 0.01, EFFORT, timeout, gravity, rate_limit_Nm_s=1000.0)
+    context = system.CreateDefaultContext()
+    return system, context
+
+
+def test_command_safety_starts_from_gravity_and_stops_on_a_stale_status():
+    system, context = _safety()
+    q = np.full(N, 0.5)
+    system.GetInputPort("status").FixValue(context, AbstractValue.Make(_status(q)))
+    system.GetInputPort("torque").FixValue(context, np.zeros(N))
+    _update(system, context, 0.0)
+    system.GetInputPort("torque").FixValue(context, np.full(N, 50.0))
+    # previous = gravity(q) = 1.5 N m; one step of at most 10 N m
+    np.testing.assert_allclose(system.GetOutputPort("command").Eval(context), np.full(N, 11.5), atol=1e-12)
+    stopped_at = None
+    for k in range(1, 10):   # the status is never renewed
+        _update(system, context, k * 0.01)
+        stop = system.GetOutputPort("stop").Eval(context)
+        if stop[0] > 0.5:
+            stopped_at = stop[1]
+            break
+    # arrival 0 s: age 0.05 s at 0.05 (not older than the timeout), 0.06 s at 0.06
+    assert stopped_at == pytest.approx(0.06, abs=1e-12) and stop[2] == 1
+    assert np.all(system.GetOutputPort("command").Eval(context) == 0.0)
+
+
+def test_command_safety_stops_on_a_non_finite_status():
+    system, context = _safety()
+    system.GetInputPort("torque").FixValue(context, np.ones(N))
+    system.GetInputPort("status").FixValue(context, AbstractValue.Make(_status(np.zeros(N))))
+    _update(system, context, 0.0)
+    assert system.GetOutputPort("stop").Eval(context)[0] == 0.0
+    v = np.zeros(N)
+    v[3] = math.inf
+    system.GetInputPort("status").FixValue(context, AbstractValue.Make(_status(np.zeros(N), utime=20_000, v=v)))
+    _update(system, context, 0.01)
+    stop = system.GetOutputPort("stop").Eval(context)
+    assert stop[0] == 1.0 and stop[2] == 2 and stop[1] == pytest.approx(0.01)
+    assert np.all(system.GetOutputPort("command").Eval(context) == 0.0)
+
+
+def test_start_checks_name_the_problem():
+    q0 = np.zeros(N)
+    assert start_problem(_status(q0 + 0.04), q0, 0.05) is None
+    far = q0.copy()
+    far[5] = 0.06
+    assert "joint 6" in start_problem(_status(far), q0, 0.05)
+    q = q0.copy()
+    q[0] = math.nan
+    assert "not finite" in start_problem(_status(q), q0, 0.05)
+
+
+class FakeClock:
+    """Time moves only when the code sleeps or a tick costs time."""
+
+    def __init__(self):
+        self.now = 100.0
+        self.sleeps = []
+
+    def __call__(self) -> float:
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.sleeps.append(seconds)
+        self.now += seconds
+
+
+def test_pace_keeps_deadlines_and_does_not_drift_after_an_overrun():
+    clock = FakeClock()
+    starts = []
+
+    def step(k: int, t: float) -> bool:
+        starts.append(clock.now - 100.0)
+        clock.now += 0.025 if k == 3 else 0.002   # tick 3 overruns by 15 ms
+        return True
+
+    log = pace(step, 0.01, 8, clock, clock.sleep)
+    expected = [0.0, 0.01, 0.02, 0.03, 0.055, 0.057, 0.06, 0.07]   # late ticks run at once, then the grid again
+    np.testing.assert_allclose(starts, expected, atol=1e-12)
+    np.testing.assert_allclose(log.lateness_s, [s - 0.01 * k for k, s in enumerate(expected)], atol=1e-12)
+    assert log.ticks == 8 and not log.stopped_early
+    log = pace(lambda k, t: k < 2, 0.01, 8, clock, clock.sleep)
+    assert log.ticks == 3 and log.stopped_early
