@@ -48,6 +48,10 @@ from diagrams.build.cartesian import build_cartesian_diagram
 from diagrams.config import ScenarioConfig
 from diagrams.build.full import add_joint_disturbance, build_full_diagram, design_controller, nominal_model
 from diagrams.run.monitor import DivergenceMonitor
+from diagrams.run.lockstep import lcm_episode   # controller_tick
+from diagrams.run.robot_run import design_robot_controller, robot_scenario
+from systems.nominal_model import nominal_model_from_robot
+from systems.robot import load_robot
 from diagrams.run.simulate import configure_integrator
 from systems.arm import build_arm_plant
 from systems.reference import TipSpatialForce
@@ -402,6 +406,23 @@ def monte_carlo_time(runs: int, duration: float, workers: int) -> dict:
     return {"runs": runs, "duration_s": duration, "workers": workers, "wall_s": wall, "cpu_s": cpu}
 
 
+def controller_tick(duration: float, wbar: float = 8.53, dbar: float = 0.395) -> dict:
+    """``controller_tick_us``: the LCM controller diagram of the Panda alone (learned loop + LQR
+    twin, IK, DOB, safety block, status decoding and command encoding; ``diagrams.build.lcm_controller``)
+    per 10 ms tick of a lock-step run of ``duration`` s against the simulated station
+    (``diagrams.run.lockstep``; the station's own integration is not counted): wall and CPU
+    microseconds per tick, median and max, against the period."""
+    config = robot_scenario("panda", duration=duration)
+    robot = load_robot(config.robot)
+    model = nominal_model_from_robot(robot, config.T)
+    design = design_robot_controller(config, robot, model, wbar, dbar)
+    step = lcm_episode(config, robot, design, model, "dob", duration, True, None, True, "benchmark")
+    wall, cpu = 1e6 * np.asarray(step.tick_wall_s), 1e6 * np.asarray(step.tick_cpu_s)
+    return {"median_us": float(np.median(wall)), "max_us": float(np.max(wall)), "cpu_median_us": float(np.median(cpu)),
+            "cpu_max_us": float(np.max(cpu)), "p99_us": float(np.percentile(wall, 99)), "ticks": int(len(wall)),
+            "period_us": 1e6 * config.T, "simulated_s": duration}
+
+
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", default="out", help="output directory (default out/)")
@@ -473,6 +494,7 @@ def main(argv=None) -> int:
         if name in results and floor in results:
             data[f"{name}_{suffix}"] = results[name]["wall_s"]["median"] / results[floor]["wall_s"]["median"]
     data["integrator_full_live_run"] = live_counts
+    data["controller_tick_us"] = controller_tick(min(duration, 20.0))
     with open(out / "benchmark.json", "w", encoding="utf-8") as handle:
         json.dump(data, handle, indent=2)
     print()
@@ -490,6 +512,9 @@ def main(argv=None) -> int:
     if monte_carlo is not None:
         print(f"monte_carlo: {monte_carlo['runs']} runs x {monte_carlo['duration_s']:g} s on "
               f"{monte_carlo['workers']} workers: {monte_carlo['wall_s']:.1f} s wall, {monte_carlo['cpu_s']:.1f} s CPU")
+    tick = data["controller_tick_us"]
+    print(f"| controller_tick_us (LCM, Panda) | median {tick['median_us']:.0f}, max {tick['max_us']:.0f} "
+          f"(CPU {tick['cpu_median_us']:.0f} / {tick['cpu_max_us']:.0f}) of {tick['period_us']:.0f} us |")
     print(f"LMI design: {lmi['median']:.3f} s (min {lmi['min']:.3f}, max {lmi['max']:.3f})")
     print(f"peak RSS: {data['peak_rss_mb']:.0f} MB")
     print(f"wrote {out / 'benchmark.json'}")

@@ -130,7 +130,7 @@ class CommandSafety(LeafSystem):
             x[:n] = self._sent(tau, x)
         if message.utime != x[n + 1] and message.num_joints == n:
             x[n + 1], x[n + 2] = message.utime, now
-        age = now - x[n + 2]
+        age = round(now - x[n + 2], 6)   # [s] in whole microseconds, as LCM stamps: 0.05 s is not > 0.05 s
         if x[n] < 0.5 and x[n + 3] < 0.5 and not math.isnan(x[n + 1]) and status_problem(message, n) is None:
             x[:n], x[n] = self.gravity_torque(np.asarray(message.joint_position, dtype=float)), 1.0
         reason = 0

@@ -73,7 +73,8 @@ class Lockstep:
     max_status_age_s: float = 0.0
     ticks: int = 0
     wall_s: float = 0.0
-    tick_wall_s: list = field(default_factory=list)   # the controller's part of each tick [s]
+    tick_wall_s: list = field(default_factory=list)   # the controller's part of each tick [s], wall clock
+    tick_cpu_s: list = field(default_factory=list)    # the same, CPU time of this process [s]
 
     def station_log(self) -> StationLog:
         """The station's loggers as arrays (module :class:`StationLog`)."""
@@ -112,11 +113,12 @@ def tick(step: Lockstep, t: float, publish_status: bool) -> np.ndarray:
         if publish_status:
             step.station.publish_status(step.station_context)
             step.status_messages += 1
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     controller_sim.AdvanceTo(t)
     controller_sim.AdvancePendingEvents()
     step.controller.publish(step.controller_context)
     step.tick_wall_s.append(time.perf_counter() - start)
+    step.tick_cpu_s.append(time.process_time() - cpu)
     step.command_messages += 1
     step.ticks += 1
     stop = step.controller.stop(step.controller_context)
@@ -187,13 +189,15 @@ def transport_metrics(steps: dict) -> dict:
     for name, step in steps.items():
         log = step.station_log()
         received = ~np.isnan(log.command_age_s)
-        ticks_us = 1e6 * np.asarray(step.tick_wall_s)
+        ticks_us, cpu_us = 1e6 * np.asarray(step.tick_wall_s), 1e6 * np.asarray(step.tick_cpu_s)
         per[name] = {"status_messages": int(step.status_messages), "command_messages": int(step.command_messages),
                      "max_status_age_s": float(step.max_status_age_s),
                      "commands_dropped": int(np.sum(received & (log.used < 0.5))),
                      "max_command_age_s": float(np.nanmax(log.command_age_s)) if np.any(received) else None,
                      "controller_tick_us_median": float(np.median(ticks_us)) if len(ticks_us) else None,
                      "controller_tick_us_max": float(np.max(ticks_us)) if len(ticks_us) else None,
+                     "controller_tick_cpu_us_median": float(np.median(cpu_us)) if len(cpu_us) else None,
+                     "controller_tick_cpu_us_max": float(np.max(cpu_us)) if len(cpu_us) else None,
                      "wall_s": float(step.wall_s)}
     main = per.get("dob") or next(iter(per.values()))
     return {**{key: main[key] for key in ("status_messages", "command_messages", "max_status_age_s",
