@@ -6,6 +6,8 @@ the loop, no messages) for the lock-step's physics; the station's own log for th
 """
 from __future__ import annotations
 
+import csv
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -16,7 +18,7 @@ from drake import lcmt_panda_command, lcmt_panda_status
 from pydrake.lcm import DrakeLcm
 
 from diagrams.config import ConfigError, config_from_dict
-from diagrams.run.lockstep import lcm_episode, transport_metrics
+from diagrams.run.lockstep import lcm_episode, transport_metrics, write_lcm_stop
 from diagrams.run.realtime import realtime_controller
 from diagrams.run.robot_run import design_robot_controller, robot_scenario, run_robot_once
 from systems.nominal_model import nominal_model_from_robot
@@ -61,7 +63,7 @@ def test_lockstep_is_the_single_diagram_without_delay(panda):
 
 
 @needs_panda
-def test_status_stop_gives_zero_commands_and_stale_status_error(panda):
+def test_status_stop_gives_zero_commands_and_stale_status_error(panda, tmp_path):
     config, robot, model, design = panda
     stop_at = 0.5
     with pytest.raises(StaleStatusError) as raised:
@@ -78,6 +80,13 @@ def test_status_stop_gives_zero_commands_and_stale_status_error(panda):
     assert np.all(log.tau_received[-1] == 0.0)
     assert np.any(log.tau_received[log.t < stop_at] != 0.0)
     assert log.used[-1] == 1.0   # the zero command is a valid command, not a drop
+    metrics = json.loads(write_lcm_stop(error, config, tmp_path).read_text())
+    assert metrics["stop"]["error"] == "StaleStatusError" and metrics["stop"]["time_s"] == pytest.approx(error.time)
+    assert metrics["transport"]["status_messages"] == 50 and metrics["transport"]["commands_dropped"] == 0
+    with open(tmp_path / "station.csv", newline="") as handle:
+        rows = list(csv.reader(handle))
+    assert rows[0][:2] == ["t", "q1"] and rows[0][8] == "tau_commanded1" and rows[0][-1] == "command_age_s"
+    assert [float(v) for v in rows[-1][8:15]] == [0.0] * 7
 
 
 def _bad_status_clock(lcm, q):

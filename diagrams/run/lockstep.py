@@ -35,6 +35,7 @@ from diagrams.build.lcm_controller import LcmControllerHandles, build_lcm_contro
 from diagrams.build.station import StationHandles, build_station
 from diagrams.config import ScenarioConfig
 from diagrams.results.metrics import FullResult, JointLog, joint_metrics
+from diagrams.results.writers import write_metrics
 from diagrams.run.calibration import CalibrationTarget, run_calibrated
 from diagrams.run.monitor import Progress
 from diagrams.run.robot_run import design_robot_controller, pd_gains as robot_pd_gains
@@ -307,3 +308,23 @@ def stop_metrics(error: StaleStatusError) -> dict:
     """The ``"stop"`` section of metrics.json for a stopped run."""
     return {"error": type(error).__name__, "time_s": error.time, "reason": error.reason, "status_age_s": error.age_s,
             "message": str(error)}
+
+
+def write_lcm_files(run: LcmRun, out_dir) -> dict:
+    """The files a ``--transport lcm`` run adds to the single diagram's: ``station.csv`` (the
+    certified DOB episode). Returns ``{"transport": ...}``, the section to merge into metrics.json."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_station_csv(run.episodes.last.get("dob") or next(iter(run.episodes.last.values())), out / "station.csv")
+    return {"transport": run.transport}
+
+
+def write_lcm_stop(error: StaleStatusError, config: ScenarioConfig, out_dir) -> Path:
+    """A stopped run's files: ``station.csv`` of the stopped episode and ``metrics.json`` with
+    ``"stop"`` (``StaleStatusError``, its time) and ``"transport"``. Returns the metrics path."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_station_csv(error.lockstep, out / "station.csv")
+    transport = getattr(error, "transport", None) or transport_metrics({"dob": error.lockstep})
+    write_metrics(out / "metrics.json", config, {"stop": stop_metrics(error), "transport": transport})
+    return out / "metrics.json"
