@@ -13,7 +13,7 @@ Blocks: :class:`TorqueCommandEncoder` (torque (n) -> ``lcmt_panda_command``),
 from __future__ import annotations
 
 import numpy as np
-from drake import lcmt_force_torque, lcmt_panda_command
+from drake import lcmt_force_torque, lcmt_panda_command, lcmt_panda_status
 from pydrake.common.value import AbstractValue
 from pydrake.manipulation import PandaControlMode
 from pydrake.systems.framework import Context, LeafSystem
@@ -26,15 +26,38 @@ TIP_FORCE_CHANNEL = "PANDA_SIM_TIP_FORCE"   # simulation only: the virtual envir
 TORQUE_MODE = int(PandaControlMode.kTorque)   # 4, drake-franka-driver's control_mode_expected
 
 
+def frozen_message_type(lcm_type: type) -> type:
+    """A subclass of the lcm-gen class ``lcm_type`` whose instances deep-copy as themselves.
+
+    Drake keeps a Python message in a ``Value[object]`` and copies it (``copy.deepcopy``, ~0.3 ms
+    for a Panda status) whenever a context's abstract state or an output is copied; ours are never
+    changed after they are made (decoded or encoded anew each time), so sharing them is safe. Same
+    fields, same ``encode`` bytes (the fingerprint is the base class's)."""
+    def decode(data):
+        message = lcm_type.decode(data)
+        message.__class__ = frozen
+        return message
+
+    frozen = type(f"frozen_{lcm_type.__name__}", (lcm_type,), {
+        "__slots__": (), "__deepcopy__": lambda self, memo: self, "__copy__": lambda self: self,
+        "decode": staticmethod(decode)})
+    return frozen
+
+
+PandaCommand = frozen_message_type(lcmt_panda_command)
+PandaStatus = frozen_message_type(lcmt_panda_status)
+ForceTorque = frozen_message_type(lcmt_force_torque)
+
+
 def utime(seconds: float) -> int:
     """A time [s] as an LCM ``utime`` [us] (rounded to the microsecond)."""
     return int(round(float(seconds) * 1e6))
 
 
-def torque_command(tau: np.ndarray, stamp_s: float) -> lcmt_panda_command:
+def torque_command(tau: np.ndarray, stamp_s: float) -> PandaCommand:
     """The torque-mode ``lcmt_panda_command`` of drake-franka-driver: ``control_mode_expected`` 4,
     no position or velocity entries, ``tau`` (n) [N m], ``utime`` from ``stamp_s`` [s]."""
-    message = lcmt_panda_command()
+    message = PandaCommand()
     message.utime = utime(stamp_s)
     message.control_mode_expected = TORQUE_MODE
     message.num_joint_position = 0
@@ -55,7 +78,7 @@ class TorqueCommandEncoder(LeafSystem):
         self.n = int(n)
         self.clock_offset_s = float(require_finite("clock_offset_s", clock_offset_s))
         self._torque = self.DeclareVectorInputPort("torque", self.n)
-        self.DeclareAbstractOutputPort("lcmt_panda_command", lambda: AbstractValue.Make(lcmt_panda_command()),
+        self.DeclareAbstractOutputPort("lcmt_panda_command", lambda: AbstractValue.Make(PandaCommand()),
                                        self._calc)
 
     def _calc(self, context: Context, output) -> None:
@@ -69,11 +92,11 @@ class TipForceEncoder(LeafSystem):
         super().__init__()
         self.clock_offset_s = float(clock_offset_s)
         self._force = self.DeclareVectorInputPort("force", 3)
-        self.DeclareAbstractOutputPort("lcmt_force_torque", lambda: AbstractValue.Make(lcmt_force_torque()), self._calc)
+        self.DeclareAbstractOutputPort("lcmt_force_torque", lambda: AbstractValue.Make(ForceTorque()), self._calc)
 
     def _calc(self, context: Context, output) -> None:
         fx, fy, fz = (float(v) for v in self._force.Eval(context))
-        message = lcmt_force_torque()
+        message = ForceTorque()
         message.timestamp = utime(context.get_time() + self.clock_offset_s)
         message.fx, message.fy, message.fz = fx, fy, fz
         output.set_value(message)
@@ -85,7 +108,7 @@ class TipForceDecoder(LeafSystem):
 
     def __init__(self):
         super().__init__()
-        self._message = self.DeclareAbstractInputPort("lcmt_force_torque", AbstractValue.Make(lcmt_force_torque()))
+        self._message = self.DeclareAbstractInputPort("lcmt_force_torque", AbstractValue.Make(ForceTorque()))
         self.DeclareVectorOutputPort("force", 3, self._calc)
 
     def _calc(self, context: Context, output) -> None:

@@ -27,7 +27,7 @@ from drake import lcmt_panda_command, lcmt_panda_status
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
-from systems.panda_lcm import TORQUE_MODE
+from systems.panda_lcm import TORQUE_MODE, PandaCommand, PandaStatus
 from systems.validation import require_positive
 
 TORQUE_RATE_LIMIT_NM_S = 1000.0   # franka_ros example: 1 N m per 1 ms
@@ -100,7 +100,7 @@ class CommandSafety(LeafSystem):
         self.max_step = float(require_positive("rate_limit_Nm_s", rate_limit_Nm_s)) * self.T
         self.gravity_torque = gravity_torque
         self._torque = self.DeclareVectorInputPort("torque", self.n)
-        self._status = self.DeclareAbstractInputPort("status", AbstractValue.Make(lcmt_panda_status()))
+        self._status = self.DeclareAbstractInputPort("status", AbstractValue.Make(PandaStatus()))
         initial = np.concatenate([np.zeros(self.n), [0.0, math.nan, 0.0, 0.0, math.nan, 0.0, 0.0]])
         self._state = self.DeclareDiscreteState(initial)
         self.DeclarePeriodicDiscreteUpdateEvent(self.T, 0.0, self._update)
@@ -159,7 +159,7 @@ class DriverCommandRule(LeafSystem):
         self.n, self.gravity_torque = int(n), gravity_torque
         self.expire_s = float(require_positive("expire_s", expire_s))
         self.damping, self.clock_offset_s = float(damping), float(clock_offset_s)
-        self._command = self.DeclareAbstractInputPort("command", AbstractValue.Make(lcmt_panda_command()))
+        self._command = self.DeclareAbstractInputPort("command", AbstractValue.Make(PandaCommand()))
         self._torque = self.DeclareVectorInputPort("torque_commanded", self.n)
         self._state_in = self.DeclareVectorInputPort("state", 2 * self.n)
         self.DeclareVectorOutputPort("actuation", self.n, self._calc_actuation)

@@ -5,6 +5,7 @@ for the gravity hold, the bytes of Drake's own ``PandaCommandSender``, a fake cl
 """
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -18,7 +19,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.lcm import LcmPublisherSystem
 
 from diagrams.run.realtime import pace, start_problem
-from systems.panda_lcm import COMMAND_CHANNEL, TORQUE_MODE, torque_command
+from systems.panda_lcm import COMMAND_CHANNEL, TORQUE_MODE, PandaStatus, torque_command
 from systems.panda_safety import CommandSafety, DriverCommandRule, command_problem, limit_command
 from systems.robot import RobotConfig, load_robot
 from tests.test_robot import needs_panda
@@ -199,3 +200,14 @@ def test_pace_keeps_deadlines_and_does_not_drift_after_an_overrun():
     assert log.ticks == 8 and not log.stopped_early
     log = pace(lambda k, t: k < 2, 0.01, 8, clock, clock.sleep)
     assert log.ticks == 3 and log.stopped_early
+
+
+def test_frozen_messages_share_on_copy_and_keep_the_wire_format():
+    message = _status(np.arange(N, dtype=float), utime=123)
+    data = message.encode()
+    decoded = PandaStatus.decode(data)
+    assert isinstance(decoded, lcmt_panda_status) and type(decoded) is PandaStatus
+    assert copy.deepcopy(decoded) is decoded   # Drake's Value[object] copies share it
+    assert decoded.encode() == data and list(decoded.joint_position) == list(range(N))
+    plain = lcmt_panda_status.decode(data)
+    assert copy.deepcopy(plain) is not plain   # the base class still copies
