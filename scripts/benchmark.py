@@ -407,19 +407,21 @@ def monte_carlo_time(runs: int, duration: float, workers: int) -> dict:
 
 
 def controller_tick(duration: float, wbar: float = 8.53, dbar: float = 0.395) -> dict:
-    """``controller_tick_us``: the LCM controller diagram of the Panda alone (learned loop + LQR
-    twin, IK, DOB, safety block, status decoding and command encoding; ``diagrams.build.lcm_controller``)
-    per 10 ms tick of a lock-step run of ``duration`` s against the simulated station
-    (``diagrams.run.lockstep``; the station's own integration is not counted): wall and CPU
-    microseconds per tick, median and max, against the period."""
+    """``controller_tick_us``: the LCM controller diagram of the Panda alone, as
+    ``scripts/panda_controller.py`` runs it (learned loop, smoother, IK, DOB, safety block, status
+    decoding, command encoding; no LQR twin, which only serves the metrics;
+    ``diagrams.build.lcm_controller``) per 10 ms tick of a lock-step run of ``duration`` s against
+    the simulated station (``diagrams.run.lockstep``; the station is not counted): wall and CPU
+    microseconds per tick, median, 99th percentile and max (tick 0 included), against the period."""
     config = robot_scenario("panda", duration=duration)
     robot = load_robot(config.robot)
     model = nominal_model_from_robot(robot, config.T)
     design = design_robot_controller(config, robot, model, wbar, dbar)
-    step = lcm_episode(config, robot, design, model, "dob", duration, True, None, True, "benchmark")
+    step = lcm_episode(config, robot, design, model, "dob", duration, False, None, True, "benchmark")
     wall, cpu = 1e6 * np.asarray(step.tick_wall_s), 1e6 * np.asarray(step.tick_cpu_s)
     return {"median_us": float(np.median(wall)), "max_us": float(np.max(wall)), "cpu_median_us": float(np.median(cpu)),
-            "cpu_max_us": float(np.max(cpu)), "p99_us": float(np.percentile(wall, 99)), "ticks": int(len(wall)),
+            "cpu_max_us": float(np.max(cpu)), "p99_us": float(np.percentile(wall, 99)),
+            "cpu_p99_us": float(np.percentile(cpu, 99)), "ticks": int(len(wall)),
             "period_us": 1e6 * config.T, "simulated_s": duration}
 
 
