@@ -108,6 +108,11 @@ class CommandSafety(LeafSystem):
                                      prerequisites_of_calc={self._torque.ticket(), self.xd_ticket()})
         self.DeclareVectorOutputPort("stop", 4, self._calc_stop, prerequisites_of_calc={self.xd_ticket()})
 
+    def status_age(self, context: Context) -> float:
+        """[s] the time since the last new status arrived, at ``context``'s time (this system's context)."""
+        x = context.get_discrete_state(self._state).value()
+        return float(context.get_time() - x[self.n + 2])
+
     def _sent(self, tau: np.ndarray, x: np.ndarray) -> np.ndarray:
         """The command sent for ``tau`` with memory ``x`` (zeros once stopped or uninitialised)."""
         if x[self.n + 3] > 0.5 or x[self.n] < 0.5:

@@ -21,8 +21,6 @@ calibration loop over LCM), :func:`transport_metrics`, :func:`write_station_csv`
 from __future__ import annotations
 
 import csv
-import dataclasses
-import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -76,6 +74,7 @@ class Lockstep:
     wall_s: float = 0.0
     tick_wall_s: list = field(default_factory=list)   # the controller's part of each tick [s], wall clock
     tick_cpu_s: list = field(default_factory=list)    # the same, CPU time of this process [s]
+    simulators: tuple = ()                             # (station, controller) Simulators
 
     def station_log(self) -> StationLog:
         """The station's loggers as arrays (module :class:`StationLog`)."""
@@ -98,8 +97,8 @@ def start_lockstep(config: ScenarioConfig, station: StationHandles, controller: 
     configure_integrator(station_sim, config)
     station_sim.Initialize()
     controller_sim = Simulator(controller.diagram)
-    step = Lockstep(station, controller, station_sim.get_context(), controller_sim.get_context())
-    step.simulators = (station_sim, controller_sim)
+    step = Lockstep(station, controller, station_sim.get_context(), controller_sim.get_context(),
+                    simulators=(station_sim, controller_sim))
     station.publish_status(step.station_context)
     step.status_messages += 1
     controller_sim.Initialize()
@@ -131,8 +130,7 @@ def tick(step: Lockstep, t: float, publish_status: bool) -> np.ndarray:
 def _status_age(step: Lockstep) -> float:
     """The controller's status age now [s] (its clock minus the arrival of the last new status)."""
     safety = step.controller.safety
-    x = safety.GetMyContextFromRoot(step.controller_context).get_discrete_state(0).value()
-    return float(step.controller_context.get_time() - x[safety.n + 2])
+    return safety.status_age(safety.GetMyContextFromRoot(step.controller_context))
 
 
 def run_lockstep(config: ScenarioConfig, station: StationHandles, controller: LcmControllerHandles,

@@ -56,12 +56,11 @@ def pace(step: Callable[[int, float], bool], period: float, n_ticks: int,
 
 def wait_for_status(lcm, timeout_s: float, clock: Callable[[], float] = time.monotonic) -> lcmt_panda_status | None:
     """The first ``lcmt_panda_status`` on ``PANDA_STATUS`` within ``timeout_s`` [s] (None: none came)."""
-    received = []
-    subscription = lcm.Subscribe(STATUS_CHANNEL, lambda data: received.append(lcmt_panda_status.decode(data)))
+    received = []   # (pydrake's DrakeLcm.Subscribe returns no handle: the callback stays, and is cheap)
+    lcm.Subscribe(STATUS_CHANNEL, lambda data: received.append(lcmt_panda_status.decode(data)))
     end = clock() + float(timeout_s)
     while not received and clock() < end:
         lcm.HandleSubscriptions(10)
-    subscription.unsubscribe() if hasattr(subscription, "unsubscribe") else None
     return received[0] if received else None
 
 
