@@ -168,3 +168,14 @@ def test_hardware_section_is_checked():
         config_from_dict(ScenarioConfig, {"hardware": {"status_timeout_s": 0.0}})
     with pytest.raises(ConfigError, match="faults.status_stop_at"):
         config_from_dict(ScenarioConfig, {"faults": {"status_stop_at": -1.0}})
+
+
+@needs_panda
+def test_the_station_runs_under_the_divergence_monitor(panda):
+    """max_joint_speed below the arm's speed in its first 0.3 s: the station's monitor stops it."""
+    from diagrams.run.monitor import SimulationDiverged
+
+    config, robot, model, design = panda
+    slow = config_from_dict(type(config), {"max_joint_speed": 0.01}, base=config)
+    with pytest.raises(SimulationDiverged):
+        lcm_episode(slow, robot, design, model, "dob", 0.3, False, None, True, "test")

@@ -35,7 +35,7 @@ from diagrams.config import ScenarioConfig
 from diagrams.results.metrics import FullResult, JointLog, joint_metrics
 from diagrams.results.writers import write_metrics
 from diagrams.run.calibration import CalibrationTarget, run_calibrated
-from diagrams.run.monitor import Progress
+from diagrams.run.monitor import Progress, Run, advance
 from diagrams.run.robot_run import design_robot_controller, pd_gains as robot_pd_gains
 from diagrams.run.simulate import collect_cartesian, configure_integrator, held_rows, run_config
 from systems.nominal_model import NominalModel, nominal_model_from_robot
@@ -75,6 +75,7 @@ class Lockstep:
     tick_wall_s: list = field(default_factory=list)   # the controller's part of each tick [s], wall clock
     tick_cpu_s: list = field(default_factory=list)    # the same, CPU time of this process [s]
     simulators: tuple = ()                             # (station, controller) Simulators
+    station_monitor: object = None                     # the station's DivergenceMonitor
 
     def station_log(self) -> StationLog:
         """The station's loggers as arrays (module :class:`StationLog`)."""
@@ -93,12 +94,13 @@ def _log(sink, context) -> tuple[np.ndarray, np.ndarray]:
 def start_lockstep(config: ScenarioConfig, station: StationHandles, controller: LcmControllerHandles) -> Lockstep:
     """Simulators of both diagrams, initialised at t = 0 (the station's status of q(0) published
     first, so the controller's first update reads it)."""
-    station_sim = Simulator(station.diagram)
-    configure_integrator(station_sim, config)
-    station_sim.Initialize()
+    run = Run.create(station.diagram, config)   # the single diagram's divergence monitor, on the plant
+    configure_integrator(run.simulator, config)
+    run.initialize()
+    station_sim = run.simulator
     controller_sim = Simulator(controller.diagram)
     step = Lockstep(station, controller, station_sim.get_context(), controller_sim.get_context(),
-                    simulators=(station_sim, controller_sim))
+                    simulators=(station_sim, controller_sim), station_monitor=run.monitor)
     station.publish_status(step.station_context)
     step.status_messages += 1
     controller_sim.Initialize()
@@ -106,10 +108,12 @@ def start_lockstep(config: ScenarioConfig, station: StationHandles, controller: 
 
 
 def tick(step: Lockstep, t: float, publish_status: bool) -> np.ndarray:
-    """Steps 1-2 of the module docstring at time ``t`` [s]; returns the controller's stop vector."""
+    """Steps 1-2 of the module docstring at time ``t`` [s]; returns the controller's stop vector.
+    The station runs under the single diagram's ``DivergenceMonitor`` (``max_joint_speed``,
+    ``max_wall_s``): a stop is raised as ``SimulationDiverged``."""
     station_sim, controller_sim = step.simulators
     if t > step.station_context.get_time():
-        station_sim.AdvanceTo(t)
+        advance(station_sim, t, monitor=step.station_monitor)   # a monitor stop: SimulationDiverged
         if publish_status:
             step.station.publish_status(step.station_context)
             step.status_messages += 1
@@ -147,7 +151,7 @@ def run_lockstep(config: ScenarioConfig, station: StationHandles, controller: Lc
         if progress is not None:
             progress(t)
         if stop[0] > 0.5:
-            step.simulators[0].AdvanceTo(t + T)   # the station receives the zero command
+            advance(step.simulators[0], t + T, monitor=step.station_monitor)   # the station gets the zero command
             step.wall_s = time.perf_counter() - wall
             error = StaleStatusError(float(stop[1]), STOP_REASONS.get(int(stop[2]), "stop"), float(stop[3]))
             error.lockstep = step
