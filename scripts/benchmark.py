@@ -52,6 +52,10 @@ from diagrams.build.cartesian import build_cartesian_diagram
 from diagrams.config import ScenarioConfig
 from diagrams.build.full import add_joint_disturbance, build_full_diagram, design_controller, nominal_model
 from diagrams.run.monitor import DivergenceMonitor
+from diagrams.run.lockstep import lcm_episode   # controller_tick
+from diagrams.run.robot_run import design_robot_controller, robot_scenario
+from systems.nominal_model import nominal_model_from_robot
+from systems.robot import load_robot
 from diagrams.run.simulate import configure_integrator
 from systems.arm import build_arm_plant
 from systems.reference import TipSpatialForce
@@ -410,8 +414,27 @@ def monte_carlo_time(runs: int, duration: float, workers: int) -> dict:
     return {"runs": runs, "duration_s": duration, "workers": workers, "wall_s": wall, "cpu_s": cpu}
 
 
+def controller_tick(duration: float, wbar: float = 8.53, dbar: float = 0.395) -> dict:
+    """``controller_tick_us``: the LCM controller diagram of the Panda alone, as
+    ``scripts/panda_controller.py`` runs it (learned loop, smoother, IK, DOB, safety block, status
+    decoding, command encoding; no LQR twin, which only serves the metrics;
+    ``diagrams.build.lcm_controller``) per 10 ms tick of a lock-step run of ``duration`` s against
+    the simulated station (``diagrams.run.lockstep``; the station is not counted): wall and CPU
+    microseconds per tick, median, 99th percentile and max (tick 0 included), against the period."""
+    config = robot_scenario("panda", duration=duration)
+    robot = load_robot(config.robot)
+    model = nominal_model_from_robot(robot, config.T)
+    design = design_robot_controller(config, robot, model, wbar, dbar)
+    step = lcm_episode(config, robot, design, model, "dob", duration, False, None, True, "benchmark")
+    wall, cpu = 1e6 * np.asarray(step.tick_wall_s), 1e6 * np.asarray(step.tick_cpu_s)
+    return {"median_us": float(np.median(wall)), "max_us": float(np.max(wall)), "cpu_median_us": float(np.median(cpu)),
+            "cpu_max_us": float(np.max(cpu)), "p99_us": float(np.percentile(wall, 99)),
+            "cpu_p99_us": float(np.percentile(cpu, 99)), "ticks": int(len(wall)),
+            "period_us": 1e6 * config.T, "simulated_s": duration}
+
+
 ROWS = ("full", "dob_only", "cartesian", "floor", "floor_dob_only", "floor_cartesian", "floor_trajectory",
-        "floor_trajectory_dob_only")
+        "floor_trajectory_dob_only", "controller_tick")
 
 
 def _rows(text: str) -> list[str]:
@@ -475,7 +498,7 @@ def main(argv=None) -> int:
     factories["floor_trajectory"] = (lambda: build_floor_diagram(config, torques=torques), False)
     factories["floor_trajectory_dob_only"] = (
         lambda: build_floor_diagram(config, ("dob",), include_lqr=False, torques=torques), False)
-    rows = {name: factories[name] for name in wanted}
+    rows = {name: factories[name] for name in wanted if name != "controller_tick"}
     results = measure(rows, config, duration, repeats, warmup=min(1.0, duration), log=progress)
     blocks = block_costs(config, design, model, count=200 if args.quick else 2000, repeats=max(3, repeats))
     mc_runs = args.mc_runs if args.mc_runs is not None else (2 if args.quick else 40)
@@ -500,6 +523,8 @@ def main(argv=None) -> int:
         if name in results and floor in results:
             data[f"{name}_{suffix}"] = results[name]["wall_s"]["median"] / results[floor]["wall_s"]["median"]
     data["integrator_full_live_run"] = live_counts
+    if "controller_tick" in wanted:   # the LCM controller of the Panda alone (needs example-robot-data)
+        data["controller_tick_us"] = controller_tick(min(duration, 20.0))
     with open(out / "benchmark.json", "w", encoding="utf-8") as handle:
         json.dump(data, handle, indent=2)
     print()
@@ -517,6 +542,10 @@ def main(argv=None) -> int:
     if monte_carlo is not None:
         print(f"monte_carlo: {monte_carlo['runs']} runs x {monte_carlo['duration_s']:g} s on "
               f"{monte_carlo['workers']} workers: {monte_carlo['wall_s']:.1f} s wall, {monte_carlo['cpu_s']:.1f} s CPU")
+    tick = data.get("controller_tick_us")
+    if tick is not None:
+        print(f"| controller_tick_us (LCM, Panda) | median {tick['median_us']:.0f}, max {tick['max_us']:.0f} "
+              f"(CPU {tick['cpu_median_us']:.0f} / {tick['cpu_max_us']:.0f}) of {tick['period_us']:.0f} us |")
     print(f"LMI design: {lmi['median']:.3f} s (min {lmi['min']:.3f}, max {lmi['max']:.3f})")
     print(f"peak RSS: {data['peak_rss_mb']:.0f} MB")
     print(f"wrote {out / 'benchmark.json'}")

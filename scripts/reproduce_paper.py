@@ -30,8 +30,10 @@ from diagrams.config import ScenarioConfig, read_config_file
 from diagrams.results.report import summary_lines, write_error_metrics, write_report
 from diagrams.results.visualization import graphviz_available
 from diagrams.run.robot_run import robot_scenario
+from diagrams.run.lockstep import write_lcm_stop
 from diagrams.run.scenario import check_scenario, run_scenario
 from diagrams.studies.robustness import DOCUMENTED_ERRORS
+from systems.panda_safety import StaleStatusError
 from systems.robot import RobotLoadError, example_robot_data_root, load_robot
 
 GRAPHVIZ_NOTE = ("note: Graphviz 'dot' is not installed, so diagram*.svg/.png are simplified drawings "
@@ -50,6 +52,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     cli.add_scenario_options(parser)
     parser.add_argument("--part", choices=("cartesian", "joint", "all"), default="all",
                         help="cartesian: Figs. 3-5 only; joint / all: the full diagram, Figs. 3-7 (default all)")
+    parser.add_argument("--transport", choices=("diagram", "lcm"), default="diagram",
+                        help="diagram: one diagram holds the true plant (default); lcm: the controller as a Drake LCM "
+                             "client of a simulated Panda over an in-process memq:// bus, in lock-step (--robot "
+                             "panda, docs/hardware.md); also writes station.csv and metrics.json's transport")
     parser.add_argument("--meshcat", action="store_true",
                         help="also record an offline Meshcat animation to DIR/animation.html (joint / all)")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
@@ -94,7 +100,7 @@ def build_config(args: argparse.Namespace) -> ScenarioConfig:
     if args.mode == "contact" and args.seed is not None:   # --seed: the contact learner's exploration too
         config = dataclasses.replace(config, contact=dataclasses.replace(config.contact, exploration_seed=args.seed))
     try:
-        check_scenario(config, args.mode, args.part)
+        check_scenario(config, args.mode, args.part, args.transport)
     except ValueError as error:
         field, _, detail = str(error).partition(": ")
         from_option = args.duration is not None and field == "duration"
@@ -114,7 +120,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         # the certified run's Cartesian side is simulated on the second core during the calibration
         # when the target replays it (docs/decisions.md: "The main job records in parallel")
-        result = run_scenario(config, args.mode, args.part, quiet=args.quiet, parallel=True)
+        result = run_scenario(config, args.mode, args.part, quiet=args.quiet, parallel=True, transport=args.transport)
+    except StaleStatusError as error:
+        # the controller stopped with zero commands (docs/hardware.md): station.csv and metrics.json say when
+        path = write_lcm_stop(error, config, out)
+        print(f"reproduce_paper: the controller stopped: {error}\n(station.csv and {path}; no figures written)",
+              file=sys.stderr)
+        return 2
     except DOCUMENTED_ERRORS as error:
         # a documented stop (docs/robustness.md): say it in one line and keep the provenance
         write_error_metrics(out / "metrics.json", config, args.mode, error)

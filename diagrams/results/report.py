@@ -14,7 +14,9 @@ Files in the output directory:
   its plant alone, the paper's Figure 1), ``animation.html`` with ``meshcat``;
 - ``diagram.{dot,svg,png}`` (the diagram that ran) and ``metrics.json``: ``config`` (+ the mode's
   settings), the Cartesian section (``cartesian`` or ``contact``), ``joint``, ``lmi``, ``robot`` (URDF
-  arms), ``timing``, ``diagram_picture``.
+  arms), ``timing``, ``diagram_picture``;
+- over LCM (``transport = "lcm"``): ``station.csv`` (the simulated Panda's log: t, q, the torque
+  commands as received, their age) and ``metrics.json["transport"]``.
 """
 from __future__ import annotations
 
@@ -39,6 +41,7 @@ from diagrams.results.figures import (fig3_impedance_gain, fig4_interaction_forc
 from diagrams.results.metrics import CartesianResult, lmi_metrics
 from diagrams.results.scenario_result import ScenarioResult
 from diagrams.results.visualization import record_animation, write_diagram_picture
+from diagrams.results.transport import write_station_csv
 from diagrams.results.writers import write_cartesian_csv, write_contact_csv, write_joint_csv, write_metrics
 
 CASCADE_FIGURES = ("fig3_impedance_gain.png", "fig4_interaction_force.png", "fig5_cost_to_go.png", "gain_error.png")
@@ -184,6 +187,9 @@ def write_report(result: ScenarioResult, out_dir: str | Path, meshcat: bool = Fa
         _write_joint_files(result, out, meshcat)
         sections.update(joint_sections(result))
     sections["timing"] = dict(result.timing)
+    if result.station is not None:       # over LCM: what the simulated Panda received
+        write_station_csv(result.station, out / "station.csv")
+        sections["transport"] = result.transport
     pictures = {}
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=GRAPHVIZ_WARNING, category=UserWarning)

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from diagrams.config import ScenarioConfig
 from diagrams.results.contact_metrics import ContactResult
 from diagrams.results.metrics import CartesianResult, FullResult
+from diagrams.results.transport import StationLog
 
 
 @dataclass
@@ -21,7 +22,10 @@ class ScenarioResult:
     name, each ``n`` joints; ``reference`` q_bar_r(k) (N, 2n); ``design``, ``model``, ``calibration``,
     ``metrics`` with the certificate's verdict), ``None`` for ``--part cartesian``; ``robot``: the
     loaded ``systems.robot.RobotModel`` of a URDF arm (``None`` for the two-link arm); ``timing``:
-    wall times [s] of the certified run (the ``"timing"`` section of metrics.json).
+    wall times [s] of the certified run (the ``"timing"`` section of metrics.json); ``transport``:
+    over LCM, ``metrics.json["transport"]`` (message counts, status age, dropped commands) and
+    ``station``: the certified DOB episode's station log (``station.csv``); both ``None`` for the
+    single diagram.
     """
 
     config: ScenarioConfig
@@ -31,6 +35,8 @@ class ScenarioResult:
     joint: FullResult | None = None
     robot: object = None
     timing: dict = field(default_factory=dict)
+    transport: dict | None = None
+    station: StationLog | None = None
 
     @property
     def design(self):

@@ -38,6 +38,7 @@ from diagrams.results.metrics import FullResult
 from diagrams.results.scenario_result import ScenarioResult
 from diagrams.run.calibration import (CalibrationTarget, check_calibration_duration, run_calibrated, run_full,
                                       two_link_target)
+from diagrams.run.lockstep import LcmEpisodes, lcm_target, transport_metrics
 from diagrams.run.contact_run import (calibration_config, conclude_contact, contact_target, paper_preset_contact)
 from diagrams.run.replay import ParallelRecording
 from diagrams.run.robot_run import robot_target
@@ -46,6 +47,7 @@ from systems.nominal_model import nominal_model_from_robot
 from systems.robot import RobotModel, load_robot
 
 PARTS = ("cartesian", "all")
+TRANSPORTS = ("diagram", "lcm")
 
 
 @dataclass(frozen=True)
@@ -91,6 +93,14 @@ def _urdf_paper(config: ScenarioConfig, robot: RobotModel) -> ScenarioSide:
 
     target = robot_target(config, robot, nominal_model_from_robot(robot, config.T))
     return ScenarioSide(target, config, preset, _cascade_result, "full_wall_s")
+
+
+def _urdf_paper_lcm(config: ScenarioConfig, robot: RobotModel, episodes: LcmEpisodes) -> ScenarioSide:
+    """The cascade on a URDF arm with every episode over LCM (``diagrams.run.lockstep``): the
+    controller diagram and the simulated station share nothing but the messages; ``episodes``
+    keeps their lock-steps (the certified one becomes ``station.csv`` and the transport metrics)."""
+    side = _urdf_paper(config, robot)
+    return dataclasses.replace(side, target=lcm_target(config, robot, side.target.model, episodes))
 
 
 def _contact_joint(result) -> FullResult:
@@ -143,10 +153,17 @@ def _named(target: CalibrationTarget, name: str) -> CalibrationTarget:
     return dataclasses.replace(target, run_once=run_once)
 
 
-def check_scenario(config: ScenarioConfig, mode: str = "paper", part: str = "all") -> None:
-    """Raise ``ValueError`` naming the field when ``config`` cannot run in ``mode`` / ``part`` (before
-    anything is simulated): the mode, the part, a robot x mode without a side, the calibration length."""
+def check_scenario(config: ScenarioConfig, mode: str = "paper", part: str = "all",
+                   transport: str = "diagram") -> None:
+    """Raise ``ValueError`` naming the field when ``config`` cannot run in ``mode`` / ``part`` /
+    ``transport`` (before anything is simulated): the mode, the part, a robot x mode without a side,
+    the calibration length."""
     check_mode(mode)
+    if transport not in TRANSPORTS:
+        raise ValueError(f"transport must be one of {TRANSPORTS}, got {transport!r}")
+    if transport == "lcm" and (robot_kind(config) != "urdf" or mode != "paper"):
+        raise ValueError(f"transport: 'lcm' (the controller as an LCM client of a Panda) runs an n-joint URDF arm "
+                         f"in mode 'paper', got robot {config.robot.preset!r}, mode {mode!r}")
     if part not in PARTS:
         raise ValueError(f"part must be one of {PARTS}, got {part!r}")
     if part == "cartesian" and (mode != "paper" or robot_kind(config) != "two_link"):
@@ -175,20 +192,29 @@ def _certified_episode(side: ScenarioSide, config: ScenarioConfig, quiet: bool, 
 
 
 def run_scenario(config: ScenarioConfig, mode: str = "paper", part: str = "all", quiet: bool = True,
-                 parallel: bool = False) -> ScenarioResult:
+                 parallel: bool = False, transport: str = "diagram") -> ScenarioResult:
     """Run ``config`` in ``mode`` (``"paper"`` / ``"contact"``) on its robot (``config.robot``):
     ``part = "cartesian"``: the cascade's Cartesian loop alone (two-link arm); ``"all"``: calibrate,
     design, run the certified episode and check the certificate (module docstring). ``parallel``:
     record the certified run's Cartesian side in a second process during the calibration (needs a
     spare core and the caller's ``if __name__ == "__main__":`` guard; the logs do not change).
-    Raises the documented stops (``diagrams.studies.robustness.DOCUMENTED_ERRORS``) as they come."""
-    check_scenario(config, mode, part)
+    ``transport``: ``"diagram"`` (one diagram holds the true plant) or ``"lcm"`` (every episode is a
+    controller diagram and a simulated Panda over one in-process ``memq://`` bus, in lock-step; the
+    result carries the transport metrics and the certified run's station log).
+    Raises the documented stops (``diagrams.studies.robustness.DOCUMENTED_ERRORS``, and over LCM
+    ``systems.panda_safety.StaleStatusError``) as they come."""
+    check_scenario(config, mode, part, transport)
     name = robot_name(config)
     if part == "cartesian":
         cartesian = run_cartesian(config, include_lqr=True, quiet=quiet)
         return ScenarioResult(config, mode, name, cartesian, timing={"cartesian_wall_s": cartesian.wall_s})
     robot = load_robot(config.robot) if robot_kind(config) == "urdf" else None
-    side = scenario_side(config, mode, robot)
+    episodes = LcmEpisodes()
+    side = scenario_side(config, mode, robot) if transport == "diagram" else _urdf_paper_lcm(config, robot, episodes)
     episode = _certified_episode(side, config, quiet, parallel, f"{name} {mode}")
     cartesian, joint = side.result(episode)
-    return ScenarioResult(config, mode, name, cartesian, joint, robot, timing={side.timing: joint.wall_s})
+    result = ScenarioResult(config, mode, name, cartesian, joint, robot, timing={side.timing: joint.wall_s})
+    if transport == "lcm":
+        result.transport = transport_metrics(episodes.last)
+        result.station = episodes.last["dob"].station_log()
+    return result
