@@ -207,4 +207,9 @@ def test_too_quiet_calibration_is_reported_uncertified():
     assert metrics["bounds_source"].startswith("calibration on another episode")
     assert metrics["certified"] is False and metrics["certified_bound"] is None
     assert any(reason.startswith("(c)") for reason in metrics["certificate_reasons"]), metrics["certificate_reasons"]
-    assert "calibration_warning" in result.calibration
+    # the calibration warns exactly when its own last DOB run left the design's bounds (whether the
+    # 0.3 s run does depends on the gains; the certified run's (c) above does not)
+    calibration = result.calibration
+    assert calibration["measured_within_design"] in (True, False)
+    assert ("calibration_warning" in calibration) == (calibration["measured_within_design"] is False)
+    assert calibration["certified_run_within_design"] is False

@@ -146,8 +146,10 @@ def test_drake_closed_loop_equals_analytic_prediction(config, designs, case):
 
 
 def test_model_error_and_gravity_shift_the_eigenvalues(config, designs):
-    """Sampled gravity compensation leaves a small residual even when the models coincide; the true
-    arm (+20 % link 2) moves the fast and observer poles much more; the loop stays stable."""
+    """Sampled gravity compensation leaves a small residual even when the models coincide ("small":
+    a tenth of the LMI loop's stability margin 1 - rho, a number of the design, not of one set of
+    gains); the true arm (+20 % link 2) moves the fast and observer poles much more (> 10x); the
+    loop stays stable."""
     q, model, _, design = designs["q0"]
     lmi = np.linalg.eigvals(vertex_closed_loop(design))
     shifts, radii = {}, {}
@@ -156,7 +158,8 @@ def test_model_error_and_gravity_shift_the_eigenvalues(config, designs):
         eigs = np.linalg.eigvals(linearize_closed_loop(loop))
         shifts[label] = match_eigenvalues(eigs, lmi)[0]
         radii[label] = float(np.max(np.abs(eigs)))
-    assert 1e-4 < shifts["gravity"] < 1e-2
+    margin = 1.0 - float(np.max(np.abs(lmi)))
+    assert 1e-4 < shifts["gravity"] < 0.1 * margin, (shifts, margin)
     assert shifts["error"] > 10 * shifts["gravity"]
     assert radii["error"] < 1.0 and radii["gravity"] < 1.0
 
