@@ -46,7 +46,7 @@ CONTACT_AXIS_KEYS = {"policy_rel_error_median", "policy_rel_error_max", "policy_
                      "cost_ratio_vs_oracle", "max_reference_step_m", "max_reference_step_all_m", "tip_tracking_rms_m",
                      "force_mean_N", "oracle_force_mean_N", "measured_minus_true_force_std_N", "x_final_m"}
 CONFIG_KEYS = {"T", "arm", "contact", "disturbance", "dob", "duration", "environment", "exosystem", "exploration",
-               "faults", "gamma", "integrator_accuracy", "learner", "max_joint_speed", "max_wall_s", "nominal_arm",
+               "faults", "gamma", "hardware", "integrator_accuracy", "learner", "max_joint_speed", "max_wall_s", "nominal_arm",
                "pd", "reference_filter_hz", "robot"}
 
 
