@@ -5,11 +5,11 @@ import pytest
 
 from diagrams.studies.sweep import SweepSpec, expand, identity_columns, run_sweep, summary_plot, write_csv
 
-SPEC = SweepSpec(mass_error=(0.0, 0.4), seeds=(0, 1), duration=1.5, mode="full")
+SWEEP = SweepSpec(mass_error=(0.0, 0.4), seeds=(0, 1), duration=1.5, mode="full")
 
 
 def test_expand_grid_and_random():
-    runs = expand(SPEC)
+    runs = expand(SWEEP)
     assert len(runs) == 4 and [r["index"] for r in runs] == [0, 1, 2, 3]
     assert {(r["mass_error"], r["seed"]) for r in runs} == {(0.0, 0), (0.0, 1), (0.4, 0), (0.4, 1)}
     random = expand(SweepSpec(kind="random", n_random=5, mass_error=(0.0, 0.5), profile=("sinusoid", "step"),
@@ -22,7 +22,7 @@ def test_expand_grid_and_random():
 
 
 def test_local_pool_and_dask_give_identical_rows(tmp_path):
-    runs = expand(SPEC)
+    runs = expand(SWEEP)
     serial, _ = run_sweep(runs, workers=1)
     assert all(row["status"] == "ok" for row in serial), [row["error"] for row in serial]
     pool, _ = run_sweep(runs, workers=2)

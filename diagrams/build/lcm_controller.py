@@ -21,8 +21,8 @@ from pydrake.systems.framework import DiagramBuilder, TriggerType
 from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubscriberSystem
 from pydrake.systems.primitives import LogVectorOutput, Multiplexer, ZeroOrderHold
 
-from diagrams.build.cartesian import add_cartesian_loop, add_exosystem
-from diagrams.build.full import FullHandles, add_reference_source
+from diagrams.build.full import FullHandles
+from diagrams.build.robot import add_measured_force, add_robot_cartesian_side
 from diagrams.config import ScenarioConfig
 from systems.dob import DobController, PdGravityController
 from systems.nominal_model import NominalModel
@@ -30,8 +30,7 @@ from systems.panda_lcm import (COMMAND_CHANNEL, STATUS_CHANNEL, TIP_FORCE_CHANNE
                                PandaStatus, TipForceEncoder, TorqueCommandEncoder)
 from systems.panda_safety import CommandSafety
 from systems.robot import RobotModel
-from systems.sensors import ForceSensor
-from systems.task_space import DifferentialIkReference, PlantInteractionTorque
+from systems.task_space import PlantInteractionTorque
 
 
 @dataclass
@@ -84,33 +83,6 @@ def _add_status_path(builder: DiagramBuilder, lcm, n: int):
     return state.get_output_port(), python.get_output_port()
 
 
-def _add_cartesian(builder: DiagramBuilder, config: ScenarioConfig, robot: RobotModel, model, design,
-                   include_lqr: bool) -> FullHandles:
-    """The Cartesian side and the joint reference, as in the single robot diagram."""
-    exosystem, sigma_log = add_exosystem(builder, config)
-    learned = add_cartesian_loop(builder, config, exosystem, "learned")
-    lqr = add_cartesian_loop(builder, config, exosystem, "lqr") if include_lqr else None
-    p_rest = robot.end_effector_pose(robot.q0).translation()
-    reference = builder.AddNamedSystem("joint_reference", DifferentialIkReference(
-        robot.nominal_plant, robot.end_effector_frame, robot.q0, p_rest + np.zeros(3), config.T))
-    source = add_reference_source(builder, config, learned)
-    builder.Connect(source.GetOutputPort("next_position"), reference.GetInputPort("next_position"))
-    return FullHandles(exosystem, sigma_log, learned, lqr, reference,
-                       LogVectorOutput(reference.GetOutputPort("reference"), builder, config.T),
-                       nominal=model, design=design)
-
-
-def _measured_force(builder: DiagramBuilder, config: ScenarioConfig, learned):
-    """fe as the controller measures it (the seeded ``ForceSensor`` under ``faults``)."""
-    measured = learned.impedance.GetOutputPort("interaction_force")
-    if config.faults.sensor_active:
-        sensor = builder.AddNamedSystem("force_sensor", ForceSensor(
-            3, config.T, config.faults.force_noise_std, config.faults.force_dropout_probability, config.faults.seed))
-        builder.Connect(measured, sensor.GetInputPort("force"))
-        measured = sensor.GetOutputPort("measured_force")
-    return measured
-
-
 def _add_publishers(builder: DiagramBuilder, lcm, config: ScenarioConfig, n: int, command_port, learned,
                     clock_offset_s: float) -> tuple:
     """Command encoder and tip-force encoder with forced-only publishers."""
@@ -137,11 +109,11 @@ def build_lcm_controller(config: ScenarioConfig, robot: RobotModel, design, mode
     builder = DiagramBuilder()
     builder.AddNamedSystem("lcm", LcmInterfaceSystem(lcm))
     state, status = _add_status_path(builder, lcm, n)
-    handles = _add_cartesian(builder, config, robot, model, design, include_lqr)
+    handles = add_robot_cartesian_side(builder, config, robot, model, design, include_lqr)
     interaction = builder.AddNamedSystem("interaction_torque", PlantInteractionTorque(
         robot.nominal_plant, robot.end_effector_frame))
     builder.Connect(state, interaction.GetInputPort("state"))
-    builder.Connect(_measured_force(builder, config, handles.learned), interaction.GetInputPort("interaction_force"))
+    builder.Connect(add_measured_force(builder, config, handles.learned), interaction.GetInputPort("interaction_force"))
     controller = builder.AddNamedSystem(f"controller_{name}", joint_controller(name, config, design, model, pd_gains))
     builder.Connect(state, controller.GetInputPort("state"))
     builder.Connect(handles.reference.GetOutputPort("reference"), controller.GetInputPort("reference"))

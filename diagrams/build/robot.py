@@ -22,7 +22,8 @@ from systems.robot import RobotModel, build_robot_plant
 from systems.sensors import ForceSensor
 from systems.task_space import DifferentialIkReference, EndEffectorSpatialForce, PlantInteractionTorque
 
-__all__ = ["per_joint", "pd_gains", "add_robot_disturbance", "build_robot_diagram"]
+__all__ = ["per_joint", "pd_gains", "add_robot_disturbance", "add_robot_cartesian_side", "add_measured_force",
+           "build_robot_diagram"]
 
 
 def per_joint(name: str, value, n: int) -> np.ndarray:
@@ -78,13 +79,10 @@ def _add_robot_loop(builder, config, robot: RobotModel, name: str, controller, r
                            held_force, disturbance)
 
 
-def build_robot_diagram(config: ScenarioConfig, robot: RobotModel, design, model: NominalModel,
-                        controllers: tuple = CONTROLLERS, include_lqr: bool = True):
-    """Cartesian loop on 3 axes (+ LQR twin) -> smoother -> differential IK -> one true plant per
-    controller. Returns ``(diagram, FullHandles)`` (the handles of ``diagrams.build.full``)."""
-    if config.exosystem.n_axes != 3:
-        raise ValueError(f"exosystem.sigma0: a robot scenario needs 3 axes (x, y, z), got {config.exosystem.n_axes}")
-    builder = DiagramBuilder()
+def add_robot_cartesian_side(builder: DiagramBuilder, config: ScenarioConfig, robot: RobotModel, model, design,
+                             include_lqr: bool):
+    """The Cartesian loop on 3 axes (+ LQR twin), the reference smoother and the differential IK of a
+    URDF arm, with their loggers: the ``FullHandles`` of ``diagrams.build.full`` (no joint loop yet)."""
     exosystem, sigma_log = add_exosystem(builder, config)
     learned = add_cartesian_loop(builder, config, exosystem, "learned")
     lqr = add_cartesian_loop(builder, config, exosystem, "lqr") if include_lqr else None
@@ -93,18 +91,36 @@ def build_robot_diagram(config: ScenarioConfig, robot: RobotModel, design, model
         robot.nominal_plant, robot.end_effector_frame, robot.q0, p_rest + np.zeros(3), config.T))
     source = add_reference_source(builder, config, learned)
     builder.Connect(source.GetOutputPort("next_position"), reference.GetInputPort("next_position"))
-    disturbance = add_robot_disturbance(builder, robot)
-    held_force = builder.AddNamedSystem("held_interaction_force", ZeroOrderHold(config.T, 3))
-    builder.Connect(learned.impedance.GetOutputPort("interaction_force"), held_force.get_input_port())
-    measured_force = learned.impedance.GetOutputPort("interaction_force")
+    return FullHandles(exosystem, sigma_log, learned, lqr, reference,
+                       LogVectorOutput(reference.GetOutputPort("reference"), builder, config.T),
+                       nominal=model, design=design)
+
+
+def add_measured_force(builder: DiagramBuilder, config: ScenarioConfig, learned):
+    """fe(k) as the controller measures it: the learned loop's force, through the seeded
+    ``ForceSensor`` when ``faults`` asks for noise or dropouts. Returns the output port."""
+    measured = learned.impedance.GetOutputPort("interaction_force")
     if config.faults.sensor_active:
         sensor = builder.AddNamedSystem("force_sensor", ForceSensor(
             3, config.T, config.faults.force_noise_std, config.faults.force_dropout_probability, config.faults.seed))
-        builder.Connect(measured_force, sensor.GetInputPort("force"))
-        measured_force = sensor.GetOutputPort("measured_force")
-    handles = FullHandles(exosystem, sigma_log, learned, lqr, reference,
-                          LogVectorOutput(reference.GetOutputPort("reference"), builder, config.T),
-                          nominal=model, design=design)
+        builder.Connect(measured, sensor.GetInputPort("force"))
+        measured = sensor.GetOutputPort("measured_force")
+    return measured
+
+
+def build_robot_diagram(config: ScenarioConfig, robot: RobotModel, design, model: NominalModel,
+                        controllers: tuple = CONTROLLERS, include_lqr: bool = True):
+    """Cartesian loop on 3 axes (+ LQR twin) -> smoother -> differential IK -> one true plant per
+    controller. Returns ``(diagram, FullHandles)`` (the handles of ``diagrams.build.full``)."""
+    if config.exosystem.n_axes != 3:
+        raise ValueError(f"exosystem.sigma0: a robot scenario needs 3 axes (x, y, z), got {config.exosystem.n_axes}")
+    builder = DiagramBuilder()
+    handles = add_robot_cartesian_side(builder, config, robot, model, design, include_lqr)
+    learned, reference = handles.learned, handles.reference
+    disturbance = add_robot_disturbance(builder, robot)
+    held_force = builder.AddNamedSystem("held_interaction_force", ZeroOrderHold(config.T, 3))
+    builder.Connect(learned.impedance.GetOutputPort("interaction_force"), held_force.get_input_port())
+    measured_force = add_measured_force(builder, config, learned)
     for name in controllers:
         if name == "pd":
             Kp, Kd = pd_gains(robot, model)

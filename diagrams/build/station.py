@@ -21,13 +21,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
-import numpy as np
 from drake import lcmt_panda_command, lcmt_panda_status
 from pydrake.manipulation import PandaCommandReceiver, PandaControlMode, PandaStatusSender
 from pydrake.systems.framework import DiagramBuilder, TriggerType
 from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubscriberSystem
-from pydrake.systems.primitives import Adder, ConstantVectorSource, Demultiplexer, LogVectorOutput, Sine
+from pydrake.systems.primitives import Adder, Demultiplexer, LogVectorOutput
 
+from diagrams.build.robot import add_robot_disturbance
 from diagrams.config import ScenarioConfig
 from systems.panda_lcm import (COMMAND_CHANNEL, STATUS_CHANNEL, TIP_FORCE_CHANNEL, ForceTorque, PandaCommand,
                                TipForceDecoder)
@@ -35,7 +35,6 @@ from systems.panda_safety import DriverCommandRule
 from systems.robot import RobotModel, build_robot_plant
 from systems.task_space import EndEffectorSpatialForce, PlantInteractionTorque
 
-DISTURBANCE_HZ = 0.2   # d(t) = offset + amplitude sin(2 pi 0.2 t), as the single robot diagram
 
 
 @dataclass
@@ -53,29 +52,6 @@ class StationHandles:
     def publish_status(self, root_context) -> None:
         """Publish one ``lcmt_panda_status`` of the station's state now."""
         self.status_publisher.ForcedPublish(self.status_publisher.GetMyContextFromRoot(root_context))
-
-
-def _per_joint(name: str, value, n: int) -> np.ndarray:
-    array = np.asarray(value, dtype=float)
-    if array.ndim == 0:
-        return np.full(n, float(array))
-    if array.shape != (n,):
-        raise ValueError(f"{name} must be a scalar or have one entry per joint ({n}), got shape {array.shape}")
-    return array
-
-
-def add_disturbance_torque(builder: DiagramBuilder, robot: RobotModel):
-    """d(t) [N m] per joint from ``robot.disturbance_offset`` / ``_amplitude`` (Drake primitives)."""
-    n = robot.n
-    offset = _per_joint("robot.disturbance_offset", robot.config.disturbance_offset, n)
-    amplitude = _per_joint("robot.disturbance_amplitude", robot.config.disturbance_amplitude, n)
-    sine = builder.AddNamedSystem("disturbance_sine", Sine(amplitude, np.full(n, 2 * np.pi * DISTURBANCE_HZ),
-                                                           np.zeros(n)))
-    constant = builder.AddNamedSystem("disturbance_offset", ConstantVectorSource(offset))
-    total = builder.AddNamedSystem("disturbance_torque", Adder(2, n))
-    builder.Connect(sine.get_output_port(0), total.get_input_port(0))
-    builder.Connect(constant.get_output_port(), total.get_input_port(1))
-    return total.get_output_port()
 
 
 def _add_command_path(builder: DiagramBuilder, lcm, robot: RobotModel, config: ScenarioConfig, plant, q_port,
@@ -109,7 +85,7 @@ def _add_forces(builder: DiagramBuilder, lcm, robot: RobotModel, plant, extra_ge
     tip = builder.AddNamedSystem("tip_force", EndEffectorSpatialForce(plant, frame))
     builder.Connect(decoder.GetOutputPort("force"), tip.GetInputPort("interaction_force"))
     builder.Connect(tip.GetOutputPort("spatial_forces"), plant.get_applied_spatial_force_input_port())
-    generalized = [add_disturbance_torque(builder, robot)] + [make(builder, plant) for make in extra_generalized_forces]
+    generalized = [add_robot_disturbance(builder, robot).get_output_port()] + [make(builder, plant) for make in extra_generalized_forces]
     total = builder.AddNamedSystem("generalized_forces", Adder(len(generalized), n))
     for i, port in enumerate(generalized):
         builder.Connect(port, total.get_input_port(i))
