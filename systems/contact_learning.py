@@ -37,6 +37,18 @@ from systems.validation import (require_choice, require_finite, require_in_inter
                                 require_positive)
 
 FORCE_MODELS = ("fitted", "measured")
+FORCE_SOURCES = ("sensor", "joint_torque")
+AXIS_NAMES = ("x", "y", "z")
+
+
+def check_axes(axes) -> tuple[str, ...]:
+    """``contact.axes`` as a tuple of distinct names from x, y, z in world order (ValueError naming the field)."""
+    if isinstance(axes, str):
+        axes = (axes,)
+    values = tuple(axes)
+    if not values or any(a not in AXIS_NAMES for a in values) or len(set(values)) != len(values):
+        raise ValueError(f"contact.axes must be distinct names among {list(AXIS_NAMES)}, got {list(values)}")
+    return tuple(a for a in AXIS_NAMES if a in values)
 
 
 
@@ -67,6 +79,12 @@ class ContactConfig:
     scenario's ``faults``). ``include_oracle``: a twin loop with the oracle policy under the same
     exploration (for ``cost_ratio_vs_oracle``). ``calibration_duration`` [s] of the PD run that
     measures the DOB design bounds (when ``dob.wbar``/``dbar`` are not given).
+    ``fit_offset``: the force fit has a constant term (with its time trend), an unknown slowly varying
+    force offset (the joint-torque estimate's pose-dependent model error) that the cost never sees.
+    Robot contact mode only (``diagrams.build.robot_contact``): ``axes`` the learned world axes
+    (subset of x, y, z; the others hold their set point), ``force_source`` "sensor" or
+    "joint_torque" (None: the robot's default), ``frame`` the contact frame (None: the robot's end
+    effector).
     """
 
     alpha: float = 0.95
@@ -95,6 +113,10 @@ class ContactConfig:
     force_bias_N: float = 0.0
     include_oracle: bool = True
     calibration_duration: float = 30.0
+    fit_offset: bool = False
+    axes: tuple = ("x", "y", "z")
+    force_source: str | None = None
+    frame: str | None = None
 
     def __post_init__(self) -> None:
         require_in_interval("contact.alpha", self.alpha, 0.0, 1.0, high_open=False)
@@ -136,6 +158,13 @@ class ContactConfig:
         if not isinstance(self.include_oracle, bool):
             raise TypeError(f"contact.include_oracle must be true or false, got {self.include_oracle!r}")
         require_positive("contact.calibration_duration", self.calibration_duration)
+        if not isinstance(self.fit_offset, bool):
+            raise TypeError(f"contact.fit_offset must be true or false, got {self.fit_offset!r}")
+        object.__setattr__(self, "axes", check_axes(self.axes))
+        if self.force_source is not None:
+            require_choice("contact.force_source", self.force_source, FORCE_SOURCES)
+        if self.frame is not None and not (isinstance(self.frame, str) and self.frame):
+            raise ValueError(f"contact.frame must be a frame name of the robot model, got {self.frame!r}")
 
     def check_sample_period(self, T: float) -> None:
         """Raise when the exploration band is not below the Nyquist frequency 1/(2T)."""
@@ -215,7 +244,8 @@ def contact_oracle_gain(Ce: float, Ke: float, T: float, S: float, R: float, gamm
                         Wd=1.0, Ud=1.0) -> np.ndarray:
     """Frozen-time oracle policy gain K (1 + m,): ``a* = K eta = K1 x + K2 sigma`` (the learner's sign)."""
     A, B, Q, Ra, N = contact_lqr_data(Ce, Ke, T, S, R, Wd, Ud)
-    K, _ = discounted_lqr_gain_cross(A, B, Q, Ra, N, gamma)
+    unit = max(float(np.max(np.abs(Q))), float(Ra[0, 0]))      # the gain does not depend on the cost's unit:
+    K, _ = discounted_lqr_gain_cross(A, B, Q / unit, Ra / unit, N / unit, gamma)   # O(1) numbers at any scale
     return -K.reshape(-1)
 
 
@@ -223,61 +253,84 @@ def contact_oracle_gain(Ce: float, Ke: float, T: float, S: float, R: float, gamm
 # Force fit with a quadratic time trend
 # ----------------------------------------------------------------------------------------------
 class ForceFit:
-    """Exponentially weighted least squares ``fm(i) ~ w(tau_i)' v(i)``, ``v = [x, u]``, with
+    """Exponentially weighted least squares ``fm(i) ~ w(tau_i)' v(i)``, ``v = [x, u]`` (or
+    ``[x, u, 1]`` with ``offset``: an unknown force offset ``w_0``), with
     ``w(tau) = w0 + w1 tau + w2 tau^2`` and ``tau = (i - k) / trend_scale`` (so ``w_hat = w0``, the
     fit at the current sample: no lag). The memory L (forgetting ``1 - 1/L``) adapts so that the
     predicted relative std of ``w_hat_u`` stays ``target``:
     ``L <- clip(L exp(0.01 clip(ln(rho / target), +-1)), L_min, L_max)``.
 
-    Flat state: [L, s2 (residual variance), count, M (6x6), b (6)], regressor
-    ``r = v kron [1, tau, tau^2]``; a new sample shifts tau by -1/trend_scale, a linear map of the
-    statistics.
+    Flat state: [L, s2 (residual variance), count, M (3p x 3p), b (3p)] with p = 2 (3 with the
+    offset), regressor ``r = v kron [1, tau, tau^2]``; a new sample shifts tau by -1/trend_scale, a
+    linear map of the statistics.
     """
 
-    size = 3 + 36 + 6
-
     def __init__(self, memory_min: float = 20.0, memory_max: float = 500.0, target: float = 0.02,
-                 trend_scale: float = 100.0, prior: float = 1e12):
+                 trend_scale: float = 100.0, prior: float = 1e12, offset: bool = False):
         self.memory_min, self.memory_max = float(memory_min), float(memory_max)
         self.target, self.prior = float(target), float(prior)
+        self.offset = bool(offset)
+        self.p = p = 3 if self.offset else 2
+        self.d = d = 3 * p
+        self.size = 3 + d * d + d
         delta = 1.0 / float(trend_scale)
         shift = np.array([[1.0, 0.0, 0.0], [-delta, 1.0, 0.0], [delta * delta, -2.0 * delta, 1.0]])
-        self._shift = np.kron(np.eye(2), shift)
+        self._shift = np.kron(np.eye(p), shift)
+        self._M = slice(3, 3 + d * d)
+        self._b = slice(3 + d * d, self.size)
+        self._current = np.arange(p) * 3          # entries of w0 (the fit at tau = 0) in theta
 
     def initial_state(self) -> np.ndarray:
         state = np.zeros(self.size)
         state[0] = self.memory_min
-        state[3:39] = (np.eye(6) / self.prior).reshape(-1)
+        state[self._M] = (np.eye(self.d) / self.prior).reshape(-1)
         return state
+
+    def _theta(self, state: np.ndarray) -> np.ndarray | None:
+        M = state[self._M].reshape(self.d, self.d)
+        try:
+            return np.linalg.solve(M + np.trace(M) * 1e-12 * np.eye(self.d), state[self._b])
+        except np.linalg.LinAlgError:
+            return None
 
     def coefficients(self, state: np.ndarray) -> np.ndarray:
         """w_hat = (w_x, w_u) [N/m] at the current sample (zeros before any data)."""
-        M = state[3:39].reshape(6, 6)
-        b = state[39:45]
-        try:
-            theta = np.linalg.solve(M + np.trace(M) * 1e-12 * np.eye(6), b)
-        except np.linalg.LinAlgError:
-            return np.zeros(2)
-        return theta[[0, 3]]
+        theta = self._theta(state)
+        return np.zeros(2) if theta is None else theta[self._current[:2]]
+
+    def force_offset(self, state: np.ndarray) -> float:
+        """The fitted offset w_0 [N] at the current sample (0 without ``offset``)."""
+        theta = self._theta(state) if self.offset else None
+        return 0.0 if theta is None else float(theta[self._current[2]])
+
+    def _predict(self, state: np.ndarray, v: np.ndarray) -> float:
+        theta = self._theta(state)
+        return 0.0 if theta is None else float(theta[self._current] @ v)
 
     def update(self, state: np.ndarray, x: float, u: float, fm: float) -> np.ndarray:
         new = np.array(state, dtype=float)
         memory = new[0]
         lam = 1.0 - 1.0 / memory
-        M = new[3:39].reshape(6, 6)
-        b = new[39:45]
-        r = np.array([x, 0.0, 0.0, u, 0.0, 0.0])
-        residual = float(fm) - float(self.coefficients(new) @ (x, u))     # a-priori residual
+        d = self.d
+        M = new[self._M].reshape(d, d)
+        b = new[self._b]
+        v = np.array([x, u, 1.0][:self.p])
+        r = np.zeros(d)
+        r[self._current] = v
+        residual = float(fm) - self._predict(new, v)                      # a-priori residual
         M[...] = lam * (self._shift @ M @ self._shift.T) + np.outer(r, r)
         b[...] = lam * (self._shift @ b) + r * float(fm)
+        new[self._M] = M.reshape(-1)
+        new[self._b] = b
         new[2] += 1.0
         new[1] = residual * residual if new[2] <= 1 else lam * new[1] + (1.0 - lam) * residual * residual
         w = self.coefficients(new)
         try:
-            var_u = new[1] * float(np.linalg.solve(M + np.trace(M) * 1e-12 * np.eye(6), np.eye(6)[3])[3])
+            unit = np.eye(d)[self._current[1]]
+            var_u = new[1] * float(np.linalg.solve(M + np.trace(M) * 1e-12 * np.eye(d), unit)[self._current[1]])
         except np.linalg.LinAlgError:
             var_u = math.inf
-        if new[2] > 6 and abs(w[1]) > 0 and math.isfinite(var_u):
+        if new[2] > d and abs(w[1]) > 0 and math.isfinite(var_u):
             rho = math.sqrt(max(var_u, 0.0)) / abs(w[1])
             step = 0.01 * min(max(math.log(max(rho, 1e-300) / self.target), -1.0), 1.0)
             new[0] = min(max(memory * math.exp(step), self.memory_min), self.memory_max)
@@ -317,13 +370,22 @@ class ContactAxisLearner:
         self.n, self.n_psi = self.basis.size, self.eta_basis.size
         self._policy_map = _PolicyMap(self.basis, self.eta_basis)
         self.fit = ForceFit(self.config.fit_memory_min, self.config.fit_memory_max,
-                            self.config.fit_target_rel_std, self.config.fit_trend_scale)
+                            self.config.fit_target_rel_std, self.config.fit_trend_scale,
+                            offset=self.config.fit_offset)
+        # internal units (docs/contact.md "Physical scale"): positions in x_scale = max_step_m, forces in
+        # f_scale = x_scale sqrt(S/R) (the force whose cost R f^2 equals S x_scale^2), cost in S x_scale^2;
+        # every statistic, prior, ridge and guard then sees numbers of order 1 at 1 mN as at 10 N
+        self.x_scale = float(self.config.max_step_m)
+        self.f_scale = self.x_scale * math.sqrt(self.S / self.R) if self.S > 0 else 1.0
+        cost_unit = self.S * self.x_scale ** 2 if self.S > 0 else self.R
+        self._S_n = self.S * self.x_scale ** 2 / cost_unit
+        self._R_n = self.R * self.f_scale ** 2 / cost_unit
         n, e = self.n, self.n_eta
         self._width = n + self.n_psi + 5
         self._K = slice(3, 3 + e)
         self._THETA = slice(self._K.stop, self._K.stop + n)
         self._STATS = slice(self._THETA.stop, self._THETA.stop + n * self._width)
-        self._FIT = slice(self._STATS.stop, self._STATS.stop + ForceFit.size)
+        self._FIT = slice(self._STATS.stop, self._STATS.stop + self.fit.size)
         self.state_size = self._FIT.stop
         self._selector = np.concatenate([[1.0], -self.Ud[0]])
 
@@ -340,8 +402,12 @@ class ContactAxisLearner:
         return np.array(state[self._K])
 
     def force_coefficients(self, state: np.ndarray) -> np.ndarray:
-        """Fitted (w_x, w_u) [N/m] of fm ~ w_x x + w_u u."""
-        return self.fit.coefficients(state[self._FIT])
+        """Fitted (w_x, w_u) [N/m] of fm ~ w_x x + w_u u (+ offset)."""
+        return self.fit.coefficients(state[self._FIT]) * (self.f_scale / self.x_scale)
+
+    def force_offset(self, state: np.ndarray) -> float:
+        """Fitted force offset [N] (0 unless ``contact.fit_offset``)."""
+        return self.fit.force_offset(state[self._FIT]) * self.f_scale
 
     def fit_memory(self, state: np.ndarray) -> float:
         return float(state[self._FIT][0])
@@ -376,20 +442,22 @@ class ContactAxisLearner:
         return K
 
     def update(self, state: np.ndarray, eta, a: float, fm: float, eta_next) -> np.ndarray:
+        """One relabelled transition (eta [m] (1+m,), a [m], fm [N], eta_next [m]) -> new state."""
         config = self.config
         new = np.array(state, dtype=float)
-        eta = np.asarray(eta, dtype=float)
-        eta_next = np.asarray(eta_next, dtype=float)
-        x, a, fm = float(eta[0]), float(a), float(fm)
-        u = a - x
-        if not abs(float(eta_next[0])) <= config.max_state:
+        if not abs(float(np.asarray(eta_next, dtype=float)[0])) <= config.max_state:
             new[1] = 3.0
+        eta = np.asarray(eta, dtype=float) / self.x_scale           # internal units (see __init__)
+        eta_next = np.asarray(eta_next, dtype=float) / self.x_scale
+        x, a, fm = float(eta[0]), float(a) / self.x_scale, float(fm) / self.f_scale
+        u = a - x
         new[self._FIT] = self.fit.update(new[self._FIT], x, u, fm)
+        fm_true = fm - self.fit.force_offset(new[self._FIT])         # the offset is no force of the medium
         z = np.concatenate([eta, [a]])
         phi = self.basis.features(z)
         error = float(self._selector @ eta)
         row = np.concatenate([phi, self.eta_basis.features(eta_next),
-                              [self.S * error * error, self.R * fm * fm, x * x, x * u, u * u]])
+                              [self._S_n * error * error, self._R_n * fm_true * fm_true, x * x, x * u, u * u]])
         n = self.n
         stats = new[self._STATS].reshape(n, self._width)
         stats *= config.alpha
@@ -398,7 +466,7 @@ class ContactAxisLearner:
         c = stats[:, n + self.n_psi].copy()
         if config.force_model == "fitted":
             wx, wu = self.fit.coefficients(new[self._FIT])
-            c += self.R * (stats[:, -3:] @ np.array([wx * wx, 2.0 * wx * wu, wu * wu]))
+            c += self._R_n * (stats[:, -3:] @ np.array([wx * wx, 2.0 * wx * wu, wu * wu]))
         else:
             c += stats[:, n + self.n_psi + 1]
         C = self._policy_map.matrix(-new[self._K])           # z_next = [eta'; K eta'] = [I; -L] eta'
