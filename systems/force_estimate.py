@@ -1,0 +1,157 @@
+"""The force a Panda measures: the external force estimated from joint torques and the nominal model.
+
+A Panda has no wrist sensor by default: libfranka reports the external wrench estimated from its
+joint torque sensors and its dynamic model. Here, with ``tau_J`` the measured joint torque (the
+actuation, plus sensor noise) and the *nominal* model's inverse dynamics::
+
+    tau_model(q, v, vdot) = M_hat(q) vdot + c_hat(q, v) - tau_g_hat(q) + B_hat v       (n,) [N m]
+    tau_ext               = tau_model(q, v, vdot) - tau_J                              (n,)
+    f_hat                 = pinv(J(q)^T) tau_ext                                       (3,) [N], world
+
+(J the translational Jacobian of the contact frame of the nominal model; M_hat, c_hat, tau_g_hat,
+B_hat its mass matrix, bias term, gravity generalised force and joint damping). Without model
+error, noise or other external torques f_hat is the true contact force; the true arm's model error,
+an unmodelled payload and the joint disturbance d(t) appear as a pose-dependent force offset, as on
+the real robot (franka_ros issue 404: 1-2 N with no load).
+
+Per sample (as :class:`systems.sensors.AveragingForceSensor`) the block reports the average of f_hat
+over [(k-1)T, kT] (a continuous state integrates it at every integrator stage), plus the joint-torque
+noise ``noise_std`` n(k) [N m] (seeded, per joint, mapped by pinv(J^T) at kT), through the
+first-order low-pass a Panda driver applies (libfranka's ``lowpassFilter``, 100 Hz cut-off by
+default): ``y(k) = y(k-1) + a (f(k) - y(k-1))``, ``a = 1 - exp(-2 pi f_c T)``.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydrake.multibody.tree import JointIndex
+from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
+
+from systems.contact_learning import AXIS_NAMES
+from systems.contact_medium import FrameKinematics, axis_indices
+from systems.environment import sample_index
+from systems.sensors import SensorSequence
+from systems.validation import require_nonnegative, require_positive
+
+PANDA_FILTER_CUTOFF_HZ = 100.0          # libfranka's kDefaultCutoffFrequency
+
+
+def force_from_joint_torque(J: np.ndarray, tau_ext: np.ndarray) -> np.ndarray:
+    """``f = pinv(J^T) tau_ext``: the force (3,) [N] at the frame whose torque is closest to tau_ext (n,)."""
+    return np.linalg.pinv(np.asarray(J, dtype=float).T) @ np.asarray(tau_ext, dtype=float)
+
+
+def low_pass_coefficient(cutoff_hz: float, T: float) -> float:
+    """``a = 1 - exp(-2 pi f_c T)`` of the first-order filter ``y += a (x - y)`` sampled at T [s]."""
+    return 1.0 - math.exp(-2.0 * math.pi * float(require_positive("cutoff_hz", cutoff_hz)) * float(T))
+
+
+class NominalInverseDynamics:
+    """``tau_model(q, v, vdot)`` of a plant (the controller's nominal model), in a private context."""
+
+    def __init__(self, plant):
+        self.plant = plant
+        self.context = plant.CreateDefaultContext()
+        self.nq, self.nv = plant.num_positions(), plant.num_velocities()
+        damping = np.zeros(self.nv)
+        for index in range(plant.num_joints()):
+            joint = plant.get_joint(JointIndex(index))
+            if joint.num_velocities() > 0:
+                start = joint.velocity_start()
+                damping[start:start + joint.num_velocities()] = joint.GetDampingVector(self.context)
+        self.damping = damping
+
+    def __call__(self, q, v, vdot) -> np.ndarray:
+        """(n_v,) [N m]: M vdot + c(q, v) - tau_g(q) + B v."""
+        plant, context = self.plant, self.context
+        plant.SetPositions(context, np.asarray(q, dtype=float))
+        plant.SetVelocities(context, np.asarray(v, dtype=float))
+        M = plant.CalcMassMatrix(context)
+        return (M @ np.asarray(vdot, dtype=float) + plant.CalcBiasTerm(context)
+                - plant.CalcGravityGeneralizedForces(context) + self.damping * np.asarray(v, dtype=float))
+
+
+class JointTorqueForceEstimate(LeafSystem):
+    """External force at ``frame_name`` from joint torques and the nominal model (module docstring).
+
+    Args:
+        nominal_plant: the controller's model (finalized).
+        frame_name: the contact frame.
+        T: sample period [s].
+        noise_std: joint-torque noise of the sample's reading [N m] (``faults.joint_torque_noise_std``).
+        seed: noise sequence (``faults.seed``).
+        cutoff_hz: the driver's low-pass cut-off [Hz].
+        axes: the learned axes reported on ``axis_force``.
+
+    Inputs ``state`` [q; v] and ``acceleration`` vdot (the true arm's), ``joint_torque`` tau_J (n).
+    Outputs at kT for the interval [(k-1)T, kT]: ``measured_force`` (3) [N] world, ``axis_force``
+    (n_a), ``average_force`` (3) (the noise-free average of f_hat, before the filter).
+    State: continuous integral of f_hat (3); discrete [integral at kT (3), filtered reading (3)].
+    """
+
+    def __init__(self, nominal_plant, frame_name: str, T: float, noise_std: float = 0.0, seed: int = 0,
+                 cutoff_hz: float = PANDA_FILTER_CUTOFF_HZ, axes=AXIS_NAMES):
+        super().__init__()
+        self.T = float(require_positive("T", T))
+        self.noise_std = float(require_nonnegative("faults.joint_torque_noise_std", noise_std))
+        self.a = low_pass_coefficient(cutoff_hz, self.T)
+        self.kinematics = FrameKinematics(nominal_plant, frame_name)
+        self.model = NominalInverseDynamics(nominal_plant)
+        self.index = axis_indices(axes)
+        nq, nv = self.kinematics.nq, self.kinematics.nv
+        self._sequence = SensorSequence(seed, nv)
+        self._state = self.DeclareVectorInputPort("state", nq + nv)
+        self._acceleration = self.DeclareVectorInputPort("acceleration", nv)
+        self._torque = self.DeclareVectorInputPort("joint_torque", nv)
+        self.DeclareContinuousState(3)
+        self._memory = self.DeclareDiscreteState(6)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.T, 0.0, self._update)
+        tickets = {self.xc_ticket(), self.xd_ticket(), self.time_ticket(), self._state.ticket()}
+        self._average = self.DeclareVectorOutputPort("average_force", 3, self._calc_average,
+                                                     prerequisites_of_calc={self.xc_ticket(), self.xd_ticket(),
+                                                                            self.time_ticket()})
+        self._measured = self.DeclareVectorOutputPort("measured_force", 3, self._calc_measured,
+                                                      prerequisites_of_calc=tickets)
+        self.DeclareVectorOutputPort("axis_force", len(self.index),
+                                     lambda c, o: o.SetFromVector(self._measured.Eval(c)[self.index]),
+                                     prerequisites_of_calc=tickets)
+
+    def instantaneous(self, state, vdot, tau_J) -> np.ndarray:
+        """f_hat (3,) [N] at one instant: pinv(J^T) (tau_model(q, v, vdot) - tau_J)."""
+        nq = self.kinematics.nq
+        _, J = self.kinematics.evaluate(state)
+        return force_from_joint_torque(J, self.model(state[:nq], state[nq:], vdot) - np.asarray(tau_J, float))
+
+    def DoCalcTimeDerivatives(self, context: Context, derivatives) -> None:
+        f = self.instantaneous(self._state.Eval(context), self._acceleration.Eval(context),
+                               self._torque.Eval(context))
+        derivatives.get_mutable_vector().SetFromVector(f)
+
+    def _calc_average(self, context: Context, output: BasicVector) -> None:
+        if sample_index(context.get_time(), self.T) == 0:
+            output.SetFromVector(np.zeros(3))
+            return
+        integral = context.get_continuous_state_vector().CopyToVector()
+        output.SetFromVector((integral - context.get_discrete_state(self._memory).value()[:3]) / self.T)
+
+    def _calc_measured(self, context: Context, output: BasicVector) -> None:
+        k = sample_index(context.get_time(), self.T)
+        previous = context.get_discrete_state(self._memory).value()[3:]
+        if k == 0:
+            output.SetFromVector(previous)
+            return
+        reading = self._average.Eval(context)
+        if self.noise_std > 0:
+            noise, _ = self._sequence.draw(k - 1)             # the draw of the sample being averaged
+            _, J = self.kinematics.evaluate(self._state.Eval(context))
+            reading = reading + force_from_joint_torque(J, self.noise_std * noise)
+        output.SetFromVector(previous + self.a * (reading - previous))
+
+    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        integral = context.get_continuous_state_vector().CopyToVector()
+        discrete_state.set_value(self._memory, np.concatenate([integral, self._measured.Eval(context)]))
+
+
+__all__ = ["JointTorqueForceEstimate", "NominalInverseDynamics", "PANDA_FILTER_CUTOFF_HZ", "force_from_joint_torque",
+           "low_pass_coefficient"]
