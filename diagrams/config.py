@@ -171,9 +171,14 @@ class FaultConfig:
     payload_mass: float = 0.0
     payload_time: float | None = None
     seed: int = 0
+    # robot contact mode (diagrams.build.robot_contact, docs/contact.md "Physical scale"): noise [N m] of
+    # each joint's torque reading per sample in the joint-torque force estimate (contact.force_source
+    # "joint_torque"); the robot default is PHYSICAL_CONTACT_DEFAULTS'
+    joint_torque_noise_std: float = 0.0
 
     def __post_init__(self) -> None:
         require_nonnegative("faults.force_noise_std", self.force_noise_std)
+        require_nonnegative("faults.joint_torque_noise_std", self.joint_torque_noise_std)
         p = float(require_finite("faults.force_dropout_probability", self.force_dropout_probability))
         if not 0.0 <= p < 1.0:
             raise ValueError(f"faults.force_dropout_probability must be in [0, 1), got {p:g}")
@@ -186,6 +191,23 @@ class FaultConfig:
     @property
     def sensor_active(self) -> bool:
         return self.force_noise_std > 0 or self.force_dropout_probability > 0
+
+
+# Robot contact mode at physical scale (docs/contact.md "Physical scale"): the defaults a robot in
+# contact mode starts from; a scenario's explicit values override them. Medium: Ke = 500 N/m, Ce = 10 +- 8
+# N s/m at the paper's rate (foam, rubber, tissue phantoms: 100-5,000 N/m, 1-50 N s/m); set point 6 mm
+# (about 3 N); S, R with sqrt(S/R) = 5,000 N/m (the force unit of the paper's weights, sqrt(1/0.2), scaled
+# with Ke); the Panda's joint-torque estimate with 0.15 N m of noise per joint (0.27-0.53 N per axis at
+# q0, franka_ros issue 404: ~0.5 N) and an offset term in the force fit; exploration force target 1 N;
+# initial policy a = sigma (the set point: a constant-stiffness position controller) during the warm-up.
+PHYSICAL_CONTACT_DEFAULTS = {
+    "environment": {"Ke": 500.0, "Ce_offset": 10.0, "Ce_amplitude": 8.0, "Ce_rate": 5e-4},
+    "learner": {"S": 1.0, "R": 4e-8},
+    "exosystem": {"sigma0": [[0.006], [0.006], [0.006]]},
+    "contact": {"force_source": "joint_torque", "fit_offset": True, "exploration_force_target_N": 1.0,
+                "initial_gain": [0.0, 1.0]},
+    "faults": {"joint_torque_noise_std": 0.15},
+}
 
 
 def _true_arm() -> ArmParameters:

@@ -114,7 +114,7 @@ class ContactConfig:
     include_oracle: bool = True
     calibration_duration: float = 30.0
     fit_offset: bool = False
-    axes: tuple = ("x", "y", "z")
+    axes: object = ("x", "y", "z")     # names: checked by check_axes (the loader checks tuples as numbers)
     force_source: str | None = None
     frame: str | None = None
 
