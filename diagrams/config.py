@@ -199,13 +199,15 @@ class FaultConfig:
 # (about 3 N); S, R with sqrt(S/R) = 5,000 N/m (the force unit of the paper's weights, sqrt(1/0.2), scaled
 # with Ke); the Panda's joint-torque estimate with 0.15 N m of noise per joint (0.27-0.53 N per axis at
 # q0, franka_ros issue 404: ~0.5 N) and an offset term in the force fit; exploration force target 1 N;
-# initial policy a = sigma (the set point: a constant-stiffness position controller) during the warm-up.
+# initial policy a = sigma (the set point: a constant-stiffness position controller) during the warm-up;
+# exploration 0.5-5 Hz (at 2-20 Hz the tip's acceleration times the estimate's unmodelled ~1 kg gives a
+# motion-correlated force error of ~13 N std that biases the fit: measured in docs/contact.md).
 PHYSICAL_CONTACT_DEFAULTS = {
     "environment": {"Ke": 500.0, "Ce_offset": 10.0, "Ce_amplitude": 8.0, "Ce_rate": 5e-4},
     "learner": {"S": 1.0, "R": 4e-8},
     "exosystem": {"sigma0": [[0.006], [0.006], [0.006]]},
     "contact": {"force_source": "joint_torque", "fit_offset": True, "exploration_force_target_N": 1.0,
-                "initial_gain": [0.0, 1.0]},
+                "initial_gain": [0.0, 1.0], "exploration_f_min_hz": 0.5, "exploration_f_max_hz": 5.0},
     "faults": {"joint_torque_noise_std": 0.15},
 }
 
