@@ -29,6 +29,7 @@ from diagrams import cli
 from diagrams.config import ScenarioConfig, read_config_file
 from diagrams.results.report import summary_lines, write_error_metrics, write_report
 from diagrams.results.visualization import graphviz_available
+from diagrams.build.robot_contact import robot_contact_scenario, with_period_calibration
 from diagrams.run.robot_run import robot_scenario
 from diagrams.run.lockstep import write_lcm_stop
 from diagrams.run.scenario import check_scenario, run_scenario
@@ -78,10 +79,9 @@ def build_config(args: argparse.Namespace) -> ScenarioConfig:
     """The checked scenario of ``--mode`` / ``--robot`` / ``--config`` and the options (sets
     ``args.robot`` to the arm that runs)."""
     args.robot = _robot_of(args)
-    if args.robot != "two_link" and (args.mode != "paper" or args.part != "all"):
-        option = "--mode" if args.mode != "paper" else "--part"
-        raise cli.ConfigError(f"{args.robot} runs the whole cascade only (--mode paper --part all), "
-                              f"got {option} {getattr(args, option[2:])}", source=option)
+    if args.robot != "two_link" and args.part == "cartesian":
+        raise cli.ConfigError(f"{args.robot} runs the whole diagram only (--part joint / all), got --part cartesian",
+                              source="--part")
     args.part = "all" if args.part == "joint" else args.part   # the joint loops need the whole diagram
     base = None
     if args.robot != "two_link":
@@ -90,13 +90,18 @@ def build_config(args: argparse.Namespace) -> ScenarioConfig:
                 example_robot_data_root()          # the optional package, before anything is written
             except RobotLoadError as error:
                 raise cli.ConfigError(str(error), source="--robot" if args.config is None else args.config) from None
-        base = robot_scenario("panda")             # 3 axes, 130 s; the file's robot section picks the arm
+        # 3 axes; paper: 130 s; contact: the physical-scale medium, 251.4 s (the file's robot section picks the arm)
+        base = robot_scenario("panda") if args.mode == "paper" else robot_contact_scenario("panda")
     config = cli.scenario_from_args(args, base=base)   # every check before anything is written
     if args.robot != "two_link":
+        if args.mode == "contact" and not _sets_calibration(args):
+            config = with_period_calibration(config)   # one damping period under the file's environment
         try:
-            load_robot(config.robot)               # the file, frames, base, joint counts
+            robot = load_robot(config.robot)       # the file, frames, base, joint counts
         except RobotLoadError as error:
             raise cli.ConfigError(str(error), source=args.config or "--robot") from None
+        if args.mode == "contact":
+            _check_contact_frame(config, robot, args)
     if args.mode == "contact" and args.seed is not None:   # --seed: the contact learner's exploration too
         config = dataclasses.replace(config, contact=dataclasses.replace(config.contact, exploration_seed=args.seed))
     try:
@@ -107,6 +112,21 @@ def build_config(args: argparse.Namespace) -> ScenarioConfig:
         raise cli.ConfigError(detail or str(error), source="--duration" if from_option else args.config,
                               field=None if from_option or not detail else field) from None
     return config
+
+
+def _sets_calibration(args: argparse.Namespace) -> bool:
+    """Whether the config file sets ``contact.calibration_duration`` or ``dob.calibration_duration``."""
+    data = read_config_file(args.config) if args.config else {}
+    return any(isinstance(data.get(section), dict) and "calibration_duration" in data[section]
+               for section in ("contact", "dob"))
+
+
+def _check_contact_frame(config: ScenarioConfig, robot, args: argparse.Namespace) -> None:
+    """``contact.frame`` must be a frame of the loaded arm (ConfigError naming the field)."""
+    frame = config.contact.frame
+    if frame is not None and not robot.nominal_plant.HasFrameNamed(frame):
+        raise cli.ConfigError(f"no frame {frame!r} in the {config.robot.preset} model", source=args.config,
+                              field="contact.frame")
 
 
 def main(argv: list[str] | None = None) -> int:

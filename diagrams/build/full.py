@@ -136,12 +136,15 @@ def wire_joint_loop(builder: DiagramBuilder, T: float, name: str, plant, control
     ``T``): the controller reads the plant state, the joint reference (q_bar_r(k), q_bar_r(k+1)) and
     ``interaction`` (J(q(kT))^T of the measured force); the plant gets the held torque, the held force
     at its tip through ``tip_force`` (Drake's spatial-force port: J(q(t))^T fe at every integrator
-    stage) and the disturbance torque on its generalised-force port. Every robot uses this wiring."""
+    stage) and the disturbance torque on its generalised-force port. Every robot uses this wiring.
+    ``tip_force`` None (contact mode: the medium's J^T f comes in with ``disturbance``, the sum of the
+    medium's and d(t)'s generalised forces): no spatial force, ``held_force`` unused."""
     builder.Connect(plant.get_state_output_port(), interaction.GetInputPort("state"))
     builder.Connect(measured_force, interaction.GetInputPort("interaction_force"))
-    if not builder.IsConnectedOrExported(tip_force.GetInputPort("interaction_force")):   # shared by loops
-        builder.Connect(held_force.get_output_port(), tip_force.GetInputPort("interaction_force"))
-    builder.Connect(tip_force.GetOutputPort("spatial_forces"), plant.get_applied_spatial_force_input_port())
+    if tip_force is not None:
+        if not builder.IsConnectedOrExported(tip_force.GetInputPort("interaction_force")):   # shared by loops
+            builder.Connect(held_force.get_output_port(), tip_force.GetInputPort("interaction_force"))
+        builder.Connect(tip_force.GetOutputPort("spatial_forces"), plant.get_applied_spatial_force_input_port())
     builder.Connect(disturbance.get_output_port(0), plant.get_applied_generalized_force_input_port())
     builder.Connect(plant.get_state_output_port(), controller.GetInputPort("state"))
     builder.Connect(reference.GetOutputPort("reference"), controller.GetInputPort("reference"))

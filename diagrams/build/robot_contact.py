@@ -27,7 +27,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import (Adder, ConstantVectorSource, LogVectorOutput, MatrixGain, Sine,
                                         VectorLogSink)
 
-from diagrams.build.full import JointLoop
+from diagrams.build.full import JointLoop, wire_joint_loop
 from diagrams.config import PHYSICAL_CONTACT_DEFAULTS, ScenarioConfig, config_from_dict
 from systems.contact_medium import ContactMedium, axis_indices, frame_by_name
 from systems.dob import DobController
@@ -51,7 +51,20 @@ def robot_contact_scenario(preset: str = "panda", duration: float = 251.4, seed:
             "environment": {"x0": [0.0, 0.0, 0.0]}, "exosystem": PHYSICAL_CONTACT_DEFAULTS["exosystem"]}
     config = config_from_dict(ScenarioConfig, data)
     config = config_from_dict(ScenarioConfig, PHYSICAL_CONTACT_DEFAULTS, base=config)
-    return config_from_dict(ScenarioConfig, overrides, base=config) if overrides else config
+    config = config_from_dict(ScenarioConfig, overrides, base=config) if overrides else config
+    explicit = isinstance((overrides or {}).get("contact"), dict) and "calibration_duration" in overrides["contact"]
+    return config if explicit else with_period_calibration(config)
+
+
+def with_period_calibration(config: ScenarioConfig) -> ScenarioConfig:
+    """``config`` whose ``contact.calibration_duration`` [s] is one period of eq. 69's damping,
+    2 pi T / Ce_rate (125.7 s at the paper's rate 5e-4 rad/sample and T = 0.01 s): the calibration
+    episode covers every damping of the run (issue 17, item 4). Other profiles: unchanged."""
+    environment = config.environment
+    if environment.kind != "sinusoid" or environment.Ce_rate <= 0 or environment.Ce_amplitude == 0:
+        return config
+    period = 2.0 * np.pi * config.T / environment.Ce_rate
+    return replace(config, contact=replace(config.contact, calibration_duration=float(period)))
 
 
 @dataclass
@@ -153,11 +166,10 @@ def _add_loop(builder, config: ScenarioConfig, robot: RobotModel, name: str, con
                                                                                               frame))
     total = builder.AddNamedSystem(f"applied_torque_{name}", Adder(2, n))
     state = plant.get_state_output_port()
-    for system in (medium, measurement, interaction):
+    for system in (medium, measurement):
         builder.Connect(state, system.GetInputPort("state"))
     builder.Connect(medium.GetOutputPort("generalized_force"), total.get_input_port(0))
     builder.Connect(disturbance.get_output_port(0), total.get_input_port(1))
-    builder.Connect(total.get_output_port(0), plant.get_applied_generalized_force_input_port())
     builder.Connect(measurement.GetOutputPort("penetration"), policy.GetInputPort("position"))
     builder.Connect(exosystem.GetOutputPort("sigma"), policy.GetInputPort("sigma"))
     if name == "learned":
@@ -166,21 +178,13 @@ def _add_loop(builder, config: ScenarioConfig, robot: RobotModel, name: str, con
         builder.Connect(medium.GetOutputPort("parameters"), policy.GetInputPort("parameters"))
     builder.Connect(policy.GetOutputPort("next_reference"), selection.get_input_port())
     builder.Connect(selection.get_output_port(), reference.GetInputPort("next_position"))
-    builder.Connect(world_reading, interaction.GetInputPort("interaction_force"))
-    builder.Connect(state, controller.GetInputPort("state"))
-    builder.Connect(reference.GetOutputPort("reference"), controller.GetInputPort("reference"))
-    builder.Connect(reference.GetOutputPort("next_reference"), controller.GetInputPort("next_reference"))
-    builder.Connect(interaction.GetOutputPort("generalized_force"), controller.GetInputPort("interaction_torque"))
-    builder.Connect(controller.GetOutputPort("torque"), plant.get_actuation_input_port())
+    # the joint loop: the shared wiring; the medium's J^T f + d(t) on the generalised-force port
+    joint = wire_joint_loop(builder, T, name, plant, controller, interaction, None, reference, world_reading, None,
+                            total)
 
     def log(port):
         return LogVectorOutput(port, builder, T)
 
-    joint = JointLoop(name=name, plant=plant, controller=controller, interaction=interaction, state_log=log(state),
-                      torque_log=log(controller.GetOutputPort("torque")),
-                      disturbance_estimate_log=log(controller.GetOutputPort("disturbance_estimate")),
-                      saturation_log=log(controller.GetOutputPort("saturation_active")),
-                      interaction_log=log(interaction.GetOutputPort("generalized_force")))
     return RobotContactLoop(
         name=name, policy=policy, medium=medium, force_source=block, joint=joint,
         penetration_log=log(medium.GetOutputPort("penetration")), average_force_log=log(truth),
@@ -239,4 +243,4 @@ def _positions_context(robot: RobotModel):
 
 
 __all__ = ["DEFAULT_FORCE_SOURCE", "POLICIES", "RobotContactHandles", "RobotContactLoop", "build_robot_contact_diagram",
-           "robot_contact_scenario"]
+           "robot_contact_scenario", "with_period_calibration"]

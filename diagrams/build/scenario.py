@@ -8,7 +8,7 @@ side (environment, learner, oracle or LQR twin, the reference the joint loops fo
 robot      ``mode = "paper"`` (the paper's cascade)          ``mode = "contact"`` (the arm touches the medium)
 ========== ================================================ ==============================================
 two_link   :func:`diagrams.build.full.build_full_diagram`     :func:`diagrams.build.contact.build_contact_diagram`
-urdf       :func:`diagrams.build.robot.build_robot_diagram`   :func:`build_robot_contact_diagram` (the hook)
+urdf       :func:`diagrams.build.robot.build_robot_diagram`   :func:`diagrams.build.robot_contact.build_robot_contact_diagram`
 ========== ================================================ ==============================================
 
 Every builder takes ``(config, design, model, controllers, include_twin, robot)``: ``controllers`` a
@@ -25,8 +25,10 @@ from pydrake.systems.framework import Diagram
 
 from diagrams.build.contact import build_contact_diagram
 from diagrams.build.full import CONTROLLERS, build_full_diagram
-from diagrams.build.robot import build_robot_diagram
+from diagrams.build.robot import build_robot_diagram, pd_gains
+from diagrams.build.robot_contact import build_robot_contact_diagram
 from diagrams.config import ScenarioConfig
+from systems.dob import PdGravityController
 from systems.robot import RobotModel
 
 MODES = ("paper", "contact")
@@ -63,24 +65,26 @@ def _urdf_paper(config, design, model, controllers, include_twin, robot):
                                include_lqr=_default_twin(include_twin))
 
 
-def build_robot_contact_diagram(config: ScenarioConfig, design, model, controllers, include_twin,
-                                robot: RobotModel):
-    """Contact mode on an n-joint URDF arm: the hook a robot contact builder implements.
+def _urdf_contact(config, design, model, controllers, include_twin, robot):
+    """Contact mode on an n-joint URDF arm: :func:`diagrams.build.robot_contact.build_robot_contact_diagram`
+    (n-axis Kelvin-Voigt medium at ``contact.frame``, the force source of ``contact.force_source``, each
+    joint loop wired by :func:`diagrams.build.full.wire_joint_loop`); ``("pd",)``: PD + nominal gravity
+    with the robot's :func:`diagrams.build.robot.pd_gains` on every loop, else the DOB of ``design``."""
+    factory = None
+    if contact_controller(controllers) == "pd":
+        Kp, Kd = pd_gains(robot, model)
 
-    It must return ``(diagram, handles)`` with the handles of
-    :func:`diagrams.build.contact.build_contact_diagram` (``ContactHandles``: ``sigma_log`` and
-    ``loops["learned"]`` (+ ``"oracle"``) of ``ContactLoop``, each with its ``JointLoop`` wired by
-    :func:`diagrams.build.full.wire_joint_loop` and the loggers ``diagrams.run.contact_run.collect_contact``
-    reads), built from an n-axis Kelvin-Voigt medium at a plant frame and a joint-torque force
-    estimate. Not written yet: refused here (and by ``scripts/reproduce_paper.py``'s config check)."""
-    raise NotImplementedError(f"robot.preset: contact mode on {config.robot.preset!r} needs "
-                              "diagrams.build.scenario.build_robot_contact_diagram (docs/pending/pipeline.md)")
+        def factory():
+            return PdGravityController(model.gravity_torque, config.T, Kp, Kd)
+
+    return build_robot_contact_diagram(config, robot, design, model, include_oracle=include_twin,
+                                       controller_factory=factory)
 
 
 #: (robot kind, mode) -> the builder of that scenario's diagram
 BUILDERS: dict[tuple[str, str], Callable] = {
     ("two_link", "paper"): _two_link_paper, ("two_link", "contact"): _two_link_contact,
-    ("urdf", "paper"): _urdf_paper, ("urdf", "contact"): build_robot_contact_diagram}
+    ("urdf", "paper"): _urdf_paper, ("urdf", "contact"): _urdf_contact}
 
 
 def check_mode(mode: str) -> None:

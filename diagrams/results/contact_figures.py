@@ -18,7 +18,6 @@ from matplotlib.figure import Figure  # noqa: E402
 
 from diagrams.results.figures import (DESIRED_STYLE, LEARNED_STYLE, REFERENCE_STYLE, log_difference,  # noqa: E402
                                       moving_mean, save_with_legend)
-from diagrams.results.metrics import AXIS_NAMES  # noqa: E402
 from diagrams.results.contact_metrics import policy_error
 
 FULL_RUN_MEAN_S = 2.0   # moving mean of the whole-run views [s]: >= 4 periods of the exploration's 2-20 Hz
@@ -32,18 +31,20 @@ def fig_contact_policy(result, path: str | Path) -> Figure:
     learned = result.loops["learned"].gain
     eta_size = learned.shape[2]
     error = policy_error(result)
-    fig, axes = plt.subplots(eta_size + 1, 2, figsize=(13, 2.6 * (eta_size + 1)), sharex=True, squeeze=False)
-    for a in range(2):
+    names = result.axis_names
+    fig, axes = plt.subplots(eta_size + 1, len(names), figsize=(6.5 * len(names), 2.6 * (eta_size + 1)),
+                             sharex=True, squeeze=False)
+    for a in range(len(names)):
         for j in range(eta_size):
             ax = axes[j][a]
             ax.plot(result.t, learned[:, a, j], **LEARNED_STYLE, label="Q-learning (measured force and motion)")
             ax.plot(result.t, result.oracle_gain[:, a, j], **REFERENCE_STYLE, label="oracle (knows Ce, Ke)")
-            ax.set_ylabel(f"$K_{j + 1}$ ({AXIS_NAMES[a]}) [-]")
+            ax.set_ylabel(f"$K_{j + 1}$ ({names[a]}) [-]")
         ax = axes[eta_size][a]
         log_difference(ax, result.t, error[:, a], result.config.T, "C3", "$|K - K^*| / |K^*|$")
         ax.set_ylabel("|K - K*| / |K*| [-]")
         ax.set_xlabel("t [s]")
-        axes[0][a].set_title(f"Position policy a = K1 x + K2 sigma, {AXIS_NAMES[a]} axis")
+        axes[0][a].set_title(f"Position policy a = K1 x + K2 sigma, {names[a]} axis")
     return save_with_legend(fig, path)
 
 
@@ -71,25 +72,27 @@ def _views(result, zoom: slice):
 def _force_rows(axes, result, a: int, zoom: slice) -> None:
     """Rows 0-2 of :func:`fig_contact_force` for axis ``a``."""
     learned, oracle, T = result.loops["learned"], result.loops.get("oracle"), result.config.T
+    names = result.axis_names
     for row, (part, view, title) in enumerate(_views(result, zoom)):
         t, ax = result.t[part], axes[row][a]
         ax.plot(t, view(learned.fe_measured)[:, a], **MEASURED_STYLE, label="Q-learning: measured (sensor)")
         ax.plot(t, view(learned.fe)[:, a], **{**LEARNED_STYLE, "lw": 1.0}, label="Q-learning: true, averaged over T")
         if oracle is not None:
             ax.plot(t, view(oracle.fe)[:, a], **REFERENCE_STYLE, label="oracle policy (same exploration)")
-        ax.set_ylabel(f"$f_e$ ({AXIS_NAMES[a]}) [N]")
-        ax.set_title(f"Contact force, {AXIS_NAMES[a]} axis: {title}", fontsize=10)
+        ax.set_ylabel(f"$f_e$ ({names[a]}) [N]")
+        ax.set_title(f"Contact force, {names[a]} axis: {title}", fontsize=10)
     ax = axes[2][a]
     if oracle is not None:
         log_difference(ax, result.t, learned.fe[:, a] - oracle.fe[:, a], T, "C3", "|fe(Q-learning) - fe(oracle)|")
     log_difference(ax, result.t, learned.fe_measured[:, a] - learned.fe[:, a], T, "C1", "|measured - true|")
     ax.set_ylabel("force difference [N]")
-    ax.set_title(f"Force differences, {AXIS_NAMES[a]} axis: whole run", fontsize=10)
+    ax.set_title(f"Force differences, {names[a]} axis: whole run", fontsize=10)
 
 
 def _penetration_rows(axes, result, a: int, zoom: slice) -> None:
     """Rows 3-5 of :func:`fig_contact_force` for axis ``a`` (x in mm)."""
     learned, oracle, T = result.loops["learned"], result.loops.get("oracle"), result.config.T
+    names = result.axis_names
     xd = result.sigma @ result.config.exosystem.Ud_matrix[0]
     for row, (part, view, title) in enumerate(_views(result, zoom)):
         t, ax = result.t[part], axes[row + 3][a]
@@ -99,13 +102,13 @@ def _penetration_rows(axes, result, a: int, zoom: slice) -> None:
             ax.plot(t, 1e3 * view(oracle.x)[:, a], **REFERENCE_STYLE, label="oracle loop x")
         ax.plot(t, 1e3 * view(xd)[:, a], **DESIRED_STYLE, label="set point $U_d\\sigma$")
         ax.set_ylabel("x [mm]")
-        ax.set_title(f"Tip penetration, {AXIS_NAMES[a]} axis: {title}", fontsize=10)
+        ax.set_title(f"Tip penetration, {names[a]} axis: {title}", fontsize=10)
     ax = axes[5][a]
     if oracle is not None:
         log_difference(ax, result.t, learned.x[:, a] - oracle.x[:, a], T, "C3", "|x(Q-learning) - x(oracle)|")
     log_difference(ax, result.t[1:], learned.x[1:, a] - learned.xr[:-1, a], T, "C0", "tracking |x(k+1) - x_r(k)|")
     ax.set_ylabel("x difference [m]")
-    ax.set_title(f"Penetration differences, {AXIS_NAMES[a]} axis: whole run", fontsize=10)
+    ax.set_title(f"Penetration differences, {names[a]} axis: whole run", fontsize=10)
     ax.set_xlabel("t [s]")
 
 
@@ -116,8 +119,9 @@ def fig_contact_force(result, path: str | Path) -> Figure:
     point and the oracle loop's x (same two views) and the differences x - x_oracle,
     x(k+1) - x_r(k) [m] (log)."""
     zoom = _zoom_window(result)
-    fig, axes = plt.subplots(6, 2, figsize=(13, 16), squeeze=False)
-    for a in range(2):
+    n_axes = len(result.axis_names)
+    fig, axes = plt.subplots(6, n_axes, figsize=(6.5 * n_axes, 16), squeeze=False)
+    for a in range(n_axes):
         _force_rows(axes, result, a, zoom)
         _penetration_rows(axes, result, a, zoom)
         for row in (0, 2, 3, 5):

@@ -10,20 +10,21 @@ import numpy as np
 from diagrams.config import ScenarioConfig
 from diagrams.results.metrics import AXIS_NAMES, disturbance_bounds, evaluation_window, lumped_disturbance
 from systems.contact_learning import ContactConfig
+from systems.fixed_impedance import SampledContact, fixed_impedance_baselines
 
 
 @dataclass
 class ContactLog:
     """Per-sample arrays of one contact loop (rows k = 0..N-1; see the module docstring)."""
 
-    x: np.ndarray               # (N, 2) [m]
-    xr: np.ndarray              # (N, 2) [m]
-    fe: np.ndarray              # (N, 2) [N]
-    fe_measured: np.ndarray     # (N, 2) [N]
-    gain: np.ndarray            # (N, 2, 1+m)
-    exploration: np.ndarray     # (N, 2) [m]
-    joint: object               # diagrams.run.simulate.JointLog (N rows)
-    q_reference: np.ndarray     # (N, 4) q_bar_r(k)
+    x: np.ndarray               # (N, n_a) [m], n_a learned axes (two-link: 2)
+    xr: np.ndarray              # (N, n_a) [m]
+    fe: np.ndarray              # (N, n_a) [N]
+    fe_measured: np.ndarray     # (N, n_a) [N]
+    gain: np.ndarray            # (N, n_a, 1+m)
+    exploration: np.ndarray     # (N, n_a) [m]
+    joint: object               # diagrams.run.simulate.JointLog (N rows, n joints)
+    q_reference: np.ndarray     # (N, 2 n) q_bar_r(k) [q; qdot]
 
 
 @dataclass
@@ -31,16 +32,27 @@ class ContactResult:
     config: ScenarioConfig
     contact: ContactConfig
     t: np.ndarray               # (N,)
-    sigma: np.ndarray           # (N, 2, m)
-    Ce: np.ndarray              # (N, 2)
-    Ke: np.ndarray              # (N, 2)
-    oracle_gain: np.ndarray     # (N, 2, 1+m)
+    sigma: np.ndarray           # (N, n_a, m)
+    Ce: np.ndarray              # (N, n_a) [N s/m]
+    Ke: np.ndarray              # (N, n_a) [N/m]
+    oracle_gain: np.ndarray     # (N, n_a, 1+m)
     loops: dict
     design: object
     model: object
     wall_s: float
     calibration: dict = field(default_factory=dict)
     metrics: dict = field(default_factory=dict)
+    axes: tuple | None = None   # names of the learned axes (world order); None: AXIS_NAMES[:n_a]
+
+    @property
+    def axis_names(self) -> tuple:
+        """The learned axes' names, one per column of ``Ce`` (``"x"``, ``"y"``, ``"z"``)."""
+        return tuple(self.axes) if self.axes is not None else AXIS_NAMES[:self.Ce.shape[1]]
+
+    @property
+    def n_joints(self) -> int:
+        """Joints of the arm (columns of the learned loop's q)."""
+        return int(self.loops["learned"].joint.q.shape[1])
 
 
 def stage_cost(log: ContactLog, sigma: np.ndarray, S: float, R: float, Ud: np.ndarray) -> np.ndarray:
@@ -50,7 +62,7 @@ def stage_cost(log: ContactLog, sigma: np.ndarray, S: float, R: float, Ud: np.nd
 
 
 def policy_error(result: ContactResult) -> np.ndarray:
-    """(N, 2) |K - K_oracle| / |K_oracle| (2-norms) per sample and axis."""
+    """(N, n_a) |K - K_oracle| / |K_oracle| (2-norms) per sample and axis."""
     K = result.loops["learned"].gain
     return np.linalg.norm(K - result.oracle_gain, axis=2) / np.linalg.norm(result.oracle_gain, axis=2)
 
@@ -67,7 +79,7 @@ def contact_metrics(result: ContactResult) -> dict:
     oracle = result.loops.get("oracle")
     oracle_cost = stage_cost(oracle, result.sigma, learner.S, learner.R, Ud) if oracle is not None else None
     metrics: dict = {"evaluation_window_samples": [int(window.start), int(window.stop)]}
-    for axis in range(2):
+    for axis, axis_name in enumerate(result.axis_names):
         steps = np.abs(np.diff(np.concatenate([[0.0], learned.xr[:, axis]])))
         entry = {
             "policy_rel_error_median": float(np.median(error[window, axis])),
@@ -84,8 +96,33 @@ def contact_metrics(result: ContactResult) -> dict:
                                                             - learned.fe[window, axis])),
             "x_final_m": float(learned.x[-1, axis]),
         }
-        metrics[AXIS_NAMES[axis]] = entry
+        if result.axes is not None:          # a URDF arm at physical scale (the two-link keys stay as they were)
+            entry.update(physical_axis_metrics(result, axis, window))
+        metrics[axis_name] = entry
     return metrics
+
+
+def physical_axis_metrics(result: ContactResult, axis: int, window: slice) -> dict:
+    """The robot contact run's extra numbers of axis ``axis`` over ``window``: the force offset the
+    learner saw (mean fm - fe [N]), the mean |fe| [N], and the fixed-impedance baselines of
+    :func:`systems.fixed_impedance.fixed_impedance_baselines` on the logged profile and exploration
+    (best constant K in hindsight, oracle of the mean damping): each one's accumulated cost under the
+    run's exploration relative to the oracle policy's (``*_cost_ratio_vs_oracle``, beside the
+    learner's ``cost_ratio_vs_oracle``) and its oracle-criterion ratio (>= 1)."""
+    config, learned, contact = result.config, result.loops["learned"], result.contact
+    learner = config.learner
+    problem = SampledContact(result.Ce[:, axis], result.Ke[:, axis], learned.exploration[:, axis],
+                             result.sigma[:, axis, :], config.T, learner.S, learner.R, learner.gamma,
+                             config.exosystem.Wd_matrix, config.exosystem.Ud_matrix, 0.0, contact.max_step_m,
+                             contact.max_step_change_m)
+    baselines = fixed_impedance_baselines(problem, window)
+    entry = {"force_offset_seen_N": float(np.mean(learned.fe_measured[window, axis] - learned.fe[window, axis])),
+             "force_abs_mean_N": float(np.mean(np.abs(learned.fe[window, axis])))}
+    for name in ("best_constant", "mean_damping"):
+        entry[f"{name}_K"] = [float(v) for v in baselines[name]["K"]]
+        entry[f"{name}_cost_ratio_vs_oracle"] = float(baselines[name]["cost_ratio_vs_oracle"])
+        entry[f"{name}_oracle_cost_ratio"] = float(baselines[name]["oracle_cost_ratio"])
+    return entry
 
 
 def joint_contact_metrics(result: ContactResult) -> dict:
@@ -98,7 +135,7 @@ def joint_contact_metrics(result: ContactResult) -> dict:
     metrics: dict = {"rms_error_after_5s": {}, "max_error_after_5s": {}, "saturation_fraction_after_1s": {},
                      "max_torque_Nm": {}, "max_torque_after_1s_Nm": {}}
     for name, log in result.loops.items():
-        e = np.linalg.norm(log.joint.q - log.q_reference[:, :2], axis=1)[after5:]
+        e = np.linalg.norm(log.joint.q - log.q_reference[:, :result.n_joints], axis=1)[after5:]
         metrics["rms_error_after_5s"][name] = float(np.sqrt(np.mean(e ** 2)))
         metrics["max_error_after_5s"][name] = float(np.max(e))
         metrics["saturation_fraction_after_1s"][name] = float(np.mean(np.any(log.joint.saturation[after1:] > 0.5,

@@ -76,21 +76,23 @@ def write_joint_csv(result: FullResult, path: str | Path) -> None:
 
 
 def write_contact_csv(result: ContactResult, path: str | Path) -> Path:
-    """``t, Ce_x, Ke_x, Ce_y, Ke_y, x_x, x_y, sigma_x, sigma_y, xr_x, xr_y, fe_x, fe_y, fe_measured_x,
-    fe_measured_y, K1_x, K2_x, K1_y, K2_y, K1_oracle_x, K2_oracle_x, K1_oracle_y, K2_oracle_y, e1, e2``
-    (one K column per entry of eta; sigma = Ud sigma; e = q - q_r of the learned loop)."""
+    """``t``, then per learned axis a (``result.axis_names``: ``_x``, ``_y`` on the two-link arm,
+    ``_x``, ``_y``, ``_z`` or a subset on a URDF arm): ``Ce_a, Ke_a``; ``x_a``, ``sigma_a``, ``xr_a``,
+    ``fe_a``, ``fe_measured_a`` (each block over the axes); ``K1_a, K2_a, ...``; ``K1_oracle_a, ...``;
+    then ``e1..en`` (one K column per entry of eta; sigma = Ud sigma; e = q - q_r of the learned loop,
+    n joints). Two-link: ``t, Ce_x, Ke_x, Ce_y, Ke_y, x_x, x_y, sigma_x, sigma_y, ..., e1, e2``."""
     learned = result.loops["learned"]
     eta_size = learned.gain.shape[2]
-    axes = AXIS_NAMES[:2]
+    axes, n_joints = result.axis_names, result.n_joints
     header = ["t"] + [f"{p}_{a}" for a in axes for p in ("Ce", "Ke")]
     header += [f"{p}_{a}" for p in ("x", "sigma", "xr", "fe", "fe_measured") for a in axes]
     header += [f"K{j + 1}_{a}" for a in axes for j in range(eta_size)]
     header += [f"K{j + 1}_oracle_{a}" for a in axes for j in range(eta_size)]
-    header += ["e1", "e2"]
+    header += [f"e{j + 1}" for j in range(n_joints)]
     n = len(result.t)
     columns = [result.t[:, None], np.stack([result.Ce, result.Ke], axis=2).reshape(n, -1), learned.x,
                result.sigma @ result.config.exosystem.Ud_matrix[0], learned.xr, learned.fe, learned.fe_measured,
                learned.gain.reshape(n, -1), result.oracle_gain.reshape(n, -1),
-               learned.joint.q - learned.q_reference[:, :2]]
+               learned.joint.q - learned.q_reference[:, :n_joints]]
     write_table(path, header, columns)
     return Path(path)

@@ -74,19 +74,22 @@ def _rows(sink, context, start: int, n: int) -> np.ndarray:
 def collect_contact(config, contact, handles: ContactHandles, context, n: int, design, model, wall: float
                     ) -> ContactResult:
     """Logs -> per-sample arrays. Loggers publish at kT before the updates at kT, so the sensor's
-    reading of sample k (interval [kT, (k+1)T]) is the row logged at (k+1)T."""
+    reading of sample k (interval [kT, (k+1)T]) is the row logged at (k+1)T. The learned axes
+    (n_a: the width of the penetration log; names ``handles.axes`` on a URDF arm, else x, y) and the
+    joints (the width of the joint logs) come from the logs."""
     m = config.exosystem.m
-    sigma = _rows(handles.sigma_log, context, 0, n).reshape(n, 2, m)
+    n_a = handles.loops["learned"].penetration_log.get_input_port().size()
+    sigma = _rows(handles.sigma_log, context, 0, n).reshape(n, n_a, m)
     loops = {}
     for name, loop in handles.loops.items():
         loops[name] = ContactLog(
             x=_rows(loop.penetration_log, context, 0, n), xr=_rows(loop.next_reference_log, context, 0, n),
             fe=_rows(loop.average_force_log, context, 1, n), fe_measured=_rows(loop.measured_force_log, context, 1, n),
-            gain=_rows(loop.gain_log, context, 0, n).reshape(n, 2, 1 + m),
+            gain=_rows(loop.gain_log, context, 0, n).reshape(n, n_a, 1 + m),
             exploration=_rows(loop.exploration_log, context, 0, n),
             joint=read_joint_loop(loop.joint, context, n), q_reference=_rows(loop.joint_reference_log, context, 0, n))
     parameters = _rows(handles.loops["learned"].parameters_log, context, 0, n)
-    Ce, Ke = parameters[:, :2], parameters[:, 2:]
+    Ce, Ke = parameters[:, :n_a], parameters[:, n_a:]
     learner = config.learner
     Wd, Ud = config.exosystem.Wd_matrix, config.exosystem.Ud_matrix
     memo: dict = {}
@@ -97,9 +100,10 @@ def collect_contact(config, contact, handles: ContactHandles, context, n: int, d
             memo[key] = contact_oracle_gain(c, s, config.T, learner.S, learner.R, learner.gamma, Wd, Ud)
         return memo[key]
 
-    oracle_gain = np.array([[oracle(Ce[k, i], Ke[k, i]) for i in range(2)] for k in range(n)])
+    oracle_gain = np.array([[oracle(Ce[k, i], Ke[k, i]) for i in range(n_a)] for k in range(n)])
     return ContactResult(config=config, contact=contact, t=np.arange(n) * config.T, sigma=sigma, Ce=Ce, Ke=Ke,
-                         oracle_gain=oracle_gain, loops=loops, design=design, model=model, wall_s=wall)
+                         oracle_gain=oracle_gain, loops=loops, design=design, model=model, wall_s=wall,
+                         axes=getattr(handles, "axes", None))
 
 
 @dataclass

@@ -10,7 +10,7 @@ run and how the certified episode becomes a result), from :data:`SIDES`:
 robot      paper                                     contact
 ========== ========================================= ==========================================
 two_link   :func:`_two_link_paper` (recorded/replayed) :func:`_two_link_contact` (live)
-urdf       :func:`_urdf_paper` (live)                  not written: :func:`_urdf_contact` refuses
+urdf       :func:`_urdf_paper` (live)                  :func:`_urdf_contact` (live)
 ========== ========================================= ==========================================
 
 Then one path for all: the paper preset (``dob.preset = "paper"``: printed gains, nothing certified)
@@ -20,9 +20,8 @@ in a second process when the target can replay it and ``parallel`` (the main job
 :class:`diagrams.run.replay.ParallelRecording`). Files are written by
 ``diagrams.results.report.write_report``.
 
-Adding contact mode on a URDF arm: write ``diagrams.build.scenario.build_robot_contact_diagram`` (the
-diagram) and a ``SIDES[("urdf", "contact")]`` entry like :func:`_two_link_contact` whose target's
-``run_once`` simulates that diagram and returns a ``ContactEpisode`` (docs/pending/pipeline.md).
+A new robot x mode: a builder in ``diagrams.build.scenario.BUILDERS`` and a :data:`SIDES` entry whose
+target's ``run_once`` simulates that diagram (contact mode: returns a ``ContactEpisode``).
 """
 from __future__ import annotations
 
@@ -127,10 +126,25 @@ def _two_link_contact(config: ScenarioConfig, robot: None) -> ScenarioSide:
                         result, "contact_wall_s")
 
 
-def _urdf_contact(config: ScenarioConfig, robot: RobotModel | None) -> ScenarioSide:
-    """Not written: the hook of the module docstring (refuses, naming ``robot.preset``)."""
-    raise ValueError(f"robot.preset: contact mode runs on the two-link arm only, got {config.robot.preset!r} "
-                     "(diagrams.build.scenario.build_robot_contact_diagram is not written)")
+def _urdf_contact(config: ScenarioConfig, robot: RobotModel) -> ScenarioSide:
+    """Contact mode on a URDF arm (live runs): the contact target of the arm's own target (its nominal
+    model, the sector / vertex design of ``design_robot_controller``) with episodes of the robot
+    contact diagram; the calibration over ``contact.calibration_duration`` (the robot scenario's
+    default: one period of the medium's damping, ``robot_contact_scenario``). No printed gains."""
+    contact = config.contact
+    calibrated = calibration_config(config, contact)
+    base = robot_target(calibrated, robot, nominal_model_from_robot(robot, config.T))
+    target = contact_target(calibrated, contact, base=base, robot=robot)
+
+    def preset(quiet, label):
+        raise ValueError(f"dob.preset: the paper's printed gains are for the two-link arm, got robot.preset "
+                         f"{config.robot.preset!r}")
+
+    def result(episode):
+        contact_result = conclude_contact(config, contact, calibrated, target, episode)
+        return contact_result, _contact_joint(contact_result)
+
+    return ScenarioSide(target, calibrated, preset, result, "contact_wall_s")
 
 
 #: (robot kind, mode) -> the side of that scenario
@@ -169,8 +183,6 @@ def check_scenario(config: ScenarioConfig, mode: str = "paper", part: str = "all
     if part == "cartesian" and (mode != "paper" or robot_kind(config) != "two_link"):
         raise ValueError("part: 'cartesian' (the cascade's Cartesian loop alone) runs on the two-link arm in "
                          f"mode 'paper', got robot {config.robot.preset!r}, mode {mode!r}")
-    if robot_kind(config) == "urdf" and mode == "contact":
-        _urdf_contact(config, None)
     if mode == "contact":
         config.contact.check_sample_period(config.T)
         check_calibration_duration(calibration_config(config, config.contact))
