@@ -197,8 +197,9 @@ def test_the_runner_refuses_what_has_no_side_before_simulating():
     from systems.robot import RobotConfig
 
     panda = ScenarioConfig(robot=RobotConfig(preset="panda"))
-    with pytest.raises(ValueError, match=r"^robot\.preset: contact mode runs on the two-link arm only, got 'panda'"):
-        check_scenario(panda, "contact")
+    check_scenario(panda, "contact")     # issue 17: a URDF arm in contact mode has its side now
+    with pytest.raises(ValueError, match=r"^transport: 'lcm'"):
+        check_scenario(panda, "contact", transport="lcm")
     with pytest.raises(ValueError, match=r"^part: 'cartesian'"):
         check_scenario(ScenarioConfig(), "contact", "cartesian")
     with pytest.raises(ValueError, match=r"^mode must be one of \('paper', 'contact'\), got 'touch'"):
