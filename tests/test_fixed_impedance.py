@@ -1,5 +1,4 @@
 """Fixed-impedance baselines: the run's cost of a constant policy against closed forms and brute force."""
-import math
 
 import numpy as np
 import pytest
