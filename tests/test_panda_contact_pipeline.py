@@ -150,3 +150,35 @@ def test_bad_robot_contact_input_is_one_error_line_and_nothing_written(tmp_path,
     assert len(lines) == 1 and lines[0].startswith("error: config.json: ") and expected in lines[0], process.stderr
     assert process.stdout == ""
     assert not (tmp_path / "out").exists()
+
+
+def test_speed_limit_reads_plants_only_not_an_integrated_force():
+    """The divergence monitor's joint-speed limit applies to plants' velocities: a block integrating a
+    force (the joint-torque estimate's state: 14 N of offset integrated for 7 s is 100 N s, which
+    stopped every Panda contact run at t = 7.0 s) is no joint speed. A plant with one prismatic
+    joint and an integrator holding 200, checked by the monitor at 100 rad/s."""
+    from pydrake.multibody.plant import MultibodyPlant
+    from pydrake.multibody.tree import PrismaticJoint, SpatialInertia
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource, Integrator
+
+    from diagrams.run.monitor import DivergenceMonitor
+
+    builder = DiagramBuilder()
+    plant = builder.AddSystem(MultibodyPlant(0.0))
+    body = plant.AddRigidBody("body", SpatialInertia.SolidSphereWithMass(1.0, 0.1))
+    plant.AddJoint(PrismaticJoint("slide", plant.world_frame(), body.body_frame(), [1.0, 0.0, 0.0]))
+    plant.Finalize()
+    builder.Connect(builder.AddSystem(ConstantVectorSource([0.0])).get_output_port(),
+                    plant.get_applied_generalized_force_input_port())
+    integrator = builder.AddSystem(Integrator(1))
+    builder.Connect(builder.AddSystem(ConstantVectorSource([0.0])).get_output_port(), integrator.get_input_port())
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    integrator.set_integral_value(integrator.GetMyMutableContextFromRoot(context), [200.0])
+    monitor = DivergenceMonitor(diagram, max_joint_speed=100.0)
+    monitor.check(context)
+    assert monitor.failure is None, monitor.failure          # before the fix: "joint speed v[0] = 200"
+    plant.SetVelocities(plant.GetMyMutableContextFromRoot(context), [150.0])
+    monitor.check(context)
+    assert monitor.failure is not None and "v[0] = 150" in monitor.failure[2]   # a fast plant still stops

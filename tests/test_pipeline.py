@@ -47,7 +47,7 @@ CONTACT_AXIS_KEYS = {"policy_rel_error_median", "policy_rel_error_max", "policy_
                      "force_mean_N", "oracle_force_mean_N", "measured_minus_true_force_std_N", "x_final_m"}
 CONFIG_KEYS = {"T", "arm", "contact", "disturbance", "dob", "duration", "environment", "exosystem", "exploration",
                "faults", "gamma", "integrator_accuracy", "learner", "max_joint_speed", "max_wall_s", "nominal_arm",
-               "pd", "reference_filter_hz", "robot"}
+               "pd", "reference_filter_hz", "robot", "hardware"}   # hardware: the lcm branch's section
 
 
 def _cascade_csv(axes: str) -> list[str]:

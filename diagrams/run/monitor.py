@@ -93,15 +93,16 @@ class DivergenceMonitor:
     @staticmethod
     def _velocity_slots(diagram: Diagram) -> list[tuple[str, list[int]]]:
         """Where each plant's velocities sit in the root continuous state (found by writing
-        0..N-1 into a root context and reading the subsystems back)."""
+        0..N-1 into a root context and reading the subsystems back). Only plants (systems with
+        ``num_velocities``): another block's continuous state (a force sensor's or the joint-torque
+        estimate's integral of force [N s]) is no joint speed."""
         root = diagram.CreateDefaultContext()
         root.get_mutable_continuous_state_vector().SetFromVector(np.arange(root.num_continuous_states(), dtype=float))
         speeds = []
         for system in diagram.GetSystems():
             slots = [int(v) for v in system.GetMyContextFromRoot(root).get_continuous_state_vector().CopyToVector()]
-            if slots:
-                speeds.append((system.get_name(), slots[len(slots) // 2:] if hasattr(system, "num_velocities")
-                               else slots))
+            if slots and hasattr(system, "num_velocities"):
+                speeds.append((system.get_name(), slots[len(slots) // 2:]))
         return speeds
 
     def reset(self) -> None:
