@@ -65,18 +65,18 @@ def _urdf_paper(config, design, model, controllers, include_twin, robot):
                                include_lqr=_default_twin(include_twin))
 
 
+def _pd_factory(config: ScenarioConfig, robot: RobotModel, model) -> Callable[[], PdGravityController]:
+    """A new PD + nominal gravity block per call, with the robot's :func:`diagrams.build.robot.pd_gains`."""
+    Kp, Kd = pd_gains(robot, model)
+    return lambda: PdGravityController(model.gravity_torque, config.T, Kp, Kd)
+
+
 def _urdf_contact(config, design, model, controllers, include_twin, robot):
     """Contact mode on an n-joint URDF arm: :func:`diagrams.build.robot_contact.build_robot_contact_diagram`
     (n-axis Kelvin-Voigt medium at ``contact.frame``, the force source of ``contact.force_source``, each
     joint loop wired by :func:`diagrams.build.full.wire_joint_loop`); ``("pd",)``: PD + nominal gravity
     with the robot's :func:`diagrams.build.robot.pd_gains` on every loop, else the DOB of ``design``."""
-    factory = None
-    if contact_controller(controllers) == "pd":
-        Kp, Kd = pd_gains(robot, model)
-
-        def factory():
-            return PdGravityController(model.gravity_torque, config.T, Kp, Kd)
-
+    factory = _pd_factory(config, robot, model) if contact_controller(controllers) == "pd" else None
     return build_robot_contact_diagram(config, robot, design, model, include_oracle=include_twin,
                                        controller_factory=factory)
 
