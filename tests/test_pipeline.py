@@ -71,7 +71,7 @@ CONTACT_CSV = ("t Ce_x Ke_x Ce_y Ke_y x_x x_y sigma_x sigma_y xr_x xr_y fe_x fe_
 COMBINATIONS = {
     "two_link_paper": (("--meshcat",), "two_link paper", CASCADE_FILES | JOINT_FILES | PICTURES | {"animation.html"},
                        {"cartesian.csv": _cascade_csv("xy"), "joint.csv": _joint_csv(2)},
-                       {"cartesian": {"x", "y"}, "joint": JOINT_KEYS | {"saturation_fraction"}, "lmi": VERTEX_LMI_KEYS,
+                       {"cartesian": {"x", "y"}, "joint": JOINT_KEYS | {"saturation_fraction", "recording"}, "lmi": VERTEX_LMI_KEYS,
                         "timing": {"full_wall_s"}, "diagram_picture": {"dot", "svg", "png"}}, set()),
     "two_link_contact": (("--mode", "contact", "--meshcat"), "two_link contact",
                          CONTACT_FILES | JOINT_FILES | PICTURES | {"animation.html"},
