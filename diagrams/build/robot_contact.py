@@ -24,10 +24,10 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import (Adder, ConstantVectorSource, LogVectorOutput, MatrixGain, Sine,
-                                        VectorLogSink)
+from pydrake.systems.primitives import Adder, LogVectorOutput, MatrixGain, VectorLogSink
 
 from diagrams.build.full import JointLoop, wire_joint_loop
+from diagrams.build.robot import add_robot_disturbance
 from diagrams.config import PHYSICAL_CONTACT_DEFAULTS, ScenarioConfig, config_from_dict
 from systems.contact_medium import ContactMedium, axis_indices, frame_by_name
 from systems.dob import DobController
@@ -104,19 +104,6 @@ def _axis_exosystem(config: ScenarioConfig, index: np.ndarray) -> ExosystemConfi
         raise ValueError(f"exosystem.sigma0: a robot contact scenario needs one row per world axis (3), "
                          f"got {sigma0.shape[0]}")
     return replace(exosystem, sigma0=tuple(tuple(row) for row in sigma0[index]))
-
-
-def _add_disturbance(builder: DiagramBuilder, robot: RobotModel):
-    """d(t) = offset + amplitude sin(2 pi 0.2 t) [N m] per joint (``robot.disturbance_*``, Drake sources)."""
-    n = robot.n
-    offset = np.broadcast_to(np.asarray(robot.config.disturbance_offset, dtype=float), (n,)).copy()
-    amplitude = np.broadcast_to(np.asarray(robot.config.disturbance_amplitude, dtype=float), (n,)).copy()
-    sine = builder.AddNamedSystem("disturbance_sine", Sine(amplitude, np.full(n, 2.0 * np.pi * 0.2), np.zeros(n)))
-    constant = builder.AddNamedSystem("disturbance_offset", ConstantVectorSource(offset))
-    total = builder.AddNamedSystem("disturbance_torque", Adder(2, n))
-    builder.Connect(sine.get_output_port(0), total.get_input_port(0))
-    builder.Connect(constant.get_output_port(), total.get_input_port(1))
-    return total
 
 
 def _add_force_source(builder, config: ScenarioConfig, robot: RobotModel, name: str, source: str, plant, medium,
@@ -222,7 +209,7 @@ def build_robot_contact_diagram(config: ScenarioConfig, robot: RobotModel, desig
     exosystem = builder.AddNamedSystem("exosystem", ReferenceExosystem(exo_config, config.T))
     handles = RobotContactHandles(axes=axes, frame=frame, p_rest=p_rest,
                                   sigma_log=LogVectorOutput(exosystem.GetOutputPort("sigma"), builder, config.T))
-    disturbance = _add_disturbance(builder, robot)
+    disturbance = add_robot_disturbance(builder, robot)
     for name in POLICIES if include_oracle else POLICIES[:1]:
         block = controller_factory() if controller_factory is not None else DobController.from_design(
             design, model, T=config.T)
