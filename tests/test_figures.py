@@ -1,7 +1,7 @@
 """Figure properties a reader relies on, checked on the returned matplotlib Figures.
 
 The figures are drawn from synthetic results (arrays of known shape; the plotting code reads only
-these fields), for 2 and 7 joints, with and without the LQR twin. Checked (docs/pending/newcomer.md):
+these fields), for 2 and 7 joints, with and without the LQR twin. Checked (docs/decisions.md item 21):
 one legend per figure, a unit in brackets on every y axis and on t, the reference drawn thinner
 and dashed above the learned curve, the bound on every joint-error panel, no log axis with a tick
 at 0, and no legend entry without a line.

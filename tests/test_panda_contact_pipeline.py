@@ -7,7 +7,7 @@ dob_design.json, the verdict with its reasons; and the bad inputs of issue 17 (e
 
 The run is 5 s with a-priori DOB bounds (the Panda cascade's design bounds, so no calibration
 episodes: ~20 s of wall time); the learner's warm-up is shortened to 2 s so that it learns in the
-evaluation window (the second half). Not a performance test (the 251.4 s run of docs/pending/pc-integ.md is).
+evaluation window (the second half). Not a performance test (the 251.4 s run in the README is).
 """
 from __future__ import annotations
 

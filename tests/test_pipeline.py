@@ -4,7 +4,7 @@ mode that exists: the files, CSV headers and metrics.json keys each writes, and 
 Each combination runs once (2 s, the calibration included) as the main job does, in a subprocess with
 ``--quiet`` and no Graphviz on PATH (the two-link ones with ``--meshcat``: Drake's Meshcat must not
 announce itself on stderr). The expected lists below are those of the separate pipelines before
-they were merged (same files, columns and keys), plus the additions docs/pending/pipeline.md lists:
+they were merged (same files, columns and keys), plus the additions docs/decisions.md item 50 lists:
 ``lmi.certificate`` for the two-link arm; for contact mode ``joint.csv``, ``dob_design.json``,
 ``diagram_controller.*`` and the ``lmi`` section, which every joint side now writes.
 """

@@ -193,13 +193,11 @@ SNIPPET = re.compile(r"<!-- snippet:custom -->\s*```python\n(.*?)```\s*<!-- /sni
 
 
 def readme_snippet() -> str:
-    """The "Build your own diagram" code: from README.md between the markers, else from the pending
-    note that proposes it (docs/pending/newcomer.md)."""
-    for path in (REPO / "README.md", REPO / "docs" / "pending" / "newcomer.md"):
-        match = SNIPPET.search(path.read_text(encoding="utf-8")) if path.exists() else None
-        if match:
-            return match.group(1)
-    raise AssertionError("no <!-- snippet:custom --> block in README.md or docs/pending/newcomer.md")
+    """The "Build your own diagram" code of README.md, between its markers."""
+    match = SNIPPET.search((REPO / "README.md").read_text(encoding="utf-8"))
+    if match is None:
+        raise AssertionError("no <!-- snippet:custom --> block in README.md")
+    return match.group(1)
 
 
 def _discounted_lqr_gain(Ke: float, Ce: float = 0.11, T: float = 0.01, gamma: float = 0.99, S: float = 1.0,
