@@ -18,11 +18,19 @@ from matplotlib.figure import Figure  # noqa: E402
 
 from diagrams.results.figures import (DESIRED_STYLE, LEARNED_STYLE, REFERENCE_STYLE, log_difference,  # noqa: E402
                                       moving_mean, save_with_legend)
-from diagrams.results.contact_metrics import policy_error
+from diagrams.results.contact_metrics import policy_error  # noqa: E402
+from diagrams.results.metrics import AXIS_NAMES  # noqa: E402
 
 FULL_RUN_MEAN_S = 2.0   # moving mean of the whole-run views [s]: >= 4 periods of the exploration's 2-20 Hz
 #                         sines (averaged out), short enough to keep the start-up transient's shape
 MEASURED_STYLE = dict(color="#f0a040", lw=2.6, zorder=2)   # wider, under the true force
+
+
+def axis_names(result) -> tuple:
+    """The learned axes' names of ``result`` (``ContactResult.axis_names``; a result-like object
+    without them: x, y, ... by the width of ``oracle_gain``)."""
+    names = getattr(result, "axis_names", None)
+    return tuple(names) if names is not None else AXIS_NAMES[:result.oracle_gain.shape[1]]
 
 
 def fig_contact_policy(result, path: str | Path) -> Figure:
@@ -31,7 +39,7 @@ def fig_contact_policy(result, path: str | Path) -> Figure:
     learned = result.loops["learned"].gain
     eta_size = learned.shape[2]
     error = policy_error(result)
-    names = result.axis_names
+    names = axis_names(result)
     fig, axes = plt.subplots(eta_size + 1, len(names), figsize=(6.5 * len(names), 2.6 * (eta_size + 1)),
                              sharex=True, squeeze=False)
     for a in range(len(names)):
@@ -72,7 +80,7 @@ def _views(result, zoom: slice):
 def _force_rows(axes, result, a: int, zoom: slice) -> None:
     """Rows 0-2 of :func:`fig_contact_force` for axis ``a``."""
     learned, oracle, T = result.loops["learned"], result.loops.get("oracle"), result.config.T
-    names = result.axis_names
+    names = axis_names(result)
     for row, (part, view, title) in enumerate(_views(result, zoom)):
         t, ax = result.t[part], axes[row][a]
         ax.plot(t, view(learned.fe_measured)[:, a], **MEASURED_STYLE, label="Q-learning: measured (sensor)")
@@ -92,7 +100,7 @@ def _force_rows(axes, result, a: int, zoom: slice) -> None:
 def _penetration_rows(axes, result, a: int, zoom: slice) -> None:
     """Rows 3-5 of :func:`fig_contact_force` for axis ``a`` (x in mm)."""
     learned, oracle, T = result.loops["learned"], result.loops.get("oracle"), result.config.T
-    names = result.axis_names
+    names = axis_names(result)
     xd = result.sigma @ result.config.exosystem.Ud_matrix[0]
     for row, (part, view, title) in enumerate(_views(result, zoom)):
         t, ax = result.t[part], axes[row + 3][a]
@@ -119,7 +127,7 @@ def fig_contact_force(result, path: str | Path) -> Figure:
     point and the oracle loop's x (same two views) and the differences x - x_oracle,
     x(k+1) - x_r(k) [m] (log)."""
     zoom = _zoom_window(result)
-    n_axes = len(result.axis_names)
+    n_axes = len(axis_names(result))
     fig, axes = plt.subplots(6, n_axes, figsize=(6.5 * n_axes, 16), squeeze=False)
     for a in range(n_axes):
         _force_rows(axes, result, a, zoom)
