@@ -26,6 +26,21 @@ from systems.sensors import AveragingForceSensor, ForceSensor
 T = 0.01
 
 
+def race(work, arguments) -> None:
+    """Run ``work(a)`` for each of ``arguments`` in its own thread at once, with the interpreter's
+    switch interval at 1 us so the threads' callbacks interleave inside the blocks' methods."""
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)
+    try:
+        threads = [threading.Thread(target=work, args=(argument,)) for argument in arguments]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+    finally:
+        sys.setswitchinterval(interval)
+
+
 def cartesian_diagram():
     """Exosystem -> (Environment <-> QLearningImpedance) and (Environment <-> LqrImpedance), a seeded
     ForceSensor on the learned force; loggers on every output the memos fed."""
@@ -161,16 +176,7 @@ def test_two_contexts_in_two_threads_equal_each_alone(case):
         except BaseException as error:   # noqa: BLE001 - reported below
             errors.append(error)
 
-    interval = sys.getswitchinterval()
-    sys.setswitchinterval(1e-6)
-    try:
-        threads = [threading.Thread(target=advance, args=(variant,)) for variant in range(2)]
-        for thread in threads:
-            thread.start()
-        for thread in threads:
-            thread.join()
-    finally:
-        sys.setswitchinterval(interval)
+    race(advance, range(2))
     assert not errors, errors
     assert_same(expected, [read(logs, sim) for sim in sims])
 
@@ -197,16 +203,7 @@ def test_environment_parameters_in_two_threads():
                 wrong.append(k)
                 return
 
-    interval = sys.getswitchinterval()
-    sys.setswitchinterval(1e-6)
-    try:
-        threads = [threading.Thread(target=work, args=(offset,)) for offset in (0, 5000)]
-        for thread in threads:
-            thread.start()
-        for thread in threads:
-            thread.join()
-    finally:
-        sys.setswitchinterval(interval)
+    race(work, (0, 5000))
     assert wrong == []
 
 
@@ -246,16 +243,7 @@ def test_plant_gravity_of_the_dob_in_two_threads():
                 wrong.append((index, i))
                 return
 
-    interval = sys.getswitchinterval()
-    sys.setswitchinterval(1e-6)
-    try:
-        threads = [threading.Thread(target=work, args=(index,)) for index in range(2)]
-        for thread in threads:
-            thread.start()
-        for thread in threads:
-            thread.join()
-    finally:
-        sys.setswitchinterval(interval)
+    race(work, range(2))
     assert wrong == []
 
 
@@ -282,14 +270,5 @@ def test_differential_ik_in_two_threads():
                 wrong.append((index, i))
                 return
 
-    interval = sys.getswitchinterval()
-    sys.setswitchinterval(1e-6)
-    try:
-        threads = [threading.Thread(target=work, args=(index,)) for index in range(2)]
-        for thread in threads:
-            thread.start()
-        for thread in threads:
-            thread.join()
-    finally:
-        sys.setswitchinterval(interval)
+    race(work, range(2))
     assert wrong == []
