@@ -173,7 +173,7 @@ def test_hardware_section_is_checked():
 @needs_panda
 def test_the_station_runs_under_the_divergence_monitor(panda):
     """max_joint_speed below the arm's speed in its first 0.3 s: the station's monitor stops it."""
-    from diagrams.run.monitor import SimulationDiverged
+    from diagrams.errors import SimulationDiverged
 
     config, robot, model, design = panda
     slow = config_from_dict(type(config), {"max_joint_speed": 0.01}, base=config)

@@ -24,7 +24,7 @@ from diagrams.config import ScenarioConfig
 from diagrams.results.contact_metrics import ContactLog, ContactResult, joint_contact_metrics
 from diagrams.results.metrics import FullResult
 from diagrams.run.calibration import CALIBRATION_SEED_OFFSET, CalibrationTarget, two_link_target
-from diagrams.run.monitor import SimulationDiverged
+from diagrams.errors import SimulationDiverged
 from diagrams.run.simulate import read_joint_loop, run_scenario_diagram
 from systems.contact_learning import ContactConfig, contact_oracle_gain
 from systems.lmi import CertificateError, LmiInfeasibleError

@@ -16,7 +16,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, EventStatus
 
-from diagrams.errors import SimulationDiverged  # noqa: F401  (raised here; defined below the results)
+from diagrams.errors import SimulationDiverged
 
 _TAG = "divergence:"
 _SUCCEEDED = EventStatus.Succeeded()

@@ -18,7 +18,7 @@ from diagrams.results.contact_metrics import contact_metrics, joint_contact_metr
 from diagrams.run.contact_run import run_contact_once
 from diagrams.build.full import design_controller, nominal_model
 from diagrams.results.metrics import AXIS_NAMES
-from diagrams.run.monitor import SimulationDiverged
+from diagrams.errors import SimulationDiverged
 from systems.contact_learning import ContactConfig
 from systems.impedance import LearnerDivergedError
 
