@@ -98,6 +98,11 @@ class DobConfig:
     run then measures a much larger w (0.95 N m per sample instead of 0.03 in Monte-Carlo seed 5)
     and the redesign is infeasible. The floors are the magnitudes measured on the default
     scenario (docs/robustness.md); bounds given explicitly (``wbar``, ``dbar``) are not floored.
+    ``certify_from_s`` [s]: the certificate is claimed from the first sample at or after this time
+    at which the state is in the ellipsoid (docs/certificate.md, hypothesis (a)); the calibration
+    measures the bounds over the same part of its runs. 0 (default): from the first entry. A start-up
+    that no slowly varying disturbance model covers (a contact approach, filters starting from
+    rest) is excluded this way, declared before the run.
     """
 
     preset: str = "arm"
@@ -110,9 +115,11 @@ class DobConfig:
     calibration_duration: float | None = None
     wbar_floor: float = 0.25
     dbar_floor: float = 0.1
+    certify_from_s: float = 0.0
 
     def __post_init__(self) -> None:
         require_choice("dob.preset", self.preset, DOB_PRESETS)
+        require_nonnegative("dob.certify_from_s", self.certify_from_s)
         require_nonnegative("dob.wbar_floor", self.wbar_floor)
         require_nonnegative("dob.dbar_floor", self.dbar_floor)
         require_positive("dob.tau_max", self.tau_max)
@@ -230,7 +237,9 @@ PHYSICAL_CONTACT_DEFAULTS = {
     "learner": {"S": 1.0, "R": 4e-8},
     "exosystem": {"sigma0": [[0.006], [0.006], [0.006]]},
     "contact": {"force_source": "joint_torque", "fit_offset": True, "exploration_force_target_N": 1.0,
-                "initial_gain": [0.0, 1.0], "exploration_f_min_hz": 0.5, "exploration_f_max_hz": 5.0},
+                "initial_gain": [0.0, 1.0], "exploration_f_min_hz": 0.5, "exploration_f_max_hz": 5.0,
+                "feedforward_filter_hz": 2.0, "reference_filter_hz": 5.0},
+    "dob": {"certify_from_s": 1.0},
     "faults": {"joint_torque_noise_std": 0.15},
 }
 

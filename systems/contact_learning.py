@@ -84,7 +84,12 @@ class ContactConfig:
     Robot contact mode only (``diagrams.build.robot_contact``): ``axes`` the learned world axes
     (subset of x, y, z; the others hold their set point), ``force_source`` "sensor" or
     "joint_torque" (None: the robot's default), ``frame`` the contact frame (None: the robot's end
-    effector).
+    effector). ``feedforward_filter_hz`` [Hz]: first-order low-pass on the measured force before it is
+    fed forward to the joint controller (None: fed forward as measured; the learner always reads
+    the unfiltered force; docs/contact.md "The force fed forward"). ``reference_filter_hz`` [Hz]:
+    the critically damped second-order smoother (``systems.reference.ReferenceSmoother``) between
+    the learner's next reference and the IK (None: the IK follows the learner's reference; the
+    learner relabels its action with the realized position either way; docs/contact.md).
     """
 
     alpha: float = 0.95
@@ -117,6 +122,8 @@ class ContactConfig:
     axes: object = ("x", "y", "z")     # names: checked by check_axes (the loader checks tuples as numbers)
     force_source: str | None = None
     frame: str | None = None
+    feedforward_filter_hz: float | None = None
+    reference_filter_hz: float | None = None
 
     def __post_init__(self) -> None:
         require_in_interval("contact.alpha", self.alpha, 0.0, 1.0, high_open=False)
@@ -161,6 +168,9 @@ class ContactConfig:
         if not isinstance(self.fit_offset, bool):
             raise TypeError(f"contact.fit_offset must be true or false, got {self.fit_offset!r}")
         object.__setattr__(self, "axes", check_axes(self.axes))
+        for name in ("feedforward_filter_hz", "reference_filter_hz"):
+            if getattr(self, name) is not None:
+                require_positive(f"contact.{name}", getattr(self, name))
         if self.force_source is not None:
             require_choice("contact.force_source", self.force_source, FORCE_SOURCES)
         if self.frame is not None and not (isinstance(self.frame, str) and self.frame):
@@ -172,6 +182,11 @@ class ContactConfig:
         if not float(self.exploration_f_max_hz) < nyquist:
             raise ValueError(f"contact.exploration_f_max_hz must be below the Nyquist frequency 1/(2T) = "
                              f"{nyquist:g} Hz, got {self.exploration_f_max_hz:g}")
+        for name in ("feedforward_filter_hz", "reference_filter_hz"):
+            value = getattr(self, name)
+            if value is not None and not float(value) < nyquist:
+                raise ValueError(f"contact.{name} must be below the Nyquist frequency 1/(2T) = {nyquist:g} Hz, "
+                                 f"got {value:g}")
 
 
 # ----------------------------------------------------------------------------------------------

@@ -33,7 +33,9 @@ from systems.contact_medium import ContactMedium, axis_indices, frame_by_name
 from systems.dob import DobController
 from systems.exosystem import ExosystemConfig, ReferenceExosystem
 from systems.force_estimate import JointTorqueForceEstimate
+from systems.force_filter import force_feedforward_filter
 from systems.position_learner import OraclePositionPolicy, PositionLearner
+from systems.reference import ReferenceSmoother
 from systems.robot import RobotModel, build_robot_plant
 from systems.sensors import AveragingForceSensor
 from systems.task_space import DifferentialIkReference, PlantInteractionTorque
@@ -163,10 +165,11 @@ def _add_loop(builder, config: ScenarioConfig, robot: RobotModel, name: str, con
         builder.Connect(axis_reading, policy.GetInputPort("measured_force"))
     else:
         builder.Connect(medium.GetOutputPort("parameters"), policy.GetInputPort("parameters"))
-    builder.Connect(policy.GetOutputPort("next_reference"), selection.get_input_port())
+    builder.Connect(_contact_reference(builder, config, name, policy, n_a), selection.get_input_port())
     builder.Connect(selection.get_output_port(), reference.GetInputPort("next_position"))
+    feedforward = _feedforward_force(builder, config, name, world_reading)
     # the joint loop: the shared wiring; the medium's J^T f + d(t) on the generalised-force port
-    joint = wire_joint_loop(builder, T, name, plant, controller, interaction, None, reference, world_reading, None,
+    joint = wire_joint_loop(builder, T, name, plant, controller, interaction, None, reference, feedforward, None,
                             total)
 
     def log(port):
@@ -180,6 +183,28 @@ def _add_loop(builder, config: ScenarioConfig, robot: RobotModel, name: str, con
         exploration_log=log(policy.GetOutputPort("exploration")),
         parameters_log=log(medium.GetOutputPort("parameters")),
         joint_reference_log=log(reference.GetOutputPort("reference")))
+
+
+def _contact_reference(builder, config: ScenarioConfig, name: str, policy, n_a: int):
+    """The next task reference (n_a learned axes) the IK follows: the learner's, or through
+    ``contact.reference_filter_hz``'s smoother (``systems.reference.ReferenceSmoother``, from rest)."""
+    cutoff = config.contact.reference_filter_hz
+    if cutoff is None:
+        return policy.GetOutputPort("next_reference")
+    smoother = builder.AddNamedSystem(f"reference_smoother_{name}", ReferenceSmoother(cutoff, config.T, np.zeros(n_a)))
+    builder.Connect(policy.GetOutputPort("next_reference"), smoother.GetInputPort("next_position"))
+    return smoother.GetOutputPort("next_position")
+
+
+def _feedforward_force(builder, config: ScenarioConfig, name: str, world_reading):
+    """The world force [N] (3) fed forward to the joint controller: the reading itself, or through
+    ``contact.feedforward_filter_hz``'s low-pass (``systems.force_filter``)."""
+    cutoff = config.contact.feedforward_filter_hz
+    if cutoff is None:
+        return world_reading
+    block = builder.AddNamedSystem(f"feedforward_filter_{name}", force_feedforward_filter(cutoff, config.T, 3))
+    builder.Connect(world_reading, block.get_input_port())
+    return block.get_output_port()
 
 
 def build_robot_contact_diagram(config: ScenarioConfig, robot: RobotModel, design, model,

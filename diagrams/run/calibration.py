@@ -140,13 +140,20 @@ def design_for(config, model, wbar: float, dbar: float, ebar: float = 0.0):
                             wbar=wbar, dbar=dbar, solver=config.dob.solver, K3=K3, ebar=ebar)
 
 
-def measured_bounds(log, model, Wf: np.ndarray | None = None) -> dict:
+def measured_bounds(log, model, Wf: np.ndarray | None = None, start: int = 0) -> dict:
     """max |w|, max |delta| = max |w(k+1) - Wf w(k)| (N m; ``Wf`` None: the identity, the PD run's
-    default disturbance model) and max |e| of the unmatched part (state units) of one loop
-    (``diagrams.results.metrics``: the same equations as the certificate's check)."""
+    default disturbance model) and max |e| of the unmatched part (state units) of one loop, over the
+    transitions from sample ``start`` on (``dob.certify_from_s`` / T; ``diagrams.results.metrics``:
+    the same equations as the certificate's check)."""
     F, w = lumped_disturbance(log, model)
+    F, w = F[start:], w[start:]
     e = unmatched_part(F, model.Gamma)
     return {**disturbance_bounds(w, Wf), "ebar_measured": float(np.max(np.linalg.norm(e, axis=1)))}
+
+
+def claim_start(config) -> int:
+    """The sample of ``dob.certify_from_s`` (the first the certificate may be claimed from)."""
+    return int(np.ceil(config.dob.certify_from_s / config.T - 1e-9))
 
 
 def after_entry_bounds(run: FullResult, model, design) -> dict:
@@ -154,8 +161,9 @@ def after_entry_bounds(run: FullResult, model, design) -> dict:
     ``dbar_measured`` taken from the run's entry sample into the design's ellipsoid on, the samples
     over which the certificate needs them (hypothesis (c), docs/certificate.md); the whole-run maxima
     are kept as ``*_whole_run``. A run that never enters keeps the whole-run maxima."""
-    measured = measured_bounds(run.loops["dob"], model, getattr(design, "Wf", None))
-    record = check_run(run.loops["dob"], run.reference, run.cartesian.t, model, design)
+    start_time = run.config.dob.certify_from_s
+    measured = measured_bounds(run.loops["dob"], model, getattr(design, "Wf", None), claim_start(run.config))
+    record = check_run(run.loops["dob"], run.reference, run.cartesian.t, model, design, start_time)
     measured.update(wbar_measured_whole_run=measured["wbar_measured"], dbar_measured_whole_run=measured["dbar_measured"],
                     entry_sample=record["entry_sample"])
     if record["entry_sample"] is not None and "wbar_after_entry" in record:
@@ -196,7 +204,7 @@ def _initial_bounds(config, target: CalibrationTarget, episode: CalibrationEpiso
         return _Bounds(dob.wbar, dob.dbar, 0.0, "config")
     duration = episode.duration
     pd_run = episode.run(None, ("pd",), "PD")
-    measured = measured_bounds(pd_run.loops["pd"], target.model)
+    measured = measured_bounds(pd_run.loops["pd"], target.model, start=claim_start(config))
     bounds = _Bounds(0.0, 0.0, 0.0, "calibration")
     bounds.inflate(dob, measured, floors=True, unmatched_input=target.unmatched_input)
     bounds.iterations.append({"run": "pd_calibration", "duration_s": duration, **measured,
@@ -364,7 +372,8 @@ def bounds_source(calibration: dict, config) -> str:
 def _conclude(result: FullResult, calibration: dict, config) -> None:
     """Check the hypotheses on the DOB loop of the certified run and record the verdict."""
     metrics = result.metrics
-    record = check_run(result.loops["dob"], result.reference, result.cartesian.t, result.model, result.design)
+    record = check_run(result.loops["dob"], result.reference, result.cartesian.t, result.model, result.design,
+                       config.dob.certify_from_s)
     metrics["certificate"] = record
     metrics["bounds_source"] = bounds_source(calibration, config)
     metrics["initial_state_in_ellipsoid"] = record["initial_state_in_ellipsoid"]

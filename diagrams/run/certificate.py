@@ -10,7 +10,8 @@ that |Cz xi| <= bound on E. On a run, F(k) is measured exactly (the residual of 
 ``diagrams.results.metrics.lumped_disturbance``); its matched part is w = pinv(Gamma) F and the rest,
 e = F - Gamma pinv(Gamma) F, is not in the model. :func:`check_run` records
 
-(a) V(k) along the run and the first sample ``entry`` with V <= 1 (the bound is claimed from there);
+(a) V(k) along the run and the first sample ``entry`` with V <= 1 at or after ``start_time`` (the
+    bound is claimed from there; ``start_time`` is ``dob.certify_from_s``, fixed before the run);
 (b) the unmatched part, max_k |e(k)| over the whole run. It holds when one of these holds:
     - the design includes e as its own bounded input (``design.ebar`` > 0) and max |e| <= ebar;
     - else, with e, the state after one step moves by (e, -K3 e) (the observer sees e through xi),
@@ -40,10 +41,11 @@ def lyapunov_levels(xi: np.ndarray, w_tilde: np.ndarray, design) -> np.ndarray:
     return _quadratic(xi, design.P1) + _quadratic(w_tilde, design.P2)
 
 
-def check_run(log, reference: np.ndarray, t: np.ndarray, model, design) -> dict:
+def check_run(log, reference: np.ndarray, t: np.ndarray, model, design, start_time: float = 0.0) -> dict:
     """The four hypotheses on the DOB loop ``log`` (``diagrams.results.metrics.JointLog``) of a run with
-    joint reference ``reference`` (N, 2n) at times ``t`` [s]; returns the JSON-ready record with
-    ``reasons`` (empty when every hypothesis holds)."""
+    joint reference ``reference`` (N, 2n) at times ``t`` [s], claimed from the first entry at or after
+    ``start_time`` [s]; returns the JSON-ready record with ``reasons`` (empty when every hypothesis
+    holds)."""
     F, w = lumped_disturbance(log, model)                 # transitions k -> k+1, k = 0..K-1
     K = len(w)
     xi = (np.hstack([log.q, log.v]) - reference)[:K]       # xi_e(k)
@@ -60,10 +62,11 @@ def check_run(log, reference: np.ndarray, t: np.ndarray, model, design) -> dict:
     w_norm = np.linalg.norm(w, axis=1)
     d_norm = np.concatenate([np.linalg.norm(delta, axis=1), [0.0]])
     step_slack = 1.0 - np.sqrt(design.lam + design.mu_w * w_norm ** 2 + design.mu_d * d_norm ** 2) - e_level
-    inside = np.flatnonzero(V <= 1.0)
+    inside = np.flatnonzero((V <= 1.0) & (np.asarray(t)[:K] >= start_time - 1e-9))
     entry = int(inside[0]) if len(inside) else None
     reasons: list[str] = []
     record = {"initial_level": float(V[0]), "initial_state_in_ellipsoid": bool(V[0] <= 1.0),
+              "claim_start_s": float(start_time),
               "entry_sample": entry, "entry_time_s": None if entry is None else float(t[entry]),
               "unmatched_F_max": float(np.max(np.linalg.norm(e, axis=1))),
               "unmatched_level_max": float(np.max(e_level)), "unmatched_tolerance": float(tolerance),
@@ -72,7 +75,9 @@ def check_run(log, reference: np.ndarray, t: np.ndarray, model, design) -> dict:
               "wbar_design": float(design.wbar), "dbar_design": float(design.dbar)}
     after = slice(entry if entry is not None else K, K)
     if entry is None:
-        reasons.append(f"(a) the state never enters the ellipsoid (min V = {np.min(V):.4g} > 1)")
+        late = np.asarray(t)[:K] >= start_time - 1e-9
+        low = float(np.min(V[late])) if np.any(late) else float("nan")
+        reasons.append(f"(a) the state never enters the ellipsoid at or after {start_time:g} s (min V = {low:.4g} > 1)")
     else:
         # the statement needs the bounds from the entry sample on (the whole-run maxima are reported too)
         record["wbar_after_entry"] = float(np.max(w_norm[after])) if entry < K else 0.0

@@ -198,7 +198,7 @@ def _covering_design(target: CalibrationTarget, record: dict, config: ScenarioCo
     try:
         design = target.design(wbar, dbar, ebar)
     except (LmiInfeasibleError, CertificateError):
-        return f"(c) no design for this run: the LMI is infeasible at tau_max = {config.dob.tau_max} N m for {bounds}"
+        return f"(c) no design for this run: the LMI is infeasible at the arm's torque limits for {bounds}"
     return (f"(c) the LMI is feasible for {bounds} (bound {design.bound:.4g} rad): a calibration as long as the run "
             f"(dob.calibration_duration) could certify it")
 
