@@ -292,3 +292,27 @@ def test_the_calibration_verdict_is_not_overwritten_by_the_certified_run():
     assert calibration["certified_run_within_design"] is False
     assert result.metrics["certified"] is False
     assert [reason[:3] for reason in result.metrics["certificate_reasons"]] == ["(c)"]
+
+
+def test_a_start_up_before_the_declared_claim_start_is_left_out_of_the_claim():
+    """``dob.certify_from_s``: a burst of delta (0.5 N m, 5x dbar) in the first 50 samples fails (c) when
+    the claim starts at the first entry (t = 0), and is left out when the claim is declared to start at
+    0.6 s: entry is then the first sample at or after 0.6 s with V <= 1, and the bounds after entry are
+    the run's own maxima from there (computed here from the signals the run was built from)."""
+    design = make_design()
+    delta = 0.02 * np.sin(0.05 * np.arange(N_SAMPLES))
+    delta[10:50] += 0.5 * np.sign(np.sin(np.arange(40)))            # the start-up burst
+    log, reference, t, s = synthetic_run(xi0=(0.001, 0.0), delta=delta, w0=0.0)
+    from_zero = check_run(log, reference, t, MODEL, design)
+    assert "(c)" in letters(from_zero) and from_zero["entry_sample"] == 0
+    late = check_run(log, reference, t, MODEL, design, start_time=0.6)
+    V = levels(s, design)
+    entry = int(np.flatnonzero((V <= 1.0) & (t[:s.K] >= 0.6 - 1e-9))[0])
+    assert late["entry_sample"] == entry >= 60 and late["claim_start_s"] == 0.6
+    assert late["dbar_after_entry"] == pytest.approx(np.max(np.abs(s.delta[entry:])), rel=1e-6)
+    assert late["wbar_after_entry"] == pytest.approx(np.max(np.abs(s.w[entry:])), rel=1e-9)
+    assert late["dbar_run"] > 5 * design.dbar                         # the whole-run maximum is still reported
+    assert late["reasons"] == [], late["reasons"]
+    # the calibration measures over the same samples: from the claim start on
+    measured = measured_bounds(log, MODEL, design.Wf, start=60)
+    assert measured["dbar_measured"] == pytest.approx(np.max(np.abs(s.delta[60:])), rel=1e-6)
