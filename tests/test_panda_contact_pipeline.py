@@ -133,6 +133,12 @@ def test_certificate_reexported_and_verdict_with_reasons(run):
     assert any(reason.startswith("(c)") for reason in reasons) is outside
     if not joint["certified"]:
         assert joint["certified_bound"] is None
+    # issue 17: with the robot contact defaults (force fed forward through its low-pass, the reference
+    # smoother, the claim from dob.certify_from_s) the run is certified at these a-priori bounds
+    assert joint["certified"] is True, reasons
+    claim = run["metrics"]["config"]["dob"]["certify_from_s"]
+    assert claim == 1.0 and record["claim_start_s"] == claim and record["entry_time_s"] >= claim
+    assert record["max_error_after_entry"] <= design["bound"] and record["max_level_after_entry"] <= 1.0
 
 
 @pytest.mark.parametrize("config, expected", [
