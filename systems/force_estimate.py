@@ -42,6 +42,15 @@ def force_from_joint_torque(J: np.ndarray, tau_ext: np.ndarray) -> np.ndarray:
     return np.linalg.pinv(np.asarray(J, dtype=float).T) @ np.asarray(tau_ext, dtype=float)
 
 
+def frame_force(kinematics: FrameKinematics, state, tau_ext) -> np.ndarray:
+    """``f = pinv(J(q)^T) tau_ext`` (3,) [N] (world) with J the translational Jacobian (3, n_v) of
+    ``kinematics``' frame at the plant state ``state`` [q; v] and ``tau_ext`` (n_v,) [N m]: the one
+    mapping of a joint torque to a frame force (this module's estimate, and the LCM controller's
+    reading of ``joint_torque_external``, ``systems.panda_lcm.ExternalTorqueForce``)."""
+    _, J = kinematics.evaluate(state)
+    return force_from_joint_torque(J, tau_ext)
+
+
 def low_pass_coefficient(cutoff_hz: float, T: float) -> float:
     """``a = 1 - exp(-2 pi f_c T)`` of the first-order filter ``y += a (x - y)`` sampled at T [s]."""
     return 1.0 - math.exp(-2.0 * math.pi * float(require_positive("cutoff_hz", cutoff_hz)) * float(T))
@@ -120,8 +129,7 @@ class JointTorqueForceEstimate(LeafSystem):
     def instantaneous(self, state, vdot, tau_J) -> np.ndarray:
         """f_hat (3,) [N] at one instant: pinv(J^T) (tau_model(q, v, vdot) - tau_J)."""
         nq = self.kinematics.nq
-        _, J = self.kinematics.evaluate(state)
-        return force_from_joint_torque(J, self.model(state[:nq], state[nq:], vdot) - np.asarray(tau_J, float))
+        return frame_force(self.kinematics, state, self.model(state[:nq], state[nq:], vdot) - np.asarray(tau_J, float))
 
     def DoCalcTimeDerivatives(self, context: Context, derivatives) -> None:
         f = self.instantaneous(self._state.Eval(context), self._acceleration.Eval(context),
@@ -144,8 +152,7 @@ class JointTorqueForceEstimate(LeafSystem):
         reading = self._average.Eval(context)
         if self.noise_std > 0:
             noise, _ = self._sequence.draw(k - 1)             # the draw of the sample being averaged
-            _, J = self.kinematics.evaluate(self._state.Eval(context))
-            reading = reading + force_from_joint_torque(J, self.noise_std * noise)
+            reading = reading + frame_force(self.kinematics, self._state.Eval(context), self.noise_std * noise)
         output.SetFromVector(previous + self.a * (reading - previous))
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
@@ -154,4 +161,4 @@ class JointTorqueForceEstimate(LeafSystem):
 
 
 __all__ = ["JointTorqueForceEstimate", "NominalInverseDynamics", "PANDA_FILTER_CUTOFF_HZ", "force_from_joint_torque",
-           "low_pass_coefficient"]
+           "frame_force", "low_pass_coefficient"]

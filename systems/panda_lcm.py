@@ -8,7 +8,9 @@ Drake's ``PandaCommandReceiver``. The tip force of the paper's virtual environme
 simulation-only channel (``lcmt_force_torque``): on a robot the environment itself applies it.
 
 Blocks: :class:`TorqueCommandEncoder` (torque (n) -> ``lcmt_panda_command``),
-:class:`TipForceEncoder` (fe (3) -> ``lcmt_force_torque``), :class:`TipForceDecoder` (the reverse).
+:class:`TipForceEncoder` (fe (3) -> ``lcmt_force_torque``), :class:`TipForceDecoder` (the reverse),
+:class:`ExternalTorqueForce` (contact mode, controller side: the status's ``joint_torque_external``
+-> the force at the contact frame, pinv(J(q)^T) tau_ext on the nominal model).
 """
 from __future__ import annotations
 
@@ -18,6 +20,9 @@ from pydrake.common.value import AbstractValue
 from pydrake.manipulation import PandaControlMode
 from pydrake.systems.framework import Context, LeafSystem
 
+from systems.contact_learning import AXIS_NAMES
+from systems.contact_medium import FrameKinematics, axis_indices
+from systems.force_estimate import frame_force
 from systems.validation import require_finite
 
 COMMAND_CHANNEL = "PANDA_COMMAND"
@@ -114,3 +119,31 @@ class TipForceDecoder(LeafSystem):
     def _calc(self, context: Context, output) -> None:
         message = self._message.Eval(context)
         output.SetFromVector(np.array([message.fx, message.fy, message.fz], dtype=float))
+
+
+class ExternalTorqueForce(LeafSystem):
+    """The contact force a controller reads from a Panda status (contact mode over LCM).
+
+    ``f = pinv(J(q)^T) tau_ext`` (``systems.force_estimate.frame_force``: the same mapping as
+    ``JointTorqueForceEstimate``), J the translational Jacobian of ``frame_name`` on ``plant`` (the
+    controller's nominal model) at the status's q. Inputs ``state`` [q; v] (2n), ``joint_torque_external``
+    tau_ext (n) [N m] (``PandaStatusReceiver``'s ``torque_external``); outputs ``measured_force`` (3)
+    [N] (world) and ``axis_force`` (n_a) [N] (the learned ``axes``). Direct feedthrough, no state: the
+    averaging, noise and filter are the robot's (the station's), docs/hardware.md.
+    """
+
+    def __init__(self, plant, frame_name: str, axes=AXIS_NAMES):
+        super().__init__()
+        self.kinematics = FrameKinematics(plant, frame_name)
+        self.index = axis_indices(axes)
+        nq, nv = self.kinematics.nq, self.kinematics.nv
+        self._state = self.DeclareVectorInputPort("state", nq + nv)
+        self._torque = self.DeclareVectorInputPort("joint_torque_external", nv)
+        tickets = {self._state.ticket(), self._torque.ticket()}
+        self._force = self.DeclareVectorOutputPort("measured_force", 3, self._calc, prerequisites_of_calc=tickets)
+        self.DeclareVectorOutputPort("axis_force", len(self.index),
+                                     lambda c, o: o.SetFromVector(self._force.Eval(c)[self.index]),
+                                     prerequisites_of_calc=tickets)
+
+    def _calc(self, context: Context, output) -> None:
+        output.SetFromVector(frame_force(self.kinematics, self._state.Eval(context), self._torque.Eval(context)))

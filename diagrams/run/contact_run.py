@@ -116,22 +116,25 @@ class ContactEpisode(FullResult):
 
 
 def contact_target(config: ScenarioConfig, contact: ContactConfig, base: CalibrationTarget | None = None,
-                   robot: RobotModel | None = None) -> CalibrationTarget:
+                   robot: RobotModel | None = None, run=None) -> CalibrationTarget:
     """The calibration target of contact mode: the robot's model and LMI design (``base``, default
     the two-link arm's :func:`diagrams.run.calibration.two_link_target`; a URDF arm: its
     ``diagrams.run.robot_run.robot_target`` and the loaded ``robot``) with episodes of the contact
     diagram. Another episode (``episode.exploration.seed`` moved by ``CALIBRATION_SEED_OFFSET``) moves
     the contact learner's ``exploration_seed`` by the same offset: another exploration sequence,
-    another force history and lumped disturbance. The oracle twin runs only in the certified run."""
+    another force history and lumped disturbance. The oracle twin runs only in the certified run.
+    ``run``: the episode runner, :func:`run_contact_once`'s signature (default it; over LCM
+    ``diagrams.run.lockstep.run_lcm_contact_once``)."""
     base = two_link_target(config) if base is None else base
+    run = run_contact_once if run is None else run
 
     def run_once(episode, design, controllers, include_lqr, quiet, duration=None, label="contact"):
         controller = "pd" if tuple(controllers or ()) == ("pd",) else "dob"
         offset = episode.exploration.seed - config.exploration.seed
         seeded = dataclasses.replace(contact, exploration_seed=contact.exploration_seed + offset)
-        result = run_contact_once(episode, seeded, design, base.model, controller,
-                                  include_oracle=None if include_lqr else False, duration=duration, quiet=quiet,
-                                  label=label, robot=robot)
+        result = run(episode, seeded, design, base.model, controller,
+                     include_oracle=None if include_lqr else False, duration=duration, quiet=quiet, label=label,
+                     robot=robot)
         learned = result.loops["learned"]
         metrics = joint_contact_metrics(result) if controller == "dob" else {}
         return ContactEpisode(config=episode, cartesian=SimpleNamespace(t=result.t), reference=learned.q_reference,

@@ -17,29 +17,37 @@ more station step), with the logs so far (``error.lockstep``).
 Entry points: :func:`run_lcm_once` (one episode, every controller on its own station),
 :func:`lcm_target` (the ``CalibrationTarget`` whose episodes run over LCM; the one runner
 ``diagrams.run.scenario.run_scenario(..., transport="lcm")`` calibrates and certifies with it),
-:func:`transport_metrics`, :func:`write_lcm_stop`.
+:func:`transport_metrics`, :func:`write_lcm_stop`. Contact mode: :func:`run_lcm_contact_once` (the
+learned loop's station with the medium, its controller reading ``joint_torque_external``; the
+``ContactResult`` of the single diagram, without the oracle twin) and :func:`lcm_contact_target`
+(``diagrams.run.contact_run.contact_target`` with these episodes).
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 from pydrake.lcm import DrakeLcm
 from pydrake.systems.analysis import Simulator
 
-from diagrams.build.lcm_controller import LcmControllerHandles, build_lcm_controller
+from diagrams.build.lcm_controller import LcmControllerHandles, build_lcm_contact_controller, build_lcm_controller
 from diagrams.build.station import StationHandles, build_station
 from diagrams.config import ScenarioConfig
 from diagrams.results.metrics import FullResult, JointLog, joint_metrics
 from diagrams.results.transport import StationLog, write_station_csv
 from diagrams.results.writers import write_metrics
+from diagrams.results.contact_metrics import ContactResult
 from diagrams.run.calibration import CalibrationTarget
+from diagrams.run.contact_run import collect_contact, contact_target
 from diagrams.run.monitor import Progress, Run, advance
 from diagrams.build.robot import pd_gains as robot_pd_gains
 from diagrams.run.robot_run import design_robot_controller
 from diagrams.run.simulate import collect_cartesian, configure_integrator, held_rows, run_config
+from systems.contact_learning import ContactConfig
 from systems.nominal_model import NominalModel
 from systems.panda_safety import STOP_REASONS, StaleStatusError
 from systems.robot import RobotModel
@@ -150,11 +158,17 @@ def run_lockstep(config: ScenarioConfig, station: StationHandles, controller: Lc
 
 def lcm_episode(config: ScenarioConfig, robot: RobotModel, design, model: NominalModel, name: str,
                 duration: float, include_lqr: bool, status_stop_at: float | None, quiet: bool, label: str,
-                pd_gains=None) -> Lockstep:
-    """One lock-step episode of joint controller ``name`` on a fresh station and ``memq://`` bus."""
+                pd_gains=None, mode: str = "paper", safety_limits=None) -> Lockstep:
+    """One lock-step episode of joint controller ``name`` on a fresh station and ``memq://`` bus
+    (``mode``: ``"paper"``, or ``"contact"``: the medium on the station, ``include_lqr`` unused;
+    ``safety_limits``: the contact controller's ``CommandSafety`` (effort, rate), default the robot's)."""
     lcm = DrakeLcm("memq://")
-    station = build_station(config, robot, lcm)
-    controller = build_lcm_controller(config, robot, design, model, name, lcm, pd_gains, include_lqr)
+    station = build_station(config, robot, lcm, mode=mode)
+    if mode == "contact":
+        controller = build_lcm_contact_controller(config, robot, design, model, name, lcm, pd_gains,
+                                                  safety_limits=safety_limits)
+    else:
+        controller = build_lcm_controller(config, robot, design, model, name, lcm, pd_gains, include_lqr)
     return run_lockstep(config, station, controller, duration, status_stop_at,
                         Progress(duration, f"{label} [{name}, lcm]", quiet))
 
@@ -249,6 +263,90 @@ def lcm_target(config: ScenarioConfig, robot: RobotModel, model: NominalModel,
         return design_robot_controller(config, robot, model, wbar, dbar)
 
     return CalibrationTarget(model, run_once, design, unmatched_input=False)
+
+
+class BoundLog:
+    """A logger of one diagram read with any context: ``FindLog`` returns its log in its own root
+    ``context`` (so ``collect_contact`` reads the station's and the controller's loggers as one diagram's)."""
+
+    def __init__(self, sink, context):
+        self.sink, self.context = sink, context
+
+    def FindLog(self, _context):   # noqa: N802 (Drake's name)
+        return self.sink.FindLog(self.context)
+
+    def get_input_port(self):
+        return self.sink.get_input_port()
+
+
+def contact_handles(step: Lockstep) -> SimpleNamespace:
+    """The learned loop of a contact episode in the shape of ``diagrams.build.robot_contact``'s handles:
+    the true x, the true averaged force, (Ce, Ke) and q, v from the station; xr, K, e, fm, q_bar_r,
+    sigma and the joint controller's outputs from the controller."""
+    s, c = step.station, step.controller
+    on_station, on_controller = (lambda sink: BoundLog(sink, step.station_context)), (
+        lambda sink: BoundLog(sink, step.controller_context))
+    joint = SimpleNamespace(state_log=on_station(s.state_log), torque_log=on_controller(c.torque_log),
+                            disturbance_estimate_log=on_controller(c.disturbance_estimate_log),
+                            saturation_log=on_controller(c.saturation_log),
+                            interaction_log=on_controller(c.interaction_log))
+    policy = c.contact
+    loop = SimpleNamespace(
+        penetration_log=on_station(s.contact.penetration_log), average_force_log=on_station(s.contact.average_force_log),
+        parameters_log=on_station(s.contact.parameters_log), measured_force_log=on_controller(policy.measured_force_log),
+        next_reference_log=on_controller(policy.next_reference_log), gain_log=on_controller(policy.gain_log),
+        exploration_log=on_controller(policy.exploration_log), joint=joint,
+        joint_reference_log=on_controller(policy.joint_reference_log))
+    return SimpleNamespace(axes=policy.axes, sigma_log=on_controller(policy.sigma_log), loops={"learned": loop})
+
+
+def run_lcm_contact_once(config: ScenarioConfig, contact: ContactConfig, design, model: NominalModel,
+                         controller: str = "dob", include_oracle: bool | None = None, duration: float | None = None,
+                         quiet: bool = True, label: str = "contact", robot: RobotModel | None = None,
+                         status_stop_at: float | None = None, episodes: LcmEpisodes | None = None,
+                         safety_limits=None) -> ContactResult:
+    """One contact episode over LCM (``diagrams.run.contact_run.run_contact_once``'s signature): the
+    learned loop's station (true plant, medium, estimate) and controller (``controller``: ``"dob"`` or
+    ``"pd"``) in lock-step, read by ``collect_contact``. ``include_oracle`` is ignored: the oracle twin
+    needs a robot of its own (its metrics are ``None``). ``safety_limits``: ``CommandSafety``'s (effort
+    (n) [N m], rate [N m/s]), default the robot's (tests lift them to compare with the single diagram,
+    which has none)."""
+    if controller not in ("dob", "pd"):
+        raise ValueError(f"controller must be 'dob' or 'pd', got {controller!r}")
+    if robot is None:
+        raise ValueError("robot: contact mode over LCM needs the loaded URDF arm")
+    duration = config.duration if duration is None else float(duration)
+    scenario = config if contact == config.contact else dataclasses.replace(config, contact=contact)
+    gains = robot_pd_gains(robot, model) if controller == "pd" else None
+    steps = {}
+    try:
+        steps[controller] = lcm_episode(scenario, robot, design, model, controller, duration, False, status_stop_at,
+                                        quiet, label, gains, mode="contact", safety_limits=safety_limits)
+    except StaleStatusError as error:
+        steps[controller] = error.lockstep
+        raise
+    finally:
+        if episodes is not None and steps:
+            episodes.last = episodes.runs[label] = steps
+    step = steps[controller]
+    n = int(round(duration / config.T))
+    return collect_contact(config, contact, contact_handles(step), step.controller_context, n, design, model,
+                           step.wall_s)
+
+
+def lcm_contact_target(config: ScenarioConfig, robot: RobotModel, model: NominalModel,
+                       episodes: LcmEpisodes | None = None) -> CalibrationTarget:
+    """Contact mode's ``CalibrationTarget`` over LCM: ``contact_target`` (the calibration episode's
+    seeds, PD / DOB runs, ``ContactEpisode``) of :func:`lcm_target`'s designs with episodes of
+    :func:`run_lcm_contact_once`; ``faults.status_stop_at`` on the certified episode only."""
+    def run(episode, contact, design, model_, controller, include_oracle=None, duration=None, quiet=True,
+            label="contact", robot=robot):
+        certified = episode.exploration.seed == config.exploration.seed
+        return run_lcm_contact_once(episode, contact, design, model_, controller, include_oracle, duration, quiet,
+                                    label, robot, config.faults.status_stop_at if certified else None, episodes)
+
+    return contact_target(config, config.contact, base=lcm_target(config, robot, model, episodes), robot=robot,
+                          run=run)
 
 
 def stop_metrics(error: StaleStatusError) -> dict:

@@ -11,6 +11,7 @@ robot      paper                                     contact
 ========== ========================================= ==========================================
 two_link   :func:`_two_link_paper` (recorded/replayed) :func:`_two_link_contact` (live)
 urdf       :func:`_urdf_paper` (live)                  :func:`_urdf_contact` (live)
+urdf, lcm  :func:`_urdf_paper_lcm` (:data:`LCM_SIDES`)   :func:`_urdf_contact_lcm` (:data:`LCM_SIDES`)
 ========== ========================================= ==========================================
 
 Then one path for all: the paper preset (``dob.preset = "paper"``: printed gains, nothing certified)
@@ -37,7 +38,8 @@ from diagrams.results.metrics import FullResult
 from diagrams.results.scenario_result import ScenarioResult
 from diagrams.run.calibration import (CalibrationTarget, check_calibration_duration, run_calibrated, run_full,
                                       two_link_target)
-from diagrams.run.lockstep import LcmEpisodes, lcm_target, transport_metrics
+from diagrams.build.station import check_contact_force_source
+from diagrams.run.lockstep import LcmEpisodes, lcm_contact_target, lcm_target, transport_metrics
 from diagrams.run.contact_run import (calibration_config, conclude_contact, contact_target, paper_preset_contact)
 from diagrams.run.replay import ParallelRecording
 from diagrams.run.robot_run import robot_target
@@ -102,6 +104,14 @@ def _urdf_paper_lcm(config: ScenarioConfig, robot: RobotModel, episodes: LcmEpis
     return dataclasses.replace(side, target=lcm_target(config, robot, side.target.model, episodes))
 
 
+def _urdf_contact_lcm(config: ScenarioConfig, robot: RobotModel, episodes: LcmEpisodes) -> ScenarioSide:
+    """Contact mode on a URDF arm with every episode over LCM (the medium on the station, the force
+    from ``joint_torque_external``; ``diagrams.run.lockstep.lcm_contact_target``)."""
+    side = _urdf_contact(config, robot)
+    return dataclasses.replace(side, target=lcm_contact_target(side.calibration_config, robot, side.target.model,
+                                                               episodes))
+
+
 def _contact_joint(result) -> FullResult:
     """The learned contact loop's joint side as a :class:`FullResult` (its controller under ``"dob"``)."""
     learned = result.loops["learned"]
@@ -153,6 +163,10 @@ SIDES: dict[tuple[str, str], Callable] = {
     ("urdf", "paper"): _urdf_paper, ("urdf", "contact"): _urdf_contact}
 
 
+#: mode -> the side of a URDF arm over LCM (``transport = "lcm"``)
+LCM_SIDES: dict[str, Callable] = {"paper": _urdf_paper_lcm, "contact": _urdf_contact_lcm}
+
+
 def scenario_side(config: ScenarioConfig, mode: str, robot: RobotModel | None) -> ScenarioSide:
     """The :class:`ScenarioSide` of ``config``'s robot in ``mode`` (``robot``: the loaded URDF arm)."""
     check_mode(mode)
@@ -175,9 +189,11 @@ def check_scenario(config: ScenarioConfig, mode: str = "paper", part: str = "all
     check_mode(mode)
     if transport not in TRANSPORTS:
         raise ValueError(f"transport must be one of {TRANSPORTS}, got {transport!r}")
-    if transport == "lcm" and (robot_kind(config) != "urdf" or mode != "paper"):
-        raise ValueError(f"transport: 'lcm' (the controller as an LCM client of a Panda) runs an n-joint URDF arm "
-                         f"in mode 'paper', got robot {config.robot.preset!r}, mode {mode!r}")
+    if transport == "lcm" and robot_kind(config) != "urdf":
+        raise ValueError(f"transport: 'lcm' (the controller as an LCM client of a Panda) runs an n-joint URDF arm, "
+                         f"got robot {config.robot.preset!r}")
+    if transport == "lcm" and mode == "contact":
+        check_contact_force_source(config)
     if part not in PARTS:
         raise ValueError(f"part must be one of {PARTS}, got {part!r}")
     if part == "cartesian" and (mode != "paper" or robot_kind(config) != "two_link"):
@@ -222,7 +238,7 @@ def run_scenario(config: ScenarioConfig, mode: str = "paper", part: str = "all",
         return ScenarioResult(config, mode, name, cartesian, timing={"cartesian_wall_s": cartesian.wall_s})
     robot = load_robot(config.robot) if robot_kind(config) == "urdf" else None
     episodes = LcmEpisodes()
-    side = scenario_side(config, mode, robot) if transport == "diagram" else _urdf_paper_lcm(config, robot, episodes)
+    side = scenario_side(config, mode, robot) if transport == "diagram" else LCM_SIDES[mode](config, robot, episodes)
     episode = _certified_episode(side, config, quiet, parallel, f"{name} {mode}")
     cartesian, joint = side.result(episode)
     result = ScenarioResult(config, mode, name, cartesian, joint, robot, timing={side.timing: joint.wall_s})
