@@ -1,0 +1,208 @@
+"""Contact mode over LCM (docs/hardware.md "Contact mode over LCM"): the station's published
+``joint_torque_external``, the controller's reading of it, and the lock-step against the single diagram.
+
+References: closed forms and numpy on a fixed state (Kelvin-Voigt force of eq. 69's damping, d(t),
+finite-difference Jacobians, the true and nominal models' dynamics terms); the single robot contact
+diagram (``run_contact_once``: the same blocks with the true plant in the loop, no messages, no
+``CommandSafety``) for the lock-step. ``memq://`` only.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from drake import lcmt_panda_status
+from pydrake.lcm import DrakeLcm
+from pydrake.multibody.tree import JointIndex
+
+from diagrams.build.robot_contact import robot_contact_scenario
+from diagrams.build.station import build_station
+from diagrams.config import config_from_dict
+from diagrams.run.contact_run import run_contact_once
+from diagrams.run.lockstep import LcmEpisodes, run_lcm_contact_once, transport_metrics
+from diagrams.run.robot_run import design_robot_controller
+from diagrams.run.scenario import check_scenario
+from systems.nominal_model import nominal_model_from_robot
+from systems.panda_lcm import STATUS_CHANNEL, ExternalTorqueForce
+from systems.robot import load_robot
+from tests.test_robot import needs_panda
+
+# a fixed design: the Panda cascade's calibrated bounds (docs/robots.md), as tests/test_robot_contact_diagram.py
+WBAR, DBAR = 8.53, 0.395
+FRAME = "panda_hand_tcp"
+# the CommandSafety limits lifted far above any torque of these runs (the single diagram has none)
+LIFTED = (np.full(7, 1e12), 1e12)
+
+
+@pytest.fixture(scope="module")
+def panda():
+    config = robot_contact_scenario("panda", duration=2.0, seed=0)
+    robot = load_robot(config.robot)
+    model = nominal_model_from_robot(robot, config.T)
+    return config, robot, model, design_robot_controller(config, robot, model, WBAR, DBAR)
+
+
+def _position(plant, context, q) -> np.ndarray:
+    plant.SetPositions(context, q)
+    return np.asarray(plant.GetFrameByName(FRAME).CalcPoseInWorld(context).translation(), dtype=float)
+
+
+def _fd_jacobian(plant, q, h: float = 1e-6) -> np.ndarray:
+    """(3, n) central differences of the frame origin's world position (truncation ~h^2, round-off ~1e-10)."""
+    context = plant.CreateDefaultContext()
+    columns = [(_position(plant, context, q + h * e) - _position(plant, context, q - h * e)) / (2 * h)
+               for e in np.eye(len(q))]
+    return np.array(columns).T
+
+
+def _dynamics_terms(plant, q, v, vdot) -> np.ndarray:
+    """M(q) vdot + c(q, v) - tau_g(q) + B v of ``plant`` (B from its joints' damping)."""
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, q)
+    plant.SetVelocities(context, v)
+    damping = np.zeros(plant.num_velocities())
+    for index in range(plant.num_joints()):
+        joint = plant.get_joint(JointIndex(index))
+        if joint.num_velocities() > 0:
+            damping[joint.velocity_start():joint.velocity_start() + joint.num_velocities()] = \
+                joint.GetDampingVector(context)
+    return (plant.CalcMassMatrix(context) @ vdot + plant.CalcBiasTerm(context)
+            - plant.CalcGravityGeneralizedForces(context) + damping * v)
+
+
+def _published_status(station, context, lcm) -> lcmt_panda_status:
+    received = []
+    subscription = lcm.Subscribe(STATUS_CHANNEL, lambda data: received.append(lcmt_panda_status.decode(data)))
+    station.publish_status(context)
+    lcm.HandleSubscriptions(0)
+    del subscription
+    assert len(received) == 1
+    return received[0]
+
+
+@needs_panda
+def test_station_publishes_the_robots_estimate_of_the_external_torque(panda):
+    """On a fixed state (q off q0, moving, sample k = 3, no command: the driver's gravity + damping):
+
+    1. the estimate's integrand f_hat = pinv(J^T)(J_true^T f + d(t) + the model error's share), with
+       f = -(Ce(k) xdot + Ke x) (eq. 69), d(t) = offset + amplitude sin(2 pi 0.2 t) and the share
+       (M_hat - M) vdot + (c_hat - c) - (g_hat - g) + (B_hat - B) v of the true and nominal models;
+    2. the status on the wire carries J_hat(q)^T y, y = y_prev + a (average - y_prev) (a = 1 -
+       exp(-2 pi 100 T)), J_hat by finite differences of the nominal model's FK;
+    3. the controller's ``ExternalTorqueForce`` recovers y from it.
+    Tolerance 1e-7 (N m and N): round-off of the Jacobians by central differences (~1e-9) and of
+    M vdot after the plant's forward dynamics (~1e-10 on torques of ~50 N m)."""
+    config, robot, _, _ = panda
+    config = config_from_dict(type(config), {"faults": {"joint_torque_noise_std": 0.0}}, base=config)
+    lcm = DrakeLcm("memq://")
+    station = build_station(config, robot, lcm, mode="contact")
+    T, k = config.T, 3
+    q = robot.q0 + np.array([0.02, -0.03, 0.01, 0.04, -0.02, 0.03, 0.01])
+    v = np.array([0.05, -0.04, 0.03, 0.06, -0.02, 0.04, -0.01])
+    context = station.diagram.CreateDefaultContext()
+    context.SetTime(k * T)
+    plant_context = station.plant.GetMyMutableContextFromRoot(context)
+    station.plant.SetPositions(plant_context, q)
+    station.plant.SetVelocities(plant_context, v)
+    estimate = station.contact.estimate
+    estimate_context = estimate.GetMyMutableContextFromRoot(context)
+    average, y_prev = np.array([1.5, -2.0, 3.0]), np.array([0.5, 0.25, -1.0])
+    estimate_context.SetContinuousState(T * average)                 # the integral over [(k-1)T, kT]
+    estimate_context.SetDiscreteState(np.concatenate([np.zeros(3), y_prev]))
+
+    # 1. the integrand against the closed forms
+    environment = config.environment
+    Ce = environment.Ce_offset + environment.Ce_amplitude * math.sin(environment.Ce_rate * k)
+    nominal_context = robot.nominal_plant.CreateDefaultContext()
+    p_rest = _position(robot.nominal_plant, nominal_context, robot.q0)
+    true_context = robot.true_plant.CreateDefaultContext()
+    J_true = _fd_jacobian(robot.true_plant, q)
+    x = _position(robot.true_plant, true_context, q) - p_rest
+    f = -(Ce * (J_true @ v) + environment.Ke * x)
+    d = (np.broadcast_to(robot.config.disturbance_offset, 7)
+         + np.broadcast_to(robot.config.disturbance_amplitude, 7) * math.sin(2 * math.pi * 0.2 * k * T))
+    vdot = station.plant.get_generalized_acceleration_output_port().Eval(plant_context)
+    share = _dynamics_terms(robot.nominal_plant, q, v, vdot) - _dynamics_terms(robot.true_plant, q, v, vdot)
+    tau_ext = J_true.T @ f + d + share
+    J_hat = _fd_jacobian(robot.nominal_plant, q)
+    integrand = estimate.EvalTimeDerivatives(estimate_context).CopyToVector()
+    assert np.linalg.norm(share) > 0.1 and np.linalg.norm(f) > 1.0   # the model error and the medium both act
+    np.testing.assert_allclose(integrand, np.linalg.pinv(J_hat.T) @ tau_ext, rtol=0, atol=1e-7)
+
+    # 2. the published joint torque
+    a = 1.0 - math.exp(-2.0 * math.pi * 100.0 * T)
+    y = y_prev + a * (average - y_prev)
+    status = _published_status(station, context, lcm)
+    np.testing.assert_allclose(status.joint_position, q, rtol=0, atol=0)
+    np.testing.assert_allclose(status.joint_torque_external, J_hat.T @ y, rtol=0, atol=1e-7)
+
+    # 3. the controller's reading
+    reader = ExternalTorqueForce(robot.nominal_plant, FRAME)
+    reader_context = reader.CreateDefaultContext()
+    reader.GetInputPort("state").FixValue(reader_context, np.concatenate([status.joint_position,
+                                                                          status.joint_velocity]))
+    reader.GetInputPort("joint_torque_external").FixValue(reader_context, np.array(status.joint_torque_external))
+    np.testing.assert_allclose(reader.GetOutputPort("measured_force").Eval(reader_context), y, rtol=0, atol=1e-7)
+
+
+@needs_panda
+def test_contact_lockstep_is_the_single_diagram_with_the_limits_lifted(panda):
+    """2 s, seed 0, the learned loop (the single diagram without its oracle twin: the same continuous
+    states, so both integrators take the same steps). The transport adds no delay and the status
+    carries J_hat^T f_hat, so the only differences are round-off (pinv(J^T) J^T: ~1e-15 x cond(J)
+    relative) carried through the closed loop: bounds 1e-9 (m, rad, N, and dimensionless K) against
+    signals of 1e-2 m, 0.1 rad, 1-40 N; measured 4e-15 m, 7e-15 rad, 3e-11 N. A one-sample
+    delay of the force moves fm by > 1 N."""
+    config, robot, model, design = panda
+    reference = run_contact_once(config, config.contact, design, model, "dob", include_oracle=False, robot=robot)
+    episodes = LcmEpisodes()
+    result = run_lcm_contact_once(config, config.contact, design, model, "dob", robot=robot, episodes=episodes,
+                                  safety_limits=LIFTED)
+    single, lcm = reference.loops["learned"], result.loops["learned"]
+    assert lcm.x.shape == single.x.shape == (200, 3)
+    assert np.max(np.abs(single.x)) > 5e-3 and np.max(np.abs(single.fe_measured)) > 1.0   # it moves, it pushes
+    for name in ("x", "xr", "fe", "fe_measured", "gain", "exploration"):
+        np.testing.assert_allclose(getattr(lcm, name), getattr(single, name), rtol=0, atol=1e-9, err_msg=name)
+    np.testing.assert_allclose(lcm.joint.q, single.joint.q, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(result.oracle_gain, reference.oracle_gain, rtol=0, atol=0)
+    transport = transport_metrics(episodes.last)
+    assert transport["status_messages"] == transport["command_messages"] == 201     # >= duration / T, k = 0..200
+    assert transport["commands_dropped"] == 0 and transport["max_status_age_s"] == 0.0
+
+
+@needs_panda
+def test_contact_lockstep_with_the_panda_limits_differs_by_the_safety_rule_only(panda):
+    """With the robot's limits (franka_ros's 10 N m per 10 ms sample, the URDF's effort) the contact
+    transient's first torques are rate-limited (docs/hardware.md: the DOB asks for ~50 N m per sample):
+    every command the station received is exactly the controller's torque through the rule
+    clip(clip(tau(k), c(k-1) - 10, c(k-1) + 10), -effort, effort), c(-1) = G_hat(q0); and it clips."""
+    config, robot, model, design = panda
+    episodes = LcmEpisodes()
+    result = run_lcm_contact_once(config, config.contact, design, model, "dob", duration=0.2, robot=robot,
+                                  episodes=episodes)
+    tau = result.loops["learned"].joint.torque                       # row k: computed at kT
+    received = episodes.last["dob"].station_log().tau_received[1:len(tau) + 1]   # row k + 1: the command of k
+    step, effort = 1000.0 * config.T, robot.tau_limits
+    previous = model.gravity_torque(robot.q0)
+    clipped = 0
+    for k in range(len(tau)):
+        expected = np.clip(np.clip(tau[k], previous - step, previous + step), -effort, effort)
+        np.testing.assert_allclose(received[k], expected, rtol=0, atol=1e-12, err_msg=f"sample {k}")
+        clipped += int(np.any(np.abs(expected - tau[k]) > 1e-9))
+        previous = received[k]
+    assert clipped >= 3
+
+
+@needs_panda
+def test_check_scenario_accepts_lcm_contact_on_the_panda_and_refuses_the_sensor(panda):
+    config = panda[0]
+    check_scenario(config, "contact", "all", "lcm")
+    sensor = config_from_dict(type(config), {"contact": {"force_source": "sensor"}}, base=config)
+    with pytest.raises(ValueError, match=r"^contact\.force_source: over LCM"):
+        check_scenario(sensor, "contact", "all", "lcm")
+    check_scenario(sensor, "contact", "all", "diagram")
+    two_link = robot_contact_scenario("panda", duration=2.0)
+    two_link = config_from_dict(type(config), {"robot": {"preset": "two_link"}}, base=two_link)
+    with pytest.raises(ValueError, match=r"^transport: 'lcm'"):
+        check_scenario(two_link, "contact", "all", "lcm")
