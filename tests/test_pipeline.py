@@ -198,8 +198,9 @@ def test_the_runner_refuses_what_has_no_side_before_simulating():
 
     panda = ScenarioConfig(robot=RobotConfig(preset="panda"))
     check_scenario(panda, "contact")     # issue 17: a URDF arm in contact mode has its side now
+    check_scenario(panda, "contact", transport="lcm")     # issue 18: and over LCM
     with pytest.raises(ValueError, match=r"^transport: 'lcm'"):
-        check_scenario(panda, "contact", transport="lcm")
+        check_scenario(ScenarioConfig(), "contact", transport="lcm")   # the two-link arm has no Panda boundary
     with pytest.raises(ValueError, match=r"^part: 'cartesian'"):
         check_scenario(ScenarioConfig(), "contact", "cartesian")
     with pytest.raises(ValueError, match=r"^mode must be one of \('paper', 'contact'\), got 'touch'"):
