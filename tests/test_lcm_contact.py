@@ -157,8 +157,8 @@ def test_contact_lockstep_is_the_single_diagram_with_the_limits_lifted(panda):
     config, robot, model, design = panda
     reference = run_contact_once(config, config.contact, design, model, "dob", include_oracle=False, robot=robot)
     episodes = LcmEpisodes()
-    result = run_lcm_contact_once(config, config.contact, design, model, "dob", robot=robot, episodes=episodes,
-                                  safety_limits=LIFTED)
+    result = run_lcm_contact_once(config, config.contact, design, model, "dob", include_oracle=False, robot=robot,
+                                  episodes=episodes, safety_limits=LIFTED)
     single, lcm = reference.loops["learned"], result.loops["learned"]
     assert lcm.x.shape == single.x.shape == (200, 3)
     assert np.max(np.abs(single.x)) > 5e-3 and np.max(np.abs(single.fe_measured)) > 1.0   # it moves, it pushes
@@ -172,6 +172,32 @@ def test_contact_lockstep_is_the_single_diagram_with_the_limits_lifted(panda):
 
 
 @needs_panda
+def test_the_oracle_twin_over_lcm_is_the_single_diagrams_twin(panda):
+    """The twin on a station of its own, its controller replaying the learned episode's e(k), against the
+    single diagram's twin (2 s, limits lifted). The single diagram integrates both plants with one
+    error-controlled RK3 (``integrator_accuracy`` 1e-6), the lock-step each alone: their steps differ, so
+    the bounds are the integrator's: 1e-6 x the states (q, v of order 1 -> 1e-6 rad; x, xr 1e-6 m) and
+    fe = Ke dx + Ce dxdot -> 1e-3 N (Ke = 500 N/m x 1e-6 m + Ce <= 18 N s/m x 1e-6 m/s; fm is the same force
+    through the estimate); measured 9e-10 m, 5e-9 rad, 8e-6 N. The replayed exploration equals the learner's
+    to the same level; a one-sample shift of it moves xr by more than 1e-6 m."""
+    config, robot, model, design = panda
+    reference = run_contact_once(config, config.contact, design, model, "dob", include_oracle=True, robot=robot)
+    episodes = LcmEpisodes()
+    result = run_lcm_contact_once(config, config.contact, design, model, "dob", include_oracle=True, robot=robot,
+                                  episodes=episodes, safety_limits=LIFTED)
+    single, lcm = reference.loops["oracle"], result.loops["oracle"]
+    assert np.max(np.abs(single.x)) > 5e-3 and np.max(np.abs(single.exploration)) > 1e-3
+    for name, bound in (("x", 1e-6), ("xr", 1e-6), ("exploration", 1e-6), ("fe", 1e-3), ("fe_measured", 1e-3)):
+        np.testing.assert_allclose(getattr(lcm, name), getattr(single, name), rtol=0, atol=bound, err_msg=name)
+    np.testing.assert_allclose(lcm.gain, single.gain, rtol=0, atol=1e-9)   # the oracle of (Ce(k), Ke): exact
+    np.testing.assert_allclose(lcm.joint.q, single.joint.q, rtol=0, atol=1e-6)
+    transport = transport_metrics(episodes.last)
+    assert set(transport["per_controller"]) == {"dob", "oracle"}
+    assert transport["per_controller"]["oracle"]["status_messages"] == 201
+    assert transport["per_controller"]["oracle"]["commands_dropped"] == 0
+
+
+@needs_panda
 def test_contact_lockstep_with_the_panda_limits_differs_by_the_safety_rule_only(panda):
     """With the robot's limits (franka_ros's 10 N m per 10 ms sample, the URDF's effort) the contact
     transient's first torques are rate-limited (docs/hardware.md: the DOB asks for ~50 N m per sample):
@@ -179,8 +205,8 @@ def test_contact_lockstep_with_the_panda_limits_differs_by_the_safety_rule_only(
     clip(clip(tau(k), c(k-1) - 10, c(k-1) + 10), -effort, effort), c(-1) = G_hat(q0); and it clips."""
     config, robot, model, design = panda
     episodes = LcmEpisodes()
-    result = run_lcm_contact_once(config, config.contact, design, model, "dob", duration=0.2, robot=robot,
-                                  episodes=episodes)
+    result = run_lcm_contact_once(config, config.contact, design, model, "dob", include_oracle=False, duration=0.2,
+                                  robot=robot, episodes=episodes)
     tau = result.loops["learned"].joint.torque                       # row k: computed at kT
     received = episodes.last["dob"].station_log().tau_received[1:len(tau) + 1]   # row k + 1: the command of k
     step, effort = 1000.0 * config.T, robot.tau_limits

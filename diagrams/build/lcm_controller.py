@@ -26,7 +26,8 @@ from drake import lcmt_panda_status
 from pydrake.manipulation import PandaStatusReceiver
 from pydrake.systems.framework import DiagramBuilder, TriggerType
 from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubscriberSystem
-from pydrake.systems.primitives import LogVectorOutput, MatrixGain, Multiplexer, ZeroOrderHold
+from pydrake.systems.primitives import LogVectorOutput, MatrixGain, Multiplexer, TrajectorySource, ZeroOrderHold
+from pydrake.trajectories import PiecewisePolynomial
 
 from diagrams.build.full import FullHandles
 from diagrams.build.robot import add_measured_force, add_robot_cartesian_side
@@ -40,7 +41,7 @@ from systems.nominal_model import NominalModel
 from systems.panda_lcm import (COMMAND_CHANNEL, STATUS_CHANNEL, TIP_FORCE_CHANNEL, ExternalTorqueForce, ForceTorque,
                                PandaCommand, PandaStatus, TipForceEncoder, TorqueCommandEncoder)
 from systems.panda_safety import TORQUE_RATE_LIMIT_NM_S, CommandSafety
-from systems.position_learner import PositionLearner
+from systems.position_learner import OraclePositionPolicy, PositionLearner
 from systems.robot import RobotModel
 from systems.task_space import DifferentialIkReference, PlantInteractionTorque
 
@@ -63,6 +64,16 @@ class LcmControllerHandles:
     interaction_log: object
     command_log: object
     contact: "ControllerContact | None" = None
+    lcm: object = None
+
+    def take_status(self, root_context) -> None:
+        """Move a status waiting on the bus into the status subscribers' state now (before the
+        simulator's initialisation, so that the loggers' t = 0 row sees the first status, not the empty
+        default message; afterwards the subscribers take messages at the next event time)."""
+        self.lcm.HandleSubscriptions(0)
+        for name in ("status_subscriber", "status_subscriber_py"):
+            subscriber = self.diagram.GetSubsystemByName(name)
+            subscriber.ExecuteForcedEvents(subscriber.GetMyMutableContextFromRoot(root_context))
 
     def publish(self, root_context) -> None:
         """Publish the command (and the tip force) of the current sample now."""
@@ -160,7 +171,7 @@ def build_lcm_controller(config: ScenarioConfig, robot: RobotModel, design, mode
     publishers = (command, _add_tip_force_publisher(builder, lcm, config, handles.learned, clock_offset_s))
     diagram = builder.Build()
     diagram.set_name(f"lcm_controller_{name}")
-    return LcmControllerHandles(diagram, handles, controller, safety, publishers, *logs)
+    return LcmControllerHandles(diagram, handles, controller, safety, publishers, *logs, lcm=lcm)
 
 
 @dataclass
@@ -171,7 +182,7 @@ class ControllerContact:
     axes: tuple
     frame: str
     p_rest: np.ndarray
-    policy: PositionLearner
+    policy: PositionLearner | OraclePositionPolicy
     force: ExternalTorqueForce
     sigma_log: object
     reference_log: object
@@ -182,11 +193,38 @@ class ControllerContact:
     joint_reference_log: object
 
 
-def _add_contact_policy(builder: DiagramBuilder, config: ScenarioConfig, robot: RobotModel, state, external):
-    """Exosystem, x(k) by nominal FK, fm = pinv(J^T) tau_ext, the ``PositionLearner``, the selection of
-    the learned axes and the IK: the controller half of ``diagrams.build.robot_contact``'s learned loop.
-    Returns (``ControllerContact``, IK block, fm world port (3))."""
+def _exploration_source(builder: DiagramBuilder, exploration):
+    """A ``TrajectorySource`` playing ``exploration`` = (sample times (N,) [s], e(k) (N, n_a)): a zero-order
+    hold whose value at every t_k (the last included) is e(k)."""
+    t, values = (np.asarray(a, dtype=float) for a in exploration)
+    breaks = np.append(t, t[-1] + (t[-1] - t[-2] if len(t) > 1 else 1.0))
+    source = builder.AddNamedSystem("learned_exploration", TrajectorySource(
+        PiecewisePolynomial.ZeroOrderHold(breaks, np.vstack([values, values[-1:]]).T)))
+    return source.get_output_port()
+
+
+def _add_policy(builder: DiagramBuilder, config: ScenarioConfig, n_axes: int, exo_config, measurement, force,
+                exploration):
+    """The learned loop's ``PositionLearner`` (fm from the status), or with ``exploration`` the oracle
+    twin's ``OraclePositionPolicy`` ((Ce, Ke) of the medium's profile, the learner's e(k) replayed)."""
     contact, learner, T = config.contact, config.learner, config.T
+    kind, name = (PositionLearner, "policy_learned") if exploration is None else (OraclePositionPolicy, "policy_oracle")
+    policy = builder.AddNamedSystem(name, kind(exo_config, contact, T, learner.gamma, learner.S, learner.R,
+                                               np.zeros(n_axes)))
+    if exploration is None:
+        builder.Connect(force.GetOutputPort("axis_force"), policy.GetInputPort("measured_force"))
+    else:
+        builder.Connect(measurement.GetOutputPort("parameters"), policy.GetInputPort("parameters"))
+        builder.Connect(_exploration_source(builder, exploration), policy.GetInputPort("exploration"))
+    return policy
+
+
+def _add_contact_policy(builder: DiagramBuilder, config: ScenarioConfig, robot: RobotModel, state, external,
+                        exploration=None):
+    """Exosystem, x(k) by nominal FK, fm = pinv(J^T) tau_ext, the policy (:func:`_add_policy`), the
+    selection of the learned axes and the IK: the controller half of ``diagrams.build.robot_contact``'s
+    learned loop (or of its oracle twin). Returns (``ControllerContact``, IK block, fm world port (3))."""
+    contact, T = config.contact, config.T
     frame = contact.frame or robot.end_effector_frame
     axes, index = contact.axes, axis_indices(contact.axes)
     p_rest = contact_rest_point(robot, frame)
@@ -195,8 +233,7 @@ def _add_contact_policy(builder: DiagramBuilder, config: ScenarioConfig, robot: 
     measurement = builder.AddNamedSystem("tip_measurement", ContactMedium(
         robot.nominal_plant, frame, p_rest, config.environment.profile(), T, axes))
     force = builder.AddNamedSystem("external_force", ExternalTorqueForce(robot.nominal_plant, frame, axes))
-    policy = builder.AddNamedSystem("policy_learned", PositionLearner(exo_config, contact, T, learner.gamma, learner.S,
-                                                                       learner.R, np.zeros(len(axes))))
+    policy = _add_policy(builder, config, len(axes), exo_config, measurement, force, exploration)
     selection = builder.AddNamedSystem("reference_world", MatrixGain(np.eye(3)[:, index]))
     reference = builder.AddNamedSystem("joint_reference", DifferentialIkReference(
         robot.nominal_plant, frame, robot.q0, p_rest, T))
@@ -205,7 +242,6 @@ def _add_contact_policy(builder: DiagramBuilder, config: ScenarioConfig, robot: 
     builder.Connect(external, force.GetInputPort("joint_torque_external"))
     builder.Connect(measurement.GetOutputPort("penetration"), policy.GetInputPort("position"))
     builder.Connect(exosystem.GetOutputPort("sigma"), policy.GetInputPort("sigma"))
-    builder.Connect(force.GetOutputPort("axis_force"), policy.GetInputPort("measured_force"))
     builder.Connect(policy.GetOutputPort("next_reference"), selection.get_input_port())
     builder.Connect(selection.get_output_port(), reference.GetInputPort("next_position"))
 
@@ -220,20 +256,22 @@ def _add_contact_policy(builder: DiagramBuilder, config: ScenarioConfig, robot: 
 
 
 def build_lcm_contact_controller(config: ScenarioConfig, robot: RobotModel, design, model: NominalModel, name: str,
-                                 lcm, pd_gains=None, clock_offset_s: float = 0.0, safety_limits=None
-                                 ) -> LcmControllerHandles:
+                                 lcm, pd_gains=None, clock_offset_s: float = 0.0, safety_limits=None,
+                                 exploration=None) -> LcmControllerHandles:
     """Contact mode's controller diagram of joint controller ``name`` (``dob``, ``no_dob``, ``pd``) on
     ``lcm``: ``PandaStatusReceiver`` -> [q; v] and ``torque_external`` -> fm = pinv(J_hat(q)^T) tau_ext
     (``ExternalTorqueForce``) -> the learned loop's ``PositionLearner`` (x(k) by nominal FK), IK, the joint
     controller (+ J_hat^T fm fed forward, as the single diagram) -> ``CommandSafety`` -> ``PANDA_COMMAND``.
-    No tip-force channel (the medium is on the station); no oracle twin (it needs its own robot).
+    No tip-force channel (the medium is on the station). ``exploration`` = (sample times (N,) [s], e(k)
+    (N, n_a)) of a learned episode: the oracle twin's controller instead (``OraclePositionPolicy`` with that
+    exploration; its own robot, i.e. its own station and episode).
     ``safety_limits``: ``CommandSafety``'s (effort (n) [N m], rate [N m/s]), default the robot's.
     The handles' ``cartesian`` is None, ``contact`` the policy side."""
     builder = DiagramBuilder()
     builder.AddNamedSystem("lcm", LcmInterfaceSystem(lcm))
     state, status, receiver = _add_status_path(builder, lcm, robot.n)
     contact, reference, force = _add_contact_policy(builder, config, robot, state,
-                                                    receiver.GetOutputPort("torque_external"))
+                                                    receiver.GetOutputPort("torque_external"), exploration)
     interaction = builder.AddNamedSystem("interaction_torque", PlantInteractionTorque(robot.nominal_plant,
                                                                                       contact.frame))
     builder.Connect(state, interaction.GetInputPort("state"))
@@ -243,4 +281,4 @@ def build_lcm_contact_controller(config: ScenarioConfig, robot: RobotModel, desi
     publishers = (_add_command_publisher(builder, lcm, robot.n, safety.GetOutputPort("command"), clock_offset_s),)
     diagram = builder.Build()
     diagram.set_name(f"lcm_contact_controller_{name}")
-    return LcmControllerHandles(diagram, None, controller, safety, publishers, *logs, contact=contact)
+    return LcmControllerHandles(diagram, None, controller, safety, publishers, *logs, contact=contact, lcm=lcm)

@@ -99,6 +99,7 @@ def start_lockstep(config: ScenarioConfig, station: StationHandles, controller: 
                     simulators=(station_sim, controller_sim), station_monitor=run.monitor)
     station.publish_status(step.station_context)
     step.status_messages += 1
+    controller.take_status(step.controller_context)   # the controller's t = 0 logs see q(0), not an empty status
     controller_sim.Initialize()
     return step
 
@@ -158,15 +159,16 @@ def run_lockstep(config: ScenarioConfig, station: StationHandles, controller: Lc
 
 def lcm_episode(config: ScenarioConfig, robot: RobotModel, design, model: NominalModel, name: str,
                 duration: float, include_lqr: bool, status_stop_at: float | None, quiet: bool, label: str,
-                pd_gains=None, mode: str = "paper", safety_limits=None) -> Lockstep:
+                pd_gains=None, mode: str = "paper", safety_limits=None, exploration=None) -> Lockstep:
     """One lock-step episode of joint controller ``name`` on a fresh station and ``memq://`` bus
     (``mode``: ``"paper"``, or ``"contact"``: the medium on the station, ``include_lqr`` unused;
-    ``safety_limits``: the contact controller's ``CommandSafety`` (effort, rate), default the robot's)."""
+    ``safety_limits``: the contact controller's ``CommandSafety`` (effort, rate), default the robot's;
+    ``exploration``: the oracle twin's controller with that replayed e(k), ``build_lcm_contact_controller``)."""
     lcm = DrakeLcm("memq://")
     station = build_station(config, robot, lcm, mode=mode)
     if mode == "contact":
         controller = build_lcm_contact_controller(config, robot, design, model, name, lcm, pd_gains,
-                                                  safety_limits=safety_limits)
+                                                  safety_limits=safety_limits, exploration=exploration)
     else:
         controller = build_lcm_controller(config, robot, design, model, name, lcm, pd_gains, include_lqr)
     return run_lockstep(config, station, controller, duration, status_stop_at,
@@ -279,25 +281,46 @@ class BoundLog:
         return self.sink.get_input_port()
 
 
-def contact_handles(step: Lockstep) -> SimpleNamespace:
-    """The learned loop of a contact episode in the shape of ``diagrams.build.robot_contact``'s handles:
-    the true x, the true averaged force, (Ce, Ke) and q, v from the station; xr, K, e, fm, q_bar_r,
-    sigma and the joint controller's outputs from the controller."""
+def _contact_loop(step: Lockstep) -> SimpleNamespace:
+    """One contact loop of an episode in the shape of ``diagrams.build.robot_contact.RobotContactLoop``:
+    the true x, the true averaged force, (Ce, Ke) and q, v from the station; xr, K, e, fm, q_bar_r and the
+    joint controller's outputs from the controller."""
     s, c = step.station, step.controller
-    on_station, on_controller = (lambda sink: BoundLog(sink, step.station_context)), (
-        lambda sink: BoundLog(sink, step.controller_context))
+
+    def on_station(sink):
+        return BoundLog(sink, step.station_context)
+
+    def on_controller(sink):
+        return BoundLog(sink, step.controller_context)
+
     joint = SimpleNamespace(state_log=on_station(s.state_log), torque_log=on_controller(c.torque_log),
                             disturbance_estimate_log=on_controller(c.disturbance_estimate_log),
                             saturation_log=on_controller(c.saturation_log),
                             interaction_log=on_controller(c.interaction_log))
     policy = c.contact
-    loop = SimpleNamespace(
+    return SimpleNamespace(
         penetration_log=on_station(s.contact.penetration_log), average_force_log=on_station(s.contact.average_force_log),
         parameters_log=on_station(s.contact.parameters_log), measured_force_log=on_controller(policy.measured_force_log),
         next_reference_log=on_controller(policy.next_reference_log), gain_log=on_controller(policy.gain_log),
         exploration_log=on_controller(policy.exploration_log), joint=joint,
         joint_reference_log=on_controller(policy.joint_reference_log))
-    return SimpleNamespace(axes=policy.axes, sigma_log=on_controller(policy.sigma_log), loops={"learned": loop})
+
+
+def contact_handles(step: Lockstep, oracle: Lockstep | None = None) -> SimpleNamespace:
+    """The contact episode(s) in the shape of ``diagrams.build.robot_contact``'s handles (``collect_contact``
+    reads them): the learned loop's ``step`` (sigma from its controller) and the oracle twin's episode."""
+    loops = {"learned": _contact_loop(step)}
+    if oracle is not None:
+        loops["oracle"] = _contact_loop(oracle)
+    policy = step.controller.contact
+    return SimpleNamespace(axes=policy.axes, sigma_log=BoundLog(policy.sigma_log, step.controller_context),
+                           loops=loops)
+
+
+def _learned_exploration(step: Lockstep) -> tuple[np.ndarray, np.ndarray]:
+    """(sample times (N,) [s], e(k) (N, n_a)) the learned controller logged: the twin's exploration."""
+    log = step.controller.contact.exploration_log.FindLog(step.controller_context)
+    return log.sample_times().copy(), log.data().T.copy()
 
 
 def run_lcm_contact_once(config: ScenarioConfig, contact: ContactConfig, design, model: NominalModel,
@@ -307,8 +330,9 @@ def run_lcm_contact_once(config: ScenarioConfig, contact: ContactConfig, design,
                          safety_limits=None) -> ContactResult:
     """One contact episode over LCM (``diagrams.run.contact_run.run_contact_once``'s signature): the
     learned loop's station (true plant, medium, estimate) and controller (``controller``: ``"dob"`` or
-    ``"pd"``) in lock-step, read by ``collect_contact``. ``include_oracle`` is ignored: the oracle twin
-    needs a robot of its own (its metrics are ``None``). ``safety_limits``: ``CommandSafety``'s (effort
+    ``"pd"``) in lock-step, read by ``collect_contact``; with ``include_oracle`` (default
+    ``contact.include_oracle``) the oracle twin after it on a station of its own, its controller
+    replaying the learned episode's exploration (``steps["oracle"]``). ``safety_limits``: ``CommandSafety``'s (effort
     (n) [N m], rate [N m/s]), default the robot's (tests lift them to compare with the single diagram,
     which has none)."""
     if controller not in ("dob", "pd"):
@@ -318,20 +342,26 @@ def run_lcm_contact_once(config: ScenarioConfig, contact: ContactConfig, design,
     duration = config.duration if duration is None else float(duration)
     scenario = config if contact == config.contact else dataclasses.replace(config, contact=contact)
     gains = robot_pd_gains(robot, model) if controller == "pd" else None
+    include_oracle = contact.include_oracle if include_oracle is None else bool(include_oracle)
     steps = {}
     try:
         steps[controller] = lcm_episode(scenario, robot, design, model, controller, duration, False, status_stop_at,
                                         quiet, label, gains, mode="contact", safety_limits=safety_limits)
+        if include_oracle:
+            steps["oracle"] = lcm_episode(scenario, robot, design, model, controller, duration, False, None, quiet,
+                                          f"{label} (oracle twin)", gains, mode="contact",
+                                          safety_limits=safety_limits,
+                                          exploration=_learned_exploration(steps[controller]))
     except StaleStatusError as error:
-        steps[controller] = error.lockstep
+        steps[controller] = steps.get(controller) or error.lockstep
         raise
     finally:
         if episodes is not None and steps:
             episodes.last = episodes.runs[label] = steps
     step = steps[controller]
     n = int(round(duration / config.T))
-    return collect_contact(config, contact, contact_handles(step), step.controller_context, n, design, model,
-                           step.wall_s)
+    return collect_contact(config, contact, contact_handles(step, steps.get("oracle")), step.controller_context, n,
+                           design, model, sum(episode.wall_s for episode in steps.values()))
 
 
 def lcm_contact_target(config: ScenarioConfig, robot: RobotModel, model: NominalModel,
