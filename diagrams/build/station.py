@@ -127,7 +127,8 @@ def check_contact_force_source(config: ScenarioConfig) -> None:
     source = config.contact.force_source or DEFAULT_FORCE_SOURCE
     if source != "joint_torque":
         raise ValueError(f"contact.force_source: over LCM the controller reads the force from the status's "
-                         f"joint_torque_external ('joint_torque'), got {source!r} (a wrist sensor has no LCM channel here)")
+                         f"joint_torque_external ('joint_torque'), got {source!r} (a wrist sensor has no LCM "
+                         f"channel here)")
 
 
 def _add_contact(builder: DiagramBuilder, config: ScenarioConfig, robot: RobotModel, plant, actuation):

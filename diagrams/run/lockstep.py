@@ -299,8 +299,9 @@ def _contact_loop(step: Lockstep) -> SimpleNamespace:
                             interaction_log=on_controller(c.interaction_log))
     policy = c.contact
     return SimpleNamespace(
-        penetration_log=on_station(s.contact.penetration_log), average_force_log=on_station(s.contact.average_force_log),
-        parameters_log=on_station(s.contact.parameters_log), measured_force_log=on_controller(policy.measured_force_log),
+        penetration_log=on_station(s.contact.penetration_log),
+        average_force_log=on_station(s.contact.average_force_log), parameters_log=on_station(s.contact.parameters_log),
+        measured_force_log=on_controller(policy.measured_force_log),
         next_reference_log=on_controller(policy.next_reference_log), gain_log=on_controller(policy.gain_log),
         exploration_log=on_controller(policy.exploration_log), joint=joint,
         joint_reference_log=on_controller(policy.joint_reference_log))
