@@ -8,6 +8,8 @@ diagram (``run_contact_once``: the same blocks with the true plant in the loop, 
 """
 from __future__ import annotations
 
+import dataclasses
+
 import math
 
 import numpy as np
@@ -199,11 +201,14 @@ def test_the_oracle_twin_over_lcm_is_the_single_diagrams_twin(panda):
 
 @needs_panda
 def test_contact_lockstep_with_the_panda_limits_differs_by_the_safety_rule_only(panda):
-    """With the robot's limits (franka_ros's 10 N m per 10 ms sample, the URDF's effort) the contact
-    transient's first torques are rate-limited (docs/hardware.md: the DOB asks for ~50 N m per sample):
-    every command the station received is exactly the controller's torque through the rule
+    """With the robot's limits (franka_ros's 10 N m per 10 ms sample, the URDF's effort) the raw contact
+    transient's first torques are rate-limited (without the reference smoother and the force feed-forward
+    filter of the robot contact defaults the DOB asks for ~50 N m per sample, docs/hardware.md): every
+    command the station received is exactly the controller's torque through the rule
     clip(clip(tau(k), c(k-1) - 10, c(k-1) + 10), -effort, effort), c(-1) = G_hat(q0); and it clips."""
     config, robot, model, design = panda
+    config = dataclasses.replace(config, contact=dataclasses.replace(
+        config.contact, reference_filter_hz=None, feedforward_filter_hz=None))
     episodes = LcmEpisodes()
     result = run_lcm_contact_once(config, config.contact, design, model, "dob", include_oracle=False, duration=0.2,
                                   robot=robot, episodes=episodes)

@@ -31,7 +31,7 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from diagrams.build.full import FullHandles
 from diagrams.build.robot import add_measured_force, add_robot_cartesian_side
-from diagrams.build.robot_contact import _axis_exosystem
+from diagrams.build.robot_contact import add_contact_reference, add_feedforward_force, axis_exosystem
 from diagrams.build.station import contact_rest_point
 from diagrams.config import ScenarioConfig
 from systems.contact_medium import ContactMedium, axis_indices
@@ -228,7 +228,7 @@ def _add_contact_policy(builder: DiagramBuilder, config: ScenarioConfig, robot: 
     frame = contact.frame or robot.end_effector_frame
     axes, index = contact.axes, axis_indices(contact.axes)
     p_rest = contact_rest_point(robot, frame)
-    exo_config = _axis_exosystem(config, index)
+    exo_config = axis_exosystem(config, index)
     exosystem = builder.AddNamedSystem("exosystem", ReferenceExosystem(exo_config, T))
     measurement = builder.AddNamedSystem("tip_measurement", ContactMedium(
         robot.nominal_plant, frame, p_rest, config.environment.profile(), T, axes))
@@ -242,7 +242,7 @@ def _add_contact_policy(builder: DiagramBuilder, config: ScenarioConfig, robot: 
     builder.Connect(external, force.GetInputPort("joint_torque_external"))
     builder.Connect(measurement.GetOutputPort("penetration"), policy.GetInputPort("position"))
     builder.Connect(exosystem.GetOutputPort("sigma"), policy.GetInputPort("sigma"))
-    builder.Connect(policy.GetOutputPort("next_reference"), selection.get_input_port())
+    builder.Connect(add_contact_reference(builder, config, policy, len(axes)), selection.get_input_port())
     builder.Connect(selection.get_output_port(), reference.GetInputPort("next_position"))
 
     def log(port):
@@ -252,7 +252,7 @@ def _add_contact_policy(builder: DiagramBuilder, config: ScenarioConfig, robot: 
                                 *(log(policy.GetOutputPort(port)) for port in
                                   ("reference", "next_reference", "gain", "exploration")),
                                 log(force.GetOutputPort("axis_force")), log(reference.GetOutputPort("reference")))
-    return handles, reference, force.GetOutputPort("measured_force")
+    return handles, reference, add_feedforward_force(builder, config, force.GetOutputPort("measured_force"))
 
 
 def build_lcm_contact_controller(config: ScenarioConfig, robot: RobotModel, design, model: NominalModel, name: str,

@@ -98,7 +98,7 @@ class RobotContactHandles:
     loops: dict[str, RobotContactLoop] = field(default_factory=dict)
 
 
-def _axis_exosystem(config: ScenarioConfig, index: np.ndarray) -> ExosystemConfig:
+def axis_exosystem(config: ScenarioConfig, index: np.ndarray) -> ExosystemConfig:
     """The scenario's exosystem with the rows of the learned axes."""
     exosystem = config.exosystem
     sigma0 = np.atleast_2d(np.asarray(exosystem.sigma0, dtype=float))
@@ -165,9 +165,10 @@ def _add_loop(builder, config: ScenarioConfig, robot: RobotModel, name: str, con
         builder.Connect(axis_reading, policy.GetInputPort("measured_force"))
     else:
         builder.Connect(medium.GetOutputPort("parameters"), policy.GetInputPort("parameters"))
-    builder.Connect(_contact_reference(builder, config, name, policy, n_a), selection.get_input_port())
+    builder.Connect(add_contact_reference(builder, config, policy, n_a, f"reference_smoother_{name}"),
+                    selection.get_input_port())
     builder.Connect(selection.get_output_port(), reference.GetInputPort("next_position"))
-    feedforward = _feedforward_force(builder, config, name, world_reading)
+    feedforward = add_feedforward_force(builder, config, world_reading, f"feedforward_filter_{name}")
     # the joint loop: the shared wiring; the medium's J^T f + d(t) on the generalised-force port
     joint = wire_joint_loop(builder, T, name, plant, controller, interaction, None, reference, feedforward, None,
                             total)
@@ -185,24 +186,26 @@ def _add_loop(builder, config: ScenarioConfig, robot: RobotModel, name: str, con
         joint_reference_log=log(reference.GetOutputPort("reference")))
 
 
-def _contact_reference(builder, config: ScenarioConfig, name: str, policy, n_a: int):
+def add_contact_reference(builder, config: ScenarioConfig, policy, n_a: int, name: str = "reference_smoother"):
     """The next task reference (n_a learned axes) the IK follows: the learner's, or through
-    ``contact.reference_filter_hz``'s smoother (``systems.reference.ReferenceSmoother``, from rest)."""
+    ``contact.reference_filter_hz``'s smoother (``systems.reference.ReferenceSmoother``, from rest,
+    added as ``name``). Shared by the single diagram and the LCM controller."""
     cutoff = config.contact.reference_filter_hz
     if cutoff is None:
         return policy.GetOutputPort("next_reference")
-    smoother = builder.AddNamedSystem(f"reference_smoother_{name}", ReferenceSmoother(cutoff, config.T, np.zeros(n_a)))
+    smoother = builder.AddNamedSystem(name, ReferenceSmoother(cutoff, config.T, np.zeros(n_a)))
     builder.Connect(policy.GetOutputPort("next_reference"), smoother.GetInputPort("next_position"))
     return smoother.GetOutputPort("next_position")
 
 
-def _feedforward_force(builder, config: ScenarioConfig, name: str, world_reading):
+def add_feedforward_force(builder, config: ScenarioConfig, world_reading, name: str = "feedforward_filter"):
     """The world force [N] (3) fed forward to the joint controller: the reading itself, or through
-    ``contact.feedforward_filter_hz``'s low-pass (``systems.force_filter``)."""
+    ``contact.feedforward_filter_hz``'s low-pass (``systems.force_filter``, added as ``name``). Shared by
+    the single diagram and the LCM controller."""
     cutoff = config.contact.feedforward_filter_hz
     if cutoff is None:
         return world_reading
-    block = builder.AddNamedSystem(f"feedforward_filter_{name}", force_feedforward_filter(cutoff, config.T, 3))
+    block = builder.AddNamedSystem(name, force_feedforward_filter(cutoff, config.T, 3))
     builder.Connect(world_reading, block.get_input_port())
     return block.get_output_port()
 
@@ -227,7 +230,7 @@ def build_robot_contact_diagram(config: ScenarioConfig, robot: RobotModel, desig
     axes, index = contact.axes, axis_indices(contact.axes)
     source = contact.force_source or DEFAULT_FORCE_SOURCE
     include_oracle = contact.include_oracle if include_oracle is None else bool(include_oracle)
-    exo_config = _axis_exosystem(config, index)
+    exo_config = axis_exosystem(config, index)
     p_rest = np.asarray(robot.nominal_plant.GetFrameByName(frame).CalcPoseInWorld(
         _positions_context(robot)).translation(), dtype=float)
     builder = DiagramBuilder()
@@ -254,5 +257,5 @@ def _positions_context(robot: RobotModel):
     return context
 
 
-__all__ = ["DEFAULT_FORCE_SOURCE", "POLICIES", "RobotContactHandles", "RobotContactLoop", "build_robot_contact_diagram",
+__all__ = ["DEFAULT_FORCE_SOURCE", "add_contact_reference", "add_feedforward_force", "axis_exosystem", "POLICIES", "RobotContactHandles", "RobotContactLoop", "build_robot_contact_diagram",
            "robot_contact_scenario", "with_period_calibration"]
