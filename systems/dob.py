@@ -65,7 +65,11 @@ from typing import Callable
 import numpy as np
 from pydrake.math import max as generic_max, min as generic_min
 from pydrake.symbolic import if_then_else
-from pydrake.systems.framework import BasicVector_, Context, DiscreteValues, LeafSystem, LeafSystem_
+from pydrake.systems.controllers import InverseDynamics
+from pydrake.systems.framework import (BasicVector_, Context, Diagram, DiagramBuilder, DiscreteValues, LeafSystem,
+                                       LeafSystem_)
+from pydrake.systems.primitives import (ConstantVectorSource, Demultiplexer, LinearSystem, MatrixGain, Multiplexer,
+                                        Saturation)
 from pydrake.systems.scalar_conversion import SystemScalarConverter, TemplateSystem
 
 from systems.arm import ArmParameters, PlantScratch, build_arm_plant
@@ -215,6 +219,28 @@ class DobLaw:
             rows.append(self.observer_matrix @ w_hat + self._K3Phi @ xi
                         + (self.K3 - self._K3Gamma @ self.Gamma_pinv) @ Lam)
         return np.vstack(rows), w_hat
+
+    def held_matrices(self) -> tuple[np.ndarray, np.ndarray]:
+        """The sample of :meth:`evaluate` as two matrices around the saturation, for a controller of
+        Drake primitives (:class:`JointControllerDiagram`).
+
+        ``feedback = F z`` (n,) is the argument of sat (eq. 52, 53); with ``a = [z; sat(feedback);
+        flags; G_hat(q)]`` (nz + 3n), ``A a = [torque; F_hat; flags; xi_e; b(k+1)]`` (n + 2n + n + 2n
+        + m, b only with the observer): torque = u_ff + sat(.) + G_hat (eq. 53), b(k+1) = b_lin +
+        K3 Gamma sat(.) (eq. 56), the rows of :meth:`fused_matrices`. Returns (F, A).
+        """
+        n, nz = self.n, self._M.shape[1]
+        r1, r2, r3, r4 = self._rows
+        M, In = self._M, np.eye(n)
+        nb = M.shape[0] - r4
+        A = np.zeros((6 * n + nb, nz + 3 * n))
+        A[:n, :nz], A[:n, nz:nz + n], A[:n, nz + 2 * n:] = M[r2:r3], In, In          # torque, eq. (53)
+        A[n:3 * n, :nz] = M[r1:r2]                                                    # F_hat
+        A[3 * n:4 * n, nz + n:nz + 2 * n] = In                                        # saturation flags
+        A[4 * n:6 * n, :nz] = M[r3:r4]                                                # xi_e
+        if nb:
+            A[6 * n:, :nz], A[6 * n:, nz:nz + n] = M[r4:], self._K3Gamma               # b(k+1), eq. (56)
+        return M[:r1].copy(), A
 
     def evaluate(self, z, saturate_fn: Callable = saturate, gravity_torque: Callable | None = None) -> tuple:
         """Eq. (52), (53), (56) for one sample: the one implementation every controller uses.
@@ -599,3 +625,162 @@ class DobController(DobControllerT_[float]):
         return cls(nominal_model.Phi, nominal_model.Gamma, design.K1, design.K2, design.K3, design.Wf,
                    design.Uf, design.tau_max if tau_max is None else tau_max, nominal_model.gravity_torque,
                    nominal_model.T if T is None else T, use_observer=use_observer, **kwargs)
+
+
+# ----------------------------------------------------------------------------------------------
+# The joint controllers as Drake primitives (what the two-link diagrams run; no Python per tick)
+# ----------------------------------------------------------------------------------------------
+def pd_law_matrices(Kp, Kd, compensate_interaction: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """The PD + gravity baseline (:class:`PdGravityController`) in the form of :meth:`DobLaw.held_matrices`:
+    ``z = [q_bar; q_bar_r(k); q_bar_r(k+1); interaction_torque]`` (7n), ``feedback = F z =
+    -(Kp e_q + Kd e_v)`` with ``xi_e = q_bar - q_bar_r(k)``, and ``A [z; sat(feedback); flags; G_hat]
+    = [torque; F_hat = 0; flags; xi_e]``, torque = sat(feedback) + G_hat - interaction_torque (the
+    last term only with ``compensate_interaction``). Kp, Kd (n,) per-joint gains. Returns (F, A)."""
+    Kp, Kd = np.asarray(Kp, dtype=float), np.asarray(Kd, dtype=float)
+    n = Kp.size
+    nz, In = 7 * n, np.eye(n)
+    xi = np.hstack([np.eye(2 * n), -np.eye(2 * n), np.zeros((2 * n, 3 * n))])     # xi_e = q_bar - q_bar_r(k)
+    F = -np.hstack([np.diag(Kp), np.diag(Kd)]) @ xi
+    A = np.zeros((6 * n, nz + 3 * n))
+    A[:n, nz:nz + n], A[:n, nz + 2 * n:] = In, In                                   # sat(feedback) + G_hat
+    if compensate_interaction:
+        A[:n, 6 * n:nz] = -In                                                       # + tau_e_paper
+    A[3 * n:4 * n, nz + n:nz + 2 * n] = In                                          # flags
+    A[4 * n:, :nz] = xi
+    return F, A
+
+
+def _gravity_system(gravity, n: int):
+    """G_hat(q) as a Drake system: ``ArmParameters`` -> ``InverseDynamics`` of the nominal plant in
+    gravity-compensation mode (input ``estimated_state`` [q; v], output -tau_g(q), exactly
+    ``NominalModel.gravity_torque``); an (n,) constant or None (zero) -> ``ConstantVectorSource``."""
+    if isinstance(gravity, ArmParameters):
+        if gravity.n_joints != n:
+            raise ValueError(f"gravity must describe {n} joints, got an ArmParameters with {gravity.n_joints}")
+        plant = build_arm_plant(gravity)
+        system = InverseDynamics(plant, InverseDynamics.InverseDynamicsMode.kGravityCompensation)
+        system.nominal_plant = plant    # InverseDynamics keeps only a C++ reference: the plant must outlive it
+        return system
+    if callable(gravity):
+        raise TypeError("gravity must be ArmParameters, an (n,) constant or None for a controller of Drake "
+                        "primitives (a Python callable would put Python back into the tick; use DobController)")
+    return ConstantVectorSource(np.zeros(n) if gravity is None else require_shape("gravity", gravity, (n,)))
+
+
+_FLAG_SCALE = 2.0 ** 960   # a power of two: scaling is exact, so 2^960 (u - sat(u)) is 0 iff u is inside
+
+
+def _add_saturation(builder: DiagramBuilder, n: int, tau_max, feedback_port):
+    """Eq. (52) from Drake primitives: ``sat(u)`` by a ``Saturation`` in [-tau_max, tau_max] (inf:
+    none), and the flags' two halves ``min(1, max(0, +-2^960 (u - sat(u))))`` (a ``MatrixGain`` and a
+    ``Saturation`` in [0, 1]), whose sum is exactly 1 when ``|u_i| > tau_max_i`` and 0 otherwise:
+    u - sat(u) is exactly 0 inside the limits and, outside, at least one ulp of tau_max_i, which the
+    exact scaling by 2^960 lifts above 1 (for |u_i| < 2^63). Returns the ports (sat(u) (n), halves (2n))."""
+    limit = np.full(n, np.inf) if tau_max is None else _tau_max_vector(tau_max, n)
+    clip = builder.AddNamedSystem("saturation", Saturation(-limit, limit))
+    pair = builder.AddNamedSystem("saturation_pair", Multiplexer([n, n]))
+    In = np.eye(n)
+    excess = builder.AddNamedSystem("saturation_excess", MatrixGain(_FLAG_SCALE * np.block([[In, -In], [-In, In]])))
+    unit = builder.AddNamedSystem("saturation_flags", Saturation(np.zeros(2 * n), np.ones(2 * n)))
+    builder.Connect(feedback_port, clip.get_input_port())
+    builder.Connect(feedback_port, pair.get_input_port(0))
+    builder.Connect(clip.get_output_port(), pair.get_input_port(1))
+    builder.Connect(pair.get_output_port(), excess.get_input_port())
+    builder.Connect(excess.get_output_port(), unit.get_input_port())
+    return clip.get_output_port(), unit.get_output_port()
+
+
+def _gravity_of_model(nominal_model):
+    """The ``gravity`` argument of :class:`JointControllerDiagram` from a ``NominalModel``."""
+    if getattr(nominal_model, "gravity", None) is not None:
+        raise TypeError("nominal_model has a callable gravity; a controller of Drake primitives needs its "
+                        "ArmParameters or a constant G_hat (use DobController)")
+    return nominal_model.params if nominal_model.params is not None else nominal_model.gravity_constant
+
+
+class JointControllerDiagram(Diagram):
+    """A held joint controller from Drake primitives only: the same sample as :class:`DobController`
+    (eq. 52, 53, 56 through :meth:`DobLaw.held_matrices`) or :class:`PdGravityController`
+    (:func:`pd_law_matrices`), the same ports (:func:`_declare_inputs`, :data:`HELD_OUTPUTS`).
+
+    Wiring: ``z = [state; reference; next_reference; interaction_torque; b]`` (``Multiplexer``) ->
+    ``MatrixGain`` F -> saturation and flags (:func:`_add_saturation`) -> ``MatrixGain`` A of
+    ``[z; sat; flags; G_hat(q)]`` (G_hat from :func:`_gravity_system`) -> ``hold``, a discrete
+    ``LinearSystem`` x(k+1) = a(k), y = x of period T (offset 0; initial state 0: torque, F_hat,
+    flags, xi_e and b) -> ``Demultiplexer`` into the held outputs (and b, fed back into z). So the
+    whole sample is computed once per tick, in C++, by the hold's update at kT, and the plant sees
+    tau(k) on [kT, (k+1)T) (docs/theory.md §8). ``law`` is the :class:`DobLaw` (None for the PD).
+    """
+
+    def __init__(self, feedback: np.ndarray, assembly: np.ndarray, n: int, observer_size: int, T: float,
+                 tau_max, gravity, law: DobLaw | None = None):
+        super().__init__()
+        self.n, self.law, self._m = n, law, int(observer_size)
+        self.T = float(require_shape("T", require_positive("T", T), ()))
+        held = 6 * n + self._m
+        builder = DiagramBuilder()
+        z = builder.AddNamedSystem("z", Multiplexer([2 * n, 2 * n, 2 * n, n] + ([self._m] if self._m else [])))
+        nz = z.get_output_port().size()
+        gain = builder.AddNamedSystem("feedback", MatrixGain(feedback))
+        builder.Connect(z.get_output_port(), gain.get_input_port())
+        clipped, halves = _add_saturation(builder, n, tau_max, gain.get_output_port())
+        gravity_system = builder.AddNamedSystem("gravity", _gravity_system(gravity, n))
+        parts = builder.AddNamedSystem("parts", Multiplexer([nz, n, 2 * n, n]))
+        # the flags' column of A, once per half (their sum is the flag)
+        flags = assembly[:, nz + n:nz + 2 * n]
+        assemble = builder.AddNamedSystem("assemble", MatrixGain(
+            np.hstack([assembly[:, :nz + n], flags, flags, assembly[:, nz + 2 * n:]])))
+        self._hold = builder.AddNamedSystem("hold", LinearSystem(np.zeros((held, held)), np.eye(held), np.eye(held),
+                                                                 np.zeros((held, held)), self.T))
+        split = builder.AddNamedSystem("split", Demultiplexer([n, 2 * n, n, 2 * n] + ([self._m] if self._m else [])))
+        for index, port in enumerate((z.get_output_port(), clipped, halves, gravity_system.get_output_port(0))):
+            builder.Connect(port, parts.get_input_port(index))
+        builder.Connect(parts.get_output_port(), assemble.get_input_port())
+        builder.Connect(assemble.get_output_port(), self._hold.get_input_port())
+        builder.Connect(self._hold.get_output_port(), split.get_input_port())
+        for index, name in enumerate(("state", "reference", "next_reference", "interaction_torque")):
+            builder.ExportInput(z.get_input_port(index), name)
+        if gravity_system.num_input_ports():
+            builder.ConnectInput("state", gravity_system.get_input_port(0))
+        if self._m:
+            builder.Connect(split.get_output_port(4), z.get_input_port(4))
+        for index, name in enumerate(HELD_OUTPUTS):
+            builder.ExportOutput(split.get_output_port(index), name)
+        builder.BuildInto(self)
+
+    @classmethod
+    def from_design(cls, design, nominal_model, T: float | None = None, use_observer: bool = True,
+                    tau_max=None) -> "JointControllerDiagram":
+        """The DOB (or, ``use_observer=False``, the no-DOB baseline) of ``design`` (K1, K2, K3, Wf, Uf,
+        tau_max) on ``nominal_model`` (Phi, Gamma, T; G_hat from its ``params`` or constant), as
+        :meth:`DobController.from_design`."""
+        gravity = _gravity_of_model(nominal_model)
+        limit = design.tau_max if tau_max is None else tau_max
+        law = DobLaw(nominal_model.Phi, nominal_model.Gamma, design.K1, design.K2, design.K3, design.Wf, design.Uf,
+                     limit, nominal_model.gravity_torque, use_observer=use_observer)
+        feedback, assembly = law.held_matrices()
+        return cls(feedback, assembly, law.n, law.m if law.use_observer else 0,
+                   nominal_model.T if T is None else T, law.tau_max, gravity, law)
+
+    @classmethod
+    def pd(cls, gravity_model, T: float, Kp=(80.0, 25.0), Kd=(3.0, 0.9), tau_max=None,
+           compensate_interaction: bool = True) -> "JointControllerDiagram":
+        """The PD + gravity baseline of :class:`PdGravityController` (same arguments; G_hat from
+        ``gravity_model``, a ``NominalModel`` with ``params`` or a constant)."""
+        Kp = require_positive("Kp", Kp)
+        if Kp.ndim != 1 or Kp.size < 1:
+            raise ValueError(f"Kp must be a vector of per-joint gains (n,), got shape {Kp.shape}")
+        Kd = require_finite("Kd", Kd)
+        if Kd.shape != Kp.shape or np.any(Kd < 0):
+            raise ValueError(f"Kd must have shape {Kp.shape} like Kp and be >= 0, got {Kd}")
+        feedback, assembly = pd_law_matrices(Kp, Kd, compensate_interaction)
+        return cls(feedback, assembly, Kp.size, 0, T, tau_max, _gravity_of_model(gravity_model))
+
+    @property
+    def use_observer(self) -> bool:
+        return self._m > 0
+
+    def observer_state(self, context: Context) -> np.ndarray:
+        """b(k) in this diagram's ``context``; empty when there is no observer."""
+        state = self.GetSubsystemContext(self._hold, context).get_discrete_state_vector().value()
+        return np.array(state[6 * self.n:], dtype=float)

@@ -10,7 +10,8 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Adder, ConstantVectorSource, LinearSystem, VectorLogSink
 
-from systems.dob import DobController, DobLaw, PdGravityController, saturate
+from systems.dob import (DobController, DobLaw, JointControllerDiagram, PdGravityController, pd_law_matrices,
+                         saturate)
 
 T = 0.01
 N_JOINTS = 2
@@ -504,3 +505,124 @@ def test_dob_module_functions_stay_short():
     lengths = {node.name: node.end_lineno - node.lineno + 1 for node in ast.walk(tree)
                if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef))}
     assert max(lengths.values()) <= 80, {name: n for name, n in lengths.items() if n > 80}
+
+
+# ---------------------------------------------------------------------------------------------
+# The joint controllers as Drake primitives (what the two-link diagrams run)
+# ---------------------------------------------------------------------------------------------
+def _primitive_step(controller, context, q_bar, ref, next_ref, tau_int) -> dict:
+    """One sample of a JointControllerDiagram: inputs fixed, its unique periodic update applied."""
+    _fix_inputs(controller, context, q_bar, ref, next_ref, tau_int)
+    context.SetDiscreteState(controller.EvalUniquePeriodicDiscreteUpdate(context))
+    return {name: controller.GetOutputPort(name).Eval(context).copy()
+            for name in ("torque", "disturbance_estimate", "saturation_active", "tracking_error")}
+
+
+def _only_drake_systems(diagram) -> list[str]:
+    """Names of the subsystems that are Python classes (none may be: no Python per tick)."""
+    return [system.get_name() for system in diagram.GetSystems() if not type(system).__module__.startswith("pydrake")]
+
+
+@pytest.mark.parametrize("use_observer", [True, False])
+def test_primitive_controller_matches_the_equations(use_observer):
+    """JointControllerDiagram (MatrixGain, Saturation, InverseDynamics, LinearSystem hold) against eq. (52),
+    (53), (56) written out (``eq53_56``) with Spong's closed-form G(q) of the nominal arm, over 30 samples,
+    some of them saturated (tau_max = [20, 10] N m). Tolerance 1e-12 (x scale): Eigen's and numpy's round-off of the same
+    products, measured ~1e-15; the flags exactly."""
+    from reference_dynamics import gravity_vector_2link
+    from systems.arm import ArmParameters
+
+    rng = np.random.default_rng(3)
+    Phi, Gamma = zoh_double_integrator()
+    gains = default_gains(Phi, Gamma)
+    tau_max = np.array([20.0, 10.0])
+    arm = ArmParameters()
+
+    class Design:
+        K1, K2, K3, Wf, Uf = gains["K1"], gains["K2"], gains["K3"], gains["Wf"], gains["Uf"]
+
+    class Model:
+        Phi, Gamma, T, params, gravity_constant, gravity = zoh_double_integrator() + (T, arm, None, None)
+
+        @staticmethod
+        def gravity_torque(q):
+            return gravity_vector_2link(q, arm)
+
+    Design.tau_max = tau_max
+    controller = JointControllerDiagram.from_design(Design(), Model(), use_observer=use_observer)
+    assert _only_drake_systems(controller) == []
+    assert not any(controller.HasDirectFeedthrough(i, o) for i in range(4) for o in range(4))   # held outputs
+    law = DobLaw(Phi, Gamma, **gains, tau_max=tau_max, gravity_torque=gravity_hat, use_observer=use_observer)
+    context = controller.CreateDefaultContext()
+    b, saturated = np.zeros(2), 0
+    for k in range(30):
+        q_bar = smooth_reference(k) + rng.normal(scale=[0.02, 0.02, 0.2, 0.2])
+        tau_int = rng.normal(scale=2.0, size=2)
+        out = _primitive_step(controller, context, q_bar, smooth_reference(k), smooth_reference(k + 1), tau_int)
+        expected = eq53_56(law, b, q_bar, smooth_reference(k), smooth_reference(k + 1), tau_int)
+        torque = expected["torque"] - gravity_hat(q_bar[:2]) + gravity_vector_2link(q_bar[:2], arm)
+        scale = 1.0 + np.abs(torque).max()
+        np.testing.assert_allclose(out["torque"], torque, rtol=0, atol=1e-12 * scale, err_msg=f"k={k}")
+        np.testing.assert_allclose(out["disturbance_estimate"], expected["F_hat"], rtol=0, atol=1e-12 * scale)
+        np.testing.assert_array_equal(out["saturation_active"], expected["saturation_active"])
+        np.testing.assert_allclose(out["tracking_error"], expected["xi_e"], rtol=0, atol=1e-14)
+        np.testing.assert_allclose(controller.observer_state(context), expected["b_next"] if use_observer else [],
+                                   rtol=0, atol=1e-10 * (1.0 + np.abs(expected["b_next"]).max()))
+        saturated += int(expected["saturation_active"].any())
+        b = expected["b_next"]
+    assert 0 < saturated < 30          # both regions of eq. (52) visited
+
+
+def test_primitive_saturation_flags_are_exact_at_the_limit():
+    """Eq. (52) is strict: |u| > tau_max. The flags of Drake primitives (2^960 (u - sat u) clipped to
+    [0, 1]) are exactly 0 at the limit and 1 one ulp beyond it, for small and large limits."""
+    n = 2
+    F = np.hstack([np.eye(n), np.zeros((n, 6 * n))])          # feedback = q: the test sets u directly
+    _, A = pd_law_matrices(np.ones(n), np.ones(n))
+    for limit in (0.3, 7.0, 1e6):
+        controller = JointControllerDiagram(F, A, n, 0, T, np.full(n, limit), None)
+        context = controller.CreateDefaultContext()
+        for u, flag in ((limit, 0.0), (np.nextafter(limit, np.inf), 1.0), (np.nextafter(limit, 0.0), 0.0),
+                        (-np.nextafter(limit, np.inf), 1.0), (0.0, 0.0), (1e15, 1.0)):
+            out = _primitive_step(controller, context, np.array([u, -u, 0.0, 0.0]), np.zeros(4), np.zeros(4),
+                                  np.zeros(2))
+            np.testing.assert_array_equal(out["saturation_active"], [flag, flag], err_msg=f"u={u!r} limit={limit}")
+            np.testing.assert_array_equal(out["torque"], np.clip([u, -u], -limit, limit))
+
+
+def test_primitive_pd_equals_the_formula():
+    """JointControllerDiagram.pd: Kp (q_r - q) + Kd (v_r - v) + G(q) - J^T fe with Spong's G(q), saturated or
+    not; same ports and zeros as PdGravityController. Tolerance 1e-12 x scale (round-off)."""
+    from reference_dynamics import gravity_vector_2link
+    from systems.arm import ArmParameters
+
+    arm = ArmParameters()
+
+    class Model:
+        params, gravity_constant, gravity = arm, None, None
+
+    Kp, Kd = np.array([80.0, 25.0]), np.array([3.0, 0.9])
+    q_bar, ref, tau_int = np.array([0.5, 1.0, 0.2, -0.1]), np.array([0.6, 0.9, 0.0, 0.3]), np.array([0.7, -0.4])
+    raw = Kp * (ref[:2] - q_bar[:2]) + Kd * (ref[2:] - q_bar[2:])
+    G = gravity_vector_2link(q_bar[:2], arm)
+    for tau_max, compensate in ((None, True), ([1.0, 5.0], False)):
+        controller = JointControllerDiagram.pd(Model(), T, Kp, Kd, tau_max=tau_max, compensate_interaction=compensate)
+        assert _only_drake_systems(controller) == []
+        out = _primitive_step(controller, controller.CreateDefaultContext(), q_bar, ref, ref, tau_int)
+        limit = np.inf if tau_max is None else np.asarray(tau_max)
+        expected = np.clip(raw, -limit, limit) + G - (tau_int if compensate else 0.0)
+        np.testing.assert_allclose(out["torque"], expected, rtol=0, atol=1e-12 * (1.0 + np.abs(expected).max()))
+        np.testing.assert_array_equal(out["disturbance_estimate"], np.zeros(4))
+        np.testing.assert_array_equal(out["saturation_active"], (np.abs(raw) > limit).astype(float))
+        np.testing.assert_allclose(out["tracking_error"], q_bar - ref, rtol=0, atol=1e-15)
+
+
+def test_primitive_controller_refuses_a_python_gravity():
+    Phi, Gamma = zoh_double_integrator()
+
+    class Model:
+        params, gravity_constant, gravity = None, None, gravity_hat
+
+    Model.Phi, Model.Gamma, Model.T = Phi, Gamma, T
+    with pytest.raises(TypeError, match="nominal_model"):
+        JointControllerDiagram.pd(Model(), T)
