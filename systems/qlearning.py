@@ -460,6 +460,12 @@ class QuadraticBasis:
         return symmetric[self.rows, self.cols] * self._from_h
 
 
+def _norm(vector: np.ndarray) -> float:
+    """Euclidean norm of a real 1-D array, ``sqrt(v . v)``: what ``np.linalg.norm`` computes for it (same
+    dot, same correctly rounded sqrt, so the same bits) without its Python-level dispatch (~2 us)."""
+    return math.sqrt(float(vector.dot(vector)))
+
+
 class _PolicyMap:
     """C(L): the basis of z = [eta; -L eta] as a linear map of the basis psi(eta).
 
@@ -836,8 +842,9 @@ class AxisLearner:
         fast, slow = new[self._FAST], new[self._SLOW]
         fast += (L - fast) / fast_window
         slow += (L - slow) / slow_window
-        norm = float(np.linalg.norm(L))
-        drift = float(np.linalg.norm(fast - slow)) / (slow_window - fast_window)
+        lag = fast - slow
+        norm = _norm(L)
+        drift = _norm(lag) / (slow_window - fast_window)
         if not (norm > 0.0 and math.isfinite(drift)):
             return config.alpha_min, config.soft_min
         factor = 1.0 - drift / (config.lag_target * norm) if drift > 0.0 else 1.0
@@ -926,7 +933,7 @@ class AxisLearner:
         config = self.config
         if not math.isfinite(config.step_clip):
             return step
-        size = float(np.linalg.norm(step))
+        size = _norm(step)
         spread = new[self._SPREAD]
         if spread < 0.0:
             new[self._SPREAD] = size * size
