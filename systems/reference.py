@@ -12,8 +12,13 @@ environment rest point ``p_rest``, docs/theory.md §1-2) into the joint referenc
 Outputs ``reference`` q_bar_r(k) (from the input ``position`` x(k)) and ``next_reference``
 q_bar_r(k+1) (from ``next_position`` x(k+1)), the latter needed by the DOB for Lambda(k) (eq. 48).
 Both are direct feedthrough from the inputs; their only other prerequisite is the block's discrete
-state ``[q_r(k-1); started]``, updated once per period T (offset 0) with q_r(k). Before the first
+state ``[q_r(k-1); started; memo]``, updated once per period T (offset 0) with q_r(k). Before the first
 update ``started = 0`` and the previous sample is taken as q_r(0) itself, so qdot_r(0) = 0.
+
+``memo = [valid; x(k+1); q_r(k+1)]``: the update also keeps the IK that ``next_reference`` solved at k.
+At k+1 ``reference`` solves IK(x(k+1)) near q_r(k), the same call, so it takes the kept q_r(k+1)
+when its ``position`` input is exactly the kept x(k+1) (always, in the diagrams: the position is the
+state that ``next_position`` became) and solves it otherwise: one IK per tick instead of two, same bits.
 
 :class:`InteractionTorque` maps the force the environment exerts on the tip, ``fe`` (world x-y), to
 the generalised force on the arm ``J(q)^T fe`` (virtual work), for the controllers'
@@ -74,14 +79,14 @@ class JointReference(LeafSystem):
 
         self._position = self.DeclareVectorInputPort("position", 2)
         self._next_position = self.DeclareVectorInputPort("next_position", 2)
-        # discrete state: [q_r(k-1) (2); started (1)]
-        self._state_index = self.DeclareDiscreteState(np.concatenate([self.q0, [0.0]]))
+        # discrete state: [q_r(k-1) (2); started (1); memo: valid (1), x(k) (2), IK of x(k) (2)]
+        self._state_index = self.DeclareDiscreteState(np.concatenate([self.q0, np.zeros(6)]))
         self.DeclarePeriodicDiscreteUpdateEvent(self.T, 0.0, self._update)
         state_ticket = self.discrete_state_ticket(self._state_index)
         self._reference_out = self.DeclareVectorOutputPort(
             "reference", 4, self._calc_reference,
             prerequisites_of_calc={self._position.ticket(), state_ticket})
-        self.DeclareVectorOutputPort(
+        self._next_reference_out = self.DeclareVectorOutputPort(
             "next_reference", 4, self._calc_next_reference,
             prerequisites_of_calc={self._position.ticket(), self._next_position.ticket(), state_ticket})
 
@@ -100,11 +105,15 @@ class JointReference(LeafSystem):
         return q
 
     def _previous_and_current(self, context: Context) -> tuple[np.ndarray, np.ndarray]:
-        """(q_r(k-1), q_r(k)); before the first update q_r(k-1) := q_r(0)."""
+        """(q_r(k-1), q_r(k)); before the first update q_r(k-1) := q_r(0). q_r(k) is the kept IK of the
+        last update when the position input is exactly the x(k) it was solved for (see module doc)."""
         state = context.get_discrete_state(self._state_index).value()
         previous = state[:2]
-        t = context.get_time()
-        current = self.joint_target(self._position.Eval(context), previous, t)
+        x = self._position.Eval(context)
+        if state[3] == 1.0 and x[0] == state[4] and x[1] == state[5]:
+            current = state[6:8].copy()
+        else:
+            current = self.joint_target(x, previous, context.get_time())
         if state[2] == 0.0:
             previous = current
         return previous, current
@@ -121,7 +130,14 @@ class JointReference(LeafSystem):
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
         current = self._reference_out.Eval(context)[:2]
-        discrete_state.set_value(self._state_index, np.array([current[0], current[1], 1.0]))
+        try:   # the IK of x(k+1) that next_reference solved at this tick (cached), kept for reference at k+1
+            following = self._next_reference_out.Eval(context)[:2]
+        except UnreachableError:   # raised where a reader of next_reference reads it, not here
+            memo = (0.0, 0.0, 0.0, 0.0, 0.0)
+        else:
+            x_next = self._next_position.Eval(context)
+            memo = (1.0, x_next[0], x_next[1], following[0], following[1])
+        discrete_state.set_value(self._state_index, np.array((current[0], current[1], 1.0) + memo))
 
 
 class InteractionTorque(LeafSystem):

@@ -72,6 +72,30 @@ def test_ik_forward_kinematics_and_difference_velocity():
                                    rtol=1e-12, atol=1e-9)
 
 
+def test_reference_kept_from_the_last_update_only_for_its_own_position():
+    """The update keeps next_reference's IK of x(k+1) for reference(k+1) (one IK per tick). It may be used
+    only when the position input at k+1 is that x(k+1): driven with positions that jump between the two
+    inputs (x(k+1) fixed at k differs from x(k+1) fixed at k+1), every reference(k) must still be the
+    IK of the position it was given (FK back to p_rest + x(k) to 1e-12 m: IK/FK round-off), and with
+    consistent inputs reference(k) equals next_reference(k-1) bit for bit (the same IK call)."""
+    p_rest = fk(Q0)
+    block = JointReference(p_rest, LENGTHS, Q0, T)
+    driver = Driver(block)
+    t = np.arange(41) * T
+    positions = np.stack([0.05 * np.sin(3 * t), 0.04 * (1 - np.cos(2 * t))], axis=1)
+    announced = positions + 0.02                 # what next_position said x(k+1) would be: not what came
+    for k in range(40):
+        reference, _ = driver.step(k, positions[k], announced[k + 1])
+        np.testing.assert_allclose(fk(reference[:2]), p_rest + positions[k], atol=1e-12, err_msg=f"k={k}")
+    driver = Driver(block)
+    previous = None
+    for k in range(40):
+        reference, next_reference = driver.step(k, positions[k], positions[k + 1])
+        if previous is not None:
+            np.testing.assert_array_equal(reference, previous)
+        previous = next_reference
+
+
 def test_other_elbow_branch():
     q0 = np.array([1.9, -1.1])
     block = JointReference(fk(q0), LENGTHS, q0, T)
