@@ -23,8 +23,7 @@ import functools
 import math
 
 import numpy as np
-from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem, ValueProducer
+from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
 from systems.environment import sample_index
 from systems.exosystem import ExosystemConfig
@@ -250,11 +249,6 @@ class LqrImpedance(_ImpedanceBlock):
 
     def _declare_extra_inputs(self) -> None:
         self._oracle = self.DeclareVectorInputPort("oracle", 2 * self.n_axes)
-        # Drake cache entry (per context): the memoised LQR entries of the oracle's (Ae, Be) per axis,
-        # looked up once per tick for interaction_force, gain and cost_to_go
-        self._lqr_entries = self.DeclareCacheEntry(
-            "lqr_entries", ValueProducer(allocate=lambda: AbstractValue.Make([]), calc=self._calc_lqr_entries),
-            prerequisites_of_calc={self._oracle.ticket()})
 
     def _extra_tickets(self) -> tuple:
         return (self._oracle.ticket(),)
@@ -288,14 +282,10 @@ class LqrImpedance(_ImpedanceBlock):
     def _gain_tickets(self) -> tuple:
         return (self._oracle.ticket(),)
 
-    def _calc_lqr_entries(self, context, value: AbstractValue) -> None:
+    def _oracle_lqr(self, context) -> list:
         oracle = self._oracle.Eval(context).tolist()
         n = self.n_axes
-        value.set_value([self._lqr_entry(oracle[i], oracle[n + i]) for i in range(n)])
-
-    def _oracle_lqr(self, context) -> list:
-        """The LQR entries (L, P, L list, P lists) of every axis at the oracle's (Ae(k), Be(k)) (cached)."""
-        return self._lqr_entries.Eval(context)
+        return [self._lqr_entry(oracle[i], oracle[n + i]) for i in range(n)]
 
     def _axis_gains(self, context, state):
         return [value[2] for value in self._oracle_lqr(context)]
