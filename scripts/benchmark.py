@@ -465,13 +465,13 @@ def main(argv=None) -> int:
     model = nominal_model(config)
     lmi = lmi_time(config, model, args.wbar, args.dbar, repeats)
     design = design_controller(config, model, args.wbar, args.dbar)
-    loops = {"design": design, "model": model}       # the floors keep the joint controllers (Drake primitives)
     factories = {
         "full": (lambda: build_full_diagram(config, design, model)[0], True),
         "dob_only": (lambda: build_full_diagram(config, design, model, ("dob",), include_lqr=False)[0], True),
         "cartesian": (lambda: build_cartesian_diagram(config)[0], True),
-        "floor": (lambda: build_floor_diagram(config, **loops), False),
-        "floor_dob_only": (lambda: build_floor_diagram(config, ("dob",), include_lqr=False, **loops), False),
+        "floor": (lambda: build_floor_diagram(config, design=design, model=model), False),
+        "floor_dob_only": (lambda: build_floor_diagram(config, ("dob",), include_lqr=False, design=design, model=model),
+                           False),
         "floor_cartesian": (lambda: build_floor_diagram(config, joint=False), False),
     }
     wanted = args.rows
@@ -479,9 +479,11 @@ def main(argv=None) -> int:
     if any(name.startswith("floor_trajectory") for name in wanted):
         progress("  live run for the trajectory floor (torques of every loop)")
         torques, live_counts = live_torques(config, design, model, duration)
-    factories["floor_trajectory"] = (lambda: build_floor_diagram(config, torques=torques, **loops), False)
+    factories["floor_trajectory"] = (lambda: build_floor_diagram(config, torques=torques, design=design, model=model),
+                                     False)
     factories["floor_trajectory_dob_only"] = (
-        lambda: build_floor_diagram(config, ("dob",), include_lqr=False, torques=torques, **loops), False)
+        lambda: build_floor_diagram(config, ("dob",), include_lqr=False, torques=torques, design=design, model=model),
+        False)
     rows = {name: factories[name] for name in wanted if name != "controller_tick"}
     results = measure(rows, config, duration, repeats, warmup=min(1.0, duration), log=progress)
     blocks = block_costs(config, design, model, count=200 if args.quick else 2000, repeats=max(3, repeats))

@@ -44,12 +44,9 @@ Contents
 - :data:`DobControllerT` (``DobControllerT_[T]``) -- the one DOB block: a ``@TemplateSystem``
   (float / AutoDiffXd / Expression) wrapping :meth:`DobLaw.evaluate`, period ``T``; held outputs or
   an optional direct-feedthrough form for Drake's ``Linearize`` (see ``diagrams/analysis/linearization.py``).
-- :class:`DobController` -- its float instantiation with a float gravity callable (what the URDF
-  robots' and contact diagrams run; not scalar-convertible, since a Python callable cannot be converted).
+- :class:`DobController` -- its float instantiation with a float gravity callable (what the
+  diagrams run; not scalar-convertible, since a Python callable cannot be converted).
 - :class:`PdGravityController` -- PD + nominal gravity baseline with the same ports.
-- :class:`JointControllerDiagram` -- the same DOB / no-DOB / PD sample from Drake primitives only
-  (:meth:`DobLaw.held_matrices`, :func:`pd_law_matrices`, ``Saturation``, ``InverseDynamics`` for
-  G_hat, a ``LinearSystem`` hold): what the two-link diagrams run (no Python per tick).
 
 The ports and held states of every joint controller are declared once (:func:`_declare_inputs`,
 :func:`_declare_held`) and stored once per update (:func:`_store_held`).

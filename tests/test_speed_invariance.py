@@ -5,10 +5,8 @@
   ExplorationSignal math called directly, the LQR gain from scipy's DARE) and compared with the
   diagram's logs sample by sample (1e-12 absolute: float64 round-off of the same recursion; the
   learned loop's statistics amplify last-bit differences, so this is tight, measured 0).
-- Joint loop: the torques of the diagram's joint controllers (Drake primitives,
-  ``systems.dob.JointControllerDiagram``) are recomputed from the logged inputs with the plain-numpy
-  law ``DobLaw.step`` (1e-12 N m: Eigen's against numpy's round-off of the same products, measured
-  7e-14).
+- Joint loop: the fused, fast DobController torques are recomputed from the logged inputs with the
+  readable reference law ``DobLaw.step``.
 - The closed-form LQR of the impedance block equals Drake's DARE (``discounted_lqr_gain``).
 """
 import numpy as np
