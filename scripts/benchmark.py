@@ -50,14 +50,13 @@ from pydrake.systems.primitives import (AffineSystem, ConstantValueSource, Const
 from diagrams import cli
 from diagrams.build.cartesian import build_cartesian_diagram
 from diagrams.config import ScenarioConfig
-from diagrams.build.full import (add_joint_disturbance, build_full_diagram, design_controller, joint_controller,
-                                 nominal_model)
+from diagrams.build.full import add_joint_disturbance, build_full_diagram, design_controller, nominal_model
 from diagrams.run.monitor import DivergenceMonitor
 from diagrams.run.lockstep import lcm_episode   # controller_tick
 from diagrams.run.robot_run import design_robot_controller, robot_scenario
 from systems.nominal_model import nominal_model_from_robot
 from systems.robot import load_robot
-from diagrams.run.simulate import configure_integrator, held_rows
+from diagrams.run.simulate import configure_integrator
 from systems.arm import build_arm_plant
 from systems.reference import TipSpatialForce
 from systems.qlearning import exogenous_lqr_gain
@@ -119,22 +118,32 @@ def _floor_cartesian_loop(builder, config, sigma_port, suffix, lqr):
     return position, next_position, force
 
 
-def _replayed_inputs(builder, name: str, live: tuple) -> tuple:
-    """The trajectory floor's controller inputs that Python blocks compute in the live run (q_bar_r(k),
-    q_bar_r(k+1) from ``JointReference``, J^T fe from ``InteractionTorque``), played back from the live
-    run (a ``TrajectorySource`` of a zero-order hold on the sample times -> ``Demultiplexer``), so the
-    loop's own controller (Drake primitives, kept) drives its plant along the live trajectory and the
-    integrator does the live run's work. ``live`` = (times (N,), torques, states, inputs (N, 4 + 4 + n))
-    of :func:`live_torques`. Returns the ports (reference, next_reference, interaction_torque)."""
-    times, _, _, inputs = live
-    n = inputs.shape[1] - 8
-    breaks = np.append(times, times[-1] + (times[-1] - times[-2]))
-    values = np.vstack([inputs, inputs[-1:]]).T
-    source = builder.AddNamedSystem(f"controller_inputs_{name}",
-                                    TrajectorySource(PiecewisePolynomial.ZeroOrderHold(breaks, values)))
-    split = builder.AddNamedSystem(f"controller_inputs_split_{name}", Demultiplexer([4, 4, n]))
-    builder.Connect(source.get_output_port(), split.get_input_port())
-    return tuple(split.get_output_port(i) for i in range(3))
+def _trajectory_controller(builder, name: str, live: tuple, size: int, plant, Kp, Kd):
+    """The trajectory floor's controller: the live run's torque tau(k) plus a PD on the deviation
+    from the live run's state, ``tau(k) + Kp (q_live - q) + Kd (v_live - v)``, all Drake systems (a
+    ``TrajectorySource`` of [tau; q_live; v_live] with zero-order hold, a ``Multiplexer`` with the
+    plant state, an ``AffineSystem``), so the plant follows the live trajectory (an open-loop
+    replay drifts off it within 0.5 s). Returns the system whose output the held state samples.
+
+    ``live`` = (times (N,), torques (N, n), states (N, 2n)) of the live loop's loggers: the torque
+    logged at t_k is the held tau(k-1), so sample k+1 is tau(k); the state at t_k is sample k."""
+    times, torque, state = live
+    n = torque.shape[1]
+    samples = np.vstack([torque[1:].T, state[:-1].T])
+    source = builder.AddNamedSystem(f"controller_replay_{name}",
+                                    TrajectorySource(PiecewisePolynomial.ZeroOrderHold(times[:-1], samples)))
+    gains = np.hstack([np.diag(Kp), np.diag(Kd)])
+    D = np.zeros((size, 3 * n + 2 * n))
+    D[:n, :n] = np.eye(n)
+    D[:n, n:3 * n] = gains
+    D[:n, 3 * n:] = -gains
+    law = builder.AddNamedSystem(f"controller_law_{name}", AffineSystem(
+        np.zeros((0, 0)), np.zeros((0, D.shape[1])), np.zeros(0), np.zeros((size, 0)), D, np.zeros(size)))
+    mux = builder.AddNamedSystem(f"controller_mux_{name}", Multiplexer([3 * n, 2 * n]))
+    builder.Connect(source.get_output_port(), mux.get_input_port(0))
+    builder.Connect(plant.get_state_output_port(), mux.get_input_port(1))
+    builder.Connect(mux.get_output_port(), law.get_input_port())
+    return law
 
 
 def _constant_tip_force(builder, plant):
@@ -147,18 +156,14 @@ def _constant_tip_force(builder, plant):
 
 
 def build_floor_diagram(config: ScenarioConfig, controllers=("dob", "no_dob", "pd"), include_lqr=True,
-                        joint=True, torques: dict | None = None, design=None, model=None):
-    """The full (or Cartesian-only, ``joint=False``) diagram with Drake systems in place of every Python
-    block. The joint controllers are Drake primitives already (``diagrams.build.full.joint_controller``
-    of ``design`` on ``model``) and stay; their Python-computed inputs (IK reference, J^T fe) become
-    Drake systems of the same sizes (a constant q(0) reference: the plants stay near rest).
+                        joint=True, torques: dict | None = None):
+    """The full (or Cartesian-only, ``joint=False``) diagram with Drake systems in place of Python.
 
-    ``torques`` (the *trajectory floor*): {loop name: (sample times (N,), logged torques, logged states,
-    controller inputs (N, 4 + 4 + n))} of a live run (:func:`live_torques`); each controller then reads
-    the live run's inputs (:func:`_replayed_inputs`), so the plants move as in the live run and the
-    integrator does the live run's work (~3 RK3 steps per tick instead of ~1 at rest)."""
-    if joint and (design is None or model is None):
-        raise ValueError("design and model are needed for the joint loops' controllers (joint=True)")
+    ``torques`` (the *trajectory floor*): {loop name: (sample times (N,), logged torques (N, n),
+    logged states (N, 2n))} of a live run; each controller is then :func:`_trajectory_controller`
+    (the live torques plus a PD on the deviation from the live states, Drake systems only), so the
+    plants move as in the live run and the integrator does the live run's work (the PD law around
+    q(0) keeps them at rest: ~1 RK3 step per tick instead of ~3)."""
     T, n, m = config.T, 2, config.exosystem.m
     builder = DiagramBuilder()
     sigma_next = builder.AddNamedSystem("exosystem_next", MatrixGain(np.eye(n * m)))
@@ -186,6 +191,8 @@ def build_floor_diagram(config: ScenarioConfig, controllers=("dob", "no_dob", "p
         disturbance = add_joint_disturbance(builder, config)
         held_force = builder.AddNamedSystem("held_interaction_force", ZeroOrderHold(T, n))
         builder.Connect(force.get_output_port(), held_force.get_input_port())
+        model = nominal_model(config)
+        g0 = model.gravity_torque(q0)
         tip_force = None        # one block for every plant, as in diagrams.build.full
         for name in controllers:
             plant = builder.AddNamedSystem(f"plant_{name}", build_arm_plant(config.arm, 0.0))
@@ -196,17 +203,32 @@ def build_floor_diagram(config: ScenarioConfig, controllers=("dob", "no_dob", "p
             tip_force = tip_force or _constant_tip_force(builder, plant)
             builder.Connect(tip_force.get_output_port(), plant.get_applied_spatial_force_input_port())
             builder.Connect(disturbance.get_output_port(0), plant.get_applied_generalized_force_input_port())
-            # the loop's own controller: Drake primitives (diagrams.build.full.joint_controller), kept
-            controller = builder.AddNamedSystem(f"controller_{name}", joint_controller(config, design, model, name))
-            inputs = ((reference.get_output_port(), next_reference.get_output_port(), interaction.get_output_port())
-                      if torques is None else _replayed_inputs(builder, name, torques[name]))
-            builder.Connect(plant.get_state_output_port(), controller.GetInputPort("state"))
-            for port, input_name in zip(inputs, ("reference", "next_reference", "interaction_torque")):
-                builder.Connect(port, controller.GetInputPort(input_name))
-            builder.Connect(controller.GetOutputPort("torque"), plant.get_actuation_input_port())
-            for port in (plant.get_state_output_port(), controller.GetOutputPort("torque"),
-                         controller.GetOutputPort("disturbance_estimate"), controller.GetOutputPort("saturation_active"),
-                         interaction.get_output_port()):
+            # controller: held [torque, F_hat, saturation, xi_e (, b)] from a PD law around q0 with
+            # the gravity torque at q0 (keeps the plant at rest like the real loop)
+            size = n + 2 * n + n + 2 * n + (n if name == "dob" else 0)
+            D = np.zeros((size, 4 + 4 + 4 + n))
+            D[:n, :4] = -np.hstack([np.diag(config.pd.Kp), np.diag(config.pd.Kd)])
+            D[:n, 4:8] = np.hstack([np.diag(config.pd.Kp), np.diag(config.pd.Kd)])
+            y0 = np.zeros(size)
+            y0[:n] = g0
+            if torques is not None:
+                law = _trajectory_controller(builder, name, torques[name], size, plant, config.pd.Kp, config.pd.Kd)
+            else:
+                law = builder.AddNamedSystem(f"controller_law_{name}", AffineSystem(
+                    np.zeros((0, 0)), np.zeros((0, D.shape[1])), np.zeros(0), np.zeros((size, 0)), D, y0))
+                mux = builder.AddNamedSystem(f"controller_mux_{name}", Multiplexer([4, 4, 4, n]))
+                builder.Connect(mux.get_output_port(), law.get_input_port())
+                builder.Connect(plant.get_state_output_port(), mux.get_input_port(0))
+                builder.Connect(reference.get_output_port(), mux.get_input_port(1))
+                builder.Connect(next_reference.get_output_port(), mux.get_input_port(2))
+                builder.Connect(interaction.get_output_port(), mux.get_input_port(3))
+            held = _held(builder, f"controller_{name}", T, size, law.get_output_port())
+            split = builder.AddNamedSystem(f"controller_outputs_{name}", Demultiplexer(
+                [n, 2 * n, n, 2 * n] + ([n] if name == "dob" else [])))
+            builder.Connect(held.get_output_port(), split.get_input_port())
+            builder.Connect(split.get_output_port(0), plant.get_actuation_input_port())
+            for port in (plant.get_state_output_port(), split.get_output_port(0), split.get_output_port(1),
+                         split.get_output_port(2), interaction.get_output_port()):
                 LogVectorOutput(port, builder, T)
     diagram = builder.Build()
     diagram.set_name("floor")
@@ -233,24 +255,19 @@ def time_run(diagram, config, duration: float, monitor: bool) -> tuple[float, di
 
 
 def live_torques(config, design, model, duration: float) -> tuple[dict, dict]:
-    """{loop: (sample times, logged torques, logged states, controller inputs [q_bar_r(k); q_bar_r(k+1);
-    J^T fe(k)])} of one live run of the full diagram (for the trajectory floor, :func:`_replayed_inputs`)
-    and that run's integrator counts."""
+    """{loop: (sample times, logged torques, logged states)} of one live run of the full diagram
+    (for the trajectory floor, :func:`_trajectory_controller`) and that run's integrator counts."""
     diagram, handles = build_full_diagram(config, design, model)
     simulator = Simulator(diagram)
     configure_integrator(simulator, config)
     simulator.Initialize()
     simulator.AdvanceTo(duration)
     context = simulator.get_context()
-    reference = handles.reference_log.FindLog(context).data().T
-    following = held_rows(handles.next_reference_log, context, len(reference))   # q_bar_r(k+1) of sample k
     torques = {}
     for name, loop in handles.loops.items():
         log = loop.torque_log.FindLog(context)
         states = loop.state_log.FindLog(context).data().T.copy()
-        interaction = loop.interaction_log.FindLog(context).data().T
-        inputs = np.hstack([reference, following, interaction[:len(reference)]])
-        torques[name] = (log.sample_times().copy(), log.data().T.copy(), states, inputs)
+        torques[name] = (log.sample_times().copy(), log.data().T.copy(), states)
     return torques, integrator_counts(simulator)
 
 
@@ -469,9 +486,8 @@ def main(argv=None) -> int:
         "full": (lambda: build_full_diagram(config, design, model)[0], True),
         "dob_only": (lambda: build_full_diagram(config, design, model, ("dob",), include_lqr=False)[0], True),
         "cartesian": (lambda: build_cartesian_diagram(config)[0], True),
-        "floor": (lambda: build_floor_diagram(config, design=design, model=model), False),
-        "floor_dob_only": (lambda: build_floor_diagram(config, ("dob",), include_lqr=False, design=design, model=model),
-                           False),
+        "floor": (lambda: build_floor_diagram(config), False),
+        "floor_dob_only": (lambda: build_floor_diagram(config, ("dob",), include_lqr=False), False),
         "floor_cartesian": (lambda: build_floor_diagram(config, joint=False), False),
     }
     wanted = args.rows
@@ -479,11 +495,9 @@ def main(argv=None) -> int:
     if any(name.startswith("floor_trajectory") for name in wanted):
         progress("  live run for the trajectory floor (torques of every loop)")
         torques, live_counts = live_torques(config, design, model, duration)
-    factories["floor_trajectory"] = (lambda: build_floor_diagram(config, torques=torques, design=design, model=model),
-                                     False)
+    factories["floor_trajectory"] = (lambda: build_floor_diagram(config, torques=torques), False)
     factories["floor_trajectory_dob_only"] = (
-        lambda: build_floor_diagram(config, ("dob",), include_lqr=False, torques=torques, design=design, model=model),
-        False)
+        lambda: build_floor_diagram(config, ("dob",), include_lqr=False, torques=torques), False)
     rows = {name: factories[name] for name in wanted if name != "controller_tick"}
     results = measure(rows, config, duration, repeats, warmup=min(1.0, duration), log=progress)
     blocks = block_costs(config, design, model, count=200 if args.quick else 2000, repeats=max(3, repeats))

@@ -253,17 +253,6 @@ def add_force_paths(builder: DiagramBuilder, config: ScenarioConfig, force) -> t
     return held_force, measured_force
 
 
-def joint_controller(config: ScenarioConfig, design, model: NominalModel, name: str) -> JointControllerDiagram:
-    """The controller of loop ``name`` (:data:`CONTROLLERS`) as Drake primitives (``JointControllerDiagram``:
-    no Python per tick; docs/performance.md), the same sample as ``DobController`` / ``PdGravityController``:
-    ``dob`` / ``no_dob`` from ``design`` on ``model``; ``pd`` with the nominal arm's gravity (the paper
-    preset's model has only a constant G_hat)."""
-    if name == "pd":
-        gravity = nominal_model(config) if isinstance(design, PresetGains) else model
-        return JointControllerDiagram.pd(gravity, config.T, config.pd.Kp, config.pd.Kd)
-    return JointControllerDiagram.from_design(design, model, T=config.T, use_observer=(name == "dob"))
-
-
 def add_joint_loops(builder: DiagramBuilder, config: ScenarioConfig, design, model: NominalModel,
                     controllers: tuple[str, ...], reference, measured_force, held_force) -> tuple[dict, object]:
     """One controller + its own true plant per name in ``controllers``, all reading ``reference``
@@ -271,9 +260,16 @@ def add_joint_loops(builder: DiagramBuilder, config: ScenarioConfig, design, mod
     ``held_force`` (:func:`add_force_paths`), and the disturbance torque d(t). Returns
     ``(loops by name, scene graph of the first loop's plant)``."""
     disturbance = add_joint_disturbance(builder, config)
+    # the PD baseline always compensates gravity with the nominal arm (the paper preset's model has
+    # only a constant G_hat). The controllers are Drake primitives (JointControllerDiagram: no Python
+    # per tick; docs/performance.md), the same sample as DobController / PdGravityController
+    pd_gravity = nominal_model(config) if isinstance(design, PresetGains) else model
     loops, scene_graphs, tip_force = {}, [], None
     for index, name in enumerate(controllers):
-        controller = joint_controller(config, design, model, name)
+        if name == "pd":
+            controller = JointControllerDiagram.pd(pd_gravity, config.T, config.pd.Kp, config.pd.Kd)
+        else:
+            controller = JointControllerDiagram.from_design(design, model, T=config.T, use_observer=(name == "dob"))
         loops[name], scene_graph, tip_force = _add_joint_loop(builder, config, name, controller, reference,
                                                               measured_force, held_force, disturbance,
                                                               visual=(index == 0), tip_force=tip_force)
