@@ -23,7 +23,7 @@ from pydrake.systems.primitives import (Adder, ConstantVectorSource, LogVectorOu
 from diagrams.build.cartesian import CartesianLoop, add_cartesian_loop, add_exosystem
 from diagrams.config import ScenarioConfig
 from systems.arm import UnreachableError, add_arm_to_builder, build_arm_plant
-from systems.dob import DobController, DobGains, JointControllerDiagram, PdGravityController
+from systems.dob import DobController, DobGains, PdGravityController
 from systems.exosystem import ReferenceExosystem
 from systems.lmi import DobDesign, default_disturbance_model, design_dob_gains
 from systems.nominal_model import NominalModel, nominal_model_from_arm
@@ -41,7 +41,7 @@ class JointLoop:
 
     name: str
     plant: MultibodyPlant
-    controller: JointControllerDiagram | DobController | PdGravityController
+    controller: DobController | PdGravityController
     interaction: InteractionTorque
     state_log: VectorLogSink
     torque_log: VectorLogSink
@@ -261,15 +261,14 @@ def add_joint_loops(builder: DiagramBuilder, config: ScenarioConfig, design, mod
     ``(loops by name, scene graph of the first loop's plant)``."""
     disturbance = add_joint_disturbance(builder, config)
     # the PD baseline always compensates gravity with the nominal arm (the paper preset's model has
-    # only a constant G_hat). The controllers are Drake primitives (JointControllerDiagram: no Python
-    # per tick; docs/performance.md), the same sample as DobController / PdGravityController
-    pd_gravity = nominal_model(config) if isinstance(design, PresetGains) else model
+    # only a constant G_hat)
+    pd_gravity = nominal_model(config).gravity_torque if isinstance(design, PresetGains) else model.gravity_torque
     loops, scene_graphs, tip_force = {}, [], None
     for index, name in enumerate(controllers):
         if name == "pd":
-            controller = JointControllerDiagram.pd(pd_gravity, config.T, config.pd.Kp, config.pd.Kd)
+            controller = PdGravityController(pd_gravity, config.T, config.pd.Kp, config.pd.Kd)
         else:
-            controller = JointControllerDiagram.from_design(design, model, T=config.T, use_observer=(name == "dob"))
+            controller = DobController.from_design(design, model, T=config.T, use_observer=(name == "dob"))
         loops[name], scene_graph, tip_force = _add_joint_loop(builder, config, name, controller, reference,
                                                               measured_force, held_force, disturbance,
                                                               visual=(index == 0), tip_force=tip_force)
