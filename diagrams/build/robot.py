@@ -14,16 +14,19 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Adder, ConstantVectorSource, LogVectorOutput, Sine, ZeroOrderHold
 
 from diagrams.build.cartesian import add_cartesian_loop, add_exosystem
-from diagrams.build.full import CONTROLLERS, FullHandles, JointLoop, add_reference_source, wire_joint_loop
+from diagrams.build.full import (CONTROLLERS, FullHandles, JointLoop, add_force_paths, add_reference_source,
+                                 check_controllers, wire_joint_loop)
 from diagrams.config import ScenarioConfig
+from systems.arm import UnreachableError
 from systems.dob import DobController, PdGravityController
 from systems.nominal_model import NominalModel
 from systems.robot import RobotModel, build_robot_plant
+from systems.sampling import GuardedHold
 from systems.sensors import ForceSensor
 from systems.task_space import DifferentialIkReference, EndEffectorSpatialForce, PlantInteractionTorque
 
 __all__ = ["per_joint", "pd_gains", "add_robot_disturbance", "add_robot_cartesian_side", "add_measured_force",
-           "build_robot_diagram"]
+           "build_robot_diagram", "build_robot_recorder", "build_robot_replay_diagram"]
 
 
 def per_joint(name: str, value, n: int) -> np.ndarray:
@@ -108,27 +111,80 @@ def add_measured_force(builder: DiagramBuilder, config: ScenarioConfig, learned)
     return measured
 
 
+def _robot_controller(config: ScenarioConfig, robot: RobotModel, design, model: NominalModel, name: str):
+    """The controller block of loop ``name``: PD + nominal gravity, or the DOB law (with or without observer)."""
+    if name == "pd":
+        Kp, Kd = pd_gains(robot, model)
+        return PdGravityController(model.gravity_torque, config.T, Kp, Kd)
+    return DobController.from_design(design, model, T=config.T, use_observer=(name == "dob"))
+
+
+def _add_robot_loops(builder, config, robot: RobotModel, design, model: NominalModel, controllers, reference,
+                     measured_force, held_force) -> dict:
+    """One controller + its own true plant per name in ``controllers`` (reading ``reference``'s
+    ``reference`` / ``next_reference`` outputs), with d(t) on every plant. Returns the loops by name."""
+    disturbance = add_robot_disturbance(builder, robot)
+    loops = {}
+    for name in controllers:
+        controller = _robot_controller(config, robot, design, model, name)
+        loops[name] = _add_robot_loop(builder, config, robot, name, controller, reference, measured_force,
+                                      held_force, disturbance)
+    return loops
+
+
+def _check_axes(config: ScenarioConfig) -> None:
+    if config.exosystem.n_axes != 3:
+        raise ValueError(f"exosystem.sigma0: a robot scenario needs 3 axes (x, y, z), got {config.exosystem.n_axes}")
+
+
 def build_robot_diagram(config: ScenarioConfig, robot: RobotModel, design, model: NominalModel,
                         controllers: tuple = CONTROLLERS, include_lqr: bool = True):
     """Cartesian loop on 3 axes (+ LQR twin) -> smoother -> differential IK -> one true plant per
     controller. Returns ``(diagram, FullHandles)`` (the handles of ``diagrams.build.full``)."""
-    if config.exosystem.n_axes != 3:
-        raise ValueError(f"exosystem.sigma0: a robot scenario needs 3 axes (x, y, z), got {config.exosystem.n_axes}")
+    _check_axes(config)
     builder = DiagramBuilder()
     handles = add_robot_cartesian_side(builder, config, robot, model, design, include_lqr)
     learned, reference = handles.learned, handles.reference
-    disturbance = add_robot_disturbance(builder, robot)
     held_force = builder.AddNamedSystem("held_interaction_force", ZeroOrderHold(config.T, 3))
     builder.Connect(learned.impedance.GetOutputPort("interaction_force"), held_force.get_input_port())
     measured_force = add_measured_force(builder, config, learned)
-    for name in controllers:
-        if name == "pd":
-            Kp, Kd = pd_gains(robot, model)
-            controller = PdGravityController(model.gravity_torque, config.T, Kp, Kd)
-        else:
-            controller = DobController.from_design(design, model, T=config.T, use_observer=(name == "dob"))
-        handles.loops[name] = _add_robot_loop(builder, config, robot, name, controller, reference, measured_force,
-                                              held_force, disturbance)
+    handles.loops.update(_add_robot_loops(builder, config, robot, design, model, controllers, reference,
+                                          measured_force, held_force))
     diagram = builder.Build()
     diagram.set_name(f"impedance_learning_with_dob_{robot.config.preset}")
     return diagram, handles
+
+
+def build_robot_recorder(config: ScenarioConfig, robot: RobotModel, include_lqr: bool = False):
+    """The Cartesian side of :func:`build_robot_diagram` alone (learned loop + LQR twin when
+    ``include_lqr``, smoother, differential IK; no joint loop), with the loggers a recording needs
+    (``diagrams.run.replay.recording_from_context``): q_bar_r(k), fe(k) and q_bar_r(k+1) sampled at
+    kT by a :class:`GuardedHold` (where the DOB controllers read it; an unreachable target is kept
+    with its time, not raised). Returns ``(diagram, FullHandles)``."""
+    _check_axes(config)
+    builder = DiagramBuilder()
+    handles = add_robot_cartesian_side(builder, config, robot, None, None, include_lqr)
+    following = handles.reference.GetOutputPort("next_reference")
+    hold = builder.AddNamedSystem("next_reference_sample", GuardedHold(following.size(), config.T, (UnreachableError,)))
+    builder.Connect(following, hold.get_input_port())
+    handles.next_reference_sample = hold
+    handles.next_reference_log = LogVectorOutput(hold.get_output_port(), builder, config.T)
+    diagram = builder.Build()
+    diagram.set_name(f"cartesian_side_{robot.config.preset}")
+    return diagram, handles
+
+
+def build_robot_replay_diagram(config: ScenarioConfig, robot: RobotModel, design, model: NominalModel, source,
+                               controllers: tuple = CONTROLLERS):
+    """The joint loops of :func:`build_robot_diagram` (same force paths, same loops, same wiring)
+    driven by ``source``, a Drake system with outputs ``reference``, ``next_reference`` and
+    ``interaction_force`` (``diagrams.run.replay.replay_source`` of a recording). Returns
+    ``(diagram, loops by name)``."""
+    check_controllers(controllers)
+    builder = DiagramBuilder()
+    source = builder.AddSystem(source)
+    held_force, measured_force = add_force_paths(builder, config, source.GetOutputPort("interaction_force"))
+    loops = _add_robot_loops(builder, config, robot, design, model, controllers, source, measured_force, held_force)
+    diagram = builder.Build()
+    diagram.set_name(f"joint_loops_on_a_recording_{robot.config.preset}")
+    return diagram, loops

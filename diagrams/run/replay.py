@@ -275,14 +275,16 @@ class ParallelRecording:
     no progress (its lines would interleave with this process's); the replay that follows prints its own.
     """
 
-    def __init__(self, config, include_lqr: bool = True):
+    def __init__(self, config, include_lqr: bool = True, recorder=None):
+        """``recorder(config, duration, include_lqr, quiet)``: a module-level recording function
+        (default :func:`record_cartesian`; ``diagrams.run.robot_run.record_robot_cartesian`` for a URDF arm)."""
         import multiprocessing
 
         self.failure: str | None = None          # why the recording was not delivered (None: not failed)
         self._delivered = False
         try:
             self._pool = multiprocessing.get_context("spawn").Pool(1)
-            self._pending = self._pool.apply_async(record_cartesian, (config, None, include_lqr, True))
+            self._pending = self._pool.apply_async(recorder or record_cartesian, (config, None, include_lqr, True))
         except (OSError, RuntimeError) as error:
             self._pool = self._pending = None
             self._fail("could not start", error)

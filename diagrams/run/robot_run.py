@@ -16,18 +16,23 @@ import dataclasses
 import numpy as np
 
 from diagrams.build.full import CONTROLLERS
-from diagrams.build.robot import per_joint
+from diagrams.build.robot import build_robot_recorder, build_robot_replay_diagram, per_joint
 from diagrams.build.scenario import build_scenario_diagram
 from diagrams.config import ScenarioConfig, config_from_dict
+from diagrams.errors import SimulationDiverged
 from diagrams.results.metrics import FullResult, joint_metrics
 from diagrams.run.calibration import CalibrationTarget
-from diagrams.run.simulate import collect_cartesian, read_joint_loop, run_scenario_diagram
+from diagrams.run.monitor import Progress
+from diagrams.run.replay import RECORDED_STOPS, CartesianRecording, recording_from_context, replay_source
+from diagrams.run.simulate import (collect_cartesian, full_result, labelled, read_joint_loop, run_config,
+                                   run_scenario_diagram, start_scenario_run)
 from systems.lmi import default_disturbance_model, design_dob_gains
 from systems.lmi_sector import design_dob_gains_sector
 from systems.nominal_model import NominalModel
-from systems.robot import RobotModel
+from systems.robot import RobotModel, load_robot
 
-__all__ = ["robot_scenario", "design_robot_controller", "run_robot_once", "robot_target"]
+__all__ = ["robot_scenario", "design_robot_controller", "run_robot_once", "record_robot_cartesian",
+           "replay_robot_once", "robot_target"]
 
 VERTEX_FORM_MAX_JOINTS = 4
 # Cut-off of the reference smoother on a robot [Hz] (docs/decisions.md): the exploration dither
@@ -83,15 +88,78 @@ def run_robot_once(config: ScenarioConfig, robot: RobotModel, design, model: Nom
     return result
 
 
+def record_robot_cartesian(config: ScenarioConfig, duration: float | None = None, include_lqr: bool = False,
+                           quiet: bool = True, label: str = "Cartesian side (recorded)",
+                           robot: RobotModel | None = None) -> CartesianRecording:
+    """Simulate the Cartesian side of a robot scenario alone (``diagrams.build.robot.build_robot_recorder``:
+    learner(s), smoother, differential IK; no joint loop) for ``duration`` [s] (default
+    ``config.duration``): the :class:`diagrams.run.replay.CartesianRecording` every run of the same
+    episode's joint loops replays (:func:`replay_robot_once`). ``robot``: the loaded arm (default:
+    loaded from ``config.robot``, so that a spawned worker can call this with the config alone). A
+    documented stop of the Cartesian side is kept in the recording, any other error propagates."""
+    robot = load_robot(config.robot) if robot is None else robot
+    duration = config.duration if duration is None else float(duration)
+    diagram, handles = build_robot_recorder(config, robot, include_lqr)
+    run, error, wall = None, None, 0.0
+    try:
+        run = start_scenario_run(diagram, config)
+        wall = run.advance(duration, Progress(duration, label, quiet))
+    except RECORDED_STOPS as stop:
+        if run is None:   # stopped in Initialize: nothing to replay before it
+            raise
+        error = stop
+    return recording_from_context(run_config(config, duration), handles, run.simulator.get_context(), wall, error)
+
+
+class _RecordingEnds(Exception):
+    """The replay reached the time at which its recording stopped."""
+
+
+def _raise_end(context) -> None:
+    raise _RecordingEnds()
+
+
+def replay_robot_once(config: ScenarioConfig, robot: RobotModel, design, model: NominalModel,
+                      recording: CartesianRecording, controllers: tuple = CONTROLLERS, include_lqr: bool = True,
+                      quiet: bool = True, duration: float | None = None, label: str = "robot, replay") -> FullResult:
+    """:func:`run_robot_once` with the Cartesian side played from ``recording`` (the Cartesian side of
+    ``config`` over ``duration``: ``CartesianRecording.check``): the same :class:`FullResult`. A
+    recording that stopped with an error raises it once the joint loops reach its time (a joint loop
+    that stops before raises its own error), as ``diagrams.run.replay.replay_once`` does for the two-link arm."""
+    controllers = tuple(controllers)
+    duration = config.duration if duration is None else float(duration)
+    recording.check(config, duration, include_lqr)
+    diagram, loops = build_robot_replay_diagram(config, robot, design, model, replay_source(recording), controllers)
+    stop = recording.stop(controllers)
+    events = [] if stop is None else [(stop[0], _raise_end)]
+    try:
+        context, wall = run_scenario_diagram(diagram, config, duration, label, quiet, events)
+    except _RecordingEnds:
+        error = stop[1]
+        raise (labelled(error, label) if isinstance(error, SimulationDiverged) else error) from None
+    cartesian = recording.cartesian_for(run_config(config, duration), include_lqr)
+    return full_result(cartesian, recording.reference, loops, context, design, model, wall, recording)
+
+
 def robot_target(config: ScenarioConfig, robot: RobotModel, model: NominalModel):
     """The :class:`diagrams.run.calibration.CalibrationTarget` of ``robot``: episodes through
-    :func:`run_robot_once`, designs through :func:`design_robot_controller` (the sector design has
-    no unmatched input: hypothesis (b) is checked on the run, docs/certificate.md)."""
-    def run_once(episode, design, controllers, include_lqr, quiet, duration=None, label="robot"):
-        return run_robot_once(episode, robot, design, model, CONTROLLERS if controllers is None else tuple(controllers),
-                              include_lqr, quiet, duration=duration, label=label)
+    :func:`run_robot_once` (or :func:`replay_robot_once` on a recording: the calibration episode's
+    Cartesian side is simulated once, :func:`record_robot_cartesian`), designs through
+    :func:`design_robot_controller` (the sector design has no unmatched input: hypothesis (b) is
+    checked on the run, docs/certificate.md)."""
+    def run_once(episode, design, controllers, include_lqr, quiet, duration=None, label="robot", recording=None):
+        controllers = CONTROLLERS if controllers is None else tuple(controllers)
+        if recording is not None:
+            return replay_robot_once(episode, robot, design, model, recording, controllers, include_lqr, quiet,
+                                     duration=duration, label=label)
+        return run_robot_once(episode, robot, design, model, controllers, include_lqr, quiet, duration=duration,
+                              label=label)
 
     def design(wbar: float, dbar: float, ebar: float):
         return design_robot_controller(config, robot, model, wbar, dbar)
 
-    return CalibrationTarget(model, run_once, design, unmatched_input=False)
+    def record(episode, duration, quiet):
+        return record_robot_cartesian(episode, duration, include_lqr=False, quiet=quiet,
+                                      label="calibration episode (Cartesian, recorded)", robot=robot)
+
+    return CalibrationTarget(model, run_once, design, unmatched_input=False, record=record)

@@ -10,7 +10,7 @@ run and how the certified episode becomes a result), from :data:`SIDES`:
 robot      paper                                     contact
 ========== ========================================= ==========================================
 two_link   :func:`_two_link_paper` (recorded/replayed) :func:`_two_link_contact` (live)
-urdf       :func:`_urdf_paper` (live)                  :func:`_urdf_contact` (live)
+urdf       :func:`_urdf_paper` (recorded/replayed)    :func:`_urdf_contact` (live)
 ========== ========================================= ==========================================
 
 Then one path for all: the paper preset (``dob.preset = "paper"``: printed gains, nothing certified)
@@ -39,8 +39,8 @@ from diagrams.run.calibration import (CalibrationTarget, check_calibration_durat
                                       two_link_target)
 from diagrams.run.lockstep import LcmEpisodes, lcm_target, transport_metrics
 from diagrams.run.contact_run import (calibration_config, conclude_contact, contact_target, paper_preset_contact)
-from diagrams.run.replay import ParallelRecording
-from diagrams.run.robot_run import robot_target
+from diagrams.run.replay import ParallelRecording, record_cartesian
+from diagrams.run.robot_run import record_robot_cartesian, robot_target
 from diagrams.run.simulate import run_cartesian
 from systems.nominal_model import nominal_model_from_robot
 from systems.robot import RobotModel, load_robot
@@ -57,13 +57,16 @@ class ScenarioSide:
     ``calibration_config``: the scenario the calibration loop runs (contact mode: its calibration
     duration); ``preset(quiet, label)``: the certified episode with the paper's printed gains;
     ``result(episode)``: ``(Cartesian part, joint loops as a FullResult)`` of the certified episode;
-    ``timing``: the name of its wall time in metrics.json's ``timing``."""
+    ``timing``: the name of its wall time in metrics.json's ``timing``; ``recorder(config, duration,
+    include_lqr, quiet)``: the function that records its certified run's Cartesian side in a second
+    process (a module-level function, picklable; used only when ``target.record`` is set)."""
 
     target: CalibrationTarget
     calibration_config: ScenarioConfig
     preset: Callable
     result: Callable
     timing: str
+    recorder: Callable = record_cartesian
 
 
 def robot_name(config: ScenarioConfig) -> str:
@@ -85,13 +88,14 @@ def _two_link_paper(config: ScenarioConfig, robot: None) -> ScenarioSide:
 
 
 def _urdf_paper(config: ScenarioConfig, robot: RobotModel) -> ScenarioSide:
-    """The cascade on a URDF arm (n joints, 3 axes; live runs); no printed gains for it."""
+    """The cascade on a URDF arm (n joints, 3 axes; the calibration episode recorded once and replayed,
+    the certified run's Cartesian side recorded in a second process with ``parallel``); no printed gains for it."""
     def preset(quiet, label):
         raise ValueError(f"dob.preset: the paper's printed gains are for the two-link arm, got robot.preset "
                          f"{config.robot.preset!r}")
 
     target = robot_target(config, robot, nominal_model_from_robot(robot, config.T))
-    return ScenarioSide(target, config, preset, _cascade_result, "full_wall_s")
+    return ScenarioSide(target, config, preset, _cascade_result, "full_wall_s", record_robot_cartesian)
 
 
 def _urdf_paper_lcm(config: ScenarioConfig, robot: RobotModel, episodes: LcmEpisodes) -> ScenarioSide:
@@ -194,7 +198,7 @@ def _certified_episode(side: ScenarioSide, config: ScenarioConfig, quiet: bool, 
     """The preset run, or the calibration loop (with the parallel recording when the target replays)."""
     if config.dob.preset == "paper":
         return side.preset(quiet, label)
-    worker = ParallelRecording(config, True) if parallel and side.target.record is not None else None
+    worker = ParallelRecording(config, True, side.recorder) if parallel and side.target.record is not None else None
     try:
         return run_calibrated(side.calibration_config, _named(side.target, label), quiet=quiet,
                               label="certified run", recording=worker)
