@@ -24,28 +24,39 @@ Rows (every one simulated for ``--duration`` s, default 251.4 s = two environmen
   disturbance sources, zero-order hold, loggers and integrator, no monitor: Drake's own cost.
   ``floor_dob_only`` and ``floor_cartesian`` likewise.
 
+- ``panda_full``: the diagram of the certified run of ``scripts/reproduce_paper.py --robot panda``
+  (3 learners + LQR twins, smoother, differential IK, three true 7-joint plants), over
+  ``--panda-duration`` (default 130 s, the run's length), sector design at wbar = 8.53, dbar =
+  0.395 N m; ``panda_contact``: the certified run's diagram of ``--robot panda --mode contact``
+  (learned loop + oracle twin in the medium), over ``--panda-contact-duration`` (default 20 s of
+  the run's 251.4 s: a contact second costs ~1 s). ``floor_panda_full``, ``floor_panda_contact``:
+  the same diagrams built again with every Python block swapped for Drake systems of the same ports
+  (``build_panda_diagram(..., floor=True)``), the controllers a PD law around q0.
+
 Per-block costs are microseconds per tick of one block on a context taken from a simulated state
 (inputs fixed, time advanced by T before each call so nothing is served from the cache).
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import resource
 import statistics
 import sys
 import time
 from pathlib import Path
+from unittest import mock
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import ExternallyAppliedSpatialForce
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import Diagram, DiagramBuilder, PortDataType
 from pydrake.trajectories import PiecewisePolynomial
 from pydrake.systems.primitives import (AffineSystem, ConstantValueSource, ConstantVectorSource, Demultiplexer, LogVectorOutput,
-                                        MatrixGain, Multiplexer, TrajectorySource, ZeroOrderHold)
+                                        MatrixGain, Multiplexer, PassThrough, TrajectorySource, ZeroOrderHold)
 
 from diagrams import cli
 from diagrams.build.cartesian import build_cartesian_diagram
@@ -54,6 +65,13 @@ from diagrams.build.full import add_joint_disturbance, build_full_diagram, desig
 from diagrams.run.monitor import DivergenceMonitor
 from diagrams.run.lockstep import lcm_episode   # controller_tick
 from diagrams.run.robot_run import design_robot_controller, robot_scenario
+import diagrams.build.robot as robot_build
+import diagrams.build.robot_contact as robot_contact_build
+from diagrams.build.full import CONTROLLERS
+from diagrams.build.robot import pd_gains
+from diagrams.build.robot_contact import robot_contact_scenario
+from diagrams.build.scenario import build_scenario_diagram
+from systems.dob import DobController, PdGravityController
 from systems.nominal_model import nominal_model_from_robot
 from systems.robot import load_robot
 from diagrams.run.simulate import configure_integrator
@@ -233,6 +251,160 @@ def build_floor_diagram(config: ScenarioConfig, controllers=("dob", "no_dob", "p
     diagram = builder.Build()
     diagram.set_name("floor")
     return diagram
+
+
+# ----------------------------------------------------------------------------------------------
+# The Panda rows and their floor: any built diagram with its Python blocks swapped for Drake systems
+# ----------------------------------------------------------------------------------------------
+PANDA_BOUNDS = (8.53, 0.395)     # wbar, dbar [N m] of the default 130 s Panda run's design (docs/robots.md)
+
+
+def _python_defined(system) -> bool:
+    """A block whose code runs in Python: a leaf system defined outside pydrake, or a diagram holding
+    one (``ForceSensor``); a Python-defined diagram of Drake systems only (the smoother, the
+    exosystem) is Drake's own cost and stays."""
+    if isinstance(system, Diagram):
+        return any(_python_defined(child) for child in system.GetSystems())
+    return not type(system).__module__.startswith("pydrake")
+
+
+def _output_values(system, context) -> dict:
+    """{output name: value at ``context``} (vector: array, abstract: a copy; None when it raises)."""
+    values = {}
+    for i in range(system.num_output_ports()):
+        port = system.get_output_port(i)
+        try:
+            vector = port.get_data_type() == PortDataType.kVectorValued
+            values[port.get_name()] = np.array(port.Eval(context)) if vector else port.EvalAbstract(context).Clone()
+        except Exception:   # noqa: BLE001 - a value that cannot be computed at t = 0: zeros / the port's model
+            values[port.get_name()] = None
+    return values
+
+
+def _stand_in(system, values: dict, T: float, pd: tuple | None) -> Diagram:
+    """A Drake diagram with ``system``'s port names, order and sizes: vector inputs into one
+    ``Multiplexer``, abstract ones into a ``PassThrough``; one ``ZeroOrderHold`` (period T) per discrete
+    state group fed by an ``AffineSystem`` of the inputs; each vector output an ``AffineSystem`` of the
+    inputs (feedthrough), a held ``AffineSystem`` (a held output) or a ``ConstantVectorSource``, at its
+    value in the live diagram's initial context; abstract outputs a ``ConstantValueSource`` of that
+    value. ``pd`` = (Kp (n,), Kd (n,), torque at q0 (n,), q0 (n,)): a controller, whose held
+    ``torque`` is the PD law around q0 on its ``state`` input (keeps its plant near rest)."""
+    builder = DiagramBuilder()
+    inputs = [system.get_input_port(i) for i in range(system.num_input_ports())]
+    vectors = [p for p in inputs if p.get_data_type() == PortDataType.kVectorValued]
+    mux = builder.AddSystem(Multiplexer([p.size() for p in vectors])) if vectors else None
+    for port in inputs:
+        if port.get_data_type() == PortDataType.kVectorValued:
+            builder.ExportInput(mux.get_input_port(vectors.index(port)), port.get_name())
+        else:
+            through = builder.AddSystem(PassThrough(port.Allocate()))
+            builder.ExportInput(through.get_input_port(), port.get_name())
+    width = int(sum(p.size() for p in vectors))
+
+    def affine(size: int, y0, D=None):
+        if mux is None:
+            return builder.AddSystem(ConstantVectorSource(np.asarray(y0, float)))
+        law = builder.AddSystem(AffineSystem(np.zeros((0, 0)), np.zeros((0, width)), np.zeros(0), np.zeros((size, 0)),
+                                             np.zeros((size, width)) if D is None else D, np.asarray(y0, float)))
+        builder.Connect(mux.get_output_port(), law.get_input_port())
+        return law
+
+    def held(size: int, y0, D=None):
+        hold = builder.AddSystem(ZeroOrderHold(T, size))
+        builder.Connect(affine(size, y0, D).get_output_port(), hold.get_input_port())
+        return hold
+
+    context = system.CreateDefaultContext()
+    for group in range(context.num_discrete_state_groups()):
+        held(context.get_discrete_state(group).size(), np.zeros(context.get_discrete_state(group).size()))
+    has_state = context.num_discrete_state_groups() > 0 or context.num_abstract_states() > 0
+    for j in range(system.num_output_ports()):
+        port, value = system.get_output_port(j), values.get(system.get_output_port(j).get_name())
+        if port.get_data_type() != PortDataType.kVectorValued:
+            out = builder.AddSystem(ConstantValueSource(value if value is not None else port.Allocate()))
+        else:
+            y0 = np.zeros(port.size()) if value is None else value
+            feedthrough = any(system.HasDirectFeedthrough(i, j) for i in range(len(inputs)))
+            if pd is not None and port.get_name() == "torque":
+                out = held(port.size(), *_pd_law(vectors, width, pd))
+            elif feedthrough:
+                out = affine(port.size(), y0)
+            elif has_state:
+                out = held(port.size(), y0)
+            else:
+                out = builder.AddSystem(ConstantVectorSource(y0))
+        builder.ExportOutput(out.get_output_port(0), port.get_name())
+    diagram = builder.Build()
+    diagram.set_name(f"floor_{system.get_name()}")
+    return diagram
+
+
+def _pd_law(vectors: list, width: int, pd: tuple) -> tuple:
+    """(y0, D) of ``tau = tau0 + Kp (q0 - q) - Kd v`` on the ``state`` input among the multiplexed ``vectors``."""
+    Kp, Kd, tau0, q0 = pd
+    n = len(Kp)
+    start = sum(p.size() for p in vectors[:[p.get_name() for p in vectors].index("state")])
+    D = np.zeros((n, width))
+    D[:, start:start + n] = -np.diag(Kp)
+    D[:, start + n:start + 2 * n] = -np.diag(Kd)
+    return tau0 + Kp * q0, D
+
+
+class _FloorBuilder(DiagramBuilder):
+    """A ``DiagramBuilder`` that adds :func:`_stand_in` in place of every Python-defined system
+    (``values``: the live diagram's initial output values by system name; ``pd``: the controllers' law)."""
+
+    def __init__(self, values: dict, T: float, pd: tuple):
+        super().__init__()
+        self.values, self.T, self.pd = values, T, pd
+
+    def _swap(self, system, name: str):
+        if not _python_defined(system):
+            return system
+        controller = isinstance(system, (DobController, PdGravityController))
+        return _stand_in(system, self.values.get(name, {}), self.T, self.pd if controller else None)
+
+    def AddNamedSystem(self, name, system):
+        return super().AddNamedSystem(name, self._swap(system, name))
+
+    def AddSystem(self, system):
+        return super().AddSystem(self._swap(system, system.get_name()))
+
+
+PANDA_BUILDER_MODULES = (robot_build, robot_contact_build)   # where the Panda diagrams create their builder
+
+
+def build_panda_diagram(setup: tuple, mode: str, floor: bool = False):
+    """The certified run's diagram of the Panda in ``mode`` (paper: ``dob``, ``no_dob``, ``pd`` and the
+    LQR twin; contact: the learned loop and its oracle twin), or with ``floor`` the same diagram built
+    again with every Python block replaced by :func:`_stand_in` (same plants, Drake sources,
+    holds, loggers and integrator; the controllers a PD law around q0 with the nominal gravity at q0).
+    ``setup``: (config, robot, nominal model, design) of :func:`panda_setup`."""
+    config, robot, model, design = setup
+    controllers = CONTROLLERS if mode == "paper" else ("dob",)
+
+    def build():
+        return build_scenario_diagram(config, design, model, controllers, mode, None, robot)[0]
+
+    if not floor:
+        return build()
+    live = build()
+    context = live.CreateDefaultContext()
+    values = {system.get_name(): _output_values(system, system.GetMyContextFromRoot(context))
+              for system in live.GetSystems() if _python_defined(system)}
+    Kp, Kd = pd_gains(robot, model)
+    pd = (Kp, Kd, np.asarray(model.gravity_torque(robot.q0), float), np.asarray(robot.q0, float))
+    with contextlib.ExitStack() as stack:   # the builders' own DiagramBuilder, for this build only
+        for module in PANDA_BUILDER_MODULES:
+            stack.enter_context(mock.patch.object(module, "DiagramBuilder", lambda: _FloorBuilder(values, config.T, pd)))
+        diagram = build()
+    diagram.set_name(f"floor_panda_{mode}")
+    return diagram
+
+
+def count_python_blocks(diagram) -> int:
+    """How many subsystems of ``diagram`` run Python (:func:`_python_defined`): 0 for a floor."""
+    return sum(1 for system in diagram.GetSystems() if _python_defined(system))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -434,7 +606,44 @@ def controller_tick(duration: float, wbar: float = 8.53, dbar: float = 0.395) ->
 
 
 ROWS = ("full", "dob_only", "cartesian", "floor", "floor_dob_only", "floor_cartesian", "floor_trajectory",
-        "floor_trajectory_dob_only", "controller_tick")
+        "floor_trajectory_dob_only", "controller_tick", "panda_full", "floor_panda_full", "panda_contact",
+        "floor_panda_contact")
+#: the Panda rows: name -> (mode, floor)
+PANDA_ROWS = {"panda_full": ("paper", False), "floor_panda_full": ("paper", True),
+              "panda_contact": ("contact", False), "floor_panda_contact": ("contact", True)}
+
+
+def panda_rows(wanted: list[str], durations: dict, repeats: int, log) -> dict:
+    """The Panda rows among ``wanted`` (:data:`PANDA_ROWS`), measured like the others (interleaved
+    rounds, medians; monitor on for the live diagrams, off for the floors), each mode over its own
+    ``durations[mode]`` [s]. One sector design serves both modes when their DOB inputs agree."""
+    results, designs = {}, {}
+    for mode in ("paper", "contact"):
+        rows = [name for name in wanted if name in PANDA_ROWS and PANDA_ROWS[name][0] == mode]
+        if not rows:
+            continue
+        config, robot, model, _ = setup = panda_setup(mode, durations[mode], designs)
+        factories = {name: ((lambda floor=PANDA_ROWS[name][1]: build_panda_diagram(setup, mode, floor)),
+                            not PANDA_ROWS[name][1]) for name in rows}
+        results.update(measure(factories, config, durations[mode], repeats, warmup=min(1.0, durations[mode]), log=log))
+        for name in rows:
+            results[name]["python_blocks"] = count_python_blocks(factories[name][0]())
+    return results
+
+
+def panda_setup(mode: str, duration: float, designs: dict) -> tuple:
+    """(config, robot, nominal model, design) of the Panda row of ``mode`` (``"paper"``: the default
+    scenario of ``--robot panda``; ``"contact"``: its contact scenario) over ``duration`` [s], with the
+    sector design at :data:`PANDA_BOUNDS` (the calibration runs are not part of a row), reused from
+    ``designs`` when one was made for the same model and DOB inputs."""
+    config = robot_scenario("panda", duration=duration) if mode == "paper" else robot_contact_scenario(
+        "panda", duration=duration)
+    robot = load_robot(config.robot)
+    model = nominal_model_from_robot(robot, config.T)
+    key = (config.dob.observer_pole, config.dob.solver, model.Phi.tobytes(), model.Gamma.tobytes())
+    if key not in designs:
+        designs[key] = design_robot_controller(config, robot, model, *PANDA_BOUNDS)
+    return config, robot, model, designs[key]
 
 
 def _rows(text: str) -> list[str]:
@@ -462,6 +671,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--mc-workers", type=cli.positive_int, default=2, help="Monte-Carlo worker processes (default 2)")
     parser.add_argument("--rows", type=_rows, default=list(ROWS), help=f"comma-separated rows to run (default: all: "
                         f"{','.join(ROWS)})")
+    parser.add_argument("--panda-duration", type=cli.positive_float, default=None,
+                        help="simulated seconds of the panda_full rows (default 130, the --robot panda run; --quick or "
+                             "--duration: that)")
+    parser.add_argument("--panda-contact-duration", type=cli.positive_float, default=None,
+                        help="simulated seconds of the panda_contact rows (default 20 of the run's 251.4; --quick or "
+                             "--duration: that)")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
     return parser.parse_args(argv)
 
@@ -498,8 +713,13 @@ def main(argv=None) -> int:
     factories["floor_trajectory"] = (lambda: build_floor_diagram(config, torques=torques), False)
     factories["floor_trajectory_dob_only"] = (
         lambda: build_floor_diagram(config, ("dob",), include_lqr=False, torques=torques), False)
-    rows = {name: factories[name] for name in wanted if name != "controller_tick"}
+    rows = {name: factories[name] for name in wanted if name != "controller_tick" and name not in PANDA_ROWS}
     results = measure(rows, config, duration, repeats, warmup=min(1.0, duration), log=progress)
+    if any(name in PANDA_ROWS for name in wanted):   # needs example-robot-data (pip install -e ".[robots]")
+        short = args.quick or args.duration is not None
+        panda_durations = {"paper": args.panda_duration or (duration if short else 130.0),
+                           "contact": args.panda_contact_duration or (duration if short else 20.0)}
+        results.update(panda_rows(wanted, panda_durations, repeats, progress))
     blocks = block_costs(config, design, model, count=200 if args.quick else 2000, repeats=max(3, repeats))
     mc_runs = args.mc_runs if args.mc_runs is not None else (2 if args.quick else 40)
     mc_duration = args.mc_duration if args.mc_duration is not None else (6.0 if args.quick else 20.0)
@@ -518,7 +738,8 @@ def main(argv=None) -> int:
                            "Drake systems in place of every Python block, no monitor"}
     pairs = (("full", "floor", "over_floor"), ("dob_only", "floor_dob_only", "over_floor"),
              ("cartesian", "floor_cartesian", "over_floor"), ("full", "floor_trajectory", "over_trajectory_floor"),
-             ("dob_only", "floor_trajectory_dob_only", "over_trajectory_floor"))
+             ("dob_only", "floor_trajectory_dob_only", "over_trajectory_floor"),
+             ("panda_full", "floor_panda_full", "over_floor"), ("panda_contact", "floor_panda_contact", "over_floor"))
     for name, floor, suffix in pairs:
         if name in results and floor in results:
             data[f"{name}_{suffix}"] = results[name]["wall_s"]["median"] / results[floor]["wall_s"]["median"]
@@ -535,7 +756,7 @@ def main(argv=None) -> int:
         print(f"| {name} | {w['median']:.3f} ({w['min']:.3f}-{w['max']:.3f}) | {row['simulated_s']:g} | "
               f"{row['real_time_factor']:.1f}x | {row['us_per_control_step']:.0f} |")
     for key in ("full_over_floor", "dob_only_over_floor", "cartesian_over_floor", "full_over_trajectory_floor",
-                "dob_only_over_trajectory_floor"):
+                "dob_only_over_trajectory_floor", "panda_full_over_floor", "panda_contact_over_floor"):
         if key in data:
             print(f"{key}: {data[key]:.2f}")
     print("per-block cost [us per tick]: " + ", ".join(f"{k} {v:.1f}" for k, v in blocks.items()))

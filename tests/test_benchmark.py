@@ -32,3 +32,78 @@ def test_benchmark_quick_writes_documented_keys(tmp_path):
     mc = data["monte_carlo"]
     assert mc["runs"] == 1 and mc["duration_s"] == 5.5 and mc["workers"] == 2 and mc["wall_s"] > 0
     assert "monte_carlo: 1 runs" in completed.stdout
+
+
+def test_benchmark_quick_writes_the_panda_rows(tmp_path):
+    """The Panda rows (scripts/benchmark.py --rows ...): the live diagrams run Python blocks, their
+    floors none, and the documented keys are the ratios of the medians."""
+    from tests.test_robot import _robots_available
+    if not _robots_available():
+        import pytest
+        pytest.skip("example-robot-data not installed")
+    rows = "panda_full,floor_panda_full,panda_contact,floor_panda_contact"
+    completed = subprocess.run([sys.executable, str(ROOT / "scripts" / "benchmark.py"), "--quick", "--duration", "0.3",
+                                "--mc-runs", "0", "--rows", rows, "--out", str(tmp_path)],
+                               capture_output=True, text=True, timeout=300)
+    assert completed.returncode == 0, completed.stderr[-3000:]
+    data = json.loads((tmp_path / "benchmark.json").read_text())
+    for live in ("panda_full", "panda_contact"):
+        floor = f"floor_{live}"
+        assert data[live]["simulated_s"] == 0.3 and data[floor]["simulated_s"] == 0.3
+        assert data[live]["python_blocks"] > 0 and data[floor]["python_blocks"] == 0
+        ratio = data[live]["wall_s"]["median"] / data[floor]["wall_s"]["median"]
+        assert abs(data[f"{live}_over_floor"] - ratio) <= 1e-12 * ratio
+    assert "| panda_full |" in completed.stdout and "panda_contact_over_floor" in completed.stdout
+
+
+def _benchmark_module():
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("benchmark_script", ROOT / "scripts" / "benchmark.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_panda_floor_keeps_every_drake_system_and_swaps_every_python_block():
+    """Independent of the script's own counter: every subsystem of the floor is a pydrake class, the
+    floor keeps the live diagram's Drake systems (plants, loggers, sources, holds: the same multiset of
+    class names outside the swapped blocks), and its plants stay near q0 under the PD stand-in: within
+    0.1 rad over 1 s (the PD's steady offset under d(t)'s constant part and the true arm's +20 % links
+    and payload is 0.053 rad on joint 7, whose Kp = M_77 wn^2 is the smallest), as the 2-link floor's
+    plants stay at rest; a constant-torque stand-in lets the arm fall by more than that."""
+    from tests.test_robot import _robots_available
+    import numpy as np
+    import pytest
+    if not _robots_available():
+        pytest.skip("example-robot-data not installed")
+    from pydrake.multibody.plant import MultibodyPlant
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import Diagram
+    benchmark = _benchmark_module()
+    setup = benchmark.panda_setup("paper", 1.0, {})
+    live = benchmark.build_panda_diagram(setup, "paper")
+    floor = benchmark.build_panda_diagram(setup, "paper", floor=True)
+
+    def python_leaves(system) -> list:   # leaf systems defined outside pydrake, at any depth
+        if isinstance(system, Diagram):
+            return [leaf for child in system.GetSystems() for leaf in python_leaves(child)]
+        return [] if type(system).__module__.startswith("pydrake") else [system]
+
+    swapped = {s.get_name() for s in live.GetSystems() if python_leaves(s)}
+    assert len(swapped) >= 10 and python_leaves(floor) == []
+    # every other subsystem (plants, loggers, Drake sources and holds, the Python-defined diagrams of
+    # Drake systems only: smoother, exosystem) is in the floor as in the live diagram
+    def kept(diagram):   # (name, class); Drake names unnamed systems by address: the class alone then
+        return sorted(("" if "@" in s.get_name() else s.get_name(), type(s).__name__) for s in diagram.GetSystems()
+                      if s.get_name() not in swapped)
+
+    assert kept(floor) == kept(live)
+    assert {s.get_name() for s in floor.GetSystems()} >= swapped
+    plants = [s for s in floor.GetSystems() if isinstance(s, MultibodyPlant)]
+    assert len(plants) == 3
+    simulator = Simulator(floor)
+    simulator.AdvanceTo(1.0)
+    q0 = np.asarray(setup[1].q0)
+    for plant in plants:
+        q = plant.GetPositions(plant.GetMyContextFromRoot(simulator.get_context()))
+        assert float(np.max(np.abs(q - q0))) < 0.1
