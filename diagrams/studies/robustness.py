@@ -25,6 +25,7 @@ import numpy as np
 
 from diagrams.config import DisturbanceConfig, EnvironmentConfig, FaultConfig, ScenarioConfig
 from diagrams.run.calibration import run_full
+from diagrams.run.replay import record_cartesian
 from diagrams.errors import SimulationDiverged
 from diagrams.results.metrics import gain_relative_error
 from systems.arm import ArmParameters, UnreachableError
@@ -293,16 +294,18 @@ def _joint_entry(prefix: str, outcome: Outcome, loop: str, bound: float | None) 
 def monte_carlo_run(seed: int, settings: MonteCarloSettings = MonteCarloSettings()) -> dict:
     """One Monte-Carlo row: the corrected design and its in-diagram baselines (no_dob, pd: same
     learned reference, same true arm) on a sampled scenario, then the paper baselines on the same
-    scenario (the paper-DOB one replays the certified run's Cartesian side: the same learned loop,
-    ``diagrams.run.replay``). Never raises: an unexpected exception is recorded as status "crash" (a bug)."""
+    scenario. The scenario's Cartesian side is recorded once (:func:`certified_recording`): the
+    certified run and the paper-DOB baseline replay it (``diagrams.run.replay``; the joint logs are
+    the live runs' to integrator round-off). Never raises: an unexpected exception is recorded as status "crash" (a bug)."""
     config, row = sample_scenario(seed, settings)
     start = time.perf_counter()
+    # the scenario's Cartesian side, simulated once: the certified run (and its repeats without a
+    # diverged baseline) and the paper-DOB baseline (same scenario, other gains) replay it
+    recording = certified_recording(config)
     try:
-        main = run_guarded(config, f"mc{seed}", keep_result=True)
+        main = run_guarded(config, f"mc{seed}", keep_result=True, recording=recording)
     except Exception as error:   # noqa: BLE001 - recorded, the study must go on
         main = Outcome(f"mc{seed}", "error", "crash", f"{type(error).__name__}: {error}\n{traceback.format_exc()}")
-    # the certified run's Cartesian side: the paper-DOB baseline (same scenario, other gains) replays it
-    recording = main.result.recording if main.ok else None
     main.result = None
     bound = main.metrics.get("certified_bound") if main.ok else None
     row.update({"status": main.status if main.ok else main.error, "message": (main.message or "")[:300],
@@ -327,6 +330,16 @@ def monte_carlo_run(seed: int, settings: MonteCarloSettings = MonteCarloSettings
         row["paper_learner_message"] = (outcome.message or "")[:200]
     row["wall_s"] = time.perf_counter() - start
     return row
+
+
+def certified_recording(config: ScenarioConfig):
+    """:func:`diagrams.run.replay.record_cartesian` of ``config`` with the LQR twin (a documented stop
+    of its Cartesian side is kept in it and raised by its replays at its time), or None when the
+    recording itself fails: the runs are then live, as without it."""
+    try:
+        return record_cartesian(config, include_lqr=True)
+    except Exception:   # noqa: BLE001 - the live runs meet the same error where they always did
+        return None
 
 
 def _guarded_quiet(config, **kwargs) -> Outcome:
