@@ -606,7 +606,12 @@ def solve_accurately(solver, prog, extra: dict | None = None):
     """Solve ``prog`` with Clarabel's step fraction 0.95, else 0.9, else 0.8 (:data:`STEP_FRACTIONS`)
     until Clarabel reports ``Solved``: at its default 0.99 the selection program of docs/theory.md §7
     ends ``AlmostSolved`` for some data, and its point then reproduces only to ~1e-3. Returns the
-    first fully solved result, else the last successful one, else the last result."""
+    first fully solved result, else the last successful one, else the last result.
+
+    A first try that ends with Clarabel's ``PrimalInfeasible`` (a certificate of infeasibility met to
+    its full tolerances, not ``AlmostPrimalInfeasible``) is returned at once: a shorter step does not
+    make the program feasible (Monte-Carlo seeds 0-2: 21 such first tries, none of whose retries at
+    0.9 and 0.8 succeeded; the retries were ~5 % of a row's CPU)."""
     best = None
     for fraction in STEP_FRACTIONS:
         result = solver.Solve(prog, None, clarabel_options(solver, fraction, extra))
@@ -614,7 +619,14 @@ def solve_accurately(solver, prog, extra: dict | None = None):
             return result
         if result.is_success() or best is None:
             best = result
+        if fraction == STEP_FRACTIONS[0] and _certified_infeasible(result):
+            return result
     return best
+
+
+def _certified_infeasible(result) -> bool:
+    """Clarabel's own status ``PrimalInfeasible`` (its infeasibility certificate at full accuracy)."""
+    return not result.is_success() and getattr(result.get_solver_details(), "status", None) == "PrimalInfeasible"
 
 
 def _solve_once(sc: _Scaled, lam: float, eps: float, p2_floor: float, solver, select_gamma: float | None = None,
