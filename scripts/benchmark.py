@@ -631,6 +631,14 @@ def panda_rows(wanted: list[str], durations: dict, repeats: int, log) -> dict:
     return results
 
 
+def panda_durations(args: argparse.Namespace, duration: float) -> dict:
+    """Simulated seconds of the Panda rows per mode: the options, else ``duration`` with ``--quick`` or
+    ``--duration``, else 130 s (paper: the ``--robot panda`` run) and 20 s (contact)."""
+    short = args.quick or args.duration is not None
+    return {"paper": args.panda_duration or (duration if short else 130.0),
+            "contact": args.panda_contact_duration or (duration if short else 20.0)}
+
+
 def panda_setup(mode: str, duration: float, designs: dict) -> tuple:
     """(config, robot, nominal model, design) of the Panda row of ``mode`` (``"paper"``: the default
     scenario of ``--robot panda``; ``"contact"``: its contact scenario) over ``duration`` [s], with the
@@ -716,10 +724,7 @@ def main(argv=None) -> int:
     rows = {name: factories[name] for name in wanted if name != "controller_tick" and name not in PANDA_ROWS}
     results = measure(rows, config, duration, repeats, warmup=min(1.0, duration), log=progress)
     if any(name in PANDA_ROWS for name in wanted):   # needs example-robot-data (pip install -e ".[robots]")
-        short = args.quick or args.duration is not None
-        panda_durations = {"paper": args.panda_duration or (duration if short else 130.0),
-                           "contact": args.panda_contact_duration or (duration if short else 20.0)}
-        results.update(panda_rows(wanted, panda_durations, repeats, progress))
+        results.update(panda_rows(wanted, panda_durations(args, duration), repeats, progress))
     blocks = block_costs(config, design, model, count=200 if args.quick else 2000, repeats=max(3, repeats))
     mc_runs = args.mc_runs if args.mc_runs is not None else (2 if args.quick else 40)
     mc_duration = args.mc_duration if args.mc_duration is not None else (6.0 if args.quick else 20.0)

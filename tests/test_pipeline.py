@@ -84,7 +84,7 @@ COMBINATIONS = {
     "panda_paper": (("--robot", "panda"), "panda paper", CASCADE_FILES | JOINT_FILES | PICTURES,
                     {"cartesian.csv": _cascade_csv("xyz"), "joint.csv": _joint_csv(7)},
                     {"cartesian": {"x", "y", "z"},
-                     "joint": JOINT_KEYS | {"saturation_fraction", "saturation_fraction_after_1s"},
+                     "joint": JOINT_KEYS | {"saturation_fraction", "saturation_fraction_after_1s", "recording"},
                      "lmi": SECTOR_LMI_KEYS,
                      "robot": {"end_effector_frame", "joint_names", "n_joints", "pd_Kd", "pd_Kp", "preset", "q0",
                                "tau_limits_Nm"},
