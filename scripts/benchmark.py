@@ -723,8 +723,7 @@ def main(argv=None) -> int:
         lambda: build_floor_diagram(config, ("dob",), include_lqr=False, torques=torques), False)
     rows = {name: factories[name] for name in wanted if name != "controller_tick" and name not in PANDA_ROWS}
     results = measure(rows, config, duration, repeats, warmup=min(1.0, duration), log=progress)
-    if any(name in PANDA_ROWS for name in wanted):   # needs example-robot-data (pip install -e ".[robots]")
-        results.update(panda_rows(wanted, panda_durations(args, duration), repeats, progress))
+    results.update(panda_rows(wanted, panda_durations(args, duration), repeats, progress))   # example-robot-data
     blocks = block_costs(config, design, model, count=200 if args.quick else 2000, repeats=max(3, repeats))
     mc_runs = args.mc_runs if args.mc_runs is not None else (2 if args.quick else 40)
     mc_duration = args.mc_duration if args.mc_duration is not None else (6.0 if args.quick else 20.0)
@@ -760,10 +759,8 @@ def main(argv=None) -> int:
         w = row["wall_s"]
         print(f"| {name} | {w['median']:.3f} ({w['min']:.3f}-{w['max']:.3f}) | {row['simulated_s']:g} | "
               f"{row['real_time_factor']:.1f}x | {row['us_per_control_step']:.0f} |")
-    for key in ("full_over_floor", "dob_only_over_floor", "cartesian_over_floor", "full_over_trajectory_floor",
-                "dob_only_over_trajectory_floor", "panda_full_over_floor", "panda_contact_over_floor"):
-        if key in data:
-            print(f"{key}: {data[key]:.2f}")
+    for key in [key for key in data if key.endswith("over_floor") or key.endswith("over_trajectory_floor")]:
+        print(f"{key}: {data[key]:.2f}")
     print("per-block cost [us per tick]: " + ", ".join(f"{k} {v:.1f}" for k, v in blocks.items()))
     if monte_carlo is not None:
         print(f"monte_carlo: {monte_carlo['runs']} runs x {monte_carlo['duration_s']:g} s on "
