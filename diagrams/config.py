@@ -237,7 +237,7 @@ PHYSICAL_CONTACT_DEFAULTS = {
     "learner": {"S": 1.0, "R": 4e-8},
     "exosystem": {"sigma0": [[0.006], [0.006], [0.006]]},
     "contact": {"force_source": "joint_torque", "fit_offset": True, "exploration_force_target_N": 1.0,
-                "initial_gain": [0.0, 1.0], "exploration_f_min_hz": 0.5, "exploration_f_max_hz": 5.0,
+                "initial_gain": [0.0, 1.0], "exploration_f_min_hz": 0.5, "exploration_f_max_hz": 3.0,
                 "feedforward_filter_hz": 2.0, "reference_filter_hz": 5.0},
     "dob": {"certify_from_s": 1.0},
     "faults": {"joint_torque_noise_std": 0.15},
