@@ -158,6 +158,13 @@ def record_cartesian(config, duration: float | None = None, include_lqr: bool = 
     handles = add_cartesian_side(builder, config, include_lqr)
     diagram = builder.Build()
     diagram.set_name("cartesian_side")
+    return record_diagram(diagram, handles, config, duration, label, quiet)
+
+
+def record_diagram(diagram, handles, config, duration: float, label: str, quiet: bool) -> CartesianRecording:
+    """Simulate a Cartesian-side ``diagram`` (its loggers in ``handles``) of ``config`` for ``duration``
+    [s] and return its recording; a documented stop (:data:`RECORDED_STOPS`) after initialisation is
+    kept in the recording, any other error propagates. Shared by every arm's recorder."""
     run, error, wall = None, None, 0.0
     try:
         run = start_scenario_run(diagram, config)

@@ -22,10 +22,9 @@ from diagrams.config import ScenarioConfig, config_from_dict
 from diagrams.errors import SimulationDiverged
 from diagrams.results.metrics import FullResult, joint_metrics
 from diagrams.run.calibration import CalibrationTarget
-from diagrams.run.monitor import Progress
-from diagrams.run.replay import RECORDED_STOPS, CartesianRecording, recording_from_context, replay_source
+from diagrams.run.replay import CartesianRecording, record_diagram, replay_source
 from diagrams.run.simulate import (collect_cartesian, full_result, labelled, read_joint_loop, run_config,
-                                   run_scenario_diagram, start_scenario_run)
+                                   run_scenario_diagram)
 from systems.lmi import default_disturbance_model, design_dob_gains
 from systems.lmi_sector import design_dob_gains_sector
 from systems.nominal_model import NominalModel
@@ -100,15 +99,7 @@ def record_robot_cartesian(config: ScenarioConfig, duration: float | None = None
     robot = load_robot(config.robot) if robot is None else robot
     duration = config.duration if duration is None else float(duration)
     diagram, handles = build_robot_recorder(config, robot, include_lqr)
-    run, error, wall = None, None, 0.0
-    try:
-        run = start_scenario_run(diagram, config)
-        wall = run.advance(duration, Progress(duration, label, quiet))
-    except RECORDED_STOPS as stop:
-        if run is None:   # stopped in Initialize: nothing to replay before it
-            raise
-        error = stop
-    return recording_from_context(run_config(config, duration), handles, run.simulator.get_context(), wall, error)
+    return record_diagram(diagram, handles, config, duration, label, quiet)
 
 
 class _RecordingEnds(Exception):
