@@ -252,6 +252,16 @@ def replay_once(config, design, model, recording: CartesianRecording, controller
     recording.check(config, duration, include_lqr)
     diagram, handles = build_replay_diagram(config, design, model, recording, controllers)
     events = payload_events(config, handles.loops, duration)
+    return simulate_replay(diagram, handles.loops, config, design, model, recording, controllers, include_lqr,
+                           duration, label, quiet, events)
+
+
+def simulate_replay(diagram, loops, config, design, model, recording: CartesianRecording, controllers: tuple,
+                    include_lqr: bool, duration: float, label: str, quiet: bool, events=()) -> FullResult:
+    """Simulate a replay ``diagram`` (joint ``loops`` driven by ``recording``) for ``duration`` [s] with
+    ``events``: the :class:`FullResult` of a live run. A recording that stopped with an error raises it
+    once the loops reach its time. Shared by every arm's replay."""
+    events = list(events)
     stop = recording.stop(controllers)
     if stop is not None:
         events.append((stop[0], _raise_end))
@@ -261,7 +271,7 @@ def replay_once(config, design, model, recording: CartesianRecording, controller
         error = stop[1]
         raise (labelled(error, label) if isinstance(error, SimulationDiverged) else error) from None
     cartesian = recording.cartesian_for(run_config(config, duration), include_lqr)
-    return full_result(cartesian, recording.reference, handles.loops, context, design, model, wall, recording)
+    return full_result(cartesian, recording.reference, loops, context, design, model, wall, recording)
 
 
 def _raise_end(context) -> None:

@@ -19,12 +19,10 @@ from diagrams.build.full import CONTROLLERS
 from diagrams.build.robot import build_robot_recorder, build_robot_replay_diagram, per_joint
 from diagrams.build.scenario import build_scenario_diagram
 from diagrams.config import ScenarioConfig, config_from_dict
-from diagrams.errors import SimulationDiverged
 from diagrams.results.metrics import FullResult, joint_metrics
 from diagrams.run.calibration import CalibrationTarget
-from diagrams.run.replay import CartesianRecording, record_diagram, replay_source
-from diagrams.run.simulate import (collect_cartesian, full_result, labelled, read_joint_loop, run_config,
-                                   run_scenario_diagram)
+from diagrams.run.replay import CartesianRecording, record_diagram, replay_source, simulate_replay
+from diagrams.run.simulate import collect_cartesian, read_joint_loop, run_scenario_diagram
 from systems.lmi import default_disturbance_model, design_dob_gains
 from systems.lmi_sector import design_dob_gains_sector
 from systems.nominal_model import NominalModel
@@ -102,14 +100,6 @@ def record_robot_cartesian(config: ScenarioConfig, duration: float | None = None
     return record_diagram(diagram, handles, config, duration, label, quiet)
 
 
-class _RecordingEnds(Exception):
-    """The replay reached the time at which its recording stopped."""
-
-
-def _raise_end(context) -> None:
-    raise _RecordingEnds()
-
-
 def replay_robot_once(config: ScenarioConfig, robot: RobotModel, design, model: NominalModel,
                       recording: CartesianRecording, controllers: tuple = CONTROLLERS, include_lqr: bool = True,
                       quiet: bool = True, duration: float | None = None, label: str = "robot, replay") -> FullResult:
@@ -121,15 +111,8 @@ def replay_robot_once(config: ScenarioConfig, robot: RobotModel, design, model: 
     duration = config.duration if duration is None else float(duration)
     recording.check(config, duration, include_lqr)
     diagram, loops = build_robot_replay_diagram(config, robot, design, model, replay_source(recording), controllers)
-    stop = recording.stop(controllers)
-    events = [] if stop is None else [(stop[0], _raise_end)]
-    try:
-        context, wall = run_scenario_diagram(diagram, config, duration, label, quiet, events)
-    except _RecordingEnds:
-        error = stop[1]
-        raise (labelled(error, label) if isinstance(error, SimulationDiverged) else error) from None
-    cartesian = recording.cartesian_for(run_config(config, duration), include_lqr)
-    return full_result(cartesian, recording.reference, loops, context, design, model, wall, recording)
+    return simulate_replay(diagram, loops, config, design, model, recording, controllers, include_lqr, duration,
+                           label, quiet)
 
 
 def robot_target(config: ScenarioConfig, robot: RobotModel, model: NominalModel):
