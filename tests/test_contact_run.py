@@ -195,3 +195,25 @@ def test_a_diverging_learner_stops_the_run_with_a_documented_error(tmp_path):
     error = json.loads((tmp_path / "out" / "metrics.json").read_text())["error"]
     assert error["type"] == "LearnerDivergedError" and "max_state" in error["message"]
     assert not (tmp_path / "out" / "contact.csv").exists()
+
+
+@pytest.mark.parametrize("filters", [False, True], ids=["defaults", "filters"])
+def test_the_two_link_contact_diagram_wires_the_contact_filters_when_set(filters):
+    """``contact.reference_filter_hz`` and ``contact.feedforward_filter_hz`` are one wiring for every arm
+    (``diagrams.build.contact``): on the two-link arm the IK's reference inputs come from the smoother and
+    the interaction torque's force from the low-pass when they are set; by default (None) from the policy
+    and the sensor, as before."""
+    from diagrams.build.contact import build_contact_diagram
+    from diagrams.build.full import nominal_model
+
+    contact = ContactConfig(reference_filter_hz=5.0, feedforward_filter_hz=2.0) if filters else ContactConfig()
+    diagram, _ = build_contact_diagram(SHORT, contact, None, nominal_model(SHORT), controller="pd",
+                                       include_oracle=False)
+    sources = {(sink.get_name(), sink.get_input_port(port).get_name()): source.get_name()
+               for (sink, port), (source, _) in diagram.connection_map().items()}
+    expected = {("joint_reference_learned", "position"): "reference_smoother_learned" if filters else "policy_learned",
+                ("joint_reference_learned", "next_position"):
+                    "reference_smoother_learned" if filters else "policy_learned",
+                ("interaction_torque_learned", "interaction_force"):
+                    "feedforward_filter_learned" if filters else "force_sensor_learned"}
+    assert {key: sources[key] for key in expected} == expected

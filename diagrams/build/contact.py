@@ -31,7 +31,8 @@ from systems.contact_environment import ContactEnvironment
 from systems.contact_learning import ContactConfig
 from systems.dob import DobController, PdGravityController
 from systems.position_learner import OraclePositionPolicy, PositionLearner
-from systems.reference import InteractionTorque, JointReference
+from systems.force_filter import force_feedforward_filter
+from systems.reference import InteractionTorque, JointReference, ReferenceSmoother
 from systems.sensors import AveragingForceSensor
 
 POLICIES = ("learned", "oracle")
@@ -63,6 +64,33 @@ class ContactHandles:
     sigma_log: VectorLogSink
     loops: dict[str, ContactLoop] = field(default_factory=dict)
     scene_graph: object = None
+
+
+def add_contact_reference(builder: DiagramBuilder, contact: ContactConfig, T: float, policy, x0,
+                          name: str = "reference_smoother"):
+    """(position, next_position) ports of the task reference the IK follows: the policy's ``reference``,
+    ``next_reference``, or those through ``contact.reference_filter_hz``'s smoother
+    (``systems.reference.ReferenceSmoother`` at period ``T`` [s], starting at the policy's initial
+    reference ``x0``, added as ``name``). One wiring for the two-link arm, URDF arms and the LCM controller."""
+    cutoff = contact.reference_filter_hz
+    if cutoff is None:
+        return policy.GetOutputPort("reference"), policy.GetOutputPort("next_reference")
+    smoother = builder.AddNamedSystem(name, ReferenceSmoother(cutoff, T, x0))
+    builder.Connect(policy.GetOutputPort("next_reference"), smoother.GetInputPort("next_position"))
+    return smoother.GetOutputPort("position"), smoother.GetOutputPort("next_position")
+
+
+def add_feedforward_force(builder: DiagramBuilder, contact: ContactConfig, T: float, reading, size: int,
+                          name: str = "feedforward_filter"):
+    """The force [N] (``size``) fed forward to the joint controller: ``reading`` itself, or through
+    ``contact.feedforward_filter_hz``'s low-pass (``systems.force_filter`` at period ``T`` [s], added as
+    ``name``). One wiring for the two-link arm, URDF arms and the LCM controller."""
+    cutoff = contact.feedforward_filter_hz
+    if cutoff is None:
+        return reading
+    block = builder.AddNamedSystem(name, force_feedforward_filter(cutoff, T, size))
+    builder.Connect(reading, block.get_input_port())
+    return block.get_output_port()
 
 
 def _add_loop(builder: DiagramBuilder, config: ScenarioConfig, contact: ContactConfig, name: str, controller,
@@ -105,10 +133,13 @@ def _add_loop(builder: DiagramBuilder, config: ScenarioConfig, contact: ContactC
         builder.Connect(sensor.GetOutputPort("measured_force"), policy.GetInputPort("measured_force"))
     else:
         builder.Connect(environment.GetOutputPort("parameters"), policy.GetInputPort("parameters"))
-    builder.Connect(policy.GetOutputPort("reference"), reference.GetInputPort("position"))
-    builder.Connect(policy.GetOutputPort("next_reference"), reference.GetInputPort("next_position"))
+    position, next_position = add_contact_reference(builder, contact, T, policy, config.environment.x0,
+                                                    f"reference_smoother_{name}")
+    builder.Connect(position, reference.GetInputPort("position"))
+    builder.Connect(next_position, reference.GetInputPort("next_position"))
     builder.Connect(state, interaction.GetInputPort("state"))
-    builder.Connect(sensor.GetOutputPort("measured_force"), interaction.GetInputPort("interaction_force"))
+    builder.Connect(add_feedforward_force(builder, contact, T, sensor.GetOutputPort("measured_force"), 2,
+                                          f"feedforward_filter_{name}"), interaction.GetInputPort("interaction_force"))
     builder.Connect(state, controller.GetInputPort("state"))
     builder.Connect(reference.GetOutputPort("reference"), controller.GetInputPort("reference"))
     builder.Connect(reference.GetOutputPort("next_reference"), controller.GetInputPort("next_reference"))

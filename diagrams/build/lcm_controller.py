@@ -31,7 +31,8 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from diagrams.build.full import FullHandles
 from diagrams.build.robot import add_measured_force, add_robot_cartesian_side
-from diagrams.build.robot_contact import add_contact_reference, add_feedforward_force, axis_exosystem
+from diagrams.build.contact import add_contact_reference, add_feedforward_force
+from diagrams.build.robot_contact import axis_exosystem
 from diagrams.build.station import contact_rest_point
 from diagrams.config import ScenarioConfig
 from systems.contact_medium import ContactMedium, axis_indices
@@ -242,7 +243,8 @@ def _add_contact_policy(builder: DiagramBuilder, config: ScenarioConfig, robot: 
     builder.Connect(external, force.GetInputPort("joint_torque_external"))
     builder.Connect(measurement.GetOutputPort("penetration"), policy.GetInputPort("position"))
     builder.Connect(exosystem.GetOutputPort("sigma"), policy.GetInputPort("sigma"))
-    builder.Connect(add_contact_reference(builder, config, policy, len(axes)), selection.get_input_port())
+    _, next_reference = add_contact_reference(builder, contact, T, policy, np.zeros(len(axes)))
+    builder.Connect(next_reference, selection.get_input_port())
     builder.Connect(selection.get_output_port(), reference.GetInputPort("next_position"))
 
     def log(port):
@@ -252,7 +254,7 @@ def _add_contact_policy(builder: DiagramBuilder, config: ScenarioConfig, robot: 
                                 *(log(policy.GetOutputPort(port)) for port in
                                   ("reference", "next_reference", "gain", "exploration")),
                                 log(force.GetOutputPort("axis_force")), log(reference.GetOutputPort("reference")))
-    return handles, reference, add_feedforward_force(builder, config, force.GetOutputPort("measured_force"))
+    return handles, reference, add_feedforward_force(builder, contact, T, force.GetOutputPort("measured_force"), 3)
 
 
 def build_lcm_contact_controller(config: ScenarioConfig, robot: RobotModel, design, model: NominalModel, name: str,

@@ -26,6 +26,7 @@ import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import Adder, LogVectorOutput, MatrixGain, VectorLogSink
 
+from diagrams.build.contact import add_contact_reference, add_feedforward_force
 from diagrams.build.full import JointLoop, wire_joint_loop
 from diagrams.build.robot import add_robot_disturbance
 from diagrams.config import PHYSICAL_CONTACT_DEFAULTS, ScenarioConfig, config_from_dict
@@ -33,9 +34,7 @@ from systems.contact_medium import ContactMedium, axis_indices, frame_by_name
 from systems.dob import DobController
 from systems.exosystem import ExosystemConfig, ReferenceExosystem
 from systems.force_estimate import JointTorqueForceEstimate
-from systems.force_filter import force_feedforward_filter
 from systems.position_learner import OraclePositionPolicy, PositionLearner
-from systems.reference import ReferenceSmoother
 from systems.robot import RobotModel, build_robot_plant
 from systems.sensors import AveragingForceSensor
 from systems.task_space import DifferentialIkReference, PlantInteractionTorque
@@ -165,10 +164,10 @@ def _add_loop(builder, config: ScenarioConfig, robot: RobotModel, name: str, con
         builder.Connect(axis_reading, policy.GetInputPort("measured_force"))
     else:
         builder.Connect(medium.GetOutputPort("parameters"), policy.GetInputPort("parameters"))
-    builder.Connect(add_contact_reference(builder, config, policy, n_a, f"reference_smoother_{name}"),
-                    selection.get_input_port())
+    _, next_reference = add_contact_reference(builder, contact, T, policy, np.zeros(n_a), f"reference_smoother_{name}")
+    builder.Connect(next_reference, selection.get_input_port())
     builder.Connect(selection.get_output_port(), reference.GetInputPort("next_position"))
-    feedforward = add_feedforward_force(builder, config, world_reading, f"feedforward_filter_{name}")
+    feedforward = add_feedforward_force(builder, contact, T, world_reading, 3, f"feedforward_filter_{name}")
     # the joint loop: the shared wiring; the medium's J^T f + d(t) on the generalised-force port
     joint = wire_joint_loop(builder, T, name, plant, controller, interaction, None, reference, feedforward, None,
                             total)
@@ -184,30 +183,6 @@ def _add_loop(builder, config: ScenarioConfig, robot: RobotModel, name: str, con
         exploration_log=log(policy.GetOutputPort("exploration")),
         parameters_log=log(medium.GetOutputPort("parameters")),
         joint_reference_log=log(reference.GetOutputPort("reference")))
-
-
-def add_contact_reference(builder, config: ScenarioConfig, policy, n_a: int, name: str = "reference_smoother"):
-    """The next task reference (n_a learned axes) the IK follows: the learner's, or through
-    ``contact.reference_filter_hz``'s smoother (``systems.reference.ReferenceSmoother``, from rest,
-    added as ``name``). Shared by the single diagram and the LCM controller."""
-    cutoff = config.contact.reference_filter_hz
-    if cutoff is None:
-        return policy.GetOutputPort("next_reference")
-    smoother = builder.AddNamedSystem(name, ReferenceSmoother(cutoff, config.T, np.zeros(n_a)))
-    builder.Connect(policy.GetOutputPort("next_reference"), smoother.GetInputPort("next_position"))
-    return smoother.GetOutputPort("next_position")
-
-
-def add_feedforward_force(builder, config: ScenarioConfig, world_reading, name: str = "feedforward_filter"):
-    """The world force [N] (3) fed forward to the joint controller: the reading itself, or through
-    ``contact.feedforward_filter_hz``'s low-pass (``systems.force_filter``, added as ``name``). Shared by
-    the single diagram and the LCM controller."""
-    cutoff = config.contact.feedforward_filter_hz
-    if cutoff is None:
-        return world_reading
-    block = builder.AddNamedSystem(name, force_feedforward_filter(cutoff, config.T, 3))
-    builder.Connect(world_reading, block.get_input_port())
-    return block.get_output_port()
 
 
 def build_robot_contact_diagram(config: ScenarioConfig, robot: RobotModel, design, model,
@@ -257,5 +232,5 @@ def _positions_context(robot: RobotModel):
     return context
 
 
-__all__ = ["DEFAULT_FORCE_SOURCE", "add_contact_reference", "add_feedforward_force", "axis_exosystem", "POLICIES", "RobotContactHandles", "RobotContactLoop", "build_robot_contact_diagram",
-           "robot_contact_scenario", "with_period_calibration"]
+__all__ = ["DEFAULT_FORCE_SOURCE", "POLICIES", "RobotContactHandles", "RobotContactLoop", "axis_exosystem",
+           "build_robot_contact_diagram", "robot_contact_scenario", "with_period_calibration"]
