@@ -62,7 +62,8 @@ def check_run(log, reference: np.ndarray, t: np.ndarray, model, design, start_ti
     w_norm = np.linalg.norm(w, axis=1)
     d_norm = np.concatenate([np.linalg.norm(delta, axis=1), [0.0]])
     step_slack = 1.0 - np.sqrt(design.lam + design.mu_w * w_norm ** 2 + design.mu_d * d_norm ** 2) - e_level
-    inside = np.flatnonzero((V <= 1.0) & (np.asarray(t)[:K] >= start_time - 1e-9))
+    claimable = np.asarray(t)[:K] >= start_time - 1e-9      # samples at or after the declared claim start
+    inside = np.flatnonzero((V <= 1.0) & claimable)
     entry = int(inside[0]) if len(inside) else None
     reasons: list[str] = []
     record = {"initial_level": float(V[0]), "initial_state_in_ellipsoid": bool(V[0] <= 1.0),
@@ -75,8 +76,7 @@ def check_run(log, reference: np.ndarray, t: np.ndarray, model, design, start_ti
               "wbar_design": float(design.wbar), "dbar_design": float(design.dbar)}
     after = slice(entry if entry is not None else K, K)
     if entry is None:
-        late = np.asarray(t)[:K] >= start_time - 1e-9
-        low = float(np.min(V[late])) if np.any(late) else float("nan")
+        low = float(np.min(V[claimable])) if np.any(claimable) else float("nan")
         reasons.append(f"(a) the state never enters the ellipsoid at or after {start_time:g} s (min V = {low:.4g} > 1)")
     else:
         # the statement needs the bounds from the entry sample on (the whole-run maxima are reported too)
