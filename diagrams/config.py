@@ -182,7 +182,7 @@ class FaultConfig:
     payload_time: float | None = None
     seed: int = 0
     status_stop_at: float | None = None   # [s] the LCM station stops publishing its status (docs/hardware.md)
-    # robot contact mode (diagrams.build.robot_contact, docs/contact.md "Physical scale"): noise [N m] of
+    # robot contact mode (diagrams.wiring.robot_contact, docs/contact.md "Physical scale"): noise [N m] of
     # each joint's torque reading per sample in the joint-torque force estimate (contact.force_source
     # "joint_torque"); the robot default is PHYSICAL_CONTACT_DEFAULTS'
     joint_torque_noise_std: float = 0.0

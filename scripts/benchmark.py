@@ -11,7 +11,7 @@ Output: the header and the result table on stdout, progress (one line per timed 
 Rows (every one simulated for ``--duration`` s, default 251.4 s = two environment periods):
 
 - ``full``: the default full scenario = the diagram of the *final* run of
-  ``scripts/reproduce_paper.py`` (``diagrams.build.full.build_full_diagram`` with ``ScenarioConfig()``:
+  ``scripts/reproduce_paper.py`` (``diagrams.wiring.full.build_full_diagram`` with ``ScenarioConfig()``:
   learned Cartesian loop + LQR twin + reference smoother + IK + three true plants ``dob``,
   ``no_dob``, ``pd``, all loggers), error-controlled RK3 at accuracy 1e-6, max step T, with the
   ``DivergenceMonitor`` as in production. The DOB design uses fixed bounds (``--wbar``,
@@ -59,18 +59,18 @@ from pydrake.systems.primitives import (AffineSystem, ConstantValueSource, Const
                                         MatrixGain, Multiplexer, PassThrough, TrajectorySource, ZeroOrderHold)
 
 from diagrams import cli
-from diagrams.build.cartesian import build_cartesian_diagram
+from diagrams.wiring.cartesian import build_cartesian_diagram
 from diagrams.config import ScenarioConfig
-from diagrams.build.full import add_joint_disturbance, build_full_diagram, design_controller, nominal_model
+from diagrams.wiring.full import add_joint_disturbance, build_full_diagram, design_controller, nominal_model
 from diagrams.run.monitor import DivergenceMonitor
 from diagrams.run.lockstep import lcm_episode   # controller_tick
 from diagrams.run.robot_run import design_robot_controller, robot_scenario
-import diagrams.build.robot as robot_build
-import diagrams.build.robot_contact as robot_contact_build
-from diagrams.build.full import CONTROLLERS
-from diagrams.build.robot import pd_gains
-from diagrams.build.robot_contact import robot_contact_scenario
-from diagrams.build.scenario import build_scenario_diagram
+import diagrams.wiring.robot as robot_build
+import diagrams.wiring.robot_contact as robot_contact_build
+from diagrams.wiring.full import CONTROLLERS
+from diagrams.wiring.robot import pd_gains
+from diagrams.wiring.robot_contact import robot_contact_scenario
+from diagrams.wiring.scenario import build_scenario_diagram
 from systems.dob import DobController, PdGravityController
 from systems.nominal_model import nominal_model_from_robot
 from systems.robot import load_robot
@@ -203,7 +203,7 @@ def build_floor_diagram(config: ScenarioConfig, controllers=("dob", "no_dob", "p
         builder.Connect(smoother_next.get_output_port(), next_in[0])
         _held(builder, "joint_reference_memory", T, 4, reference.get_output_port())   # ~ [q_r(k-1), started]
         LogVectorOutput(reference.get_output_port(), builder, T)
-        # q_bar_r(k+1) sampled at kT for its logger (diagrams.build.full.add_cartesian_side)
+        # q_bar_r(k+1) sampled at kT for its logger (diagrams.wiring.full.add_cartesian_side)
         LogVectorOutput(_held(builder, "next_reference_sample", T, 4, next_reference.get_output_port())
                         .get_output_port(), builder, T)
         disturbance = add_joint_disturbance(builder, config)
@@ -211,7 +211,7 @@ def build_floor_diagram(config: ScenarioConfig, controllers=("dob", "no_dob", "p
         builder.Connect(force.get_output_port(), held_force.get_input_port())
         model = nominal_model(config)
         g0 = model.gravity_torque(q0)
-        tip_force = None        # one block for every plant, as in diagrams.build.full
+        tip_force = None        # one block for every plant, as in diagrams.wiring.full
         for name in controllers:
             plant = builder.AddNamedSystem(f"plant_{name}", build_arm_plant(config.arm, 0.0))
             plant.SetDefaultPositions(q0)
@@ -590,7 +590,7 @@ def controller_tick(duration: float, wbar: float = 8.53, dbar: float = 0.395) ->
     """``controller_tick_us``: the LCM controller diagram of the Panda alone, as
     ``scripts/panda_controller.py`` runs it (learned loop, smoother, IK, DOB, safety block, status
     decoding, command encoding; no LQR twin, which only serves the metrics;
-    ``diagrams.build.lcm_controller``) per 10 ms tick of a lock-step run of ``duration`` s against
+    ``diagrams.wiring.lcm_controller``) per 10 ms tick of a lock-step run of ``duration`` s against
     the simulated station (``diagrams.run.lockstep``; the station is not counted): wall and CPU
     microseconds per tick, median, 99th percentile and max (tick 0 included), against the period."""
     config = robot_scenario("panda", duration=duration)

@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""The simulated Panda (diagrams/build/station.py) paced at real time on an LCM bus.
+"""The simulated Panda (diagrams/wiring/station.py) paced at real time on an LCM bus.
 
     python scripts/panda_station.py --lcm-url udpm://239.255.76.67:7667?ttl=0 [--config FILE] [--duration S]
 

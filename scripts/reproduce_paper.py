@@ -29,7 +29,7 @@ from diagrams import cli
 from diagrams.config import ScenarioConfig, read_config_file
 from diagrams.results.report import summary_lines, write_error_metrics, write_report
 from diagrams.results.visualization import graphviz_available
-from diagrams.build.robot_contact import robot_contact_scenario, with_period_calibration
+from diagrams.wiring.robot_contact import robot_contact_scenario, with_period_calibration
 from diagrams.run.robot_run import robot_scenario
 from diagrams.run.lockstep import write_lcm_stop
 from diagrams.run.scenario import check_scenario, run_scenario

@@ -81,7 +81,7 @@ class ContactConfig:
     measures the DOB design bounds (when ``dob.wbar``/``dbar`` are not given).
     ``fit_offset``: the force fit has a constant term (with its time trend), an unknown slowly varying
     force offset (the joint-torque estimate's pose-dependent model error) that the cost never sees.
-    Robot contact mode only (``diagrams.build.robot_contact``): ``axes`` the learned world axes
+    Robot contact mode only (``diagrams.wiring.robot_contact``): ``axes`` the learned world axes
     (subset of x, y, z; the others hold their set point), ``force_source`` "sensor" or
     "joint_torque" (None: the robot's default), ``frame`` the contact frame (None: the robot's end
     effector). ``feedforward_filter_hz`` [Hz]: first-order low-pass on the measured force before it is

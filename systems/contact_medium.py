@@ -10,7 +10,7 @@ and the plant receives ``J_P(q)^T f`` (f in world, zero on the axes that are not
 applied generalised-force input, evaluated from the plant's own state at every integrator stage.
 The 2-link arm's closed-form version is :class:`systems.contact_environment.ContactEnvironment`;
 this block works on any plant (the Panda's ``panda_hand_tcp`` by default in
-``diagrams.build.robot_contact``).
+``diagrams.wiring.robot_contact``).
 
 Ports (n_a learned axes, n_v velocities): input ``state`` [q; v]; outputs ``generalized_force``
 (n_v) [N m], ``force`` (3) [N] (world, zeros off the learned axes), ``axis_force`` (n_a) [N],

@@ -86,7 +86,7 @@ class DobGains:
     (n, 2n) and V2 (n, m) the auxiliary feedback of the saturation lemma, Wf (m, m) and Uf (2n, m)
     the disturbance exosystem F = Uf w, Phi (2n, 2n) and Gamma (2n, n) the nominal ZOH model (eq. 43).
     The designs (``systems.lmi.DobDesign``, ``systems.lmi_sector.SectorDesign``) add their
-    certificates; ``diagrams.build.full.PresetGains`` the paper's printed gains (no certificate).
+    certificates; ``diagrams.wiring.full.PresetGains`` the paper's printed gains (no certificate).
     """
 
     K1: np.ndarray

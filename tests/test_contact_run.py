@@ -200,11 +200,11 @@ def test_a_diverging_learner_stops_the_run_with_a_documented_error(tmp_path):
 @pytest.mark.parametrize("filters", [False, True], ids=["defaults", "filters"])
 def test_the_two_link_contact_diagram_wires_the_contact_filters_when_set(filters):
     """``contact.reference_filter_hz`` and ``contact.feedforward_filter_hz`` are one wiring for every arm
-    (``diagrams.build.contact``): on the two-link arm the IK's reference inputs come from the smoother and
+    (``diagrams.wiring.contact``): on the two-link arm the IK's reference inputs come from the smoother and
     the interaction torque's force from the low-pass when they are set; by default (None) from the policy
     and the sensor, as before."""
-    from diagrams.build.contact import build_contact_diagram
-    from diagrams.build.full import nominal_model
+    from diagrams.wiring.contact import build_contact_diagram
+    from diagrams.wiring.full import nominal_model
 
     contact = ContactConfig(reference_filter_hz=5.0, feedforward_filter_hz=2.0) if filters else ContactConfig()
     diagram, _ = build_contact_diagram(SHORT, contact, None, nominal_model(SHORT), controller="pd",

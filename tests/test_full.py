@@ -9,7 +9,7 @@ import pytest
 import reference_dynamics as ref
 from certificate_check import assert_certified, from_json
 from diagrams.config import DobConfig, EnvironmentConfig, ScenarioConfig
-from diagrams.build.full import design_controller, nominal_model
+from diagrams.wiring.full import design_controller, nominal_model
 from diagrams.run.calibration import run_full
 from systems.lmi import default_disturbance_model, design_dob_gains
 

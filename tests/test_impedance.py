@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from diagrams.build.cartesian import build_cartesian_diagram
+from diagrams.wiring.cartesian import build_cartesian_diagram
 from diagrams.config import CartesianConfig
 from diagrams.run.simulate import run_cartesian
 from systems.exosystem import ExosystemConfig

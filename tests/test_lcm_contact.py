@@ -18,8 +18,8 @@ from drake import lcmt_panda_status
 from pydrake.lcm import DrakeLcm
 from pydrake.multibody.tree import JointIndex
 
-from diagrams.build.robot_contact import robot_contact_scenario
-from diagrams.build.station import build_station
+from diagrams.wiring.robot_contact import robot_contact_scenario
+from diagrams.wiring.station import build_station
 from diagrams.config import config_from_dict
 from diagrams.run.contact_run import run_contact_once
 from diagrams.run.lockstep import LcmEpisodes, run_lcm_contact_once, transport_metrics

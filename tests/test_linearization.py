@@ -17,7 +17,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LinearSystem
 
 from diagrams.config import ScenarioConfig
-from diagrams.build.full import design_controller
+from diagrams.wiring.full import design_controller
 from diagrams.analysis.linearization import (
     ANALYSIS_DBAR,
     ANALYSIS_WBAR,

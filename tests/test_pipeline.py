@@ -191,7 +191,7 @@ def test_summary_one_convention_and_quiet_stderr(run):
 
 def test_the_runner_refuses_what_has_no_side_before_simulating():
     """A robot x mode without a side, a part the mode lacks, an unknown mode: refused by name, nothing run."""
-    from diagrams.build.scenario import build_scenario_diagram
+    from diagrams.wiring.scenario import build_scenario_diagram
     from diagrams.config import ScenarioConfig
     from diagrams.run.scenario import check_scenario
     from systems.robot import RobotConfig

@@ -272,7 +272,7 @@ def test_one_tip_force_block_serves_every_loop_of_the_full_diagram():
     # the three plants are copies of one arm: one TipSpatialForce feeds them all (the block maps fe to
     # J(q)^T fe on each plant: test_tip_spatial_force_applies_closed_form_jacobian_transpose)
     from diagrams.config import ScenarioConfig
-    from diagrams.build.full import build_full_diagram, design_controller, nominal_model
+    from diagrams.wiring.full import build_full_diagram, design_controller, nominal_model
     from systems.reference import TipSpatialForce
 
     config = ScenarioConfig(duration=0.2)

@@ -11,7 +11,7 @@ from pydrake.systems.primitives import LogVectorOutput
 
 from diagrams.run.calibration import run_calibrated, two_link_target
 from diagrams.config import FaultConfig, ScenarioConfig
-from diagrams.build.full import nominal_model, design_controller
+from diagrams.wiring.full import nominal_model, design_controller
 from diagrams.run.replay import CartesianRecording, record_cartesian, replay_once, replay_source
 from diagrams.studies.robustness import fault_scenario
 from diagrams.errors import SimulationDiverged

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from diagrams.build.robot_contact import build_robot_contact_diagram, robot_contact_scenario
+from diagrams.wiring.robot_contact import build_robot_contact_diagram, robot_contact_scenario
 from diagrams.config import ConfigError
 from diagrams.run.robot_run import design_robot_controller
 from systems.nominal_model import nominal_model_from_robot

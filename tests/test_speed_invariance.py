@@ -14,7 +14,7 @@ import pytest
 import scipy.linalg
 
 from diagrams.config import ScenarioConfig
-from diagrams.build.full import build_full_diagram, design_controller, nominal_model
+from diagrams.wiring.full import build_full_diagram, design_controller, nominal_model
 from diagrams.run.simulate import run_cartesian
 from systems.environment import SinusoidProfile
 from systems.exosystem import ExosystemConfig

@@ -14,7 +14,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("systems", "diagrams", "scripts")
 # diagrams/ layers, lowest first: a module may import its own layer and the layers before it
-LAYERS = (("diagrams.errors", "diagrams.config", "diagrams.cli"), ("diagrams.build",), ("diagrams.results",),
+LAYERS = (("diagrams.errors", "diagrams.config", "diagrams.cli"), ("diagrams.wiring",), ("diagrams.results",),
           ("diagrams.run",), ("diagrams.studies", "diagrams.analysis"))
 MAX_FUNCTION_LINES = 80
 
@@ -146,3 +146,22 @@ def test_functions_fit_on_a_screen(package):
                 if span > MAX_FUNCTION_LINES:
                     long.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name} ({span} lines)")
     assert long == []
+
+
+OUTPUT_FOLDER_NAMES = ("build", "dist", "out")   # ignored by GitHub's Python .gitignore, skipped by Ruff's default exclude
+
+
+def _output_named_folders(root: Path) -> list[str]:
+    return sorted(str(path.relative_to(root)) for package in PACKAGES for path in (root / package).rglob("*")
+                  if path.is_dir() and path.name in OUTPUT_FOLDER_NAMES)
+
+
+def test_no_package_folder_is_named_like_build_output():
+    assert _output_named_folders(ROOT) == []
+
+
+def test_a_planted_build_folder_is_caught(tmp_path):
+    (tmp_path / "diagrams" / "build").mkdir(parents=True)
+    (tmp_path / "systems" / "dist").mkdir(parents=True)
+    (tmp_path / "scripts").mkdir()
+    assert _output_named_folders(tmp_path) == ["diagrams/build", "systems/dist"]

@@ -109,7 +109,7 @@ CASES = [
     ("observer pole", lambda: DobConfig(observer_pole=1.0), ValueError, r"dob.observer_pole must be in \[0, 1\), got 1"),
     ("preset", lambda: DobConfig(preset="book"), ValueError, r"dob.preset must be one of \['arm', 'paper'\], got 'book'"),
     ("solver", lambda: DobConfig(solver="mosek"), ValueError, r"dob.solver must be one of .*got 'mosek'"),
-    ("paper preset period", lambda: __import__("diagrams.build.full", fromlist=["paper_controller"]).paper_controller(
+    ("paper preset period", lambda: __import__("diagrams.wiring.full", fromlist=["paper_controller"]).paper_controller(
         scenario(T=0.005, dob=DobConfig(preset="paper"))), ValueError,
      r"dob.preset 'paper' is printed for T = 0\.01 s, got T = 0\.005"),
     # --- external torque, PD, faults ----------------------------------------------------------------

@@ -16,8 +16,8 @@ from matplotlib.transforms import Bbox
 from scipy.linalg import solve_discrete_are
 
 from diagrams.results import visualization
-from diagrams.build.cartesian import build_cartesian_diagram
-from diagrams.build.full import build_full_diagram, design_controller, nominal_model
+from diagrams.wiring.cartesian import build_cartesian_diagram
+from diagrams.wiring.full import build_full_diagram, design_controller, nominal_model
 from diagrams.config import ScenarioConfig
 from diagrams.run.simulate import run_cartesian
 from diagrams.results.visualization import EXTERNAL_SCRIPT, record_animation, write_diagram_picture

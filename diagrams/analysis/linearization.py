@@ -78,7 +78,7 @@ from pydrake.systems.scalar_conversion import TemplateSystem
 from systems.arm import ArmParameters, build_arm_plant, inverse_kinematics_2link
 from systems.lmi import spectral_radius  # noqa: F401  (re-exported: one home, systems/lmi.py)
 from systems.validation import require_finite, require_positive
-from diagrams.build.full import design_controller
+from diagrams.wiring.full import design_controller
 from diagrams.config import ScenarioConfig
 from systems.dob import DobController, DobControllerT, DobLaw
 from systems.environment import discrete_matrices

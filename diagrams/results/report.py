@@ -28,10 +28,10 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from diagrams.build.cartesian import build_cartesian_diagram
-from diagrams.build.full import CONTROLLERS
-from diagrams.build.robot import pd_gains
-from diagrams.build.scenario import build_scenario_diagram
+from diagrams.wiring.cartesian import build_cartesian_diagram
+from diagrams.wiring.full import CONTROLLERS
+from diagrams.wiring.robot import pd_gains
+from diagrams.wiring.scenario import build_scenario_diagram
 from diagrams.config import config_to_dict
 from diagrams.results.animation import new_meshcat, record_robot_animation
 from diagrams.results.contact_figures import fig_contact_force, fig_contact_policy

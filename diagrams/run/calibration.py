@@ -33,7 +33,7 @@ from typing import Callable
 
 import numpy as np
 
-from diagrams.build.full import design_controller, nominal_model, paper_controller
+from diagrams.wiring.full import design_controller, nominal_model, paper_controller
 from diagrams.run.certificate import check_run
 from diagrams.run.replay import ParallelRecording, record_cartesian, replay_once, run_full_once
 from diagrams.results.metrics import FullResult, disturbance_bounds, lumped_disturbance, unmatched_part
@@ -111,7 +111,7 @@ class CalibrationEpisode:
 
 
 def two_link_target(config) -> CalibrationTarget:
-    """The paper's arm (``diagrams.build.full``): vertex LMI with the unmatched input; runs of a recorded
+    """The paper's arm (``diagrams.wiring.full``): vertex LMI with the unmatched input; runs of a recorded
     episode replay its Cartesian side (``diagrams.run.replay``)."""
     model = nominal_model(config)
 
@@ -132,7 +132,7 @@ def two_link_target(config) -> CalibrationTarget:
 
 def design_for(config, model, wbar: float, dbar: float, ebar: float = 0.0):
     """Certified LMI design for the scenario's disturbance model with bounds wbar, dbar [N m] and
-    ebar (unmatched part of F, state units); ``ebar = 0`` is :func:`diagrams.build.full.design_controller`."""
+    ebar (unmatched part of F, state units); ``ebar = 0`` is :func:`diagrams.wiring.full.design_controller`."""
     if ebar == 0.0:
         return design_controller(config, model, wbar, dbar)
     Wf, Uf, K2, V2, K3 = default_disturbance_model(model.Gamma, config.dob.observer_pole)

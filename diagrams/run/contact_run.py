@@ -17,9 +17,9 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from diagrams.build.contact import ContactHandles
-from diagrams.build.full import paper_controller
-from diagrams.build.scenario import build_scenario_diagram
+from diagrams.wiring.contact import ContactHandles
+from diagrams.wiring.full import paper_controller
+from diagrams.wiring.scenario import build_scenario_diagram
 from diagrams.config import ScenarioConfig
 from diagrams.results.contact_metrics import ContactLog, ContactResult, joint_contact_metrics
 from diagrams.results.metrics import FullResult
@@ -38,7 +38,7 @@ def run_contact_once(config: ScenarioConfig, contact: ContactConfig, design, mod
                      label: str = "contact", robot: RobotModel | None = None) -> ContactResult:
     """Build the contact diagram of ``config``'s robot (``robot``: the loaded URDF arm, else the two-link
     arm) with the contact settings ``contact`` through
-    :func:`diagrams.build.scenario.build_scenario_diagram` and simulate it for ``duration`` (default
+    :func:`diagrams.wiring.scenario.build_scenario_diagram` and simulate it for ``duration`` (default
     ``config.duration``); ``controller``: ``"dob"`` or ``"pd"`` on the learned loop.
 
     Stops with :class:`systems.impedance.LearnerDivergedError` (a learner failed),

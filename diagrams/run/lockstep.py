@@ -34,8 +34,8 @@ import numpy as np
 from pydrake.lcm import DrakeLcm
 from pydrake.systems.analysis import Simulator
 
-from diagrams.build.lcm_controller import LcmControllerHandles, build_lcm_contact_controller, build_lcm_controller
-from diagrams.build.station import StationHandles, build_station
+from diagrams.wiring.lcm_controller import LcmControllerHandles, build_lcm_contact_controller, build_lcm_controller
+from diagrams.wiring.station import StationHandles, build_station
 from diagrams.config import ScenarioConfig
 from diagrams.results.metrics import FullResult, JointLog, joint_metrics
 from diagrams.results.transport import StationLog, write_station_csv
@@ -44,7 +44,7 @@ from diagrams.results.contact_metrics import ContactResult
 from diagrams.run.calibration import CalibrationTarget
 from diagrams.run.contact_run import collect_contact, contact_target
 from diagrams.run.monitor import Progress, Run, advance
-from diagrams.build.robot import pd_gains as robot_pd_gains
+from diagrams.wiring.robot import pd_gains as robot_pd_gains
 from diagrams.run.robot_run import design_robot_controller
 from diagrams.run.simulate import collect_cartesian, configure_integrator, held_rows, run_config
 from systems.contact_learning import ContactConfig
@@ -282,7 +282,7 @@ class BoundLog:
 
 
 def _contact_loop(step: Lockstep) -> SimpleNamespace:
-    """One contact loop of an episode in the shape of ``diagrams.build.robot_contact.RobotContactLoop``:
+    """One contact loop of an episode in the shape of ``diagrams.wiring.robot_contact.RobotContactLoop``:
     the true x, the true averaged force, (Ce, Ke) and q, v from the station; xr, K, e, fm, q_bar_r and the
     joint controller's outputs from the controller."""
     s, c = step.station, step.controller
@@ -308,7 +308,7 @@ def _contact_loop(step: Lockstep) -> SimpleNamespace:
 
 
 def contact_handles(step: Lockstep, oracle: Lockstep | None = None) -> SimpleNamespace:
-    """The contact episode(s) in the shape of ``diagrams.build.robot_contact``'s handles (``collect_contact``
+    """The contact episode(s) in the shape of ``diagrams.wiring.robot_contact``'s handles (``collect_contact``
     reads them): the learned loop's ``step`` (sigma from its controller) and the oracle twin's episode."""
     loops = {"learned": _contact_loop(step)}
     if oracle is not None:

@@ -16,8 +16,8 @@ import numpy as np
 from drake import lcmt_panda_command, lcmt_panda_status
 from pydrake.systems.analysis import Simulator
 
-from diagrams.build.lcm_controller import build_lcm_controller
-from diagrams.build.station import build_station
+from diagrams.wiring.lcm_controller import build_lcm_controller
+from diagrams.wiring.station import build_station
 from diagrams.config import ConfigError, ScenarioConfig
 from diagrams.run.simulate import configure_integrator
 from systems.panda_lcm import COMMAND_CHANNEL, STATUS_CHANNEL, torque_command

@@ -2,7 +2,7 @@
 
 In the paper's cascade nothing of the Cartesian side reads the joint loops: the exosystem, the
 environment, the learner, the reference smoother and the IK :class:`systems.reference.JointReference`
-(:func:`diagrams.build.full.add_cartesian_side`) run the same whatever the arms do (each joint loop has
+(:func:`diagrams.wiring.full.add_cartesian_side`) run the same whatever the arms do (each joint loop has
 its own plant and the arm never touches the environment). The joint loops read three of its
 signals, each at the sample instants t = kT only:
 
@@ -15,7 +15,7 @@ So one simulation of the Cartesian side (:func:`record_cartesian`, or any live r
 diagram: ``FullResult.recording``) serves every run of the same episode's joint loops
 (:func:`replay_once`): a ``TrajectorySource`` of a zero-order-hold ``PiecewisePolynomial`` whose
 breaks are the loggers' own sample times, then the same force paths and loops as the live diagram
-(:func:`diagrams.build.full.add_force_paths`, :func:`diagrams.build.full.add_joint_loops`). The value at a
+(:func:`diagrams.wiring.full.add_force_paths`, :func:`diagrams.wiring.full.add_joint_loops`). The value at a
 break t_k is sample k (the segment [t_k, t_(k+1)) starts there; one break after the last sample
 holds it at the final time), and the replay's events happen at the same doubles t_k (Drake computes
 a periodic event's time from its index), so the plants, controllers and loggers see exactly the
@@ -35,7 +35,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.trajectories import PiecewisePolynomial
 from pydrake.systems.primitives import Demultiplexer, TrajectorySource
 
-from diagrams.build.full import (CONTROLLERS, FullHandles, add_cartesian_side, build_full_diagram, add_force_paths, add_joint_loops,
+from diagrams.wiring.full import (CONTROLLERS, FullHandles, add_cartesian_side, build_full_diagram, add_force_paths, add_joint_loops,
                            check_controllers)
 from diagrams.results.metrics import CartesianResult, FullResult, cartesian_metrics
 from diagrams.errors import SimulationDiverged
@@ -133,7 +133,7 @@ def _rows(sink, context) -> tuple[np.ndarray, np.ndarray]:
 def recording_from_context(config, handles: FullHandles, context, wall: float, error: Exception | None = None
                            ) -> CartesianRecording:
     """The :class:`CartesianRecording` of a simulated diagram built on
-    :func:`diagrams.build.full.add_cartesian_side` (``handles``), ``config`` being the run as simulated.
+    :func:`diagrams.wiring.full.add_cartesian_side` (``handles``), ``config`` being the run as simulated.
     With ``error`` (the run stopped): the samples every logger has and no Cartesian result."""
     t, reference = _rows(handles.reference_log, context)
     _, force = _rows(handles.learned.force_log, context)
@@ -149,7 +149,7 @@ def recording_from_context(config, handles: FullHandles, context, wall: float, e
 
 def record_cartesian(config, duration: float | None = None, include_lqr: bool = False, quiet: bool = True,
                      label: str = "Cartesian side (recorded)") -> CartesianRecording:
-    """Simulate the Cartesian side of ``config`` alone (:func:`diagrams.build.full.add_cartesian_side`, no
+    """Simulate the Cartesian side of ``config`` alone (:func:`diagrams.wiring.full.add_cartesian_side`, no
     joint loop) for ``duration`` [s] (default ``config.duration``). A documented stop of the
     Cartesian side (:data:`RECORDED_STOPS`) is kept in the recording (its replays raise it), any
     other error propagates."""
@@ -223,7 +223,7 @@ class ReplayHandles:
 
 def build_replay_diagram(config, design, model, recording: CartesianRecording,
                          controllers: tuple[str, ...] = CONTROLLERS) -> tuple[Diagram, ReplayHandles]:
-    """The joint loops of :func:`diagrams.build.full.build_full_diagram` (same force paths, same loops,
+    """The joint loops of :func:`diagrams.wiring.full.build_full_diagram` (same force paths, same loops,
     same wiring) driven by :func:`replay_source` instead of the Cartesian side."""
     check_controllers(controllers)
     builder = DiagramBuilder()

@@ -2,8 +2,8 @@
 
 Its scenario (:func:`robot_scenario`), its certified DOB design (the sector LMI above 4 joints, one
 LMI; the vertex LMI up to 4, ``robot.lmi_form`` overrides), one episode of its diagram
-(:func:`run_robot_once` on :func:`diagrams.build.robot.build_robot_diagram`, through
-:func:`diagrams.build.scenario.build_scenario_diagram`) and its
+(:func:`run_robot_once` on :func:`diagrams.wiring.robot.build_robot_diagram`, through
+:func:`diagrams.wiring.scenario.build_scenario_diagram`) and its
 :class:`diagrams.run.calibration.CalibrationTarget` (:func:`robot_target`): bounds, design, certified
 run and the certificate's hypotheses come from the one calibration loop of ``diagrams.run.calibration``
 (PD and DOB runs of another episode), as for the two-link arm (docs/certificate.md). The one runner
@@ -15,9 +15,9 @@ import dataclasses
 
 import numpy as np
 
-from diagrams.build.full import CONTROLLERS
-from diagrams.build.robot import build_robot_recorder, build_robot_replay_diagram, per_joint
-from diagrams.build.scenario import build_scenario_diagram
+from diagrams.wiring.full import CONTROLLERS
+from diagrams.wiring.robot import build_robot_recorder, build_robot_replay_diagram, per_joint
+from diagrams.wiring.scenario import build_scenario_diagram
 from diagrams.config import ScenarioConfig, config_from_dict
 from diagrams.results.metrics import FullResult, joint_metrics
 from diagrams.run.calibration import CalibrationTarget
@@ -88,7 +88,7 @@ def run_robot_once(config: ScenarioConfig, robot: RobotModel, design, model: Nom
 def record_robot_cartesian(config: ScenarioConfig, duration: float | None = None, include_lqr: bool = False,
                            quiet: bool = True, label: str = "Cartesian side (recorded)",
                            robot: RobotModel | None = None) -> CartesianRecording:
-    """Simulate the Cartesian side of a robot scenario alone (``diagrams.build.robot.build_robot_recorder``:
+    """Simulate the Cartesian side of a robot scenario alone (``diagrams.wiring.robot.build_robot_recorder``:
     learner(s), smoother, differential IK; no joint loop) for ``duration`` [s] (default
     ``config.duration``): the :class:`diagrams.run.replay.CartesianRecording` every run of the same
     episode's joint loops replays (:func:`replay_robot_once`). ``robot``: the loaded arm (default:

@@ -21,7 +21,7 @@ in a second process when the target can replay it and ``parallel`` (the main job
 :class:`diagrams.run.replay.ParallelRecording`). Files are written by
 ``diagrams.results.report.write_report``.
 
-A new robot x mode: a builder in ``diagrams.build.scenario.BUILDERS`` and a :data:`SIDES` entry whose
+A new robot x mode: a builder in ``diagrams.wiring.scenario.BUILDERS`` and a :data:`SIDES` entry whose
 target's ``run_once`` simulates that diagram (contact mode: returns a ``ContactEpisode``).
 """
 from __future__ import annotations
@@ -32,13 +32,13 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import Callable
 
-from diagrams.build.scenario import check_mode, robot_kind
+from diagrams.wiring.scenario import check_mode, robot_kind
 from diagrams.config import ScenarioConfig
 from diagrams.results.metrics import FullResult
 from diagrams.results.scenario_result import ScenarioResult
 from diagrams.run.calibration import (CalibrationTarget, check_calibration_duration, run_calibrated, run_full,
                                       two_link_target)
-from diagrams.build.station import check_contact_force_source
+from diagrams.wiring.station import check_contact_force_source
 from diagrams.run.lockstep import LcmEpisodes, lcm_contact_target, lcm_target, transport_metrics
 from diagrams.run.contact_run import (calibration_config, conclude_contact, contact_target, paper_preset_contact)
 from diagrams.run.replay import ParallelRecording, record_cartesian

@@ -15,7 +15,7 @@ import dataclasses
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
-from diagrams.build.cartesian import CartesianHandles, CartesianLoop, build_cartesian_diagram
+from diagrams.wiring.cartesian import CartesianHandles, CartesianLoop, build_cartesian_diagram
 from diagrams.config import CartesianConfig
 from diagrams.errors import SimulationDiverged
 from diagrams.results.metrics import CartesianResult, FullResult, JointLog, LoopLog, cartesian_metrics, joint_metrics

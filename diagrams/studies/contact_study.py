@@ -16,7 +16,7 @@ from pathlib import Path
 from diagrams.config import ScenarioConfig
 from diagrams.results.contact_metrics import contact_metrics, joint_contact_metrics
 from diagrams.run.contact_run import run_contact_once
-from diagrams.build.full import design_controller, nominal_model
+from diagrams.wiring.full import design_controller, nominal_model
 from diagrams.results.metrics import AXIS_NAMES
 from diagrams.errors import SimulationDiverged
 from systems.contact_learning import ContactConfig

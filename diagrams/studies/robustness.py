@@ -32,7 +32,7 @@ from systems.arm import ArmParameters, UnreachableError
 from systems.impedance import LearnerDivergedError
 from systems.lmi import CertificateError, LmiInfeasibleError
 from systems.qlearning import ExplorationConfig
-from diagrams.build.full import CONTROLLERS as ALL
+from diagrams.wiring.full import CONTROLLERS as ALL
 
 #: errors a run may end with, each naming time / block / signal or the data at fault
 DOCUMENTED_ERRORS = (SimulationDiverged, LearnerDivergedError, UnreachableError, LmiInfeasibleError,

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from diagrams.build.full import design_controller, nominal_model
+from diagrams.wiring.full import design_controller, nominal_model
 from diagrams.config import DisturbanceConfig, EnvironmentConfig, ScenarioConfig
 from diagrams.run.replay import run_full_once
 from diagrams.run.simulate import run_cartesian

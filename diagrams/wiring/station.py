@@ -12,7 +12,7 @@ Forces on the plant, each one input: the disturbance d(t) of ``robot.disturbance
 - ``"paper"``: the virtual environment's tip force fe (received on ``PANDA_SIM_TIP_FORCE``) as a
   spatial force at the end effector;
 - ``"contact"``: the contact medium (``systems.contact_medium.ContactMedium``, the block of the single
-  diagram ``diagrams.build.robot_contact``: Kelvin-Voigt per learned axis at ``contact.frame``, eq. 69's
+  diagram ``diagrams.wiring.robot_contact``: Kelvin-Voigt per learned axis at ``contact.frame``, eq. 69's
   damping per sample) as J^T f on the generalised-force port; no tip-force channel.
 
 Status out (``PANDA_STATUS``, published when the runner says, ``StationHandles.publish_status``):
@@ -42,8 +42,8 @@ from pydrake.systems.framework import DiagramBuilder, TriggerType
 from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubscriberSystem
 from pydrake.systems.primitives import Adder, Demultiplexer, LogVectorOutput
 
-from diagrams.build.robot import add_robot_disturbance
-from diagrams.build.robot_contact import DEFAULT_FORCE_SOURCE
+from diagrams.wiring.robot import add_robot_disturbance
+from diagrams.wiring.robot_contact import DEFAULT_FORCE_SOURCE
 from diagrams.config import ScenarioConfig
 from systems.contact_medium import ContactMedium, FrameKinematics, frame_by_name
 from systems.force_estimate import JointTorqueForceEstimate
@@ -116,7 +116,7 @@ def _add_command_path(builder: DiagramBuilder, lcm, robot: RobotModel, config: S
 
 def contact_rest_point(robot: RobotModel, frame: str) -> np.ndarray:
     """(3,) [m] the medium's rest point: ``frame``'s origin at q0 on the nominal model (as the single
-    diagram, ``diagrams.build.robot_contact``)."""
+    diagram, ``diagrams.wiring.robot_contact``)."""
     state = np.concatenate([robot.q0, np.zeros(robot.nominal_plant.num_velocities())])
     return FrameKinematics(robot.nominal_plant, frame).evaluate(state)[0]
 

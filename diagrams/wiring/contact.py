@@ -1,6 +1,6 @@
 """Contact mode diagram: the arm touches the environment, the learner learns from measured force and motion.
 
-Data flow of one tick k (docs/theory.md §10; compare the paper's cascade in ``diagrams/build/full.py``)::
+Data flow of one tick k (docs/theory.md §10; compare the paper's cascade in ``diagrams/wiring/full.py``)::
 
     plant state --(encoders, nominal FK)--> x(k) ----------------------+
     sensor: average of the true force over [(k-1)T, kT] --> fm(k-1) --+--> PositionLearner
@@ -23,9 +23,9 @@ import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import Adder, LogVectorOutput, VectorLogSink
 
-from diagrams.build.cartesian import add_exosystem
+from diagrams.wiring.cartesian import add_exosystem
 from diagrams.config import ScenarioConfig
-from diagrams.build.full import JointLoop, add_joint_disturbance
+from diagrams.wiring.full import JointLoop, add_joint_disturbance
 from systems.arm import add_arm_to_builder, build_arm_plant
 from systems.contact_environment import ContactEnvironment
 from systems.contact_learning import ContactConfig
@@ -174,7 +174,7 @@ def build_contact_diagram(config: ScenarioConfig, contact: ContactConfig, design
     ``contact.include_oracle``), each on its own true plant, sharing the exosystem and d(t).
 
     ``controller``: ``"dob"`` (gains from ``design``, model ``model``; see
-    :func:`diagrams.build.full.design_controller`) or ``"pd"`` (PD + nominal gravity; ``design`` unused).
+    :func:`diagrams.wiring.full.design_controller`) or ``"pd"`` (PD + nominal gravity; ``design`` unused).
     """
     if config.arm.n_joints != 2 or len(config.environment.x0) != 2:
         raise ValueError("contact mode needs the planar 2-link arm with two environment axes, got "

@@ -7,12 +7,12 @@ side (environment, learner, oracle or LQR twin, the reference the joint loops fo
 ========== ================================================ ==============================================
 robot      ``mode = "paper"`` (the paper's cascade)          ``mode = "contact"`` (the arm touches the medium)
 ========== ================================================ ==============================================
-two_link   :func:`diagrams.build.full.build_full_diagram`     :func:`diagrams.build.contact.build_contact_diagram`
-urdf       :func:`diagrams.build.robot.build_robot_diagram`   :func:`diagrams.build.robot_contact.build_robot_contact_diagram`
+two_link   :func:`diagrams.wiring.full.build_full_diagram`     :func:`diagrams.wiring.contact.build_contact_diagram`
+urdf       :func:`diagrams.wiring.robot.build_robot_diagram`   :func:`diagrams.wiring.robot_contact.build_robot_contact_diagram`
 ========== ================================================ ==============================================
 
 Every builder takes ``(config, design, model, controllers, include_twin, robot)``: ``controllers`` a
-subset of :data:`diagrams.build.full.CONTROLLERS` (contact mode: ``("pd",)`` runs the PD controller on
+subset of :data:`diagrams.wiring.full.CONTROLLERS` (contact mode: ``("pd",)`` runs the PD controller on
 the learned loop, anything else the DOB), ``include_twin`` the LQR twin (paper) or the oracle twin
 (contact); ``None``: the mode's default (paper: with the twin; contact: ``contact.include_oracle``), ``robot`` the loaded
 ``systems.robot.RobotModel`` (``None`` for the two-link arm).
@@ -23,10 +23,10 @@ from typing import Callable
 
 from pydrake.systems.framework import Diagram
 
-from diagrams.build.contact import build_contact_diagram
-from diagrams.build.full import CONTROLLERS, build_full_diagram
-from diagrams.build.robot import build_robot_diagram, pd_gains
-from diagrams.build.robot_contact import build_robot_contact_diagram
+from diagrams.wiring.contact import build_contact_diagram
+from diagrams.wiring.full import CONTROLLERS, build_full_diagram
+from diagrams.wiring.robot import build_robot_diagram, pd_gains
+from diagrams.wiring.robot_contact import build_robot_contact_diagram
 from diagrams.config import ScenarioConfig
 from systems.dob import PdGravityController
 from systems.robot import RobotModel
@@ -66,16 +66,16 @@ def _urdf_paper(config, design, model, controllers, include_twin, robot):
 
 
 def _pd_factory(config: ScenarioConfig, robot: RobotModel, model) -> Callable[[], PdGravityController]:
-    """A new PD + nominal gravity block per call, with the robot's :func:`diagrams.build.robot.pd_gains`."""
+    """A new PD + nominal gravity block per call, with the robot's :func:`diagrams.wiring.robot.pd_gains`."""
     Kp, Kd = pd_gains(robot, model)
     return lambda: PdGravityController(model.gravity_torque, config.T, Kp, Kd)
 
 
 def _urdf_contact(config, design, model, controllers, include_twin, robot):
-    """Contact mode on an n-joint URDF arm: :func:`diagrams.build.robot_contact.build_robot_contact_diagram`
+    """Contact mode on an n-joint URDF arm: :func:`diagrams.wiring.robot_contact.build_robot_contact_diagram`
     (n-axis Kelvin-Voigt medium at ``contact.frame``, the force source of ``contact.force_source``, each
-    joint loop wired by :func:`diagrams.build.full.wire_joint_loop`); ``("pd",)``: PD + nominal gravity
-    with the robot's :func:`diagrams.build.robot.pd_gains` on every loop, else the DOB of ``design``."""
+    joint loop wired by :func:`diagrams.wiring.full.wire_joint_loop`); ``("pd",)``: PD + nominal gravity
+    with the robot's :func:`diagrams.wiring.robot.pd_gains` on every loop, else the DOB of ``design``."""
     factory = _pd_factory(config, robot, model) if contact_controller(controllers) == "pd" else None
     return build_robot_contact_diagram(config, robot, design, model, include_oracle=include_twin,
                                        controller_factory=factory)

@@ -1,11 +1,11 @@
 """The diagram of the whole controller on an arm loaded by ``systems.robot``: n joints, 3 Cartesian axes.
 
-The cascade of ``diagrams.build.full`` generalised (docs/theory.md §8): one learner per translational
-axis (x, y, z; the Cartesian loop of ``diagrams.build.cartesian`` with three axes, each with its own
+The cascade of ``diagrams.wiring.full`` generalised (docs/theory.md §8): one learner per translational
+axis (x, y, z; the Cartesian loop of ``diagrams.wiring.cartesian`` with three axes, each with its own
 environment profile), the reference smoother, a differential-IK joint reference with the end-effector
 orientation held (``systems.task_space``), and one true plant per controller (bounded DOB, DOB off,
 PD + nominal gravity), each receiving fe at the end effector and an external joint torque d(t). The
-joint loops are wired by :func:`diagrams.build.full.wire_joint_loop`, as on the two-link arm.
+joint loops are wired by :func:`diagrams.wiring.full.wire_joint_loop`, as on the two-link arm.
 """
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ import numpy as np
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Adder, ConstantVectorSource, LogVectorOutput, Sine, ZeroOrderHold
 
-from diagrams.build.cartesian import add_cartesian_loop, add_exosystem
-from diagrams.build.full import (CONTROLLERS, FullHandles, JointLoop, add_force_paths, add_reference_source,
+from diagrams.wiring.cartesian import add_cartesian_loop, add_exosystem
+from diagrams.wiring.full import (CONTROLLERS, FullHandles, JointLoop, add_force_paths, add_reference_source,
                                  check_controllers, wire_joint_loop)
 from diagrams.config import ScenarioConfig
 from systems.arm import UnreachableError
@@ -85,7 +85,7 @@ def _add_robot_loop(builder, config, robot: RobotModel, name: str, controller, r
 def add_robot_cartesian_side(builder: DiagramBuilder, config: ScenarioConfig, robot: RobotModel, model, design,
                              include_lqr: bool):
     """The Cartesian loop on 3 axes (+ LQR twin), the reference smoother and the differential IK of a
-    URDF arm, with their loggers: the ``FullHandles`` of ``diagrams.build.full`` (no joint loop yet)."""
+    URDF arm, with their loggers: the ``FullHandles`` of ``diagrams.wiring.full`` (no joint loop yet)."""
     exosystem, sigma_log = add_exosystem(builder, config)
     learned = add_cartesian_loop(builder, config, exosystem, "learned")
     lqr = add_cartesian_loop(builder, config, exosystem, "lqr") if include_lqr else None
@@ -140,7 +140,7 @@ def _check_axes(config: ScenarioConfig) -> None:
 def build_robot_diagram(config: ScenarioConfig, robot: RobotModel, design, model: NominalModel,
                         controllers: tuple = CONTROLLERS, include_lqr: bool = True):
     """Cartesian loop on 3 axes (+ LQR twin) -> smoother -> differential IK -> one true plant per
-    controller. Returns ``(diagram, FullHandles)`` (the handles of ``diagrams.build.full``)."""
+    controller. Returns ``(diagram, FullHandles)`` (the handles of ``diagrams.wiring.full``)."""
     _check_axes(config)
     builder = DiagramBuilder()
     handles = add_robot_cartesian_side(builder, config, robot, model, design, include_lqr)

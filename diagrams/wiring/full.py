@@ -20,7 +20,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import (Adder, ConstantVectorSource, LogVectorOutput, Sine, VectorLogSink,
                                         ZeroOrderHold)
 
-from diagrams.build.cartesian import CartesianLoop, add_cartesian_loop, add_exosystem
+from diagrams.wiring.cartesian import CartesianLoop, add_cartesian_loop, add_exosystem
 from diagrams.config import ScenarioConfig
 from systems.arm import UnreachableError, add_arm_to_builder, build_arm_plant
 from systems.dob import DobController, DobGains, PdGravityController

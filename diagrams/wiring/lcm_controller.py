@@ -14,7 +14,7 @@ Contact mode (:func:`build_lcm_contact_controller`): the status's ``joint_torque
 ``systems.panda_lcm.ExternalTorqueForce`` (fm = pinv(J_hat(q)^T) tau_ext, the mapping of
 ``systems.force_estimate``) -> the contact learner (``PositionLearner`` on the learned axes, x(k) by
 the nominal model's FK) -> IK -> the joint controller (J_hat^T fm fed forward) -> ``CommandSafety`` ->
-``PANDA_COMMAND``: the controller half of ``diagrams.build.robot_contact``'s learned loop, the same
+``PANDA_COMMAND``: the controller half of ``diagrams.wiring.robot_contact``'s learned loop, the same
 blocks with the same parameters.
 """
 from __future__ import annotations
@@ -29,11 +29,11 @@ from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubsc
 from pydrake.systems.primitives import LogVectorOutput, MatrixGain, Multiplexer, TrajectorySource, ZeroOrderHold
 from pydrake.trajectories import PiecewisePolynomial
 
-from diagrams.build.full import FullHandles
-from diagrams.build.robot import add_measured_force, add_robot_cartesian_side
-from diagrams.build.contact import add_contact_reference, add_feedforward_force
-from diagrams.build.robot_contact import axis_exosystem
-from diagrams.build.station import contact_rest_point
+from diagrams.wiring.full import FullHandles
+from diagrams.wiring.robot import add_measured_force, add_robot_cartesian_side
+from diagrams.wiring.contact import add_contact_reference, add_feedforward_force
+from diagrams.wiring.robot_contact import axis_exosystem
+from diagrams.wiring.station import contact_rest_point
 from diagrams.config import ScenarioConfig
 from systems.contact_medium import ContactMedium, axis_indices
 from systems.dob import DobController, PdGravityController
@@ -223,7 +223,7 @@ def _add_policy(builder: DiagramBuilder, config: ScenarioConfig, n_axes: int, ex
 def _add_contact_policy(builder: DiagramBuilder, config: ScenarioConfig, robot: RobotModel, state, external,
                         exploration=None):
     """Exosystem, x(k) by nominal FK, fm = pinv(J^T) tau_ext, the policy (:func:`_add_policy`), the
-    selection of the learned axes and the IK: the controller half of ``diagrams.build.robot_contact``'s
+    selection of the learned axes and the IK: the controller half of ``diagrams.wiring.robot_contact``'s
     learned loop (or of its oracle twin). Returns (``ControllerContact``, IK block, fm world port (3))."""
     contact, T = config.contact, config.T
     frame = contact.frame or robot.end_effector_frame

@@ -26,9 +26,9 @@ import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import Adder, LogVectorOutput, MatrixGain, VectorLogSink
 
-from diagrams.build.contact import add_contact_reference, add_feedforward_force
-from diagrams.build.full import JointLoop, wire_joint_loop
-from diagrams.build.robot import add_robot_disturbance
+from diagrams.wiring.contact import add_contact_reference, add_feedforward_force
+from diagrams.wiring.full import JointLoop, wire_joint_loop
+from diagrams.wiring.robot import add_robot_disturbance
 from diagrams.config import PHYSICAL_CONTACT_DEFAULTS, ScenarioConfig, config_from_dict
 from systems.contact_medium import ContactMedium, axis_indices, frame_by_name
 from systems.dob import DobController
