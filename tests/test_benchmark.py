@@ -56,16 +56,8 @@ def test_benchmark_quick_writes_the_panda_rows(tmp_path):
     assert "| panda_full |" in completed.stdout and "panda_contact_over_floor" in completed.stdout
 
 
-def _benchmark_module():
-    import importlib.util
-    spec = importlib.util.spec_from_file_location("benchmark_script", ROOT / "scripts" / "benchmark.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_the_panda_floor_keeps_every_drake_system_and_swaps_every_python_block():
-    """Independent of the script's own counter: every subsystem of the floor is a pydrake class, the
+    """Independent of the benchmark's own counter: every subsystem of the floor is a pydrake class, the
     floor keeps the live diagram's Drake systems (plants, loggers, sources, holds: the same multiset of
     class names outside the swapped blocks), and its plants stay near q0 under the PD stand-in: within
     0.1 rad over 1 s (the PD's steady offset under d(t)'s constant part and the true arm's +20 % links
@@ -79,10 +71,11 @@ def test_the_panda_floor_keeps_every_drake_system_and_swaps_every_python_block()
     from pydrake.multibody.plant import MultibodyPlant
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import Diagram
-    benchmark = _benchmark_module()
-    setup = benchmark.panda_setup("paper", 1.0, {})
-    live = benchmark.build_panda_diagram(setup, "paper")
-    floor = benchmark.build_panda_diagram(setup, "paper", floor=True)
+    from diagrams.studies.benchmark import panda_setup
+    from diagrams.studies.benchmark_floors import build_panda_diagram
+    setup = panda_setup("paper", 1.0, {})
+    live = build_panda_diagram(setup, "paper")
+    floor = build_panda_diagram(setup, "paper", floor=True)
 
     def python_leaves(system) -> list:   # leaf systems defined outside pydrake, at any depth
         if isinstance(system, Diagram):

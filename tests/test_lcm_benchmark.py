@@ -1,14 +1,9 @@
-"""The ``controller_tick_us`` row of scripts/benchmark.py: the LCM controller's cost per 10 ms tick."""
+"""The ``controller_tick_us`` row of scripts/benchmark.py (diagrams/studies/benchmark.py): the LCM
+controller's cost per 10 ms tick."""
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
+from diagrams.studies.benchmark import controller_tick
 from tests.test_robot import needs_panda
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-
-from benchmark import controller_tick  # noqa: E402
 
 
 @needs_panda
