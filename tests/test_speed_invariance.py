@@ -5,8 +5,9 @@
   ExplorationSignal math called directly, the LQR gain from scipy's DARE) and compared with the
   diagram's logs sample by sample (1e-12 absolute: float64 round-off of the same recursion; the
   learned loop's statistics amplify last-bit differences, so this is tight, measured 0).
-- Joint loop: the fused, fast DobController torques are recomputed from the logged inputs with the
-  readable reference law ``DobLaw.step``.
+- Joint loop: the DobController torques in the diagram are recomputed sample by sample from the
+  logged inputs with ``DobLaw.step`` (the same fused law, ``DobLaw.evaluate``, that the block runs:
+  this checks the block's inputs, timing and observer state, not the law's arithmetic).
 - The closed-form LQR of the impedance block equals Drake's DARE (``discounted_lqr_gain``).
 """
 import numpy as np
@@ -112,6 +113,9 @@ def test_dob_torques_equal_reference_law():
         n = len(torque) - 1
         for k in range(n):
             step = law.step(b, state[k], reference[k], reference[k + 1], interaction[k])
+            # 1e-12 N m on torques of ~1 N m: the block and DobLaw.step run the same fused law on the
+            # same doubles (the loggers keep them exactly), so only float64 round-off of another
+            # evaluation order could differ; measured difference 0
             np.testing.assert_allclose(step.torque, torque[k], rtol=0, atol=1e-12, err_msg=f"{name} k={k}")
             if law.use_observer:
                 b = step.b_next
