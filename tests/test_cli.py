@@ -174,6 +174,24 @@ def test_yaml_range_check_names_the_field(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize("name, text, expected", [
+    ("top.json", '{\n  "duration": 0.5,\n  "T": 0.01,\n  "duration": 0.2\n}\n',
+     "error: top.json: duration: duplicated key (lines 2 and 4)"),
+    ("nested.json", '{"environment": {\n  "Ke": 0.8,\n  "Ce_offset": 0.1,\n  "Ke": 0.4}}\n',
+     "error: nested.json: environment.Ke: duplicated key (lines 2 and 4)"),
+    ("top.yaml", "duration: 0.5\nlearner:\n  gamma: 0.98\nduration: 0.2\n",
+     "error: top.yaml: duration: duplicated key (lines 1 and 4)"),
+    ("nested.yml", "environment:\n  Ke: 0.8\n  x0: [0.0, 0.001]\n  'Ke': 0.4\n",
+     "error: nested.yml: environment.Ke: duplicated key (lines 2 and 4)"),
+])
+def test_duplicated_key_is_refused_with_its_lines(tmp_path, name, text, expected):
+    """Both parsers keep the last of two equal keys; the file is refused instead, before anything is written."""
+    (tmp_path / name).write_text(text)
+    line = _assert_refused(_run(tmp_path, "--config", name, "--out", "out"))
+    assert line == expected
+    assert not (tmp_path / "out").exists()
+
+
 @pytest.mark.parametrize("suffix", [".json", ".yaml"])
 def test_list_of_another_length_blames_the_field_the_file_set(tmp_path, suffix):
     text = json.dumps({"arm": {"masses": [1.0]}}) if suffix == ".json" else "arm:\n  masses: [1.0]\n"
