@@ -37,8 +37,20 @@ from diagrams.studies.robustness import DOCUMENTED_ERRORS
 from systems.panda_safety import StaleStatusError
 from systems.robot import RobotLoadError, example_robot_data_root, load_robot
 
+ROBOTS = ("two_link", "panda")   # the named arms; any other: robot.preset "file" in a scenario file
 GRAPHVIZ_NOTE = ("note: Graphviz 'dot' is not installed, so diagram*.svg/.png are simplified drawings "
                  "(install graphviz for the pictures with every port; README, optional system packages)")
+
+
+def robot_option(text: str) -> str:
+    """``--robot``: one of :data:`ROBOTS`; the refusal of any other name says how to load that arm
+    (``systems.robot.RobotConfig``: ``preset "file"``, ``path``, ``end_effector_frame``; docs/robots.md)."""
+    if text not in ROBOTS:
+        raise argparse.ArgumentTypeError(
+            f"expected one of {', '.join(map(repr, ROBOTS))}, got {text!r}; any other arm: leave out --robot and give "
+            f'--config FILE, a scenario file with robot.preset "file", robot.path (its URDF or SDF file) and '
+            f"robot.end_effector_frame (docs/robots.md)")
+    return text
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -47,9 +59,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--mode", choices=("paper", "contact"), default="paper",
                         help="paper: the paper's cascade (default); contact: the arm touches the environment and "
                              "the learner learns from measured force (docs/contact.md)")
-    parser.add_argument("--robot", choices=("two_link", "panda"), default=None,
+    parser.add_argument("--robot", type=robot_option, metavar="{" + ",".join(ROBOTS) + "}", default=None,
                         help="two_link: the paper's arm (default); panda: the Franka Panda from example-robot-data "
-                             "(docs/robots.md); without it, the config file's robot.preset decides")
+                             "(docs/robots.md); without it, the config file's robot.preset decides (any other arm: "
+                             'robot.preset "file" with robot.path and robot.end_effector_frame)')
     cli.add_scenario_options(parser)
     parser.add_argument("--part", choices=("cartesian", "joint", "all"), default="all",
                         help="cartesian: Figs. 3-5 only; joint / all: the full diagram, Figs. 3-7 (default all)")

@@ -100,6 +100,18 @@ def test_value_error_of_a_block_names_the_field(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+def test_unknown_robot_says_how_to_load_any_other_arm(tmp_path):
+    line = _assert_refused(_run(tmp_path, "--robot", "ur5", "--out", "out"))
+    assert line == ("error: --robot: expected one of 'two_link', 'panda', got 'ur5'; any other arm: leave out --robot "
+                    'and give --config FILE, a scenario file with robot.preset "file", robot.path (its URDF or SDF '
+                    "file) and robot.end_effector_frame (docs/robots.md)")
+    assert not (tmp_path / "out").exists()
+    # what the line names is what the loader takes: that section is a valid scenario (the file is read later)
+    config = config_from_dict(ScenarioConfig, {"robot": {"preset": "file", "path": "ur5.urdf",
+                                                         "end_effector_frame": "tool0"}})
+    assert (config.robot.preset, config.robot.path, config.robot.end_effector_frame) == ("file", "ur5.urdf", "tool0")
+
+
 def test_debug_shows_the_traceback(tmp_path):
     name = _config(tmp_path, json.dumps({"environment": {"Ke": "0.4"}}))
     process = _run(tmp_path, "--config", name, "--out", "out", debug=True)
