@@ -10,7 +10,8 @@ import reference_dynamics as ref
 from certificate_check import assert_certified, from_json
 from diagrams.config import DobConfig, EnvironmentConfig, ScenarioConfig
 from diagrams.wiring.full import design_controller, nominal_model
-from diagrams.run.calibration import run_full
+from diagrams.run.calibration import calibration_episode, run_full
+from diagrams.run.replay import run_full_once
 from systems.lmi import default_disturbance_model, design_dob_gains
 
 DURATION = 20.0
@@ -207,9 +208,32 @@ def test_too_quiet_calibration_is_reported_uncertified():
     assert metrics["bounds_source"].startswith("calibration on another episode")
     assert metrics["certified"] is False and metrics["certified_bound"] is None
     assert any(reason.startswith("(c)") for reason in metrics["certificate_reasons"]), metrics["certificate_reasons"]
-    # the calibration warns exactly when its own last DOB run left the design's bounds (whether the
-    # 0.3 s run does depends on the gains; the certified run's (c) above does not)
+    # the calibration's verdict is whether its own last DOB run stayed within the kept design's bounds
+    # (whether the 0.3 s run does depends on the gains; the certified run's (c) above does not), and it
+    # warns exactly when it did not
     calibration = result.calibration
-    assert calibration["measured_within_design"] in (True, False)
+    assert calibration["measured_within_design"] is _calibration_verdict(config, result)
     assert ("calibration_warning" in calibration) == (calibration["measured_within_design"] is False)
     assert calibration["certified_run_within_design"] is False
+
+
+def _calibration_verdict(config: ScenarioConfig, result) -> bool:
+    """The DOB calibration run again (its episode, the kept design; live where the calibration replayed
+    its recording: the same joint logs to 1e-9 relative, tests/test_replay.py) and measured here with the
+    closed-form model: from its first sample inside the ellipsoid on, max |w| <= wbar and max |delta| <=
+    dbar, and max |e| <= ebar (docs/certificate.md (c), (b)). Its numbers must be those the calibration
+    recorded, to 1e-9 relative (the closed-form model's and the replay's round-off; measured: 1e-13)."""
+    design, recorded = result.design, result.calibration["iterations"][-1]
+    assert recorded["run"] == "dob_calibration_0"            # max_redesigns=0: the one DOB calibration run
+    episode = run_full_once(calibration_episode(config), design, result.model, ("dob",), include_lqr=False,
+                            duration=config.dob.calibration_duration)
+    V, _, e = _levels(episode)
+    w = independent_lumped_disturbance(episode)
+    entry = int(np.flatnonzero(V <= 1.0)[0])
+    wbar = np.max(np.linalg.norm(w[entry:], axis=1))
+    dbar = np.max(np.linalg.norm(w[entry + 1:] - w[entry:-1] @ design.Wf.T, axis=1))
+    ebar = np.max(e)
+    assert recorded["entry_sample"] == entry
+    assert (recorded["wbar_measured"], recorded["dbar_measured"], recorded["ebar_measured"]) == pytest.approx(
+        (wbar, dbar, ebar), rel=1e-9)
+    return bool(wbar <= design.wbar and dbar <= design.dbar and ebar <= design.ebar)
