@@ -189,17 +189,18 @@ def test_yaml_range_check_names_the_field(tmp_path):
 @pytest.mark.parametrize("name, text, expected", [
     ("top.json", '{\n  "duration": 0.5,\n  "T": 0.01,\n  "duration": 0.2\n}\n',
      "error: top.json: duration: duplicated key (lines 2 and 4)"),
-    ("nested.json", '{"environment": {\n  "Ke": 0.8,\n  "Ce_offset": 0.1,\n  "Ke": 0.4}}\n',
+    ("nested.json", '{"duration": 0.2, "environment": {\n  "Ke": 0.8,\n  "Ce_offset": 0.2,\n  "Ke": 0.4}}\n',
      "error: nested.json: environment.Ke: duplicated key (lines 2 and 4)"),
     ("top.yaml", "duration: 0.5\nlearner:\n  gamma: 0.98\nduration: 0.2\n",
      "error: top.yaml: duration: duplicated key (lines 1 and 4)"),
-    ("nested.yml", "environment:\n  Ke: 0.8\n  x0: [0.0, 0.001]\n  'Ke': 0.4\n",
-     "error: nested.yml: environment.Ke: duplicated key (lines 2 and 4)"),
+    ("nested.yml", "duration: 0.2\nenvironment:\n  Ke: 0.8\n  x0: [0.0, 0.001]\n  'Ke': 0.4\n",
+     "error: nested.yml: environment.Ke: duplicated key (lines 3 and 5)"),
 ])
 def test_duplicated_key_is_refused_with_its_lines(tmp_path, name, text, expected):
-    """Both parsers keep the last of two equal keys; the file is refused instead, before anything is written."""
+    """Both parsers keep the last of two equal keys; the file is refused instead, before anything is written
+    (each file is a valid 0.2 s scenario once the duplicate is removed)."""
     (tmp_path / name).write_text(text)
-    line = _assert_refused(_run(tmp_path, "--config", name, "--out", "out"))
+    line = _assert_refused(_run(tmp_path, "--config", name, "--out", "out", "--part", "cartesian"))
     assert line == expected
     assert not (tmp_path / "out").exists()
 
