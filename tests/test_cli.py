@@ -100,6 +100,18 @@ def test_value_error_of_a_block_names_the_field(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+def test_unknown_robot_says_how_to_load_any_other_arm(tmp_path):
+    line = _assert_refused(_run(tmp_path, "--robot", "ur5", "--out", "out"))
+    assert line == ("error: --robot: expected one of 'two_link', 'panda', got 'ur5'; any other arm: leave out --robot "
+                    'and give --config FILE, a scenario file with robot.preset "file", robot.path (its URDF or SDF '
+                    "file) and robot.end_effector_frame (docs/robots.md)")
+    assert not (tmp_path / "out").exists()
+    # what the line names is what the loader takes: that section is a valid scenario (the file is read later)
+    config = config_from_dict(ScenarioConfig, {"robot": {"preset": "file", "path": "ur5.urdf",
+                                                         "end_effector_frame": "tool0"}})
+    assert (config.robot.preset, config.robot.path, config.robot.end_effector_frame) == ("file", "ur5.urdf", "tool0")
+
+
 def test_debug_shows_the_traceback(tmp_path):
     name = _config(tmp_path, json.dumps({"environment": {"Ke": "0.4"}}))
     process = _run(tmp_path, "--config", name, "--out", "out", debug=True)
@@ -171,6 +183,25 @@ def test_yaml_syntax_error_names_file_line_and_column(tmp_path):
 def test_yaml_range_check_names_the_field(tmp_path):
     name = _yaml(tmp_path, "learner:\n  gamma: 1.5\n")
     _assert_refused(_run(tmp_path, "--config", name, "--out", "out"), "scenario.yaml: learner.gamma", "(0, 1)", "1.5")
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("name, text, expected", [
+    ("top.json", '{\n  "duration": 0.5,\n  "T": 0.01,\n  "duration": 0.2\n}\n',
+     "error: top.json: duration: duplicated key (lines 2 and 4)"),
+    ("nested.json", '{"duration": 0.2, "environment": {\n  "Ke": 0.8,\n  "Ce_offset": 0.2,\n  "Ke": 0.4}}\n',
+     "error: nested.json: environment.Ke: duplicated key (lines 2 and 4)"),
+    ("top.yaml", "duration: 0.5\nlearner:\n  gamma: 0.98\nduration: 0.2\n",
+     "error: top.yaml: duration: duplicated key (lines 1 and 4)"),
+    ("nested.yml", "duration: 0.2\nenvironment:\n  Ke: 0.8\n  x0: [0.0, 0.001]\n  'Ke': 0.4\n",
+     "error: nested.yml: environment.Ke: duplicated key (lines 3 and 5)"),
+])
+def test_duplicated_key_is_refused_with_its_lines(tmp_path, name, text, expected):
+    """Both parsers keep the last of two equal keys; the file is refused instead, before anything is written
+    (each file is a valid 0.2 s scenario once the duplicate is removed)."""
+    (tmp_path / name).write_text(text)
+    line = _assert_refused(_run(tmp_path, "--config", name, "--out", "out", "--part", "cartesian"))
+    assert line == expected
     assert not (tmp_path / "out").exists()
 
 
