@@ -19,12 +19,9 @@ import numpy as np
 from diagrams import cli
 
 from systems.arm import ArmParameters
+from systems.linalg import spectral_radius
 from systems.lmi import default_disturbance_model, design_dob_gains, saturation_vertices, theorem_5_1
 from systems.nominal_model import nominal_model_from_arm, paper_preset
-
-
-def rho(matrix) -> float:
-    return float(np.max(np.abs(np.linalg.eigvals(matrix))))
 
 
 def fmt(matrix) -> str:
@@ -87,10 +84,11 @@ def main(argv: list[str] | None = None) -> int:
 
     print("\n=== errata ===")
     print(f"E6: saturation vertices for n = 2, 3: {len(saturation_vertices(2))}, {len(saturation_vertices(3))} (2^n, not 2n)")
-    print(f"E8: rho(Wf_paper) = {rho(preset.Wf):.3f} > 1 (the exosystem diverges)")
-    print(f"E9: rho(Phi_hat + Gamma_hat K1_paper) = {rho(preset.Phi + preset.Gamma @ preset.K1):.2f} (paper model), "
-          f"{rho(arm.Phi + arm.Gamma @ preset.K1):.3f} on the arm ZOH; "
-          f"rho(Wf + K3 Uf)_paper = {rho(preset.Wf + preset.K3 @ preset.Uf):.3f}")
+    print(f"E8: rho(Wf_paper) = {spectral_radius(preset.Wf):.3f} > 1 (the exosystem diverges)")
+    print(f"E9: rho(Phi_hat + Gamma_hat K1_paper) = "
+          f"{spectral_radius(preset.Phi + preset.Gamma @ preset.K1):.2f} (paper model), "
+          f"{spectral_radius(arm.Phi + arm.Gamma @ preset.K1):.3f} on the arm ZOH; "
+          f"rho(Wf + K3 Uf)_paper = {spectral_radius(preset.Wf + preset.K3 @ preset.Uf):.3f}")
     print(f"E10: |Phi_paper - Phi_zoh|_F = {np.linalg.norm(preset.Phi - arm.Phi):.3f}, "
           f"|Gamma_paper - Gamma_zoh|_F = {np.linalg.norm(preset.Gamma - arm.Gamma):.3f}; "
           f"eig(Phi_zoh) = {np.round(np.linalg.eigvals(arm.Phi).real, 6)}")

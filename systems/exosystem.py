@@ -13,7 +13,7 @@ import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import LinearSystem, MatrixGain
 
-from systems.lmi import spectral_radius
+from systems.linalg import spectral_radius
 from systems.validation import as_tuple, require_finite, require_positive, require_square
 
 

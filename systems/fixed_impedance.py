@@ -33,6 +33,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from systems.contact_learning import contact_lqr_data, contact_oracle_gain, limit_reference
+from systems.linalg import spectral_radius
 from systems.validation import require_positive
 
 
@@ -126,7 +127,7 @@ def policy_values(profile: tuple, K, gamma: float) -> np.ndarray:
     Qc = Q + N @ K + np.swapaxes(N @ K, 1, 2) + K.T @ Ra @ K
     n = A.shape[1]
     lhs = np.eye(n * n) - gamma * np.einsum("kij,klm->kjmil", Acl, Acl).reshape(-1, n * n, n * n)
-    radius = np.max(np.abs(np.linalg.eigvals(Acl)), axis=1)
+    radius = spectral_radius(Acl)
     P = np.linalg.solve(lhs, Qc.reshape(-1, n * n, 1)).reshape(-1, n, n)
     P[gamma * radius ** 2 >= 1.0] = np.inf
     return P

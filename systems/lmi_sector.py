@@ -36,8 +36,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from systems.dob import DobGains
-from systems.lmi import CertificateError, DobDesign, LmiInfeasibleError, solve_accurately
+from systems.linalg import spectral_radius
+from systems.lmi_certificate import (BOUND_RTOL, BUDGET_ATOL, CertificateError, DobDesign, LmiInfeasibleError,
+                                     performance_bound)
 from systems.lmi_program import Layout, block, block_diag, lmi_program, refined_lam, selection_weights, sym, transpose
+from systems.lmi_solve import solve_accurately
 
 REFERENCE_EPS = 1e-9   # strictness of the first solve, in unscaled coordinates (Q1 ~ bound^2)
 U_MIN = 1e-3   # lower bound of the scaled sector multiplier U = S^-1 (the optimum drives U to it; docs/theory.md §11)
@@ -123,7 +126,7 @@ class SectorDesign(DobGains):
                             f"{positive[0]:.3e}, P2 {positive[1]:.3e}, min S {positive[2]:.3e}, mu {positive[3:]}, "
                             f"lam {self.lam}")
         budget = 1.0 - self.lam - self.wbar ** 2 * self.mu_w - self.dbar ** 2 * self.mu_d
-        if budget < -1e-9:
+        if budget < -BUDGET_ATOL:
             failures.append(f"budget wbar^2 mu_w + dbar^2 mu_d <= 1 - lam violated by {-budget:.3e}")
         c = self.K2 @ self.Uf
         Q1 = np.linalg.inv(self.P1)
@@ -136,12 +139,12 @@ class SectorDesign(DobGains):
             margins.append(float(self.tau_max[i] - reach))
             if not margins[-1] > 0:
                 failures.append(f"region of joint {i}: |(v - G xi)_{i}| can reach {reach:.4g} > tau_max {self.tau_max[i]:g}")
-        closed = float(np.max(np.abs(np.linalg.eigvals(self.Phi + self.Gamma @ self.K1))))
-        observer = float(np.max(np.abs(np.linalg.eigvals(self.Wf + self.K3 @ self.Uf))))
+        closed = spectral_radius(self.Phi + self.Gamma @ self.K1)
+        observer = spectral_radius(self.Wf + self.K3 @ self.Uf)
         if not (closed < 1 and observer < 1):
             failures.append(f"spectral radius of Phi + Gamma K1 {closed:.5f}, of Wf + K3 Uf {observer:.5f} (must be < 1)")
-        bound = math.sqrt(max(0.0, float(np.linalg.eigvalsh(sym(self.Cz @ Q1 @ self.Cz.T))[-1])))
-        if bound > self.bound * (1 + 1e-6) + 1e-12:
+        bound = performance_bound(self.Cz, Q1)
+        if bound > self.bound * (1 + BOUND_RTOL) + 1e-12:
             failures.append(f"bound recomputed {bound:.6g} exceeds the reported {self.bound:.6g}")
         certificate = SectorCertificate(lmi_min, float(budget), tuple(margins), closed, observer,
                                         float(np.min(self.Ssec)), bound, not failures)
@@ -236,7 +239,7 @@ def _solve_at(data: dict, lam: float, solver, eps: float, select_gz: float | Non
         weights = selection_weights(layout, {"Y": data["s_orig"], "X2": data["s_orig"]})
         reference = np.zeros(layout.size)      # |x - x_ref|: the multiplier U = S^-1 is drawn to I, not to 0
         reference[layout.index("U"):layout.index("U") + m] = U_REFERENCE
-        root = np.sqrt(weights)                # min |W^1/2 (x - x_ref)| as a second-order cone (systems.lmi)
+        root = np.sqrt(weights)                # min |W^1/2 (x - x_ref)| as a second-order cone (systems.lmi_assembly)
         prog.AddL2NormCostUsingConicConstraint(np.diag(root), -root * reference, x)
     result = solve_accurately(solver, prog, {"chordal_decomposition_compact": False})
     if not result.is_success():
@@ -277,7 +280,7 @@ def _recover(v: dict, lam: float, Sx: np.ndarray, data: dict, history: list, sta
     K1 = np.linalg.solve(Q1_s, v["Y"].T).T * inv[None, :]
     G = np.linalg.solve(Q1_s, (v["Y"] - v["X2"]).T).T * inv[None, :]
     Q1 = sym(Sx[:, None] * Q1_s * Sx[None, :])
-    bound = math.sqrt(max(0.0, float(np.linalg.eigvalsh(sym(Cz @ Q1 @ Cz.T))[-1])))
+    bound = performance_bound(Cz, Q1)
     return SectorDesign(K1=K1, K2=data["K2"], K3=data["K3"], V1=K1 - G, V2=data["V2"], Wf=data["Wf"],
                         Uf=data["Uf_orig"], Phi=data["Phi_orig"], Gamma=data["Gamma_orig"], Q1=Q1,
                         P1=sym(np.linalg.inv(Q1)), P2=sym(v["P2"]), G=G, Ssec=1.0 / np.diag(v["U"]),

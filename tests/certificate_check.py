@@ -9,10 +9,16 @@ of the exported ``dob_design.json``). Vertex form: the unmatched input e (bound 
 absent. :func:`recheck_exported` re-checks an exported dict of either form completely and returns
 the list of failed conditions (empty: certified).
 
-Tolerances (stated where used): the LMIs are strict in the designs (eps I in scaled coordinates), so
-their Jacobi-scaled minimum eigenvalue must be > 0 with no allowance; equalities the designs produce
-in floating point (V1 = K1 - G, the reported bound) are compared at 1e-9 relative (a few roundings
-of the recovery's linear solves; the sector design reports bound (1 + 1e-9)).
+Tolerances (the named constants below; tests/test_stated_tolerances.py checks that this paragraph
+quotes their values): the LMIs and the budget are strict in the designs (eps I in scaled coordinates),
+so the Jacobi-scaled minimum eigenvalues must be > 0 and the budget >= 0, with no allowance. The
+exported bound is compared with sqrt(lambda_max(Cz P1^-1 Cz')) both ways at BOUND_RTOL = 1e-6
+relative, the allowance of the library's own numpy check (``systems.lmi_certificate.BOUND_RTOL``,
+one-sided there); what it has to cover is far smaller (measured: 4e-16 on the vertex designs,
+roundings of P1^-1; 1.0e-9 on the sector designs, whose reported bound carries the factor 1 + 1e-9).
+:func:`assert_certified` lets the recomputed bound exceed the design's by BOUND_ROUNDING = 1e-9
+relative only (one-sided, roundings). V1 = K1 - G is compared at V1_RTOL = 1e-9 of max |K1| (one
+subtraction in the recovery; measured 0).
 """
 from __future__ import annotations
 
@@ -21,6 +27,10 @@ import math
 from types import SimpleNamespace
 
 import numpy as np
+
+BOUND_RTOL = 1e-6       # exported bound vs sqrt(lambda_max(Cz P1^-1 Cz')), both ways (module docstring)
+BOUND_ROUNDING = 1e-9   # assert_certified: recomputed bound <= the design's (1 + BOUND_ROUNDING)
+V1_RTOL = 1e-9          # V1 = K1 - G: one subtraction in the recovery
 
 
 def rho(matrix) -> float:
@@ -89,17 +99,15 @@ def assert_certified(d):
     assert c["lam_in_01"] and c["P_positive"] and d.mu_w > 0 and d.mu_d > 0
     assert min(c["lmi_min"]) > 0, c["lmi_min"]
     assert max(c["vertex_rho"]) < 1 and c["observer_rho"] < 1
-    assert c["budget"] >= -1e-12
+    assert c["budget"] >= 0.0     # imposed strictly (eps), no allowance
     assert min(c["linear_margin"]) > 0
-    assert c["bound"] <= d.bound * (1 + 1e-9)
+    assert c["bound"] <= d.bound * (1 + BOUND_ROUNDING)
     return c
 
 
 # ---------------------------------------------------------------------------------------------
 # complete re-check of an exported certificate (vertex or sector)
 # ---------------------------------------------------------------------------------------------
-BOUND_RTOL = 1e-6     # exported bound vs sqrt(lambda_max(Cz P1^-1 Cz')): ~1e-12 roundings (inverse of P1), 1e-9 sector factor
-V1_RTOL = 1e-9        # V1 = K1 - G: one subtraction in the recovery
 
 
 def jacobi_min_eig(matrix: np.ndarray) -> float:

@@ -18,6 +18,12 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 
+#: Relative tolerance of a gain logged in a run's CSV against these oracles (docs/decisions.md item 52):
+#: the CSV keeps 10 significant digits (``.10g``: rounding <= 5e-10 relative) of the gains and of the
+#: Ce, Ke the oracle is built from; measured 3.2e-10 (Cartesian LQR), 5.5e-10 (two-link contact) and
+#: 9.1e-10 (Panda contact); 1e-8 leaves a factor of 10 for gains more sensitive to Ce, Ke.
+LOGGED_GAIN_RTOL = 1e-8
+
 
 def _exosystem(Wd, Ud) -> tuple[np.ndarray, np.ndarray]:
     Wd = np.atleast_2d(np.asarray(Wd, dtype=float))

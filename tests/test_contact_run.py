@@ -22,7 +22,7 @@ def reproduce_contact(config: ScenarioConfig, out, contact: ContactConfig) -> di
     """The one pipeline in contact mode on ``config`` with its ``contact`` section replaced."""
     return write_report(run_scenario(dataclasses.replace(config, contact=contact), mode="contact"), out)
 
-from scipy_oracles import contact_oracle_gain
+from scipy_oracles import LOGGED_GAIN_RTOL, contact_oracle_gain
 
 CSV_COLUMNS = ("t, Ce_x, Ke_x, Ce_y, Ke_y, x_x, x_y, sigma_x, sigma_y, xr_x, xr_y, fe_x, fe_y, fe_measured_x, "
                "fe_measured_y, K1_x, K2_x, K1_y, K2_y, K1_oracle_x, K2_oracle_x, K1_oracle_y, K2_oracle_y, e1, e2")
@@ -75,8 +75,8 @@ def test_short_contact_run_learns_the_oracle_policy(short_run):
 def test_logged_oracle_gains_equal_an_independent_scipy_oracle(short_run):
     """The oracle columns of contact.csv against the sampled-contact LQR with its cross term built
     in tests/scipy_oracles.py from Ce, Ke (the CSV's), T, S, R, gamma (scipy's DARE with s=N).
-    Tolerance 1e-8 relative: the CSV's 10 significant digits on Ce, Ke and the gains (measured
-    5.5e-10); the production solver clips its reduced weight by 1e-12 (gain change ~1e-12)."""
+    Tolerance LOGGED_GAIN_RTOL (1e-8 relative): the CSV's 10 significant digits on Ce, Ke and the gains
+    (measured 5.5e-10); the production solver clips its reduced weight by 1e-12 (gain change ~1e-12)."""
     out, _ = short_run
     with open(out / "contact.csv", encoding="utf-8") as handle:
         rows = list(csv.reader(handle))
@@ -89,7 +89,7 @@ def test_logged_oracle_gains_equal_an_independent_scipy_oracle(short_run):
             expected = contact_oracle_gain(Ce, Ke, SHORT.T, learner.S, learner.R, learner.gamma,
                                            exosystem.Wd_matrix, exosystem.Ud_matrix)
             logged = table[k, [column[f"K1_oracle_{axis}"], column[f"K2_oracle_{axis}"]]]
-            np.testing.assert_allclose(logged, expected, rtol=1e-8, atol=0, err_msg=f"k={k} {axis}")
+            np.testing.assert_allclose(logged, expected, rtol=LOGGED_GAIN_RTOL, atol=0, err_msg=f"k={k} {axis}")
 
 
 def test_short_contact_run_writes_every_file_and_the_cost_settings(short_run):

@@ -3,13 +3,18 @@
 bound by at most the amounts below, for the vertex form (the two-link arm, n = 2) and the sector
 form (a three-link arm built here, n = 3).
 
-Allowed changes (relative, Frobenius norm for matrices) and where they come from:
+Allowed changes (relative, Frobenius norm for matrices) and where they come from. Every solve of both
+designs runs Clarabel at ``systems.lmi_solve.CLARABEL_TOL`` = 1e-8 (gap and feasibility; Clarabel's
+defaults, passed explicitly) in the programs' scaled coordinates:
 
 * step 1e-10: gains <= 1e-3, bound <= 1e-6. The exact optimum moves by ~1e-10; what is left is the
-  solver's accuracy on the selected point (Clarabel at tol 1e-10 in the scaled coordinates: gains
-  reproduce to ~1e-4 relative, the bound, a value, to ~1e-7).
-* step 1e-4: gains <= 1e-2, bound <= 1e-3 (the bound's sensitivity to wbar, dbar is below 1,
-  measured 1e-4 for dbar; gains: ~1e-4 sensitivity plus the solver's 1e-4).
+  solver's accuracy on the selected point. A point met to 1e-8 in gap and feasibility is fixed only to
+  about the square root of that along the selection's weakly curved directions: measured 2.5e-5 to
+  9.4e-5 on the gains (vertex), 8.2e-4 (vertex with ebar), 2.3e-4 (sector); the bound, a value,
+  reproduces to 1.1e-7 (vertex) and 9e-11 (sector).
+* step 1e-4: gains <= 1e-2, bound <= 1e-3 (the bound's sensitivity to the data is of order 1:
+  measured 1.0e-4 for the 1e-4 step of dbar, 2.2e-4 for Gamma; gains: ~1e-4 sensitivity plus the
+  solver's 1e-4, measured up to 1.1e-3).
 
 The previous design (flat optimum, Brent line search, max-strictness polish, scaling from a
 non-unique solve) moved K1 by 2.5 % for the 1e-10 step of wbar.

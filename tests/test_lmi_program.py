@@ -9,7 +9,8 @@ import math
 import numpy as np
 import pytest
 
-import systems.lmi as lmi
+import systems.lmi_assembly as assembly
+import systems.lmi_problem as problem_data
 from systems.arm import ArmParameters
 from systems.lmi import default_disturbance_model
 from systems.lmi_program import Layout, affine_lmis, block, parabola_vertex, refined_lam, transpose
@@ -99,14 +100,14 @@ def test_stacked_probing_recovers_the_program(monkeypatch, options, select_gamma
     model = nominal_model_from_arm(ArmParameters(), 0.01)
     Wf, Uf, K2, V2, K3 = default_disturbance_model(model.Gamma)
     K3 = options.pop("K3", K3)
-    problem = lmi._problem(model.Phi, model.Gamma, Wf, Uf, K2, V2, 5.0, 0.37, 0.12, None, K3, 0.5,
+    problem = problem_data._problem(model.Phi, model.Gamma, Wf, Uf, K2, V2, 5.0, 0.37, 0.12, None, K3, 0.5,
                            options.get("initial_errors"), options.get("ebar", 0.0))
-    sc = lmi._scaled(problem, lmi._state_scale(problem.Gamma, "auto") * 3e-3, 1e-5)
+    sc = problem_data._scaled(problem, problem_data._state_scale(problem.Gamma, "auto") * 3e-3, 1e-5)
     captured = []
-    real = lmi.lmi_program
-    monkeypatch.setattr(lmi, "lmi_program", lambda layout, assemble, **kw: captured.append((layout, assemble))
+    real = assembly.lmi_program
+    monkeypatch.setattr(assembly, "lmi_program", lambda layout, assemble, **kw: captured.append((layout, assemble))
                         or real(layout, assemble, **kw))
-    prog, _, _ = lmi._build_program(sc, 0.83, 1e-6, 1e-6, select_gamma)
+    prog, _, _ = assembly._build_program(sc, 0.83, 1e-6, 1e-6, select_gamma)
     layout, assemble = captured[0]
     stacked = affine_lmis(layout, assemble)
     reference = _one_probe_at_a_time(layout, assemble)

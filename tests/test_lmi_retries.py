@@ -1,23 +1,29 @@
 """systems.lmi.solve_accurately: Clarabel's step fractions 0.95, 0.9, 0.8 until ``Solved``, except after
-a first try that certifies infeasibility (``PrimalInfeasible``), which is final."""
+a first try that certifies infeasibility (``PrimalInfeasible``), which is final; every try at the
+stated tolerance ``CLARABEL_TOL``."""
+import math
 from types import SimpleNamespace
+
+import numpy as np
 
 from pydrake.solvers import ClarabelSolver, MathematicalProgram
 
-from systems.lmi import STEP_FRACTIONS, solve_accurately
+from systems.lmi import CLARABEL_TOL, STEP_FRACTIONS, solve_accurately
+from systems.lmi_solve import CLARABEL_TOLERANCE_OPTIONS
 
 
 class ScriptedSolver:
     """A solver that answers the statuses of ``script`` in turn (Clarabel's id, so options are Clarabel's)."""
 
     def __init__(self, script):
-        self.script, self.fractions = list(script), []
+        self.script, self.fractions, self.options = list(script), [], []
 
     def solver_id(self):
         return ClarabelSolver.id()
 
     def Solve(self, prog, x0, options):
         self.fractions.append(options.options["Clarabel"]["max_step_fraction"])
+        self.options.append(dict(options.options["Clarabel"]))
         status = self.script[len(self.fractions) - 1]
         success = status in ("Solved", "AlmostSolved")
         return SimpleNamespace(is_success=lambda: success, get_solver_details=lambda: SimpleNamespace(status=status),
@@ -35,6 +41,38 @@ def test_a_certified_infeasible_first_try_is_final_and_everything_else_is_retrie
         result = solve_accurately(solver, MathematicalProgram())
         assert solver.fractions == list(STEP_FRACTIONS[:calls]), script
         assert result.status == returned, script
+
+
+def test_every_try_runs_at_the_stated_tolerance():
+    """Clarabel's five full-accuracy tolerances are CLARABEL_TOL (1e-8, the value tests and docs quote)
+    in every try, next to the step fraction and the caller's extra options."""
+    solver = ScriptedSolver(("NumericalError", "AlmostSolved", "AlmostSolved"))
+    solve_accurately(solver, MathematicalProgram(), {"chordal_decomposition_compact": False})
+    assert len(solver.options) == len(STEP_FRACTIONS)
+    assert set(CLARABEL_TOLERANCE_OPTIONS) == {"tol_gap_abs", "tol_gap_rel", "tol_feas", "tol_infeas_abs",
+                                               "tol_infeas_rel"}
+    for options, fraction in zip(solver.options, STEP_FRACTIONS):
+        assert options == {"max_step_fraction": fraction, "chordal_decomposition_compact": False,
+                           **{name: CLARABEL_TOL for name in CLARABEL_TOLERANCE_OPTIONS}}
+
+
+def test_the_stated_tolerance_reaches_clarabel():
+    """Real Clarabel: min <C, X> s.t. tr X = 1, X >= 0 has the optimum lambda_min(C) = 2 - sqrt(2)
+    (C tridiagonal 2, 1). At CLARABEL_TOL the optimum is met to ~CLARABEL_TOL; a looser tolerance passed
+    the same way (as an extra option, which overrides it) gives a visibly worse point: the option
+    names are Clarabel's and are applied."""
+    C = np.array([[2.0, 1.0, 0.0], [1.0, 2.0, 1.0], [0.0, 1.0, 2.0]])
+    prog = MathematicalProgram()
+    X = prog.NewSymmetricContinuousVariables(3, "X")
+    prog.AddPositiveSemidefiniteConstraint(X)
+    prog.AddLinearCost(sum(C[i, j] * X[i, j] for i in range(3) for j in range(3)))
+    prog.AddLinearConstraint(X[0, 0] + X[1, 1] + X[2, 2] == 1.0)
+    optimum = 2.0 - math.sqrt(2.0)
+    accurate = solve_accurately(ClarabelSolver(), prog)
+    assert accurate.get_solver_details().status == "Solved"
+    assert abs(accurate.get_optimal_cost() - optimum) <= 10 * CLARABEL_TOL
+    loose = solve_accurately(ClarabelSolver(), prog, {name: 1e-3 for name in CLARABEL_TOLERANCE_OPTIONS})
+    assert abs(loose.get_optimal_cost() - optimum) > 100 * CLARABEL_TOL
 
 
 def test_clarabel_certifies_a_plainly_infeasible_lmi_at_the_first_try():

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from certificate_check import recheck_exported
-from scipy_oracles import contact_oracle_gain
+from scipy_oracles import LOGGED_GAIN_RTOL, contact_oracle_gain
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "scripts" / "reproduce_paper.py"
@@ -97,8 +97,9 @@ def test_metrics_keys_per_axis_and_summary(run):
 
 def test_policy_error_against_scipy_oracle(run):
     """The logged oracle gains and the reported policy errors against SciPy's DARE on the logged Ce, Ke.
-    Tolerances: the CSV's 10 significant digits (5e-10 relative) and the DARE (1e-12 measured at
-    Ke = 500 N/m): 1e-7 relative on K*, 1e-6 absolute on the errors (fractions)."""
+    Tolerances: LOGGED_GAIN_RTOL (1e-8 relative) on K*, the CSV's 10 significant digits (5e-10 relative)
+    and the DARE (1e-12 measured at Ke = 500 N/m; measured 9.1e-10 in all); 1e-6 absolute on the errors
+    (fractions)."""
     columns, metrics = run["columns"], run["metrics"]
     config = metrics["config"]
     T, S, R, gamma = config["T"], config["learner"]["S"], config["learner"]["R"], config["learner"]["gamma"]
@@ -109,7 +110,7 @@ def test_policy_error_against_scipy_oracle(run):
         window = range(start, stop)
         oracle = np.array([contact_oracle_gain(Ce[k], Ke[k], T, S, R, gamma) for k in window])
         logged = np.stack([columns[f"K1_oracle_{axis}"], columns[f"K2_oracle_{axis}"]], axis=1)[start:stop]
-        np.testing.assert_allclose(logged, oracle, rtol=1e-7, atol=0)
+        np.testing.assert_allclose(logged, oracle, rtol=LOGGED_GAIN_RTOL, atol=0)
         K = np.stack([columns[f"K1_{axis}"], columns[f"K2_{axis}"]], axis=1)[start:stop]
         error = np.linalg.norm(K - oracle, axis=1) / np.linalg.norm(oracle, axis=1)
         entry = metrics["contact"][axis]

@@ -12,7 +12,7 @@ import json
 import numpy as np
 import pytest
 
-from scipy_oracles import cartesian_lqr_gain
+from scipy_oracles import LOGGED_GAIN_RTOL, cartesian_lqr_gain
 from tests.test_robot import needs_panda
 
 
@@ -99,8 +99,8 @@ def test_short_panda_run_writes_seven_joints_three_axes_and_a_sector_certificate
 def test_panda_lqr_gain_equals_an_independent_discounted_dare_per_axis(panda_run):
     """The LQR twin's logged gain (cartesian.csv, L*_lqr_<axis>) at a few samples against SciPy's DARE
     of (sqrt(gamma) A, sqrt(gamma) B) built in tests/scipy_oracles.py from the logged Ce, Ke and the
-    run's T, gamma, S, R (metrics.json). Tolerance 1e-8 relative: the CSV's 10 significant digits on
-    Ce, Ke and the gain (the production closed form agrees with a DARE to 1e-10, test_speed_invariance)."""
+    run's T, gamma, S, R (metrics.json). Tolerance LOGGED_GAIN_RTOL (1e-8 relative): the CSV's 10
+    significant digits on Ce, Ke and the gain (the production closed form agrees with a DARE to 1e-10, test_speed_invariance)."""
     config, out, _ = panda_run
     settings = json.loads((out / "metrics.json").read_text())["config"]
     T, learner = settings["T"], settings["learner"]
@@ -116,7 +116,7 @@ def test_panda_lqr_gain_equals_an_independent_discounted_dare_per_axis(panda_run
             expected = cartesian_lqr_gain(Ce, Ke, T, learner["S"], learner["R"], learner["gamma"],
                                           config.exosystem.Wd_matrix, config.exosystem.Ud_matrix)
             logged = table[k, [column[f"L{j + 1}_lqr_{axis}"] for j in range(eta_size)]]
-            np.testing.assert_allclose(logged, expected, rtol=1e-8, atol=0, err_msg=f"k={k} {axis}")
+            np.testing.assert_allclose(logged, expected, rtol=LOGGED_GAIN_RTOL, atol=0, err_msg=f"k={k} {axis}")
             checked += 1
     assert checked == 15
 

@@ -25,6 +25,7 @@ from diagrams.config import ScenarioConfig
 from systems.arm import UnreachableError, add_arm_to_builder, build_arm_plant
 from systems.dob import DobController, DobGains, PdGravityController
 from systems.exosystem import ReferenceExosystem
+from systems.linalg import spectral_radius
 from systems.lmi import DobDesign, default_disturbance_model, design_dob_gains
 from systems.nominal_model import NominalModel, nominal_model_from_arm
 from systems.reference import InteractionTorque, JointReference, ReferenceSmoother, TipSpatialForce
@@ -92,8 +93,8 @@ class PresetGains(DobGains):
         observer = self.Wf + self.K3 @ self.Uf
         closed = self.Phi + self.Gamma @ self.K1
         return {"preset": self.name, "certified": False,
-                "observer_spectral_radius": float(np.max(np.abs(np.linalg.eigvals(observer)))),
-                "model_closed_loop_spectral_radius": float(np.max(np.abs(np.linalg.eigvals(closed))))}
+                "observer_spectral_radius": spectral_radius(observer),
+                "model_closed_loop_spectral_radius": spectral_radius(closed)}
 
 
 def paper_controller(config: ScenarioConfig) -> tuple[PresetGains, NominalModel]:

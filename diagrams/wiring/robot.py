@@ -19,6 +19,7 @@ from diagrams.wiring.full import (CONTROLLERS, FullHandles, JointLoop, add_force
 from diagrams.config import ScenarioConfig
 from systems.arm import UnreachableError
 from systems.dob import DobController, PdGravityController
+from systems.linalg import spectral_radius
 from systems.nominal_model import NominalModel
 from systems.robot import RobotModel, build_robot_plant
 from systems.sampling import GuardedHold
@@ -49,7 +50,7 @@ def pd_gains(robot: RobotModel, model: NominalModel, bandwidth_rad_s: float = 20
     Kp = per_joint("robot.pd_Kp", cfg.pd_Kp, n) if cfg.pd_Kp is not None else diagonal * bandwidth_rad_s ** 2
     Kd = per_joint("robot.pd_Kd", cfg.pd_Kd, n) if cfg.pd_Kd is not None else 2 * damping * bandwidth_rad_s * diagonal
     closed = model.Phi - model.Gamma @ np.hstack([np.diag(Kp), np.diag(Kd)])
-    radius = float(np.max(np.abs(np.linalg.eigvals(closed))))
+    radius = spectral_radius(closed)
     if not radius < 1.0:
         raise ValueError(f"robot.pd_Kp, robot.pd_Kd: the PD loop sampled at T = {model.T:g} s is unstable on the "
                          f"nominal model (spectral radius {radius:.4f} >= 1)")
