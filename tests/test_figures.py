@@ -3,8 +3,9 @@
 The figures are drawn from synthetic results (arrays of known shape; the plotting code reads only
 these fields), for 2 and 7 joints, with and without the LQR twin. Checked (docs/decisions.md item 21):
 one legend per figure, a unit in brackets on every y axis and on t, the reference drawn thinner
-and dashed above the learned curve, the bound on every joint-error panel, no log axis with a tick
-at 0, and no legend entry without a line.
+and dashed above the learned curve, the DOB's bound on each of the DOB's joint-error panels and on no
+other controller's, per-joint panels scaled to the errors, no log axis with a tick at 0, and no legend
+entry without a line.
 """
 from __future__ import annotations
 
@@ -155,15 +156,83 @@ def test_reference_thin_dashed_and_above_the_learned_curve(made, which):
     assert checked >= 2
 
 
+def _loop_of(ax) -> str | None:
+    """The controller whose errors a panel draws (the label of its data line), None for no data line."""
+    labels = {line.get_label() for line in ax.get_lines() if line.get_gid() != "bound" and not line.get_label().startswith("t =")}
+    assert len(labels) <= 1, labels
+    return labels.pop() if labels else None
+
+
+def _bounds_in(ax) -> tuple[list, list]:
+    """The bound's lines and texts (gid ``"bound"``) in a panel."""
+    return ([line for line in ax.get_lines() if line.get_gid() == "bound"],
+            [text for text in ax.texts if text.get_gid() == "bound"])
+
+
 @pytest.mark.parametrize("n", [2, 7])
-def test_bound_on_every_panel_where_the_error_is_drawn(made, n):
-    for name in (f"fig7_n{n}", f"fig6_n{n}"):
-        fig = dict(made)[name]
-        error_panels = [ax for ax in _panels(fig) if re.match(r"\$?\|?\$?(e|\|q)", ax.get_ylabel().lstrip("$"))]
-        assert len(error_panels) == (n + 1 if name.startswith("fig7") else 1)
-        for ax in error_panels:
-            bounds = [line for line in ax.get_lines() if line.get_gid() == "bound"]
-            assert {float(line.get_ydata()[0]) for line in bounds} >= {0.003}, (name, ax.get_ylabel())
+def test_the_bound_is_drawn_on_the_dobs_error_panels_only(made, n):
+    """The bound is the bounded DOB's: on each of the DOB's joint-error panels (a line, or its value where
+    the line is off the panel's scale) and on no panel of another controller (PD crossing it is no
+    violation of anything)."""
+    fig = dict(made)[f"fig7_n{n}"]
+    panels = {}
+    for ax in _panels(fig):
+        panels.setdefault(_loop_of(ax), []).append(ax)
+    assert set(panels) == {"bounded DOB", "same controller, DOB off", "PD + nominal gravity"}
+    for loop, axes in panels.items():
+        assert len(axes) == n + 1, loop      # one panel per joint and |e|
+        for ax in axes:
+            lines, texts = _bounds_in(ax)
+            if loop != "bounded DOB":
+                assert not lines and not texts, (loop, ax.get_ylabel())
+                continue
+            assert {float(line.get_ydata()[0]) for line in lines} >= {0.003} or any("0.003 rad" in t.get_text()
+                                                                                    for t in texts), ax.get_ylabel()
+            assert all("bounded DOB's" in line.get_label() for line in lines if not line.get_label().startswith("_"))
+    fig6 = dict(made)[f"fig6_n{n}"]
+    error_panels = [ax for ax in _panels(fig6) if ax.get_ylabel().startswith("$|q - q_r|$")]
+    assert len(error_panels) == 1 and {float(line.get_ydata()[0]) for line in _bounds_in(error_panels[0])[0]} == {0.003}
+
+
+def test_fig7_joint_panels_are_scaled_to_the_errors_not_to_an_off_scale_bound(tmp_path):
+    """The Panda contact run's case: errors of ~3e-3 rad under a bound of 0.1 rad. Each per-joint panel
+    spans the errors (they fill at least 80 % of its height), the bound is written as its value there,
+    and the |e| panel (log) still draws it as a line."""
+    result = full_result(7, bound=0.1)
+    result.loops = {"dob": SimpleNamespace(q=result.reference[:, :7] + 3e-3 * np.sin(np.linspace(0, 20, N_SAMPLES))[:, None]
+                                           * np.linspace(0.5, 1.0, 7))}
+    fig = figures.fig7_joint_errors(result, tmp_path / "7.png")
+    panels = _panels(fig)
+    assert len(panels) == 8
+    for j, ax in enumerate(panels[:7]):
+        error = result.loops["dob"].q[:, j] - result.reference[:, j]
+        low, high = ax.get_ylim()
+        assert (error.max() - error.min()) >= 0.8 * (high - low), (j, (low, high))
+        lines, texts = _bounds_in(ax)
+        assert not lines and len(texts) == 1 and "0.1 rad" in texts[0].get_text() and "off scale" in texts[0].get_text()
+    lines, _ = _bounds_in(panels[7])
+    assert panels[7].get_yscale() == "log" and [float(line.get_ydata()[0]) for line in lines] == [0.1]
+    assert panels[7].get_ylim()[1] >= 0.1
+
+
+def test_fig7_joint_panels_show_the_measured_errors_not_the_start_up(tmp_path):
+    """A start-up transient 50x the errors after 5 s does not squash them: the per-joint panels span the
+    errors after the 5 s mark (where they are measured) and say how far the start-up went."""
+    samples = 800    # 8 s
+    t = T * np.arange(samples)
+    rng = np.random.default_rng(3)
+    reference = np.zeros((samples, 4))
+    error = 1e-4 * rng.standard_normal((samples, 2))
+    error[:50] = 5e-3                                   # the first 0.5 s
+    result = SimpleNamespace(cartesian=SimpleNamespace(t=t), reference=reference, loops={"dob": SimpleNamespace(q=error)},
+                             design=SimpleNamespace(bound=0.003), metrics={"certified": True})
+    fig = figures.fig7_joint_errors(result, tmp_path / "7.png")
+    for j, ax in enumerate(_panels(fig)[:2]):
+        after = error[t >= figures.MEASURED_AFTER_S, j]
+        low, high = ax.get_ylim()
+        assert high - low <= 1.3 * (after.max() - after.min()), (j, low, high)
+        assert any("start-up up to |e| = 0.005 rad: clipped" in text.get_text() for text in ax.texts)
+        assert any("0.003 rad" in text.get_text() for text in _bounds_in(ax)[1])   # 6x the errors: written
 
 
 def test_fig7_without_a_design_bound_draws_none(tmp_path):
@@ -177,6 +246,6 @@ def test_round_off_samples_do_not_squash_the_error_log_axes(tmp_path):
         log.q[0] = result.reference[0, :2] + 1e-15   # t = 0: the loops start on the reference (round-off)
     for fig in (figures.fig6_joint_positions(result, tmp_path / "6.png"), figures.fig7_joint_errors(result, tmp_path / "7.png")):
         log_axes = [ax for ax in fig.get_axes() if ax.get_yscale() == "log"]
-        assert len(log_axes) == 1
+        assert len(log_axes) == (1 if fig.get_axes()[0].get_ylabel().startswith("$q") else len(result.loops))
         # the errors are >= ~1e-6 rad (1e-4 rad noise) except the one sample: the axis starts near there
-        assert log_axes[0].get_ylim()[0] > 1e-9
+        assert all(ax.get_ylim()[0] > 1e-9 for ax in log_axes)

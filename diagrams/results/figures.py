@@ -10,7 +10,9 @@ Conventions (every figure, every mode, any number of joints / axes; tests/test_f
   panels), not one per panel;
 - every y axis has a unit in brackets (``[-]`` for ratios), the bottom row ``t [s]``;
 - log axes only draw positive values (zeros are left out, not floored to a tick at 0); no symlog;
-- a certified bound is drawn on every panel where the joint error is drawn (``gid="bound"``).
+- the certified bound is the bounded DOB's: drawn (``gid="bound"``) on every panel of the DOB's joint
+  error, as lines, or as its value where the lines would squash the errors (Fig. 7's per-joint panels
+  are scaled to the errors), and on no other controller's panel.
 
 Each function saves the PNG at ``path`` and returns the (closed) ``matplotlib.figure.Figure``, so
 that its properties can be checked.
@@ -197,15 +199,20 @@ def gain_error_figure(result: CartesianResult, path: str | Path) -> Figure:
     return save_with_legend(fig, path)
 
 
+def _bound_label(result) -> str:
+    """What the bound is: the bounded DOB's, certified or only designed (a run that exceeded its bounds)."""
+    if result.metrics.get("certified", True):
+        return "bounded DOB's certified bound on |e|"
+    return "bounded DOB's design bound on |e| (not certified: bounds exceeded)"
+
+
 def _draw_bound(ax, result, signed: bool) -> None:
-    """The design's bound on |e| [rad] (eq. 61) as a dashed red line, and -bound when ``signed``
+    """The DOB design's bound on |e| [rad] (eq. 61) as a dashed red line, and -bound when ``signed``
     (|e_j| <= |e|, so it bounds each joint's error too); nothing when the design has none."""
     bound = getattr(getattr(result, "design", None), "bound", None)
     if bound is None:
         return
-    certified = result.metrics.get("certified", True)
-    label = "certified bound on |e|" if certified else "design bound on |e| (not certified: bounds exceeded)"
-    ax.axhline(bound, **BOUND_STYLE, label=label)
+    ax.axhline(bound, **BOUND_STYLE, label=_bound_label(result))
     if signed:
         ax.axhline(-bound, **BOUND_STYLE)
 
@@ -233,39 +240,98 @@ def fig6_joint_positions(result, path: str | Path) -> Figure:
     return save_with_legend(fig, path)
 
 
-JOINT_LOOPS = (   # drawn in this order: the largest errors first, the DOB on top
-    ("pd", "PD + nominal gravity", dict(color="C2", lw=0.7)),
-    ("no_dob", "same controller, DOB off", dict(color="C1", lw=0.7)),
+JOINT_LOOPS = (   # one column each, in this order: the certified controller first
     ("dob", "bounded DOB", dict(color="C0", lw=0.9)),
+    ("no_dob", "same controller, DOB off", dict(color="C1", lw=0.7)),
+    ("pd", "PD + nominal gravity", dict(color="C2", lw=0.7)),
 )
+#: a per-joint panel draws the bound as lines only while it lies within this factor of the panel's
+#: largest error; beyond it the lines would squash the errors to a flat line, so the value is written
+BOUND_IN_VIEW = 3.0
+
+
+def _joint_loops(result) -> list[tuple[str, str, dict]]:
+    """(name, label, style) of each loop of ``result``, in :data:`JOINT_LOOPS` order, unknown ones last."""
+    known = {name for name, _, _ in JOINT_LOOPS}
+    return ([entry for entry in JOINT_LOOPS if entry[0] in result.loops]
+            + [(name, name, {}) for name in result.loops if name not in known])
+
+
+def _scale_to_the_errors(ax, t: np.ndarray, error: np.ndarray) -> tuple[float, str | None]:
+    """Y range of a per-joint panel from its errors [rad] after :data:`MEASURED_AFTER_S` (the whole run
+    if shorter), padded by 10 %. Returns the largest |e_j| in view and, when a larger start-up
+    transient is clipped (the |e| panel below shows it), a note with its peak."""
+    shown = error[t >= MEASURED_AFTER_S] if np.any(t >= MEASURED_AFTER_S) else error
+    shown = shown[np.isfinite(shown)]
+    if shown.size == 0:
+        return 0.0, None
+    low, high = float(np.min(shown)), float(np.max(shown))
+    pad = 0.1 * max(high - low, 1e-12)
+    ax.set_ylim(low - pad, high + pad)
+    peak = float(np.nanmax(np.abs(error)))
+    clipped = peak > max(abs(low), abs(high)) + pad
+    return max(abs(low), abs(high)), (f"start-up up to |e| = {peak:.3g} rad: clipped" if clipped else None)
+
+
+def _joint_bound(ax, result, largest: float) -> str | None:
+    """The DOB's bound on a per-joint panel (|e_j| <= |e|): ±bound lines while they lie within
+    :data:`BOUND_IN_VIEW` x the panel's ``largest`` error; else (returned) a note with its value, so
+    the errors keep the panel's height."""
+    bound = getattr(getattr(result, "design", None), "bound", None)
+    if bound is None:
+        return None
+    if bound <= BOUND_IN_VIEW * largest:
+        low, high = ax.get_ylim()
+        _draw_bound(ax, result, signed=True)
+        ax.set_ylim(min(low, -1.05 * bound), max(high, 1.05 * bound))
+        return None
+    ratio = f", {bound / largest:.0f}x the errors" if largest > 0 else ""
+    kind = "certified" if result.metrics.get("certified", True) else "design (not certified)"
+    return f"{kind} bound ±{bound:.4g} rad: off scale{ratio}"
+
+
+def _panel_notes(ax, notes: list, bound_note: str | None) -> None:
+    """The notes of a per-joint panel in one line above its top right corner (outside the data); the
+    text has gid ``"bound"`` when it gives the bound."""
+    lines = [note for note in (*notes, bound_note) if note]
+    if lines:
+        ax.text(1.0, 1.02, "; ".join(lines), transform=ax.transAxes, fontsize=7, ha="right", va="bottom",
+                color=BOUND_STYLE["color"] if bound_note else "0.3", gid="bound" if bound_note else None)
 
 
 def fig7_joint_errors(result, path: str | Path) -> Figure:
-    """Fig. 7: joint tracking errors e_j = q_j - q_rj [rad] of the DOB loop and the baselines, and |e|
-    [rad] (log), with the design's bound on every panel and the 5 s mark after which errors are
-    measured."""
+    """Fig. 7: joint tracking errors e_j = q_j - q_rj [rad], one column per controller (the bounded DOB,
+    the same controller with the DOB off, PD + nominal gravity), one row per joint, each panel scaled to
+    its errors after the 5 s mark, and |e| [rad] (log, the same range in every column) at the bottom.
+    The certified bound is the DOB's: drawn in the DOB's column only (written as a value where it is off
+    a per-joint panel's scale)."""
     t = result.cartesian.t
     n = result.reference.shape[1] // 2
-    fig, axes = _subplots(n + 1, 1, 9.0, 2.0 if n > 3 else 2.5)
-    known = {name for name, _, _ in JOINT_LOOPS}
-    loops = [entry for entry in JOINT_LOOPS if entry[0] in result.loops]
-    loops += [(name, name, {}) for name in result.loops if name not in known]
+    loops = _joint_loops(result)
+    fig, axes = plt.subplots(n + 1, len(loops), figsize=(9.0 if len(loops) == 1 else 5.2 * len(loops),
+                                                         (2.0 if n > 3 else 2.5) * (n + 1)), sharex=True, squeeze=False)
     norms = []
-    for z, (name, label, style) in enumerate(loops):
+    for c, (name, label, style) in enumerate(loops):
         error = result.loops[name].q - result.reference[:, :n]
         for j in range(n):
-            axes[j][0].plot(t, error[:, j], zorder=2 + z, label=label, **style)
+            ax = axes[j][c]
+            ax.plot(t, error[:, j], zorder=2, label=label, **style)
+            ax.set_ylabel(f"$e_{{{j + 1}}}$ [rad]")
+            largest, clipped = _scale_to_the_errors(ax, t, error[:, j])
+            _panel_notes(ax, [clipped], _joint_bound(ax, result, largest) if name == "dob" else None)
         norms.append(np.linalg.norm(error, axis=1))
-        axes[n][0].semilogy(t, positive(norms[-1]), zorder=2 + z, label=label, **style)
-    for j in range(n):
-        axes[j][0].set_ylabel(f"$e_{{{j + 1}}}$ [rad]")
-        _draw_bound(axes[j][0], result, signed=True)
-    _draw_bound(axes[n][0], result, signed=False)
+        axes[n][c].semilogy(t, positive(norms[-1]), zorder=2, label=label, **style)
+        axes[n][c].set_ylabel("|e| [rad]")
+        axes[n][c].set_xlabel("t [s]")
+        axes[0][c].set_title(label, loc="left", fontsize=10)
+        if c > 0:
+            axes[n][c].sharey(axes[n][0])
+        if name == "dob":
+            _draw_bound(axes[n][c], result, signed=False)
     log_floor(axes[n][0], np.concatenate(norms))
-    for ax in axes[:, 0]:
+    for ax in axes.ravel():
         ax.axvline(MEASURED_AFTER_S, color="k", ls=":", lw=1, zorder=10,
                    label=f"t = {MEASURED_AFTER_S:g} s: errors measured after this")
-    axes[n][0].set_ylabel("|e| [rad]")
-    axes[n][0].set_xlabel("t [s]")
-    axes[0][0].set_title("Joint tracking errors")
+    fig.suptitle("Joint tracking errors (the certified bound is the bounded DOB's)",
+                 y=1.0 + 0.3 / fig.get_figheight())   # above the panels' titles (the PNG is cropped to fit)
     return save_with_legend(fig, path)
