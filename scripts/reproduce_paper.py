@@ -11,10 +11,12 @@ result), then the summary on stdout (4 significant digits, relative errors in %,
 ``[<robot> <mode>]``) and ``wrote DIR/``. Progress and notes go to stderr (``--quiet``: only ``note:``).
 
 Writes, in ``--out``: fig3_impedance_gain.png, fig4_interaction_force.png, fig5_cost_to_go.png,
-gain_error.png, cartesian.csv (``--part cartesian``: these alone); fig6_joint_positions.png,
-fig7_joint_errors.png, joint.csv, dob_design.json, diagram_controller.*, diagram.*, metrics.json with
-the configuration and the numbers plotted (``--part joint`` / ``all``, default: the full diagram once;
-its Cartesian loop gives Figures 3-5, its joint loops Figures 6-7). ``--mode contact``
+gain_error.png, cartesian.csv and metrics.json (``--part cartesian``: these alone, from the Cartesian
+diagram alone); with ``--part joint`` / ``all`` (default: the full diagram once; its Cartesian loop gives
+Figures 3-5, its joint loops Figures 6-7) also fig6_joint_positions.png, fig7_joint_errors.png,
+joint.csv, dob_design.json and the diagram pictures diagram.{dot,svg,png} (what ran) and
+diagram_controller.{dot,svg,png} (the DOB's loop alone); metrics.json holds the configuration and
+the numbers plotted. ``--mode contact``
 (docs/contact.md) writes contact.csv, fig_contact_policy.png and fig_contact_force.png instead of the
 cascade's Cartesian files; ``--robot panda`` (docs/robots.md, needs ``pip install -e ".[robots]"``)
 writes the same files for 7 joints and 3 axes (130 s by default).
@@ -28,7 +30,7 @@ import sys
 from diagrams import cli
 from diagrams.config import ScenarioConfig, read_config_file
 from diagrams.results.report import summary_lines, write_error_metrics, write_report
-from diagrams.results.visualization import graphviz_available
+from diagrams.results.diagram_picture import graphviz_available
 from diagrams.wiring.robot_contact import robot_contact_scenario, with_period_calibration
 from diagrams.run.robot_run import robot_scenario
 from diagrams.run.lockstep import write_lcm_stop
@@ -52,7 +54,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                              "(docs/robots.md); without it, the config file's robot.preset decides")
     cli.add_scenario_options(parser)
     parser.add_argument("--part", choices=("cartesian", "joint", "all"), default="all",
-                        help="cartesian: Figs. 3-5 only; joint / all: the full diagram, Figs. 3-7 (default all)")
+                        help="cartesian: the Cartesian diagram alone: Figs. 3-5, gain_error.png, cartesian.csv and "
+                             "metrics.json only; joint / all: the full diagram, Figs. 3-7, the joint files and the "
+                             "diagram pictures (default all)")
     parser.add_argument("--transport", choices=("diagram", "lcm"), default="diagram",
                         help="diagram: one diagram holds the true plant (default); lcm: the controller as a Drake LCM "
                              "client of a simulated Panda over an in-process memq:// bus, in lock-step (--robot "
@@ -135,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     config = build_config(args)
     out = cli.make_output_directory(args.out)
-    if not graphviz_available():   # one line per run instead of a warning per picture
+    if args.part != "cartesian" and not graphviz_available():   # one line per run, not a warning per picture
         print(GRAPHVIZ_NOTE, file=sys.stderr)
     try:
         # the certified run's Cartesian side is simulated on the second core during the calibration

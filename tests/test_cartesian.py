@@ -1,5 +1,6 @@
 """The Cartesian diagram on the paper's environment: learned gain vs LQR, reference steps, costs."""
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -56,17 +57,26 @@ def test_stage_cost_matches_definition():
 
 
 def test_reproduce_script_cartesian_part_writes_everything(tmp_path):
+    """``--part cartesian`` writes what its help says, alone: Figs. 3-5, gain_error.png, cartesian.csv and
+    metrics.json; no diagram picture, so no Graphviz note either (run on a PATH without Graphviz)."""
     config = tmp_path / "config.json"
     config.write_text(json.dumps({"environment": {"Ke": 0.5, "Ce_offset": 0.12, "Ce_amplitude": 0.1,
                                                   "Ce_rate": 0.001}, "learner": {"gamma": 0.98}}))
     out = tmp_path / "out"
-    subprocess.run([sys.executable, str(ROOT / "scripts" / "reproduce_paper.py"), "--out", str(out),
-                    "--duration", "3", "--seed", "4", "--part", "cartesian", "--config", str(config), "--quiet"],
-                   check=True, cwd=ROOT, timeout=300)
-    for name in ("fig3_impedance_gain.png", "fig4_interaction_force.png", "fig5_cost_to_go.png", "cartesian.csv",
-                 "metrics.json"):
+    python_only = str(Path(sys.executable).parent)      # PATH holding the interpreter's directory only
+    assert not (Path(python_only) / "dot").exists()
+    done = subprocess.run([sys.executable, str(ROOT / "scripts" / "reproduce_paper.py"), "--out", str(out),
+                           "--duration", "3", "--seed", "4", "--part", "cartesian", "--config", str(config), "--quiet"],
+                          check=True, cwd=ROOT, timeout=300, capture_output=True, text=True,
+                          env={**os.environ, "PATH": python_only, "MPLBACKEND": "Agg"})
+    assert done.stderr == ""
+    files = ("fig3_impedance_gain.png", "fig4_interaction_force.png", "fig5_cost_to_go.png", "gain_error.png",
+             "cartesian.csv", "metrics.json")
+    assert sorted(path.name for path in out.iterdir()) == sorted(files)
+    for name in files:
         assert (out / name).stat().st_size > 1000, name
     metrics = json.loads((out / "metrics.json").read_text())
+    assert "diagram_picture" not in metrics
     assert metrics["config"]["gamma"] == 0.98 and metrics["config"]["T"] == 0.01
     assert metrics["config"]["environment"]["Ke"] == 0.5
     assert metrics["config"]["exploration"]["seed"] == 4

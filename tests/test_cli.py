@@ -196,7 +196,9 @@ def test_yaml_scenario_runs_and_its_values_reach_metrics_json(tmp_path):
                            "learner:\n  gamma: 0.98\nexploration:\n  seed: 7\n")
     process = _run(tmp_path, "--config", name, "--out", "out", "--part", "cartesian")
     assert process.returncode == 0, process.stderr
-    assert process.stderr == ""   # --quiet: nothing on stderr (Graphviz present or not: a note line at most)
+    # --quiet: nothing on stderr but, at most, the one documented note line about Graphviz (printed on a
+    # machine without it when the run draws diagram pictures), once, verbatim
+    assert process.stderr.splitlines() in ([], [_script("reproduce_paper").GRAPHVIZ_NOTE]), process.stderr
     config = json.loads((tmp_path / "out" / "metrics.json").read_text())["config"]
     assert config["duration"] == 0.5 and config["environment"]["Ke"] == 0.8
     assert config["environment"]["x0"] == [0.0, 0.001]

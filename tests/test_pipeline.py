@@ -135,13 +135,15 @@ ENTRY = re.compile(r"(\w+)=(\[[^\]]*\]|[^,]+)")
 
 
 def _significant_digits(token: str) -> int:
+    """Significant digits of a printed number, its trailing zeros counted (the printer kept them)."""
     mantissa = SIGNIFICANT.match(token).group(1)
-    return len(mantissa.replace(".", "").lstrip("0").rstrip("0")) or 1
+    return len(mantissa.replace(".", "").lstrip("0"))
 
 
 def _check_printed(printed: str, value: float) -> None:
-    """``printed`` is ``value`` rounded to 4 significant digits (half a unit of the 4th digit: 5e-4 relative)."""
-    assert _significant_digits(printed) <= 4, printed
+    """``printed`` is ``value`` rounded to 4 significant digits (half a unit of the 4th digit: 5e-4 relative),
+    with all 4 printed (0.1980, not 0.198); exactly zero prints ``0``."""
+    assert _significant_digits(printed) == (4 if value != 0 else 0), printed
     assert abs(float(printed) - value) <= 5e-4 * abs(value) + 1e-300, (printed, value)
 
 

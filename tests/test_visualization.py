@@ -15,16 +15,19 @@ import pytest
 from matplotlib.transforms import Bbox
 from scipy.linalg import solve_discrete_are
 
-from diagrams.results import visualization
+from diagrams.results import animation as animation_module
+from diagrams.results import diagram_picture, visualization
 from diagrams.wiring.cartesian import build_cartesian_diagram
 from diagrams.wiring.full import build_full_diagram, design_controller, nominal_model
 from diagrams.config import ScenarioConfig
 from diagrams.run.simulate import run_cartesian
-from diagrams.results.visualization import EXTERNAL_SCRIPT, record_animation, write_diagram_picture
+from diagrams.results.animation import EXTERNAL_SCRIPT, record_animation
+from diagrams.results.diagram_picture import write_diagram_picture
+from diagrams.results.report import diagram_pictures
 from systems.arm import inverse_kinematics_2link
 
 REPO = Path(__file__).resolve().parents[1]
-CHROMIUM = next((p for p in ("/usr/bin/chromium", shutil.which("chromium") or "") if p and os.path.exists(p)), None)
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")   # on PATH (.ci/run hides it for one run)
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +45,7 @@ def test_diagram_picture_with_graphviz(cartesian_diagram, tmp_path):
 
 
 def test_diagram_picture_without_graphviz(cartesian_diagram, tmp_path, monkeypatch):
-    monkeypatch.setattr(visualization.shutil, "which", lambda name: None)
+    monkeypatch.setattr(diagram_picture.shutil, "which", lambda name: None)
     with pytest.warns(UserWarning, match="Graphviz"):
         paths = write_diagram_picture(cartesian_diagram, tmp_path, stem="plain")
     assert paths["svg"].name == "plain.svg" and "<svg" in paths["svg"].read_text()
@@ -74,8 +77,8 @@ def _crosses(p, q, box) -> bool:
 @pytest.mark.parametrize("which", ["cartesian_diagram", "controller_diagram"])
 def test_fallback_arrows_reach_their_ports_and_labels_do_not_overlap(which, request):
     diagram = request.getfixturevalue(which)
-    fig, layout = visualization._block_figure(diagram, include_loggers=False)
-    names, _ = visualization._system_graph(diagram, include_loggers=False)
+    fig, layout = diagram_picture._block_figure(diagram, include_loggers=False)
+    names, _ = diagram_picture._system_graph(diagram, include_loggers=False)
     connections = [(dst, src) for (dst, _), (src, _) in diagram.connection_map().items()
                    if id(src) in names and id(dst) in names]
     assert len(layout.arrows) == len(layout.routes) == len(layout.wires) == len(connections)   # one per connection
@@ -106,8 +109,60 @@ def test_fallback_arrows_reach_their_ports_and_labels_do_not_overlap(which, requ
         assert "disturbance_torque" in {names[w.src] for w in layout.wires}   # the block of the user's report
 
 
+def test_the_public_names_stay_importable_from_visualization():
+    """``diagrams.results.visualization`` re-exports its names from their homes (one implementation each)."""
+    assert visualization.write_diagram_picture is diagram_picture.write_diagram_picture
+    assert visualization.graphviz_available is diagram_picture.graphviz_available
+    assert visualization.record_animation is animation_module.record_animation
+    assert visualization.record_robot_animation is animation_module.record_robot_animation
+    assert visualization.EXTERNAL_SCRIPT is animation_module.EXTERNAL_SCRIPT
+    assert set(visualization.__all__) <= set(dir(visualization))
+
+
+def _system_names(diagram) -> set[str]:
+    """The names of the diagram's systems but its loggers (named by their address)."""
+    return {system.get_name() for system in diagram.GetSystems() if type(system).__name__ != "VectorLogSink"}
+
+
+def _heading(fig) -> str:
+    """The fallback drawing's heading: the figure-level text (the boxes' and labels' texts are the axes')."""
+    (text,) = fig.texts
+    return text.get_text().splitlines()[0]
+
+
+def test_each_picture_of_a_run_has_its_own_title_and_says_what_it_holds(controller_diagram):
+    """``diagram_controller`` draws the bounded DOB's loop alone (the paper's Figure 1: learner, reference,
+    the DOB controller, its plant and disturbance; no LQR twin, no baseline plants) and ``diagram`` what ran;
+    the two fallback drawings are headed by different names and titles, each naming what it holds."""
+    config = ScenarioConfig(duration=1.0)
+    model = nominal_model(config)
+    result = SimpleNamespace(config=config, design=design_controller(config, model, wbar=1.0, dbar=0.58), model=model,
+                             mode="paper", robot=None, joint=object())
+    pictures = diagram_pictures(result)
+    assert list(pictures) == ["diagram_controller", "diagram"]
+    (alone, alone_title), (ran, ran_title) = pictures["diagram_controller"], pictures["diagram"]
+    held = _system_names(alone)
+    assert {"controller_dob", "plant_dob", "disturbance_torque", "qlearning_impedance"} <= held
+    assert not {name for name in held if name.endswith(("no_dob", "_pd")) or "lqr" in name}, held   # no baselines, no twin
+    assert held == _system_names(controller_diagram)    # what the Graphviz path draws for it: the same diagram
+    assert {"controller_no_dob", "controller_pd", "plant_no_dob", "plant_pd"} <= _system_names(ran)
+    assert "DOB's loop alone" in alone_title and "no twin, no baselines" in alone_title
+    assert "LQR twin" in ran_title and "DOB off" in ran_title and "PD" in ran_title
+    headings = []
+    for diagram, title in pictures.values():
+        fig, _layout = diagram_picture._block_figure(diagram, include_loggers=False, title=title)
+        headings.append(_heading(fig))
+        assert headings[-1] == f"{diagram.get_name()}: {title}"
+    assert headings[0] != headings[1] and alone.get_name() != ran.get_name()
+
+
+def test_no_diagram_picture_without_the_joint_loops():
+    """``--part cartesian`` (no joint loops): the Cartesian files alone, no picture to draw."""
+    assert diagram_pictures(SimpleNamespace(joint=None)) == {}
+
+
 def test_loggers_left_out_unless_asked(cartesian_diagram, tmp_path, monkeypatch):
-    monkeypatch.setattr(visualization.shutil, "which", lambda name: None)
+    monkeypatch.setattr(diagram_picture.shutil, "which", lambda name: None)
     with pytest.warns(UserWarning):
         without = write_diagram_picture(cartesian_diagram, tmp_path, stem="a")["dot"].read_text()
         with_loggers = write_diagram_picture(cartesian_diagram, tmp_path, stem="b", include_loggers=True)

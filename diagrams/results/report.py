@@ -10,11 +10,13 @@ Files in the output directory:
   ``gain_error.png`` (any set of axes), or contact mode's ``contact.csv``, ``fig_contact_policy.png``,
   ``fig_contact_force.png``;
 - the joint loops (unless ``--part cartesian``): ``fig6_joint_positions.png``, ``fig7_joint_errors.png``,
-  ``joint.csv`` (n joints), ``dob_design.json``, ``diagram_controller.{dot,svg,png}`` (the controller and
-  its plant alone, the paper's Figure 1), ``animation.html`` with ``meshcat``;
-- ``diagram.{dot,svg,png}`` (the diagram that ran) and ``metrics.json``: ``config`` (+ the mode's
-  settings), the Cartesian section (``cartesian`` or ``contact``), ``joint``, ``lmi``, ``robot`` (URDF
-  arms), ``timing``, ``diagram_picture``;
+  ``joint.csv`` (n joints), ``dob_design.json``, ``animation.html`` with ``meshcat``, and the pictures
+  (:func:`diagram_pictures`): ``diagram.{dot,svg,png}`` (the diagram that ran) and
+  ``diagram_controller.{dot,svg,png}`` (the bounded DOB's loop alone, the paper's Figure 1: learner,
+  reference, DOB controller, its plant and disturbance, without the twin and the baselines);
+- ``metrics.json``: ``config`` (+ the mode's settings), the Cartesian section (``cartesian`` or
+  ``contact``), and with the joint loops ``joint``, ``lmi``, ``robot`` (URDF arms), ``diagram_picture``;
+  ``timing``;
 - over LCM (``transport = "lcm"``): ``station.csv`` (the simulated Panda's log: t, q, the torque
   commands as received, their age) and ``metrics.json["transport"]``.
 """
@@ -28,19 +30,18 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from diagrams.wiring.cartesian import build_cartesian_diagram
 from diagrams.wiring.full import CONTROLLERS
 from diagrams.wiring.robot import pd_gains
 from diagrams.wiring.scenario import build_scenario_diagram
 from diagrams.config import config_to_dict
-from diagrams.results.animation import new_meshcat, record_robot_animation
+from diagrams.results.animation import new_meshcat, record_animation, record_robot_animation
 from diagrams.results.contact_figures import fig_contact_force, fig_contact_policy
 from diagrams.results.contact_metrics import ContactResult, contact_metrics
+from diagrams.results.diagram_picture import write_diagram_picture
 from diagrams.results.figures import (fig3_impedance_gain, fig4_interaction_force, fig5_cost_to_go,
                                       fig6_joint_positions, fig7_joint_errors, gain_error_figure)
 from diagrams.results.metrics import CartesianResult, lmi_metrics
 from diagrams.results.scenario_result import ScenarioResult
-from diagrams.results.visualization import record_animation, write_diagram_picture
 from diagrams.results.transport import write_station_csv
 from diagrams.results.writers import write_cartesian_csv, write_contact_csv, write_joint_csv, write_metrics
 
@@ -152,7 +153,8 @@ def _write_joint_files(result: ScenarioResult, out: Path, meshcat: bool) -> None
 
 def write_animation(result: ScenarioResult, path: Path) -> Path:
     """``animation.html``: the DOB loop's arm replayed offline in Meshcat (the two-link scene of
-    ``diagrams.results.visualization`` or the URDF arm of ``diagrams.results.animation``)."""
+    :func:`~diagrams.results.animation.record_animation` or the URDF arm's
+    :func:`~diagrams.results.animation.record_robot_animation`)."""
     cartesian = result.cartesian
     if isinstance(cartesian, ContactResult):
         learned = cartesian.loops["learned"]
@@ -164,15 +166,28 @@ def write_animation(result: ScenarioResult, path: Path) -> Path:
     return record_robot_animation(view, result.robot, path, meshcat=new_meshcat())
 
 
-def _diagrams(result: ScenarioResult) -> dict:
-    """stem -> the diagram to draw: ``diagram`` (what ran) and, with joint loops,
-    ``diagram_controller`` (the DOB loop alone, no twin)."""
+def diagram_pictures(result: ScenarioResult) -> dict:
+    """stem -> (the diagram to draw, its title) of a run with joint loops: ``diagram_controller`` (the
+    bounded DOB's loop alone, named ``<the diagram's name>_dob_loop_alone``) and ``diagram`` (what ran); ``{}``
+    for the Cartesian part alone (``--part cartesian`` writes its figures, CSV and metrics.json only)."""
     if result.joint is None:
-        return {"diagram": build_cartesian_diagram(result.config)[0]}
+        return {}
     config, design, model = result.config, result.design, result.model
     ran = build_scenario_diagram(config, design, model, CONTROLLERS, result.mode, None, result.robot)[0]
     alone = build_scenario_diagram(config, design, model, ("dob",), result.mode, False, result.robot)[0]
-    return {"diagram_controller": alone, "diagram": ran}
+    alone.set_name(f"{alone.get_name()}_dob_loop_alone")
+    if result.mode == "contact":
+        what_ran = ("the diagram that ran: the learned loop in contact and its oracle twin, each with a bounded DOB "
+                    "and its own plant" if config.contact.include_oracle else
+                    "the diagram that ran: the learned loop in contact with the bounded DOB and its plant")
+        figure_1 = ""
+    else:
+        what_ran = ("the diagram that ran: the learner and its LQR twin, one plant per controller "
+                    "(bounded DOB, DOB off, PD + nominal gravity)")
+        figure_1 = " (the paper's Figure 1)"
+    alone_title = (f"the bounded DOB's loop alone{figure_1}: learner, reference, DOB controller, its plant and "
+                   "disturbance; no twin, no baselines")
+    return {"diagram_controller": (alone, alone_title), "diagram": (ran, what_ran)}
 
 
 def write_report(result: ScenarioResult, out_dir: str | Path, meshcat: bool = False) -> dict:
@@ -193,9 +208,10 @@ def write_report(result: ScenarioResult, out_dir: str | Path, meshcat: bool = Fa
     pictures = {}
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=GRAPHVIZ_WARNING, category=UserWarning)
-        for stem, diagram in _diagrams(result).items():
-            pictures = write_diagram_picture(diagram, out, stem)
-    sections["diagram_picture"] = {kind: path.name for kind, path in pictures.items()}
+        for stem, (diagram, title) in diagram_pictures(result).items():
+            pictures = write_diagram_picture(diagram, out, stem, title=title)
+    if pictures:
+        sections["diagram_picture"] = {kind: path.name for kind, path in pictures.items()}
     write_metrics(out / "metrics.json", result.config, sections, mode_settings(result.config, result.mode))
     return sections
 
@@ -211,12 +227,15 @@ def write_error_metrics(path: str | Path, config, mode: str, error: Exception) -
 # the summary: one convention for every robot and mode
 # ----------------------------------------------------------------------------------------------
 def number(value) -> str:
-    """A value as the summary prints it: floats to 4 significant digits, ``None`` as ``none``,
-    lists element-wise."""
+    """A value as the summary prints it: floats to 4 significant digits, trailing zeros kept (0.1980,
+    1.020, 130.0, 1234; exactly zero as ``0``), ``None`` as ``none``, lists element-wise; integers
+    (counts, sample indices) as they are."""
     if isinstance(value, bool) or value is None:
         return "none" if value is None else str(value).lower()
     if isinstance(value, float):
-        return "nan" if math.isnan(value) else f"{value:.4g}"
+        if math.isnan(value) or math.isinf(value):
+            return str(value)
+        return "0" if value == 0.0 else f"{value:#.4g}".replace(".e", "e").rstrip(".")
     if isinstance(value, (list, tuple)):
         return "[" + ", ".join(number(v) for v in value) + "]"
     return str(value)
