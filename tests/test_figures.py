@@ -231,7 +231,7 @@ def test_fig7_joint_panels_show_the_measured_errors_not_the_start_up(tmp_path):
         after = error[t >= figures.MEASURED_AFTER_S, j]
         low, high = ax.get_ylim()
         assert high - low <= 1.3 * (after.max() - after.min()), (j, low, high)
-        assert any("start-up up to |e| = 0.005 rad: clipped" in text.get_text() for text in ax.texts)
+        assert any("start-up peak 0.005 rad: clipped" in text.get_text() for text in ax.texts)
         assert any("0.003 rad" in text.get_text() for text in _bounds_in(ax)[1])   # 6x the errors: written
 
 

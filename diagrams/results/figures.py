@@ -270,7 +270,7 @@ def _scale_to_the_errors(ax, t: np.ndarray, error: np.ndarray) -> tuple[float, s
     ax.set_ylim(low - pad, high + pad)
     peak = float(np.nanmax(np.abs(error)))
     clipped = peak > max(abs(low), abs(high)) + pad
-    return max(abs(low), abs(high)), (f"start-up up to |e| = {peak:.3g} rad: clipped" if clipped else None)
+    return max(abs(low), abs(high)), (f"start-up peak {peak:.3g} rad: clipped" if clipped else None)
 
 
 def _joint_bound(ax, result, largest: float) -> str | None:
@@ -285,7 +285,7 @@ def _joint_bound(ax, result, largest: float) -> str | None:
         _draw_bound(ax, result, signed=True)
         ax.set_ylim(min(low, -1.05 * bound), max(high, 1.05 * bound))
         return None
-    ratio = f", {bound / largest:.0f}x the errors" if largest > 0 else ""
+    ratio = f" ({bound / largest:.0f}x)" if largest > 0 else ""
     kind = "certified" if result.metrics.get("certified", True) else "design (not certified)"
     return f"{kind} bound ±{bound:.4g} rad: off scale{ratio}"
 
@@ -323,7 +323,7 @@ def fig7_joint_errors(result, path: str | Path) -> Figure:
         axes[n][c].semilogy(t, positive(norms[-1]), zorder=2, label=label, **style)
         axes[n][c].set_ylabel("|e| [rad]")
         axes[n][c].set_xlabel("t [s]")
-        axes[0][c].set_title(label, loc="left", fontsize=10)
+        axes[0][c].set_title(label, loc="left", fontsize=10, pad=14)   # above the panel's notes
         if c > 0:
             axes[n][c].sharey(axes[n][0])
         if name == "dob":
