@@ -1,4 +1,4 @@
-"""Tests of systems/qlearning.py: basis, LQR reference, learner convergence, errata E2-E4, bad input.
+"""Tests of systems/qlearning/: basis, LQR reference, learner convergence, errata E2-E4, bad input.
 
 References are independent of the code under test: scipy's DARE, numpy value iteration written
 here, closed loops simulated here in numpy. Seeded throughout.
@@ -24,6 +24,7 @@ from systems.qlearning import (
     augmented_system,
     augmented_weights,
     discounted_lqr_gain,
+    greedy_gain,
     lqr_q_matrix,
     stage_cost,
 )
@@ -105,6 +106,67 @@ def test_quadratic_basis(p):
     for _ in range(5):
         z = rng.normal(size=p)
         assert basis.features(z) @ theta == pytest.approx(z @ H @ z, rel=1e-12)
+
+
+@pytest.mark.parametrize("m", [1, 2])
+def test_greedy_gain_is_the_policy_whose_cost_to_go_is_the_dare_solution(m):
+    """eq. (27) on the optimal H of eq. (23), built here from scipy's P: the policy fe = -L eta it returns
+    satisfies its own discounted Bellman equation P = Q + L'RL + gamma (A - BL)' P (A - BL). Tolerance: the
+    DARE residual of scipy (~1e-13 of |P|), amplified by one product with A - BL, so 1e-10 of |P|."""
+    omega = 2 * math.pi * 0.5 * T
+    Wd = 1.0 if m == 1 else np.array([[math.cos(omega), -math.sin(omega)], [math.sin(omega), math.cos(omega)]])
+    A, B = augmented_system(*_env(0.11), Wd)
+    Q, R = augmented_weights(1.0, 0.2, np.ones((1, m)))
+    _, P = _scipy_gain(A, B, Q, R, GAMMA)
+    H = np.block([[Q + GAMMA * A.T @ P @ A, GAMMA * A.T @ P @ B], [GAMMA * B.T @ P @ A, R + GAMMA * B.T @ P @ B]])
+    L = greedy_gain(H, 1e-12)
+    assert L is not None and L.shape == (1 + m,)
+    closed = A - B @ L[None, :]
+    residual = Q + R[0, 0] * np.outer(L, L) + GAMMA * closed.T @ P @ closed - P
+    assert np.max(np.abs(residual)) <= 1e-10 * np.max(np.abs(P))
+
+
+def test_greedy_gain_refuses_unusable_estimates():
+    """H_uu <= 0, a non-finite H and an indefinite minimised Q-function are refused; a rank-deficient
+    (positive semidefinite) minimised Q-function is accepted (its zero eigenvalue comes out of the
+    elimination and eigvalsh at about -1e-17 here: the relative tolerance 1e-12 is for that round-off)."""
+    selector = np.array([1.0, -1.0 / 3.0])
+    psd = np.zeros((3, 3))
+    psd[:2, :2] = np.outer(selector, selector)            # minimised Q: rank 1, eigenvalues {10/9, 0}
+    gain = np.array([0.7, -0.2])
+    H = psd.copy()
+    H[:2, :2] += 0.4 * np.outer(gain, gain)                # H_uu = 0.4, H_u,eta = 0.4 gain: L = gain
+    H[2, :2] = H[:2, 2] = 0.4 * gain
+    H[2, 2] = 0.4
+    np.testing.assert_allclose(greedy_gain(H, 1e-12), gain, rtol=1e-15)
+    for h_uu in (0.0, -0.4):
+        refused = H.copy()
+        refused[2, 2] = h_uu
+        assert greedy_gain(refused, 1e-12) is None
+    not_finite = H.copy()
+    not_finite[0, 1] = not_finite[1, 0] = math.nan
+    assert greedy_gain(not_finite, 1e-12) is None
+    indefinite = H.copy()
+    indefinite[1, 1] -= 0.1                                # minimised Q: determinant -0.1, indefinite
+    assert greedy_gain(indefinite, 1e-12) is None
+
+
+def test_axis_learner_scalar_greedy_equals_the_general_one():
+    """For m = 1 AxisLearner writes eq. (27) and its guard out on the six parameters (the Drake block's hot
+    path): the same gains as greedy_gain, and the same refusals, on estimates near and far from the optimum."""
+    learner = AxisLearner(LearnerConfig())
+    rng = np.random.default_rng(5)
+    outcomes = {"accepted": 0, "refused": 0}
+    for _ in range(200):
+        root = rng.normal(size=(3, 3))
+        H = root @ root.T + rng.normal(scale=0.5, size=(3, 3))   # often indefinite, sometimes H_uu <= 0
+        theta = learner.basis.from_matrix(H)
+        fast, general = learner._greedy(theta), greedy_gain(learner.basis.to_matrix(theta), 1e-12)
+        assert (fast is None) == (general is None)
+        if fast is not None:
+            np.testing.assert_allclose(fast, general, rtol=1e-13)
+        outcomes["accepted" if fast is not None else "refused"] += 1
+    assert min(outcomes.values()) > 20
 
 
 # ---------------------------------------------------------------------------------------------
