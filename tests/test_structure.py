@@ -165,3 +165,24 @@ def test_a_planted_build_folder_is_caught(tmp_path):
     (tmp_path / "systems" / "dist").mkdir(parents=True)
     (tmp_path / "scripts").mkdir()
     assert _output_named_folders(tmp_path) == ["diagrams/build", "systems/dist"]
+
+
+MAX_MODULE_LINES = 500
+
+
+def _long_modules(root: Path) -> list[str]:
+    return sorted(f"{path.relative_to(root)} ({n} lines)" for package in PACKAGES
+                  for path in (root / package).rglob("*.py")
+                  if (n := len(path.read_text(encoding="utf-8").splitlines())) > MAX_MODULE_LINES)
+
+
+def test_modules_stay_under_500_lines():
+    """Split by concern past 500 lines (tests/ excepted): a module a reader can hold at once."""
+    assert _long_modules(ROOT) == []
+
+
+def test_a_planted_long_module_is_caught(tmp_path):
+    (tmp_path / "systems").mkdir()
+    (tmp_path / "systems" / "big.py").write_text("x = 1\n" * (MAX_MODULE_LINES + 1))
+    (tmp_path / "systems" / "small.py").write_text("x = 1\n" * MAX_MODULE_LINES)
+    assert _long_modules(tmp_path) == [f"systems/big.py ({MAX_MODULE_LINES + 1} lines)"]
