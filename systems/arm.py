@@ -265,16 +265,17 @@ def _checked_time_step(time_step: float) -> float:
 class PlantKinematics:
     """Tip position and translational Jacobian (world x-y) computed by a MultibodyPlant.
 
-    Uses its own context of ``plant`` (finalized, double). For revolute joints v = qdot, so the
-    Jacobian with respect to v is d p_tip / d q. With ``model_instance`` (a plant holding several
-    arms), ``q`` and the Jacobian columns are that arm's; the other arms stay at their defaults.
+    Pure functions of q, evaluated in this thread's scratch context of ``plant`` (finalized, double;
+    :class:`PlantScratch`). For revolute joints v = qdot, so the Jacobian with respect to v is
+    d p_tip / d q. With ``model_instance`` (a plant holding several arms), ``q`` and the Jacobian
+    columns are that arm's; the other arms stay at their defaults.
     """
 
     def __init__(self, plant, model_instance=None) -> None:
         from pydrake.multibody.tree import JacobianWrtVariable
 
         self._plant = plant
-        self._context = plant.CreateDefaultContext()
+        self._scratch = PlantScratch(plant)
         self._tip = tip_frame(plant, model_instance)
         self._world = plant.world_frame()
         self._wrt = JacobianWrtVariable.kV
@@ -282,26 +283,27 @@ class PlantKinematics:
         self.n = plant.num_positions() if model_instance is None else plant.num_positions(model_instance)
         self._origin = np.zeros(3)
 
-    def _set(self, q) -> None:
+    def _set(self, q):
+        """This thread's scratch context at ``q`` (read it before any other call in the thread)."""
         q = np.asarray(q, dtype=float).reshape(-1)
         if q.shape != (self.n,):
             raise ValueError(f"q must have shape ({self.n},), got shape {q.shape}")
+        context = self._scratch.context()
         if self._instance is None:
-            self._plant.SetPositions(self._context, q)
+            self._plant.SetPositions(context, q)
         else:
-            self._plant.SetPositions(self._context, self._instance, q)
+            self._plant.SetPositions(context, self._instance, q)
+        return context
 
     def position(self, q) -> np.ndarray:
         """Tip position [m], shape (2,), world x-y."""
-        self._set(q)
-        p = self._plant.CalcPointsPositions(self._context, self._tip, self._origin, self._world)
+        p = self._plant.CalcPointsPositions(self._set(q), self._tip, self._origin, self._world)
         return np.array(p[:2, 0])
 
     def jacobian(self, q) -> np.ndarray:
         """d p_tip / d q [m/rad], shape (2, n)."""
-        self._set(q)
         J = self._plant.CalcJacobianTranslationalVelocity(
-            self._context, self._wrt, self._tip, self._origin, self._world, self._world
+            self._set(q), self._wrt, self._tip, self._origin, self._world, self._world
         )
         if self._instance is None:
             return np.array(J[:2, :])

@@ -18,10 +18,14 @@ Ports (n_a learned axes, n_v velocities): input ``state`` [q; v]; outputs ``gene
 """
 from __future__ import annotations
 
-import numpy as np
-from pydrake.multibody.tree import JacobianWrtVariable
-from pydrake.systems.framework import BasicVector, Context, LeafSystem
+import functools
 
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.systems.framework import BasicVector, Context, LeafSystem, ValueProducer
+
+from systems.arm import PlantScratch
 from systems.contact_environment import kelvin_voigt_force
 from systems.contact_learning import AXIS_NAMES, check_axes
 from systems.environment import Profile, SinusoidProfile, sample_index
@@ -41,21 +45,25 @@ def frame_by_name(plant, frame_name: str):
 
 
 class FrameKinematics:
-    """World position and translational Jacobian of a frame origin, in a private context of ``plant``."""
+    """World position and translational Jacobian of a frame origin of ``plant``: a pure function of
+    q, evaluated in this thread's scratch context of the plant (:class:`systems.arm.PlantScratch`:
+    set q, then read, with no callback in between; nothing of a call stays on ``self``)."""
 
     def __init__(self, plant, frame_name: str):
         self.plant = plant
         self.frame = frame_by_name(plant, frame_name)
-        self.context = plant.CreateDefaultContext()
+        self._scratch = PlantScratch(plant)
         self.nq, self.nv = plant.num_positions(), plant.num_velocities()
+        self._origin = np.zeros(3)
 
     def evaluate(self, state) -> tuple[np.ndarray, np.ndarray]:
         """(p (3,) [m], J (3, n_v)) at the plant state [q; v]."""
-        self.plant.SetPositions(self.context, np.asarray(state[:self.nq], dtype=float))
-        world = self.plant.world_frame()
-        p = self.frame.CalcPoseInWorld(self.context).translation()
-        J = self.plant.CalcJacobianTranslationalVelocity(self.context, JacobianWrtVariable.kV, self.frame,
-                                                         np.zeros(3), world, world)
+        plant, context = self.plant, self._scratch.context()
+        plant.SetPositions(context, np.asarray(state[:self.nq], dtype=float))
+        world = plant.world_frame()
+        p = self.frame.CalcPoseInWorld(context).translation()
+        J = plant.CalcJacobianTranslationalVelocity(context, JacobianWrtVariable.kV, self.frame, self._origin,
+                                                    world, world)
         return np.asarray(p, dtype=float), np.asarray(J, dtype=float)
 
 
@@ -84,10 +92,15 @@ class ContactMedium(LeafSystem):
         self.n_axes = n_a = len(self.index)
         self.kinematics = FrameKinematics(plant, frame_name)
         nq, nv = self.kinematics.nq, self.kinematics.nv
-        self._memo: tuple | None = None
-        self._stage: tuple | None = None
         self._state = self.DeclareVectorInputPort("state", nq + nv)
         tickets = {self._state.ticket(), self.time_ticket()}
+        # (Ce, Ke) of a sample k: a bounded memo of the pure function :meth:`parameters` (read at every
+        # integrator stage; functools.lru_cache is thread-safe, the arrays read-only); the contact
+        # (x, xdot, f, J^T f): a Drake cache entry (per context), once per (time, state) for every output
+        self._sample_parameters = functools.lru_cache(maxsize=16)(self._read_only_parameters)
+        self._contact_entry = self.DeclareCacheEntry(
+            "contact", ValueProducer(allocate=lambda: AbstractValue.Make(()), calc=self._calc_contact),
+            prerequisites_of_calc=tickets)
         self.DeclareVectorOutputPort("generalized_force", nv, lambda c, o: o.SetFromVector(self._contact(c)[3]),
                                      prerequisites_of_calc=tickets)
         self.DeclareVectorOutputPort("force", 3, lambda c, o: o.SetFromVector(self._contact(c)[2]),
@@ -103,20 +116,27 @@ class ContactMedium(LeafSystem):
                                      prerequisites_of_calc={self.time_ticket()})
 
     def parameters(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """(Ce, Ke) of sample k per learned axis (memoised: read at every stage); raises ValueError
-        naming the environment when Ce < 0 or Ke <= 0."""
-        memo = self._memo
-        if memo is None or memo[0] != k:
-            Ce, Ke = (np.asarray(v, dtype=float) for v in self.profile(k, self.n_axes))
-            if not (np.all(Ce >= 0) and np.all(Ke > 0) and np.all(np.isfinite(Ce)) and np.all(np.isfinite(Ke))):
-                raise ValueError(f"environment: the medium needs Ce >= 0 and Ke > 0, got Ce = {Ce.tolist()}, "
-                                 f"Ke = {Ke.tolist()} at sample k = {k}")
-            memo = self._memo = (k, Ce, Ke)
-        return memo[1], memo[2]
+        """(Ce, Ke) of sample k per learned axis (a pure function of k; the block reads it through its
+        ``sample_parameters`` cache entry); raises ValueError naming the environment when Ce < 0 or Ke <= 0."""
+        Ce, Ke = (np.asarray(v, dtype=float) for v in self.profile(k, self.n_axes))
+        if not (np.all(Ce >= 0) and np.all(Ke > 0) and np.all(np.isfinite(Ce)) and np.all(np.isfinite(Ke))):
+            raise ValueError(f"environment: the medium needs Ce >= 0 and Ke > 0, got Ce = {Ce.tolist()}, "
+                             f"Ke = {Ke.tolist()} at sample k = {k}")
+        return Ce, Ke
+
+    def _read_only_parameters(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        Ce, Ke = self.parameters(k)
+        Ce.setflags(write=False)
+        Ke.setflags(write=False)
+        return Ce, Ke
 
     def evaluate(self, time: float, state) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(x (n_a,), xdot (n_a,), f (3,) world, J^T f (n_v,)) at ``time`` [s] and plant ``state``."""
-        Ce, Ke = self.parameters(sample_index(time, self.T))
+        return self._medium(self._sample_parameters(sample_index(time, self.T)), state)
+
+    def _medium(self, parameters: tuple[np.ndarray, np.ndarray], state) -> tuple:
+        """:meth:`evaluate` with the sample's (Ce, Ke) given."""
+        Ce, Ke = parameters
         p, J = self.kinematics.evaluate(state)
         J = J[self.index]
         x = p[self.index] - self.p_rest[self.index]
@@ -126,15 +146,14 @@ class ContactMedium(LeafSystem):
         force[self.index] = f_axes
         return x, xdot, force, J.T @ f_axes
 
-    def _contact(self, context: Context):
-        state = self._state.Eval(context)
-        key = (context.get_time(), state.tobytes())
-        if self._stage is None or self._stage[0] != key:
-            self._stage = (key, self.evaluate(key[0], state))
-        return self._stage[1]
+    def _calc_contact(self, context: Context, value: AbstractValue) -> None:
+        value.set_value(self.evaluate(context.get_time(), self._state.Eval(context)))
+
+    def _contact(self, context: Context) -> tuple:
+        return self._contact_entry.Eval(context)
 
     def _calc_parameters(self, context: Context, output: BasicVector) -> None:
-        Ce, Ke = self.parameters(sample_index(context.get_time(), self.T))
+        Ce, Ke = self._sample_parameters(sample_index(context.get_time(), self.T))
         output.SetFromVector(np.concatenate([Ce, Ke]))
 
 

@@ -28,6 +28,7 @@ import numpy as np
 from pydrake.multibody.tree import JointIndex
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
+from systems.arm import PlantScratch
 from systems.contact_learning import AXIS_NAMES
 from systems.contact_medium import FrameKinematics, axis_indices
 from systems.environment import sample_index
@@ -57,23 +58,26 @@ def low_pass_coefficient(cutoff_hz: float, T: float) -> float:
 
 
 class NominalInverseDynamics:
-    """``tau_model(q, v, vdot)`` of a plant (the controller's nominal model), in a private context."""
+    """``tau_model(q, v, vdot)`` of a plant (the controller's nominal model): a pure function of its
+    arguments, evaluated in this thread's scratch context (:class:`systems.arm.PlantScratch`)."""
 
     def __init__(self, plant):
         self.plant = plant
-        self.context = plant.CreateDefaultContext()
+        self._scratch = PlantScratch(plant)
         self.nq, self.nv = plant.num_positions(), plant.num_velocities()
+        context = self._scratch.context()
         damping = np.zeros(self.nv)
         for index in range(plant.num_joints()):
             joint = plant.get_joint(JointIndex(index))
             if joint.num_velocities() > 0:
                 start = joint.velocity_start()
-                damping[start:start + joint.num_velocities()] = joint.GetDampingVector(self.context)
+                damping[start:start + joint.num_velocities()] = joint.GetDampingVector(context)
+        damping.setflags(write=False)
         self.damping = damping
 
     def __call__(self, q, v, vdot) -> np.ndarray:
         """(n_v,) [N m]: M vdot + c(q, v) - tau_g(q) + B v."""
-        plant, context = self.plant, self.context
+        plant, context = self.plant, self._scratch.context()
         plant.SetPositions(context, np.asarray(q, dtype=float))
         plant.SetVelocities(context, np.asarray(v, dtype=float))
         M = plant.CalcMassMatrix(context)

@@ -58,11 +58,12 @@ def _matrix(name: str, value, shape: tuple[int, int]) -> np.ndarray:
 
 @functools.lru_cache(maxsize=16)
 def _gravity_plant(params):
-    """(plant, context) of the nominal arm WITH gravity, for G_hat(q); cached per parameter set."""
-    from systems.arm import build_arm_plant
+    """(plant, its scratch context per thread: ``systems.arm.PlantScratch``) of the nominal arm WITH
+    gravity, for G_hat(q); cached per parameter set."""
+    from systems.arm import PlantScratch, build_arm_plant
 
     plant = build_arm_plant(params)
-    return plant, plant.CreateDefaultContext()
+    return plant, PlantScratch(plant)
 
 
 @dataclass(frozen=True, eq=False)
@@ -149,7 +150,8 @@ class NominalModel:
             return np.asarray(self.gravity(q), dtype=float)
         if self.params is None:
             return np.zeros(n) if self.gravity_constant is None else np.array(self.gravity_constant)
-        plant, context = _gravity_plant(self.params)
+        plant, scratch = _gravity_plant(self.params)
+        context = scratch.context()
         plant.SetPositions(context, q)
         return -np.asarray(plant.CalcGravityGeneralizedForces(context), dtype=float)
 

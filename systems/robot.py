@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from systems.arm import PlantScratch
 from systems.validation import require_choice, require_finite, require_positive
 
 __all__ = ["RobotConfig", "RobotModel", "RobotLoadError", "load_robot", "example_robot_data_root",
@@ -355,7 +356,11 @@ class RobotModel:
     q0: np.ndarray
     tau_limits: np.ndarray
     joint_names: tuple
-    _contexts: dict = field(default_factory=dict)
+    _scratch: dict = field(init=False, repr=False)      # id(plant) -> its scratch context per thread
+
+    def __post_init__(self) -> None:
+        self._scratch = {id(plant): PlantScratch(plant)
+                         for plant in (self.true_plant, self.nominal_plant, self.nominal_gravity_free)}
 
     @property
     def n(self) -> int:
@@ -366,10 +371,9 @@ class RobotModel:
         return self.config.end_effector_frame
 
     def _context(self, plant, q):
-        key = id(plant)
-        if key not in self._contexts:
-            self._contexts[key] = plant.CreateDefaultContext()
-        context = self._contexts[key]
+        """This thread's scratch context of ``plant`` (one of the model's plants) at positions ``q``:
+        read it before any other call in the thread (:class:`systems.arm.PlantScratch`)."""
+        context = self._scratch[id(plant)].context()
         q = np.asarray(q, dtype=float)
         if q.shape != (self.n,):
             raise ValueError(f"q must have shape ({self.n},), got shape {q.shape}")

@@ -9,6 +9,8 @@ of the signals (the two contexts start from different states and different times
 samples k, or the same instants with other states)."""
 import sys
 import threading
+from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import pytest
@@ -272,3 +274,183 @@ def test_differential_ik_in_two_threads():
 
     race(work, range(2))
     assert wrong == []
+
+
+
+# --------------------------------------------------------------------------------------------------
+# The blocks that evaluate a plant at a state: one block, two threads, each its own inputs
+# --------------------------------------------------------------------------------------------------
+STATES = (np.array([0.3, 0.9, 0.5, -0.7]), np.array([-1.2, 2.0, -0.4, 1.1]))   # [q; v] of the two-link arm
+ACCELERATIONS = (np.array([0.2, -0.1]), np.array([-1.5, 0.8]))
+TORQUES = (np.array([0.4, -0.3]), np.array([-2.0, 1.5]))
+
+
+@dataclass
+class ScratchCase:
+    """``work(i, j)``: the block's result for thread i's inputs (j in {0, 1}: the call's variant, for the
+    blocks whose calls alternate inputs so that every Drake evaluation recomputes); ``owner``: the object
+    whose attributes must not change."""
+
+    owner: object
+    work: Callable
+
+
+def _arm_plant():
+    return build_arm_plant(ArmParameters())
+
+
+def _frame_kinematics():
+    from systems.contact_medium import FrameKinematics
+
+    kinematics = FrameKinematics(_arm_plant(), "tip")
+    return ScratchCase(kinematics, lambda i, j: np.concatenate([part.ravel() for part in
+                                                               kinematics.evaluate(STATES[i] * (1 + 0.1 * j))]))
+
+
+def _nominal_inverse_dynamics():
+    from systems.force_estimate import NominalInverseDynamics
+
+    model = NominalInverseDynamics(_arm_plant())
+    return ScratchCase(model, lambda i, j: model(STATES[i][:2], STATES[i][2:] * (1 + j), ACCELERATIONS[i]))
+
+
+def _port_evaluation(block, port: str, inputs) -> ScratchCase:
+    """``port`` evaluated in a context of the calling thread (one per j) with the inputs ``inputs(i, j)``
+    (a new value at every call: the port's cache recomputes)."""
+    local = threading.local()
+
+    def work(i, j):
+        if not hasattr(local, "contexts"):
+            local.contexts = [block.CreateDefaultContext(), block.CreateDefaultContext()]
+        context = local.contexts[j]
+        for name, value in inputs(i, j).items():
+            if name == "time":
+                context.SetTime(value)
+            else:
+                block.GetInputPort(name).FixValue(context, value)
+        return np.array(block.GetOutputPort(port).Eval(context))
+
+    return ScratchCase(block, work)
+
+
+def _joint_torque_estimate():
+    from systems.force_estimate import JointTorqueForceEstimate
+
+    block = JointTorqueForceEstimate(_arm_plant(), "tip", T, axes=("x", "y"))
+    local = threading.local()
+
+    def work(i, j):                   # the block's time derivative: f_hat of eq. above, in a context per thread
+        if not hasattr(local, "context"):
+            local.context = block.CreateDefaultContext()
+            local.derivatives = block.AllocateTimeDerivatives()
+        for name, value in (("state", STATES[i]), ("acceleration", ACCELERATIONS[i]),
+                            ("joint_torque", TORQUES[i] * (1 + j))):
+            block.GetInputPort(name).FixValue(local.context, value)
+        block.CalcTimeDerivatives(local.context, local.derivatives)
+        return local.derivatives.CopyToVector()
+
+    return ScratchCase(block, work)
+
+
+def _contact_medium():
+    from systems.contact_medium import ContactMedium
+
+    q0 = np.asarray(ArmParameters().q0, dtype=float)
+    p_rest = np.concatenate([forward_kinematics(q0, ArmParameters().lengths), [0.0]]) + [0.01, -0.005, 0.0]
+    medium = ContactMedium(_arm_plant(), "tip", p_rest, SinusoidProfile(), T, ("x", "y"))
+    return _port_evaluation(medium, "generalized_force",
+                            lambda i, j: {"state": STATES[i] * (1.0 + 0.1 * j), "time": (40 * i + 7 * j) * T})
+
+
+def _external_torque_force():
+    from systems.panda_lcm import ExternalTorqueForce
+
+    block = ExternalTorqueForce(_arm_plant(), "tip", axes=("x", "y"))
+    return _port_evaluation(block, "measured_force",
+                            lambda i, j: {"state": STATES[i], "joint_torque_external": TORQUES[i] * (1.0 + j)})
+
+
+def _robot_model():
+    from systems.robot import RobotConfig, load_robot
+
+    robot = load_robot(RobotConfig())
+
+    def work(i, j):
+        q = STATES[i][:2] * (1 + 0.1 * j)
+        return np.concatenate([robot.gravity_torque(q), robot.mass_matrix(q).ravel(),
+                               robot.mass_matrix(q, true_plant=True).ravel(), robot.end_effector_pose(q).translation()])
+
+    return ScratchCase(robot, work)
+
+
+def _plant_kinematics():
+    from systems.arm import PlantKinematics
+
+    kinematics = PlantKinematics(_arm_plant())
+    return ScratchCase(kinematics, lambda i, j: np.concatenate([kinematics.position(STATES[i][:2] * (1 + 0.1 * j)),
+                                                               kinematics.jacobian(STATES[i][:2]).ravel()]))
+
+
+def _nominal_model_gravity():
+    from systems.nominal_model import NominalModel
+
+    model = NominalModel(np.eye(4), np.vstack([np.zeros((2, 2)), np.eye(2)]), T, (0.0, 0.0), params=ArmParameters())
+    return ScratchCase(model, lambda i, j: model.gravity_torque(STATES[i][:2] * (1 + 0.1 * j)))
+
+
+SCRATCH_BLOCKS = {"FrameKinematics": _frame_kinematics, "NominalInverseDynamics": _nominal_inverse_dynamics,
+                  "JointTorqueForceEstimate": _joint_torque_estimate, "ContactMedium": _contact_medium,
+                  "ExternalTorqueForce": _external_torque_force, "RobotModel": _robot_model,
+                  "PlantKinematics": _plant_kinematics, "NominalModel.gravity_torque": _nominal_model_gravity}
+SCRATCH_CALLS = 5000      # per thread (on the former code the first wrong result came within 1300 calls)
+KEYS = [(i, j) for i in range(2) for j in range(2)]
+
+
+@pytest.mark.parametrize("name", sorted(SCRATCH_BLOCKS))
+def test_plant_evaluating_blocks_in_two_threads_equal_each_alone(name):
+    """Each block (or the numpy function its calc runs) evaluated from two threads at once, each
+    thread at its own states (and in its own contexts for a LeafSystem's ports), SCRATCH_CALLS times
+    (switch interval 1 us): every result equals the one computed alone, exactly (the same
+    operations on the same numbers). Mutation check: one scratch context of the plant shared by the
+    threads (the former ``FrameKinematics.context``, ``NominalInverseDynamics.context``,
+    ``RobotModel._contexts``, ``PlantKinematics._context``, the context of
+    ``nominal_model._gravity_plant``) mixes the two states and fails this."""
+    case = SCRATCH_BLOCKS[name]()
+    expected = {key: case.work(*key) for key in KEYS}
+    assert not np.allclose(expected[(0, 0)], expected[(1, 0)])
+    wrong = []
+
+    def run(index: int) -> None:
+        for call in range(SCRATCH_CALLS):
+            key = (index, call % 2)
+            if not np.array_equal(case.work(*key), expected[key]):
+                wrong.append((key, call))
+                return
+
+    race(run, range(2))
+    assert wrong == []
+
+
+def attribute_snapshot(owner, depth: int = 2) -> dict:
+    """The attributes of ``owner`` (and of the project's objects it holds, ``depth`` levels): each
+    one's identity, and an array's bytes (a memo written on ``self``, or an array filled in place, shows)."""
+    snapshot = {}
+    for name, value in vars(owner).items():
+        snapshot[name] = (id(value), value.tobytes() if isinstance(value, np.ndarray) else None)
+        if depth and type(value).__module__.startswith("systems.") and hasattr(value, "__dict__"):
+            snapshot.update({f"{name}.{key}": item for key, item in attribute_snapshot(value, depth - 1).items()})
+    return snapshot
+
+
+@pytest.mark.parametrize("name", sorted(SCRATCH_BLOCKS))
+def test_evaluating_leaves_the_blocks_attributes_as_they_were(name):
+    """A calc keeps nothing on ``self``: after evaluations at other states and samples every attribute
+    of the block is the object it was (arrays with the same bytes). Mutation check: the former
+    ``ContactMedium._memo`` / ``_stage`` (reassigned per sample / per stage; under the GIL of CPython
+    3.11 their read-back was atomic, so the thread race above does not see them)."""
+    case = SCRATCH_BLOCKS[name]()
+    case.work(0, 0)                       # first use: the calling thread's scratch is created
+    before = attribute_snapshot(case.owner)
+    for key in KEYS:
+        case.work(*key)
+    assert attribute_snapshot(case.owner) == before
