@@ -16,7 +16,8 @@ the real robot (franka_ros issue 404: 1-2 N with no load).
 
 Per sample (as :class:`systems.sensors.AveragingForceSensor`) the block reports the average of f_hat
 over [(k-1)T, kT] (a continuous state integrates it at every integrator stage), plus the joint-torque
-noise ``noise_std`` n(k) [N m] (seeded, per joint, mapped by pinv(J^T) at kT), through the
+noise ``noise_std`` n(k) [N m] (per joint, mapped by pinv(J^T) at kT; n(k) from the sequence of
+the context, ``systems.sampling.ContextSeed``: the constructor's seed in a default context), through the
 first-order low-pass a Panda driver applies (libfranka's ``lowpassFilter``, 100 Hz cut-off by
 default): ``y(k) = y(k-1) + a (f(k) - y(k-1))``, ``a = 1 - exp(-2 pi f_c T)``.
 """
@@ -26,13 +27,14 @@ import math
 
 import numpy as np
 from pydrake.multibody.tree import JointIndex
-from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
+from pydrake.systems.framework import BasicVector, Context, Diagram, DiscreteValues, LeafSystem
 
 from systems.arm import PlantScratch
 from systems.contact_learning import AXIS_NAMES
 from systems.contact_medium import FrameKinematics, axis_indices
 from systems.environment import sample_index
-from systems.sensors import SensorSequence
+from systems.sampling import ContextSeed, build_seeded
+from systems.sensors import sensor_draw
 from systems.validation import require_nonnegative, require_positive
 
 PANDA_FILTER_CUTOFF_HZ = 100.0          # libfranka's kDefaultCutoffFrequency
@@ -85,26 +87,13 @@ class NominalInverseDynamics:
                 - plant.CalcGravityGeneralizedForces(context) + self.damping * np.asarray(v, dtype=float))
 
 
-class JointTorqueForceEstimate(LeafSystem):
-    """External force at ``frame_name`` from joint torques and the nominal model (module docstring).
+class _JointTorqueEstimateCore(LeafSystem):
+    """The leaf block of :class:`JointTorqueForceEstimate` (its arguments), with the input
+    ``seed_draw`` (1) of its seed source (``systems.sampling.ContextSeed``) and the discrete state
+    group of the seed latch after the block's own."""
 
-    Args:
-        nominal_plant: the controller's model (finalized).
-        frame_name: the contact frame.
-        T: sample period [s].
-        noise_std: joint-torque noise of the sample's reading [N m] (``faults.joint_torque_noise_std``).
-        seed: noise sequence (``faults.seed``).
-        cutoff_hz: the driver's low-pass cut-off [Hz].
-        axes: the learned axes reported on ``axis_force``.
-
-    Inputs ``state`` [q; v] and ``acceleration`` vdot (the true arm's), ``joint_torque`` tau_J (n).
-    Outputs at kT for the interval [(k-1)T, kT]: ``measured_force`` (3) [N] world, ``axis_force``
-    (n_a), ``average_force`` (3) (the noise-free average of f_hat, before the filter).
-    State: continuous integral of f_hat (3); discrete [integral at kT (3), filtered reading (3)].
-    """
-
-    def __init__(self, nominal_plant, frame_name: str, T: float, noise_std: float = 0.0, seed: int = 0,
-                 cutoff_hz: float = PANDA_FILTER_CUTOFF_HZ, axes=AXIS_NAMES):
+    def __init__(self, nominal_plant, frame_name: str, T: float, noise_std: float, seed: int, cutoff_hz: float,
+                 axes, draw: float):
         super().__init__()
         self.T = float(require_positive("T", T))
         self.noise_std = float(require_nonnegative("faults.joint_torque_noise_std", noise_std))
@@ -113,14 +102,14 @@ class JointTorqueForceEstimate(LeafSystem):
         self.model = NominalInverseDynamics(nominal_plant)
         self.index = axis_indices(axes)
         nq, nv = self.kinematics.nq, self.kinematics.nv
-        self._sequence = SensorSequence(seed, nv)
         self._state = self.DeclareVectorInputPort("state", nq + nv)
         self._acceleration = self.DeclareVectorInputPort("acceleration", nv)
         self._torque = self.DeclareVectorInputPort("joint_torque", nv)
         self.DeclareContinuousState(3)
         self._memory = self.DeclareDiscreteState(6)
+        self._seed = ContextSeed(self, seed, draw)
         self.DeclarePeriodicDiscreteUpdateEvent(self.T, 0.0, self._update)
-        tickets = {self.xc_ticket(), self.xd_ticket(), self.time_ticket(), self._state.ticket()}
+        tickets = {self.xc_ticket(), self.xd_ticket(), self.time_ticket(), self._state.ticket(), *self._seed.tickets()}
         self._average = self.DeclareVectorOutputPort("average_force", 3, self._calc_average,
                                                      prerequisites_of_calc={self.xc_ticket(), self.xd_ticket(),
                                                                             self.time_ticket()})
@@ -155,13 +144,51 @@ class JointTorqueForceEstimate(LeafSystem):
             return
         reading = self._average.Eval(context)
         if self.noise_std > 0:
-            noise, _ = self._sequence.draw(k - 1)             # the draw of the sample being averaged
+            noise, _ = sensor_draw(self._seed.key(context), self.kinematics.nv, k - 1)   # the averaged sample's draw
             reading = reading + frame_force(self.kinematics, self._state.Eval(context), self.noise_std * noise)
         output.SetFromVector(previous + self.a * (reading - previous))
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
         integral = context.get_continuous_state_vector().CopyToVector()
         discrete_state.set_value(self._memory, np.concatenate([integral, self._measured.Eval(context)]))
+
+
+class JointTorqueForceEstimate(Diagram):
+    """External force at ``frame_name`` from joint torques and the nominal model (module docstring).
+
+    Args:
+        nominal_plant: the controller's model (finalized).
+        frame_name: the contact frame.
+        T: sample period [s].
+        noise_std: joint-torque noise of the sample's reading [N m] (``faults.joint_torque_noise_std``).
+        seed: noise sequence in a default context (``faults.seed``).
+        cutoff_hz: the driver's low-pass cut-off [Hz].
+        axes: the learned axes reported on ``axis_force``.
+
+    Inputs ``state`` [q; v] and ``acceleration`` vdot (the true arm's), ``joint_torque`` tau_J (n).
+    Outputs at kT for the interval [(k-1)T, kT]: ``measured_force`` (3) [N] world, ``axis_force``
+    (n_a), ``average_force`` (3) (the noise-free average of f_hat, before the filter).
+    A Diagram of the leaf block ``estimate`` (:attr:`core`; continuous state: the integral of f_hat
+    (3); discrete state [integral at kT (3), filtered reading (3)], then the seed latch) and its seed
+    source (``systems.sampling.build_seeded``): the noise n(k) is that of the sequence key of the
+    context (``systems.sensors.sensor_draw``), the constructor's ``seed`` in a default context,
+    another one per ``SetRandomContext(context, RandomGenerator(s))``, as the force sensors.
+    """
+
+    def __init__(self, nominal_plant, frame_name: str, T: float, noise_std: float = 0.0, seed: int = 0,
+                 cutoff_hz: float = PANDA_FILTER_CUTOFF_HZ, axes=AXIS_NAMES):
+        super().__init__()
+        core = build_seeded(self, lambda draw: _JointTorqueEstimateCore(nominal_plant, frame_name, T, noise_std, seed,
+                                                                         cutoff_hz, axes, draw),
+                            ("state", "acceleration", "joint_torque"), ("measured_force", "axis_force", "average_force"),
+                            "estimate")
+        self.core = core
+        self.T, self.noise_std, self.a, self.kinematics, self.model, self.index = (
+            core.T, core.noise_std, core.a, core.kinematics, core.model, core.index)
+
+    def instantaneous(self, state, vdot, tau_J) -> np.ndarray:
+        """f_hat (3,) [N] at one instant (:meth:`_JointTorqueEstimateCore.instantaneous`)."""
+        return self.core.instantaneous(state, vdot, tau_J)
 
 
 __all__ = ["JointTorqueForceEstimate", "NominalInverseDynamics", "PANDA_FILTER_CUTOFF_HZ", "force_from_joint_torque",

@@ -23,7 +23,8 @@ from __future__ import annotations
 import numpy as np
 from pydrake.common import RandomDistribution
 from pydrake.common.value import AbstractValue, Value
-from pydrake.systems.framework import Context, DiscreteValues, LeafSystem, State, ValueProducer
+from pydrake.systems.framework import (Context, Diagram, DiagramBuilder, DiscreteValues, LeafSystem, State,
+                                       ValueProducer)
 from pydrake.systems.primitives import RandomSource
 
 from systems.validation import require_positive
@@ -122,3 +123,22 @@ class ContextSeed:
 
     def _calc_key(self, context: Context, value: AbstractValue) -> None:
         value.set_value(seed_key(self.seed, self.draw(context), self.default_draw))
+
+
+def build_seeded(diagram: Diagram, make_core, inputs: tuple[str, ...], outputs: tuple[str, ...],
+                 name: str = "core") -> LeafSystem:
+    """Build ``diagram`` as a seeded block and its seed source: ``make_core(default_draw)`` makes the
+    leaf block ``name`` (with a :class:`ContextSeed`, for that source's default draw), whose input
+    ``seed_draw`` the source's output feeds; the block's ``inputs`` and ``outputs`` are exported under
+    their own names. Returns the leaf block (every noisy block of ``systems/`` is built so: the force
+    sensors, ``systems.force_estimate.JointTorqueForceEstimate``)."""
+    builder = DiagramBuilder()
+    source = builder.AddNamedSystem("seed_draw", seed_source())
+    core = builder.AddNamedSystem(name, make_core(default_draw(source)))
+    builder.Connect(source.get_output_port(0), core.GetInputPort("seed_draw"))
+    for name in inputs:
+        builder.ExportInput(core.GetInputPort(name), name)
+    for name in outputs:
+        builder.ExportOutput(core.GetOutputPort(name), name)
+    builder.BuildInto(diagram)
+    return core

@@ -22,10 +22,10 @@ from __future__ import annotations
 import functools
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, Context, Diagram, DiagramBuilder, DiscreteValues, LeafSystem
+from pydrake.systems.framework import BasicVector, Context, Diagram, DiscreteValues, LeafSystem
 
 from systems.environment import sample_index
-from systems.sampling import ContextSeed, default_draw, seed_source
+from systems.sampling import ContextSeed, build_seeded
 from systems.validation import require_in_interval, require_nonnegative, require_positive
 
 _CHUNK = 4096   # samples per generated block of draws
@@ -44,21 +44,11 @@ def _sensor_block(key: tuple[int, ...], n_axes: int, chunk: int, index: int) -> 
 
 
 def sensor_draw(key: tuple[int, ...], n_axes: int, k: int, chunk: int = _CHUNK) -> tuple[np.ndarray, float]:
-    """(noise (n_axes,), dropout uniform) of sample k for the sequence ``key`` (see :class:`SensorSequence`)."""
+    """(noise (n_axes,), dropout uniform) of sample k for the sequence ``key``: a function of (key, k)
+    only (``key`` from ``systems.sampling.ContextSeed``: ``(seed,)`` in a default context)."""
     index, offset = divmod(int(k), chunk)
     noise, uniform = _sensor_block(tuple(key), int(n_axes), int(chunk), index)
     return noise[offset], float(uniform[offset])
-
-
-class SensorSequence:
-    """Deterministic (noise, dropout) draws per sample k: a function of (seed, k) only (the sequence of
-    a sensor in a default context)."""
-
-    def __init__(self, seed: int, n_axes: int, chunk: int = _CHUNK):
-        self.seed, self.n_axes, self.chunk = int(seed), int(n_axes), int(chunk)
-
-    def draw(self, k: int) -> tuple[np.ndarray, float]:
-        return sensor_draw((self.seed,), self.n_axes, k, self.chunk)
 
 
 def _sensor_settings(T: float, noise_std: float, dropout_probability: float) -> tuple[float, float, float]:
@@ -66,20 +56,6 @@ def _sensor_settings(T: float, noise_std: float, dropout_probability: float) -> 
     return (float(require_positive("T", T)), float(require_nonnegative("faults.force_noise_std", noise_std)),
             float(require_in_interval("faults.force_dropout_probability", dropout_probability, 0.0, 1.0,
                                       low_open=False, high_open=True)))
-
-
-def _build_sensor(diagram: Diagram, make_core, outputs: tuple[str, ...]) -> LeafSystem:
-    """Wire a measuring block and its seed source into ``diagram`` (input ``force``, the named outputs);
-    ``make_core(default_draw)`` builds the block for that source's default draw. Returns the block."""
-    builder = DiagramBuilder()
-    source = builder.AddNamedSystem("seed_draw", seed_source())
-    core = builder.AddNamedSystem("sensor", make_core(default_draw(source)))
-    builder.Connect(source.get_output_port(0), core.GetInputPort("seed_draw"))
-    builder.ExportInput(core.GetInputPort("force"), "force")
-    for name in outputs:
-        builder.ExportOutput(core.GetOutputPort(name), name)
-    builder.BuildInto(diagram)
-    return core
 
 
 class _ForceSensorCore(LeafSystem):
@@ -121,8 +97,8 @@ class ForceSensor(Diagram):
     def __init__(self, n_axes: int, T: float, noise_std: float = 0.0, dropout_probability: float = 0.0,
                  seed: int = 0):
         super().__init__()
-        core = _build_sensor(self, lambda draw: _ForceSensorCore(n_axes, T, noise_std, dropout_probability, seed,
-                                                                  draw), ("measured_force",))
+        core = build_seeded(self, lambda draw: _ForceSensorCore(n_axes, T, noise_std, dropout_probability, seed, draw),
+                            ("force",), ("measured_force",), "sensor")
         self.core = core
         self.T, self.noise_std, self.dropout_probability, self.n_axes = (
             core.T, core.noise_std, core.dropout_probability, core.n_axes)
@@ -206,8 +182,9 @@ class AveragingForceSensor(Diagram):
     def __init__(self, n_axes: int, T: float, noise_std: float = 0.0, bias=0.0, dropout_probability: float = 0.0,
                  seed: int = 0):
         super().__init__()
-        core = _build_sensor(self, lambda draw: _AveragingSensorCore(n_axes, T, noise_std, bias, dropout_probability,
-                                                                      seed, draw), ("average_force", "measured_force"))
+        core = build_seeded(self, lambda draw: _AveragingSensorCore(n_axes, T, noise_std, bias, dropout_probability,
+                                                                     seed, draw), ("force",),
+                            ("average_force", "measured_force"), "sensor")
         self.core = core
         self.T, self.noise_std, self.dropout_probability, self.n_axes, self.bias = (
             core.T, core.noise_std, core.dropout_probability, core.n_axes, core.bias)

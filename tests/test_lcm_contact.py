@@ -107,11 +107,11 @@ def test_station_publishes_the_robots_estimate_of_the_external_torque(panda):
     plant_context = station.plant.GetMyMutableContextFromRoot(context)
     station.plant.SetPositions(plant_context, q)
     station.plant.SetVelocities(plant_context, v)
-    estimate = station.contact.estimate
+    estimate = station.contact.estimate.core                         # the leaf block (its seed source aside)
     estimate_context = estimate.GetMyMutableContextFromRoot(context)
     average, y_prev = np.array([1.5, -2.0, 3.0]), np.array([0.5, 0.25, -1.0])
     estimate_context.SetContinuousState(T * average)                 # the integral over [(k-1)T, kT]
-    estimate_context.SetDiscreteState(np.concatenate([np.zeros(3), y_prev]))
+    estimate_context.SetDiscreteState(0, np.concatenate([np.zeros(3), y_prev]))   # group 0: [I(kT); y(k-1)]
 
     # 1. the integrand against the closed forms
     environment = config.environment
