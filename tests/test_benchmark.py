@@ -4,9 +4,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+from tests.robots import needs_panda
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@needs_panda                      # --quick runs the Panda rows too (scripts/benchmark.py: panda_rows)
 def test_benchmark_quick_writes_documented_keys(tmp_path):
     completed = subprocess.run([sys.executable, str(ROOT / "scripts" / "benchmark.py"), "--quick", "--duration", "0.5",
                                 "--mc-runs", "1", "--mc-duration", "5.5", "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
@@ -37,10 +40,10 @@ def test_benchmark_quick_writes_documented_keys(tmp_path):
 def test_benchmark_quick_writes_the_panda_rows(tmp_path):
     """The Panda rows (scripts/benchmark.py --rows ...): the live diagrams run Python blocks, their
     floors none, and the documented keys are the ratios of the medians."""
-    from tests.test_robot import _robots_available
+    from tests.robots import REASON, robots_available as _robots_available
     if not _robots_available():
         import pytest
-        pytest.skip("example-robot-data not installed")
+        pytest.skip(REASON)
     rows = "panda_full,floor_panda_full,panda_contact,floor_panda_contact"
     completed = subprocess.run([sys.executable, str(ROOT / "scripts" / "benchmark.py"), "--quick", "--duration", "0.3",
                                 "--mc-runs", "0", "--rows", rows, "--out", str(tmp_path)],
@@ -71,11 +74,11 @@ def test_the_panda_floor_keeps_every_drake_system_and_swaps_every_python_block()
     0.1 rad over 1 s (the PD's steady offset under d(t)'s constant part and the true arm's +20 % links
     and payload is 0.053 rad on joint 7, whose Kp = M_77 wn^2 is the smallest), as the 2-link floor's
     plants stay at rest; a constant-torque stand-in lets the arm fall by more than that."""
-    from tests.test_robot import _robots_available
+    from tests.robots import REASON, robots_available as _robots_available
     import numpy as np
     import pytest
     if not _robots_available():
-        pytest.skip("example-robot-data not installed")
+        pytest.skip(REASON)
     from pydrake.multibody.plant import MultibodyPlant
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import Diagram

@@ -11,6 +11,7 @@ from pydrake.systems.primitives import LogVectorOutput
 
 from systems.contact_medium import ContactMedium
 from systems.environment import ConstantProfile, SinusoidProfile
+from tests.robots import needs_panda
 
 MASS = 2.0
 REST = np.array([0.1, -0.2, 0.3])
@@ -92,6 +93,7 @@ def test_outputs_are_the_kelvin_voigt_force_and_the_eq69_parameters_of_the_sampl
                                rtol=1e-12)
 
 
+@needs_panda
 def test_panda_held_still_receives_j_transpose_f():
     """On the Panda the generalised force is J^T f with J from a central finite difference of the
     frame's position (step 1e-6 rad: error ~1e-11 m/rad, tolerance 1e-6 relative)."""

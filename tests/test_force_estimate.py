@@ -15,6 +15,7 @@ from systems.environment import ConstantProfile
 from systems.force_estimate import JointTorqueForceEstimate, low_pass_coefficient
 from systems.robot import RobotConfig, load_robot
 from systems.sensors import AveragingForceSensor
+from tests.robots import needs_panda
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_contact_scaling import EVERY, run_sampled  # noqa: E402
@@ -68,6 +69,7 @@ def exact_panda():
     return load_robot(RobotConfig(preset="panda", payload_mass=0.0, scaled_links=()))
 
 
+@needs_panda
 def test_without_model_error_or_noise_the_estimate_is_the_true_averaged_force(exact_panda):
     """The arm pushed into a medium (4 mm of initial penetration, +1 N m on joint 2) and moving: the
     per-sample estimate equals the true contact force averaged over the same sample (the
@@ -81,6 +83,7 @@ def test_without_model_error_or_noise_the_estimate_is_the_true_averaged_force(ex
     np.testing.assert_allclose(estimated[1:], true[1:], atol=1e-4)
 
 
+@needs_panda
 def test_payload_and_model_error_appear_as_a_pose_dependent_offset():
     """Held still in free space: with only the unmodelled 0.5 kg payload at the frame the estimate is
     its weight (0, 0, -m g) (J^T f exactly; tolerance 1e-6 N: the integrator); with the link mass
@@ -99,6 +102,7 @@ def test_payload_and_model_error_appear_as_a_pose_dependent_offset():
     assert np.linalg.norm(offsets[0] - [0.0, 0.0, -0.5 * G]) > 0.05     # the links' error is part of it
 
 
+@needs_panda
 def test_the_driver_filter_is_first_order_at_its_cut_off(exact_panda):
     """A constant force (the payload's weight from t = 0): the reading's step response is
     1 - (1 - a)^k with a = 1 - exp(-2 pi f_c T) (written out here), f_c = 5 Hz."""

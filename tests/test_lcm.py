@@ -25,7 +25,7 @@ from systems.nominal_model import nominal_model_from_robot
 from systems.panda_lcm import COMMAND_CHANNEL, STATUS_CHANNEL
 from systems.panda_safety import StaleStatusError
 from systems.robot import load_robot
-from tests.test_robot import needs_panda
+from tests.robots import needs_panda
 
 ROOT = Path(__file__).resolve().parents[1]
 # bounds of the 20 s Panda calibration (seed 1): any certified design serves these tests

@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from tests.test_robot import needs_panda
+from tests.robots import needs_panda
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
 

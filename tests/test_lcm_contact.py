@@ -28,7 +28,7 @@ from diagrams.run.scenario import check_scenario
 from systems.nominal_model import nominal_model_from_robot
 from systems.panda_lcm import STATUS_CHANNEL, ExternalTorqueForce
 from systems.robot import load_robot
-from tests.test_robot import needs_panda
+from tests.robots import needs_panda
 
 # a fixed design: the Panda cascade's calibrated bounds (docs/robots.md), as tests/test_robot_contact_diagram.py
 WBAR, DBAR = 8.53, 0.395

@@ -22,7 +22,7 @@ from diagrams.run.realtime import pace, start_problem
 from systems.panda_lcm import COMMAND_CHANNEL, TORQUE_MODE, PandaStatus, torque_command
 from systems.panda_safety import CommandSafety, DriverCommandRule, command_problem, limit_command
 from systems.robot import RobotConfig, load_robot
-from tests.test_robot import needs_panda
+from tests.robots import needs_panda
 
 N = 7
 EFFORT = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])   # the Panda URDF's effort limits [N m]

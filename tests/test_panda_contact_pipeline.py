@@ -23,6 +23,7 @@ import pytest
 
 from certificate_check import recheck_exported
 from scipy_oracles import contact_oracle_gain
+from tests.robots import needs_panda
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "scripts" / "reproduce_paper.py"
@@ -55,6 +56,7 @@ def run(tmp_path_factory):
             "columns": {name: table[:, i] for i, name in enumerate(header)}, "metrics": metrics}
 
 
+@needs_panda
 def test_files_and_contact_csv_columns_for_three_axes_and_seven_joints(run):
     files = {p.name for p in run["out"].iterdir()}
     expected = {"contact.csv", "fig_contact_policy.png", "fig_contact_force.png", "fig6_joint_positions.png",
@@ -72,6 +74,7 @@ def test_files_and_contact_csv_columns_for_three_axes_and_seven_joints(run):
     assert json.loads((run["out"] / "dob_design.json").read_text())["certificate"] == "sector"
 
 
+@needs_panda
 def test_metrics_keys_per_axis_and_summary(run):
     metrics = run["metrics"]
     contact = metrics["contact"]
@@ -95,6 +98,7 @@ def test_metrics_keys_per_axis_and_summary(run):
     assert lines[-1] == "wrote out/"
 
 
+@needs_panda
 def test_policy_error_against_scipy_oracle(run):
     """The logged oracle gains and the reported policy errors against SciPy's DARE on the logged Ce, Ke.
     Tolerances: the CSV's 10 significant digits (5e-10 relative) and the DARE (1e-12 measured at
@@ -118,6 +122,7 @@ def test_policy_error_against_scipy_oracle(run):
         assert np.all(np.isfinite(error))
 
 
+@needs_panda
 def test_certificate_reexported_and_verdict_with_reasons(run):
     """The exported sector design re-checks with numpy (tests/certificate_check.py, region condition
     included); the verdict is true exactly when no hypothesis failed, and (c) is named exactly when the
@@ -148,6 +153,7 @@ def test_certificate_reexported_and_verdict_with_reasons(run):
     ({"environment": {"Ce_offset": -1.0, "Ce_amplitude": 0.0}}, "environment.Ce_offset"),
     ({"contact": {"force_source": "strain_gauge"}}, "contact.force_source"),
 ], ids=["axis", "frame", "Ke", "Ce", "force_source"])
+@needs_panda
 def test_bad_robot_contact_input_is_one_error_line_and_nothing_written(tmp_path, config, expected):
     process = _run(tmp_path, config)
     lines = process.stderr.splitlines()

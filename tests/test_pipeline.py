@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.test_robot import needs_panda
+from tests.robots import needs_panda
 
 ROOT = Path(__file__).resolve().parents[1]
 PICTURES = {f"{stem}.{kind}" for stem in ("diagram", "diagram_controller") for kind in ("dot", "svg", "png")}

@@ -12,20 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from systems.robot import RobotConfig, RobotLoadError, example_robot_data_root, load_robot
+from systems.robot import RobotConfig, RobotLoadError, load_robot
 from tests.reference_dynamics import gravity_vector_2link, mass_matrix_2link
-
-
-def _robots_available() -> bool:
-    try:
-        example_robot_data_root()
-    except RobotLoadError:
-        return False
-    return True
-
-
-needs_panda = pytest.mark.skipif(not _robots_available(),
-                                 reason="example-robot-data not installed (pip install -e \".[robots]\")")
+from tests.robots import needs_panda
 
 
 @dataclass

@@ -8,6 +8,7 @@ from diagrams.config import ConfigError
 from diagrams.run.robot_run import design_robot_controller
 from systems.nominal_model import nominal_model_from_robot
 from systems.robot import load_robot
+from tests.robots import needs_panda
 
 # the Panda cascade's calibrated design bounds (docs/robots.md: 8.53, 0.395 N m); a fixed design
 # keeps this check short (the certified calibration is the pipeline's)
@@ -35,6 +36,7 @@ def data(log, context):
     return log.FindLog(context).data().T
 
 
+@needs_panda
 def test_panda_in_the_medium_with_the_joint_torque_estimate_has_forces_of_a_few_newtons(panda):
     """Defaults (Ke = 500 N/m, Ce = 10 +- 8 N s/m, 6 mm set point, joint-torque estimate with noise,
     learner and oracle twin), 3 s: every log finite, mean |fe| over the last second 0.5 .. 50 N on
@@ -61,6 +63,7 @@ def test_panda_in_the_medium_with_the_joint_torque_estimate_has_forces_of_a_few_
     assert abs(offset[2]) > 1.0          # the 0.5 kg payload alone is 4.9 N
 
 
+@needs_panda
 def test_a_subset_of_axes_with_the_wrist_sensor_holds_the_other_axis(panda):
     """contact.axes = x, z with the sensor: the medium acts on x and z only, y holds its set point
     (tip within 1 mm of the rest point), the sensor without noise reads the true average."""
@@ -91,6 +94,7 @@ def test_bad_input_raises_naming_the_field(overrides, field):
         robot_contact_scenario(overrides=overrides)
 
 
+@needs_panda
 def test_a_contact_frame_not_in_the_model_raises(panda):
     robot, model, design = panda
     config = robot_contact_scenario(overrides={"contact": {"frame": "no_such_frame"}})

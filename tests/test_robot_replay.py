@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from tests.test_replay import REPLAY_TOLERANCE, ROUND_OFF, assert_close, assert_same_loops
-from tests.test_robot import needs_panda
+from tests.robots import needs_panda
 
 # sensor noise + dropouts: the seeded ForceSensor stays live in the replay (its draws are the live run's)
 OVERRIDES = {"faults": {"force_noise_std": 0.02, "force_dropout_probability": 0.2, "seed": 3}}

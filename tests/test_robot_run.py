@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from scipy_oracles import cartesian_lqr_gain
-from tests.test_robot import needs_panda
+from tests.robots import needs_panda
 
 
 def _sector_certificate_min_eig(d: dict) -> float:
