@@ -1,4 +1,4 @@
-"""Each hypothesis of the run certificate (diagrams/run/certificate.py, docs/certificate.md) on a
+"""Each hypothesis of the run certificate (diagrams/results/certificate.py, docs/certificate.md) on a
 synthetic run that violates exactly that one, and a run that satisfies all four.
 
 The run is one joint (a unit-inertia double integrator sampled at T, gravity 0), built here sample by
@@ -22,8 +22,8 @@ from systems.lmi import LmiInfeasibleError
 
 from diagrams.config import DobConfig, ScenarioConfig
 from diagrams.results.metrics import FullResult, JointLog
-from diagrams.run.calibration import CalibrationTarget, measured_bounds, run_calibrated
-from diagrams.run.certificate import check_run
+from diagrams.results.certificate import check_run, measured_bounds
+from diagrams.run.calibration import CalibrationTarget, run_calibrated
 
 T = 0.01
 N_SAMPLES = 400

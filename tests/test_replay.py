@@ -247,7 +247,7 @@ def _raising_recording(replay):
     (AttributeError: None has no ``duration``), and the exception comes back through the pool."""
 
     class Raising(replay.ParallelRecording):
-        def __init__(self, config, include_lqr=True):
+        def __init__(self, config, include_lqr=True, recorder=None):
             super().__init__(None, include_lqr)
 
     return Raising
@@ -264,7 +264,80 @@ def test_a_worker_that_raises_falls_back_with_a_note_naming_the_exception(capsys
     summary = worker.summary()
     assert summary["source"] == "live" and summary["reason"].startswith("the parallel recording worker failed: "
                                                                         "AttributeError")
-    assert worker._pool is None                                   # the worker is closed
+    assert worker._process is None                                # the worker is closed
+
+
+def _dying_recorder(config, duration, include_lqr, quiet):
+    """A worker that ends its process at once and delivers nothing (as a crash or a kill would)."""
+    import os
+
+    os._exit(3)
+
+
+def _silent_recorder(config, duration, include_lqr, quiet):
+    """A worker that stays alive and delivers nothing for a minute."""
+    import time
+
+    time.sleep(60.0)
+
+
+def _in_thread(work, bound_s: float):
+    """``work()`` in a daemon thread joined for at most ``bound_s`` [s]: (finished, its result)."""
+    import threading
+
+    outcome = {}
+    thread = threading.Thread(target=lambda: outcome.setdefault("value", work()), daemon=True)
+    thread.start()
+    thread.join(bound_s)
+    return not thread.is_alive(), outcome.get("value")
+
+
+def test_a_worker_that_dies_is_noticed_and_reported(capsys):
+    """The worker process ends with ``os._exit(3)``: :meth:`result` sees it is not alive (polled every
+    WORKER_POLL_S) and returns None with a note naming the exit code, well within 60 s (the spawned
+    worker starts in a few seconds). Mutation check: the former Pool's ``AsyncResult.get()`` waited forever."""
+    import diagrams.run.replay as replay
+
+    worker = replay.ParallelRecording(ScenarioConfig(duration=1.0), True, recorder=_dying_recorder)
+    finished, recording = _in_thread(worker.result, 60.0)
+    assert finished, "result() still waits for a dead worker"
+    assert recording is None and worker._process is None
+    notes = [line for line in capsys.readouterr().err.splitlines() if line.startswith("note:")]
+    assert len(notes) == 1 and "died" in notes[0] and "exit code 3" in notes[0] and "live" in notes[0], notes
+    assert worker.summary()["source"] == "live" and "exit code 3" in worker.summary()["reason"]
+
+
+def test_a_silent_worker_is_given_up_after_the_timeout(capsys):
+    """A worker alive but silent: after ``timeout_s`` (0.5 s here) :meth:`result` returns None with a
+    note, and the worker is stopped."""
+    import diagrams.run.replay as replay
+
+    worker = replay.ParallelRecording(ScenarioConfig(duration=1.0), True, recorder=_silent_recorder, timeout_s=0.5)
+    process = worker._process
+    finished, recording = _in_thread(worker.result, 30.0)
+    assert finished and recording is None
+    assert not process.is_alive()                                    # terminated
+    notes = [line for line in capsys.readouterr().err.splitlines() if line.startswith("note:")]
+    assert len(notes) == 1 and "within 0.5 s" in notes[0], notes
+
+
+def test_run_full_falls_back_to_the_live_run_when_the_worker_dies(monkeypatch, capsys):
+    """run_full(parallel=True) with a worker that calls ``os._exit``: the caller does not hang (the
+    run, in a thread, ends within 600 s; the live run of 3 s takes ~20 s), says so in one note and
+    returns the live run's loops."""
+    import diagrams.run.replay as replay
+
+    class Dying(replay.ParallelRecording):
+        def __init__(self, config, include_lqr=True, recorder=None):
+            super().__init__(config, include_lqr, recorder=_dying_recorder)
+
+    monkeypatch.setattr(calibration, "ParallelRecording", Dying)
+    config = ScenarioConfig(duration=3.0)
+    finished, result = _in_thread(lambda: run_full(config, parallel=True), 600.0)
+    assert finished, "run_full still waits for a dead worker"
+    assert any(line.startswith("note: ") and "exit code 3" in line for line in capsys.readouterr().err.splitlines())
+    assert result.metrics["recording"]["source"] == "live" and "died" in result.metrics["recording"]["reason"]
+    assert_same_loops(run_full(config), result)
 
 
 def test_parallel_recording_falls_back_to_the_live_run_when_the_worker_fails(monkeypatch):
@@ -294,8 +367,8 @@ def test_parallel_recording_is_stopped_when_the_calibration_fails(monkeypatch):
     made = []
 
     class Tracked(replay.ParallelRecording):
-        def __init__(self, config, include_lqr=True):
-            super().__init__(config, include_lqr)
+        def __init__(self, config, include_lqr=True, recorder=None):
+            super().__init__(config, include_lqr, recorder)
             made.append(self)
 
     monkeypatch.setattr(calibration, "ParallelRecording", Tracked)
@@ -303,5 +376,5 @@ def test_parallel_recording_is_stopped_when_the_calibration_fails(monkeypatch):
                                  dob=dataclasses.replace(ScenarioConfig().dob, tau_max=0.01, wbar=1.0, dbar=0.58))
     with pytest.raises(LmiInfeasibleError):
         run_full(config, parallel=True)
-    assert made and made[0]._pool is None               # closed
+    assert made and made[0]._process is None            # closed
     assert not multiprocessing.active_children()        # the recording's worker is gone

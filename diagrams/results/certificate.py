@@ -1,4 +1,12 @@
-"""The hypotheses of the DOB certificate, checked on a run (docs/certificate.md).
+"""The DOB certificate on a run: its quantities and its four hypotheses (docs/certificate.md).
+
+The one home of what the certificate measures on a run's logs, used by the calibration loop
+(``diagrams.run.calibration``: bounds of another episode, the certified run's verdict) and by the
+metrics (``diagrams.results.metrics``, ``diagrams.results.contact_metrics``): the lumped disturbance F(k)
+and its matched part w(k) (:func:`lumped_disturbance`), the unmatched part e(k) (:func:`unmatched_part`),
+the change delta(k) (:func:`disturbance_change`), their maxima (:func:`disturbance_bounds`,
+:func:`measured_bounds`), the Lyapunov level V(k) (:func:`lyapunov_levels`) and the check
+(:func:`check_run`).
 
 The LMI design (``systems.lmi.design_dob_gains``) guarantees, for the model
 
@@ -7,7 +15,7 @@ The LMI design (``systems.lmi.design_dob_gains``) guarantees, for the model
 
 that the ellipsoid E = {V <= 1}, V = xi' P1 xi + w~' P2 w~ (w~ = w_hat - w), is invariant and
 that |Cz xi| <= bound on E. On a run, F(k) is measured exactly (the residual of the nominal model,
-``diagrams.results.metrics.lumped_disturbance``); its matched part is w = pinv(Gamma) F and the rest,
+:func:`lumped_disturbance`); its matched part is w = pinv(Gamma) F and the rest,
 e = F - Gamma pinv(Gamma) F, is not in the model. :func:`check_run` records
 
 (a) V(k) along the run and the first sample ``entry`` with V <= 1 at or after ``start_time`` (the
@@ -26,9 +34,59 @@ e = F - Gamma pinv(Gamma) F, is not in the model. :func:`check_run` records
 from __future__ import annotations
 
 import numpy as np
-from diagrams.results.metrics import disturbance_change, lumped_disturbance, unmatched_part
 
 UNMATCHED_FRACTION = 0.5   # the unmatched part may use at most this fraction of the design's slack
+
+
+def lumped_disturbance(log, model) -> tuple[np.ndarray, np.ndarray]:
+    """F(k) of eq. (46)-(47) measured on a run's joint loop ``log`` (a ``diagrams.results.metrics.JointLog``),
+    and its matched part w(k) = pinv(Gamma) F(k).
+
+    ``q_bar(k+1) = Phi q_bar(k) + Gamma u(k) - Gamma tau_e(k) + F(k)`` with u = tau - G_hat(q) and
+    the paper's tau_e = -interaction (docs/theory.md §6), so ``F = q_bar(k+1) - Phi q_bar - Gamma (u + interaction)``.
+    The interaction torque of sample k is the one logged at kT (it varies slightly with q inside the
+    period; that variation is part of F too).
+    """
+    q_bar = np.hstack([log.q, log.v])
+    G_hat = np.array([model.gravity_torque(q) for q in log.q])
+    u = log.torque - G_hat
+    # the last row's torque is a repeat (see diagrams.run.simulate.held_rows), so the last transition is left out
+    F = q_bar[1:-1] - q_bar[:-2] @ model.Phi.T - (u[:-2] + log.interaction[:-2]) @ model.Gamma.T
+    w = F @ np.linalg.pinv(model.Gamma).T
+    return F, w
+
+
+def unmatched_part(F: np.ndarray, Gamma: np.ndarray) -> np.ndarray:
+    """e(k) = F(k) - Gamma pinv(Gamma) F(k) (K, 2n): the part of the lumped disturbance outside
+    range(Gamma), which the matched model F = Uf w (docs/certificate.md, hypothesis (b)) leaves out."""
+    return F - F @ (Gamma @ np.linalg.pinv(Gamma)).T
+
+
+def disturbance_change(w: np.ndarray, Wf: np.ndarray | None = None) -> np.ndarray:
+    """delta(k) = w(k+1) - Wf w(k) (K-1, r) of the disturbance model w(k+1) = Wf w(k) + delta(k)
+    (docs/certificate.md; ``Wf`` (r, r), None: the identity of ``default_disturbance_model``) [N m]."""
+    if Wf is None:
+        return w[1:] - w[:-1]
+    return w[1:] - w[:-1] @ np.asarray(Wf, dtype=float).T
+
+
+def disturbance_bounds(w: np.ndarray, Wf: np.ndarray | None = None) -> dict:
+    """wbar = max |w(k)|, dbar = max |delta(k)| (2-norms, :func:`disturbance_change` with ``Wf``), measured."""
+    steps = np.linalg.norm(disturbance_change(w, Wf), axis=1)
+    return {"wbar_measured": float(np.max(np.linalg.norm(w, axis=1))),
+            "dbar_measured": float(np.max(steps)) if len(steps) else 0.0,
+            "dbar_measured_after_1s": float(np.max(steps[100:])) if len(steps) > 100 else None}
+
+
+def measured_bounds(log, model, Wf: np.ndarray | None = None, start: int = 0) -> dict:
+    """max |w|, max |delta| = max |w(k+1) - Wf w(k)| (N m; ``Wf`` None: the identity, the PD run's
+    default disturbance model) and max |e| of the unmatched part (state units) of one loop, over the
+    transitions from sample ``start`` on (``dob.certify_from_s`` / T): the calibration's measurement,
+    with the same equations as :func:`check_run`."""
+    F, w = lumped_disturbance(log, model)
+    F, w = F[start:], w[start:]
+    e = unmatched_part(F, model.Gamma)
+    return {**disturbance_bounds(w, Wf), "ebar_measured": float(np.max(np.linalg.norm(e, axis=1)))}
 
 
 def _quadratic(X: np.ndarray, P: np.ndarray) -> np.ndarray:

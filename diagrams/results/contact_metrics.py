@@ -8,7 +8,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from diagrams.config import ScenarioConfig
-from diagrams.results.metrics import AXIS_NAMES, disturbance_bounds, evaluation_window, lumped_disturbance
+from diagrams.results.certificate import disturbance_bounds, lumped_disturbance
+from diagrams.results.metrics import AXIS_NAMES, evaluation_window
 from systems.contact_learning import ContactConfig
 from systems.fixed_impedance import SampledContact, fixed_impedance_baselines
 

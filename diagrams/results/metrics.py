@@ -11,6 +11,7 @@ import numpy as np
 
 from diagrams.config import CartesianConfig
 from diagrams.errors import SimulationDiverged
+from diagrams.results.certificate import disturbance_bounds, lumped_disturbance
 from systems.qlearning import augmented_weights
 
 AXIS_NAMES = ("x", "y", "z")
@@ -110,7 +111,7 @@ def gain_relative_error(result: CartesianResult) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------------------------
-# Joint-space results, lumped disturbance, metrics
+# Joint-space results and metrics (the lumped disturbance: diagrams.results.certificate)
 # ----------------------------------------------------------------------------------------------
 @dataclass
 class JointLog:
@@ -136,45 +137,6 @@ class FullResult:
     calibration: dict = field(default_factory=dict)
     metrics: dict = field(default_factory=dict)
     recording: object = None      # its Cartesian side as the joint loops read it (diagrams.run.replay)
-
-
-def lumped_disturbance(log: JointLog, model) -> tuple[np.ndarray, np.ndarray]:
-    """F(k) of eq. (46)-(47) measured on a run, and its matched part w(k) = pinv(Gamma) F(k).
-
-    ``q_bar(k+1) = Phi q_bar(k) + Gamma u(k) - Gamma tau_e(k) + F(k)`` with u = tau - G_hat(q) and
-    the paper's tau_e = -interaction (docs/theory.md §6), so ``F = q_bar(k+1) - Phi q_bar - Gamma (u + interaction)``.
-    The interaction torque of sample k is the one logged at kT (it varies slightly with q inside the
-    period; that variation is part of F too).
-    """
-    q_bar = np.hstack([log.q, log.v])
-    G_hat = np.array([model.gravity_torque(q) for q in log.q])
-    u = log.torque - G_hat
-    # the last row's torque is a repeat (see diagrams.run.simulate.held_rows), so the last transition is left out
-    F = q_bar[1:-1] - q_bar[:-2] @ model.Phi.T - (u[:-2] + log.interaction[:-2]) @ model.Gamma.T
-    w = F @ np.linalg.pinv(model.Gamma).T
-    return F, w
-
-
-def unmatched_part(F: np.ndarray, Gamma: np.ndarray) -> np.ndarray:
-    """e(k) = F(k) - Gamma pinv(Gamma) F(k) (K, 2n): the part of the lumped disturbance outside
-    range(Gamma), which the matched model F = Uf w (docs/certificate.md, hypothesis (b)) leaves out."""
-    return F - F @ (Gamma @ np.linalg.pinv(Gamma)).T
-
-
-def disturbance_change(w: np.ndarray, Wf: np.ndarray | None = None) -> np.ndarray:
-    """delta(k) = w(k+1) - Wf w(k) (K-1, r) of the disturbance model w(k+1) = Wf w(k) + delta(k)
-    (docs/certificate.md; ``Wf`` (r, r), None: the identity of ``default_disturbance_model``) [N m]."""
-    if Wf is None:
-        return w[1:] - w[:-1]
-    return w[1:] - w[:-1] @ np.asarray(Wf, dtype=float).T
-
-
-def disturbance_bounds(w: np.ndarray, Wf: np.ndarray | None = None) -> dict:
-    """wbar = max |w(k)|, dbar = max |delta(k)| (2-norms, :func:`disturbance_change` with ``Wf``), measured."""
-    steps = np.linalg.norm(disturbance_change(w, Wf), axis=1)
-    return {"wbar_measured": float(np.max(np.linalg.norm(w, axis=1))),
-            "dbar_measured": float(np.max(steps)) if len(steps) else 0.0,
-            "dbar_measured_after_1s": float(np.max(steps[100:])) if len(steps) > 100 else None}
 
 
 def joint_metrics(result: FullResult) -> dict:

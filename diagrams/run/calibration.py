@@ -18,7 +18,7 @@ of the scenario: the same configuration with exploration seed ``seed + CALIBRATI
    design is redone with ``margin`` x the new measurement and the DOB calibration repeated (at
    most ``max_redesigns`` times);
 3. the full scenario (the certified episode) runs once with the last design, and
-   :func:`diagrams.run.certificate.check_run` checks every hypothesis on it.
+   :func:`diagrams.results.certificate.check_run` checks every hypothesis on it.
 
 Every step is recorded in ``result.calibration["iterations"]``. The loop is written once for any
 arm: a :class:`CalibrationTarget` says how to run one episode and how to design for given bounds
@@ -34,9 +34,9 @@ from typing import Callable
 import numpy as np
 
 from diagrams.wiring.full import design_controller, nominal_model, paper_controller
-from diagrams.run.certificate import check_run
+from diagrams.results.certificate import check_run, measured_bounds
+from diagrams.results.metrics import FullResult
 from diagrams.run.replay import ParallelRecording, record_cartesian, replay_once, run_full_once
-from diagrams.results.metrics import FullResult, disturbance_bounds, lumped_disturbance, unmatched_part
 from systems.lmi import CertificateError, LmiInfeasibleError, default_disturbance_model, design_dob_gains
 
 CALIBRATION_SEED_OFFSET = 1    # the calibration episode: exploration seed + 1
@@ -74,7 +74,7 @@ class CalibrationTarget:
     ``design(wbar, dbar, ebar)``: the certified LMI design for those bounds (raises
     ``systems.lmi.LmiInfeasibleError``); ``unmatched_input``: whether that design takes the
     unmatched part of F as its own bounded input ``ebar`` (else it is checked by (b) of
-    ``diagrams.run.certificate`` on the run and ``ebar`` stays 0); ``record(config, duration, quiet)``:
+    ``diagrams.results.certificate`` on the run and ``ebar`` stays 0); ``record(config, duration, quiet)``:
     when the target's Cartesian side does not depend on its joint loops, one simulation of it
     (a ``diagrams.run.replay.CartesianRecording``) that ``run_once(..., recording=...)`` replays instead
     of simulating it again (None: every run is live).
@@ -138,17 +138,6 @@ def design_for(config, model, wbar: float, dbar: float, ebar: float = 0.0):
     Wf, Uf, K2, V2, K3 = default_disturbance_model(model.Gamma, config.dob.observer_pole)
     return design_dob_gains(model.Phi, model.Gamma, Wf, Uf, K2, V2, tau_max=config.dob.tau_max,
                             wbar=wbar, dbar=dbar, solver=config.dob.solver, K3=K3, ebar=ebar)
-
-
-def measured_bounds(log, model, Wf: np.ndarray | None = None, start: int = 0) -> dict:
-    """max |w|, max |delta| = max |w(k+1) - Wf w(k)| (N m; ``Wf`` None: the identity, the PD run's
-    default disturbance model) and max |e| of the unmatched part (state units) of one loop, over the
-    transitions from sample ``start`` on (``dob.certify_from_s`` / T; ``diagrams.results.metrics``:
-    the same equations as the certificate's check)."""
-    F, w = lumped_disturbance(log, model)
-    F, w = F[start:], w[start:]
-    e = unmatched_part(F, model.Gamma)
-    return {**disturbance_bounds(w, Wf), "ebar_measured": float(np.max(np.linalg.norm(e, axis=1)))}
 
 
 def claim_start(config) -> int:
@@ -315,36 +304,50 @@ def run_full(config, controllers=None, include_lqr: bool = True, quiet: bool = T
     reason: the worker's exception, also printed as a ``note:`` line)."""
     if config.dob.preset == "paper":
         return _paper_preset_run(config, controllers, include_lqr, quiet, recording)
-    worker = None
-    if parallel and recording is None:
-        recording = worker = ParallelRecording(config, include_lqr)
-    try:
-        return run_calibrated(config, two_link_target(config), controllers, include_lqr, quiet, max_redesigns,
-                              recording=recording)
-    finally:
-        if worker is not None:
-            worker.close()          # also when the calibration stopped early: nothing is waited for
+    return run_calibrated(config, two_link_target(config), controllers, include_lqr, quiet, max_redesigns,
+                          recording=recording, parallel_recorder=record_cartesian if parallel else None)
 
 
 def run_calibrated(config, target: CalibrationTarget, controllers=None, include_lqr: bool = True,
-                   quiet: bool = True, max_redesigns: int = 2, label: str = "full scenario", recording=None
-                   ) -> FullResult:
+                   quiet: bool = True, max_redesigns: int = 2, label: str = "full scenario", recording=None,
+                   parallel_recorder=None) -> FullResult:
     """The loop of the module docstring for any arm: bounds (config or the calibration episode),
     design, the certified run of ``config`` with ``controllers`` (replaying ``recording`` when given,
-    see :func:`run_full`), and the hypotheses checked on it."""
+    see :func:`run_full`), and the hypotheses checked on it.
+
+    ``parallel_recorder(config, duration, include_lqr, quiet)``: a module-level recording function
+    (``diagrams.run.replay.record_cartesian``, ``diagrams.run.robot_run.record_robot_cartesian``):
+    when given, no ``recording`` is given and the target replays, the certified run's Cartesian side
+    is recorded by it in a second process during the calibration (:class:`ParallelRecording`; stopped
+    when the calibration stops with an error) and replayed, and ``metrics["recording"]`` says where
+    it came from."""
     if recording is not None and target.record is None:
         raise ValueError("recording: this target's runs cannot replay a recording (its runs are live only)")
-    episode = CalibrationEpisode(config, target, quiet)
-    bounds = _initial_bounds(config, target, episode)
-    design, reason = _calibrated_design(config, target, bounds, episode, max_redesigns)
-    parallel = recording if hasattr(recording, "result") else None   # recorded in parallel (run_full(parallel=True))
-    if parallel is not None:
-        recording = parallel.result()
-    if recording is None:
-        result = target.run_once(config, design, controllers, include_lqr, quiet, label=label)
-    else:
-        result = target.run_once(config, design, controllers, include_lqr, quiet, label=f"{label}, replay",
-                                 recording=recording)
+    worker = None
+    if parallel_recorder is not None and recording is None and target.record is not None:
+        worker = ParallelRecording(config, include_lqr, parallel_recorder)
+    try:
+        episode = CalibrationEpisode(config, target, quiet)
+        bounds = _initial_bounds(config, target, episode)
+        design, reason = _calibrated_design(config, target, bounds, episode, max_redesigns)
+        if worker is not None:
+            recording = worker.result()
+        if recording is None:
+            result = target.run_once(config, design, controllers, include_lqr, quiet, label=label)
+        else:
+            result = target.run_once(config, design, controllers, include_lqr, quiet, label=f"{label}, replay",
+                                     recording=recording)
+    finally:
+        if worker is not None:
+            worker.close()          # also when the calibration stopped early: nothing is waited for
+    _conclude(result, _calibration_record(config, bounds, reason), config)
+    if worker is not None:          # where the certified run's Cartesian side came from (a fallback says why)
+        result.metrics["recording"] = worker.summary()
+    return result
+
+
+def _calibration_record(config, bounds: _Bounds, reason: str | None) -> dict:
+    """``result.calibration``: the steps, the bounds and where they came from, the calibration's verdict."""
     calibration = {"iterations": bounds.iterations, "source": bounds.source, "wbar": bounds.wbar,
                    "dbar": bounds.dbar, "ebar": bounds.ebar,
                    "calibration_episode": {"exploration_seed": config.exploration.seed + CALIBRATION_SEED_OFFSET}
@@ -354,10 +357,7 @@ def run_calibrated(config, target: CalibrationTarget, controllers=None, include_
     # the calibration's own verdict: the last DOB calibration run within the kept design's bounds (None: no such run)
     dob_runs = [step for step in bounds.iterations if step["run"].startswith("dob_calibration")]
     calibration["measured_within_design"] = dob_runs[-1]["measured_within_design"] if dob_runs else None
-    _conclude(result, calibration, config)
-    if parallel is not None:        # where the certified run's Cartesian side came from (a fallback says why)
-        result.metrics["recording"] = parallel.summary()
-    return result
+    return calibration
 
 
 def bounds_source(calibration: dict, config) -> str:

@@ -183,7 +183,7 @@ def conclude_contact(config: ScenarioConfig, contact: ContactConfig, calibrated:
 
 def _calibration_coverage(calibration: dict, config: ScenarioConfig, record: dict) -> str:
     """Why (c) failed after a calibration: what the calibration measured over how much of the run,
-    against what the certified run reached (``record``: :func:`diagrams.run.certificate.check_run`)."""
+    against what the certified run reached (``record``: :func:`diagrams.results.certificate.check_run`)."""
     last = [step for step in calibration["iterations"] if step["run"].startswith(("dob_calibration", "pd_calibration"))]
     step = last[-1]
     return (f"(c) the calibration episode covered {config.dob.calibration_duration:g} s of the {config.duration:g} s run "

@@ -278,53 +278,104 @@ def _raise_end(context) -> None:
     raise _RecordingEnds()
 
 
+RESULT_TIMEOUT_S = 600.0   # [s] the longest wait in ParallelRecording.result for a worker alive but silent
+WORKER_POLL_S = 0.1        # [s] how often ParallelRecording.result checks that its worker is alive
+
+
+def _record_into(connection, recorder, arguments: tuple) -> None:
+    """The worker process of :class:`ParallelRecording`: sends ``("ok", recorder(*arguments))``, or
+    ``("error", exception)`` when it raised or its recording does not pickle."""
+    try:
+        message = ("ok", recorder(*arguments))
+    except Exception as error:   # noqa: BLE001 - any failure goes back to the caller, who runs live and says why
+        message = ("error", error)
+    try:
+        connection.send(message)
+    except Exception as error:   # noqa: BLE001 - pickling failed before anything was written
+        connection.send(("error", RuntimeError(f"its result does not pickle: {type(error).__name__}: {error}")))
+    finally:
+        connection.close()
+
+
 class ParallelRecording:
     """:func:`record_cartesian` of ``config`` (with the LQR twin) in a second process, started now
     and collected by :meth:`result`: on a machine with a free core, the certified run's Cartesian
     side is simulated while this process runs the calibration loop (whose episode is another one).
 
     :meth:`result` returns the :class:`CartesianRecording`, or ``None`` when the worker could not
-    deliver it (it could not start, raised, crashed, or its recording does not pickle): the caller
-    then runs the scenario live. Such a fallback is never silent: :meth:`result` prints one
-    ``note:`` line on stderr naming the exception, and :meth:`summary` (``metrics["recording"]`` of
+    deliver it: it could not start, raised, its recording does not pickle, it died (its process
+    ended without delivering, e.g. killed or ``os._exit``: :meth:`result` checks every
+    ``WORKER_POLL_S`` that it is alive), or it stayed silent ``timeout_s`` after :meth:`result` was
+    called (default ``RESULT_TIMEOUT_S``, 600 s: the main job's recording takes about 8 s in all).
+    The caller then runs the scenario live. Such a fallback is never silent: :meth:`result` prints
+    one ``note:`` line on stderr naming the cause, and :meth:`summary` (``metrics["recording"]`` of
     the run) says where the run's Cartesian side came from and why. :meth:`close` stops a worker
     whose recording is no longer wanted (the calibration stopped with an error). The worker prints
     no progress (its lines would interleave with this process's); the replay that follows prints its own.
     """
 
-    def __init__(self, config, include_lqr: bool = True, recorder=None):
+    def __init__(self, config, include_lqr: bool = True, recorder=None, timeout_s: float = RESULT_TIMEOUT_S):
         """``recorder(config, duration, include_lqr, quiet)``: a module-level recording function
-        (default :func:`record_cartesian`; ``diagrams.run.robot_run.record_robot_cartesian`` for a URDF arm)."""
+        (default :func:`record_cartesian`; ``diagrams.run.robot_run.record_robot_cartesian`` for a URDF
+        arm). ``timeout_s`` [s]: see the class docstring."""
         import multiprocessing
 
         self.failure: str | None = None          # why the recording was not delivered (None: not failed)
+        self.timeout_s = float(timeout_s)
         self._delivered = False
+        self._process = self._connection = None
         try:
-            self._pool = multiprocessing.get_context("spawn").Pool(1)
-            self._pending = self._pool.apply_async(recorder or record_cartesian, (config, None, include_lqr, True))
+            spawn = multiprocessing.get_context("spawn")
+            self._connection, sending = spawn.Pipe(duplex=False)
+            self._process = spawn.Process(target=_record_into, daemon=True,
+                                          args=(sending, recorder or record_cartesian, (config, None, include_lqr, True)))
+            self._process.start()
+            sending.close()                      # this process keeps the receiving end only: EOF when the worker ends
         except (OSError, RuntimeError) as error:
-            self._pool = self._pending = None
+            self.close()
             self._fail("could not start", error)
 
-    def _fail(self, what: str, error: BaseException) -> None:
-        self.failure = f"the parallel recording worker {what}: {type(error).__name__}: {error}"
+    def _fail(self, what: str, error: BaseException | None = None) -> None:
+        cause = "" if error is None else f": {type(error).__name__}: {error}"
+        self.failure = f"the parallel recording worker {what}{cause}"
 
     def result(self) -> CartesianRecording | None:
         """The worker's recording, or None (with a ``note:`` line on stderr and :attr:`failure` set)."""
         try:
-            if self._pending is None:
+            if self._process is None:
                 if self.failure is None:
                     self.failure = "the parallel recording worker was not started"
                 return self._note()
-            try:
-                recording = self._pending.get()
-            except Exception as error:   # noqa: BLE001 - any failure of the worker: the caller runs live, and says why
-                self._fail("failed", error)
+            message = self._receive()
+            if message is None:
+                return self._note()
+            status, value = message
+            if status != "ok":
+                self._fail("failed", value)
                 return self._note()
             self._delivered = True
-            return recording
+            return value
         finally:
             self.close()
+
+    def _receive(self):
+        """The worker's message, or None (:attr:`failure` set) when it died or stayed silent too long."""
+        import time
+
+        deadline = time.monotonic() + self.timeout_s
+        while not self._connection.poll(WORKER_POLL_S):
+            if not self._process.is_alive() and not self._connection.poll(0):
+                self._fail(f"died without delivering its recording (exit code {self._process.exitcode})")
+                return None
+            if time.monotonic() > deadline:
+                self._fail(f"delivered nothing within {self.timeout_s:g} s (timeout_s)")
+                return None
+        try:
+            return self._connection.recv()
+        except (EOFError, OSError):             # the worker ended mid-message or without one
+            self._process.join(WORKER_POLL_S)
+            self._fail(f"died without delivering its recording (exit code {self._process.exitcode})")
+            return None
 
     def _note(self) -> None:
         print(f"note: {self.failure}; the run simulates its Cartesian side live", file=sys.stderr, flush=True)
@@ -339,7 +390,11 @@ class ParallelRecording:
 
     def close(self) -> None:
         """Stop the worker (at once, whether or not it finished)."""
-        if self._pool is not None:
-            self._pool.terminate()
-            self._pool.join()
-            self._pool = None
+        if self._process is not None:
+            if self._process.is_alive():
+                self._process.terminate()
+            self._process.join()
+            self._process = None
+        if self._connection is not None:
+            self._connection.close()
+            self._connection = None

@@ -41,7 +41,7 @@ from diagrams.run.calibration import (CalibrationTarget, check_calibration_durat
 from diagrams.wiring.station import check_contact_force_source
 from diagrams.run.lockstep import LcmEpisodes, lcm_contact_target, lcm_target, transport_metrics
 from diagrams.run.contact_run import (calibration_config, conclude_contact, contact_target, paper_preset_contact)
-from diagrams.run.replay import ParallelRecording, record_cartesian
+from diagrams.run.replay import record_cartesian
 from diagrams.run.robot_run import record_robot_cartesian, robot_target
 from diagrams.run.simulate import run_cartesian
 from systems.nominal_model import nominal_model_from_robot
@@ -211,16 +211,12 @@ def check_scenario(config: ScenarioConfig, mode: str = "paper", part: str = "all
 
 
 def _certified_episode(side: ScenarioSide, config: ScenarioConfig, quiet: bool, parallel: bool, label: str):
-    """The preset run, or the calibration loop (with the parallel recording when the target replays)."""
+    """The preset run, or the calibration loop (the certified run's Cartesian side recorded in a second
+    process with ``parallel`` when the target replays: ``run_calibrated(parallel_recorder=...)``)."""
     if config.dob.preset == "paper":
         return side.preset(quiet, label)
-    worker = ParallelRecording(config, True, side.recorder) if parallel and side.target.record is not None else None
-    try:
-        return run_calibrated(side.calibration_config, _named(side.target, label), quiet=quiet,
-                              label="certified run", recording=worker)
-    finally:
-        if worker is not None:
-            worker.close()          # also when the calibration stopped early: nothing is waited for
+    return run_calibrated(side.calibration_config, _named(side.target, label), quiet=quiet, label="certified run",
+                          parallel_recorder=side.recorder if parallel else None)
 
 
 def run_scenario(config: ScenarioConfig, mode: str = "paper", part: str = "all", quiet: bool = True,
