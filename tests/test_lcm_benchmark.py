@@ -3,7 +3,7 @@ controller's cost per 10 ms tick."""
 from __future__ import annotations
 
 from diagrams.studies.benchmark import controller_tick
-from tests.test_robot import needs_panda
+from tests.robots import needs_panda
 
 
 @needs_panda

@@ -28,7 +28,7 @@ from diagrams.run.scenario import check_scenario
 from systems.nominal_model import nominal_model_from_robot
 from systems.panda_lcm import STATUS_CHANNEL, ExternalTorqueForce
 from systems.robot import load_robot
-from tests.test_robot import needs_panda
+from tests.robots import needs_panda
 
 # a fixed design: the Panda cascade's calibrated bounds (docs/robots.md), as tests/test_robot_contact_diagram.py
 WBAR, DBAR = 8.53, 0.395
@@ -107,11 +107,11 @@ def test_station_publishes_the_robots_estimate_of_the_external_torque(panda):
     plant_context = station.plant.GetMyMutableContextFromRoot(context)
     station.plant.SetPositions(plant_context, q)
     station.plant.SetVelocities(plant_context, v)
-    estimate = station.contact.estimate
+    estimate = station.contact.estimate.core                         # the leaf block (its seed source aside)
     estimate_context = estimate.GetMyMutableContextFromRoot(context)
     average, y_prev = np.array([1.5, -2.0, 3.0]), np.array([0.5, 0.25, -1.0])
     estimate_context.SetContinuousState(T * average)                 # the integral over [(k-1)T, kT]
-    estimate_context.SetDiscreteState(np.concatenate([np.zeros(3), y_prev]))
+    estimate_context.SetDiscreteState(0, np.concatenate([np.zeros(3), y_prev]))   # group 0: [I(kT); y(k-1)]
 
     # 1. the integrand against the closed forms
     environment = config.environment
