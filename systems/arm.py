@@ -231,10 +231,11 @@ def add_arm_to_builder(builder, params: ArmParameters | None = None, time_step: 
 
 
 class PlantScratch:
-    """A scratch ``Context`` of ``plant`` per thread, for pure functions of q evaluated inside a
-    block's callbacks (set the positions, evaluate, read back): one context per thread
-    (``threading.local``), so two threads never interleave their set/evaluate pairs; within a
-    thread the pair runs without a callback in between, so simulation contexts cannot interfere."""
+    """A scratch ``Context`` of ``plant`` (any ``System``: a plant, or a wrapped diagram) per thread,
+    for pure functions of q (or of a state) evaluated inside a block's callbacks (set the positions,
+    evaluate, read back): one context per thread (``threading.local``), so two threads never
+    interleave their set/evaluate pairs; within a thread the pair runs without a callback in
+    between, so simulation contexts cannot interfere."""
 
     def __init__(self, plant) -> None:
         self.plant = plant

@@ -398,10 +398,65 @@ def _nominal_model_gravity():
     return ScratchCase(model, lambda i, j: model.gravity_torque(STATES[i][:2] * (1 + 0.1 * j)))
 
 
+ETAS = (np.array([0.01, 0.02]), np.array([-0.03, 0.05]))        # [x; sigma] of the learners' transitions
+GAINS = ((0.2, 0.1), (0.6, -0.3))                                # the learners' gains of each thread
+
+
+def _axis_learner():
+    """``AxisLearner.update`` (the numpy step of ``QLearningImpedance``'s update): one learner object
+    serves every context of the block, its memory is the argument ``state``."""
+    from systems.qlearning import AxisLearner, LearnerConfig
+
+    learner = AxisLearner(LearnerConfig())
+    # each thread's memory starts at its own gain (the policy map C(L) of each update differs)
+    states = [AxisLearner(LearnerConfig(initial_gain=gain)).initial_state() for gain in GAINS]
+    return ScratchCase(learner, lambda i, j: learner.update(states[i], ETAS[i] * (1 + 0.1 * j), 0.3 * (i - 0.5),
+                                                            ETAS[i] * 0.9))
+
+
+def _contact_axis_learner():
+    """``ContactAxisLearner.update`` (``PositionLearner``'s step; its C(L) from the shared ``PolicyMap``),
+    past the warm-up so the greedy gain is applied."""
+    from systems.contact_learning import ContactAxisLearner, ContactConfig
+
+    learner = ContactAxisLearner(ContactConfig(warmup_steps=1))
+    states = [ContactAxisLearner(ContactConfig(warmup_steps=1, initial_gain=gain)).initial_state()
+              for gain in GAINS]
+    return ScratchCase(learner, lambda i, j: learner.update(states[i], ETAS[i] * 0.1, 0.002 * (1 + j) * (2 * i - 1),
+                                                            0.4 * (i + 1), ETAS[i] * 0.09))
+
+
+def _flattened_discrete_system():
+    """The one-group adapter's discrete update (the wrapped diagram's, at the flat state of each
+    thread's context): two coupled first-order systems, two groups."""
+    from pydrake.systems.primitives import LinearSystem
+
+    from diagrams.analysis.guarded_linearize import FlattenedDiscreteSystem
+
+    builder = DiagramBuilder()
+    first = builder.AddSystem(LinearSystem([[0.5]], [[1.0]], [[1.0]], [[0.0]], T))
+    second = builder.AddSystem(LinearSystem([[0.2]], [[1.0]], [[1.0]], [[0.0]], T))
+    builder.Connect(first.get_output_port(), second.get_input_port())
+    builder.Connect(second.get_output_port(), first.get_input_port())
+    flat = FlattenedDiscreteSystem(builder.Build())
+    local = threading.local()
+
+    def work(i, j):
+        if not hasattr(local, "contexts"):
+            local.contexts = [flat.CreateDefaultContext(), flat.CreateDefaultContext()]
+        context = local.contexts[j]
+        context.SetDiscreteState(0, STATES[i][:2] * (1 + 0.1 * j))     # a new state: the update recomputes
+        return flat.EvalUniquePeriodicDiscreteUpdate(context).get_vector(0).CopyToVector()
+
+    return ScratchCase(flat, work)
+
+
 SCRATCH_BLOCKS = {"FrameKinematics": _frame_kinematics, "NominalInverseDynamics": _nominal_inverse_dynamics,
                   "JointTorqueForceEstimate": _joint_torque_estimate, "ContactMedium": _contact_medium,
                   "ExternalTorqueForce": _external_torque_force, "RobotModel": _robot_model,
-                  "PlantKinematics": _plant_kinematics, "NominalModel.gravity_torque": _nominal_model_gravity}
+                  "PlantKinematics": _plant_kinematics, "NominalModel.gravity_torque": _nominal_model_gravity,
+                  "AxisLearner.update": _axis_learner, "ContactAxisLearner.update": _contact_axis_learner,
+                  "FlattenedDiscreteSystem": _flattened_discrete_system}
 SCRATCH_CALLS = 5000      # per thread (on the former code the first wrong result came within 1300 calls)
 KEYS = [(i, j) for i in range(2) for j in range(2)]
 
@@ -414,7 +469,8 @@ def test_plant_evaluating_blocks_in_two_threads_equal_each_alone(name):
     operations on the same numbers). Mutation check: one scratch context of the plant shared by the
     threads (the former ``FrameKinematics.context``, ``NominalInverseDynamics.context``,
     ``RobotModel._contexts``, ``PlantKinematics._context``, the context of
-    ``nominal_model._gravity_plant``) mixes the two states and fails this."""
+    ``nominal_model._gravity_plant``, ``FlattenedDiscreteSystem._scratch``) mixes the two states and
+    fails this."""
     case = SCRATCH_BLOCKS[name]()
     expected = {key: case.work(*key) for key in KEYS}
     assert not np.allclose(expected[(0, 0)], expected[(1, 0)])
@@ -447,7 +503,9 @@ def test_evaluating_leaves_the_blocks_attributes_as_they_were(name):
     """A calc keeps nothing on ``self``: after evaluations at other states and samples every attribute
     of the block is the object it was (arrays with the same bytes). Mutation check: the former
     ``ContactMedium._memo`` / ``_stage`` (reassigned per sample / per stage; under the GIL of CPython
-    3.11 their read-back was atomic, so the thread race above does not see them)."""
+    3.11 their read-back was atomic, so the thread race above does not see them), the learners'
+    buffers filled in place (``AxisLearner._z`` / ``_row``, ``PolicyMap.M``: the race above did not
+    hit their few-bytecode window in 5000 calls)."""
     case = SCRATCH_BLOCKS[name]()
     case.work(0, 0)                       # first use: the calling thread's scratch is created
     before = attribute_snapshot(case.owner)

@@ -15,6 +15,7 @@ from pydrake.systems.framework import LeafSystem_, OutputPortSelection
 from pydrake.systems.primitives import Linearize
 from pydrake.systems.scalar_conversion import TemplateSystem
 
+from systems.arm import PlantScratch
 from systems.validation import require_positive
 
 
@@ -144,21 +145,24 @@ def FlattenedDiscreteSystem_(T):
     class Impl(LeafSystem_[T]):
         """One discrete group = all groups of a wrapped input-free discrete ``System_[T]``.
 
-        Update: the wrapped system's ``EvalUniquePeriodicDiscreteUpdate`` (evaluated in a scratch
-        context owned by this adapter). Output port ``state``: the flat state. Scalar conversion
-        converts the wrapped system (``ToScalarType``), so ``Linearize`` works when every block of the
-        wrapped diagram supports AutoDiff.
+        Update: the wrapped system's ``EvalUniquePeriodicDiscreteUpdate``, evaluated in this thread's
+        scratch context of the wrapped system (:class:`systems.arm.PlantScratch`: set the time and the
+        state, evaluate, read back, with no callback of this adapter in between; one adapter serves
+        every context, so nothing of a context is kept on it). Output port ``state``: the flat state.
+        Scalar conversion converts the wrapped system (``ToScalarType``), so ``Linearize`` works when
+        every block of the wrapped diagram supports AutoDiff.
         """
 
         def _construct(self, system, converter=None):
             LeafSystem_[T].__init__(self, converter)
             self._inner = system
-            self._scratch = system.CreateDefaultContext()
-            _check_wrappable(system, self._scratch)
+            self._scratch = PlantScratch(system)
+            default = system.CreateDefaultContext()
+            _check_wrappable(system, default)
             timing = system.GetUniquePeriodicDiscreteUpdateAttribute()
             self.period = timing.period_sec()
-            self.sizes = _group_sizes(self._scratch)
-            x0 = flat_discrete_state(self._scratch)
+            self.sizes = _group_sizes(default)
+            x0 = flat_discrete_state(default)
             index = self.DeclareDiscreteState(x0)
             self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
             self.DeclareStateOutputPort("state", index)
@@ -171,7 +175,7 @@ def FlattenedDiscreteSystem_(T):
             return self._inner
 
         def _update(self, context, discrete_state):
-            scratch = self._scratch
+            scratch = self._scratch.context()
             scratch.SetTime(context.get_time())
             set_flat_discrete_state(scratch, context.get_discrete_state(0).CopyToVector())
             discrete_state.set_value(0, flat_discrete_update(self._inner, scratch))

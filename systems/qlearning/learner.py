@@ -80,12 +80,10 @@ class AxisLearner:
         self._trend_start = self.config.warmup_steps + 2.0 * self.config.drift_windows[1]
         self._eye = np.eye(n)
         self._diag = np.arange(n) * (n + 1)
-        self._z = np.zeros(self.p)
         self._selector = np.zeros(self.p)           # x - Ud sigma = selector . z
         self._selector[0] = 1.0
         self._selector[1:-1] = -self.Ud[0]
         self._ridge_scale = 1.0 / (self.n * self.config.covariance_cap)
-        self._row = np.zeros(self.n + self.n_psi + 1)
         self._rows_list = self.basis.rows.tolist()
         self._cols_list = self.basis.cols.tolist()
 
@@ -169,7 +167,7 @@ class AxisLearner:
     def update(self, state: np.ndarray, eta: np.ndarray, fe: float, eta_next: np.ndarray) -> np.ndarray:
         new = np.array(state, dtype=float)       # copy: update is a pure function of its inputs
         fe = float(fe)
-        z = self._z
+        z = np.empty(self.p)                     # per call: the learner is shared by every context
         z[:-1] = eta
         z[-1] = fe
         phi = z[self.basis.rows] * z[self.basis.cols]
@@ -245,7 +243,7 @@ class AxisLearner:
         alpha = new[self._ALPHA]
         n = self.n
         stats = new[self._STATS].reshape(n, self._stats_width)
-        row = self._row
+        row = np.empty(self._stats_width)         # per call (no scratch on self)
         row[:n] = phi
         row[n:-1] = eta_next[self.eta_basis.rows] * eta_next[self.eta_basis.cols]     # psi(eta_next)
         row[-1] = r

@@ -51,8 +51,10 @@ class PolicyMap:
 
     def __init__(self, phi_basis: QuadraticBasis, psi_basis: QuadraticBasis) -> None:
         q = psi_basis.p
-        self.M = np.zeros((phi_basis.p, q))
-        self.M[:q, :q] = np.eye(q)
+        identity = np.zeros((phi_basis.p, q))        # [I; 0]: M of L = 0, copied by each call (read-only)
+        identity[:q, :q] = np.eye(q)
+        identity.setflags(write=False)
+        self._identity = identity
         I, J = phi_basis.rows[:, None], phi_basis.cols[:, None]
         A, B = psi_basis.rows[None, :], psi_basis.cols[None, :]
         shape = (phi_basis.size, psi_basis.size)
@@ -60,12 +62,15 @@ class PolicyMap:
         self._index = np.stack([np.broadcast_to(I * q + A, shape), np.broadcast_to(J * q + B, shape),
                                 np.broadcast_to(I * q + B, shape), np.broadcast_to(J * q + A, shape)])
         self._off = psi_basis.off_diagonal[None, :].astype(float)
-        self._flat = self.M.reshape(-1)
 
     def matrix(self, L: np.ndarray) -> np.ndarray:
-        self.M[-1, :] = L
-        self.M[-1, :] *= -1.0
-        v = self._flat[self._index]
+        """C(L) of shape (n_phi, n_psi) for the gain L of shape (dim eta,); a new array.
+
+        M = [I; -L] is built per call: one map serves every context of a block (no scratch on self)."""
+        M = self._identity.copy()
+        M[-1, :] = L
+        M[-1, :] *= -1.0
+        v = M.reshape(-1)[self._index]
         v[2] *= v[3]
         v[2] *= self._off
         v[0] *= v[1]
