@@ -31,7 +31,9 @@ Rows (every one simulated for ``--duration`` s, default 251.4 s = two environmen
   (learned loop + oracle twin in the medium), over ``--panda-contact-duration`` (default 20 s of
   the run's 251.4 s: a contact second costs ~1 s). ``floor_panda_full``, ``floor_panda_contact``:
   the same diagrams built again with every Python block swapped for Drake systems of the same ports
-  (``build_panda_diagram(..., floor=True)``), the controllers a PD law around q0.
+  (``build_panda_diagram(..., floor=True)``), the controllers a PD law around q0. The Panda rows and
+  ``controller_tick`` need example-robot-data (``pip install -e ".[robots]"``); without it they are
+  skipped with one ``note:`` line and ``benchmark.json`` lists them under ``skipped_rows``.
 
 Per-block costs are microseconds per tick of one block on a context taken from a simulated state
 (inputs fixed, time advanced by T before each call so nothing is served from the cache).

@@ -103,3 +103,27 @@ def test_the_panda_floor_keeps_every_drake_system_and_swaps_every_python_block()
     for plant in plants:
         q = plant.GetPositions(plant.GetMyContextFromRoot(simulator.get_context()))
         assert float(np.max(np.abs(q - q0))) < 0.1
+
+
+def test_without_example_robot_data_the_panda_rows_are_skipped_with_one_note(tmp_path):
+    """``--quick`` without the ``[robots]`` extra (hidden as in tests/test_robots_optional.py): the Panda
+    rows (and the LCM controller tick, the Panda's) are left out with one ``note:`` line naming them,
+    the two-link row still runs and ``benchmark.json`` is written without them. Mutation check: before
+    ``rows_without_robots`` this run ended in a RobotLoadError traceback and wrote no benchmark.json."""
+    import os
+
+    env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=os.pathsep.join(
+        [str(ROOT / "tests" / "robots_hidden"), str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    rows = "cartesian,panda_full,floor_panda_contact,controller_tick"
+    completed = subprocess.run([sys.executable, str(ROOT / "scripts" / "benchmark.py"), "--quick", "--duration", "0.1",
+                                "--mc-runs", "0", "--rows", rows, "--quiet", "--out", str(tmp_path)],
+                               capture_output=True, text=True, timeout=300, env=env)
+    assert completed.returncode == 0, completed.stderr[-3000:]
+    lines = completed.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("note: example-robot-data is not installed"), completed.stderr
+    assert lines[0].endswith("panda_full, floor_panda_contact, controller_tick")
+    data = json.loads((tmp_path / "benchmark.json").read_text())
+    assert data["cartesian"]["simulated_s"] == 0.1 and data["cartesian"]["wall_s"]["median"] > 0
+    assert data["skipped_rows"] == ["panda_full", "floor_panda_contact", "controller_tick"]
+    assert not {"panda_full", "floor_panda_contact", "controller_tick_us", "panda_contact_over_floor"} & set(data)
+    assert "| cartesian |" in completed.stdout and "panda" not in completed.stdout

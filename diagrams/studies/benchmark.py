@@ -38,7 +38,7 @@ from diagrams.wiring.robot_contact import robot_contact_scenario
 from diagrams.run.simulate import configure_integrator
 from diagrams.studies.benchmark_floors import build_floor_diagram, build_panda_diagram, count_python_blocks
 from systems.nominal_model import nominal_model_from_robot
-from systems.robot import load_robot
+from systems.robot import RobotLoadError, example_robot_data_root, load_robot
 from systems.qlearning import exogenous_lqr_gain
 
 PANDA_BOUNDS = (8.53, 0.395)     # wbar, dbar [N m] of the default 130 s Panda run's design (docs/robots.md)
@@ -251,6 +251,26 @@ PANDA_ROWS = {"panda_full": ("paper", False), "floor_panda_full": ("paper", True
               "panda_contact": ("contact", False), "floor_panda_contact": ("contact", True)}
 
 
+#: the rows that load the Panda (the ``[robots]`` extra, example-robot-data)
+ROBOT_ROWS = (*PANDA_ROWS, "controller_tick")
+
+
+def rows_without_robots(wanted: list[str]) -> tuple[list[str], list[str]]:
+    """(the rows of ``wanted`` that can run, the Panda rows skipped): all of them when
+    example-robot-data is installed; else the :data:`ROBOT_ROWS` are dropped, with one ``note:`` line
+    on stderr (also under ``--quiet``) naming them and what to install."""
+    skipped = [name for name in wanted if name in ROBOT_ROWS]
+    if not skipped:
+        return list(wanted), []
+    try:
+        example_robot_data_root()
+    except RobotLoadError:
+        print(f"note: example-robot-data is not installed (pip install -e \".[robots]\"): skipping the Panda rows "
+              f"{', '.join(skipped)}", file=sys.stderr, flush=True)
+        return [name for name in wanted if name not in ROBOT_ROWS], skipped
+    return list(wanted), []
+
+
 def panda_rows(wanted: list[str], durations: dict, repeats: int, log) -> dict:
     """The Panda rows among ``wanted`` (:data:`PANDA_ROWS`), measured like the others (interleaved
     rounds, medians; monitor on for the live diagrams, off for the floors), each mode over its own
@@ -323,12 +343,13 @@ FLOOR_PAIRS = (("full", "floor", "over_floor"), ("dob_only", "floor_dob_only", "
 def collect(args: argparse.Namespace, config, repeats: int, progress, robustness_script: Path) -> dict:
     """Every number of ``benchmark.json`` for the parsed options ``args`` of ``scripts/benchmark.py``
     (``rows``, ``quick``, ``wbar``, ``dbar``, ``mc_runs``, ``mc_duration``, ``mc_workers``,
-    ``panda_duration``, ``panda_contact_duration``) on ``config`` (its duration is the rows')."""
+    ``panda_duration``, ``panda_contact_duration``) on ``config`` (its duration is the rows'). Without
+    example-robot-data the Panda rows are skipped (:func:`rows_without_robots`; ``skipped_rows``)."""
     duration = config.duration
+    wanted, skipped = rows_without_robots(args.rows)
     model = nominal_model(config)
     lmi = lmi_time(config, model, args.wbar, args.dbar, repeats)
     design = design_controller(config, model, args.wbar, args.dbar)
-    wanted = args.rows
     torques, live_counts = None, None
     if any(name.startswith("floor_trajectory") for name in wanted):
         progress("  live run for the trajectory floor (torques of every loop)")
@@ -349,7 +370,7 @@ def collect(args: argparse.Namespace, config, repeats: int, progress, robustness
             "duration_s": duration, "repeats": repeats, "quick": bool(args.quick),
             "blocks_us_per_call": blocks, "lmi_design_s": lmi["median"], "lmi_design_s_stats": lmi,
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-            "monte_carlo": monte_carlo,
+            "monte_carlo": monte_carlo, "skipped_rows": skipped,
             "definitions": "docs/performance.md; full = build_full_diagram(ScenarioConfig()) with dob, no_dob, pd "
                            "and the LQR twin, RK3 accuracy 1e-6, DivergenceMonitor on; floor = same topology with "
                            "Drake systems in place of every Python block, no monitor"}
