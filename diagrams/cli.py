@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from diagrams.config import ConfigError, ScenarioConfig, config_from_dict, read_config_file
+from systems.notes import route_drake_log_to_notes
 
 __all__ = ["ArgumentParser", "ConfigError", "ScenarioOption", "SCENARIO_OPTIONS", "add_scenario_options",
            "scenario_from_args", "output_directory", "output_file", "make_output_directory", "run", "positive_float",
@@ -190,7 +191,9 @@ def make_output_directory(path: str | Path, option: str = "--out") -> Path:
 # ----------------------------------------------------------------------------------------------
 def run(main: Callable[[list[str] | None], int | None], argv: list[str] | None = None) -> int:
     """Run ``main(argv)``; a :class:`ConfigError` (configuration or usage mistake) becomes one line
-    ``error: ...`` on stderr and exit code 2, or its traceback with ``--debug``."""
+    ``error: ...`` on stderr and exit code 2, or its traceback with ``--debug``. Drake's log records
+    are ``note:`` lines from here on, once each (``systems.notes.route_drake_log_to_notes``)."""
+    route_drake_log_to_notes()
     arguments = sys.argv[1:] if argv is None else argv
     try:
         return int(main(argv) or 0)

@@ -28,13 +28,14 @@ from __future__ import annotations
 import math
 import site
 import sys
-import xml.etree.ElementTree as ElementTree
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from systems.arm import PlantScratch
+from systems.notes import parser_notes
+from systems.robot_description import ROBOTS_PACKAGE, RobotLoadError, edited_description, resolve_robot_path
 from systems.validation import require_choice, require_finite, require_positive
 
 __all__ = ["RobotConfig", "RobotModel", "RobotLoadError", "load_robot", "example_robot_data_root",
@@ -43,12 +44,7 @@ __all__ = ["RobotConfig", "RobotModel", "RobotLoadError", "load_robot", "example
 PRESETS = ("two_link", "panda", "file")
 PANDA_Q0 = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)   # the "ready" pose: elbow up, hand down
 _PANDA_FILE = "robots/panda_description/urdf/panda.urdf"
-_ROBOTS_PACKAGE = "example-robot-data"
-
-
-class RobotLoadError(ValueError):
-    """A robot description that cannot be used: missing file or package, unknown frame, floating
-    base, wrong joint count. The message names the offending field."""
+_ROBOTS_PACKAGE = ROBOTS_PACKAGE
 
 
 @dataclass(frozen=True)
@@ -82,9 +78,9 @@ class RobotConfig:
     path: str | None = None
     end_effector_frame: str | None = None
     base_link: str | None = None
-    welded_joints: tuple | None = None
+    welded_joints: tuple[str, ...] | None = None
     q0: tuple | None = None
-    scaled_links: tuple | None = None
+    scaled_links: tuple[str, ...] | None = None
     mass_scale: float = 1.2
     inertia_scale: float = 1.2
     payload_mass: float | None = None
@@ -164,104 +160,75 @@ def example_robot_data_root() -> Path:
                          "pip install -e \".[robots]\" (or pip install example-robot-data)")
 
 
-# ----------------------------------------------------------------------------------------------
-# the file's text: welds, model error, no collision geometry
-# ----------------------------------------------------------------------------------------------
-def _edited_description(path: Path, welded: tuple, scaled: tuple, mass_scale: float, inertia_scale: float,
-                        drop_collisions: bool) -> tuple[str, dict]:
-    """The URDF / SDF text with ``welded`` joints fixed and ``scaled`` links' inertia scaled; and the
-    effort limits [N m] the file gives per joint name."""
-    tree = ElementTree.parse(path)
-    root = tree.getroot()
-    is_sdf = root.tag == "sdf"
-    joints = {j.get("name"): j for j in root.iter("joint")}
-    for name, joint in joints.items():
-        if joint.get("type") == "floating":
-            raise RobotLoadError(f"robot.path: expected a fixed-base arm, got {path.name} with a floating base "
-                                 f"(joint {name!r} of type floating)")
-    for name in welded:
-        if name not in joints:
-            raise RobotLoadError(f"robot.welded_joints: no joint {name!r} in {path} (joints: {sorted(joints)})")
-        joints[name].set("type", "fixed")
-    for joint in joints.values():             # tags Drake ignores with a warning, and mimics of welds
-        for element in joint.findall("safety_controller"):
-            joint.remove(element)
-        mimic = joint.find("mimic")
-        if mimic is not None and (joint.get("name") in welded or mimic.get("joint") in welded):
-            joint.remove(mimic)
-    links = {link.get("name"): link for link in root.iter("link")}
-    for name in scaled:
-        inertial = links[name].find("inertial") if name in links else None
-        if inertial is None:
-            raise RobotLoadError(f"robot.scaled_links: no link {name!r} with <inertial> in {path} "
-                                 f"(links: {sorted(links)})")
-        mass, inertia = inertial.find("mass"), inertial.find("inertia")
-        if is_sdf:
-            mass.text = repr(float(mass.text) * mass_scale)
-            for element in inertia:
-                element.text = repr(float(element.text) * inertia_scale)
-        else:
-            mass.set("value", repr(float(mass.get("value")) * mass_scale))
-            for key, value in list(inertia.attrib.items()):
-                inertia.set(key, repr(float(value) * inertia_scale))
-    if drop_collisions:
-        for parent in root.iter("link"):
-            for collision in parent.findall("collision"):
-                parent.remove(collision)
-    efforts = {}
-    for name, joint in joints.items():
-        limit = joint.find("limit") if not is_sdf else joint.find("axis/limit")
-        effort = None if limit is None else (limit.findtext("effort") if is_sdf else limit.get("effort"))
-        if effort is not None and name not in welded:
-            efforts[name] = float(effort)
-    return ElementTree.tostring(root, encoding="unicode"), efforts
-
-
 def _root_bodies(plant, instance) -> list:
     """Bodies of ``instance`` that no joint has as its child (before welding)."""
     children = {plant.get_joint(j).child_body().index() for j in plant.GetJointIndices(instance)}
     return [plant.get_body(b) for b in plant.GetBodyIndices(instance) if b not in children]
 
 
+def _attached_to_world(plant, instance) -> list:
+    """Bodies of ``instance`` that the file itself joins to the world (a URDF ``<link name="world">``
+    with a fixed joint to the base, as in many ROS descriptions)."""
+    world = plant.world_body().index()
+    return [plant.get_joint(j).child_body() for j in plant.GetJointIndices(instance)
+            if plant.get_joint(j).parent_body().index() == world]
+
+
+def _weld_base(plant, instance, config: RobotConfig, name: str) -> None:
+    """Weld the base to the world: ``robot.base_link``, else the one root body; nothing when the
+    file already joins its base to the world. Any body left unattached is a floating base."""
+    roots = _root_bodies(plant, instance)
+    attached = _attached_to_world(plant, instance)
+    if config.base_link is not None:
+        if not plant.HasBodyNamed(config.base_link, instance):
+            bodies = sorted(plant.get_body(b).name() for b in plant.GetBodyIndices(instance))
+            raise RobotLoadError(f"robot.base_link: expected a body of {name} ({', '.join(bodies)}), "
+                                 f"got {config.base_link!r}")
+        base = plant.GetBodyByName(config.base_link, instance)
+    elif len(roots) == 1 and not attached:
+        base = roots[0]
+    elif roots or not attached:
+        raise RobotLoadError(f"robot.base_link: {name} has {len(roots)} root bodies "
+                             f"({[b.name() for b in roots]}); name the one to weld to the world")
+    else:
+        base = attached[0]                       # the file welds its base to the world itself
+    if base.index() in {b.index() for b in roots}:
+        plant.WeldFrames(plant.world_frame(), base.body_frame())
+    loose = [b.name() for b in roots if b.index() != base.index()]
+    if loose:
+        raise RobotLoadError(f"robot.path: expected a fixed-base arm, got {name} with a floating base "
+                             f"(bodies {loose} are not attached to {base.name()!r})")
+
+
 def _add_from_file(plant, config: RobotConfig, true_plant: bool, drop_collisions: bool):
     """Parse the (edited) file into ``plant``; weld the base; return (instance, efforts)."""
     from pydrake.multibody.parsing import Parser
 
-    path = Path(config.path).expanduser()
-    if not path.is_file():
-        raise RobotLoadError(f"robot.path: expected an existing URDF or SDF file, got {str(path)!r} (no such file)")
+    robots_root = _robots_root_or_none()
+    path = resolve_robot_path(config.path, robots_root)
     scaled = config.scaled_links if true_plant else ()
-    text, efforts = _edited_description(path, config.welded_joints, scaled, config.mass_scale,
-                                        config.inertia_scale, drop_collisions)
+    text, efforts = edited_description(path, config.welded_joints, scaled, config.mass_scale,
+                                       config.inertia_scale, drop_collisions)
     parser = Parser(plant)
-    try:
-        parser.package_map().Add(_ROBOTS_PACKAGE, str(example_robot_data_root()))
-    except RobotLoadError:
-        pass                                      # a file that needs no package://example-robot-data
+    if robots_root is not None:                  # a file that needs no package://example-robot-data
+        parser.package_map().Add(_ROBOTS_PACKAGE, str(robots_root))
     extension = "sdf" if path.suffix.lower() == ".sdf" else "urdf"
-    (instance,) = parser.AddModelsFromString(text, extension)
+    with parser_notes(path.name):
+        (instance,) = parser.AddModelsFromString(text, extension)
     for joint_index in plant.GetJointIndices(instance):
         joint = plant.get_joint(joint_index)
         if "floating" in joint.type_name() or joint.num_positions() != joint.num_velocities():
             raise RobotLoadError(f"robot.path: expected a fixed-base arm, got {path.name} with a floating base "
                                  f"(joint {joint.name()!r} of type {joint.type_name()})")
-    roots = _root_bodies(plant, instance)
-    if config.base_link is not None:
-        if not plant.HasBodyNamed(config.base_link, instance):
-            raise RobotLoadError(f"robot.base_link: no body {config.base_link!r} in {path.name}")
-        base = plant.GetBodyByName(config.base_link, instance)
-    elif len(roots) == 1:
-        base = roots[0]
-    else:
-        raise RobotLoadError(f"robot.base_link: {path.name} has {len(roots)} root bodies "
-                             f"({[b.name() for b in roots]}); name the one to weld to the world")
-    if base.index() in {b.index() for b in roots}:
-        plant.WeldFrames(plant.world_frame(), base.body_frame())
-    if len(roots) > 1:
-        loose = [b.name() for b in roots if b.index() != base.index()]
-        raise RobotLoadError(f"robot.path: expected a fixed-base arm, got {path.name} with a floating base "
-                             f"(bodies {loose} are not attached to {base.name()!r})")
+    _weld_base(plant, instance, config, path.name)
     return instance, efforts
+
+
+def _robots_root_or_none() -> Path | None:
+    try:
+        return example_robot_data_root()
+    except RobotLoadError:
+        return None
 
 
 def _add_actuators_and_payload(plant, instance, efforts: dict, ee_frame_name: str, payload_mass: float):
@@ -346,6 +313,8 @@ class RobotModel:
         nominal_plant: the controller's model (the file as written), with gravity.
         nominal_gravity_free: the same without gravity (linearisation, docs/theory.md §6).
         n: number of actuated joints; q0 (n,) [rad]; tau_limits (n,) [N m] from the file (inf if none).
+        tau_limits_source: where ``tau_limits`` come from (``"robot.tau_max"``, the file's
+            ``<limit effort>``, or which joints have none: the design takes ``dob.tau_max`` there).
         joint_names: the n joints, in the plants' position order.
     """
 
@@ -356,6 +325,7 @@ class RobotModel:
     q0: np.ndarray
     tau_limits: np.ndarray
     joint_names: tuple
+    tau_limits_source: str = "the file's <limit effort>"
     _scratch: dict = field(init=False, repr=False)      # id(plant) -> its scratch context per thread
 
     def __post_init__(self) -> None:
@@ -425,14 +395,27 @@ def load_robot(config: RobotConfig | None = None, n_joints: int | None = None) -
         q0 = np.asarray(config.q0, dtype=float)
     if q0.shape != (n,):
         raise RobotLoadError(f"robot.q0: expected {n} entries (one per joint {list(names)}), got {q0.size}")
-    limits = np.array([efforts.get(name, math.inf) for name in names])
+    limits, source = _tau_limits(config, efforts, names)
+    return RobotModel(config=config, true_plant=true, nominal_plant=nominal, nominal_gravity_free=gravity_free,
+                      q0=q0, tau_limits=limits, joint_names=names, tau_limits_source=source)
+
+
+def _tau_limits(config: RobotConfig, efforts: dict, names: tuple) -> tuple[np.ndarray, str]:
+    """The per-joint torque limits [N m] (``robot.tau_max``, else the file's, inf where it has none)
+    and where they come from (:attr:`RobotModel.tau_limits_source`)."""
+    n = len(names)
     if config.tau_max is not None:
         tau = np.broadcast_to(np.asarray(config.tau_max, dtype=float), np.shape(config.tau_max) or (n,))
         if tau.shape != (n,):
             raise RobotLoadError(f"robot.tau_max: expected a scalar or {n} entries, got {tau.size}")
-        limits = tau.astype(float).copy()
-    return RobotModel(config=config, true_plant=true, nominal_plant=nominal, nominal_gravity_free=gravity_free,
-                      q0=q0, tau_limits=limits, joint_names=names)
+        return tau.astype(float).copy(), "robot.tau_max"
+    limits = np.array([efforts.get(name, math.inf) for name in names])
+    missing = [name for name, limit in zip(names, limits) if not np.isfinite(limit)]
+    if not missing:
+        return limits, "the file's <limit effort>"
+    if len(missing) == n:
+        return limits, "dob.tau_max (the model gives no effort limit)"
+    return limits, f"the file's <limit effort>, dob.tau_max for {', '.join(missing)} (no limit in the file)"
 
 
 def add_robot_to_builder(builder, config: RobotConfig, true_plant: bool = True):

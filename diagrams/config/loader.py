@@ -2,7 +2,7 @@
 
 :func:`config_from_dict` checks every value against its field's type before any block sees it
 (a quoted number is not a number, a boolean is not a number, a list has the right length and
-nesting, a section is an object), names the closest valid key for an unknown one, then runs the
+nesting, a list of names holds strings, a section is an object), names the closest valid key for an unknown one, then runs the
 dataclasses' own checks. Every mistake is a :class:`ConfigError` naming the file and the dotted
 field, e.g. ``config.json: environment.Ke: expected a number, got the string "0.4"``.
 """
@@ -96,6 +96,18 @@ def _check_list(value: Any, depth: int, length: int | None, path: str) -> tuple:
     return tuple(items)
 
 
+def _check_names(value: Any, path: str) -> tuple:
+    """A list of names (``tuple[str, ...]`` fields: ``robot.scaled_links``, ``robot.welded_joints``,
+    ``contact.axes``) as a tuple of strings; whether each name exists is the block's check (the
+    robot's loader lists the names its file has)."""
+    if not isinstance(value, (list, tuple)):
+        raise _Mismatch("a list of names")
+    for index, item in enumerate(value):
+        if not isinstance(item, str):
+            raise ConfigError(f"expected a name (a string), got {describe_value(item)}", field=f"{path}[{index}]")
+    return tuple(value)
+
+
 def _yaml_exponent_hint(value: Any) -> str:
     """A hint for ``1e-3`` read as a string by YAML 1.1 (no dot in the mantissa); '' otherwise."""
     if isinstance(value, str) and re.fullmatch(r"[-+]?\d+[eE][-+]?\d+", value.strip()):
@@ -105,8 +117,8 @@ def _yaml_exponent_hint(value: Any) -> str:
 
 
 def _check_type(hint: Any, value: Any, default: Any, path: str) -> Any:
-    """``value`` converted to the field type ``hint`` (float, int, str, tuple[...], Optional,
-    unions); raises :class:`_Mismatch` or :class:`ConfigError`."""
+    """``value`` converted to the field type ``hint`` (float, int, str, tuple[...] of numbers,
+    tuple[str, ...] of names, Optional, unions); raises :class:`_Mismatch` or :class:`ConfigError`."""
     origin, args = typing.get_origin(hint), typing.get_args(hint)
     if origin in (typing.Union, types.UnionType):
         if value is None and type(None) in args:
@@ -131,6 +143,8 @@ def _check_type(hint: Any, value: Any, default: Any, path: str) -> Any:
         if not isinstance(value, str):
             raise _Mismatch("a string")
         return value
+    if origin is tuple and args and all(a is str for a in args if a is not Ellipsis):
+        return _check_names(value, path)
     if hint is tuple or origin is tuple:
         fixed = args and Ellipsis not in args
         depth = _depth(default) if hint is tuple and isinstance(default, tuple) else 1

@@ -31,7 +31,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from diagrams.wiring.full import CONTROLLERS
-from diagrams.wiring.robot import pd_gains
+from diagrams.wiring.robot import design_tau_max, robot_pd_gains
 from diagrams.wiring.scenario import build_scenario_diagram
 from diagrams.config import config_to_dict
 from diagrams.results.animation import new_meshcat, record_animation, record_robot_animation
@@ -110,10 +110,11 @@ def saturation_after(joint, seconds: float = 1.0) -> dict:
 def robot_section(result: ScenarioResult) -> dict:
     """The ``"robot"`` section of a URDF arm: joints, end effector, q0, limits, the PD baseline's gains."""
     robot = result.robot
-    Kp, Kd = pd_gains(robot, result.model)
     return {"preset": result.config.robot.preset, "n_joints": robot.n, "joint_names": list(robot.joint_names),
             "end_effector_frame": robot.end_effector_frame, "q0": robot.q0.tolist(),
-            "tau_limits_Nm": robot.tau_limits.tolist(), "pd_Kp": Kp.tolist(), "pd_Kd": Kd.tolist()}
+            "tau_limits_Nm": robot.tau_limits.tolist(), "tau_limits_source": robot.tau_limits_source,
+            "design_tau_max_Nm": design_tau_max(result.config, robot).tolist(),
+            **robot_pd_gains(robot, result.model).summary()}
 
 
 def joint_sections(result: ScenarioResult) -> dict:

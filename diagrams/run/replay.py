@@ -44,6 +44,7 @@ from diagrams.run.monitor import Progress
 from systems.arm import UnreachableError
 from systems.impedance import LearnerDivergedError
 from systems.sampling import GuardedHold
+from systems.notes import silence_notes
 
 #: the signals a replay plays, in the order of the replay source's outputs
 REPLAYED_OUTPUTS = ("reference", "next_reference", "interaction_force")
@@ -284,7 +285,9 @@ WORKER_POLL_S = 0.1        # [s] how often ParallelRecording.result checks that 
 
 def _record_into(connection, recorder, arguments: tuple) -> None:
     """The worker process of :class:`ParallelRecording`: sends ``("ok", recorder(*arguments))``, or
-    ``("error", exception)`` when it raised or its recording does not pickle."""
+    ``("error", exception)`` when it raised or its recording does not pickle. It prints no note (the
+    same files and models as the main process: its notes would be printed twice, ``systems.notes``)."""
+    silence_notes()
     try:
         message = ("ok", recorder(*arguments))
     except Exception as error:   # noqa: BLE001 - any failure goes back to the caller, who runs live and says why

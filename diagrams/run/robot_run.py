@@ -16,7 +16,7 @@ import dataclasses
 import numpy as np
 
 from diagrams.wiring.full import CONTROLLERS
-from diagrams.wiring.robot import build_robot_recorder, build_robot_replay_diagram, per_joint
+from diagrams.wiring.robot import build_robot_recorder, build_robot_replay_diagram, design_tau_max
 from diagrams.wiring.scenario import build_scenario_diagram
 from diagrams.config import ScenarioConfig, config_from_dict
 from diagrams.results.metrics import FullResult, joint_metrics
@@ -55,8 +55,7 @@ def design_robot_controller(config: ScenarioConfig, robot: RobotModel, model: No
                             dbar: float):
     """Certified DOB design: vertex LMI for n <= 4 joints, sector LMI above (``robot.lmi_form``)."""
     Wf, Uf, K2, V2, K3 = default_disturbance_model(model.Gamma, config.dob.observer_pole)
-    tau_max = robot.tau_limits if np.all(np.isfinite(robot.tau_limits)) else per_joint(
-        "dob.tau_max", config.dob.tau_max, robot.n)
+    tau_max = design_tau_max(config, robot)
     form = robot.config.lmi_form
     if form == "auto":
         form = "vertex" if robot.n <= VERTEX_FORM_MAX_JOINTS else "sector"

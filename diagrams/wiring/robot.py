@@ -19,14 +19,15 @@ from diagrams.wiring.full import (CONTROLLERS, FullHandles, JointLoop, add_force
 from diagrams.config import ScenarioConfig
 from systems.arm import UnreachableError
 from systems.dob import DobController, PdGravityController
-from systems.linalg import spectral_radius
 from systems.nominal_model import NominalModel
+from systems.notes import note
+from systems.pd_gains import PdGains, default_pd_gains, given_pd_gains
 from systems.robot import RobotModel, build_robot_plant
 from systems.sampling import GuardedHold
 from systems.sensors import ForceSensor
 from systems.task_space import DifferentialIkReference, EndEffectorSpatialForce, PlantInteractionTorque
 
-__all__ = ["per_joint", "pd_gains", "add_robot_disturbance", "add_robot_cartesian_side", "add_measured_force",
+__all__ = ["per_joint", "pd_gains", "robot_pd_gains", "design_tau_max", "add_robot_disturbance", "add_robot_cartesian_side", "add_measured_force",
            "build_robot_diagram", "build_robot_recorder", "build_robot_replay_diagram"]
 
 
@@ -39,22 +40,36 @@ def per_joint(name: str, value, n: int) -> np.ndarray:
     return array.copy()
 
 
-def pd_gains(robot: RobotModel, model: NominalModel, bandwidth_rad_s: float = 20.0, damping: float = 0.7
-             ) -> tuple[np.ndarray, np.ndarray]:
-    """PD baseline gains per joint: ``Kp = M_ii(q0) wn^2``, ``Kd = 2 zeta wn M_ii(q0)`` (or the
-    config's), checked with the nominal ZOH model: the sampled loop ``Phi - Gamma [Kp Kd]`` must
-    have spectral radius < 1 (docs/theory.md §6: PD gains that are not stable at 100 Hz are no baseline)."""
-    n = robot.n
-    cfg = robot.config
+def robot_pd_gains(robot: RobotModel, model: NominalModel) -> PdGains:
+    """The PD baseline's gains and how they were chosen: the config's ``robot.pd_Kp`` / ``pd_Kd``
+    (checked stable when sampled on the nominal ZOH model), else the rule of ``systems.pd_gains``
+    (``Kp = M_ii(q0) wn^2``, ``Kd = 2 zeta wn M_ii(q0)``, ``wn`` lowered from 20 rad/s until the sampled
+    loop is stable with a gain margin; a ``note:`` line when it was lowered)."""
+    n, cfg = robot.n, robot.config
     diagonal = np.diag(robot.mass_matrix(robot.q0))
-    Kp = per_joint("robot.pd_Kp", cfg.pd_Kp, n) if cfg.pd_Kp is not None else diagonal * bandwidth_rad_s ** 2
-    Kd = per_joint("robot.pd_Kd", cfg.pd_Kd, n) if cfg.pd_Kd is not None else 2 * damping * bandwidth_rad_s * diagonal
-    closed = model.Phi - model.Gamma @ np.hstack([np.diag(Kp), np.diag(Kd)])
-    radius = spectral_radius(closed)
-    if not radius < 1.0:
-        raise ValueError(f"robot.pd_Kp, robot.pd_Kd: the PD loop sampled at T = {model.T:g} s is unstable on the "
-                         f"nominal model (spectral radius {radius:.4f} >= 1)")
-    return Kp, Kd
+    if cfg.pd_Kp is None and cfg.pd_Kd is None:
+        gains = default_pd_gains(diagonal, model.Phi, model.Gamma)
+        if gains.note is not None:
+            note(gains.note)
+        return gains
+    rule = default_pd_gains(diagonal, model.Phi, model.Gamma) if cfg.pd_Kp is None or cfg.pd_Kd is None else None
+    Kp = per_joint("robot.pd_Kp", cfg.pd_Kp, n) if cfg.pd_Kp is not None else rule.Kp
+    Kd = per_joint("robot.pd_Kd", cfg.pd_Kd, n) if cfg.pd_Kd is not None else rule.Kd
+    return given_pd_gains(Kp, Kd, model.Phi, model.Gamma)
+
+
+def pd_gains(robot: RobotModel, model: NominalModel) -> tuple[np.ndarray, np.ndarray]:
+    """``(Kp, Kd)`` (n,) of :func:`robot_pd_gains` (docs/theory.md §6: PD gains that are not stable at
+    100 Hz are no baseline)."""
+    gains = robot_pd_gains(robot, model)
+    return gains.Kp, gains.Kd
+
+
+def design_tau_max(config: ScenarioConfig, robot: RobotModel) -> np.ndarray:
+    """The design's per-joint saturation [N m]: the robot's limits (``robot.tau_max`` or the file's
+    ``<limit effort>``), ``dob.tau_max`` for a joint without one (``robot.tau_limits_source`` says which)."""
+    fallback = per_joint("dob.tau_max", config.dob.tau_max, robot.n)
+    return np.where(np.isfinite(robot.tau_limits), robot.tau_limits, fallback)
 
 
 def add_robot_disturbance(builder: DiagramBuilder, robot: RobotModel):

@@ -87,7 +87,7 @@ class ContactConfig:
     include_oracle: bool = True
     calibration_duration: float = 30.0
     fit_offset: bool = False
-    axes: object = ("x", "y", "z")     # names: checked by check_axes (the loader checks tuples as numbers)
+    axes: tuple[str, ...] | str = ("x", "y", "z")     # names: which ones, checked by check_axes
     force_source: str | None = None
     frame: str | None = None
     feedforward_filter_hz: float | None = None
