@@ -15,6 +15,11 @@ Presets:
   ``pip install -e ".[robots]"``), fingers welded, end effector ``panda_hand_tcp``, true plant
   +20 % mass and inertia on links 5-7 and a 0.5 kg payload. Offline: the package ships its meshes.
 
+Any other arm: ``preset = "file"`` with ``path`` (a file or a ``package://`` URI), ``end_effector_frame``
+and ``q0``; the file's own text decides the rest (``systems.robot_description``: its joints, their
+``<limit effort>``, a base it welds to ``world`` itself). Drake's parser warnings about a file are
+notes (``systems.notes.parser_notes``).
+
 The model error is applied to the file's text before parsing (``<inertial>`` of the named links),
 so the true plant is an ordinary finalized plant with its own default parameters. Drake 1.51
 refuses the Panda's ``.stl`` collision meshes when a SceneGraph is attached (``MakeConvexHull only
@@ -53,10 +58,13 @@ class RobotConfig:
 
     ``None`` fields take the preset's value (see the module docstring). Attributes:
         preset: ``"two_link"``, ``"panda"`` or ``"file"`` (``path`` required).
-        path: URDF or SDF file (``preset = "file"``); ``package://`` URIs resolve against the file's
-            own directory tree and, when installed, ``example-robot-data``.
+        path: URDF or SDF file (``preset = "file"``), or a ``package://`` URI of it
+            (``package://example-robot-data/robots/...``: the installed package's file); ``package://``
+            URIs inside the file resolve against the file's own directory tree and, when installed,
+            ``example-robot-data``.
         end_effector_frame: frame name in the model whose origin is the end effector.
-        base_link: body welded to the world (default: the model's root body).
+        base_link: body welded to the world (default: the model's root body; nothing when the file
+            joins its base to a ``<link name="world"/>`` itself).
         welded_joints: joint names turned into welds at their zero position (fingers).
         q0: initial and design configuration [rad], one entry per remaining joint.
         scaled_links: link (body) names whose mass and inertia are scaled in the true plant.
@@ -65,9 +73,9 @@ class RobotConfig:
         tau_max: per-joint torque limit [N m] of the feedback (scalar or n); default: the file's
             effort limits (``None`` for ``two_link``: the scenario's ``dob.tau_max``).
         gravity: world gravity [m/s^2] (3,), default -z (``two_link``: its own in-plane -y).
-        pd_Kp, pd_Kd: PD baseline gains per joint (default: from the nominal mass matrix at q0,
-            checked stable when sampled, ``diagrams.run.robot_run.pd_gains``); ``two_link`` uses the
-            scenario's ``pd`` section.
+        pd_Kp, pd_Kd: PD baseline gains per joint (default: from the nominal mass matrix at q0, the
+            bandwidth lowered until the sampled loop is stable with a gain margin, ``systems.pd_gains``,
+            ``diagrams.wiring.robot.robot_pd_gains``); ``two_link`` uses the scenario's ``pd`` section.
         disturbance_offset, disturbance_amplitude: external joint torque d(t) [N m] per joint
             (scalar = every joint); ``two_link`` uses the scenario's ``disturbance`` section.
         lmi_form: DOB certificate, ``"vertex"`` (2^n LMIs), ``"sector"`` (one LMI) or ``"auto"``

@@ -87,7 +87,9 @@ COMBINATIONS = {
                      "joint": JOINT_KEYS | {"saturation_fraction", "saturation_fraction_after_1s", "recording"},
                      "lmi": SECTOR_LMI_KEYS,
                      "robot": {"end_effector_frame", "joint_names", "n_joints", "pd_Kd", "pd_Kp", "preset", "q0",
-                               "tau_limits_Nm"},
+                               "tau_limits_Nm", "tau_limits_source", "design_tau_max_Nm", "pd_bandwidth_rad_s",
+                               "pd_spectral_radius", "pd_margin_spectral_radius", "pd_gain_margin",
+                               "pd_bandwidths_refused"},
                      "timing": {"full_wall_s"}, "diagram_picture": {"dot", "svg", "png"}}, set()),
 }
 
