@@ -128,3 +128,28 @@ def test_the_xarm7_design_at_its_calibrated_bounds_rechecks_from_its_export():
     limits = list(_file_joints(example_robot_data_root() / ARMS["xarm7"], ()).values())
     assert exported["certificate"] == "sector" and exported["tau_max"] == limits
     assert recheck_exported(exported) == []
+
+
+EVERY_ARM = {   # robot sections of the arms of example-robot-data that the project runs (docs/robots.md)
+    "panda": {"preset": "panda"},
+    "z1": json.loads((SCENARIOS / "z1.json").read_text())["robot"],
+    "xarm7": json.loads((SCENARIOS / "xarm7.json").read_text())["robot"],
+    "ur5": {"preset": "file", "path": "package://example-robot-data/robots/ur_description/urdf/ur5_robot.urdf",
+            "end_effector_frame": "tool0", "q0": [0.0, -1.2, 1.5, -1.9, -1.57, 0.0]},
+}
+
+
+@needs_panda
+@pytest.mark.parametrize("name", sorted(EVERY_ARM))
+def test_the_default_pd_gains_are_stable_when_sampled_on_every_arm(name):
+    """The rule's gains on each arm, checked with numpy's eigenvalues (not the library's radius): the
+    sampled loop is stable as given and with both gains x1.5; the Panda and the UR5 keep 20 rad/s."""
+    from diagrams.config import config_from_dict
+
+    config = config_from_dict(ScenarioConfig, {"robot": EVERY_ARM[name]})
+    robot = load_robot(config.robot)
+    model = nominal_model_from_robot(robot, config.T)
+    gains = robot_pd_gains(robot, model)
+    for factor in (1.0, GAIN_MARGIN):
+        assert _radius(model.Phi, model.Gamma, factor * gains.Kp, factor * gains.Kd) < 1.0
+    assert (gains.bandwidth_rad_s == 20.0) == (name in ("panda", "ur5"))

@@ -26,16 +26,9 @@ from diagrams.config import ScenarioConfig, load_config
 from systems.pd_gains import BANDWIDTH_STEP, GAIN_MARGIN, default_pd_gains
 from systems.robot import RobotConfig, RobotLoadError, load_robot
 from tests.reference_dynamics import gravity_vector_2link, mass_matrix_2link
+from tests.test_robot import Table2   # the paper's Table 2, as tests/test_robot.py writes it
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-class Table2:
-    masses = (1.0, 1.0)
-    lengths = (0.2, 0.2)
-    com_distances = (0.1, 0.1)
-    inertias = (0.003, 0.003)
-    gravity = (0.0, -9.81, 0.0)
 
 
 def _link(name: str, mass: float, izz: float) -> str:
@@ -230,14 +223,22 @@ def drake_logger():
 
 
 def test_routed_drake_records_are_notes_once_each(drake_logger, fresh_notes, capfd):
+    drake_logger.setLevel(logging.INFO)                  # Drake's default
     notes.route_drake_log_to_notes()
     notes.route_drake_log_to_notes()                     # idempotent: one handler
     for _ in range(13):
         drake_logger.info("Clarabel returns NumericalError")
     drake_logger.warning("x.urdf:4: warning: something else")
     drake_logger.debug("not shown")
-    assert capfd.readouterr().err.splitlines() == ["note: drake: Clarabel returns NumericalError",
-                                                   "note: drake: something else"]
+    from pydrake.multibody.parsing import Parser
+    from pydrake.multibody.plant import MultibodyPlant
+
+    plant = MultibodyPlant(0.0)
+    Parser(plant).AddModelsFromString(ros_arm_urdf(transmissions=False), "urdf")   # Drake's own C++ log records
+    assert capfd.readouterr().err.splitlines() == [
+        "note: drake: Clarabel returns NumericalError", "note: drake: something else",
+        "note: drake: A joint has specified a non-zero value for the 'friction' attribute of a joint/dynamics tag. "
+        "MultibodyPlant does not currently support non-zero joint friction."]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -284,3 +285,18 @@ def test_the_pd_rule_keeps_20_rad_s_where_it_is_stable_and_refuses_when_nothing_
     unstable[0, 0] = 1.5                                 # an open-loop mode no PD of this form moves
     with pytest.raises(ValueError, match=r"robot.pd_Kp, robot.pd_Kd: no default PD gains are stable"):
         default_pd_gains(np.diag(M), unstable, np.zeros_like(Gamma))
+
+
+def test_a_joint_without_an_effort_limit_takes_dob_tau_max_and_says_so(tmp_path, fresh_notes, capsys):
+    from diagrams.wiring.robot import design_tau_max
+
+    path = tmp_path / "ros_arm.urdf"
+    path.write_text(ros_arm_urdf(transmissions=False).replace('<limit effort="3" ', '<limit '))
+    robot = load_robot(_config(path))
+    assert robot.tau_limits[0] == 7.0 and np.isinf(robot.tau_limits[1])
+    assert robot.tau_limits_source == "the file's <limit effort>, dob.tau_max for j2 (no limit in the file)"
+    config = ScenarioConfig()
+    np.testing.assert_array_equal(design_tau_max(config, robot), [7.0, config.dob.tau_max])
+    design_tau_max(config, robot)
+    assert [line for line in capsys.readouterr().err.splitlines() if line.startswith("note: robot:")] == [
+        f"note: robot: no effort limit for j2 in the model: the DOB design takes dob.tau_max ({config.dob.tau_max:g} N m) there"]

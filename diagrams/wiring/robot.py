@@ -69,6 +69,10 @@ def design_tau_max(config: ScenarioConfig, robot: RobotModel) -> np.ndarray:
     """The design's per-joint saturation [N m]: the robot's limits (``robot.tau_max`` or the file's
     ``<limit effort>``), ``dob.tau_max`` for a joint without one (``robot.tau_limits_source`` says which)."""
     fallback = per_joint("dob.tau_max", config.dob.tau_max, robot.n)
+    missing = [name for name, limit in zip(robot.joint_names, robot.tau_limits) if not np.isfinite(limit)]
+    if missing and robot.config.preset != "two_link":
+        note(f"robot: no effort limit for {', '.join(missing)} in the model: the DOB design takes dob.tau_max "
+             f"({', '.join(f'{v:g}' for v in fallback[~np.isfinite(robot.tau_limits)])} N m) there")
     return np.where(np.isfinite(robot.tau_limits), robot.tau_limits, fallback)
 
 
