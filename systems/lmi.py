@@ -50,6 +50,7 @@ scaled coordinates (``systems.lmi_problem``), the program (``systems.lmi_assembl
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from typing import Sequence
@@ -58,6 +59,7 @@ import numpy as np
 
 from systems.linalg import spectral_radius
 from systems.lmi_assembly import _solve_once
+from systems.lmi_bounds import describe
 from systems.lmi_certificate import (
     Certificate,
     CertificateError,
@@ -81,7 +83,7 @@ from systems.lmi_solve import (
     SOLVERS,
     STEP_FRACTIONS,
     _make_solver,
-    _solver_log_quiet,
+    noting_solver,
     clarabel_options,
     solve_accurately,
 )
@@ -132,8 +134,7 @@ class _LamSearch:
 
     def solve(self, lam: float, select_gamma: float | None = None, row_scales: dict | None = None):
         """One solve (uncached); returns (solution dict in the current coordinates or None, status)."""
-        with _solver_log_quiet():
-            sol, status = _solve_once(self.sc, lam, self.eps, self.p2_floor, self.solver, select_gamma, row_scales)
+        sol, status = _solve_once(self.sc, lam, self.eps, self.p2_floor, self.solver, select_gamma, row_scales)
         self.statuses.append(str(status))
         return sol, status
 
@@ -170,7 +171,7 @@ def _reference_gamma(problem: _Problem, search: _LamSearch, lam, lam_grid, solve
 
 def _infeasible_message(problem: _Problem, lams, statuses, solver_name: str) -> str:
     return (f"corrected DOB LMI (docs/theory.md §7) infeasible for every lam tried {sorted(round(v, 4) for v in lams)} "
-            f"with tau_max = {problem.tau_max}, wbar = {problem.wbar:g}, dbar = {problem.dbar:g} "
+            f"with tau_max = {problem.tau_max}, wbar = {describe(problem.wbar)}, dbar = {describe(problem.dbar)} "
             f"(solver {solver_name}: {', '.join(sorted(set(statuses)))}); reduce wbar/dbar or raise tau_max")
 
 
@@ -190,18 +191,18 @@ def _recover_design(problem: _Problem, sol: dict, lam: float, scale: np.ndarray,
     """Gains and Lyapunov data in original units from a scaled solution (linear solves, no explicit
     inverses of the solver's matrices), verified with numpy."""
     p = problem
-    wbar, dbar = p.wbar, p.dbar
+    wbar, dbar, ws = p.wbar, p.dbar, p.w_scale
     S, S_inv = np.diag(scale), np.diag(1.0 / scale)
     Q1s, P2s = sol["Q1"], sol["P2"]
-    K1 = np.linalg.solve(Q1s, sol["X1"].T).T @ S_inv
+    K1 = np.linalg.solve(Q1s, sol["X1"].T).T @ S_inv if p.K1_fixed is None else p.K1_fixed
     V1 = np.linalg.solve(Q1s, sol["X2"].T).T @ S_inv
-    K3 = wbar * np.linalg.solve(P2s, sol["X3"]) @ S_inv if p.K3_fixed is None else p.K3_fixed
+    K3 = ws * np.linalg.solve(P2s, sol["X3"]) @ S_inv if p.K3_fixed is None else p.K3_fixed
     Q1 = S @ Q1s @ S
     P1 = sym(np.linalg.inv(Q1))
-    P2 = sym(P2s) / wbar**2
-    mu_w = sol["mu_w"] / wbar**2
-    mu_d = sol.get("mu_d", 0.0) / dbar**2 if dbar > 0 else 0.0
+    P2 = sym(P2s) / ws**2
+    mu_w, mu_d = _multipliers(sol, wbar, dbar)
     mu_e = sol.get("mu_e", 0.0) / p.ebar**2 if p.ebar > 0 else 0.0
+    mu_r = sol.get("mu_r", 0.0) / p.rbar**2 if p.rbar > 0 else 0.0
     bound = performance_bound(p.Cz, Q1)
     counts: dict[str, int] = {}
     for status in search.statuses:
@@ -210,11 +211,11 @@ def _recover_design(problem: _Problem, sol: dict, lam: float, scale: np.ndarray,
         K1=_frozen(K1), K2=_frozen(p.K2), K3=_frozen(K3), V1=_frozen(V1), V2=_frozen(p.V2),
         Wf=_frozen(p.Wf), Uf=_frozen(p.Uf), Phi=_frozen(p.Phi), Gamma=_frozen(p.Gamma),
         Q1=_frozen(sym(Q1)), P1=_frozen(P1), P2=_frozen(P2),
-        lam=float(lam), mu_w=float(mu_w), mu_d=float(mu_d), wbar=wbar, dbar=dbar,
+        lam=float(lam), mu_w=mu_w, mu_d=mu_d, wbar=_frozen_bound(wbar), dbar=_frozen_bound(dbar),
         tau_max=_frozen(p.tau_max), Cz=_frozen(p.Cz), bound=bound, solver=solver_name,
         solve_time_s=time.perf_counter() - start, n_solves=n_solves, k3_mode=p.k3_mode,
         state_scale=_frozen(scale), initial_errors=_frozen(p.initial), lam_history=tuple(search.history),
-        ebar=p.ebar, mu_e=float(mu_e), solver_statuses=tuple(sorted(counts.items())),
+        ebar=p.ebar, mu_e=float(mu_e), rbar=p.rbar, mu_r=float(mu_r), solver_statuses=tuple(sorted(counts.items())),
     )
     certificate = design.verify()
     object.__setattr__(design, "certificate", certificate)
@@ -222,6 +223,23 @@ def _recover_design(problem: _Problem, sol: dict, lam: float, scale: np.ndarray,
     return design
 
 
+def _multipliers(sol: dict, wbar, dbar) -> tuple:
+    """mu_w, mu_d in original units from the scaled program's (w = diag(wbar) w_s, delta = diag(dbar)
+    delta_s): numbers for scalar bounds, (r,) vectors (the diagonal) for per-joint bounds; mu_d = 0
+    without a mismatch bound."""
+    if np.ndim(wbar) == 0:
+        mu_d = sol.get("mu_d", 0.0) / dbar**2 if dbar > 0 else 0.0
+        return float(sol["mu_w"] / wbar**2), float(mu_d)
+    mu_w = np.diag(sol["mu_w"]) / wbar**2
+    mu_d = np.diag(sol["mu_d"]) / dbar**2 if "mu_d" in sol else np.zeros_like(wbar)
+    return _frozen(mu_w), _frozen(mu_d)
+
+
+def _frozen_bound(bound):
+    return float(bound) if np.ndim(bound) == 0 else _frozen(bound)
+
+
+@noting_solver("the vertex-form LMI design")
 def design_dob_gains(
     Phi,
     Gamma,
@@ -246,13 +264,18 @@ def design_dob_gains(
     polish_slack: float = 1e-3,
     rescale: bool = True,
     ebar: float = 0.0,
+    K1=None,
+    rbar: float = 0.0,
 ) -> DobDesign:
     """Design ``K1, V1`` (and ``K3`` if ``K3='joint'``) from the corrected LMI of docs/theory.md §7.
 
     Parameters: the nominal model ``Phi`` (N, N), ``Gamma`` (N, n); the disturbance model ``Wf`` (r, r),
     ``Uf`` (N, r) and the fixed feed-forward gains ``K2``, ``V2`` (n, N) (see
     :func:`default_disturbance_model`); ``tau_max`` (> 0, scalar or per joint, N m); ``wbar`` (> 0,
-    bound on ``|w|``), ``dbar`` (>= 0, bound on the exosystem mismatch ``|delta|``; 0 drops that row);
+    bound on ``|w|``), ``dbar`` (>= 0, bound on the exosystem mismatch ``|delta|``; 0 drops that row):
+    numbers bound the 2-norms (scalar form), (r,) vectors every component (per-joint form,
+    ``|w_i| <= wbar_i``, ``|delta_i| <= dbar_i``, multipliers ``diag(mu_w)``, ``diag(mu_d)``:
+    ``systems.lmi_bounds``); both in the same form;
     ``ebar`` (>= 0, bound on the 2-norm of ``e = F - Gamma pinv(Gamma) F``, the part of the lumped
     disturbance outside ``range(Uf)`` for ``Uf = Gamma``, state units; it enters
     ``xi(k+1) += e``, ``w~(k+1) -= K3 e`` as a third bounded input; 0 drops it);
@@ -266,13 +289,19 @@ def design_dob_gains(
     square root of one optimal value of gamma_z (module docstring); ``polish_slack`` (> 0): the
     selection keeps ``gamma_z <= (1 + polish_slack) gamma*`` (the bound rises by at most half of it);
     ``eps``: strictness of every LMI and of the budget in the scaled units; ``p2_floor``: ``P2 >= p2_floor I`` (scaled).
+    ``K1`` (n, N): given gains instead of designed ones (``X1 = K1 Q1``): the program then finds the
+    certificate of that feedback (Lyapunov data, V1, multipliers) with the smallest bound. ``rbar``
+    (>= 0, state units): bound on the 2-norm of ``r = (I - Gamma pinv(Gamma)) Lambda``, the part of
+    the reference term outside range(Gamma), which the feed-forward ``-pinv(Gamma) Lambda`` cannot
+    cancel: it enters ``xi(k+1) += r`` only (the observer predicts it); 0 drops it.
 
     Returns a verified :class:`DobDesign`. Raises ``ValueError`` naming a bad parameter,
     :class:`LmiInfeasibleError` when no ``lam`` gives a feasible LMI, :class:`CertificateError` when
     the solver's answer does not pass the numpy check.
     """
     start = time.perf_counter()
-    problem = _problem(Phi, Gamma, Wf, Uf, K2, V2, tau_max, wbar, dbar, Cz, K3, observer_pole, initial_errors, ebar)
+    problem = _with_options(_problem(Phi, Gamma, Wf, Uf, K2, V2, tau_max, wbar, dbar, Cz, K3, observer_pole,
+                                     initial_errors, ebar), rbar, K1)
     solver_name, lam = _check_search_options(solver, lam, lam_grid, lam_tolerance, eps, p2_floor, polish_slack)
     solver_obj = _make_solver(solver_name)
     # 1. coordinates from the data (positions vs velocities), times sqrt of one optimal value
@@ -287,15 +316,36 @@ def design_dob_gains(
     if not math.isfinite(gamma_best):
         raise LmiInfeasibleError(_infeasible_message(problem, list(search.cache) or [lam], search.statuses,
                                                      solver_name))
-    fallback = (search.cache[best_lam][1], search.scale)
-    # 3. selection: gamma_z <= (1 + polish_slack) gamma*, min of the strictly convex weighted |x|^2,
-    #    in coordinates scaled by sqrt(gamma*) (a value: unique, continuous in the data)
-    search.use(scale * math.sqrt(gamma_best), gamma_best)
-    selected, _ = search.solve(best_lam, select_gamma=1.0 + polish_slack,
-                               row_scales={"X1": problem.margins, "X2": problem.margins})
-    sol, sol_scale = (selected, search.scale) if selected is not None else fallback
+    sol, sol_scale = _selected(problem, search, scale, best_lam, gamma_best, polish_slack)
     # 4. gains in original units, verified with numpy
     return _recover_design(problem, sol, best_lam, sol_scale, solver_name, search, len(search.statuses), start)
+
+
+def _selected(problem: _Problem, search: _LamSearch, scale: np.ndarray, lam: float, gamma_best: float,
+              polish_slack: float) -> tuple[dict, np.ndarray]:
+    """Step 3 of :func:`design_dob_gains`, the selection: gamma_z <= (1 + polish_slack) gamma*, min of the
+    strictly convex weighted |x|^2, in coordinates scaled by sqrt(gamma*) (a value: unique, continuous
+    in the data); the stage-1 point when it fails or for given gains (their certificate is the
+    stage-1 optimum). Returns (solution, its coordinates)."""
+    fallback = (search.cache[lam][1], search.scale)
+    if problem.K1_fixed is not None:
+        return fallback
+    search.use(scale * math.sqrt(gamma_best), gamma_best)
+    selected, _ = search.solve(lam, select_gamma=1.0 + polish_slack,
+                               row_scales={"X1": problem.margins, "X2": problem.margins})
+    return (selected, search.scale) if selected is not None else fallback
+
+
+def _with_options(problem: _Problem, rbar, K1) -> _Problem:
+    """``problem`` with the reference's unmatched input ``rbar`` and the given gains ``K1`` (validated by name)."""
+    if rbar:
+        problem = dataclasses.replace(problem, rbar=float(require_nonnegative("rbar", rbar)))
+    if K1 is not None:
+        fixed = np.asarray(K1, dtype=float)
+        if fixed.shape != problem.Gamma.T.shape:
+            raise ValueError(f"K1 must have shape {problem.Gamma.T.shape}, got {fixed.shape}")
+        problem = dataclasses.replace(problem, K1_fixed=_frozen(fixed))
+    return problem
 
 
 def _check_search_options(solver, lam, lam_grid, lam_tolerance, eps, p2_floor, polish_slack) -> tuple[str, float | None]:

@@ -27,7 +27,7 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, select_
     """
     N, n = sc.Gamma.shape
     r = sc.Uf.shape[1]
-    with_delta = sc.ratio_d > 0.0
+    with_delta = bool(np.any(np.asarray(sc.ratio_d) > 0.0))
     with_e = sc.E is not None
     joint = sc.K3_obs is None
     p = sc.Cz.shape[0]
@@ -35,19 +35,23 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, select_
     I_n = np.eye(n)
 
     def assemble(v: dict) -> list[np.ndarray]:
-        Q1, P2, X1, X2 = v["Q1"], v["P2"], v["X1"], v["X2"]
+        Q1, P2, X2 = v["Q1"], v["P2"], v["X2"]
+        X1 = v["X1"] if sc.K1_s is None else sc.K1_s @ Q1      # given gains: X1 = K1 Q1, affine in Q1
 
         def shift(size: int) -> np.ndarray:
             return eps * np.eye(size)
 
         Aw = P2 @ sc.Wf + v["X3"] @ sc.Uf if joint else P2 @ sc.K3_obs
         mats = []
-        # inputs: w, delta (w~_s(k+1) -= (dbar / wbar) delta_s), e (xi_s += E e_s, w~_s -= K3_s E e_s)
-        inputs = [(v["mu_w"] * np.eye(r), None, np.zeros((r, r)))]
+        # inputs: w, delta (w~_s(k+1) -= diag(dbar / ws) delta_s), e (xi_s += E e_s, w~_s -= K3_s E e_s);
+        # scalar bounds: multipliers mu I; per-joint bounds: diag(mu) (systems.lmi_bounds)
+        inputs = [(_multiplier(v, "mu_w", r, sc.per_joint), None, np.zeros((r, r)))]
         if with_delta:
-            inputs.append((v["mu_d"] * np.eye(r), np.zeros((N, r)), -sc.ratio_d * P2))
+            inputs.append((_multiplier(v, "mu_d", r, sc.per_joint), np.zeros((N, r)), -P2 * sc.ratio_d))
         if with_e:
             inputs.append((v["mu_e"] * np.eye(N), sc.E, -(v["X3"] if joint else P2 @ sc.K3_s) @ sc.E))
+        if sc.R is not None:     # the reference's unmatched part: xi_s += R r_s only (the observer predicts it)
+            inputs.append((v["mu_r"] * np.eye(sc.R.shape[1]), sc.R, np.zeros((r, sc.R.shape[1]))))
         for Dl, Y2, Y3 in zip(sc.vertices, sc.Y2, sc.Y3):
             Dm = I_n - Dl
             A1 = sc.Phi @ Q1 + sc.Gamma @ Dl @ X1 + sc.Gamma @ Dm @ X2
@@ -82,6 +86,12 @@ def _build_program(sc: _Scaled, lam: float, eps: float, p2_floor: float, select_
     return prog, x, layout
 
 
+def _multiplier(v: dict, name: str, r: int, per_joint: bool) -> np.ndarray:
+    """The weight of a bounded input in the LMI: ``mu I`` (a scalar variable) or ``diag(mu)`` (a
+    diagonal variable, per-joint bounds)."""
+    return v[name] if per_joint else v[name] * np.eye(r)
+
+
 def _program_layout(sc: _Scaled) -> Layout:
     """The packed decision vector of the corrected LMI: Q1, P2, X1, X2 (X3 for a joint observer),
     the budget multipliers mu_w (mu_d with a mismatch bound, mu_e with the unmatched input), gamma."""
@@ -90,15 +100,19 @@ def _program_layout(sc: _Scaled) -> Layout:
     layout = Layout()
     layout.add_sym("Q1", N)
     layout.add_sym("P2", r)
-    layout.add_full("X1", n, N)
+    if sc.K1_s is None:
+        layout.add_full("X1", n, N)
     layout.add_full("X2", n, N)
     if sc.K3_obs is None:
         layout.add_full("X3", r, N)
-    layout.add_scalar("mu_w")
-    if sc.ratio_d > 0.0:
-        layout.add_scalar("mu_d")
+    add = (lambda name: layout.add_diag(name, r)) if sc.per_joint else layout.add_scalar
+    add("mu_w")
+    if np.any(np.asarray(sc.ratio_d) > 0.0):
+        add("mu_d")
     if sc.E is not None:
         layout.add_scalar("mu_e")
+    if sc.R is not None:
+        layout.add_scalar("mu_r")
     layout.add_scalar("gamma")
     return layout
 
@@ -107,7 +121,8 @@ def _add_budget_and_cost(prog, x, layout: Layout, lam: float, eps: float, select
                          row_scales: dict | None) -> None:
     """The budget sum(mu) <= 1 - lam (strict by eps like every LMI: the solver meets a constraint
     to ~1e-8 only), and the cost of the stage: min gamma_s, or the selection at gamma_s <= select_gamma."""
-    budget_vars = [x[layout.index(name)] for name in ("mu_w", "mu_d", "mu_e") if name in layout.entries]
+    budget_vars = [x[i] for name in ("mu_w", "mu_d", "mu_e", "mu_r") if name in layout.entries
+                   for i in range(layout.index(name), layout.index(name) + _entry_size(layout, name))]
     prog.AddLinearConstraint(np.ones((1, len(budget_vars))), [-np.inf], [1.0 - lam - eps], budget_vars)
     prog.AddBoundingBoxConstraint(eps, np.inf, budget_vars)
     i_gamma = layout.index("gamma")
@@ -119,6 +134,12 @@ def _add_budget_and_cost(prog, x, layout: Layout, lam: float, eps: float, select
         # cone form to its tolerance, the quadratic-cost form stops at "AlmostSolved" here)
         weights = selection_weights(layout, row_scales)
         prog.AddL2NormCostUsingConicConstraint(np.diag(np.sqrt(weights)), np.zeros(layout.size), x)
+
+
+def _entry_size(layout: Layout, name: str) -> int:
+    """Number of decision variables of a scalar (1) or diagonal (n) entry."""
+    entry = layout.entries[name]
+    return entry[1] if entry[0] == "diag" else 1
 
 
 def _solve_once(sc: _Scaled, lam: float, eps: float, p2_floor: float, solver, select_gamma: float | None = None,

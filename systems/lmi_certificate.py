@@ -19,6 +19,7 @@ import numpy as np
 
 from systems.dob import DobGains
 from systems.linalg import spectral_radius
+from systems.lmi_bounds import budget_use, form_of, reach as bound_reach, unmatched_basis, weight
 from systems.lmi_program import block, block_diag, sym, transpose
 
 # Allowances of the numpy check (both certificate forms), in original units. The designs impose the
@@ -35,7 +36,7 @@ LEVEL_ATOL = 1e-9     # V(xi0, w~0) <= 1 + LEVEL_ATOL for each stated initial er
 
 __all__ = [
     "LmiInfeasibleError", "CertificateError", "Certificate", "DobDesign", "performance_bound", "saturation_vertices",
-    "vertex_lmi",
+    "vertex_lmi", "joint_bounds", "bound_fields",
 ]
 
 
@@ -75,6 +76,21 @@ def performance_bound(Cz: np.ndarray, Q1: np.ndarray) -> float:
     """``sqrt(lambda_max(Cz Q1 Cz'))``: the largest ``|Cz xi|`` on the ellipsoid ``xi' Q1^-1 xi <= 1``
     (docs/theory.md §7), the certified bound of both certificate forms (``Cz`` (p, N), ``Q1`` (N, N))."""
     return math.sqrt(max(0.0, float(np.linalg.eigvalsh(sym(Cz @ Q1 @ Cz.T))[-1])))
+
+
+def joint_bounds(Cz: np.ndarray, Q1: np.ndarray) -> np.ndarray:
+    """``sqrt(Cz_i Q1 Cz_i')`` per row i of ``Cz``: the largest ``|(Cz xi)_i|`` on ``xi' Q1^-1 xi <= 1``
+    (the per-joint error bounds beside :func:`performance_bound`, which bounds the 2-norm)."""
+    return np.sqrt(np.maximum(0.0, np.einsum("ij,jk,ik->i", Cz, Q1, Cz)))
+
+
+def bound_fields(design) -> dict:
+    """wbar, dbar, mu_w, mu_d of a design for ``dob_design.json``: numbers (scalar form) or lists
+    (per-joint form)."""
+    def value(v):
+        return float(v) if np.ndim(v) == 0 else np.asarray(v, dtype=float).tolist()
+
+    return {name: value(getattr(design, name)) for name in ("wbar", "dbar", "mu_w", "mu_d")}
 
 
 def _min_eig(matrix: np.ndarray) -> float:
@@ -141,12 +157,16 @@ def _vertex_conditions(d: "DobDesign", Q1: np.ndarray) -> tuple[list[float], lis
     I_n = np.eye(n)
     observer = d.Wf + d.K3 @ d.Uf
     Pbar = block_diag(P1, P2)
-    # inputs (diagonal block, xi(k+1) entry, w~(k+1) entry): w; delta (w~ -= delta); e (xi += e, w~ -= K3 e)
-    inputs = [(d.mu_w * np.eye(r), None, np.zeros((r, r)))]
-    if d.dbar > 0.0:
-        inputs.append((d.mu_d * np.eye(r), np.zeros((N, r)), -np.eye(r)))
+    # inputs (diagonal block, xi(k+1) entry, w~(k+1) entry): w; delta (w~ -= delta); e (xi += e, w~ -= K3 e);
+    # mu I for scalar bounds, diag(mu) for per-joint bounds (systems.lmi_bounds)
+    inputs = [(weight(d.mu_w, r), None, np.zeros((r, r)))]
+    if np.any(np.asarray(d.dbar) > 0.0):
+        inputs.append((weight(d.mu_d, r), np.zeros((N, r)), -np.eye(r)))
     if d.ebar > 0.0:
         inputs.append((d.mu_e * np.eye(N), np.eye(N), -d.K3))
+    if d.rbar > 0.0:                     # the reference's unmatched part r = Pi rho: xi += Pi rho only
+        Pi = unmatched_basis(d.Gamma)
+        inputs.append((d.mu_r * np.eye(Pi.shape[1]), Pi, np.zeros((r, Pi.shape[1]))))
     D = block_diag(lam * P1, lam * P2, *[diagonal for diagonal, _, _ in inputs])
     D_evals, D_vecs = np.linalg.eigh(sym(D))
     D_inv_sqrt = D_vecs @ np.diag(1.0 / np.sqrt(np.maximum(D_evals, 1e-300))) @ D_vecs.T
@@ -181,13 +201,13 @@ def _check_design(d: "DobDesign", tol: float = 0.0) -> tuple[Certificate, list[s
     P1, P2 = d.P1, d.P2
     Q1 = np.linalg.inv(P1)
     lam, mu_w, mu_d, mu_e = d.lam, d.mu_w, d.mu_d, d.mu_e
-    with_delta, with_e = d.dbar > 0.0, d.ebar > 0.0
+    with_delta, with_e, with_r = bool(np.any(np.asarray(d.dbar) > 0.0)), d.ebar > 0.0, d.rbar > 0.0
     observer = d.Wf + d.K3 @ d.Uf
-    if (_min_eig(P1) <= 0 or _min_eig(P2) <= 0 or mu_w <= 0 or (with_delta and mu_d <= 0) or (with_e and mu_e <= 0)
-            or not (0 < lam < 1)):
+    if (_min_eig(P1) <= 0 or _min_eig(P2) <= 0 or np.min(mu_w) <= 0 or (with_delta and np.min(mu_d) <= 0)
+            or (with_e and mu_e <= 0) or (with_r and d.mu_r <= 0) or not (0 < lam < 1)):
         failures.append(
             f"Lyapunov data not positive: min eig P1 {_min_eig(P1):.3e}, min eig P2 {_min_eig(P2):.3e}, "
-            f"mu_w {mu_w:.3e}, mu_d {mu_d:.3e}, mu_e {mu_e:.3e}, lam {lam:.4f}"
+            f"min mu_w {np.min(mu_w):.3e}, min mu_d {np.min(mu_d):.3e}, mu_e {mu_e:.3e}, lam {lam:.4f}"
         )
     lmi_mins, diss, radii = _vertex_conditions(d, Q1)
     vertices = saturation_vertices(n)
@@ -203,14 +223,16 @@ def _check_design(d: "DobDesign", tol: float = 0.0) -> tuple[Certificate, list[s
     observer_radius = spectral_radius(observer)
     if not observer_radius < 1.0:
         failures.append(f"observer Wf + K3 Uf has spectral radius {observer_radius:.4f} >= 1")
-    budget = 1.0 - lam - d.wbar**2 * mu_w - (d.dbar**2 * mu_d if with_delta else 0.0) - (d.ebar**2 * mu_e if with_e else 0.0)
+    budget = (1.0 - lam - budget_use(d.wbar, mu_w) - (budget_use(d.dbar, mu_d) if with_delta else 0.0)
+              - (d.ebar**2 * mu_e if with_e else 0.0) - (d.rbar**2 * d.mu_r if with_r else 0.0))
     if budget < -BUDGET_ATOL:
-        failures.append(f"budget wbar^2 mu_w + dbar^2 mu_d + ebar^2 mu_e <= 1 - lam violated by {-budget:.3e}")
+        failures.append(f"budget wbar^2 mu_w + dbar^2 mu_d + ebar^2 mu_e + rbar^2 mu_r <= 1 - lam violated by {-budget:.3e}")
     V2Uf = d.V2 @ d.Uf
     P2_inv = np.linalg.inv(P2)
+    w_reach = bound_reach(V2Uf, d.wbar)
     margins = []
     for i in range(n):
-        reach = d.wbar * np.linalg.norm(V2Uf[i]) + math.sqrt(
+        reach = w_reach[i] + math.sqrt(
             max(0.0, float(d.V1[i] @ Q1 @ d.V1[i] + V2Uf[i] @ P2_inv @ V2Uf[i]))
         )
         margins.append(float(d.tau_max[i] - reach))
@@ -262,10 +284,10 @@ class DobDesign(DobGains):
     P1: np.ndarray
     P2: np.ndarray
     lam: float
-    mu_w: float
-    mu_d: float
-    wbar: float
-    dbar: float
+    mu_w: float | np.ndarray      # a number (scalar bounds) or the diagonal of diag(mu_w) (per-joint bounds)
+    mu_d: float | np.ndarray
+    wbar: float | np.ndarray      # a bound on |w|_2, or one per component |w_i| <= wbar_i (systems.lmi_bounds)
+    dbar: float | np.ndarray
     tau_max: np.ndarray
     Cz: np.ndarray
     bound: float
@@ -278,12 +300,24 @@ class DobDesign(DobGains):
     lam_history: tuple[tuple[float, float], ...] = ()   # (lam, sqrt(gamma_z) or inf) of every solve
     ebar: float = 0.0                                    # bound on |e|, the unmatched part of F (0: not modelled)
     mu_e: float = 0.0
+    rbar: float = 0.0                                    # bound on |r|, the reference's unmatched part (0: not modelled)
+    mu_r: float = 0.0
     solver_statuses: tuple[tuple[str, int], ...] = ()    # (solver status, count) over every solve
     certificate: Certificate | None = None
 
     @property
     def n_vertices(self) -> int:
         return 2 ** self.Gamma.shape[1]
+
+    @property
+    def bound_form(self) -> str:
+        """``"scalar"`` (2-norm bounds) or ``"per_joint"`` (one bound per component of w)."""
+        return form_of(self.wbar)
+
+    @property
+    def bound_per_joint(self) -> np.ndarray:
+        """``b_i = sqrt(Cz_i Q1 Cz_i')``: the largest ``|(Cz xi)_i|`` on E, per row of Cz [rad]."""
+        return joint_bounds(self.Cz, self.Q1)
 
     def verify(self) -> Certificate:
         """Recompute the certificate with numpy; raise :class:`CertificateError` naming what failed."""
@@ -301,10 +335,10 @@ class DobDesign(DobGains):
             "Phi": lst(self.Phi), "Gamma": lst(self.Gamma), "Wf": lst(self.Wf), "Uf": lst(self.Uf),
             "K1": lst(self.K1), "K2": lst(self.K2), "K3": lst(self.K3), "V1": lst(self.V1), "V2": lst(self.V2),
             "P1": lst(self.P1), "P2": lst(self.P2),
-            "lam": float(self.lam), "mu_w": float(self.mu_w), "mu_d": float(self.mu_d),
-            "wbar": float(self.wbar), "dbar": float(self.dbar), "ebar": float(self.ebar), "mu_e": float(self.mu_e),
+            "lam": float(self.lam), "bound_form": self.bound_form, **bound_fields(self),
+            "ebar": float(self.ebar), "mu_e": float(self.mu_e), "rbar": float(self.rbar), "mu_r": float(self.mu_r),
             "tau_max": lst(self.tau_max),
-            "Cz": lst(self.Cz), "bound": float(self.bound),
+            "Cz": lst(self.Cz), "bound": float(self.bound), "bound_per_joint": lst(self.bound_per_joint),
             "solver": self.solver, "solve_time_s": float(self.solve_time_s), "n_solves": int(self.n_solves),
             "k3_mode": self.k3_mode,
             "solver_statuses": {status: int(count) for status, count in self.solver_statuses},

@@ -1,8 +1,9 @@
 """The data of one vertex-form design (``systems.lmi.design_dob_gains``): the disturbance model
 (docs/theory.md §6), every input validated by name (:func:`_problem` -> :class:`_Problem`, original
 units) and the program's scaled coordinates (:func:`_state_scale`, :func:`_scaled` ->
-:class:`_Scaled`: ``xi = S xi_s``, ``w = wbar w_s``, ``w~ = wbar w~_s``, ``delta = dbar delta_s``,
-``gamma_z = gamma_ref gamma_s``). Plain numpy.
+:class:`_Scaled`: ``xi = S xi_s``, ``w = diag(wbar) w_s``, ``w~ = ws w~_s`` (``ws`` = wbar, or the
+largest per-joint bound), ``delta = diag(dbar) delta_s``, ``gamma_z = gamma_ref gamma_s``; a scalar
+bound is the same number on every component). Plain numpy.
 """
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from systems.linalg import spectral_radius
+from systems.lmi_bounds import as_bound, reach as bound_reach, scale_of, unmatched_basis
 from systems.lmi_certificate import LmiInfeasibleError, saturation_vertices
 from systems.validation import (
     require_choice,
@@ -97,14 +99,17 @@ class _Scaled:
     Y2: list
     Y3: list
     vertices: list
-    c_rows: np.ndarray       # (V2 Uf) wbar, row i -> joint i
-    s: np.ndarray            # linear-region margins tau_max_i - |c_i|
-    ratio_d: float           # dbar / wbar
+    c_rows: np.ndarray       # (V2 Uf) ws, row i -> joint i (the w~ part of the region)
+    s: np.ndarray            # linear-region margins tau_max_i - max |(V2 Uf w)_i| over the bound's set
+    ratio_d: float | np.ndarray  # dbar / ws (a number, or per component (r,)): w~_s(k+1) -= diag(ratio_d) delta_s
     K3_obs: np.ndarray | None  # fixed Wf + K3 Uf, or None if joint
     initial: np.ndarray      # scaled initial errors (k, N + r)
     E: np.ndarray | None = None      # ebar S^-1: the unmatched input e = ebar e_s in xi_s(k+1); None if ebar = 0
+    R: np.ndarray | None = None      # rbar S^-1 Pi: the reference's unmatched part r = rbar Pi r_s in xi_s(k+1); None if 0
     K3_s: np.ndarray | None = None   # fixed K3 in scaled coordinates, K3 S / wbar (None if joint)
     gamma_ref: float = 1.0           # gamma_z = gamma_ref gamma_s (the program's performance variable is O(1))
+    per_joint: bool = False          # per-joint bounds: one multiplier mu_w,i, mu_d,i per component
+    K1_s: np.ndarray | None = None   # a given feedback in scaled coordinates, K1 S (None: designed)
 
 
 def _state_scale(Gamma: np.ndarray, state_scale) -> np.ndarray:
@@ -145,21 +150,28 @@ class _Problem:
     K2: np.ndarray
     V2: np.ndarray
     tau_max: np.ndarray
-    wbar: float
-    dbar: float
+    wbar: float | np.ndarray      # a number (|w|_2 <= wbar) or one bound per component (systems.lmi_bounds)
+    dbar: float | np.ndarray
     Cz: np.ndarray
     k3_mode: str                  # "pole" | "fixed" | "joint"
     K3_fixed: np.ndarray | None
     initial: np.ndarray           # rows [xi_e(0), w~(0)], (k, N + r)
     ebar: float                   # bound on |e|, the unmatched part of F (0: not modelled)
-    margins: np.ndarray           # s_i = tau_max_i - wbar |(V2 Uf)_i|: room left for V1 xi (N m)
+    margins: np.ndarray           # s_i = tau_max_i - max |(V2 Uf w)_i| over the bound's set: room left for V1 xi (N m)
+    K1_fixed: np.ndarray | None = None   # given gains (the certificate of K1 alone, :func:`design_dob_gains` ``K1``)
+    rbar: float = 0.0             # bound on |r|, the reference's part outside range(Gamma) (0: not modelled)
+
+    @property
+    def w_scale(self) -> float:
+        """The scale ws of the observer error w~ in the program's coordinates."""
+        return scale_of(self.wbar)
 
 
-def _bounds(Wf: np.ndarray, wbar, dbar) -> tuple[float, float]:
-    """Validated (wbar > 0, dbar >= 0); ``dbar=None`` only for a Schur exosystem (then 0)."""
-    if np.ndim(wbar) != 0:
-        raise ValueError("wbar must be a positive scalar (bound on |w|)")
-    wbar = float(require_positive("wbar", wbar))
+def _bounds(Wf: np.ndarray, wbar, dbar) -> tuple:
+    """Validated (wbar > 0, dbar >= 0), each a number (2-norm) or one per component of w, both in the
+    same form (``systems.lmi_bounds``); ``dbar=None`` only for a Schur exosystem (then 0)."""
+    r = Wf.shape[0]
+    wbar = as_bound("wbar", wbar, r)
     if dbar is None:
         # An exosystem that is not Schur (e.g. the default Wf = I) only models a real disturbance
         # up to a mismatch delta(k); its bound has to be stated, not assumed zero.
@@ -167,10 +179,14 @@ def _bounds(Wf: np.ndarray, wbar, dbar) -> tuple[float, float]:
             raise ValueError(
                 f"dbar: the disturbance exosystem Wf is not Schur (spectral radius {spectral_radius(Wf):.4g} >= 1), "
                 "so an explicit bound dbar >= 0 on the exosystem mismatch |w(k+1) - Wf w(k)| is required")
-        dbar = 0.0
-    if np.ndim(dbar) != 0:
-        raise ValueError("dbar must be a non-negative scalar (bound on |delta|)")
-    return wbar, float(require_nonnegative("dbar", dbar))
+        dbar = np.zeros(r) if np.ndim(wbar) else 0.0
+    dbar = as_bound("dbar", dbar, r, positive=False)
+    if np.ndim(dbar) != np.ndim(wbar):
+        raise ValueError(f"dbar must have the form of wbar (a number each, or one bound per component of w each), "
+                         f"got wbar {np.ndim(wbar)}-D and dbar {np.ndim(dbar)}-D")
+    if np.ndim(dbar) and np.any(dbar > 0) and not np.all(dbar > 0):
+        raise ValueError(f"dbar: per-joint bounds must be all > 0 or all 0, got {np.round(dbar, 6).tolist()}")
+    return wbar, dbar
 
 
 def _observer_gain(K3, Wf, Uf, observer_pole, r: int, N: int) -> tuple[str, np.ndarray | None]:
@@ -221,13 +237,13 @@ def _problem(Phi, Gamma, Wf, Uf, K2, V2, tau_max, wbar, dbar, Cz, K3, observer_p
         raise ValueError(f"Gamma must have full column rank {n}, got rank {np.linalg.matrix_rank(Gamma)}")
     k3_mode, K3_fixed = _observer_gain(K3, Wf, Uf, observer_pole, r, N)
     # linear-region margins: w enters the saturation argument through F_hat
-    reach = wbar * np.linalg.norm(V2 @ Uf, axis=1)
+    reach = bound_reach(V2 @ Uf, wbar)
     margins = tau_max - reach
     if np.any(margins <= 0):
         bad = int(np.argmin(margins))
         raise LmiInfeasibleError(
-            f"tau_max[{bad}] = {tau_max[bad]:g} N m is not larger than wbar * |(V2 Uf)_{bad}| = "
-            f"{reach[bad]:g} N m: the disturbance feed-forward alone can saturate "
+            f"tau_max[{bad}] = {tau_max[bad]:g} N m is not larger than the reach of the disturbance feed-forward "
+            f"max |(V2 Uf w)_{bad}| = {reach[bad]:g} N m over the bound on w: it alone can saturate "
             f"joint {bad} (increase tau_max or decrease wbar)"
         )
     return _Problem(Phi=Phi, Gamma=Gamma, Wf=Wf, Uf=Uf, K2=K2, V2=V2, tau_max=tau_max, wbar=wbar, dbar=dbar,
@@ -241,22 +257,34 @@ def _scalar_error(name: str):
 
 
 def _scaled(problem: _Problem, scale: np.ndarray, gamma_ref: float = 1.0) -> _Scaled:
-    """The program's data in scaled coordinates xi = S xi_s, w = wbar w_s, w~ = wbar w~_s, delta = dbar delta_s,
-    gamma_z = gamma_ref gamma_s (``scale`` (N,) the diagonal of S)."""
+    """The program's data in scaled coordinates xi = S xi_s, w = diag(wbar) w_s, w~ = ws w~_s,
+    delta = diag(dbar) delta_s, gamma_z = gamma_ref gamma_s (``scale`` (N,) the diagonal of S; a
+    scalar bound is the same number on every component, so the scalar form's program is unchanged)."""
     p = problem
     N, n = p.Gamma.shape
+    r = p.Uf.shape[1]
+    ws = p.w_scale
+    wbar_r, dbar_r = np.broadcast_to(p.wbar, (r,)), np.broadcast_to(p.dbar, (r,))
     S, S_inv = np.diag(scale), np.diag(1.0 / scale)
     vertices = saturation_vertices(n)
     I_n = np.eye(n)
     Gamma_s = S_inv @ p.Gamma
-    Uf_s = S_inv @ p.Uf * p.wbar
-    Y2s = [Gamma_s @ ((Dl @ p.K2 + (I_n - Dl) @ p.V2) @ p.Uf) * p.wbar for Dl in vertices]
+    Uf_s = S_inv @ p.Uf * ws
+    Y2s = [Gamma_s @ ((Dl @ p.K2 + (I_n - Dl) @ p.V2) @ p.Uf) * ws for Dl in vertices]
+    if np.ndim(p.wbar) == 0:
+        Y3s = [Y2 + Uf_s for Y2 in Y2s]                   # w = wbar w_s: the w~ scale
+    else:
+        Y3s = [(Y2 + Uf_s) * (wbar_r / ws)[None, :] for Y2 in Y2s]
     initial = p.initial
     return _Scaled(
-        Phi=S_inv @ p.Phi @ S, Gamma=Gamma_s, Uf=Uf_s, Wf=p.Wf, Cz=p.Cz @ S / math.sqrt(gamma_ref), Y2=Y2s, Y3=[Y2 + Uf_s for Y2 in Y2s],
-        vertices=vertices, c_rows=p.V2 @ p.Uf * p.wbar, s=p.margins, ratio_d=p.dbar / p.wbar,
+        Phi=S_inv @ p.Phi @ S, Gamma=Gamma_s, Uf=Uf_s, Wf=p.Wf, Cz=p.Cz @ S / math.sqrt(gamma_ref),
+        Y2=Y2s, Y3=Y3s,
+        vertices=vertices, c_rows=p.V2 @ p.Uf * ws, s=p.margins,
+        ratio_d=p.dbar / ws if np.ndim(p.dbar) == 0 else dbar_r / ws,
+        per_joint=np.ndim(p.wbar) == 1,
         K3_obs=None if p.K3_fixed is None else p.Wf + p.K3_fixed @ p.Uf,
-        initial=np.hstack([initial[:, :N] / scale, initial[:, N:] / p.wbar]) if len(initial) else initial,
-        E=p.ebar * S_inv if p.ebar > 0 else None,
-        K3_s=None if p.K3_fixed is None else p.K3_fixed @ S / p.wbar, gamma_ref=float(gamma_ref),
+        initial=np.hstack([initial[:, :N] / scale, initial[:, N:] / ws]) if len(initial) else initial,
+        E=p.ebar * S_inv if p.ebar > 0 else None, R=p.rbar * S_inv @ unmatched_basis(p.Gamma) if p.rbar > 0 else None,
+        K3_s=None if p.K3_fixed is None else p.K3_fixed @ S / ws, gamma_ref=float(gamma_ref),
+        K1_s=None if p.K1_fixed is None else p.K1_fixed @ S,
     )

@@ -27,6 +27,7 @@ import math
 from types import SimpleNamespace
 
 import numpy as np
+import scipy.linalg
 
 BOUND_RTOL = 1e-6       # exported bound vs sqrt(lambda_max(Cz P1^-1 Cz')), both ways (module docstring)
 BOUND_ROUNDING = 1e-9   # assert_certified: recomputed bound <= the design's (1 + BOUND_ROUNDING)
@@ -40,9 +41,31 @@ def rho(matrix) -> float:
 def from_json(data: dict) -> SimpleNamespace:
     """The fields of an exported design as numpy arrays / floats."""
     fields = {key: np.asarray(value, dtype=float) if isinstance(value, list) else value for key, value in data.items()}
-    fields.setdefault("ebar", 0.0)
-    fields.setdefault("mu_e", 0.0)
+    for key in ("ebar", "mu_e", "rbar", "mu_r"):
+        fields.setdefault(key, 0.0)
     return SimpleNamespace(**fields)
+
+
+def weight(mu, r: int) -> np.ndarray:
+    """mu I (a number: 2-norm bounds) or diag(mu) (a vector: per-joint bounds)."""
+    return np.diag(np.broadcast_to(np.asarray(mu, dtype=float), (r,)).astype(float))
+
+
+def supply(bound, mu) -> float:
+    """wbar^2 mu_w, or sum_i wbar_i^2 mu_w,i for per-joint bounds."""
+    return float(np.sum(np.asarray(bound, dtype=float) ** 2 * np.asarray(mu, dtype=float)))
+
+
+def w_reach(C: np.ndarray, bound) -> np.ndarray:
+    """max |(C w)_i| over |w|_2 <= bound (a number) or over |w_j| <= bound_j (a vector)."""
+    if np.ndim(bound) == 0:
+        return float(bound) * np.linalg.norm(C, axis=1)
+    return np.abs(C) @ np.asarray(bound, dtype=float)
+
+
+def unmatched_directions(Gamma: np.ndarray) -> np.ndarray:
+    """An orthonormal basis of the complement of range(Gamma) (SciPy's null space of Gamma')."""
+    return scipy.linalg.null_space(np.asarray(Gamma, dtype=float).T)
 
 
 def independent_check(d) -> dict:
@@ -56,7 +79,10 @@ def independent_check(d) -> dict:
     Aw = P2 @ Wf + X3 @ Uf
     lam, mu_w, mu_d = d.lam, d.mu_w, d.mu_d
     ebar, mu_e = float(getattr(d, "ebar", 0.0)), float(getattr(d, "mu_e", 0.0))
+    rbar, mu_r = float(getattr(d, "rbar", 0.0)), float(getattr(d, "mu_r", 0.0))
     ne = N if ebar > 0 else 0           # size of the unmatched input block
+    Pi = unmatched_directions(Gamma) if rbar > 0 else np.zeros((N, 0))
+    nr = Pi.shape[1]                    # the reference's unmatched part r = Pi rho enters xi only
     Z = np.zeros
     out = {"lmi_min": [], "vertex_rho": [], "n_vertices": 0}
     for bits in itertools.product((0.0, 1.0), repeat=n):
@@ -65,25 +91,28 @@ def independent_check(d) -> dict:
         A1 = Phi @ Q1 + Gamma @ Dl @ X1 + Gamma @ Dm @ X2
         Y2 = Gamma @ (Dl @ K2 + Dm @ V2) @ Uf
         Y3 = Y2 + Uf
-        # signals: xi, w~, w, delta, e | rows xi(k+1) (Q1 coordinates), w~(k+1) (times P2)
+        # signals: xi, w~, w, delta, e, rho | rows xi(k+1) (Q1 coordinates), w~(k+1) (times P2)
         big = np.block([
-            [lam * Q1, Z((N, r)), Z((N, r)), Z((N, r)), Z((N, ne)), A1.T, Z((N, r))],
-            [Z((r, N)), lam * P2, Z((r, r)), Z((r, r)), Z((r, ne)), Y2.T, Aw.T],
-            [Z((r, N)), Z((r, r)), mu_w * np.eye(r), Z((r, r)), Z((r, ne)), Y3.T, Z((r, r))],
-            [Z((r, N)), Z((r, r)), Z((r, r)), mu_d * np.eye(r), Z((r, ne)), Z((r, N)), -P2],
-            [Z((ne, N)), Z((ne, r)), Z((ne, r)), Z((ne, r)), mu_e * np.eye(ne), np.eye(N)[:ne], -(P2 @ K3)[:, :ne].T],
-            [A1, Y2, Y3, Z((N, r)), np.eye(N)[:, :ne], Q1, Z((N, r))],
-            [Z((r, N)), Aw, Z((r, r)), -P2, -(P2 @ K3)[:, :ne], Z((r, N)), P2],
+            [lam * Q1, Z((N, r)), Z((N, r)), Z((N, r)), Z((N, ne)), Z((N, nr)), A1.T, Z((N, r))],
+            [Z((r, N)), lam * P2, Z((r, r)), Z((r, r)), Z((r, ne)), Z((r, nr)), Y2.T, Aw.T],
+            [Z((r, N)), Z((r, r)), weight(mu_w, r), Z((r, r)), Z((r, ne)), Z((r, nr)), Y3.T, Z((r, r))],
+            [Z((r, N)), Z((r, r)), Z((r, r)), weight(mu_d, r), Z((r, ne)), Z((r, nr)), Z((r, N)), -P2],
+            [Z((ne, N)), Z((ne, r)), Z((ne, r)), Z((ne, r)), mu_e * np.eye(ne), Z((ne, nr)), np.eye(N)[:ne],
+             -(P2 @ K3)[:, :ne].T],
+            [Z((nr, N)), Z((nr, r)), Z((nr, r)), Z((nr, r)), Z((nr, ne)), mu_r * np.eye(nr), Pi.T, Z((nr, r))],
+            [A1, Y2, Y3, Z((N, r)), np.eye(N)[:, :ne], Pi, Q1, Z((N, r))],
+            [Z((r, N)), Aw, Z((r, r)), -P2, -(P2 @ K3)[:, :ne], Z((r, nr)), Z((r, N)), P2],
         ])
         assert np.allclose(big, big.T, atol=1e-9 * np.abs(big).max())
         out["lmi_min"].append(jacobi_min_eig(big))    # congruence with a positive diagonal
         out["vertex_rho"].append(rho(Phi + Gamma @ (Dl @ K1 + Dm @ V1)))
         out["n_vertices"] += 1
     out["observer_rho"] = rho(Wf + K3 @ Uf)
-    out["budget"] = 1.0 - lam - d.wbar**2 * mu_w - d.dbar**2 * mu_d - ebar**2 * mu_e
+    out["budget"] = 1.0 - lam - supply(d.wbar, mu_w) - supply(d.dbar, mu_d) - ebar**2 * mu_e - rbar**2 * mu_r
     V2Uf = V2 @ Uf
+    reach = w_reach(V2Uf, d.wbar)
     out["linear_margin"] = [
-        float(d.tau_max[i] - d.wbar * np.linalg.norm(V2Uf[i])
+        float(d.tau_max[i] - reach[i]
               - math.sqrt(max(0.0, V1[i] @ Q1 @ V1[i] + V2Uf[i] @ np.linalg.inv(P2) @ V2Uf[i])))
         for i in range(n)
     ]
@@ -96,7 +125,7 @@ def independent_check(d) -> dict:
 def assert_certified(d):
     c = independent_check(d)
     assert c["n_vertices"] == 2 ** d.Gamma.shape[1]
-    assert c["lam_in_01"] and c["P_positive"] and d.mu_w > 0 and d.mu_d > 0
+    assert c["lam_in_01"] and c["P_positive"] and np.min(d.mu_w) > 0 and np.min(d.mu_d) > 0
     assert min(c["lmi_min"]) > 0, c["lmi_min"]
     assert max(c["vertex_rho"]) < 1 and c["observer_rho"] < 1
     assert c["budget"] >= 0.0     # imposed strictly (eps), no allowance
@@ -139,20 +168,21 @@ def sector_check(d) -> dict:
     W = np.block([
         [d.lam * P1, Z((N, r)), Z((N, r)), Z((N, r)), -(S @ G).T],
         [Z((r, N)), d.lam * P2, Z((r, r)), Z((r, r)), Z((r, n))],
-        [Z((r, N)), Z((r, r)), d.mu_w * np.eye(r), Z((r, r)), Z((r, n))],
-        [Z((r, N)), Z((r, r)), Z((r, r)), d.mu_d * np.eye(r), Z((r, n))],
+        [Z((r, N)), Z((r, r)), weight(d.mu_w, r), Z((r, r)), Z((r, n))],
+        [Z((r, N)), Z((r, r)), Z((r, r)), weight(d.mu_d, r), Z((r, n))],
         [-(S @ G), Z((n, r)), Z((n, r)), Z((n, r)), 2.0 * S],
     ])
     Pbar = np.block([[P1, Z((N, r))], [Z((r, N)), P2]])
     Q1 = np.linalg.inv(P1)
     c = K2 @ Uf
     V1 = K1 - G
+    reach = w_reach(c, d.wbar)
     return {
         "lmi_min": jacobi_min_eig(W - M.T @ Pbar @ M),
         "closed_rho": rho(Phi + Gamma @ K1),
         "observer_rho": rho(Wf + K3 @ Uf),
-        "budget": 1.0 - d.lam - d.wbar**2 * d.mu_w - d.dbar**2 * d.mu_d,
-        "linear_margin": [float(d.tau_max[i] - d.wbar * np.linalg.norm(c[i])
+        "budget": 1.0 - d.lam - supply(d.wbar, d.mu_w) - supply(d.dbar, d.mu_d),
+        "linear_margin": [float(d.tau_max[i] - reach[i]
                                 - math.sqrt(V1[i] @ Q1 @ V1[i] + c[i] @ np.linalg.inv(P2) @ c[i])) for i in range(n)],
         "bound": math.sqrt(np.linalg.eigvalsh(d.Cz @ Q1 @ np.asarray(d.Cz).T).max()),
         "min_S": float(np.min(np.diag(S))) if np.count_nonzero(S - np.diag(np.diag(S))) == 0 else -math.inf,
@@ -167,8 +197,10 @@ def _common_failures(d, c: dict) -> list[str]:
     for name in ("P1", "P2"):
         if not np.linalg.eigvalsh(0.5 * (np.asarray(getattr(d, name)) + np.asarray(getattr(d, name)).T)).min() > 0:
             failures.append(f"{name} not positive definite")
-    if not (d.mu_w > 0 and d.mu_d > 0):
+    if not (np.min(d.mu_w) > 0 and np.min(d.mu_d) > 0):
         failures.append(f"mu_w = {d.mu_w}, mu_d = {d.mu_d} not positive")
+    if np.ndim(d.wbar) != np.ndim(d.dbar) or np.ndim(d.mu_w) != np.ndim(d.wbar) or np.ndim(d.mu_d) != np.ndim(d.dbar):
+        failures.append("wbar, dbar, mu_w, mu_d not all numbers (2-norm bounds) or all vectors (per joint)")
     if not c["budget"] >= 0.0:     # the designs impose it strictly (eps), no allowance
         failures.append(f"budget violated by {-c['budget']:.3e}")
     if not min(c["linear_margin"]) > 0:

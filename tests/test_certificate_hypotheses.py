@@ -7,7 +7,8 @@ delta(k) (Wf != I), the observer's estimate w_hat(k), the torque u(k) = -Kfb xi(
 kick where a test wants one), and xi(k+1) = Phi xi + Gamma u + F. So every number the check reports
 (entry sample, max |e|, max |w|, max |delta|, V, |Cz xi|) has an independent value here: the
 signals the run was built from, V from P1, P2 by numpy. The "design" carries what ``check_run``
-reads (P1, P2, Wf, Uf, Gamma, K3, lam, mu_w, mu_d, wbar, dbar, ebar, Cz, bound): its numbers are
+reads (P1, P2, Wf, Uf, Gamma, K3, lam, mu_w, mu_d, wbar, dbar, ebar, Cz, bound; K1 = -Kfb and
+K2 = -pinv(Gamma), the gains the run is built with, and tau_max for the peak statement): its numbers are
 chosen, not solved (the LMI's own certificate is tests/test_lmi*.py's subject).
 """
 from __future__ import annotations
@@ -45,17 +46,20 @@ KFB = _feedback()
 A_CL = PHI - GAMMA @ KFB
 
 
-def make_design(ebar: float = 1e-4, scale: float = 2.0, K3: np.ndarray | None = None, wbar: float = 0.5,
-                dbar: float = 0.1) -> SimpleNamespace:
+def make_design(ebar: float = 1e-4, scale: float = 2.0, K3: np.ndarray | None = None, wbar=0.5,
+                dbar=0.1, rbar: float = 0.0) -> SimpleNamespace:
     """E = {xi' P1 xi + w~' P2 w~ <= 1}: P1 the closed loop's Lyapunov matrix (A' P A - P = -I) over
-    ``scale``; wbar 0.5, dbar 0.1 N m; lam 0.9, mu_w = 0.08 / wbar^2, mu_d = 0.01 / dbar^2 (budget
-    margin 0.01); bound = sqrt(lambda_max(Cz P1^-1 Cz')) for Cz = [1 0] (docs/certificate.md)."""
+    ``scale``; wbar 0.5, dbar 0.1 N m (numbers: 2-norm bounds; 1-vectors: per-joint bounds); lam 0.9,
+    mu_w = 0.08 / wbar^2, mu_d = 0.01 / dbar^2 (budget margin 0.01; with ``rbar`` > 0, mu_r = 0.005 /
+    rbar^2 takes half of it); bound = sqrt(lambda_max(Cz P1^-1 Cz')) for Cz = [1 0] (docs/certificate.md)."""
     P1 = scipy.linalg.solve_discrete_lyapunov(A_CL.T, np.eye(2)) / scale
     P2 = np.array([[1.0]])
     Cz = np.array([[1.0, 0.0]])
-    return SimpleNamespace(P1=P1, P2=P2, Wf=WF, Uf=GAMMA, Gamma=GAMMA, Phi=PHI,
+    return SimpleNamespace(P1=P1, P2=P2, Wf=WF, Uf=GAMMA, Gamma=GAMMA, Phi=PHI, K1=-KFB, K2=-np.linalg.pinv(GAMMA),
+                           tau_max=np.array([100.0]),
                            K3=np.zeros((1, 2)) if K3 is None else K3, lam=0.9, mu_w=0.08 / wbar ** 2,
-                           mu_d=0.01 / dbar ** 2, wbar=wbar, dbar=dbar, ebar=ebar, Cz=Cz,
+                           mu_d=0.01 / np.asarray(dbar) ** 2, wbar=wbar, dbar=dbar, ebar=ebar, Cz=Cz,
+                           rbar=rbar, mu_r=0.005 / rbar ** 2 if rbar > 0 else 0.0,
                            bound=float(np.sqrt(np.max(np.linalg.eigvalsh(Cz @ np.linalg.inv(P1) @ Cz.T)))))
 
 
@@ -63,32 +67,41 @@ MODEL = SimpleNamespace(Phi=PHI, Gamma=GAMMA, gravity_torque=lambda q: np.zeros(
 
 
 def synthetic_run(xi0=(0.0, 0.0), w0: float = 0.1, delta=None, e: float = 1e-5, w_error: float = 0.0,
-                  kick: tuple[int, float] | None = None):
+                  kick: tuple[int, float] | None = None, reference: np.ndarray | None = None):
     """(log, reference, t, signals) of the run of the module docstring: N_SAMPLES rows, the last
     torque row a repeat (as ``held_rows`` logs it). ``delta(k)`` (default 0.02 sin(0.05 k)) drives
     w(k+1) = Wf w(k) + delta(k); e(k) = ``e`` along E_DIRECTION; w_hat = w + ``w_error``; ``kick``
-    (k, u) adds u [N m] to the torque of sample k."""
+    (k, u) adds u [N m] to the torque of sample k. ``reference`` (N_SAMPLES, 2): the joint reference
+    q_bar_r (default 0); the torque then carries the feed-forward -pinv(Gamma) Lambda(k), Lambda(k) =
+    Phi q_bar_r(k) - q_bar_r(k+1) (eq. 53), and the plant runs in q_bar = xi + q_bar_r, so xi receives
+    the part of Lambda outside range(Gamma), r(k) (``signals.r``)."""
     n = N_SAMPLES
     k = np.arange(n)
     delta = 0.02 * np.sin(0.05 * k) if delta is None else np.broadcast_to(delta, (n,)).astype(float)
+    reference = np.zeros((n, 2)) if reference is None else np.asarray(reference, dtype=float)
+    Lam = reference[:-1] @ PHI.T - reference[1:]
     w = np.empty(n)
     w[0] = w0
     for i in range(n - 1):
         w[i + 1] = WF[0, 0] * w[i] + delta[i]
     w_hat = w + w_error
-    xi = np.zeros((n, 2))
-    xi[0] = xi0
+    q_bar = np.zeros((n, 2))
+    q_bar[0] = reference[0] + np.asarray(xi0)
     u = np.zeros(n)
     for i in range(n - 1):
-        u[i] = float(-(KFB @ xi[i])[0]) - w_hat[i] + (kick[1] if kick is not None and kick[0] == i else 0.0)
+        xi = q_bar[i] - reference[i]
+        u[i] = (float(-(KFB @ xi)[0]) - w_hat[i] + (kick[1] if kick is not None and kick[0] == i else 0.0)
+                - float((np.linalg.pinv(GAMMA) @ Lam[i])[0]))
         F = GAMMA[:, 0] * w[i] + e * E_DIRECTION
-        xi[i + 1] = PHI @ xi[i] + GAMMA[:, 0] * u[i] + F
+        q_bar[i + 1] = PHI @ q_bar[i] + GAMMA[:, 0] * u[i] + F
     u[-1] = u[-2]
-    log = JointLog(q=xi[:, :1], v=xi[:, 1:], torque=u[:, None], disturbance_estimate=w_hat[:, None] @ GAMMA.T,
+    log = JointLog(q=q_bar[:, :1], v=q_bar[:, 1:], torque=u[:, None], disturbance_estimate=w_hat[:, None] @ GAMMA.T,
                    saturation=np.zeros((n, 1)), interaction=np.zeros((n, 1)))
     K = n - 2                                   # transitions the check sees (the last torque is a repeat)
-    signals = SimpleNamespace(xi=xi[:K], w=w[:K], w_hat=w_hat[:K], delta=w[1:K] - WF[0, 0] * w[:K - 1], e=e, K=K)
-    return log, np.zeros((n, 2)), k * T, signals
+    r = Lam[:K] - Lam[:K] @ (GAMMA @ np.linalg.pinv(GAMMA)).T
+    signals = SimpleNamespace(xi=(q_bar - reference)[:K], w=w[:K], w_hat=w_hat[:K],
+                              delta=w[1:K] - WF[0, 0] * w[:K - 1], e=e, K=K, r=r)
+    return log, reference, k * T, signals
 
 
 def levels(signals, design) -> np.ndarray:
@@ -199,6 +212,37 @@ def test_a_disturbance_beyond_wbar_after_entry_fails_c():
     record = check_run(log, reference, t, MODEL, design)
     assert letters(record) == ["(c)"]
     assert record["wbar_after_entry"] == pytest.approx(np.max(np.abs(s.w)), rel=1e-9)
+
+
+def test_per_joint_bounds_are_checked_per_joint_and_the_reason_names_the_joint():
+    """(c) with per-joint bounds (1-vectors): |w_0| beyond wbar_0 after entry; the reason names joint 0
+    and the run's own max |w_0|."""
+    design = make_design(wbar=np.array([0.05]), dbar=np.array([0.1]))
+    log, reference, t, s = synthetic_run(xi0=(0.001, 0.0))
+    record = check_run(log, reference, t, MODEL, design)
+    assert letters(record) == ["(c)"] and record["bound_form"] == "per_joint"
+    assert record["wbar_after_entry"] == pytest.approx([np.max(np.abs(s.w))], rel=1e-9)
+    assert f"joint 0: max |w_0| = {np.max(np.abs(s.w)):.4g} > wbar_0 = 0.05" in record["reasons"][0]
+    assert "delta_0" not in record["reasons"][0]                       # |delta| stayed within dbar_0
+    design = make_design(wbar=np.array([1.0]), dbar=np.array([0.1]))
+    assert check_run(log, reference, t, MODEL, design)["reasons"] == []
+
+
+def test_the_reference_unmatched_part_fails_b_unless_the_design_bounds_it():
+    """(b) counts r = (I - Gamma pinv(Gamma)) Lambda, the part of the reference term no torque can
+    produce: a 0.5 rad, 8 Hz reference leaves max |r| 5.3e-3 per sample (recomputed here from the
+    reference), its Pbar-level beats the per-step slack; a design with rbar = 1.25 x that covers it."""
+    t = np.arange(N_SAMPLES) * T
+    omega = 2 * np.pi * 8.0
+    reference = np.stack([0.5 * np.sin(omega * t), 0.5 * omega * np.cos(omega * t)], axis=1)
+    log, reference, t, s = synthetic_run(xi0=(0.001, 0.0), reference=reference)
+    r_max = float(np.max(np.linalg.norm(s.r, axis=1)))
+    record = check_run(log, reference, t, MODEL, make_design())
+    assert letters(record) == ["(b)"] and record["min_step_slack"] < 0.0
+    assert record["reference_unmatched_max"] == pytest.approx(r_max, rel=1e-9)
+    assert np.max(levels(s, make_design())) <= 1.0                     # (d) still holds: only (b) fails
+    covered = check_run(log, reference, t, MODEL, make_design(rbar=1.25 * r_max))
+    assert covered["reasons"] == [] and covered["unmatched_check"].startswith("design inputs")
 
 
 def test_a_run_that_leaves_the_ellipsoid_after_entry_fails_d():

@@ -127,7 +127,8 @@ def test_debug_shows_the_traceback(tmp_path):
     ({"arm": {"masses": [1.0, "1.3"]}}, "arm.masses[1]", 'expected a number, got the string "1.3"'),
     ({"exosystem": {"Wd": [1.0]}}, "exosystem.Wd[0]", "expected a list of numbers, got 1.0"),
     ({"environment": [0.4]}, "environment", "expected an object, got a list of 1 item"),
-    ({"dob": {"wbar": "1"}}, "dob.wbar", 'expected a number or null, got the string "1"'),
+    ({"dob": {"wbar": "1"}}, "dob.wbar", 'expected a number or a list of numbers or null, got the string "1"'),
+    ({"dob": {"wbar": [1.0, "1"]}}, "dob.wbar[1]", 'expected a number, got the string "1"'),
     ({"duration": "5"}, "duration", 'expected a number, got the string "5"'),
 ])
 def test_loader_type_rules(data, field, detail):

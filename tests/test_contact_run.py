@@ -26,8 +26,10 @@ from scipy_oracles import LOGGED_GAIN_RTOL, contact_oracle_gain
 
 CSV_COLUMNS = ("t, Ce_x, Ke_x, Ce_y, Ke_y, x_x, x_y, sigma_x, sigma_y, xr_x, xr_y, fe_x, fe_y, fe_measured_x, "
                "fe_measured_y, K1_x, K2_x, K1_y, K2_y, K1_oracle_x, K2_oracle_x, K1_oracle_y, K2_oracle_y, e1, e2")
-# design bounds given (no PD calibration run: keeps the test short)
-SHORT = ScenarioConfig(duration=8.0, dob=DobConfig(wbar=0.7, dbar=0.6))
+# design bounds given (no PD calibration run: keeps the test short); rbar bounds the reference's unmatched
+# part r, hypothesis (b) (measured on this episode: max |r| 4.4e-3 rad; without rbar the design does not model
+# it and (b) fails at its start: min per-step slack -0.072)
+SHORT = ScenarioConfig(duration=8.0, dob=DobConfig(wbar=0.7, dbar=0.6, rbar=6e-3))
 
 
 @pytest.fixture(scope="module")
@@ -136,9 +138,9 @@ def test_short_contact_run_checks_the_certificate_hypotheses(short_run):
     with open(out / "contact.csv", encoding="utf-8") as handle:
         rows = list(csv.reader(handle))
     record = _assert_certified(joint, np.array(rows[1:], dtype=float), {name: i for i, name in enumerate(rows[0])})
-    # bounds given, so the design has no e input (ebar 0): (b) holds by the per-step condition with
-    # the run's own |w|, |delta| (measured: min slack 0.046, max |e| 1.3e-5; the 0.5 x slack fraction,
-    # 3.2e-6, is below the unmatched Pbar-level 4.0e-4)
+    # bounds given, so the design has no e input (ebar 0) and takes r as its input (rbar given): (b) holds
+    # by the per-step condition with the run's own |w|, |delta| (measured: min slack 0.040, max |e| 1.3e-5;
+    # e's Pbar-level is above 0.5 x the slack left at the bounds, so the fraction route does not apply)
     assert record["ebar_design"] == 0.0
     assert record["unmatched_check"] == "per-step condition with the run's own |w|, |delta|"
     assert record["unmatched_level_max"] > record["unmatched_fraction_allowed"] * record["unmatched_tolerance"]
@@ -152,15 +154,27 @@ def test_short_contact_run_checks_the_certificate_hypotheses(short_run):
 
 
 def test_calibrated_contact_run_measures_the_bounds_on_another_episode(tmp_path):
-    """No bounds given: PD and DOB runs of the episode with the next exploration seed fix them."""
+    """No bounds given: PD and DOB runs of the episode with the next exploration seed fix them. The
+    calibration's one DOB run stays within the first design's bounds (max |delta| 0.5378 against 0.5401
+    N m: no redesign), the certified run does not (0.628 after entry): (c) fails, and the verdict says
+    what the calibration covered and that a design at dob.margin x the run's bounds exists. (Before the
+    design modelled the reference's unmatched part r, the first DOB run measured 0.555, a redesign at
+    0.694 N m followed and this run was certified.)"""
     config = ScenarioConfig(duration=3.0)
     metrics = reproduce_contact(config, tmp_path,
                                 contact=ContactConfig(warmup_steps=100, include_oracle=False, exploration_seed=4))
     joint = metrics["joint"]
-    record = _assert_certified(joint)
-    # the calibrated design takes e as its own input: (b) by max |e| <= ebar (measured 1.9e-5 <= 2.0e-5)
-    assert record["unmatched_check"] == "design input: max |e| <= ebar"
+    record = joint["certificate"]
+    assert joint["certified"] is False and joint["certified_bound"] is None
+    reasons = joint["certificate_reasons"]
+    assert reasons[0].startswith("(c)") and record["dbar_after_entry"] > record["dbar_design"]
+    assert record["wbar_after_entry"] <= record["wbar_design"]
+    assert "the calibration episode covered 3 s of the 3 s run" in reasons[1]
+    assert reasons[2].startswith("(c) the LMI is feasible for")
+    # the calibrated design takes e and the reference's r as its own inputs: (b) by max |e| <= ebar, |r| <= rbar
+    assert record["unmatched_check"] == "design inputs: max |e| <= ebar, max |r| <= rbar"
     assert 0.0 < record["unmatched_F_max"] <= record["ebar_design"]
+    assert 0.0 < record["reference_unmatched_max"] <= record["rbar_design"]
     calibration = joint["calibration"]
     assert calibration["source"] == "calibration"
     assert calibration["calibration_episode"] == {"contact_exploration_seed": 5}

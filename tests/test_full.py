@@ -58,14 +58,23 @@ def test_bounds_come_from_another_episode(full_run):
     assert "another episode" in full_run.metrics["bounds_source"]
     last = [it for it in calibration["iterations"] if it["run"].startswith("dob_calibration")][-1]
     design = full_run.design
-    assert (design.wbar, design.dbar, design.ebar) == (last["wbar_design"], last["dbar_design"], last["ebar_design"])
+    # the certificate's bounds: the gains' own (2-norms) or the per-joint certificate's (dob.bound_form "auto")
+    kept = [it for it in calibration["iterations"] if it["run"] == "per_joint_certificate"
+            and it["kept"].startswith("per-joint")]
+    source = kept[-1] if kept else last
+    np.testing.assert_array_equal(np.asarray(design.wbar), np.asarray(source["wbar_design"]))
+    np.testing.assert_array_equal(np.asarray(design.dbar), np.asarray(source["dbar_design"]))
+    assert design.ebar == source["ebar_design"]
     w = independent_lumped_disturbance(full_run)
-    wbar_run = np.max(np.linalg.norm(w, axis=1))
-    dbar_run = np.max(np.linalg.norm(np.diff(w, axis=0), axis=1))
-    assert wbar_run != pytest.approx(last["wbar_measured"], rel=1e-6)   # another episode, other numbers
-    assert wbar_run <= design.wbar and dbar_run <= design.dbar
+    per_joint = np.ndim(design.wbar) == 1
+    wbar_run = np.max(np.abs(w), axis=0) if per_joint else np.max(np.linalg.norm(w, axis=1))
+    dbar_run = np.max(np.abs(np.diff(w, axis=0)), axis=0) if per_joint else np.max(np.linalg.norm(np.diff(w, axis=0), axis=1))
+    assert np.max(np.linalg.norm(w, axis=1)) != pytest.approx(last["wbar_measured"], rel=1e-6)   # another episode
+    assert np.all(wbar_run <= design.wbar) and np.all(dbar_run <= design.dbar)
     margin = full_run.config.dob.margin
-    assert design.wbar <= margin * max(it["wbar_measured"] for it in calibration["iterations"] if "wbar_measured" in it)
+    measured = [it["wbar_measured_per_joint" if per_joint else "wbar_measured"] for it in calibration["iterations"]
+                if ("wbar_measured_per_joint" if per_joint else "wbar_measured") in it]
+    assert np.all(np.asarray(design.wbar) <= margin * np.max(np.asarray(measured), axis=0) * (1 + 1e-12))
 
 
 def _levels(result):
@@ -109,8 +118,9 @@ def test_exported_certificate_rechecked_with_numpy(full_run):
 
 
 def _short(**changes) -> ScenarioConfig:
-    """3 s of the default scenario with a-priori bounds (no calibration runs)."""
-    base = ScenarioConfig(duration=3.0, dob=DobConfig(wbar=0.37, dbar=0.126))
+    """3 s of the default scenario with a-priori bounds (no calibration runs); rbar 6e-4 rad bounds the
+    reference's unmatched part r (measured: max |r| 4.8e-4 at the start of this episode, hypothesis (b))."""
+    base = ScenarioConfig(duration=3.0, dob=DobConfig(wbar=0.37, dbar=0.126, rbar=6e-4))
     return dataclasses.replace(base, **changes)
 
 
@@ -202,7 +212,8 @@ def test_design_bound_grows_with_the_disturbance_bounds():
 def test_too_quiet_calibration_is_reported_uncertified():
     """Bounds from 0.3 s of calibration (no floors, no redesign) miss the disturbance of the run:
     the run says which hypothesis failed."""
-    config = _short(duration=4.0, dob=DobConfig(calibration_duration=0.3, wbar_floor=0.0, dbar_floor=0.0))
+    config = _short(duration=4.0, dob=DobConfig(calibration_duration=0.3, wbar_floor=0.0, dbar_floor=0.0,
+                                                bound_form="scalar"))
     result = run_full(config, controllers=("dob",), include_lqr=False, max_redesigns=0)
     metrics = result.metrics
     assert metrics["bounds_source"].startswith("calibration on another episode")
@@ -236,4 +247,9 @@ def _calibration_verdict(config: ScenarioConfig, result) -> bool:
     assert recorded["entry_sample"] == entry
     assert (recorded["wbar_measured"], recorded["dbar_measured"], recorded["ebar_measured"]) == pytest.approx(
         (wbar, dbar, ebar), rel=1e-9)
-    return bool(wbar <= design.wbar and dbar <= design.dbar and ebar <= design.ebar)
+    # the reference's unmatched part r = (I - Gamma pinv(Gamma)) (Phi q_bar_r(k) - q_bar_r(k+1)), from the claim start
+    Lam = episode.reference[:-1] @ result.model.Phi.T - episode.reference[1:]
+    r = Lam - Lam @ np.linalg.pinv(result.model.Gamma).T @ result.model.Gamma.T
+    rbar = np.max(np.linalg.norm(r[:len(w)], axis=1))
+    assert recorded["rbar_measured"] == pytest.approx(rbar, rel=1e-9)
+    return bool(wbar <= design.wbar and dbar <= design.dbar and ebar <= design.ebar and rbar <= design.rbar)

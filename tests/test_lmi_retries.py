@@ -94,3 +94,27 @@ def test_clarabel_certifies_a_plainly_infeasible_lmi_at_the_first_try():
     result = solve_accurately(Counting(), prog)
     assert not result.is_success() and result.get_solver_details().status == "PrimalInfeasible"
     assert len(calls) == 1
+
+
+def test_the_solvers_log_lines_become_notes_once_each_and_never_raw(capfd):
+    """drake's log lines during a design (Clarabel's INFO "NumericalError" reaches Python through the
+    "drake" logger, whose C++ sink also calls logging.basicConfig() on a root logger without handlers)
+    come out as one ``note:`` line per distinct message, with its count, and the same message again
+    (another design of the same process) is not repeated; the root logger keeps no handler."""
+    import logging
+    import uuid
+
+    from systems.lmi_solve import solver_notes
+
+    message = f"Clarabel returns NumericalError (test {uuid.uuid4().hex[:8]})"
+    root_handlers = list(logging.getLogger().handlers)
+    with solver_notes("the test design"):
+        for _ in range(3):
+            logging.getLogger("drake").info(message)
+        logging.basicConfig()                    # what the sink does: no effect with the placeholder in place
+    with solver_notes("the test design"):
+        logging.getLogger("drake").info(message)
+    err = capfd.readouterr().err
+    assert err.splitlines() == [f'note: the test design: the LMI solver reported "{message}" (3 times; such solves '
+                                "only steer the search, the certificate is the numpy check)"]
+    assert logging.getLogger().handlers == root_handlers

@@ -31,14 +31,18 @@ CONTACT_FILES = {"fig_contact_policy.png", "fig_contact_force.png", "contact.csv
 
 JOINT_KEYS = {"bounds_source", "calibration", "certificate", "certified", "certified_bound",
               "dob_inside_certified_bound_after_entry", "entry_time_s", "initial_state_in_ellipsoid",
-              "max_error_after_5s", "max_torque_Nm", "rms_error_after_5s", "unmatched_F_max"}
+              "max_error_after_5s", "max_torque_Nm", "rms_error_after_5s", "unmatched_F_max", "peak"}
+#: what an uncertified run's joint section adds (the reasons, the design's bound kept apart)
+UNCERTIFIED_JOINT_KEYS = {"certificate_reasons", "uncertified_design_bound", "dob_inside_certified_bound_after_5s"}
+#: a note of the LMI solver's log (systems.lmi_solve.solver_notes): each message once per process
+SOLVER_NOTE = re.compile(r'note: the (?:vertex|sector)-form LMI design: the LMI solver reported "([^"]+)" \(\d+ times?; ')
 VERTEX_LMI_KEYS = {"applies_to_run", "bound", "budget_margin", "certificate", "dbar", "ebar", "lam",
                    "linear_region_margins_Nm", "max_lmi_eigenvalue", "max_vertex_spectral_radius", "n_solves",
                    "n_vertices", "observer_spectral_radius", "solve_time_s", "solver", "solver_statuses", "status",
-                   "tau_max", "wbar"}
+                   "tau_max", "wbar", "bound_form", "bound_per_joint"}
 SECTOR_LMI_KEYS = {"applies_to_run", "bound", "budget_margin", "certificate", "closed_loop_spectral_radius", "dbar",
                    "lam", "linear_region_margins_Nm", "lmi_min_eigenvalue", "n_solves", "observer_spectral_radius",
-                   "solve_time_s", "status", "tau_max", "wbar"}
+                   "solve_time_s", "status", "tau_max", "wbar", "bound_form", "bound_per_joint"}
 CASCADE_AXIS_KEYS = {"cost_ratio_vs_lqr", "evaluation_window_samples", "force_rms_N", "gain_rel_error_final",
                      "gain_rel_error_max", "gain_rel_error_median", "max_reference_step_all_m",
                      "max_reference_step_m", "steps_to_1pct", "x_final_m"}
@@ -123,6 +127,8 @@ def test_the_files_headers_and_metrics_keys_of_each_combination(run):
     assert list(metrics) == ["config", *sections]
     assert set(metrics["config"]) == CONFIG_KEYS | extras
     for section, keys in sections.items():
+        if section == "joint" and not metrics["joint"]["certified"]:
+            keys = keys | UNCERTIFIED_JOINT_KEYS     # a 2 s calibration may not cover the run (docs/certificate.md)
         assert set(metrics[section]) == keys, section
     cartesian = "contact" if "contact" in sections else "cartesian"
     axis_keys = CONTACT_AXIS_KEYS if cartesian == "contact" else CASCADE_AXIS_KEYS
@@ -148,14 +154,17 @@ def _check_printed(printed: str, value: float) -> None:
 
 
 def test_summary_one_convention_and_quiet_stderr(run):
-    """stderr: exactly one ``note:`` line (no Graphviz) and nothing else under ``--quiet``; stdout: every
+    """stderr: exactly one ``note:`` line on Graphviz, the LMI solver's log lines as notes (each message
+    once, none raw) and nothing else under ``--quiet``; stdout: every
     line labelled with the robot and mode, floats rounded to 4 significant digits, relative errors in
     percent (checked against metrics.json), the joint line in rad, then ``wrote DIR/``."""
     name, out, process = run
     label = COMBINATIONS[name][1]
-    assert [line for line in process.stderr.splitlines() if line.strip()] == [
-        line for line in process.stderr.splitlines() if line.startswith("note: Graphviz")]
-    assert len(process.stderr.splitlines()) == 1, process.stderr
+    lines = [line for line in process.stderr.splitlines() if line.strip()]
+    solver = [SOLVER_NOTE.match(line).group(1) for line in lines if SOLVER_NOTE.match(line)]
+    assert len([line for line in lines if line.startswith("note: Graphviz")]) == 1, process.stderr
+    assert len(lines) == 1 + len(solver) and len(solver) == len(set(solver)), process.stderr
+    assert len(process.stderr.splitlines()) == len(lines) and "INFO:drake" not in process.stderr
     lines = process.stdout.splitlines()
     assert lines[-1] == f"wrote {out}/"
     metrics = json.loads((out / "metrics.json").read_text())

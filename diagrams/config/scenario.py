@@ -86,6 +86,20 @@ class DobConfig:
     run then measures a much larger w (0.95 N m per sample instead of 0.03 in Monte-Carlo seed 5)
     and the redesign is infeasible. The floors are the magnitudes measured on the default
     scenario (docs/robustness.md); bounds given explicitly (``wbar``, ``dbar``) are not floored.
+    ``bound_form``: the bounds of the certificate (docs/certificate.md, "Per-joint bounds"):
+    ``"per_joint"`` (|w_i| <= wbar_i, |delta_i| <= dbar_i for every joint, ``margin`` x the last DOB
+    calibration run's, and the certificate of the gains over that box), ``"scalar"`` (one bound on
+    the 2-norm of w and of delta: the gains' own design, the form before per-joint bounds) or
+    ``"auto"`` (default: of those two certificates the one with the smaller bound, chosen before the
+    certified run). Either way the gains are designed for the 2-norm bounds (and the floors). Bounds
+    given as ``wbar``, ``dbar`` keep the form they are written in: numbers bound the 2-norms, lists
+    (one entry per joint) every joint.
+    ``rbar`` [rad, rad/s]: bound on |r|, the part of the reference term outside range(Gamma_hat) that
+    the feed-forward cannot cancel (docs/certificate.md, hypothesis (b)); ``None`` (default) =
+    measured on the calibration episode with the other bounds and inflated by ``margin``; with
+    ``wbar`` and ``dbar`` given and ``rbar`` not, the design does not model it and (b) checks it on
+    the run. The two-link arm's design takes it as an input (as ``ebar``); the sector design of an
+    n-joint arm does not, (b) checks it.
     ``certify_from_s`` [s]: the certificate is claimed from the first sample at or after this time
     at which the state is in the ellipsoid (docs/certificate.md, hypothesis (a)); the calibration
     measures the bounds over the same part of its runs. 0 (default): from the first entry. A start-up
@@ -95,8 +109,9 @@ class DobConfig:
 
     preset: str = "arm"
     tau_max: float | tuple = 5.0
-    wbar: float | None = None
-    dbar: float | None = None
+    wbar: float | tuple | None = None
+    dbar: float | tuple | None = None
+    rbar: float | None = None
     margin: float = 1.25
     observer_pole: float = 0.5
     solver: str = "clarabel"
@@ -104,9 +119,14 @@ class DobConfig:
     wbar_floor: float = 0.25
     dbar_floor: float = 0.1
     certify_from_s: float = 0.0
+    bound_form: str = "auto"
 
     def __post_init__(self) -> None:
         require_choice("dob.preset", self.preset, DOB_PRESETS)
+        require_choice("dob.bound_form", self.bound_form, ("scalar", "per_joint", "auto"))
+        if self.wbar is not None and self.dbar is not None and np.ndim(self.wbar) != np.ndim(self.dbar):
+            raise ValueError(f"dob.dbar: expected the form of dob.wbar (a number each: 2-norm bounds, or a list each: "
+                             f"one bound per joint), got {self.wbar!r} and {self.dbar!r}")
         require_nonnegative("dob.certify_from_s", self.certify_from_s)
         require_nonnegative("dob.wbar_floor", self.wbar_floor)
         require_nonnegative("dob.dbar_floor", self.dbar_floor)
@@ -115,6 +135,8 @@ class DobConfig:
             require_positive("dob.wbar", self.wbar)
         if self.dbar is not None:
             require_nonnegative("dob.dbar", self.dbar)
+        if self.rbar is not None:
+            require_nonnegative("dob.rbar", self.rbar)
         if not float(self.margin) >= 1.0:
             raise ValueError(f"dob.margin must be >= 1 (it inflates measured bounds), got {self.margin}")
         if not 0.0 <= float(self.observer_pole) < 1.0:

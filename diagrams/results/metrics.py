@@ -11,7 +11,7 @@ import numpy as np
 
 from diagrams.config import CartesianConfig
 from diagrams.errors import SimulationDiverged
-from diagrams.results.certificate import disturbance_bounds, lumped_disturbance
+from diagrams.results.certificate import as_json, disturbance_bounds, lumped_disturbance
 from systems.qlearning import augmented_weights
 
 AXIS_NAMES = ("x", "y", "z")
@@ -182,7 +182,8 @@ def lmi_metrics(design) -> dict:
             "observer_spectral_radius": float(certificate.observer_spectral_radius),
             "max_lmi_eigenvalue": float(certificate.max_lmi_eigenvalue),
             "linear_region_margins_Nm": [float(v) for v in certificate.linear_region_margins],
-            "wbar": float(design.wbar), "dbar": float(design.dbar), "ebar": float(getattr(design, "ebar", 0.0)),
+            "wbar": as_json(design.wbar), "dbar": as_json(design.dbar), "ebar": float(getattr(design, "ebar", 0.0)),
+            "bound_form": design.bound_form, "bound_per_joint": design.bound_per_joint.tolist(),
             "budget_margin": float(certificate.budget_margin),
             "solver_statuses": {status: int(count) for status, count in getattr(design, "solver_statuses", ())},
             "tau_max": [float(v) for v in np.atleast_1d(design.tau_max)]}

@@ -35,6 +35,7 @@ from diagrams.wiring.robot import pd_gains
 from diagrams.wiring.scenario import build_scenario_diagram
 from diagrams.config import config_to_dict
 from diagrams.results.animation import new_meshcat, record_animation, record_robot_animation
+from diagrams.results.certificate import as_json
 from diagrams.results.contact_figures import fig_contact_force, fig_contact_policy
 from diagrams.results.contact_metrics import ContactResult, contact_metrics
 from diagrams.results.diagram_picture import write_diagram_picture
@@ -91,7 +92,8 @@ def lmi_section(design, applies_to_run: bool) -> dict:
     certificate = design.verify()
     return {"status": "certified", "certificate": form, "lam": float(design.lam), "bound": float(design.bound),
             "solve_time_s": float(design.solve_time_s), "n_solves": int(design.n_solves),
-            "wbar": float(design.wbar), "dbar": float(design.dbar), "tau_max": [float(v) for v in design.tau_max],
+            "wbar": as_json(design.wbar), "dbar": as_json(design.dbar), "tau_max": [float(v) for v in design.tau_max],
+            "bound_form": design.bound_form, "bound_per_joint": design.bound_per_joint.tolist(),
             "observer_spectral_radius": float(certificate.observer_spectral_radius),
             "linear_region_margins_Nm": [float(v) for v in certificate.linear_region_margins],
             "lmi_min_eigenvalue": float(certificate.lmi_min_eigenvalue),
@@ -145,8 +147,11 @@ def _write_joint_files(result: ScenarioResult, out: Path, meshcat: bool) -> None
     fig6_joint_positions(joint, out / JOINT_FIGURES[0])
     fig7_joint_errors(joint, out / JOINT_FIGURES[1])
     write_joint_csv(joint, out / "joint.csv")
+    exported = joint.design.to_json_dict()
+    if "statement" in joint.metrics.get("peak", {}):       # the peak statement (docs/certificate.md)
+        exported["peak"] = joint.metrics["peak"]["statement"]
     with open(out / "dob_design.json", "w", encoding="utf-8") as handle:
-        json.dump(joint.design.to_json_dict(), handle, indent=2)
+        json.dump(exported, handle, indent=2)
     if meshcat:
         write_animation(result, out / "animation.html")
 

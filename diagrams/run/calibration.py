@@ -28,7 +28,7 @@ joints, vertex or sector certificate).
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -36,6 +36,8 @@ import numpy as np
 from diagrams.wiring.full import design_controller, nominal_model, paper_controller
 from diagrams.results.certificate import check_run, measured_bounds
 from diagrams.results.metrics import FullResult
+from diagrams.results.peak_check import class_measurement, peak_section
+from diagrams.run.calibration_bounds import GainBounds, certificate_of_gains, given_bounds
 from diagrams.run.replay import ParallelRecording, record_cartesian, replay_once, run_full_once
 from systems.lmi import CertificateError, LmiInfeasibleError, default_disturbance_model, design_dob_gains
 
@@ -77,7 +79,9 @@ class CalibrationTarget:
     ``diagrams.results.certificate`` on the run and ``ebar`` stays 0); ``record(config, duration, quiet)``:
     when the target's Cartesian side does not depend on its joint loops, one simulation of it
     (a ``diagrams.run.replay.CartesianRecording``) that ``run_once(..., recording=...)`` replays instead
-    of simulating it again (None: every run is live).
+    of simulating it again (None: every run is live); ``certify(design, wbar, dbar, ebar)``: the
+    certificate of ``design``'s gains for per-joint bounds (``wbar``, ``dbar`` (n,) arrays;
+    ``diagrams.run.calibration_bounds.per_joint_certificate``; None: only the gains' own certificate).
     """
 
     model: object
@@ -85,6 +89,7 @@ class CalibrationTarget:
     design: Callable
     unmatched_input: bool = True
     record: Callable | None = None
+    certify: Callable | None = None
 
 
 class CalibrationEpisode:
@@ -126,18 +131,25 @@ def two_link_target(config) -> CalibrationTarget:
         return record_cartesian(episode, duration, include_lqr=False, quiet=quiet,
                                 label="calibration episode (Cartesian, recorded)")
 
-    return CalibrationTarget(model, run_once, lambda wbar, dbar, ebar: design_for(config, model, wbar, dbar, ebar),
-                             record=record)
+    def design(wbar, dbar, ebar, rbar: float = 0.0):
+        return design_for(config, model, wbar, dbar, ebar, rbar=rbar)
+
+    def certify(gains, wbar, dbar, ebar, rbar: float = 0.0):
+        return design_for(config, model, wbar, dbar, ebar, K1=gains.K1, rbar=rbar)
+
+    return CalibrationTarget(model, run_once, design, record=record, certify=certify)
 
 
-def design_for(config, model, wbar: float, dbar: float, ebar: float = 0.0):
-    """Certified LMI design for the scenario's disturbance model with bounds wbar, dbar [N m] and
-    ebar (unmatched part of F, state units); ``ebar = 0`` is :func:`diagrams.wiring.full.design_controller`."""
-    if ebar == 0.0:
+def design_for(config, model, wbar, dbar, ebar: float = 0.0, K1=None, rbar: float = 0.0):
+    """Certified LMI design for the scenario's disturbance model with bounds wbar, dbar [N m] (numbers:
+    2-norms; (n,) arrays: per joint), ebar (unmatched part of F) and rbar (the reference's unmatched
+    part, ``diagrams.results.certificate.reference_mismatch``; state units); ``K1``: the certificate of
+    given gains. Without ebar, rbar and K1 it is :func:`diagrams.wiring.full.design_controller`."""
+    if ebar == 0.0 and rbar == 0.0 and K1 is None:
         return design_controller(config, model, wbar, dbar)
     Wf, Uf, K2, V2, K3 = default_disturbance_model(model.Gamma, config.dob.observer_pole)
     return design_dob_gains(model.Phi, model.Gamma, Wf, Uf, K2, V2, tau_max=config.dob.tau_max,
-                            wbar=wbar, dbar=dbar, solver=config.dob.solver, K3=K3, ebar=ebar)
+                            wbar=wbar, dbar=dbar, solver=config.dob.solver, K3=K3, ebar=ebar, K1=K1, rbar=rbar)
 
 
 def claim_start(config) -> int:
@@ -151,57 +163,41 @@ def after_entry_bounds(run: FullResult, model, design) -> dict:
     over which the certificate needs them (hypothesis (c), docs/certificate.md); the whole-run maxima
     are kept as ``*_whole_run``. A run that never enters keeps the whole-run maxima."""
     start_time = run.config.dob.certify_from_s
-    measured = measured_bounds(run.loops["dob"], model, getattr(design, "Wf", None), claim_start(run.config))
+    measured = measured_bounds(run.loops["dob"], model, getattr(design, "Wf", None), claim_start(run.config),
+                               reference=run.reference)
     record = check_run(run.loops["dob"], run.reference, run.cartesian.t, model, design, start_time)
     measured.update(wbar_measured_whole_run=measured["wbar_measured"], dbar_measured_whole_run=measured["dbar_measured"],
                     entry_sample=record["entry_sample"])
     if record["entry_sample"] is not None and "wbar_after_entry" in record:
         measured.update(wbar_measured=record["wbar_after_entry"], dbar_measured=record["dbar_after_entry"])
+    entry = record["entry_sample"] if record["entry_sample"] is not None else claim_start(run.config)
+    per_joint = measured_bounds(run.loops["dob"], model, getattr(design, "Wf", None), entry, form="per_joint")
+    measured.update(wbar_measured_per_joint=per_joint["wbar_measured"], dbar_measured_per_joint=per_joint["dbar_measured"],
+                    peak_class_measured=class_measurement(run.loops["dob"], run.reference, model, design, entry))
     return measured
 
 
-@dataclass
-class _Bounds:
-    """The bounds the next design uses and where they came from."""
-
-    wbar: float
-    dbar: float
-    ebar: float
-    source: str                                   # "config" | "calibration"
-    iterations: list = field(default_factory=list)
-
-    def inflate(self, dob, measured: dict, floors: bool, unmatched_input: bool = True) -> None:
-        """``margin`` x the measured maxima (never below the current bounds; floors on the first);
-        ``ebar`` only when the design takes it (``CalibrationTarget.unmatched_input``)."""
-        wbar, dbar = dob.margin * measured["wbar_measured"], dob.margin * measured["dbar_measured"]
-        if floors:
-            wbar, dbar = max(wbar, dob.wbar_floor), max(dbar, dob.dbar_floor)
-        self.wbar = dob.wbar if dob.wbar is not None else max(self.wbar, wbar)
-        self.dbar = dob.dbar if dob.dbar is not None else max(self.dbar, dbar)
-        if unmatched_input:
-            self.ebar = max(self.ebar, dob.margin * measured["ebar_measured"])
-
-    def covers(self, measured: dict, unmatched_input: bool = True) -> bool:
-        return (measured["wbar_measured"] <= self.wbar and measured["dbar_measured"] <= self.dbar
-                and (not unmatched_input or measured["ebar_measured"] <= self.ebar))
-
-
-def _initial_bounds(config, target: CalibrationTarget, episode: CalibrationEpisode) -> _Bounds:
-    """wbar, dbar from the configuration, or from a PD run of the calibration episode."""
+def _initial_bounds(config, target: CalibrationTarget, episode: CalibrationEpisode) -> GainBounds:
+    """The gains' wbar, dbar from the configuration (2-norms; a list: its 2-norm), or from a PD run of
+    the calibration episode (``diagrams.run.calibration_bounds``)."""
     dob = config.dob
-    if dob.wbar is not None and dob.dbar is not None:
-        return _Bounds(dob.wbar, dob.dbar, 0.0, "config")
+    wbar, dbar = given_bounds(dob, target.model.Gamma.shape[1])
+    if wbar is not None and dbar is not None:
+        rbar = float(dob.rbar) if dob.rbar is not None and target.unmatched_input else 0.0
+        return GainBounds(float(np.linalg.norm(np.atleast_1d(wbar))), float(np.linalg.norm(np.atleast_1d(dbar))),
+                          0.0, "config", rbar=rbar)
     duration = episode.duration
     pd_run = episode.run(None, ("pd",), "PD")
-    measured = measured_bounds(pd_run.loops["pd"], target.model, start=claim_start(config))
-    bounds = _Bounds(0.0, 0.0, 0.0, "calibration")
+    measured = measured_bounds(pd_run.loops["pd"], target.model, start=claim_start(config), reference=pd_run.reference)
+    bounds = GainBounds(0.0, 0.0, 0.0, "calibration")
     bounds.inflate(dob, measured, floors=True, unmatched_input=target.unmatched_input)
     bounds.iterations.append({"run": "pd_calibration", "duration_s": duration, **measured,
-                              "wbar_design": bounds.wbar, "dbar_design": bounds.dbar, "ebar_design": bounds.ebar})
+                              "wbar_design": bounds.wbar, "dbar_design": bounds.dbar, "ebar_design": bounds.ebar,
+                              "rbar_design": bounds.rbar})
     return bounds
 
 
-def _candidate_bounds(bounds: _Bounds, previous: tuple[float, float] | None) -> list[tuple[float, float]]:
+def _candidate_bounds(bounds: GainBounds, previous: tuple[float, float] | None) -> list[tuple[float, float]]:
     """Bounds to try in order when the requested ones are infeasible.
 
     Bounds given in the config are not moved. On the first design: 1.0 .. 0.25 x the request (the
@@ -217,14 +213,14 @@ def _candidate_bounds(bounds: _Bounds, previous: tuple[float, float] | None) -> 
                              for t in (0.5, 0.25)]
 
 
-def _feasible_design(target: CalibrationTarget, bounds: _Bounds, previous, attempt: int):
+def _feasible_design(target: CalibrationTarget, bounds: GainBounds, previous, attempt: int):
     """The first feasible design among :func:`_candidate_bounds` (bounds updated to it), or
     (None, the last error). A solution that fails the numpy re-check (``CertificateError``) counts
     as no certified design at those bounds, like an infeasible LMI."""
     last_error = None
     for w_try, d_try in _candidate_bounds(bounds, previous):
         try:
-            design = target.design(w_try, d_try, bounds.ebar)
+            design = target.design(w_try, d_try, bounds.ebar, **bounds.unmatched())
         except (LmiInfeasibleError, CertificateError) as error:
             last_error = error
             continue
@@ -236,12 +232,12 @@ def _feasible_design(target: CalibrationTarget, bounds: _Bounds, previous, attem
     return None, last_error
 
 
-def _calibrated_design(config, target: CalibrationTarget, bounds: _Bounds, episode: CalibrationEpisode,
+def _calibrated_design(config, target: CalibrationTarget, bounds: GainBounds, episode: CalibrationEpisode,
                        max_redesigns: int):
     """Design, check it on a DOB run of the calibration episode, redesign while the measurement
     exceeds the bounds; returns (design, reason it is not validated or None). When a redesign is
-    infeasible the bounds (wbar, dbar and ebar) go back to those of the design that is kept."""
-    previous, previous_ebar, design = None, 0.0, None
+    infeasible the bounds (wbar, dbar, ebar and rbar) go back to those of the design that is kept."""
+    previous, previous_ebar, previous_rbar, design = None, 0.0, 0.0, None
     for attempt in range(max_redesigns + 1):
         candidate, error = _feasible_design(target, bounds, previous, attempt)
         if candidate is None:
@@ -249,10 +245,10 @@ def _calibrated_design(config, target: CalibrationTarget, bounds: _Bounds, episo
                 raise error
             bounds.iterations.append({"run": f"infeasible_{attempt}", "infeasible_wbar": bounds.wbar,
                                       "infeasible_dbar": bounds.dbar, "infeasible_ebar": bounds.ebar})
-            (bounds.wbar, bounds.dbar), bounds.ebar = previous, previous_ebar
+            (bounds.wbar, bounds.dbar), bounds.ebar, bounds.rbar = previous, previous_ebar, previous_rbar
             return design, (f"the LMI is infeasible for the calibrated bounds; the run kept the last feasible design "
                             f"(wbar = {previous[0]:.4g}, dbar = {previous[1]:.4g} N m, ebar = {previous_ebar:.4g})")
-        design, previous, previous_ebar = candidate, (bounds.wbar, bounds.dbar), bounds.ebar
+        design, previous, previous_ebar, previous_rbar = candidate, (bounds.wbar, bounds.dbar), bounds.ebar, bounds.rbar
         if bounds.source == "config":
             return design, None
         why = "first design" if attempt == 0 else f"redesign {attempt}"
@@ -260,7 +256,7 @@ def _calibrated_design(config, target: CalibrationTarget, bounds: _Bounds, episo
         measured = after_entry_bounds(run, target.model, design)
         ok = bounds.covers(measured, target.unmatched_input)
         bounds.iterations.append({"run": f"dob_calibration_{attempt}", **measured, "wbar_design": bounds.wbar,
-                                  "dbar_design": bounds.dbar, "ebar_design": bounds.ebar,
+                                  "dbar_design": bounds.dbar, "ebar_design": bounds.ebar, "rbar_design": bounds.rbar,
                                   "measured_within_design": ok})
         if ok:
             return design, None
@@ -330,6 +326,7 @@ def run_calibrated(config, target: CalibrationTarget, controllers=None, include_
         episode = CalibrationEpisode(config, target, quiet)
         bounds = _initial_bounds(config, target, episode)
         design, reason = _calibrated_design(config, target, bounds, episode, max_redesigns)
+        design = certificate_of_gains(config, target, bounds, design)
         if worker is not None:
             recording = worker.result()
         if recording is None:
@@ -346,10 +343,10 @@ def run_calibrated(config, target: CalibrationTarget, controllers=None, include_
     return result
 
 
-def _calibration_record(config, bounds: _Bounds, reason: str | None) -> dict:
+def _calibration_record(config, bounds: GainBounds, reason: str | None) -> dict:
     """``result.calibration``: the steps, the bounds and where they came from, the calibration's verdict."""
     calibration = {"iterations": bounds.iterations, "source": bounds.source, "wbar": bounds.wbar,
-                   "dbar": bounds.dbar, "ebar": bounds.ebar,
+                   "dbar": bounds.dbar, "ebar": bounds.ebar, "rbar": bounds.rbar,
                    "calibration_episode": {"exploration_seed": config.exploration.seed + CALIBRATION_SEED_OFFSET}
                    if bounds.source == "calibration" else None}
     if reason is not None:
@@ -392,4 +389,5 @@ def _conclude(result: FullResult, calibration: dict, config) -> None:
     else:
         metrics["dob_inside_certified_bound_after_entry"] = record["max_error_after_entry"] <= result.design.bound
     calibration["certified"] = metrics["certified"]
+    metrics["peak"] = peak_section(result, calibration, config, reasons)
     result.calibration = calibration

@@ -264,7 +264,10 @@ def lcm_target(config: ScenarioConfig, robot: RobotModel, model: NominalModel,
     def design(wbar: float, dbar: float, ebar: float):
         return design_robot_controller(config, robot, model, wbar, dbar)
 
-    return CalibrationTarget(model, run_once, design, unmatched_input=False)
+    def certify(gains, wbar, dbar, ebar: float):
+        return design_robot_controller(config, robot, model, wbar, dbar, K1=gains.K1)
+
+    return CalibrationTarget(model, run_once, design, unmatched_input=False, certify=certify)
 
 
 class BoundLog:

@@ -51,9 +51,9 @@ def robot_scenario(preset: str = "panda", duration: float = 130.0, seed: int = 0
     return config_from_dict(ScenarioConfig, overrides, base=config) if overrides else config
 
 
-def design_robot_controller(config: ScenarioConfig, robot: RobotModel, model: NominalModel, wbar: float,
-                            dbar: float):
-    """Certified DOB design: vertex LMI for n <= 4 joints, sector LMI above (``robot.lmi_form``)."""
+def design_robot_controller(config: ScenarioConfig, robot: RobotModel, model: NominalModel, wbar, dbar, K1=None):
+    """Certified DOB design: vertex LMI for n <= 4 joints, sector LMI above (``robot.lmi_form``); bounds
+    wbar, dbar [N m] as numbers (2-norms) or (n,) arrays (per joint); ``K1``: the certificate of given gains."""
     Wf, Uf, K2, V2, K3 = default_disturbance_model(model.Gamma, config.dob.observer_pole)
     tau_max = robot.tau_limits if np.all(np.isfinite(robot.tau_limits)) else per_joint(
         "dob.tau_max", config.dob.tau_max, robot.n)
@@ -62,9 +62,9 @@ def design_robot_controller(config: ScenarioConfig, robot: RobotModel, model: No
         form = "vertex" if robot.n <= VERTEX_FORM_MAX_JOINTS else "sector"
     if form == "vertex":
         return design_dob_gains(model.Phi, model.Gamma, Wf, Uf, K2, V2, tau_max=tau_max, wbar=wbar, dbar=dbar,
-                                solver=config.dob.solver, K3=K3)
+                                solver=config.dob.solver, K3=K3, K1=K1)
     return design_dob_gains_sector(model.Phi, model.Gamma, Wf, Uf, K2, V2, K3, tau_max, wbar, dbar,
-                                   solver=config.dob.solver)
+                                   solver=config.dob.solver, K1=K1)
 
 
 def run_robot_once(config: ScenarioConfig, robot: RobotModel, design, model: NominalModel,
@@ -136,4 +136,7 @@ def robot_target(config: ScenarioConfig, robot: RobotModel, model: NominalModel)
         return record_robot_cartesian(episode, duration, include_lqr=False, quiet=quiet,
                                       label="calibration episode (Cartesian, recorded)", robot=robot)
 
-    return CalibrationTarget(model, run_once, design, unmatched_input=False, record=record)
+    def certify(gains, wbar, dbar, ebar: float):
+        return design_robot_controller(config, robot, model, wbar, dbar, K1=gains.K1)
+
+    return CalibrationTarget(model, run_once, design, unmatched_input=False, record=record, certify=certify)
