@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 import reference_dynamics as ref
-from certificate_check import assert_certified, from_json
+from certificate_check import assert_certified, from_json, recheck_exported
+from peak_oracle import recheck_peak
 from diagrams.config import DobConfig, EnvironmentConfig, ScenarioConfig
 from diagrams.wiring.full import design_controller, nominal_model
 from diagrams.run.calibration import calibration_episode, run_full
@@ -110,11 +111,18 @@ def test_certificate_hypotheses_hold_on_the_default_run(full_run):
 
 def test_exported_certificate_rechecked_with_numpy(full_run):
     """The run's own dob_design.json, re-checked from the JSON alone: every vertex LMI, the budget
-    with the unmatched input, the linear-region margins, the bound."""
-    exported = from_json(json.loads(json.dumps(full_run.design.to_json_dict())))
-    assert exported.ebar > 0 and exported.mu_e > 0
+    with the unmatched inputs (e and the reference's r), the linear-region margins, the bound; and its
+    peak statement (every LP, the tail, the peak) with numpy and SciPy alone, certified on this run."""
+    data = json.loads(json.dumps(full_run.design.to_json_dict()))
+    exported = from_json(data)
+    assert exported.ebar > 0 and exported.mu_e > 0 and exported.rbar > 0 and exported.mu_r > 0
     c = assert_certified(exported)
     assert c["bound"] == pytest.approx(exported.bound, rel=1e-6)
+    assert recheck_exported(data) == []
+    peak = full_run.metrics["peak"]
+    assert peak["certified"] is True and peak["reasons"] == []
+    assert recheck_peak({**data, "peak": peak["statement"]}) == []
+    assert all(t <= b for t, b in zip(peak["tight_per_joint"], peak["ellipsoid_per_joint"]))
 
 
 def _short(**changes) -> ScenarioConfig:
