@@ -116,7 +116,9 @@ SCENARIO_OPTIONS: tuple[ScenarioOption, ...] = (
     ScenarioOption("--duration", "duration", "simulated seconds (default: two environment periods, 251.4 s)",
                    type=positive_float),
     ScenarioOption("--seed", "exploration.seed", "exploration seed (integer >= 0)", type=nonnegative_int),
-    ScenarioOption("--method", "learner.method", "learner method", choices=("lstdq", "vi_stat", "paper")),
+    ScenarioOption("--method", "learner.method", "learner method (fixed: a constant impedance, its gain or design "
+                   "in --config FILE's learner.fixed_gain / learner.fixed_design)",
+                   choices=("lstdq", "vi_stat", "paper", "fixed")),
 )
 
 

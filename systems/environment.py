@@ -128,6 +128,33 @@ class StepProfile(Profile):
                 "Ce_after": self.Ce_after, "Ke_after": self.Ke_after}
 
 
+@dataclass(frozen=True)
+class AlternatingProfile(Profile):
+    """A tool moving between two materials: (Ce_a, Ke_a) on samples [0, step_k), (Ce_b, Ke_b) on
+    [step_k, 2 step_k), then again a, b, ... (segments of ``step_k`` samples; docs/adaptation_study.md)."""
+
+    step_k: int = 3000
+    Ce_a: float | tuple = 10.0
+    Ke_a: float | tuple = 500.0
+    Ce_b: float | tuple = 10.0
+    Ke_b: float | tuple = 5000.0
+
+    def __post_init__(self) -> None:
+        if int(self.step_k) < 1:
+            raise ValueError(f"environment.step_k must be >= 1 (samples per material), got {self.step_k}")
+        for name in ("Ce_a", "Ke_a", "Ce_b", "Ke_b"):
+            require_positive(f"environment.{name}", getattr(self, name))
+
+    def __call__(self, k: int, n_axes: int):
+        if (int(k) // int(self.step_k)) % 2 == 0:
+            return _per_axis("Ce_a", self.Ce_a, n_axes), _per_axis("Ke_a", self.Ke_a, n_axes)
+        return _per_axis("Ce_b", self.Ce_b, n_axes), _per_axis("Ke_b", self.Ke_b, n_axes)
+
+    def describe(self) -> dict:
+        return {"kind": "alternating", "step_k": self.step_k, "Ce_a": self.Ce_a, "Ke_a": self.Ke_a,
+                "Ce_b": self.Ce_b, "Ke_b": self.Ke_b}
+
+
 class CallableProfile(Profile):
     """Any user function ``f(k) -> (Ce, Ke)`` (scalars or one value per axis)."""
 

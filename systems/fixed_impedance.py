@@ -14,8 +14,9 @@ Three policies are evaluated on the same exploration and environment profile:
   in hindsight from the known profile: sum_k J_k(K), J_k(K) = eta0' P_k(K) eta0 the discounted
   infinite-horizon cost of the frozen environment k under a = K eta (the criterion the oracle
   minimises at every sample; P_k from the discounted Lyapunov equation
-  ``P = Qc + gamma Acl' P Acl``, Acl = A + B K, Qc = Q + N K + K' N' + K' R_a K), Nelder-Mead from the
-  mean-damping oracle;
+  ``P = Qc + gamma Acl' P Acl``, Acl = A + B K, Qc = Q + N K + K' N' + K' R_a K; the criterion, the
+  Lyapunov solve and the search are :mod:`systems.constant_policy`'s, shared with the cascade),
+  Nelder-Mead from the mean-damping oracle;
 - ``mean_damping``: the oracle gain of the profile's mean (Ce, Ke), held constant.
 
 Each policy's accumulated stage cost under the run's exploration is reported relative to the
@@ -24,16 +25,19 @@ oracle policy's (``cost_ratio_vs_oracle``), the number the learner's run reports
 (``oracle_cost_ratio``, >= 1 by construction). Not a baseline: the constant K that minimises the
 realized cost *including* the exploration, which knows the exploration sequence and cancels it
 (docs/contact.md).
+
+:func:`contact_baseline_problem` poses one axis for :func:`systems.constant_policy.constant_baselines`
+(metrics.json's ``baselines``: best constant, mean environment, misestimated designs; docs/adaptation_study.md).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import minimize
 
+from systems.constant_policy import BaselineProblem, best_constant, criterion, policy_values, stack_profile
 from systems.contact_learning import contact_lqr_data, contact_oracle_gain, limit_reference
-from systems.linalg import spectral_radius
+from systems.qlearning.config import EnvironmentGuess
 from systems.validation import require_positive
 
 
@@ -114,63 +118,65 @@ def mean_damping_gain(problem: SampledContact) -> np.ndarray:
 def lqr_profile(problem: SampledContact, index) -> tuple[np.ndarray, ...]:
     """(A, B, Q, R_a, N) of the samples ``index`` stacked (k, ., .) (``contact_lqr_data``)."""
     p = problem
-    data = [contact_lqr_data(p.Ce[k], p.Ke[k], p.T, p.S, p.R, p.Wd, p.Ud) for k in index]
-    return tuple(np.stack([d[i] for d in data]) for i in range(5))
-
-
-def policy_values(profile: tuple, K, gamma: float) -> np.ndarray:
-    """P_k (k, n, n) of the constant policy a = K eta in each frozen environment of ``profile``:
-    ``P = Qc + gamma Acl' P Acl`` solved as a linear system in vec(P) (inf when gamma rho(Acl)^2 >= 1)."""
-    A, B, Q, Ra, N = profile
-    K = np.asarray(K, dtype=float).reshape(1, -1)
-    Acl = A + B @ K
-    Qc = Q + N @ K + np.swapaxes(N @ K, 1, 2) + K.T @ Ra @ K
-    n = A.shape[1]
-    lhs = np.eye(n * n) - gamma * np.einsum("kij,klm->kjmil", Acl, Acl).reshape(-1, n * n, n * n)
-    radius = spectral_radius(Acl)
-    P = np.linalg.solve(lhs, Qc.reshape(-1, n * n, 1)).reshape(-1, n, n)
-    P[gamma * radius ** 2 >= 1.0] = np.inf
-    return P
+    return stack_profile(contact_lqr_data(p.Ce[k], p.Ke[k], p.T, p.S, p.R, p.Wd, p.Ud) for k in index)
 
 
 def oracle_costs(problem: SampledContact, K, eta0, index, profile: tuple | None = None) -> np.ndarray:
-    """J_k(K) = eta0' P_k(K) eta0 at the samples ``index`` (the oracle's criterion, module docstring)."""
+    """J_k(K) = eta0' P_k(K) eta0 at the samples ``index`` (the oracle's criterion, module docstring;
+    :func:`systems.constant_policy.criterion`, inf where the discounted cost diverges)."""
     profile = lqr_profile(problem, index) if profile is None else profile
-    eta0 = np.asarray(eta0, dtype=float)
-    return np.einsum("i,kij,j->k", eta0, policy_values(profile, K, problem.gamma), eta0)
+    return criterion(profile, K, problem.gamma, eta0)
 
 
 def best_constant_gain(problem: SampledContact, window: slice = slice(None), eta0=None, stride: int = 10,
                        tolerance: float = 1e-10) -> np.ndarray:
     """The constant K (1 + m,) minimising sum_k J_k(K) over every ``stride``-th sample of ``window``
-    (eta0 default [0; sigma(0)]: the approach to the set point), Nelder-Mead from the mean-damping oracle."""
+    (eta0 default [0; sigma(0)]: the approach to the set point), Nelder-Mead from the mean-damping oracle
+    (:func:`systems.constant_policy.best_constant`)."""
     index = np.arange(len(problem.Ce))[window][::stride]
     eta0 = np.concatenate([[0.0], problem.sigma[0]]) if eta0 is None else np.asarray(eta0, dtype=float)
-    profile = lqr_profile(problem, index)
-    start = mean_damping_gain(problem)
-    scale = float(np.sum(oracle_costs(problem, start, eta0, index, profile)))
-
-    def cost(K):
-        return float(np.sum(oracle_costs(problem, K, eta0, index, profile))) / scale
-
-    result = minimize(cost, start, method="Nelder-Mead",
-                      options={"xatol": tolerance, "fatol": tolerance, "maxiter": 4000, "maxfev": 8000})
-    return np.asarray(result.x, dtype=float)
+    return best_constant(lqr_profile(problem, index), problem.gamma, eta0, [mean_damping_gain(problem)], tolerance)
 
 
-def fixed_impedance_baselines(problem: SampledContact, window: slice = slice(None), stride: int = 10) -> dict:
+def contact_baseline_problem(problem: SampledContact, window: slice = slice(None), stride: int = 10,
+                             oracle=None) -> BaselineProblem:
+    """The :class:`systems.constant_policy.BaselineProblem` of one contact axis: the criterion on every
+    ``stride``-th sample of ``window``, eta0 = [0; sigma(0)], the mean (Ke, Ce) of the window, the design
+    :func:`contact_oracle_gain` of a guess, and realized costs over ``window`` by :func:`stage_costs` on
+    the sampled model under the run's exploration (the oracle twin: ``oracle`` (N, 1 + m), the per-sample
+    oracle gains when the caller has them, else :func:`oracle_gains`)."""
+    p = problem
+    index = np.arange(len(p.Ce))[window][::stride]
+    every = oracle_gains(p) if oracle is None else np.asarray(oracle, dtype=float).reshape(len(p.Ce), -1)
+
+    def design(guess: EnvironmentGuess) -> np.ndarray:
+        return contact_oracle_gain(guess.Ce, guess.Ke, p.T, p.S, p.R, p.gamma, p.Wd, p.Ud)
+
+    def realized(K) -> float:
+        return float(np.sum(stage_costs(p, every if K is None else K)[window]))
+
+    mean = EnvironmentGuess(float(np.mean(p.Ke[window])), float(np.mean(p.Ce[window])))
+    count = len(p.Ce[window])
+    plant = (np.zeros(count), np.ones(count))                            # x(k+1) = a at every sample
+    return BaselineProblem(lqr_profile(p, index), p.gamma, np.concatenate([[0.0], p.sigma[0]]), every[index], plant,
+                           stride, mean, design, realized, lambda K: list(K))
+
+
+def fixed_impedance_baselines(problem: SampledContact, window: slice = slice(None), stride: int = 10,
+                              oracle=None) -> dict:
     """Accumulated stage cost over ``window`` under the run's exploration of the oracle, best-constant
     and mean-damping policies, each one's ratio to the oracle policy's, and their oracle-cost ratios
-    (JSON-ready)."""
-    oracle_cost = float(np.sum(stage_costs(problem, oracle_gains(problem))[window]))
+    (JSON-ready). ``oracle``: the per-sample oracle gains (N, 1 + m) when the caller has them (the run logs
+    them), else :func:`oracle_gains`."""
+    every = oracle_gains(problem) if oracle is None else np.asarray(oracle, dtype=float).reshape(len(problem.Ce), -1)
+    oracle_cost = float(np.sum(stage_costs(problem, every)[window]))
     index = np.arange(len(problem.Ce))[window][::stride]
     eta0 = np.concatenate([[0.0], problem.sigma[0]])
     profile = lqr_profile(problem, index)
     frozen = oracle_gains(SampledContact(problem.Ce[index], problem.Ke[index], problem.exploration[index],
                                          problem.sigma[index], problem.T, problem.S, problem.R, problem.gamma,
                                          problem.Wd, problem.Ud))
-    oracle_J = sum(float(oracle_costs(problem, K, eta0, [k], lqr_profile(problem, [k]))[0])
-                   for K, k in zip(frozen, index))
+    oracle_J = float(np.sum(criterion(profile, frozen, problem.gamma, eta0)))
     result = {"oracle": {"cost": oracle_cost, "cost_ratio_vs_oracle": 1.0, "oracle_cost_ratio": 1.0}}
     for name, K in (("best_constant", best_constant_gain(problem, window, eta0, stride)),
                     ("mean_damping", mean_damping_gain(problem))):
@@ -181,5 +187,5 @@ def fixed_impedance_baselines(problem: SampledContact, window: slice = slice(Non
     return result
 
 
-__all__ = ["SampledContact", "best_constant_gain", "fixed_impedance_baselines", "lqr_profile", "mean_damping_gain",
-           "oracle_costs", "oracle_gains", "policy_values", "stage_costs"]
+__all__ = ["SampledContact", "best_constant_gain", "contact_baseline_problem", "fixed_impedance_baselines", "lqr_profile",
+           "mean_damping_gain", "oracle_costs", "oracle_gains", "policy_values", "stage_costs"]

@@ -1,4 +1,4 @@
-"""Impedance adaptation blocks: Q-learning (model-free) and its LQR twin (knows the environment).
+"""Impedance blocks: Q-learning (model-free), its LQR twin (knows the environment) and a constant impedance.
 
 Both blocks see, per Cartesian axis i, the augmented state ``eta_i(k) = [x_i(k); sigma_i(k)]``
 (eq. 12) and command the interaction force ``fe_i(k) = -Lbar_i eta_i(k) + e_i(k)`` (eq. 16, 39),
@@ -7,8 +7,11 @@ where ``e_i(k) = a_i(k) w_i(k)`` is exploration: ``w`` comes from one seeded
 :class:`~systems.qlearning.ExplorationScheduler` (fit on that loop's own measurements). Built the
 same way, the two loops can run side by side on the same environment profile and exploration.
 
+:class:`FixedImpedance` (``learner.method = "fixed"``) has the same ports and exploration with one constant
+gain: the constant impedance adapting is measured against (docs/adaptation_study.md).
+
 The blocks are thin: learning is :class:`~systems.qlearning.AxisLearner`, the DARE is
-:func:`~systems.qlearning.discounted_lqr_gain`. Memory is one flat discrete-state vector per
+:func:`~systems.qlearning.axis_lqr_gain`. Memory is one flat discrete-state vector per
 block, updated at period ``T``; per axis it holds ``[learner | scheduler | eta(k-1) | fe(k-1) | valid]``.
 
 Ports (n = number of axes, m = exosystem dimension):
@@ -33,12 +36,10 @@ from systems.qlearning import (
     ExplorationScheduler,
     ExplorationSignal,
     LearnerConfig,
-    augmented_system,
-    augmented_weights,
-    discounted_lqr_gain,
-    exogenous_lqr_gain,
+    axis_lqr_gain,
 )
-from systems.validation import require_positive
+from systems.sampled_cascade import cascade_design
+from systems.validation import require_positive, require_shape
 
 
 class LearnerDivergedError(RuntimeError):
@@ -241,7 +242,6 @@ class LqrImpedance(_ImpedanceBlock):
         exosystem = exosystem if exosystem is not None else ExosystemConfig()
         learner = learner if learner is not None else LearnerConfig()
         exploration = exploration if exploration is not None else ExplorationConfig()
-        self._Sbar, self._R = augmented_weights(learner.S, learner.R, exosystem.Ud_matrix)
         # A bounded memo of a pure function of its arguments (Ae, Be) (the block's configuration is
         # fixed at construction), not tied to a context: functools.lru_cache is thread-safe.
         self._lqr_entry = functools.lru_cache(maxsize=64)(self._solve_lqr)
@@ -260,22 +260,10 @@ class LqrImpedance(_ImpedanceBlock):
 
     def _solve_lqr(self, Ae: float, Be: float) -> tuple:
         """(L, P, L as a list, P as nested lists) for one axis (pure in (Ae, Be); memoised by
-        ``_lqr_entry``, the last 64 pairs; callers must not modify the arrays).
-
-        gamma < 1: the block-structured closed form :func:`~systems.qlearning.exogenous_lqr_gain`
-        (stabilisability is structural there: Be != 0 and sqrt(gamma) |eig Wd| < 1, so no PBH
-        test per sample); otherwise the general :func:`~systems.qlearning.discounted_lqr_gain`.
-        """
+        ``_lqr_entry``, the last 64 pairs; callers must not modify the arrays):
+        :func:`~systems.qlearning.axis_lqr_gain` (the closed form when gamma < 1)."""
         config = self.learner_config
-        L = None
-        if config.gamma < 1.0:
-            try:
-                L, P = exogenous_lqr_gain(Ae, Be, self._Wd, self._Ud, config.S, config.R, config.gamma)
-            except ValueError:
-                L = None
-        if L is None:
-            A, B = augmented_system(Ae, Be, self._Wd)
-            L, P = discounted_lqr_gain(A, B, self._Sbar, self._R, config.gamma)
+        L, P = axis_lqr_gain(Ae, Be, self._Wd, self._Ud, config.S, config.R, config.gamma)
         L = np.asarray(L, dtype=float).reshape(-1)
         return L, P, L.tolist(), P.tolist()
 
@@ -304,3 +292,80 @@ class LqrImpedance(_ImpedanceBlock):
                 total += eta[i] * inner
             costs.append(total)
         return costs
+
+
+def constant_gain_text(gain, learner: LearnerConfig) -> str:
+    """How a refusal names a constant gain: its values (4 digits) and where it came from."""
+    values = ", ".join(f"{v:.4g}" for v in np.asarray(gain, dtype=float))
+    guess = learner.fixed_design
+    source = ("learner.fixed_gain" if guess is None else
+              f"learner.fixed_design Ke = {guess.Ke:g} N/m, Ce = {guess.Ce:g} N s/m")
+    return f"the constant gain [{values}] ({source})"
+
+
+class FixedImpedance(_ImpedanceBlock):
+    """A constant impedance in place of the learner (``learner.method = "fixed"``, docs/adaptation_study.md):
+    ``fe_i(k) = -Lbar eta_i(k) + a_i(k) u_i(k)`` with one constant Lbar for every axis, ``learner.fixed_gain`` or
+    the LQR gain of the environment guess ``learner.fixed_design`` (:func:`systems.sampled_cascade.cascade_design`
+    with the section's gamma, S, R): what a user of a fixed-gain impedance controller runs.
+
+    The ports and the exploration are :class:`QLearningImpedance`'s (the shared u, its own scheduler), so it
+    runs beside the LQR twin under the same exploration; ``gain`` logs Lbar at every sample, ``cost_to_go`` is
+    ``eta' P eta`` with P the design's value matrix in the guessed environment (0 for a given gain: no model,
+    nothing predicted). A constant that does not stabilise the environment it meets stops the run with
+    :class:`LearnerDivergedError` once |x| exceeds ``learner.max_state``; the baselines of the run say where
+    its frozen closed loops are unstable (``systems.constant_policy``).
+    """
+
+    def __init__(self, exosystem: ExosystemConfig | None = None, learner: LearnerConfig | None = None,
+                 exploration: ExplorationConfig | None = None, T: float = 0.01):
+        exosystem = exosystem if exosystem is not None else ExosystemConfig()
+        exploration = exploration if exploration is not None else ExplorationConfig()
+        if learner is None or learner.method != "fixed":
+            raise ValueError(f"FixedImpedance needs learner.method 'fixed' (with learner.fixed_gain or "
+                             f"learner.fixed_design), got {None if learner is None else learner.method!r}")
+        size = 1 + exosystem.m
+        if learner.fixed_design is not None:
+            guess = learner.fixed_design
+            L, P = cascade_design(guess.Ce, guess.Ke, T, learner.S, learner.R, learner.gamma, exosystem.Wd_matrix,
+                                  exosystem.Ud_matrix)
+        else:
+            L, P = require_shape("learner.fixed_gain", learner.fixed_gain, (size,)), np.zeros((size, size))
+        self.fixed_gain = np.array(L, dtype=float).reshape(size)
+        self.fixed_gain.setflags(write=False)
+        self.value_matrix = np.array(P, dtype=float)
+        self.value_matrix.setflags(write=False)
+        self._gain_list = self.fixed_gain.tolist()
+        super().__init__(exosystem, exploration, learner, T, 0, lambda: np.zeros(0))
+
+    def describe(self) -> str:
+        """``the constant gain [-1.421, 1.909] (learner.fixed_design Ke = 0.8 N/m, Ce = 0.22 N s/m)``."""
+        return constant_gain_text(self.fixed_gain, self.learner_config)
+
+    def _axis_gains(self, context, state):
+        return [list(self._gain_list) for _ in range(self.n_axes)]
+
+    def _axis_gains_arrays(self, context):
+        return [self.fixed_gain] * self.n_axes
+
+    def _axis_costs_to_go(self, context, state, etas, forces):
+        return [float(np.asarray(eta) @ self.value_matrix @ np.asarray(eta)) for eta in etas]
+
+    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        x = self._position.Eval(context)
+        limit = self.learner_config.max_state
+        for axis, value in enumerate(x.tolist()):
+            if not abs(value) <= limit:
+                raise LearnerDivergedError(
+                    f"FixedImpedance axis {axis} at t = {context.get_time():.2f} s: closed loop unstable: |x| = "
+                    f"{abs(value):.3g} m exceeded learner.max_state = {limit:g} m: {self.describe()} does not "
+                    f"stabilise this environment")
+        super()._update(context, discrete_state)
+
+
+def learned_impedance(exosystem: ExosystemConfig, learner: LearnerConfig, exploration: ExplorationConfig,
+                      T: float) -> QLearningImpedance | FixedImpedance:
+    """The learned loop's impedance block of ``learner.method``: :class:`FixedImpedance` for "fixed", else
+    :class:`QLearningImpedance`. Same ports: one wiring for both."""
+    block = FixedImpedance if learner.method == "fixed" else QLearningImpedance
+    return block(exosystem, learner, exploration, T)

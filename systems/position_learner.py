@@ -8,7 +8,8 @@ loop::
     xr_i(k+1)   = limit(target)                      |xr(k+1) - xr(k)| <= max_step,
                                                      |step(k) - step(k-1)| <= max_step_change
 
-:class:`PositionLearner` learns K with :class:`~systems.contact_learning.ContactAxisLearner` from
+:class:`FixedPositionPolicy` (``learner.method = "fixed"``) applies one constant K with the same limits and
+exploration (docs/adaptation_study.md). :class:`PositionLearner` learns K with :class:`~systems.contact_learning.ContactAxisLearner` from
 the relabelled transition (eta(k-1), a(k-1) := x(k), fm(k-1), eta(k)), fm being the sensor's
 average of the true force over [(k-1)T, kT] (input ``measured_force`` at kT); its exploration
 e(k) comes from :class:`~systems.contact_learning.ContactExploration`. :class:`OraclePositionPolicy`
@@ -33,8 +34,9 @@ from systems.contact_learning import (ContactAxisLearner, ContactConfig, Contact
                                       limit_reference)
 from systems.environment import sample_index
 from systems.exosystem import ExosystemConfig
-from systems.impedance import LearnerDivergedError
-from systems.validation import require_positive
+from systems.impedance import LearnerDivergedError, constant_gain_text
+from systems.qlearning import LearnerConfig
+from systems.validation import require_positive, require_shape
 
 
 class _PositionPolicyBlock(LeafSystem):
@@ -247,3 +249,64 @@ class OraclePositionPolicy(_PositionPolicyBlock):
 
     def _explorations(self, context):
         return self._exploration_in.Eval(context).copy()
+
+
+class FixedPositionPolicy(_PositionPolicyBlock):
+    """A constant position policy in place of the learner (``learner.method = "fixed"``,
+    docs/adaptation_study.md): ``a = K eta + e(k)`` with one constant K for every axis, ``learner.fixed_gain``
+    or the oracle gain of the environment guess ``learner.fixed_design`` (:func:`contact_oracle_gain` with the
+    section's gamma, S, R): the constant impedance of a fixed-gain controller in contact.
+
+    The ports and the reference limits are the learner's (``measured_force`` is read by nothing); the exploration is the learner's sum of sines at its initial gain
+    (1: ``contact.exploration_rms_m``; there is no force fit to adapt it), wired to the oracle twin like the
+    learner's, so both run under the same exploration. ``gain`` logs K at every sample. When |x| exceeds
+    ``contact.max_state`` the run stops with :class:`systems.impedance.LearnerDivergedError`.
+    """
+
+    def __init__(self, exosystem: ExosystemConfig | None = None, contact: ContactConfig | None = None,
+                 T: float = 0.01, learner: LearnerConfig | None = None, x0=None):
+        exosystem = exosystem if exosystem is not None else ExosystemConfig()
+        contact = contact if contact is not None else ContactConfig()
+        if learner is None or learner.method != "fixed":
+            raise ValueError(f"FixedPositionPolicy needs learner.method 'fixed' (with learner.fixed_gain or "
+                             f"learner.fixed_design), got {None if learner is None else learner.method!r}")
+        if learner.fixed_design is not None:
+            guess = learner.fixed_design
+            K = contact_oracle_gain(guess.Ce, guess.Ke, float(T), learner.S, learner.R, learner.gamma,
+                                    exosystem.Wd_matrix, exosystem.Ud_matrix)
+        else:
+            K = require_shape("learner.fixed_gain", learner.fixed_gain, (1 + exosystem.m,))
+        self.fixed_gain = np.array(K, dtype=float)
+        self.fixed_gain.setflags(write=False)
+        self.learner = learner
+        super().__init__(exosystem, contact, T, 0, lambda: np.zeros(0), x0)
+
+    def _declare_inputs(self) -> None:
+        # the learner's input, read by nothing here: the block takes the learner's place in every wiring
+        self.DeclareVectorInputPort("measured_force", self.n_axes)
+
+    def _gains(self, context):
+        return [self.fixed_gain] * self.n_axes
+
+    def _explorations(self, context):
+        state = context.get_discrete_state_vector().value()
+        gains = [state[self._slots(i)["explore"].start] for i in range(self.n_axes)]
+        return self.exploration.values(sample_index(context.get_time(), self.T), gains)
+
+    def _learn(self, context, state, new, etas):
+        limit = self.contact.max_state
+        for axis, eta in enumerate(etas):
+            if not abs(float(eta[0])) <= limit:
+                raise LearnerDivergedError(
+                    f"FixedPositionPolicy axis {axis} at t = {context.get_time():.2f} s: closed loop unstable: |x| = "
+                    f"{abs(float(eta[0])):.3g} m exceeded contact.max_state = {limit:g} m: "
+                    f"{constant_gain_text(self.fixed_gain, self.learner)} does not stabilise this environment")
+
+
+def learned_position_policy(exosystem: ExosystemConfig, contact: ContactConfig, T: float, learner: LearnerConfig,
+                            x0=None) -> PositionLearner | FixedPositionPolicy:
+    """The learned loop's policy of ``learner.method``: :class:`FixedPositionPolicy` for "fixed", else
+    :class:`PositionLearner` (cost weights gamma, S, R of ``learner``). Same ports: one wiring for both."""
+    if learner.method == "fixed":
+        return FixedPositionPolicy(exosystem, contact, T, learner, x0)
+    return PositionLearner(exosystem, contact, T, learner.gamma, learner.S, learner.R, x0)

@@ -18,7 +18,7 @@ import numpy as np
 
 from systems.arm import ArmParameters, forward_kinematics
 from systems.contact_learning import ContactConfig
-from systems.environment import ConstantProfile, Profile, SinusoidProfile, StepProfile
+from systems.environment import AlternatingProfile, ConstantProfile, Profile, SinusoidProfile, StepProfile
 from systems.exosystem import ExosystemConfig
 from systems.qlearning import ExplorationConfig, LearnerConfig
 from systems.robot import RobotConfig
@@ -33,8 +33,9 @@ class EnvironmentConfig:
     """Environment profile (eq. 1, 69) and frame.
 
     ``kind``: ``"sinusoid"`` (eq. 69: Ce(k) = Ce_offset + Ce_amplitude sin(Ce_rate k), Ce_rate in rad
-    per sample), ``"constant"`` (Ce = Ce_offset) or ``"step"`` (Ce_offset, Ke -> Ce_after, Ke_after
-    at sample ``step_k``). ``p_rest``: the environment's rest point in world x-y [m]; ``None`` means
+    per sample), ``"constant"`` (Ce = Ce_offset), ``"step"`` (Ce_offset, Ke -> Ce_after, Ke_after
+    at sample ``step_k``) or ``"alternating"`` (a tool moving between two materials: Ce_offset, Ke and
+    Ce_after, Ke_after in turn, ``step_k`` samples each; docs/adaptation_study.md). ``p_rest``: the environment's rest point in world x-y [m]; ``None`` means
     the arm's tip at q(0) (docs/theory.md §1-2). ``x0``: initial environment coordinate [m].
     """
 
@@ -50,7 +51,7 @@ class EnvironmentConfig:
     x0: tuple = (0.0, 0.0)
 
     def __post_init__(self) -> None:
-        require_choice("environment.kind", self.kind, ("sinusoid", "constant", "step"))
+        require_choice("environment.kind", self.kind, ("sinusoid", "constant", "step", "alternating"))
         require_finite("environment.x0", self.x0)
         if self.p_rest is not None:
             p = require_finite("environment.p_rest", self.p_rest)
@@ -63,6 +64,8 @@ class EnvironmentConfig:
             return SinusoidProfile(self.Ce_offset, self.Ce_amplitude, self.Ce_rate, self.Ke)
         if self.kind == "constant":
             return ConstantProfile(self.Ce_offset, self.Ke)
+        if self.kind == "alternating":
+            return AlternatingProfile(self.step_k, self.Ce_offset, self.Ke, self.Ce_after, self.Ke_after)
         return StepProfile(self.step_k, self.Ce_offset, self.Ke, self.Ce_after, self.Ke_after)
 
 
@@ -300,6 +303,9 @@ class ScenarioConfig:
         if self.learner.initial_gain is not None and len(self.learner.initial_gain) != 1 + self.exosystem.m:
             raise ValueError(f"learner.initial_gain must have 1 + m = {1 + self.exosystem.m} entries "
                              f"(x and the exosystem state), got {len(self.learner.initial_gain)}")
+        if self.learner.fixed_gain is not None and len(self.learner.fixed_gain) != 1 + self.exosystem.m:
+            raise ValueError(f"learner.fixed_gain must have 1 + m = {1 + self.exosystem.m} entries "
+                             f"(x and the exosystem state), got {len(self.learner.fixed_gain)}")
         tau_max = np.asarray(self.dob.tau_max, float)
         if tau_max.ndim > 1 or (tau_max.ndim == 1 and tau_max.shape != (self.arm.n_joints,)):
             raise ValueError(f"dob.tau_max must be a scalar or have one entry per joint ({self.arm.n_joints}), "

@@ -16,7 +16,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
-from diagrams.results.figures import (DESIRED_STYLE, LEARNED_STYLE, REFERENCE_STYLE, log_difference,  # noqa: E402
+from diagrams.results.figures import (DESIRED_STYLE, LEARNED_STYLE, REFERENCE_STYLE, log_difference, loop_name,  # noqa: E402
                                       moving_mean, save_with_legend)
 from diagrams.results.contact_metrics import policy_error  # noqa: E402
 from diagrams.results.metrics import AXIS_NAMES  # noqa: E402
@@ -45,7 +45,9 @@ def fig_contact_policy(result, path: str | Path) -> Figure:
     for a in range(len(names)):
         for j in range(eta_size):
             ax = axes[j][a]
-            ax.plot(result.t, learned[:, a, j], **LEARNED_STYLE, label="Q-learning (measured force and motion)")
+            ax.plot(result.t, learned[:, a, j], **LEARNED_STYLE,
+                    label="constant gain" if result.config.learner.method == "fixed"
+                    else "Q-learning (measured force and motion)")
             ax.plot(result.t, result.oracle_gain[:, a, j], **REFERENCE_STYLE, label="oracle (knows Ce, Ke)")
             ax.set_ylabel(f"$K_{j + 1}$ ({names[a]}) [-]")
         ax = axes[eta_size][a]
@@ -80,18 +82,18 @@ def _views(result, zoom: slice):
 def _force_rows(axes, result, a: int, zoom: slice) -> None:
     """Rows 0-2 of :func:`fig_contact_force` for axis ``a``."""
     learned, oracle, T = result.loops["learned"], result.loops.get("oracle"), result.config.T
-    names = axis_names(result)
+    names, name = axis_names(result), loop_name(result.config)
     for row, (part, view, title) in enumerate(_views(result, zoom)):
         t, ax = result.t[part], axes[row][a]
-        ax.plot(t, view(learned.fe_measured)[:, a], **MEASURED_STYLE, label="Q-learning: measured (sensor)")
-        ax.plot(t, view(learned.fe)[:, a], **{**LEARNED_STYLE, "lw": 1.0}, label="Q-learning: true, averaged over T")
+        ax.plot(t, view(learned.fe_measured)[:, a], **MEASURED_STYLE, label=f"{name}: measured (sensor)")
+        ax.plot(t, view(learned.fe)[:, a], **{**LEARNED_STYLE, "lw": 1.0}, label=f"{name}: true, averaged over T")
         if oracle is not None:
             ax.plot(t, view(oracle.fe)[:, a], **REFERENCE_STYLE, label="oracle policy (same exploration)")
         ax.set_ylabel(f"$f_e$ ({names[a]}) [N]")
         ax.set_title(f"Contact force, {names[a]} axis: {title}", fontsize=10)
     ax = axes[2][a]
     if oracle is not None:
-        log_difference(ax, result.t, learned.fe[:, a] - oracle.fe[:, a], T, "C3", "|fe(Q-learning) - fe(oracle)|")
+        log_difference(ax, result.t, learned.fe[:, a] - oracle.fe[:, a], T, "C3", f"|fe({name}) - fe(oracle)|")
     log_difference(ax, result.t, learned.fe_measured[:, a] - learned.fe[:, a], T, "C1", "|measured - true|")
     ax.set_ylabel("force difference [N]")
     ax.set_title(f"Force differences, {names[a]} axis: whole run", fontsize=10)
@@ -113,7 +115,8 @@ def _penetration_rows(axes, result, a: int, zoom: slice) -> None:
         ax.set_title(f"Tip penetration, {names[a]} axis: {title}", fontsize=10)
     ax = axes[5][a]
     if oracle is not None:
-        log_difference(ax, result.t, learned.x[:, a] - oracle.x[:, a], T, "C3", "|x(Q-learning) - x(oracle)|")
+        log_difference(ax, result.t, learned.x[:, a] - oracle.x[:, a], T, "C3",
+                       f"|x({loop_name(result.config)}) - x(oracle)|")
     log_difference(ax, result.t[1:], learned.x[1:, a] - learned.xr[:-1, a], T, "C0", "tracking |x(k+1) - x_r(k)|")
     ax.set_ylabel("x difference [m]")
     ax.set_title(f"Penetration differences, {names[a]} axis: whole run", fontsize=10)

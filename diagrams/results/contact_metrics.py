@@ -8,10 +8,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from diagrams.config import ScenarioConfig
+from diagrams.results.baselines import contact_baselines, sampled_contact
 from diagrams.results.certificate import disturbance_bounds, lumped_disturbance
 from diagrams.results.metrics import AXIS_NAMES, evaluation_window
 from systems.contact_learning import ContactConfig
-from systems.fixed_impedance import SampledContact, fixed_impedance_baselines
+from systems.fixed_impedance import fixed_impedance_baselines
 
 
 @dataclass
@@ -99,6 +100,7 @@ def contact_metrics(result: ContactResult) -> dict:
         }
         if result.axes is not None:          # a URDF arm at physical scale (the two-link keys stay as they were)
             entry.update(physical_axis_metrics(result, axis, window))
+        entry["baselines"] = contact_baselines(result, axis, window, entry["cost_ratio_vs_oracle"])
         metrics[axis_name] = entry
     return metrics
 
@@ -110,13 +112,8 @@ def physical_axis_metrics(result: ContactResult, axis: int, window: slice) -> di
     (best constant K in hindsight, oracle of the mean damping): each one's accumulated cost under the
     run's exploration relative to the oracle policy's (``*_cost_ratio_vs_oracle``, beside the
     learner's ``cost_ratio_vs_oracle``) and its oracle-criterion ratio (>= 1)."""
-    config, learned, contact = result.config, result.loops["learned"], result.contact
-    learner = config.learner
-    problem = SampledContact(result.Ce[:, axis], result.Ke[:, axis], learned.exploration[:, axis],
-                             result.sigma[:, axis, :], config.T, learner.S, learner.R, learner.gamma,
-                             config.exosystem.Wd_matrix, config.exosystem.Ud_matrix, 0.0, contact.max_step_m,
-                             contact.max_step_change_m)
-    baselines = fixed_impedance_baselines(problem, window)
+    learned = result.loops["learned"]
+    baselines = fixed_impedance_baselines(sampled_contact(result, axis), window, oracle=result.oracle_gain[:, axis, :])
     entry = {"force_offset_seen_N": float(np.mean(learned.fe_measured[window, axis] - learned.fe[window, axis])),
              "force_abs_mean_N": float(np.mean(np.abs(learned.fe[window, axis])))}
     for name in ("best_constant", "mean_damping"):

@@ -97,6 +97,11 @@ def log_difference(ax, t: np.ndarray, difference: np.ndarray, T: float, color: s
             label=f"{label} (1 s RMS; faint: per sample)")
 
 
+def loop_name(config) -> str:
+    """The learned loop's name in a legend: ``Q-learning``, or ``constant gain`` for ``learner.method = "fixed"``."""
+    return "constant gain" if config.learner.method == "fixed" else "Q-learning"
+
+
 def _subplots(rows: int, cols: int, width: float, height: float):
     """A grid of ``rows`` x ``cols`` panels sharing t, each ``width`` x ``height`` inches."""
     return plt.subplots(rows, cols, figsize=(width * cols, height * rows), sharex=True, squeeze=False)
@@ -108,17 +113,18 @@ def fig3_impedance_gain(result: CartesianResult, path: str | Path) -> Figure:
     n_axes = result.learned.position.shape[1]
     eta_size = result.learned.gain.shape[2]
     fig, axes = _subplots(eta_size + (result.lqr is not None), n_axes, 6.5, 2.4)
+    name = loop_name(result.config)
     for a in range(n_axes):
         for j in range(eta_size):
             ax = axes[j][a]
-            ax.plot(result.t, result.learned.gain[:, a, j], **LEARNED_STYLE, label="Q-learning")
+            ax.plot(result.t, result.learned.gain[:, a, j], **LEARNED_STYLE, label=name)
             if result.lqr is not None:
                 ax.plot(result.t, result.lqr.gain[:, a, j], **REFERENCE_STYLE, label="LQR (knows Ae, Be)")
             ax.set_ylabel(f"$L_{j + 1}$ ({AXIS_NAMES[a]}) [N/m]")
         if result.lqr is not None:
             ax = axes[eta_size][a]
             ax.semilogy(result.t, positive(gain_relative_error(result)[:, a]), color="C3", lw=0.8,
-                        label="$|L - L^*| / |L^*|$ (Q-learning vs LQR)")
+                        label=f"$|L - L^*| / |L^*|$ ({name} vs LQR)")
             ax.set_ylabel("gain error [-]")
         axes[0][a].set_title(f"Impedance gain, {AXIS_NAMES[a]} axis")
         axes[-1][a].set_xlabel("t [s]")
@@ -130,10 +136,11 @@ def _cartesian_rows(axes, result: CartesianResult, a: int) -> None:
     (faint), 1 s means of Q-learning (solid) and LQR (dashed, on top), the set point."""
     T = result.config.T
     Ud = result.config.exosystem.Ud_matrix[0]
+    loop = loop_name(result.config)
     for row, (signal, name, unit) in enumerate((("force", "$f_e$", "N"), ("position", "x", "m"))):
         ax, learned = axes[row][a], getattr(result.learned, signal)[:, a]
-        ax.plot(result.t, learned, **PER_SAMPLE_STYLE, label="Q-learning, per sample (with exploration)")
-        ax.plot(result.t, moving_mean(learned, T), **LEARNED_STYLE, label="Q-learning, 1 s mean")
+        ax.plot(result.t, learned, **PER_SAMPLE_STYLE, label=f"{loop}, per sample (with exploration)")
+        ax.plot(result.t, moving_mean(learned, T), **LEARNED_STYLE, label=f"{loop}, 1 s mean")
         if result.lqr is not None:
             ax.plot(result.t, moving_mean(getattr(result.lqr, signal)[:, a], T), **REFERENCE_STYLE,
                     label="LQR, 1 s mean")
@@ -152,7 +159,7 @@ def fig4_interaction_force(result: CartesianResult, path: str | Path) -> Figure:
         axes[0][a].set_title(f"Interaction force and position, {AXIS_NAMES[a]} axis")
         if result.lqr is not None:
             log_difference(axes[2][a], result.t, result.learned.position[:, a] - result.lqr.position[:, a],
-                           result.config.T, "C1", "|x(Q-learning) - x(LQR)|")
+                           result.config.T, "C1", f"|x({loop_name(result.config)}) - x(LQR)|")
             axes[2][a].set_ylabel("|x difference| [m]")
         axes[-1][a].set_xlabel("t [s]")
     return save_with_legend(fig, path)
@@ -166,8 +173,9 @@ def fig5_cost_to_go(result: CartesianResult, path: str | Path) -> Figure:
     fig, axes = _subplots(1 + (result.lqr is not None), n_axes, 6.5, 3.0)
     for a in range(n_axes):
         ax = axes[0][a]
+        fixed = result.config.learner.method == "fixed"
         ax.semilogy(result.t, positive(result.learned.cost_to_go[:, a]), **LEARNED_STYLE,
-                    label="Q-learning $z^T H z$")
+                    label="constant gain: $\\eta^T P \\eta$ of its design" if fixed else "Q-learning $z^T H z$")
         if result.lqr is not None:
             ax.semilogy(result.t, positive(result.lqr.cost_to_go[:, a]), **REFERENCE_STYLE, label="LQR $\\eta^T P \\eta$")
         ax.set_ylabel(f"cost-to-go ({AXIS_NAMES[a]}) [m$^2$]")

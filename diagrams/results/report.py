@@ -35,6 +35,7 @@ from diagrams.wiring.robot import pd_gains
 from diagrams.wiring.scenario import build_scenario_diagram
 from diagrams.config import config_to_dict
 from diagrams.results.animation import new_meshcat, record_animation, record_robot_animation
+from diagrams.results.baselines import cascade_baselines
 from diagrams.results.contact_figures import fig_contact_force, fig_contact_policy
 from diagrams.results.contact_metrics import ContactResult, contact_metrics
 from diagrams.results.diagram_picture import write_diagram_picture
@@ -56,12 +57,15 @@ GRAPHVIZ_WARNING = "Graphviz 'dot' not found"
 # the Cartesian part: one writer per result type
 # ----------------------------------------------------------------------------------------------
 def _cascade_part(cartesian: CartesianResult, out: Path) -> tuple[str, dict]:
-    """The cascade's files; returns ``("cartesian", its metrics)``."""
+    """The cascade's files; returns ``("cartesian", its metrics)`` with each axis' ``baselines``
+    (:func:`diagrams.results.baselines.cascade_baselines`, computed here: for the run reported only)."""
     for draw, name in zip((fig3_impedance_gain, fig4_interaction_force, fig5_cost_to_go, gain_error_figure),
                           CASCADE_FIGURES):
         draw(cartesian, out / name)
     write_cartesian_csv(cartesian, out / "cartesian.csv")
-    return "cartesian", cartesian.metrics
+    baselines = cascade_baselines(cartesian)
+    return "cartesian", {axis: {**entry, "baselines": baselines[axis]} if axis in baselines else entry
+                         for axis, entry in cartesian.metrics.items()}
 
 
 def _contact_part(cartesian: ContactResult, out: Path) -> tuple[str, dict]:
@@ -248,14 +252,33 @@ def _entry(key: str, value) -> str:
     return f"{key}={number(value)}"
 
 
+def baselines_line(label: str, axis: str, baselines: dict) -> str:
+    """``[label] baselines x (samples a-b, criterion / realized cost over the oracle's): learned loop (lstdq)
+    1.001 / 1.020; best_constant 1.018 / 1.000; mean_environment unstable (radius 1.042); ...``."""
+    start, stop = baselines["evaluation_window_samples"]
+    parts = []
+    for key, row in baselines.items():
+        if not isinstance(row, dict):
+            continue
+        name = f"learned loop ({row['method']})" if key == "learned_loop" else key
+        if row["stable"]:
+            parts.append(f"{name} {number(row['oracle_criterion_ratio'])} / {number(row['realized_cost_ratio'])}")
+        else:
+            parts.append(f"{name} unstable (radius {number(row['max_spectral_radius'])})")
+    return (f"{label} baselines {axis} (samples {start}-{stop}, oracle criterion / realized cost over the oracle's): "
+            + "; ".join(parts))
+
+
 def summary_lines(result: ScenarioResult, sections: dict) -> list[str]:
     """The summary of a run: one line per Cartesian axis (``[<robot> <mode>] <section> <axis>: ...``)
     and one for the joint loops (rms error after 5 s per loop [rad], the verdict, the bound [rad])."""
     label = f"[{result.label}]"
     name = "contact" if "contact" in sections else "cartesian"
     section = sections[name]
-    lines = [f"{label} {name} {axis}: " + ", ".join(_entry(k, v) for k, v in entry.items())
+    lines = [f"{label} {name} {axis}: " + ", ".join(_entry(k, v) for k, v in entry.items() if not isinstance(v, dict))
              for axis, entry in section.items() if isinstance(entry, dict)]
+    lines += [baselines_line(label, axis, entry["baselines"]) for axis, entry in section.items()
+              if isinstance(entry, dict) and isinstance(entry.get("baselines"), dict)]
     common = {key: value for key, value in section.items() if not isinstance(value, dict)}
     if common:
         lines.append(f"{label} {name}: " + ", ".join(_entry(k, v) for k, v in common.items()))

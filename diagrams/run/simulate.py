@@ -38,11 +38,12 @@ def read_loop(loop: CartesianLoop, context, n_axes: int, eta_size: int, n: int) 
                    cost_to_go=V.T[:n], Ce=params.T[:n, :n_axes], Ke=params.T[:n, n_axes:])
 
 
-def run_cartesian(config: CartesianConfig | None = None, include_lqr: bool = True, quiet: bool = True
-                  ) -> CartesianResult:
-    """Build and simulate the Cartesian diagram for ``config.duration``; return logs and metrics."""
+def run_cartesian(config: CartesianConfig | None = None, include_lqr: bool = True, quiet: bool = True,
+                  profile=None) -> CartesianResult:
+    """Build and simulate the Cartesian diagram for ``config.duration``; return logs and metrics.
+    ``profile``: the environment's (a :class:`systems.environment.Profile`; default the config's)."""
     config = config if config is not None else CartesianConfig()
-    diagram, handles = build_cartesian_diagram(config, include_lqr)
+    diagram, handles = build_cartesian_diagram(config, include_lqr, profile)
     simulator, wall = simulate(diagram, config.duration, Progress(config.duration, "cartesian", quiet),
                                monitor=config)
     result = collect_cartesian(config, handles, simulator.get_context(), wall)

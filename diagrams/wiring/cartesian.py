@@ -16,9 +16,9 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
 from diagrams.config import CartesianConfig
-from systems.environment import Environment
+from systems.environment import Environment, Profile
 from systems.exosystem import ReferenceExosystem
-from systems.impedance import LqrImpedance, QLearningImpedance
+from systems.impedance import FixedImpedance, LqrImpedance, QLearningImpedance, learned_impedance
 
 
 @dataclass
@@ -27,7 +27,7 @@ class CartesianLoop:
 
     kind: str
     environment: Environment
-    impedance: QLearningImpedance | LqrImpedance
+    impedance: QLearningImpedance | FixedImpedance | LqrImpedance
     position_log: VectorLogSink
     force_log: VectorLogSink
     gain_log: VectorLogSink
@@ -49,15 +49,16 @@ def add_exosystem(builder: DiagramBuilder, config: CartesianConfig) -> tuple[Ref
 
 
 def add_cartesian_loop(builder: DiagramBuilder, config: CartesianConfig, exosystem: ReferenceExosystem,
-                       kind: str = "learned", log: bool = True) -> CartesianLoop:
-    """Add environment + impedance block (``kind`` = ``"learned"`` or ``"lqr"``) and their loggers."""
+                       kind: str = "learned", log: bool = True, profile: Profile | None = None) -> CartesianLoop:
+    """Add environment + impedance block (``kind`` = ``"learned"``: the block of ``learner.method``,
+    :func:`systems.impedance.learned_impedance`; or ``"lqr"``) and their loggers. ``profile``: the environment's
+    Ce(k), Ke(k) (default ``config.environment.profile()``; any :class:`systems.environment.Profile`)."""
     suffix = "" if kind == "learned" else "_lqr"
-    environment = builder.AddNamedSystem(
-        f"environment{suffix}", Environment(config.environment.profile(), config.T, config.environment.x0))
-    block_type = QLearningImpedance if kind == "learned" else LqrImpedance
-    impedance = builder.AddNamedSystem(
-        "qlearning_impedance" if kind == "learned" else "lqr_impedance",
-        block_type(config.exosystem, config.learner, config.exploration, config.T))
+    profile = config.environment.profile() if profile is None else profile
+    environment = builder.AddNamedSystem(f"environment{suffix}", Environment(profile, config.T, config.environment.x0))
+    block = (learned_impedance if kind == "learned" else LqrImpedance)(config.exosystem, config.learner,
+                                                                       config.exploration, config.T)
+    impedance = builder.AddNamedSystem("qlearning_impedance" if kind == "learned" else "lqr_impedance", block)
     builder.Connect(environment.GetOutputPort("position"), impedance.GetInputPort("position"))
     builder.Connect(exosystem.GetOutputPort("sigma"), impedance.GetInputPort("sigma"))
     builder.Connect(impedance.GetOutputPort("interaction_force"), environment.GetInputPort("interaction_force"))
@@ -74,14 +75,15 @@ def add_cartesian_loop(builder: DiagramBuilder, config: CartesianConfig, exosyst
     )
 
 
-def build_cartesian_diagram(config: CartesianConfig | None = None, include_lqr: bool = True
-                            ) -> tuple[Diagram, CartesianHandles]:
-    """The learned Cartesian loop (and its LQR twin) as one diagram, with the handles to read logs."""
+def build_cartesian_diagram(config: CartesianConfig | None = None, include_lqr: bool = True,
+                            profile: Profile | None = None) -> tuple[Diagram, CartesianHandles]:
+    """The learned Cartesian loop (and its LQR twin) as one diagram, with the handles to read logs
+    (``profile``: see :func:`add_cartesian_loop`)."""
     config = config if config is not None else CartesianConfig()
     builder = DiagramBuilder()
     exosystem, sigma_log = add_exosystem(builder, config)
-    learned = add_cartesian_loop(builder, config, exosystem, "learned")
-    lqr = add_cartesian_loop(builder, config, exosystem, "lqr") if include_lqr else None
+    learned = add_cartesian_loop(builder, config, exosystem, "learned", profile=profile)
+    lqr = add_cartesian_loop(builder, config, exosystem, "lqr", profile=profile) if include_lqr else None
     diagram = builder.Build()
     diagram.set_name("cartesian_impedance_learning")
     return diagram, CartesianHandles(exosystem, sigma_log, learned, lqr)

@@ -42,7 +42,7 @@ from systems.nominal_model import NominalModel
 from systems.panda_lcm import (COMMAND_CHANNEL, STATUS_CHANNEL, TIP_FORCE_CHANNEL, ExternalTorqueForce, ForceTorque,
                                PandaCommand, PandaStatus, TipForceEncoder, TorqueCommandEncoder)
 from systems.panda_safety import TORQUE_RATE_LIMIT_NM_S, CommandSafety
-from systems.position_learner import OraclePositionPolicy, PositionLearner
+from systems.position_learner import FixedPositionPolicy, OraclePositionPolicy, PositionLearner, learned_position_policy
 from systems.robot import RobotModel
 from systems.task_space import DifferentialIkReference, PlantInteractionTorque
 
@@ -183,7 +183,7 @@ class ControllerContact:
     axes: tuple
     frame: str
     p_rest: np.ndarray
-    policy: PositionLearner | OraclePositionPolicy
+    policy: PositionLearner | FixedPositionPolicy | OraclePositionPolicy
     force: ExternalTorqueForce
     sigma_log: object
     reference_log: object
@@ -206,12 +206,16 @@ def _exploration_source(builder: DiagramBuilder, exploration):
 
 def _add_policy(builder: DiagramBuilder, config: ScenarioConfig, n_axes: int, exo_config, measurement, force,
                 exploration):
-    """The learned loop's ``PositionLearner`` (fm from the status), or with ``exploration`` the oracle
-    twin's ``OraclePositionPolicy`` ((Ce, Ke) of the medium's profile, the learner's e(k) replayed)."""
+    """The learned loop's policy of ``learner.method`` (``PositionLearner``, fm from the status; "fixed": a
+    ``FixedPositionPolicy``), or with ``exploration`` the oracle twin's ``OraclePositionPolicy`` ((Ce, Ke) of
+    the medium's profile, the learner's e(k) replayed)."""
     contact, learner, T = config.contact, config.learner, config.T
-    kind, name = (PositionLearner, "policy_learned") if exploration is None else (OraclePositionPolicy, "policy_oracle")
-    policy = builder.AddNamedSystem(name, kind(exo_config, contact, T, learner.gamma, learner.S, learner.R,
-                                               np.zeros(n_axes)))
+    if exploration is None:
+        policy = builder.AddNamedSystem("policy_learned", learned_position_policy(exo_config, contact, T, learner,
+                                                                                  np.zeros(n_axes)))
+    else:
+        policy = builder.AddNamedSystem("policy_oracle", OraclePositionPolicy(
+            exo_config, contact, T, learner.gamma, learner.S, learner.R, np.zeros(n_axes)))
     if exploration is None:
         builder.Connect(force.GetOutputPort("axis_force"), policy.GetInputPort("measured_force"))
     else:

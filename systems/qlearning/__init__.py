@@ -32,6 +32,10 @@ Methods (:class:`LearnerConfig.method`):
   with the fixes of E3 (unique basis, per-axis learner, N square of the parameter dimension,
   scalar alpha in eq. 36) and the discount of E2. Fragile (docs/theory.md §4, erratum E4); kept so that users
   can see it (``scripts/study_exploration.py``, ``docs/exploration_study.md``).
+- ``"fixed"``: no learning, a constant impedance (``LearnerConfig.fixed_gain``, or the frozen-time LQR
+  gain of ``LearnerConfig.fixed_design``, an :class:`EnvironmentGuess`); the blocks are
+  ``systems.impedance.FixedImpedance`` and ``systems.position_learner.FixedPositionPolicy``, the
+  baselines it is measured by ``systems.fixed_impedance`` (docs/adaptation_study.md).
 
 Modules, by concern (every public name is importable from ``systems.qlearning``):
 
@@ -43,12 +47,14 @@ Modules, by concern (every public name is importable from ``systems.qlearning``)
   :class:`ExplorationScheduler`;
 - :mod:`systems.qlearning.learner`: :class:`AxisLearner`.
 """
-from systems.qlearning.config import EXPLORATION_KINDS, MEMORY_KINDS, METHODS, ExplorationConfig, LearnerConfig
+from systems.qlearning.config import (EXPLORATION_KINDS, MEMORY_KINDS, METHODS, EnvironmentGuess, ExplorationConfig,
+                                      LearnerConfig)
 from systems.qlearning.exploration import ExplorationScheduler, ExplorationSequence, ExplorationSignal
 from systems.qlearning.learner import AxisLearner
 from systems.qlearning.lqr import (
     augmented_system,
     augmented_weights,
+    axis_lqr_gain,
     discounted_lqr_gain,
     exogenous_lqr_gain,
     exosystem_matrices,
@@ -62,6 +68,7 @@ __all__ = [
     "METHODS",
     "MEMORY_KINDS",
     "AxisLearner",
+    "EnvironmentGuess",
     "ExplorationConfig",
     "ExplorationScheduler",
     "ExplorationSequence",
@@ -71,6 +78,7 @@ __all__ = [
     "QuadraticBasis",
     "augmented_system",
     "augmented_weights",
+    "axis_lqr_gain",
     "discounted_lqr_gain",
     "exogenous_lqr_gain",
     "exosystem_matrices",

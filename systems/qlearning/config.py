@@ -4,7 +4,9 @@ of a scenario file). The methods and the exploration kinds are described in :mod
 """
 from __future__ import annotations
 
+import json
 import math
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,9 +21,53 @@ from systems.validation import (
     require_positive,
 )
 
-METHODS = ("lstdq", "vi_stat", "paper")
+METHODS = ("lstdq", "vi_stat", "paper", "fixed")
 MEMORY_KINDS = ("fixed", "adaptive")
 EXPLORATION_KINDS = ("scheduled", "white", "sines", "none")
+
+
+def _described(value: object) -> str:
+    """How a configuration value is shown in a refusal: ``the string "0.8"``, ``the boolean true``, ``None``."""
+    if isinstance(value, str):
+        return f"the string {json.dumps(value)}"
+    if isinstance(value, bool):
+        return f"the boolean {'true' if value else 'false'}"
+    return repr(value)
+
+
+@dataclass(frozen=True)
+class EnvironmentGuess:
+    """The environment a constant impedance is designed for (``learner.fixed_design``, docs/adaptation_study.md):
+    stiffness ``Ke`` [N/m] >= 0 and damping ``Ce`` [N s/m] > 0 of a frozen Kelvin-Voigt medium (eq. 1)."""
+
+    Ke: float
+    Ce: float
+
+    def __post_init__(self) -> None:
+        for name in ("Ke", "Ce"):
+            value = getattr(self, name)
+            if not isinstance(value, numbers.Real) or isinstance(value, (bool, np.bool_)):
+                raise TypeError(f"fixed_design.{name}: expected a number, got {_described(value)}")
+            low_ok = float(value) > 0.0 if name == "Ce" else float(value) >= 0.0
+            if not (math.isfinite(float(value)) and low_ok):
+                raise ValueError(f"fixed_design.{name}: expected a finite number {'>' if name == 'Ce' else '>='} 0, "
+                                 f"got {float(value):g}")
+            object.__setattr__(self, name, float(value))
+
+    @classmethod
+    def from_value(cls, value: object) -> "EnvironmentGuess":
+        """An :class:`EnvironmentGuess` from itself or from a mapping with exactly the keys ``Ke`` and ``Ce``."""
+        if isinstance(value, cls):
+            return value
+        if not isinstance(value, dict):
+            raise TypeError(f'fixed_design: expected an object {{"Ke": N/m, "Ce": N s/m}}, got {_described(value)}')
+        unknown = sorted(set(value) - {"Ke", "Ce"}, key=str)
+        if unknown:
+            raise ValueError(f"fixed_design: unknown key {unknown[0]!r}; expected exactly the keys Ke and Ce")
+        missing = [name for name in ("Ke", "Ce") if name not in value]
+        if missing:
+            raise ValueError(f"fixed_design.{missing[0]}: missing; expected exactly the keys Ke and Ce")
+        return cls(value["Ke"], value["Ce"])
 
 
 @dataclass(frozen=True)
@@ -29,7 +75,17 @@ class LearnerConfig:
     """Q-learning settings for one axis. Defaults tuned in ``scripts/study_exploration.py`` and
     ``scripts/study_environments.py``.
 
-    method: "lstdq" (default), "vi_stat" or "paper" (see the module docstring).
+    method: "lstdq" (default), "vi_stat", "paper" (see the module docstring) or "fixed": no learning, a
+        constant impedance (the baseline a user of a fixed-gain impedance controller has;
+        docs/adaptation_study.md): ``fixed_gain`` as given, or the frozen-time LQR gain of the
+        environment guess ``fixed_design`` (with this section's gamma, S, R). The run's exploration
+        is kept, so the run compares with the LQR twin / oracle under the same exploration
+        (``exploration.kind = "none"``, ``contact.exploration_rms_m = 0`` switch it off).
+    fixed_gain: method "fixed": the constant gain in the mode's own convention, 1 + m values: the
+        cascade's Lbar with ``fe = -Lbar eta`` (like ``initial_gain``), contact mode's K with the
+        next position ``a = K eta`` (like ``contact.initial_gain``).
+    fixed_design: method "fixed": ``{"Ke": N/m, "Ce": N s/m}``, the environment the gain is
+        designed for (:class:`EnvironmentGuess`; exclusive with ``fixed_gain``).
     gamma: discount in (0, 1) (erratum E2).
     S, R: tracking and force weights of eq. (9), S >= 0, R > 0.
     alpha: forgetting factor of the statistics / of the paper's EWRLS (eq. 34), in (0, 1]
@@ -105,9 +161,12 @@ class LearnerConfig:
     step_clip: float = 2.0
     spread_window: float = 50.0
     trend_gain: float = 0.03
+    fixed_gain: tuple[float, ...] | None = None
+    fixed_design: EnvironmentGuess | None = None
 
     def __post_init__(self) -> None:
         require_choice("method", self.method, METHODS)
+        self._check_fixed()
         self._check_adaptive_memory()
         require_choice("evaluate", self.evaluate, ("applied", "greedy"))
         require_in_interval("gamma", self.gamma, 0.0, 1.0)
@@ -136,6 +195,26 @@ class LearnerConfig:
             if gain.ndim != 1:
                 raise ValueError(f"initial_gain must be a 1-D tuple (1 + m values), got shape {gain.shape}")
             object.__setattr__(self, "initial_gain", tuple(float(v) for v in gain))
+
+    def _check_fixed(self) -> None:
+        """``fixed_gain`` / ``fixed_design``: exactly one with method "fixed", neither otherwise."""
+        given = [name for name in ("fixed_gain", "fixed_design") if getattr(self, name) is not None]
+        if self.method != "fixed":
+            if given:
+                raise ValueError(f"{given[0]} is only used by method 'fixed', got method {self.method!r}")
+            return
+        if not given:
+            raise ValueError('method \'fixed\' needs fixed_gain (the constant gain) or fixed_design '
+                             '({"Ke": N/m, "Ce": N s/m}, the environment it is designed for), got neither')
+        if len(given) == 2:
+            raise ValueError("fixed_gain and fixed_design are exclusive (a given gain or a designed one), got both")
+        if self.fixed_design is not None:
+            object.__setattr__(self, "fixed_design", EnvironmentGuess.from_value(self.fixed_design))
+            return
+        gain = require_finite("fixed_gain", self.fixed_gain)
+        if gain.ndim != 1 or gain.size < 2:
+            raise ValueError(f"fixed_gain must be a list of 1 + m numbers, got {self.fixed_gain!r}")
+        object.__setattr__(self, "fixed_gain", tuple(float(v) for v in gain))
 
     def _check_adaptive_memory(self) -> None:
         require_choice("memory", self.memory, MEMORY_KINDS)
@@ -209,4 +288,4 @@ class ExplorationConfig:
         if self.f_max_hz < self.f_min_hz:
             raise ValueError(f"f_max_hz must be >= f_min_hz ({self.f_min_hz:g}), got {self.f_max_hz:g}")
 
-__all__ = ["EXPLORATION_KINDS", "METHODS", "MEMORY_KINDS", "ExplorationConfig", "LearnerConfig"]
+__all__ = ["EXPLORATION_KINDS", "METHODS", "MEMORY_KINDS", "EnvironmentGuess", "ExplorationConfig", "LearnerConfig"]

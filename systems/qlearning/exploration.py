@@ -132,12 +132,15 @@ class ExplorationScheduler:
 
     def update(self, state: np.ndarray, x: float, fe: float, x_next: float) -> np.ndarray:
         """One RLS step with forgetting on ``x_next = [x, fe, 1] . beta``; returns a new state."""
-        new = state.copy()
-        new[self._COUNT] += 1.0
+        return np.array(self.step(state.tolist(), x, fe, x_next))
+
+    def step(self, values: list[float], x: float, fe: float, x_next: float) -> list[float]:
+        """:meth:`update` on the state as a list of floats (the same numbers; the numpy twins of
+        ``systems.sampled_cascade`` keep it as a list)."""
         if self.config.kind != "scheduled":
-            return new
+            return [values[0] + 1.0] + values[1:]
         lam = self.config.rls_forgetting
-        _, b0, b1, b2, p00, p01, p02, p10, p11, p12, p20, p21, p22 = state.tolist()
+        count, b0, b1, b2, p00, p01, p02, p10, p11, p12, p20, p21, p22 = values
         r0, r1 = float(x), float(fe)                     # regressor [x, fe, 1]
         q0 = p00 * r0 + p01 * r1 + p02                   # P r
         q1 = p10 * r0 + p11 * r1 + p12
@@ -153,13 +156,13 @@ class ExplorationScheduler:
         p01 = 0.5 * ((p01 - g0 * q1) + (p10 - g1 * q0)) * scale
         p02 = 0.5 * ((p02 - g0 * q2) + (p20 - g2 * q0)) * scale
         p12 = 0.5 * ((p12 - g1 * q2) + (p21 - g2 * q1)) * scale
-        new[1:] = (b0 + g0 * residual, b1 + g1 * residual, b2 + g2 * residual,
-                   p00, p01, p02, p01, p11, p12, p02, p12, p22)
+        beta = [b0 + g0 * residual, b1 + g1 * residual, b2 + g2 * residual]
         trace = p00 + p11 + p22
-        if not (math.isfinite(trace) and trace < 1e3 * self.config.rls_prior and math.isfinite(new[2])):
-            new[self._P] = (self.config.rls_prior * np.eye(3)).reshape(-1)   # restart the fit
-            if not np.all(np.isfinite(new[self._BETA])):
-                new[self._BETA] = 0.0
-        return new
+        prior = self.config.rls_prior
+        if not (math.isfinite(trace) and trace < 1e3 * prior and math.isfinite(beta[1])):
+            if not all(math.isfinite(b) for b in beta):      # restart the fit
+                beta = [0.0, 0.0, 0.0]
+            return [count + 1.0] + beta + [prior, 0.0, 0.0, 0.0, prior, 0.0, 0.0, 0.0, prior]
+        return [count + 1.0] + beta + [p00, p01, p02, p01, p11, p12, p02, p12, p22]
 
 __all__ = ["ExplorationScheduler", "ExplorationSequence", "ExplorationSignal"]

@@ -40,6 +40,9 @@ class AxisLearner:
 
     def __init__(self, config: LearnerConfig | None = None, Wd: object = 1.0, Ud: object = 1.0) -> None:
         self.config = config if config is not None else LearnerConfig()
+        if self.config.method == "fixed":
+            raise ValueError("method 'fixed' learns nothing: its block is systems.impedance.FixedImpedance "
+                             "(contact mode: systems.position_learner.FixedPositionPolicy)")
         self.Wd, self.Ud = exosystem_matrices(Wd, Ud)
         self.m = self.Wd.shape[0]
         self.n_eta = 1 + self.m

@@ -186,6 +186,26 @@ def exogenous_lqr_gain(Ae: float, Be: float, Wd: np.ndarray, Ud: np.ndarray, S: 
     return L, P
 
 
+def axis_lqr_gain(Ae: float, Be: float, Wd: object, Ud: object, S: float, R: float,
+                  gamma: float) -> tuple[np.ndarray, np.ndarray]:
+    """The frozen-time discounted LQR gain of one axis of eq. (12)-(15) (eq. 20, erratum E2): ``(L (1+m,),
+    P (1+m, 1+m))`` with ``fe = -L eta``. The block-structured closed form :func:`exogenous_lqr_gain` when
+    gamma < 1 (stabilisability is structural there: Be != 0 and sqrt(gamma) |eig Wd| < 1, so no PBH test),
+    else (or when the closed form has no solution) the general :func:`discounted_lqr_gain`. The one design
+    of the LQR twin (``systems.impedance.LqrImpedance``) and of the constant impedances
+    (``systems.fixed_impedance``). ``Wd`` (m, m) and ``Ud`` (1, m) as :func:`exosystem_matrices` returns them
+    (not re-validated here: the LQR twin calls this at every new sample)."""
+    if float(gamma) < 1.0:
+        try:
+            return exogenous_lqr_gain(Ae, Be, Wd, Ud, S, R, gamma)
+        except ValueError:
+            pass
+    A, B = augmented_system(Ae, Be, Wd)
+    Sbar, Rbar = augmented_weights(S, R, Ud)
+    L, P = discounted_lqr_gain(A, B, Sbar, Rbar, gamma)
+    return np.asarray(L, dtype=float).reshape(-1), P
+
+
 def lqr_q_matrix(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: float, gamma: float) -> np.ndarray:
     """The optimal H of eq. (23) with the discount (reference for tests / the study)."""
     _, P = discounted_lqr_gain(A, B, Q, R, gamma)
@@ -194,5 +214,5 @@ def lqr_q_matrix(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: float, gamma: f
     bottom = np.hstack([gamma * B.T @ P @ A, gamma * B.T @ P @ B + np.atleast_2d(R)])
     return np.vstack([top, bottom])
 
-__all__ = ["augmented_system", "augmented_weights", "discounted_lqr_gain", "exogenous_lqr_gain",
+__all__ = ["augmented_system", "augmented_weights", "axis_lqr_gain", "discounted_lqr_gain", "exogenous_lqr_gain",
            "exosystem_matrices", "lqr_q_matrix", "stage_cost"]
