@@ -383,3 +383,16 @@ def test_the_script_refuses_a_quoted_design_number_in_one_line_and_writes_nothin
     assert process.stderr.splitlines() == [
         'error: config.json: learner.fixed_design.Ke: expected a number, got the string "0.8"']
     assert not (tmp_path / "out").exists()
+
+
+def test_alternating_environment_moves_between_two_materials():
+    """``environment.kind = "alternating"``: (Ce_offset, Ke) on samples [0, step_k), (Ce_after, Ke_after) on
+    [step_k, 2 step_k), and so on; a non-positive segment length is refused naming the field."""
+    profile = config_from_dict(ScenarioConfig, {"environment": {"kind": "alternating", "step_k": 3, "Ke": 500.0,
+                                                                "Ke_after": 5000.0, "Ce_offset": 10.0,
+                                                                "Ce_after": 12.0}}).environment.profile()
+    stiffness = [profile(k, 1)[1][0] for k in range(8)]
+    assert stiffness == [500.0] * 3 + [5000.0] * 3 + [500.0] * 2
+    assert profile(4, 2) == ((12.0, 12.0), (5000.0, 5000.0))
+    with pytest.raises(ConfigError, match="environment.step_k"):
+        config_from_dict(ScenarioConfig, {"environment": {"kind": "alternating", "step_k": 0}})
