@@ -41,10 +41,14 @@ SECTOR_LMI_KEYS = {"applies_to_run", "bound", "budget_margin", "certificate", "c
                    "solve_time_s", "status", "tau_max", "wbar"}
 CASCADE_AXIS_KEYS = {"cost_ratio_vs_lqr", "evaluation_window_samples", "force_rms_N", "gain_rel_error_final",
                      "gain_rel_error_max", "gain_rel_error_median", "max_reference_step_all_m",
-                     "max_reference_step_m", "steps_to_1pct", "x_final_m"}
+                     "max_reference_step_m", "steps_to_1pct", "x_final_m", "baselines"}
 CONTACT_AXIS_KEYS = {"policy_rel_error_median", "policy_rel_error_max", "policy_rel_error_final",
                      "cost_ratio_vs_oracle", "max_reference_step_m", "max_reference_step_all_m", "tip_tracking_rms_m",
-                     "force_mean_N", "oracle_force_mean_N", "measured_minus_true_force_std_N", "x_final_m"}
+                     "force_mean_N", "oracle_force_mean_N", "measured_minus_true_force_std_N", "x_final_m", "baselines"}
+#: metrics.json's per-axis ``baselines`` (docs/adaptation_study.md): the window and criterion, then one entry per policy
+BASELINE_KEYS = {"evaluation_window_samples", "criterion_stride_samples", "eta0", "learned_loop", "best_constant",
+                 "mean_environment", "misestimated_x0.2", "misestimated_x0.5", "misestimated_x2", "misestimated_x5"}
+BASELINE_ENTRY_KEYS = {"gain", "oracle_criterion_ratio", "stable", "max_spectral_radius", "realized_cost_ratio"}
 CONFIG_KEYS = {"T", "arm", "contact", "disturbance", "dob", "duration", "environment", "exosystem", "exploration",
                "faults", "gamma", "hardware", "integrator_accuracy", "learner", "max_joint_speed", "max_wall_s", "nominal_arm",
                "pd", "reference_filter_hz", "robot"}
@@ -128,6 +132,13 @@ def test_the_files_headers_and_metrics_keys_of_each_combination(run):
     axis_keys = CONTACT_AXIS_KEYS if cartesian == "contact" else CASCADE_AXIS_KEYS
     for axis in sections[cartesian] - {"evaluation_window_samples"}:
         assert set(metrics[cartesian][axis]) == axis_keys, axis
+        baselines = metrics[cartesian][axis]["baselines"]
+        assert set(baselines) == BASELINE_KEYS, axis
+        assert set(baselines["learned_loop"]) == BASELINE_ENTRY_KEYS - {"gain"} | {"method"}
+        for name in BASELINE_KEYS - {"evaluation_window_samples", "criterion_stride_samples", "eta0", "learned_loop"}:
+            assert set(baselines[name]) == BASELINE_ENTRY_KEYS | ({"design"} if name != "best_constant" else set()), name
+            assert isinstance(baselines[name]["stable"], bool)
+            assert (baselines[name]["realized_cost_ratio"] is None) == (not baselines[name]["stable"]), name
 
 
 SIGNIFICANT = re.compile(r"-?(\d+(?:\.\d*)?)(?:e[+-]?\d+)?$")
