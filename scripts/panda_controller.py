@@ -1,62 +1,71 @@
 #!/usr/bin/env python
 """The DOB controller as a real-time LCM client of a Panda (docs/hardware.md).
 
-    python scripts/panda_controller.py --lcm-url URL --config FILE [--duration S] [--out DIR]
+    python scripts/panda_controller.py [--lcm-url URL] [--mode paper|contact] [--config FILE]
+                                       [--design dob_design.json] [--duration S] [--out DIR]
 
-The config must give the calibrated bounds ``dob.wbar`` and ``dob.dbar`` [N m] (from metrics.json
-of a ``--transport lcm`` run). Waits up to ``hardware.first_status_timeout_s`` for the first
-``PANDA_STATUS``; refuses to start (one ``error:`` line, exit 2) when a status field is not finite
-or q is more than ``hardware.q0_tolerance_rad`` from the configured q0; commands are full torques
-(drake-franka-driver ``--control_mode=torque --remove_gravity_compensation``) stamped with the wall
-clock. On Ctrl-C or an error it sends a zero command and exits; a stale or non-finite status stops
-it with zero commands, ``StaleStatusError``, exit 2 and ``DIR/metrics.json``.
+The design: ``--design`` loads a certified ``dob_design.json`` (of a ``--transport lcm`` run), re-checked
+with numpy against the controller's model before use (a design that fails its certificate is refused with
+one ``error:`` line); without it the DOB is designed at start (progress lines) at ``dob.wbar`` /
+``dob.dbar`` of ``--config``, or at the Panda's calibrated bounds 8.53 / 0.395 N m (docs/robots.md).
+Then it waits up to ``hardware.first_status_timeout_s`` for the first ``PANDA_STATUS`` (start it before
+or after the station), refuses to start (one ``error:`` line, exit 2) on a status it cannot use or q more
+than ``hardware.q0_tolerance_rad`` from q0, and runs paced at T: commands are full torques
+(drake-franka-driver ``--control_mode=torque --remove_gravity_compensation``) stamped with the wall clock
+when published. Every end (the end of ``--duration``, Ctrl-C, a safety stop) sends the driver's hold for
+``hardware.stop_hold_s`` and then stops publishing; a safety stop (stale or unusable status, a joint
+limit, contact mode's force-sign check) exits 2. Writes ``DIR/commands.csv`` and ``DIR/metrics.json``.
 """
 from __future__ import annotations
 
-import json
 import sys
-from pathlib import Path
 
 from diagrams import cli
-from diagrams.config import ConfigError
-from diagrams.run.realtime import realtime_controller
-from diagrams.run.robot_run import design_robot_controller
+from diagrams.run.realtime_runs import (DEFAULT_BOUNDS, DEFAULT_LCM_URL, design_with_progress, lcm_bus,
+                                        load_design_file, realtime_scenario, run_controller)
 from systems.nominal_model import nominal_model_from_robot
-from systems.panda_safety import StaleStatusError
+from systems.panda_stops import InterruptedStop, SafetyStop
 from systems.robot import load_robot
 
-from panda_station import lcm_bus, scenario
+
+def _say(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = cli.ArgumentParser(description=__doc__)
-    parser.add_argument("--lcm-url", required=True, help="LCM URL of the robot's bus")
-    parser.add_argument("--config", required=True, help="scenario JSON with dob.wbar, dob.dbar (robot panda)")
+    parser.add_argument("--lcm-url", default=DEFAULT_LCM_URL, help=f"LCM URL of the robot's bus (default {DEFAULT_LCM_URL})")
+    parser.add_argument("--mode", choices=("paper", "contact"), default="paper", help="paper (default) or contact")
+    parser.add_argument("--config", default=None, help="scenario JSON on top of the mode's Panda scenario")
+    parser.add_argument("--design", default=None, help="a certified dob_design.json to load instead of designing")
     parser.add_argument("--duration", type=cli.positive_float, default=60.0, help="seconds to run (default 60)")
-    parser.add_argument("--out", default=None, help="directory for metrics.json of a stop")
+    parser.add_argument("--out", default="out/panda_controller", help="output directory (default out/panda_controller)")
     args = parser.parse_args(argv)
-    config = scenario(args.config, args.duration)
-    if config.dob.wbar is None or config.dob.dbar is None:
-        raise ConfigError("the real-time controller needs the calibrated bounds dob.wbar and dob.dbar [N m]",
-                          source=args.config, field="dob")
-    lcm = lcm_bus(args.lcm_url)
+    config = realtime_scenario(args.mode, args.config, args.duration)
+    out = cli.make_output_directory(args.out)
     robot = load_robot(config.robot)
     model = nominal_model_from_robot(robot, config.T)
-    design = design_robot_controller(config, robot, model, config.dob.wbar, config.dob.dbar)
+    if args.design is not None:
+        design = load_design_file(args.design, model)
+        _say(f"controller: {args.design}: certificate re-checked with numpy, bound {design.bound:.5g} rad")
+    else:
+        given = config.dob.wbar is not None and config.dob.dbar is not None
+        wbar, dbar = (config.dob.wbar, config.dob.dbar) if given else DEFAULT_BOUNDS
+        design = design_with_progress(config, robot, model, wbar, dbar, _say)
+    lcm = lcm_bus(args.lcm_url)
+    _say(f"controller: {args.mode} mode on {args.lcm_url}, waiting up to "
+         f"{config.hardware.first_status_timeout_s:g} s for the first status")
     try:
-        log = realtime_controller(config, lcm, robot, design, model, args.duration)
-    except KeyboardInterrupt:
-        print("controller: interrupted, zero command sent", file=sys.stderr)
+        metrics = run_controller(config, lcm, robot, design, model, args.duration, args.mode, out)
+    except InterruptedStop as error:
+        _say(f"controller: {error}; the hold was sent (metrics in {out}/)")
         return 130
-    except StaleStatusError as error:
-        if args.out is not None:
-            Path(args.out).mkdir(parents=True, exist_ok=True)
-            stop = {"error": type(error).__name__, "time_s": error.time, "reason": error.reason,
-                    "status_age_s": error.age_s}
-            (Path(args.out) / "metrics.json").write_text(json.dumps({"stop": stop}, indent=2), encoding="utf-8")
-        print(f"error: {error}", file=sys.stderr)
+    except SafetyStop as error:
+        _say(f"controller: stopped: {error}; the hold was sent (metrics in {out}/metrics.json)")
         return 2
-    print(f"controller: {log.ticks} ticks, latest start {1e3 * max(log.lateness_s):.2f} ms late", file=sys.stderr)
+    _say(f"controller: {metrics['commands']} commands, every stamp within {metrics['max_stamp_to_publish_ms']:.3f} "
+         f"ms of the wall clock at publishing, max status age {metrics['max_status_age_s']:.3f} s, worst lateness "
+         f"{metrics['worst_lateness_ms']:.2f} ms; the end-of-run hold was sent; wrote {out}/")
     return 0
 
 

@@ -36,7 +36,7 @@ from diagrams.run.robot_run import robot_scenario
 from diagrams.run.lockstep import write_lcm_stop
 from diagrams.run.scenario import check_scenario, run_scenario
 from diagrams.studies.robustness import DOCUMENTED_ERRORS
-from systems.panda_safety import StaleStatusError
+from systems.panda_stops import SafetyStop
 from systems.robot import RobotLoadError, example_robot_data_root, load_robot
 
 ROBOTS = ("two_link", "panda")   # the named arms; any other: robot.preset "file" in a scenario file
@@ -158,11 +158,11 @@ def main(argv: list[str] | None = None) -> int:
         # the certified run's Cartesian side is simulated on the second core during the calibration
         # when the target replays it (docs/decisions.md: "The main job records in parallel")
         result = run_scenario(config, args.mode, args.part, quiet=args.quiet, parallel=True, transport=args.transport)
-    except StaleStatusError as error:
-        # the controller stopped with zero commands (docs/hardware.md): station.csv and metrics.json say when
+    except SafetyStop as error:
+        # the controller stopped and held the arm (docs/hardware.md): station.csv and metrics.json say when
         path = write_lcm_stop(error, config, out)
-        print(f"reproduce_paper: the controller stopped: {error}\n(station.csv and {path}; no figures written)",
-              file=sys.stderr)
+        print(f"reproduce_paper: the controller stopped and held the arm: {error}\n(station.csv and {path}; "
+              f"no figures written)", file=sys.stderr)
         return 2
     except DOCUMENTED_ERRORS as error:
         # a documented stop (docs/robustness.md): say it in one line and keep the provenance

@@ -1,10 +1,11 @@
 """Python-side LCM messages of the Panda boundary (docs/hardware.md).
 
 ``PandaCommandSender`` stamps ``utime`` with the *context* time and its C++ message is not readable
-from Python, so a real-time controller (context time from 0, wall-clock stamps) cannot use it: the
-torque command is encoded here (:class:`TorqueCommandEncoder`, the same wire bytes as the sender in
-torque mode at the same stamp, ``tests/test_lcm_messages.py``) and decoded on the robot side by
-Drake's ``PandaCommandReceiver``. The tip force of the paper's virtual environment travels on a
+from Python, so a real-time controller (context time from 0, stamps from the wall clock read when the
+command is published: ``diagrams.run.realtime_controller``) cannot use it: the torque command is encoded
+here (:func:`torque_command`; :class:`TorqueCommandEncoder` in lock-step, stamped with the context time;
+the same wire bytes as the sender in torque mode at the same stamp, ``tests/test_lcm_safety.py``) and
+decoded on the robot side by Drake's ``PandaCommandReceiver``. The tip force of the paper's virtual environment travels on a
 simulation-only channel (``lcmt_force_torque``): on a robot the environment itself applies it.
 
 Blocks: :class:`TorqueCommandEncoder` (torque (n) -> ``lcmt_panda_command``),
@@ -76,7 +77,8 @@ def torque_command(tau: np.ndarray, stamp_s: float) -> PandaCommand:
 
 class TorqueCommandEncoder(LeafSystem):
     """Input ``torque`` (n) [N m]; output ``lcmt_panda_command`` (Python message) stamped with
-    ``context time + clock_offset_s`` [s] (0 in lock-step; the wall clock at start in real time)."""
+    ``context time + clock_offset_s`` [s] (the lock-step's clock; a real-time controller stamps each
+    command with the wall clock when it publishes it instead)."""
 
     def __init__(self, n: int, clock_offset_s: float = 0.0):
         super().__init__()

@@ -380,10 +380,11 @@ class RobotModel:
         plant.SetPositions(context, q)
         return context
 
-    def gravity_torque(self, q) -> np.ndarray:
-        """Nominal ``G_hat(q)`` (n,) [N m] = ``-CalcGravityGeneralizedForces`` (holds the arm)."""
-        context = self._context(self.nominal_plant, q)
-        return -np.asarray(self.nominal_plant.CalcGravityGeneralizedForces(context), dtype=float)
+    def gravity_torque(self, q, true_plant: bool = False) -> np.ndarray:
+        """Nominal ``G_hat(q)`` (n,) [N m] = ``-CalcGravityGeneralizedForces`` (holds the arm); with
+        ``true_plant`` the simulated robot's own G(q) (its model error and welded payload included)."""
+        plant = self.true_plant if true_plant else self.nominal_plant
+        return -np.asarray(plant.CalcGravityGeneralizedForces(self._context(plant, q)), dtype=float)
 
     def mass_matrix(self, q, true_plant: bool = False) -> np.ndarray:
         plant = self.true_plant if true_plant else self.nominal_plant

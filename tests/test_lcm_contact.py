@@ -19,30 +19,28 @@ from pydrake.lcm import DrakeLcm
 from pydrake.multibody.tree import JointIndex
 
 from diagrams.wiring.robot_contact import robot_contact_scenario
+from diagrams.wiring.lcm_contact_controller import reading_conventions
 from diagrams.wiring.station import build_station
 from diagrams.config import config_from_dict
 from diagrams.run.contact_run import run_contact_once
-from diagrams.run.lockstep import LcmEpisodes, run_lcm_contact_once, transport_metrics
-from diagrams.run.robot_run import design_robot_controller
+from diagrams.run.lockstep import LcmEpisodes, transport_metrics
+from diagrams.run.lockstep_contact import run_lcm_contact_once
 from diagrams.run.scenario import check_scenario
-from systems.nominal_model import nominal_model_from_robot
+from diagrams.run.simulate import held_rows
 from systems.panda_lcm import STATUS_CHANNEL, ExternalTorqueForce
-from systems.robot import load_robot
+from systems.panda_stops import ForceSignError, JointLimitError
 from tests.robots import needs_panda
 
-# a fixed design: the Panda cascade's calibrated bounds (docs/robots.md), as tests/test_robot_contact_diagram.py
-WBAR, DBAR = 8.53, 0.395
+# a fixed design (tests/conftest.py): the Panda cascade's calibrated bounds (docs/robots.md)
 FRAME = "panda_hand_tcp"
 # the CommandSafety limits lifted far above any torque of these runs (the single diagram has none)
 LIFTED = (np.full(7, 1e12), 1e12)
 
 
 @pytest.fixture(scope="module")
-def panda():
+def panda(panda_design):
     config = robot_contact_scenario("panda", duration=2.0, seed=0)
-    robot = load_robot(config.robot)
-    model = nominal_model_from_robot(robot, config.T)
-    return config, robot, model, design_robot_controller(config, robot, model, WBAR, DBAR)
+    return (config, *panda_design)
 
 
 def _position(plant, context, q) -> np.ndarray:
@@ -90,9 +88,10 @@ def test_station_publishes_the_robots_estimate_of_the_external_torque(panda):
     1. the estimate's integrand f_hat = pinv(J^T)(J_true^T f + d(t) + the model error's share), with
        f = -(Ce(k) xdot + Ke x) (eq. 69), d(t) = offset + amplitude sin(2 pi 0.2 t) and the share
        (M_hat - M) vdot + (c_hat - c) - (g_hat - g) + (B_hat - B) v of the true and nominal models;
-    2. the status on the wire carries J_hat(q)^T y, y = y_prev + a (average - y_prev) (a = 1 -
-       exp(-2 pi 100 T)), J_hat by finite differences of the nominal model's FK;
-    3. the controller's ``ExternalTorqueForce`` recovers y from it.
+    2. the status on the wire carries -J_hat(q)^T y (drake-franka-driver's sign: Drake's manipulation/README,
+       "Panda ... negated"), y = y_prev + a (average - y_prev) (a = 1 - exp(-2 pi 100 T)), J_hat by finite
+       differences of the nominal model's FK;
+    3. the controller's reading (its sign conversion, then ``ExternalTorqueForce``) recovers y from it.
     Tolerance 1e-7 (N m and N): round-off of the Jacobians by central differences (~1e-9) and of
     M vdot after the plant's forward dynamics (~1e-10 on torques of ~50 N m)."""
     config, robot, _, _ = panda
@@ -137,14 +136,15 @@ def test_station_publishes_the_robots_estimate_of_the_external_torque(panda):
     y = y_prev + a * (average - y_prev)
     status = _published_status(station, context, lcm)
     np.testing.assert_allclose(status.joint_position, q, rtol=0, atol=0)
-    np.testing.assert_allclose(status.joint_torque_external, J_hat.T @ y, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(status.joint_torque_external, -(J_hat.T @ y), rtol=0, atol=1e-7)
 
-    # 3. the controller's reading
+    # 3. the controller's reading: the Panda's sign converted back, then pinv(J_hat^T)
     reader = ExternalTorqueForce(robot.nominal_plant, FRAME)
     reader_context = reader.CreateDefaultContext()
     reader.GetInputPort("state").FixValue(reader_context, np.concatenate([status.joint_position,
                                                                           status.joint_velocity]))
-    reader.GetInputPort("joint_torque_external").FixValue(reader_context, np.array(status.joint_torque_external))
+    drake_sign = reading_conventions(config).to_drake(status.joint_torque_external)
+    reader.GetInputPort("joint_torque_external").FixValue(reader_context, drake_sign)
     np.testing.assert_allclose(reader.GetOutputPort("measured_force").Eval(reader_context), y, rtol=0, atol=1e-7)
 
 
@@ -205,20 +205,26 @@ def test_contact_lockstep_with_the_panda_limits_differs_by_the_safety_rule_only(
     transient's first torques are rate-limited (without the reference smoother and the force feed-forward
     filter of the robot contact defaults the DOB asks for ~50 N m per sample, docs/hardware.md): every
     command the station received is exactly the controller's torque through the rule
-    clip(clip(tau(k), c(k-1) - 10, c(k-1) + 10), -effort, effort), c(-1) = G_hat(q0); and it clips."""
+    clip(clip(tau(k), c(k-1) - 10, c(k-1) + 10), -effort, effort), c(-1) = G_hat(q0); and it clips. Then
+    joint 2 passes 90 % of its URDF velocity limit (2.175 rad/s): ``JointLimitError``, and the rule's
+    commands up to the stop are the ones checked."""
     config, robot, model, design = panda
     config = dataclasses.replace(config, contact=dataclasses.replace(
         config.contact, reference_filter_hz=None, feedforward_filter_hz=None))
     episodes = LcmEpisodes()
-    result = run_lcm_contact_once(config, config.contact, design, model, "dob", include_oracle=False, duration=0.2,
-                                  robot=robot, episodes=episodes)
-    tau = result.loops["learned"].joint.torque                       # row k: computed at kT
-    received = episodes.last["dob"].station_log().tau_received[1:len(tau) + 1]   # row k + 1: the command of k
-    step, effort = 1000.0 * config.T, robot.tau_limits
+    with pytest.raises(JointLimitError, match="joint 2 at v = ") as raised:
+        run_lcm_contact_once(config, config.contact, design, model, "dob", include_oracle=False, duration=0.2,
+                             robot=robot, episodes=episodes)
+    step = raised.value.lockstep
+    stop_k = int(round(raised.value.time / config.T))
+    assert 2.175 * 0.9 < abs(float(step.station_log().v[stop_k, 1])) and stop_k >= 3
+    tau = held_rows(step.controller.torque_log, step.controller_context, stop_k)   # row k: computed at kT
+    received = step.station_log().tau_received[1:stop_k + 1]          # row k + 1: the command of k
+    rate, effort = 1000.0 * config.T, robot.tau_limits
     previous = model.gravity_torque(robot.q0)
     clipped = 0
-    for k in range(len(tau)):
-        expected = np.clip(np.clip(tau[k], previous - step, previous + step), -effort, effort)
+    for k in range(stop_k):
+        expected = np.clip(np.clip(tau[k], previous - rate, previous + rate), -effort, effort)
         np.testing.assert_allclose(received[k], expected, rtol=0, atol=1e-12, err_msg=f"sample {k}")
         clipped += int(np.any(np.abs(expected - tau[k]) > 1e-9))
         previous = received[k]
@@ -233,7 +239,79 @@ def test_check_scenario_accepts_lcm_contact_on_the_panda_and_refuses_the_sensor(
     with pytest.raises(ValueError, match=r"^contact\.force_source: over LCM"):
         check_scenario(sensor, "contact", "all", "lcm")
     check_scenario(sensor, "contact", "all", "diagram")
+    late = config_from_dict(type(config), {"hardware": {"force_sign_check_s": 5.0}}, base=config)
+    with pytest.raises(ValueError, match=r"^hardware\.force_sign_check_s: the force's sign check must end before"):
+        check_scenario(late, "contact", "all", "lcm")
     two_link = robot_contact_scenario("panda", duration=2.0)
     two_link = config_from_dict(type(config), {"robot": {"preset": "two_link"}}, base=two_link)
     with pytest.raises(ValueError, match=r"^transport: 'lcm'"):
         check_scenario(two_link, "contact", "all", "lcm")
+
+
+def test_the_sign_check_sees_the_stiffness_not_the_offset():
+    """``ForceSignCheck`` on synthetic data: a tool moving 6 mm into a medium of Ke = 500 N/m with an
+    offset of -11 N (an unmodelled weight in the estimate, present from the reference sample 1 on) and
+    noise 0.5 N passes; the same force with the wrong sign fails at the end of the window, naming the
+    axes; no motion fails (no evidence)."""
+    from systems.force_sign_check import ForceSignCheck
+
+    T, window = 0.01, 1.0
+    rng = np.random.default_rng(3)
+    k = np.maximum(np.arange(120) - 1, 0)   # at rest at samples 0 and 1, then in
+    x = 0.006 * (1.0 - np.exp(-k * T / 0.05))[:, None] * np.ones((1, 3))
+    f = -500.0 * x + np.array([0.5, 0.2, -11.0]) + 0.5 * rng.standard_normal(x.shape)
+
+    def run(xs, fs):
+        check = ForceSignCheck(3, T, window, 1e-3, ("x", "y", "z"))
+        context = check.CreateDefaultContext()
+        for i in range(len(xs)):
+            context.SetTime(i * T)
+            check.GetInputPort("penetration").FixValue(context, xs[i])
+            check.GetInputPort("force").FixValue(context, fs[i])
+            context.SetDiscreteState(check.EvalUniquePeriodicDiscreteUpdate(context).value())
+        return check, context
+
+    check, context = run(x, f)
+    assert check.GetOutputPort("stop_request").Eval(context)[0] == 0.0 and check.problem(context) is None
+    stiffness = check.GetOutputPort("apparent_stiffness").Eval(context)
+    # -S/Q recovers Ke = 500 N/m within the noise of the reference reading f(1): 0.5 N / x ~ 6 mm ~ 83 N/m
+    # per sigma (the sum over the other samples adds ~8 N/m); 5 sigma
+    assert np.all(np.abs(stiffness - 500.0) < 420.0), stiffness
+    check, context = run(x, -f)
+    assert check.GetOutputPort("stop_request").Eval(context)[0] == 5.0
+    assert "axis x:" in check.problem(context) and "axis z:" in check.problem(context)
+    check, context = run(np.zeros_like(x), f)
+    assert "moved less than hardware.force_sign_min_travel_m" in check.problem(context)
+    check, context = run(x[:50], -f[:50])   # before the window ends: no verdict yet
+    assert check.GetOutputPort("stop_request").Eval(context)[0] == 0.0
+
+
+@needs_panda
+def test_the_published_torque_is_minus_jt_f_and_the_wrong_sign_stops_the_run(panda):
+    """2 s of the contact lock-step with the Panda's limits: the station publishes -J^T f_hat (the
+    driver's sign) and the controller's reading agrees: the run's own check (J of panda_hand_tcp at the
+    logged q, ``transport["external_torque_check"]``) within 5 %, J here by central differences; the sign
+    check passes (K_apparent > 0 on every axis). Read with ``hardware.external_torque_sign = 1`` (Drake's
+    sign, wrong for the Panda) the force pushes along the penetration: ``ForceSignError`` at the end of the
+    1 s window, before the learner's 4 s warm-up; the station runs on to the end."""
+    config, robot, model, design = panda
+    episodes = LcmEpisodes()
+    run_lcm_contact_once(config, config.contact, design, model, "dob", include_oracle=False, robot=robot,
+                         episodes=episodes)
+    step = episodes.last["dob"]
+    check = transport_metrics(episodes.last)["per_controller"]["dob"]["external_torque_check"]
+    assert check["within_tolerance"] and check["relative_error"] < 1e-9 and check["relative_error_with_drakes_sign"] > 1.9
+    log = step.station_log()
+    force = step.controller.contact.world_force_log.FindLog(step.controller_context).data().T
+    for k in (50, 150):
+        J = _fd_jacobian(robot.nominal_plant, log.q[k])
+        np.testing.assert_allclose(log.tau_external[k], -J.T @ force[k], rtol=0, atol=1e-6)
+    sign_check = step.controller.contact.sign_check
+    stiffness = sign_check.GetOutputPort("apparent_stiffness").Eval(sign_check.GetMyContextFromRoot(step.controller_context))
+    assert np.all(stiffness > 100.0), stiffness
+    wrong = config_from_dict(type(config), {"hardware": {"external_torque_sign": 1}}, base=config)
+    with pytest.raises(ForceSignError, match="does not oppose the penetration") as raised:
+        run_lcm_contact_once(wrong, wrong.contact, design, model, "dob", include_oracle=False, robot=robot)
+    # the check decides at 1.00 s, CommandSafety latches its request at the next sample
+    assert raised.value.time == pytest.approx(wrong.hardware.force_sign_check_s + wrong.T) and raised.value.time < 2.0
+    assert raised.value.lockstep.station_log().t[-1] == pytest.approx(2.0)

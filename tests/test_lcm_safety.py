@@ -20,7 +20,7 @@ from pydrake.systems.lcm import LcmPublisherSystem
 
 from diagrams.run.realtime import pace, start_problem
 from systems.panda_lcm import COMMAND_CHANNEL, TORQUE_MODE, PandaStatus, torque_command
-from systems.panda_safety import CommandSafety, DriverCommandRule, command_problem, limit_command
+from systems.panda_safety import CommandSafety, DriverCommandRule, HoldRule, command_problem, limit_command
 from systems.robot import RobotConfig, load_robot
 from tests.robots import needs_panda
 
@@ -34,9 +34,6 @@ def test_limit_command_rate_then_effort():
     # by hand: steps clipped to +-10 N m (1 N m per ms over 10 ms), then +-effort
     expected = np.array([10.0, -10.0, 3.0, 87.0, 12.0, -5.5, 0.0])
     np.testing.assert_allclose(limit_command(tau, previous, EFFORT, 10.0), expected, rtol=0, atol=1e-12)
-    bad = tau.copy()
-    bad[2] = math.nan
-    assert np.all(limit_command(bad, previous, EFFORT, 10.0) == 0.0)
 
 
 def _status(q, utime=10_000, v=None) -> lcmt_panda_status:
@@ -86,9 +83,12 @@ def test_command_encoder_bytes_equal_drakes_panda_command_sender():
 
 
 @needs_panda
-def test_driver_hold_is_gravity_plus_damping():
+def test_driver_hold_is_the_robots_own_gravity_plus_the_drivers_damping():
+    """A fresh command is applied as received; an expired one gives gravity(q, t) - kd v with the
+    driver's kd (drake-franka-driver, SetGainsForJointStiffnessErrorToTorque: 37.5, 50, 37.5, 25, 5, 3.75,
+    2.5 N m s/rad). Gravity here: the nominal model's, against Drake's inverse dynamics at rest."""
     robot = load_robot(RobotConfig(preset="panda"))
-    rule = DriverCommandRule(N, robot.gravity_torque, expire_s=0.05, damping=5.0)
+    rule = DriverCommandRule(N, lambda q, t: robot.gravity_torque(q), expire_s=0.05)
     context = rule.CreateDefaultContext()
     q, v = robot.q0 + 0.1, np.linspace(-0.3, 0.3, N)
     rule.GetInputPort("state").FixValue(context, np.concatenate([q, v]))
@@ -105,9 +105,40 @@ def test_driver_hold_is_gravity_plus_damping():
     forces = MultibodyForces(plant)
     plant.CalcForceElementsContribution(plant_context, forces)
     gravity = plant.CalcInverseDynamics(plant_context, np.zeros(N), forces)
-    np.testing.assert_allclose(rule.GetOutputPort("actuation").Eval(context), gravity - 5.0 * v, rtol=0, atol=1e-9)
+    kd = np.array([37.5, 50.0, 37.5, 25.0, 5.0, 3.75, 2.5])
+    np.testing.assert_allclose(rule.GetOutputPort("actuation").Eval(context), gravity - kd * v, rtol=0, atol=1e-9)
     log = rule.GetOutputPort("log").Eval(context)
     assert log[N] == pytest.approx(0.06, abs=1e-12) and log[N + 1] == 0.0
+    rule.set_clock_offset(context, -0.02)   # the runner's wall clock 20 ms behind the context time: fresh again
+    np.testing.assert_array_equal(rule.GetOutputPort("actuation").Eval(context), np.full(N, 2.0))
+
+
+@needs_panda
+def test_station_gravity_is_the_true_arm_with_its_payload():
+    """The station's hold uses the simulated robot's own gravity: the true plant's (scaled links, welded
+    0.5 kg), plus the faults' payload from its time on; reference: Drake's inverse dynamics at rest on a
+    true-plant context whose end-effector body got the point mass (``systems.payload.add_point_mass``)."""
+    from diagrams.wiring.station import StationGravity
+    from systems.payload import add_point_mass
+
+    robot = load_robot(RobotConfig(preset="panda"))
+    gravity = StationGravity(robot, robot.end_effector_frame, payload_mass=0.7, payload_time=2.0)
+    q = robot.q0 + np.array([0.1, -0.2, 0.05, 0.3, -0.1, 0.2, 0.4])
+
+    def at_rest(plant, context):
+        plant.SetPositions(context, q)
+        forces = MultibodyForces(plant)
+        plant.CalcForceElementsContribution(context, forces)
+        return plant.CalcInverseDynamics(context, np.zeros(N), forces)
+
+    plant = robot.true_plant
+    context = plant.CreateDefaultContext()
+    before = at_rest(plant, context)
+    add_point_mass(plant, context, robot.end_effector_frame, 0.7)
+    after = at_rest(plant, context)
+    np.testing.assert_allclose(gravity(q, 1.99), before, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(gravity(q, 2.0), after, rtol=0, atol=1e-9)
+    assert np.max(np.abs(after - before)) > 0.5 and np.max(np.abs(before - robot.gravity_torque(q))) > 1.0
 
 
 def _update(system, context, t: float) -> None:
@@ -115,47 +146,98 @@ def _update(system, context, t: float) -> None:
     context.SetDiscreteState(system.EvalUniquePeriodicDiscreteUpdate(context).value())
 
 
-def _safety(timeout: float = 0.05):
+def _safety(timeout: float = 0.05, limits=None):
     gravity = lambda q: 3.0 * np.asarray(q)   # noqa: E731 (a stand-in model: 3 N m per rad)
-    system = CommandSafety(N, 0.01, EFFORT, timeout, gravity, rate_limit_Nm_s=1000.0)
+    hold = HoldRule(np.full(N, 2.0), hold_s=0.03)
+    system = CommandSafety(N, 0.01, EFFORT, timeout, gravity, rate_limit_Nm_s=1000.0, hold=hold, limits=limits)
     context = system.CreateDefaultContext()
+    system.GetInputPort("stop_request").FixValue(context, [0.0])
     return system, context
 
 
-def test_command_safety_starts_from_gravity_and_stops_on_a_stale_status():
+def _outputs(system, context):
+    return (system.GetOutputPort("command").Eval(context).copy(), system.GetOutputPort("publish").Eval(context)[0],
+            system.GetOutputPort("stop").Eval(context).copy())
+
+
+def test_command_safety_starts_from_gravity_and_holds_on_a_stale_status():
+    """First command: one rate step from G(q); no new status: a stop after the timeout, then the hold
+    G(q_last) (no damping: v is not fresh) reached within the rate limit, published for stop_hold_s, then
+    nothing; never a zero command."""
     system, context = _safety()
     q = np.full(N, 0.5)
     system.GetInputPort("status").FixValue(context, AbstractValue.Make(_status(q)))
     system.GetInputPort("torque").FixValue(context, np.zeros(N))
+    assert np.all(np.isnan(_outputs(system, context)[0])) and _outputs(system, context)[1] == 0.0   # no status yet
     _update(system, context, 0.0)
     system.GetInputPort("torque").FixValue(context, np.full(N, 50.0))
     # previous = gravity(q) = 1.5 N m; one step of at most 10 N m
     np.testing.assert_allclose(system.GetOutputPort("command").Eval(context), np.full(N, 11.5), atol=1e-12)
-    stopped_at = None
-    for k in range(1, 10):   # the status is never renewed
+    published, stop = [], None
+    for k in range(1, 12):   # the status is never renewed
         _update(system, context, k * 0.01)
-        stop = system.GetOutputPort("stop").Eval(context)
-        if stop[0] > 0.5:
-            stopped_at = stop[1]
-            break
+        command, publish, stop_now = _outputs(system, context)
+        if stop_now[0] > 0.5:
+            stop = stop if stop is not None else stop_now
+            published.append((k, publish, command))
     # arrival 0 s: age 0.05 s at 0.05 (not older than the timeout), 0.06 s at 0.06
-    assert stopped_at == pytest.approx(0.06, abs=1e-12) and stop[2] == 1
-    assert np.all(system.GetOutputPort("command").Eval(context) == 0.0)
+    assert stop[1] == pytest.approx(0.06, abs=1e-12) and stop[2] == 1
+    holding = [c for _, p, c in published if p == 1.0]
+    assert [k for k, p, _ in published if p == 1.0] == [6, 7, 8]   # 0.03 s of hold: 3 samples
+    # by hand: the command had reached 50 N m (joints 1-4) and the effort limit 12 N m (joints 5-7); towards
+    # the hold G(q) = 1.5 N m by at most 10 N m per sample
+    expected = [[40.0] * 4 + [2.0] * 3, [30.0] * 4 + [1.5] * 3, [20.0] * 4 + [1.5] * 3]
+    np.testing.assert_allclose(np.array(holding), np.array(expected), rtol=0, atol=1e-12)
+    assert all(np.all(c != 0.0) for c in holding)
+    assert published[-1][1] == 0.0
 
 
-def test_command_safety_stops_on_a_non_finite_status():
+def test_command_safety_hold_damps_a_fresh_velocity_and_replaces_a_non_finite_torque():
+    """A non-finite controller torque is replaced at once by the hold G(q) - D v (fresh status), and
+    the stop (reason 3) latches at the next sample."""
     system, context = _safety()
+    v = np.linspace(-1.0, 1.0, N)
+    system.GetInputPort("status").FixValue(context, AbstractValue.Make(_status(np.zeros(N), utime=10_000, v=v)))
     system.GetInputPort("torque").FixValue(context, np.ones(N))
-    system.GetInputPort("status").FixValue(context, AbstractValue.Make(_status(np.zeros(N))))
     _update(system, context, 0.0)
-    assert system.GetOutputPort("stop").Eval(context)[0] == 0.0
-    v = np.zeros(N)
-    v[3] = math.inf
+    bad = np.ones(N)
+    bad[2] = math.nan
+    system.GetInputPort("torque").FixValue(context, bad)
+    np.testing.assert_allclose(system.GetOutputPort("command").Eval(context), -2.0 * v, atol=1e-12)
     system.GetInputPort("status").FixValue(context, AbstractValue.Make(_status(np.zeros(N), utime=20_000, v=v)))
     _update(system, context, 0.01)
     stop = system.GetOutputPort("stop").Eval(context)
-    assert stop[0] == 1.0 and stop[2] == 2 and stop[1] == pytest.approx(0.01)
-    assert np.all(system.GetOutputPort("command").Eval(context) == 0.0)
+    assert stop[0] == 1.0 and stop[2] == 3 and stop[1] == pytest.approx(0.01)
+
+
+def test_command_safety_latches_a_requested_stop_and_a_joint_limit():
+    from systems.panda_safety import JointLimits
+
+    limits = JointLimits(np.full(N, -1.0), np.full(N, 1.0), np.full(N, 2.0), margin_rad=0.05, fraction=0.9)
+    system, context = _safety(limits=limits)
+    system.GetInputPort("torque").FixValue(context, np.ones(N))
+    system.GetInputPort("status").FixValue(context, AbstractValue.Make(_status(np.zeros(N), utime=10_000)))
+    _update(system, context, 0.0)
+    system.GetInputPort("stop_request").FixValue(context, [2.0])
+    _update(system, context, 0.01)
+    assert list(system.GetOutputPort("stop").Eval(context)[:3]) == [1.0, 0.01, 2.0]
+    # a joint limit: q3 at 0.96 rad is within 0.05 rad of its upper limit 1.0
+    system, context = _safety(limits=limits)
+    system.GetInputPort("torque").FixValue(context, np.ones(N))
+    system.GetInputPort("status").FixValue(context, AbstractValue.Make(_status(np.zeros(N), utime=10_000)))
+    _update(system, context, 0.0)
+    q = np.zeros(N)
+    q[2] = 0.96
+    system.GetInputPort("status").FixValue(context, AbstractValue.Make(_status(q, utime=20_000)))
+    _update(system, context, 0.01)
+    stop = system.GetOutputPort("stop").Eval(context)
+    assert stop[2] == 4 and stop[4] == 2 and stop[5] == pytest.approx(0.96)
+    assert "joint 3 at q = 0.9600 rad" in system.limit_text(stop)
+    # and a velocity: 1.81 rad/s > 0.9 x 2.0
+    v = np.zeros(N)
+    v[6] = -1.81
+    assert limits.problem(np.zeros(N), v) == (N + 6, -1.81) and limits.problem(np.zeros(N), v * 0.99) is None
+    assert limits.problem(np.full(N, 0.949), np.zeros(N)) is None
 
 
 def test_start_checks_name_the_problem():
@@ -166,7 +248,7 @@ def test_start_checks_name_the_problem():
     assert "joint 6" in start_problem(_status(far), q0, 0.05)
     q = q0.copy()
     q[0] = math.nan
-    assert "not finite" in start_problem(_status(q), q0, 0.05)
+    assert "joint_position[0] is nan, expected a finite number" in start_problem(_status(q), q0, 0.05)
 
 
 class FakeClock:

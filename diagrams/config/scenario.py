@@ -170,6 +170,8 @@ class FaultConfig:
     payload_time: float | None = None
     seed: int = 0
     status_stop_at: float | None = None   # [s] the LCM station stops publishing its status (docs/hardware.md)
+    status_nan_at: float | None = None    # [s] from then on the station's status has NaN in joint_position
+    status_wrong_joints_at: float | None = None   # [s] from then on the status has 6 joints (docs/hardware.md)
     # robot contact mode (diagrams.wiring.robot_contact, docs/contact.md "Physical scale"): noise [N m] of
     # each joint's torque reading per sample in the joint-torque force estimate (contact.force_source
     # "joint_torque"); the robot default is PHYSICAL_CONTACT_DEFAULTS'
@@ -178,8 +180,9 @@ class FaultConfig:
     def __post_init__(self) -> None:
         require_nonnegative("faults.force_noise_std", self.force_noise_std)
         require_nonnegative("faults.joint_torque_noise_std", self.joint_torque_noise_std)
-        if self.status_stop_at is not None:
-            require_nonnegative("faults.status_stop_at", self.status_stop_at)
+        for name in ("status_stop_at", "status_nan_at", "status_wrong_joints_at"):
+            if getattr(self, name) is not None:
+                require_nonnegative(f"faults.{name}", getattr(self, name))
         p = float(require_finite("faults.force_dropout_probability", self.force_dropout_probability))
         if not 0.0 <= p < 1.0:
             raise ValueError(f"faults.force_dropout_probability must be in [0, 1), got {p:g}")
@@ -196,19 +199,44 @@ class FaultConfig:
 
 @dataclass(frozen=True)
 class HardwareConfig:
-    """The Panda boundary over LCM (docs/hardware.md): ``status_timeout_s`` [s] a status older than
-    this stops the controller; ``q0_tolerance_rad`` [rad] the largest |q - q0| the real-time
-    controller accepts at start; ``first_status_timeout_s`` [s] its wait for the first status;
-    ``expire_s`` [s] the driver's ``--expire_sec`` (the station drops older commands)."""
+    """The Panda boundary over LCM (docs/hardware.md).
+
+    ``status_timeout_s`` [s] a status older than this stops the controller; ``q0_tolerance_rad`` [rad]
+    the largest |q - q0| the real-time controller accepts at start; ``first_status_timeout_s`` [s] its
+    wait for the first status; ``expire_s`` [s] the driver's ``--expire_sec`` (the station drops older
+    commands). ``stop_hold_s`` [s]: after any stop the controller sends the driver's own hold (gravity at
+    the last measured q plus joint damping) for this long, then stops publishing so that the driver's
+    expiry hold takes over. ``external_torque_sign`` (+1 / -1, ``None``: the robot's entry of
+    ``systems.robot_conventions.CONVENTIONS``): the sign of ``joint_torque_external`` in the LCM status
+    against Drake's convention, as the controller reads it. Joint limits (the URDF's, checked on every
+    status): a stop when q comes within ``position_limit_margin_rad`` [rad] of a position limit or |v|
+    exceeds ``velocity_limit_fraction`` of the velocity limit. Contact mode's start-up sign check:
+    over the first ``force_sign_check_s`` [s] the force read from the status must oppose the penetration
+    (the slope of force on penetration negative on every axis that moved at least
+    ``force_sign_min_travel_m`` [m])."""
 
     status_timeout_s: float = 0.05
     q0_tolerance_rad: float = 0.05
-    first_status_timeout_s: float = 5.0
+    first_status_timeout_s: float = 30.0
     expire_s: float = 0.05
+    stop_hold_s: float = 0.03
+    external_torque_sign: int | None = None
+    position_limit_margin_rad: float = 0.05
+    velocity_limit_fraction: float = 0.9
+    force_sign_check_s: float = 1.0
+    force_sign_min_travel_m: float = 1e-3
 
     def __post_init__(self) -> None:
-        for name in ("status_timeout_s", "q0_tolerance_rad", "first_status_timeout_s", "expire_s"):
+        for name in ("status_timeout_s", "q0_tolerance_rad", "first_status_timeout_s", "expire_s", "stop_hold_s",
+                     "force_sign_check_s", "force_sign_min_travel_m"):
             require_positive(f"hardware.{name}", getattr(self, name))
+        require_nonnegative("hardware.position_limit_margin_rad", self.position_limit_margin_rad)
+        fraction = float(require_finite("hardware.velocity_limit_fraction", self.velocity_limit_fraction))
+        if not 0.0 < fraction <= 1.0:
+            raise ValueError(f"hardware.velocity_limit_fraction must be in (0, 1], got {fraction:g}")
+        if self.external_torque_sign not in (None, 1, -1) or isinstance(self.external_torque_sign, bool):
+            raise ValueError(f"hardware.external_torque_sign must be 1, -1 or null (the robot's convention), "
+                             f"got {self.external_torque_sign!r}")
 
 
 # Robot contact mode at physical scale (docs/contact.md "Physical scale"): the defaults a robot in

@@ -39,7 +39,8 @@ from diagrams.results.scenario_result import ScenarioResult
 from diagrams.run.calibration import (CalibrationTarget, check_calibration_duration, run_calibrated, run_full,
                                       two_link_target)
 from diagrams.wiring.station import check_contact_force_source
-from diagrams.run.lockstep import LcmEpisodes, lcm_contact_target, lcm_target, transport_metrics
+from diagrams.run.lockstep import LcmEpisodes, lcm_target, transport_metrics
+from diagrams.run.lockstep_contact import lcm_contact_target
 from diagrams.run.contact_run import (calibration_config, conclude_contact, contact_target, paper_preset_contact)
 from diagrams.run.replay import record_cartesian
 from diagrams.run.robot_run import record_robot_cartesian, robot_target
@@ -110,7 +111,7 @@ def _urdf_paper_lcm(config: ScenarioConfig, robot: RobotModel, episodes: LcmEpis
 
 def _urdf_contact_lcm(config: ScenarioConfig, robot: RobotModel, episodes: LcmEpisodes) -> ScenarioSide:
     """Contact mode on a URDF arm with every episode over LCM (the medium on the station, the force
-    from ``joint_torque_external``; ``diagrams.run.lockstep.lcm_contact_target``)."""
+    from ``joint_torque_external``; ``diagrams.run.lockstep_contact.lcm_contact_target``)."""
     side = _urdf_contact(config, robot)
     return dataclasses.replace(side, target=lcm_contact_target(side.calibration_config, robot, side.target.model,
                                                                episodes))
@@ -230,7 +231,7 @@ def run_scenario(config: ScenarioConfig, mode: str = "paper", part: str = "all",
     controller diagram and a simulated Panda over one in-process ``memq://`` bus, in lock-step; the
     result carries the transport metrics and the certified run's station log).
     Raises the documented stops (``diagrams.studies.robustness.DOCUMENTED_ERRORS``, and over LCM
-    ``systems.panda_safety.StaleStatusError``) as they come."""
+    the safety stops of ``systems.panda_stops``, a ``SafetyStop``) as they come."""
     check_scenario(config, mode, part, transport)
     name = robot_name(config)
     if part == "cartesian":

@@ -20,6 +20,7 @@ from diagrams.config import CartesianConfig
 from diagrams.errors import SimulationDiverged
 from diagrams.results.metrics import CartesianResult, FullResult, JointLog, LoopLog, cartesian_metrics, joint_metrics
 from diagrams.run.monitor import Progress, Run, simulate
+from systems.payload import add_point_mass
 
 
 def _log(sink, context) -> tuple[np.ndarray, np.ndarray]:
@@ -182,18 +183,9 @@ def _require_finite_result(result) -> None:
                                      when, block, signal)
 
 
-def add_tip_payload(plants, root_context, mass: float) -> None:
-    """Add a point mass [kg] at the tip of each (true) arm plant, in the running context (the
-    controllers are not told: a payload change mid-run)."""
-    from pydrake.multibody.tree import SpatialInertia
-
+def add_tip_payload(plants, root_context, mass: float, frame_name: str = "tip") -> None:
+    """Add a point mass [kg] at the origin of ``frame_name`` (the two-link arm's tip; a URDF arm's end
+    effector) of each (true) arm plant, in the running context (the controllers are not told: a payload
+    change mid-run; ``systems.payload.add_point_mass``)."""
     for plant in plants:
-        context = plant.GetMyMutableContextFromRoot(root_context)
-        tip = plant.GetFrameByName("tip")
-        body = tip.body()
-        p_tip = tip.GetFixedPoseInBodyFrame().translation()
-        inertia = body.CalcSpatialInertiaInBodyFrame(context)
-        point = SpatialInertia.SolidSphereWithMass(mass, 1e-3).Shift(-p_tip)   # about the body origin
-        inertia += point
-        body.SetSpatialInertiaInBodyFrame(context, inertia)
-
+        add_point_mass(plant, plant.GetMyMutableContextFromRoot(root_context), frame_name, mass)
