@@ -36,7 +36,6 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
 from systems.panda_lcm import TORQUE_MODE, PandaCommand, PandaStatus
-from systems.panda_status import status_problem
 from systems.panda_stops import BAD_TORQUE, JOINT_LIMIT, STALE_STATUS, STOP_REASONS  # noqa: F401 (re-exported)
 from systems.panda_stops import BadStatusError, SafetyStop, StaleStatusError  # noqa: F401 (re-exported)
 from systems.validation import require_nonnegative, require_positive
@@ -208,7 +207,8 @@ class CommandSafety(LeafSystem):
         tau = self._torque.Eval(context)   # the held torque before this sample's update: the last sent
         if x[slot["initialised"]] > 0.5:
             x[:n] = self._sent(tau, x)
-        if message.utime != x[slot["utime"]] and status_problem(message, n) is None:   # (not the empty default)
+        # statuses arrive checked (diagrams.run.status_gate); num_joints tells the empty default message apart
+        if message.utime != x[slot["utime"]] and message.num_joints == n:
             x[slot["utime"]], x[slot["arrival"]] = message.utime, now
         has_status = not math.isnan(x[slot["utime"]])
         age = round(now - x[slot["arrival"]], 6)   # [s] in whole microseconds, as LCM stamps: 0.05 s is not > 0.05 s

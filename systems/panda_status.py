@@ -34,13 +34,14 @@ def status_problem(message: lcmt_panda_status, n: int, previous_utime: int | Non
     ``control_command_success_rate``, or ``utime`` below ``previous_utime`` (the last accepted one)."""
     if message.num_joints != n:
         return f"num_joints is {message.num_joints}, expected {n}"
-    for name in JOINT_FIELDS:
-        values = np.asarray(getattr(message, name), dtype=float)
-        if values.shape != (n,):
-            return f"{name} has {values.size} entries, expected {n}"
-        bad = np.flatnonzero(~np.isfinite(values))
-        if bad.size:
-            return f"{name}[{int(bad[0])}] is {float(values[bad[0]])!r}, expected a finite number"
+    arrays = [getattr(message, name) for name in JOINT_FIELDS]
+    for name, values in zip(JOINT_FIELDS, arrays):
+        if len(values) != n:
+            return f"{name} has {len(values)} entries, expected {n}"
+    table = np.array(arrays, dtype=float)   # one check for every entry; the field named only on a failure
+    if not np.all(np.isfinite(table)):
+        row, column = (int(i[0]) for i in np.nonzero(~np.isfinite(table)))
+        return f"{JOINT_FIELDS[row]}[{column}] is {float(table[row, column])!r}, expected a finite number"
     if not math.isfinite(float(message.control_command_success_rate)):
         return f"control_command_success_rate is {message.control_command_success_rate!r}, expected a finite number"
     if previous_utime is not None and message.utime < previous_utime:

@@ -2,8 +2,8 @@
 
 :class:`RealtimeController` runs the controller diagram of ``diagrams.wiring.lcm_controller`` (or its
 contact mode) one tick per call of :meth:`RealtimeController.tick`, paced at T by the runner. Per tick:
-the ``StatusGate`` takes the statuses from the robot's bus (a refused one requests the stop
-``BAD_STATUS``), the diagram advances to t = k T (its own clock: the learner's sample index is k), and
+the ``StatusGate`` takes the statuses from the robot's bus (waiting up to T for a new one, so that the
+tick computes from a fresh status; a refused one requests the stop ``BAD_STATUS``), the diagram advances to t = k T (its own clock: the learner's sample index is k), and
 while ``CommandSafety`` says so the command is published **stamped with the wall clock read when it is
 published** (drake-franka-driver drops a command whose ``utime`` is more than ``--expire_sec`` from its
 wall clock); each stamp and the wall clock right after the publish are logged (``commands.csv``).
@@ -107,7 +107,7 @@ class RealtimeController:
 
     def tick(self, k: int, t: float) -> bool:
         """One controller tick at t [s] (module docstring); False once stopped and its hold is sent."""
-        self.gate.pump()
+        self._wait_for_status(self.config.T)
         code = (BAD_STATUS if self.gate.problem is not None else INTERRUPTED if self.interrupted
                 else END_OF_RUN if t >= self.duration - 1e-9 else 0)
         if code and not self.requested:
@@ -126,6 +126,16 @@ class RealtimeController:
             self.handles.safety.GetMyContextFromRoot(self.context))
         self.max_status_age_s = max(self.max_status_age_s, age)
         return not (stop[0] > 0.5 and not self.handles.publishing(self.context))
+
+    def _wait_for_status(self, timeout_s: float) -> None:
+        """Take the statuses waiting; when none is new, wait up to ``timeout_s`` for the next one (the
+        tick computes from the newest status: a driver at 1 kHz has one within 1 ms, the station at its
+        tick; the status age rule then counts ticks without one)."""
+        before = self.gate.accepted + self.gate.refused
+        self.gate.pump()
+        end = time.monotonic() + timeout_s
+        while self.gate.accepted + self.gate.refused == before and time.monotonic() < end:
+            self.gate.pump(max(1, int(1e3 * (end - time.monotonic()))))
 
     def _publish(self, k: int, t: float) -> None:
         tau = self.handles.command(self.context)

@@ -101,15 +101,16 @@ def run_both(config: ScenarioConfig, robot, design, model, duration: float, mode
     lcm = DrakeLcm("memq://")
     station = RealtimeStation(config, lcm, robot, duration, mode, wall_clock, wait_s=1.0)
     controller = RealtimeController(config, lcm, robot, design, model, duration, mode, wall_clock)
-    station.tick(0, 0.0)
+    station.begin_tick()
     controller.wait_for_first_status(config.hardware.first_status_timeout_s, clock)
     running = {"controller": True}
 
-    def step(k: int, t: float) -> bool:
-        station_on = station.tick(k + 1, t)
+    def step(k: int, t: float) -> bool:   # the station's status, the controller's command, the station's step
+        if k > 0:
+            station.begin_tick()
         if running["controller"]:
             running["controller"] = controller.tick(k, t)
-        return station_on
+        return station.end_tick(k, 0.0)
 
     log = pace(step, config.T, _station_ticks(config, duration, 0.0) + 200, clock, sleep)
     station_metrics, controller_metrics = station.metrics(log), controller.metrics(log)

@@ -5,7 +5,12 @@ applied at its time) run one tick per call of :meth:`RealtimeStation.tick`, whic
 (``diagrams.run.realtime.pace``). So that a tick costs a bounded, small time, the plant is integrated with
 a fixed-step RK3 of :data:`STEP_S` = 5 ms (the lock-step's error-controlled integrator takes as many steps as a
 command change needs: 250-500 ms late on this 2-core machine under load). Every tick publishes the status
-stamped with the wall clock, as drake-franka-driver stamps its statuses.
+stamped with the wall clock, as drake-franka-driver stamps its statuses, then waits (up to
+:data:`COMMAND_WAIT` x T) for the command the controller computes from it and integrates [kT, (k+1)T] with
+it: the command acts from the sample instant, as the lock-step and the DOB's design (a zero-order hold
+without computation delay) assume. A real driver at 1 kHz applies it when it arrives, ``latency_s`` later
+(logged): the design tolerates 2 ms of that and not 3 (docs/hardware.md). A command that comes later than
+the wait acts from the next tick (the previous one is used meanwhile, as the driver does).
 
 The simulation waits for the controller: until the first ``PANDA_COMMAND`` arrives the station publishes
 the status of the arm at rest at q0 every T (either start order works); its clock (the disturbance d(t),
@@ -33,12 +38,14 @@ from systems.panda_lcm import COMMAND_CHANNEL, STATUS_CHANNEL, utime
 # (8.8 ms at 2 ms steps: its Python blocks run at every stage), paper mode's 0.7 ms
 STEP_S = 5e-3
 IDLE_EXIT_S = 1.0     # the station ends this long after the last command, once commands have started
+COMMAND_WAIT = 0.6    # a tick waits up to this part of T for the command computed from its status
 
 
 @dataclass
 class StationRecord:
     """What a real-time station run did: ``first_command_wall`` (its wall time, or None), ``commands``
     received, ``statuses`` published, ``ticks`` simulated, ``tick_s`` (per simulated tick: its cost [s]),
+    ``latency_s`` (per command that came in its tick: its arrival after the status was published [s]),
     ``ended`` (why it ended)."""
 
     first_command_wall: float | None = None
@@ -47,6 +54,7 @@ class StationRecord:
     statuses: int = 0
     ticks: int = 0
     tick_s: list = field(default_factory=list)
+    latency_s: list = field(default_factory=list)
     ended: str = ""
 
 
@@ -68,6 +76,7 @@ class RealtimeStation:
         self.faults = StatusFaults.of(config.faults)
         self.record = StationRecord()
         self.payload_applied = False
+        self.published_wall = 0.0
         lcm.Subscribe(COMMAND_CHANNEL, self._command_arrived)
 
     def _command_arrived(self, data: bytes) -> None:
@@ -82,14 +91,32 @@ class RealtimeStation:
         return self.record.first_command_wall is not None
 
     def tick(self, k: int = 0, t_wall: float = 0.0) -> bool:
-        """One tick: take the commands waiting, advance T once the controller has started, publish the
-        status. Returns False when the run has ended (module docstring)."""
+        """One tick (module docstring): publish the status of the state at kT, wait up to
+        :data:`COMMAND_WAIT` x T for the controller's command computed from it, integrate T with it once
+        the controller has started. Returns False when the run has ended."""
+        self.begin_tick()
+        return self.end_tick(k, COMMAND_WAIT * self.config.T)
+
+    def begin_tick(self) -> None:
+        """Take the messages waiting and publish the status of the station's state now."""
         self.lcm.HandleSubscriptions(0)
+        self._publish()
+        self.published_wall = self.wall_clock()
+
+    def end_tick(self, k: int, wait_s: float) -> bool:
+        """Wait up to ``wait_s`` [s] for a new command (then take the messages right behind it, the tip
+        force), integrate T once started; False when the run has ended."""
+        before, end = self.record.commands, time.monotonic() + wait_s
+        while self.record.commands == before and time.monotonic() < end:
+            self.lcm.HandleSubscriptions(max(1, int(1e3 * (end - time.monotonic()))))
+        while self.lcm.HandleSubscriptions(0) > 0:
+            pass
+        if self.record.commands > before and self.record.last_command_wall is not None:
+            self.record.latency_s.append(self.record.last_command_wall - self.published_wall)
         if self.started:
             start = time.perf_counter()
             self._advance()
             self.record.tick_s.append(time.perf_counter() - start)
-        self._publish()
         return not self._ended(k)
 
     def _advance(self) -> None:
@@ -133,10 +160,14 @@ class RealtimeStation:
         lateness = np.asarray(pace_log.lateness_s, dtype=float)
         running = lateness[len(lateness) - record.ticks:] if record.ticks else np.zeros(0)
         cost = 1e3 * np.asarray(record.tick_s) if record.tick_s else np.zeros(1)
+        latency = np.asarray(record.latency_s, dtype=float)
         return {"ticks_paced": int(pace_log.ticks), "ticks_simulated": int(record.ticks),
                 "simulated_s": float(self.context.get_time()),
                 "worst_lateness_ms": float(1e3 * np.max(running)) if len(running) else None,
                 "p99_lateness_ms": float(1e3 * np.percentile(running, 99)) if len(running) else None,
                 "tick_cost_ms_median": float(np.median(cost)), "tick_cost_ms_max": float(np.max(cost)),
+                "command_latency_ms_median": float(1e3 * np.median(latency)) if len(latency) else None,
+                "command_latency_ms_max": float(1e3 * np.max(latency)) if len(latency) else None,
+                "ticks_without_a_new_command": int(record.ticks - len(latency)),
                 "commands_received": int(record.commands), "statuses_published": int(record.statuses),
                 "integrator": f"runge_kutta3, fixed step {STEP_S:g} s", "ended": record.ended}
