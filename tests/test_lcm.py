@@ -195,6 +195,10 @@ def test_hardware_section_is_checked():
     with pytest.raises(ConfigError, match=r"hardware.velocity_limit_fraction must be in \(0, 1\]"):
         config_from_dict(ScenarioConfig, {"hardware": {"velocity_limit_fraction": 1.5}})
     assert config_from_dict(ScenarioConfig, {"hardware": {"external_torque_sign": -1}}).hardware.external_torque_sign == -1
+    from diagrams.run.scenario import check_scenario
+
+    with pytest.raises(ValueError, match=r"^faults\.status_nan_at: a fault of the Panda status, only over LCM"):
+        check_scenario(config_from_dict(ScenarioConfig, {"faults": {"status_nan_at": 1.0}}), "paper", "all", "diagram")
 
 
 @needs_panda

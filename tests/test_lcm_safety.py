@@ -293,3 +293,20 @@ def test_frozen_messages_share_on_copy_and_keep_the_wire_format():
     assert decoded.encode() == data and list(decoded.joint_position) == list(range(N))
     plain = lcmt_panda_status.decode(data)
     assert copy.deepcopy(plain) is not plain   # the base class still copies
+
+
+def test_pace_without_catch_up_moves_its_grid_after_a_stall():
+    """A station's pacing: a tick 35 ms late (a stall) moves the grid by its lateness, so the ticks
+    after it are not run back to back to make it up."""
+    clock = FakeClock()
+    starts = []
+
+    def step(k: int, t: float) -> bool:
+        starts.append(clock.now - 100.0)
+        clock.now += 0.045 if k == 2 else 0.001   # tick 2 stalls: tick 3 starts 35 ms late
+        return True
+
+    log = pace(step, 0.01, 6, clock, clock.sleep, catch_up=False)
+    # ticks 0-2 on the grid; tick 3 at 0.065 (35 ms late: the grid moves by 35 ms); then 0.075, 0.085
+    np.testing.assert_allclose(starts, [0.0, 0.01, 0.02, 0.065, 0.075, 0.085], atol=1e-12)
+    assert log.regrids == 1 and log.lateness_s[3] == pytest.approx(0.035)

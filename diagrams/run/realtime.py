@@ -21,18 +21,23 @@ from systems.panda_status import status_problem
 
 @dataclass
 class PaceLog:
-    """``lateness_s``: per tick, start time minus deadline [s]; ``ticks`` run; ``stopped_early``."""
+    """``lateness_s``: per tick, start time minus deadline [s]; ``ticks`` run; ``stopped_early``;
+    ``regrids``: ticks after which the grid moved (``pace(catch_up=False)``)."""
 
     lateness_s: list = field(default_factory=list)
     ticks: int = 0
     stopped_early: bool = False
+    regrids: int = 0
 
 
 def pace(step: Callable[[int, float], bool], period: float, n_ticks: int,
-         clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep) -> PaceLog:
+         clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep,
+         catch_up: bool = True) -> PaceLog:
     """Call ``step(k, k period)`` for k = 0..n_ticks-1, each no earlier than ``start + k period`` [s]
-    on ``clock``; ``step`` returns False to stop. A late tick runs at once, the next keeps its own
-    deadline (no drift)."""
+    on ``clock``; ``step`` returns False to stop. A late tick runs at once. With ``catch_up`` the next
+    keeps its own deadline (no drift: a stall is made up by ticks back to back); without it a tick later
+    than one period moves the grid (the stall is not made up: what a simulated robot does, whose time must
+    not run faster than the wall clock; ``PaceLog.regrids`` counts it). The lateness is logged as measured."""
     if not period > 0:
         raise ValueError(f"period must be > 0 s, got {period!r}")
     log, start = PaceLog(), clock()
@@ -41,7 +46,11 @@ def pace(step: Callable[[int, float], bool], period: float, n_ticks: int,
         now = clock()
         if now < deadline:
             sleep(deadline - now)
-        log.lateness_s.append(clock() - deadline)
+        late = clock() - deadline
+        log.lateness_s.append(late)
+        if not catch_up and late > period:
+            start += late
+            log.regrids += 1
         log.ticks += 1
         if not step(k, k * period):
             log.stopped_early = True

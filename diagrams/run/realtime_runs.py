@@ -8,9 +8,14 @@ paced at T to the end of its hold; ``commands.csv`` (every command's stamp and t
 publishing) and ``metrics.json["controller"]`` (plus ``"stop"`` after a safety stop, which is raised).
 :func:`run_both` runs the two in one process on one ``memq://`` bus, one tick of each per period (the
 pacing test; a real deployment runs them as two processes on a network URL).
+
+Before pacing, every object made at start (the diagrams, the robot, the design: ~83,000 objects) is moved
+out of the garbage collector's reach (:func:`freeze_startup_objects`): a full collection of them took
+147 ms here, 15 ticks without a status or a command, at a moment the collector chooses.
 """
 from __future__ import annotations
 
+import gc
 import time
 from pathlib import Path
 
@@ -24,6 +29,12 @@ from diagrams.run.realtime import pace
 from diagrams.run.realtime_controller import InterruptFlag, RealtimeController, fallback_hold
 from diagrams.run.realtime_station import IDLE_EXIT_S, RealtimeStation
 from systems.panda_stops import END_OF_RUN, INTERRUPTED, InterruptedStop, SafetyStop
+
+
+def freeze_startup_objects() -> None:
+    """Collect once, then exempt every object alive now from later collections (``gc.freeze``)."""
+    gc.collect()
+    gc.freeze()
 
 
 def _station_ticks(config: ScenarioConfig, duration: float, wait_s: float) -> int:
@@ -46,7 +57,8 @@ def run_station(config: ScenarioConfig, lcm, robot, duration: float, mode: str =
     """The station paced at T on ``lcm`` (module docstring); ``ConfigError`` naming ``--lcm-url`` when no
     command came within ``wait_s`` [s]."""
     station = RealtimeStation(config, lcm, robot, duration, mode, wall_clock, wait_s)
-    log = pace(station.tick, config.T, _station_ticks(config, duration, wait_s), clock, sleep)
+    freeze_startup_objects()
+    log = pace(station.tick, config.T, _station_ticks(config, duration, wait_s), clock, sleep, catch_up=False)
     if not station.started:
         raise ConfigError(f"no lcmt_panda_command on PANDA_COMMAND within --wait {wait_s:g} s", source="--lcm-url")
     return write_station_files(station, log, out)
@@ -75,6 +87,7 @@ def run_controller(config: ScenarioConfig, lcm, robot, design, model, duration: 
     first); after an exception it sends :func:`fallback_hold` and re-raises."""
     controller = RealtimeController(config, lcm, robot, design, model, duration, mode, wall_clock)
     controller.wait_for_first_status(config.hardware.first_status_timeout_s, clock)
+    freeze_startup_objects()
     n_ticks = int(round((duration + config.hardware.stop_hold_s) / config.T)) + 3
     log = None
     try:
@@ -103,6 +116,7 @@ def run_both(config: ScenarioConfig, robot, design, model, duration: float, mode
     controller = RealtimeController(config, lcm, robot, design, model, duration, mode, wall_clock)
     station.begin_tick()
     controller.wait_for_first_status(config.hardware.first_status_timeout_s, clock)
+    freeze_startup_objects()
     running = {"controller": True}
 
     def step(k: int, t: float) -> bool:   # the station's status, the controller's command, the station's step

@@ -38,7 +38,7 @@ from systems.panda_lcm import COMMAND_CHANNEL, STATUS_CHANNEL, utime
 # (8.8 ms at 2 ms steps: its Python blocks run at every stage), paper mode's 0.7 ms
 STEP_S = 5e-3
 IDLE_EXIT_S = 1.0     # the station ends this long after the last command, once commands have started
-COMMAND_WAIT = 0.6    # a tick waits up to this part of T for the command computed from its status
+COMMAND_WAIT = 0.75   # a tick waits up to this part of T for the command computed from its status
 
 
 @dataclass
@@ -169,5 +169,6 @@ class RealtimeStation:
                 "command_latency_ms_median": float(1e3 * np.median(latency)) if len(latency) else None,
                 "command_latency_ms_max": float(1e3 * np.max(latency)) if len(latency) else None,
                 "ticks_without_a_new_command": int(record.ticks - len(latency)),
+                "regrids": int(pace_log.regrids),
                 "commands_received": int(record.commands), "statuses_published": int(record.statuses),
                 "integrator": f"runge_kutta3, fixed step {STEP_S:g} s", "ended": record.ended}

@@ -199,6 +199,10 @@ def check_scenario(config: ScenarioConfig, mode: str = "paper", part: str = "all
                          f"got robot {config.robot.preset!r}")
     if transport == "lcm" and mode == "contact":
         check_contact_force_source(config)
+    for name in ("status_stop_at", "status_nan_at", "status_wrong_joints_at"):
+        if transport != "lcm" and getattr(config.faults, name) is not None:
+            raise ValueError(f"faults.{name}: a fault of the Panda status, only over LCM (transport 'lcm'), "
+                             f"got transport {transport!r}")
     if part not in PARTS:
         raise ValueError(f"part must be one of {PARTS}, got {part!r}")
     if part == "cartesian" and (mode != "paper" or robot_kind(config) != "two_link"):
