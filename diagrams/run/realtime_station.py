@@ -6,7 +6,8 @@ applied at its time) run one tick per call of :meth:`RealtimeStation.tick`, whic
 a fixed-step RK3 of :data:`STEP_S` = 5 ms (the lock-step's error-controlled integrator takes as many steps as a
 command change needs: 250-500 ms late on this 2-core machine under load). Every tick publishes the status
 stamped with the wall clock, as drake-franka-driver stamps its statuses, then waits (up to
-:data:`COMMAND_WAIT` x T) for the command the controller computes from it and integrates [kT, (k+1)T] with
+:data:`COMMAND_WAIT` x T) for the command the controller computes from it (the first one stamped after the
+status was published) and integrates [kT, (k+1)T] with
 it: the command acts from the sample instant, as the lock-step and the DOB's design (a zero-order hold
 without computation delay) assume. A real driver at 1 kHz applies it when it arrives, ``latency_s`` later
 (logged): the design tolerates 2 ms of that and not 3 (docs/hardware.md). A command that comes later than
@@ -25,6 +26,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from drake import lcmt_panda_command
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 
 from diagrams.config import ScenarioConfig
@@ -45,7 +47,7 @@ COMMAND_WAIT = 0.75   # a tick waits up to this part of T for the command comput
 class StationRecord:
     """What a real-time station run did: ``first_command_wall`` (its wall time, or None), ``commands``
     received, ``statuses`` published, ``ticks`` simulated, ``tick_s`` (per simulated tick: its cost [s]),
-    ``latency_s`` (per command that came in its tick: its arrival after the status was published [s]),
+    ``latency_s`` (per tick whose status was answered in time: the command's arrival after the status [s]),
     ``ended`` (why it ended)."""
 
     first_command_wall: float | None = None
@@ -77,12 +79,14 @@ class RealtimeStation:
         self.record = StationRecord()
         self.payload_applied = False
         self.published_wall = 0.0
+        self.last_command_utime = -1
         lcm.Subscribe(COMMAND_CHANNEL, self._command_arrived)
 
     def _command_arrived(self, data: bytes) -> None:
         now = self.wall_clock()
         self.record.commands += 1
         self.record.last_command_wall = now
+        self.last_command_utime = max(self.last_command_utime, lcmt_panda_command.decode(data).utime)
         if self.record.first_command_wall is None:
             self.record.first_command_wall = now
 
@@ -100,18 +104,23 @@ class RealtimeStation:
     def begin_tick(self) -> None:
         """Take the messages waiting and publish the status of the station's state now."""
         self.lcm.HandleSubscriptions(0)
-        self._publish()
         self.published_wall = self.wall_clock()
+        self._publish()
+
+    def answered(self) -> bool:
+        """Whether a command stamped after this tick's status was published has arrived (the commands are
+        stamped with the wall clock when sent: one stamped earlier answers an older status)."""
+        return self.last_command_utime >= utime(self.published_wall)
 
     def end_tick(self, k: int, wait_s: float) -> bool:
-        """Wait up to ``wait_s`` [s] for a new command (then take the messages right behind it, the tip
-        force), integrate T once started; False when the run has ended."""
-        before, end = self.record.commands, time.monotonic() + wait_s
-        while self.record.commands == before and time.monotonic() < end:
+        """Wait up to ``wait_s`` [s] for the command that answers this tick's status (then take the
+        messages right behind it, the tip force), integrate T once started; False when the run has ended."""
+        end = time.monotonic() + wait_s
+        while not self.answered() and time.monotonic() < end:
             self.lcm.HandleSubscriptions(max(1, int(1e3 * (end - time.monotonic()))))
         while self.lcm.HandleSubscriptions(0) > 0:
             pass
-        if self.record.commands > before and self.record.last_command_wall is not None:
+        if self.answered():
             self.record.latency_s.append(self.record.last_command_wall - self.published_wall)
         if self.started:
             start = time.perf_counter()
@@ -168,7 +177,7 @@ class RealtimeStation:
                 "tick_cost_ms_median": float(np.median(cost)), "tick_cost_ms_max": float(np.max(cost)),
                 "command_latency_ms_median": float(1e3 * np.median(latency)) if len(latency) else None,
                 "command_latency_ms_max": float(1e3 * np.max(latency)) if len(latency) else None,
-                "ticks_without_a_new_command": int(record.ticks - len(latency)),
+                "ticks_not_answered_in_time": int(record.ticks - len(latency)),
                 "regrids": int(pace_log.regrids),
                 "commands_received": int(record.commands), "statuses_published": int(record.statuses),
                 "integrator": f"runge_kutta3, fixed step {STEP_S:g} s", "ended": record.ended}
