@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import logging
-import sys
+
+from systems.notes import collected_drake_log, note_once
 
 __all__ = ["SOLVERS", "STEP_FRACTIONS", "CLARABEL_TOL", "clarabel_options", "solve_accurately", "solver_notes",
            "noting_solver"]
@@ -93,49 +93,21 @@ def _certified_infeasible(result) -> bool:
     return not result.is_success() and getattr(result.get_solver_details(), "status", None) == "PrimalInfeasible"
 
 
-class _Collected(logging.Handler):
-    """A logging handler that keeps the messages it receives."""
-
-    def __init__(self):
-        super().__init__(logging.INFO)
-        self.messages: list[str] = []
-
-    def emit(self, record: logging.LogRecord) -> None:
-        self.messages.append(record.getMessage())
-
-
-#: solver messages already printed as ``note:`` lines by this process (each is noted once)
-_NOTED: set[str] = set()
-
-
 @contextlib.contextmanager
 def solver_notes(what: str):
     """Collect drake's log messages during the solves of one design and print each distinct one once
-    per process as a ``note:`` line on stderr, with how often it came; none reaches the output raw.
+    per process as a ``note:`` line on stderr, with how often it came; none reaches the output raw
+    (``systems.notes``: the one home of the project's notes).
 
     Clarabel reports ``NumericalError`` / ``InsufficientProgress`` (at INFO, through drake's Python
     logger) on some solves of a search -- typically a decay rate ``lam`` where the LMI is (nearly)
     infeasible; those solves only steer the search and are counted in the design's
     ``solver_statuses``; the certificate is the numpy check. ``what``: the design, for the note."""
-    logger, root = logging.getLogger("drake"), logging.getLogger()
-    handler, placeholder = _Collected(), logging.NullHandler()
-    propagate = logger.propagate
-    logger.addHandler(handler)
-    logger.propagate = False          # not to the root logger (a bare root would print them raw)
-    root.addHandler(placeholder)      # drake's C++ sink calls logging.basicConfig() on a root without handlers
-    try:
+    with collected_drake_log() as collector:
         yield
-    finally:
-        root.removeHandler(placeholder)
-        logger.removeHandler(handler)
-        logger.propagate = propagate
-        for message in dict.fromkeys(handler.messages):
-            if message not in _NOTED:
-                _NOTED.add(message)
-                count = handler.messages.count(message)
-                print(f"note: {what}: the LMI solver reported \"{message}\" ({count} time{'s' if count > 1 else ''}; "
-                      f"such solves only steer the search, the certificate is the numpy check)",
-                      file=sys.stderr, flush=True)
+    for message, count in collector.found.items():
+        note_once(f"solver: {message}", f"{what}: the LMI solver reported \"{message}\" ({count} time"
+                  f"{'s' if count > 1 else ''}; such solves only steer the search, the certificate is the numpy check)")
 
 
 def noting_solver(what: str):

@@ -11,7 +11,8 @@ documents it). Its lines reach the project's output only as notes:
 - :func:`parser_notes`: around one parse of a robot file, the parser's warnings (``A joint has
   specified a non-zero value for the 'friction' attribute ...``, ``... mechanicalReduction ...``) are
   collected and printed as one note per kind, naming the file and how often it occurs
-  (``systems.robot`` parses every file through it).
+  (``systems.robot`` parses every file through it); ``systems.lmi_solve.solver_notes`` does the same
+  around one LMI design (Clarabel's ``NumericalError`` at INFO, once per message and process).
 - :func:`route_drake_log_to_notes`: every other record of the ``drake`` logger (e.g. a solver's
   ``Clarabel returns NumericalError`` at INFO) becomes a note, once per text, instead of a raw
   ``INFO:drake:...`` line; the scripts install it (``diagrams.cli.run``). Records below
@@ -25,9 +26,10 @@ import re
 import sys
 import threading
 
-__all__ = ["note", "silence_notes", "parser_notes", "route_drake_log_to_notes", "DrakeNotesHandler", "condensed"]
+__all__ = ["note", "note_once", "collected_drake_log", "silence_notes", "parser_notes", "route_drake_log_to_notes", "DrakeNotesHandler", "condensed"]
 
 _PRINTED: set[str] = set()          # the notes this process has printed (their text)
+_KEYS: set[str] = set()             # the keys of note_once this process has noted
 _SILENT = threading.Event()         # set in a worker process whose notes are its parent's
 _LOCK = threading.Lock()
 # "<literal-string>.urdf:54: warning: A joint has ..." (Drake's parser diagnostics: file, line, level)
@@ -85,20 +87,42 @@ class _Collector(logging.Handler):
 
 
 @contextlib.contextmanager
+def collected_drake_log():
+    """While the block runs, the ``drake`` logger's records go to one :class:`_Collector` only (yielded):
+    not to the notes handler, not to the root logger. The root logger holds a ``NullHandler`` meanwhile:
+    drake's C++ sink calls ``logging.basicConfig()`` on a root without handlers, which would print every
+    later record raw (``INFO:drake:...``) for the rest of the process."""
+    logger, root = logging.getLogger("drake"), logging.getLogger()
+    collector, placeholder = _Collector(), logging.NullHandler()
+    handlers, propagate = logger.handlers[:], logger.propagate
+    logger.handlers, logger.propagate = [collector], False
+    root.addHandler(placeholder)
+    try:
+        yield collector
+    finally:
+        root.removeHandler(placeholder)
+        logger.handlers, logger.propagate = handlers, propagate
+
+
+def note_once(key: str, text: str) -> bool:
+    """Print ``note: <text>`` unless this process printed a note for ``key`` already (a message whose
+    count changes from one occurrence to the next: ``key`` is the message, ``text`` says how often)."""
+    with _LOCK:
+        if key in _KEYS:
+            return False
+        _KEYS.add(key)
+    return note(text)
+
+
+@contextlib.contextmanager
 def parser_notes(source: str):
     """Collect the ``drake`` logger's records while a robot file is parsed and print them as notes,
     one per kind: ``note: drake: z1.urdf (6 times): A joint has specified ...``; ``source``:
     the file's name (the parser sees the edited text as ``<literal-string>.urdf``)."""
-    logger = logging.getLogger("drake")
-    collector = _Collector()
-    handlers, propagate = logger.handlers[:], logger.propagate
-    logger.handlers, logger.propagate = [collector], False
-    try:
+    with collected_drake_log() as collector:
         yield collector
-    finally:
-        logger.handlers, logger.propagate = handlers, propagate
-        for text, count in collector.found.items():
-            note(f"drake: {source}{f' ({count} times)' if count > 1 else ''}: {text}")
+    for text, count in collector.found.items():
+        note(f"drake: {source}{f' ({count} times)' if count > 1 else ''}: {text}")
 
 
 def route_drake_log_to_notes() -> None:

@@ -17,6 +17,7 @@ publishing. An exception inside the diagram cannot use its hold: :func:`fallback
 from __future__ import annotations
 
 import csv
+import gc
 import signal
 import time
 from dataclasses import dataclass, field
@@ -139,9 +140,15 @@ class RealtimeController:
 
     def _publish(self, k: int, t: float) -> None:
         tau = self.handles.command(self.context)
-        message = torque_command(tau, self.wall_clock())   # stamped when it is published
-        self.lcm.Publish(COMMAND_CHANNEL, message.encode())
-        after = utime(self.wall_clock())
+        collecting = gc.isenabled()
+        gc.disable()   # no garbage collection between the stamp and the send (a young-generation pass: ms)
+        try:
+            message = torque_command(tau, self.wall_clock())   # stamped when it is published
+            self.lcm.Publish(COMMAND_CHANNEL, message.encode())
+            after = utime(self.wall_clock())
+        finally:
+            if collecting:
+                gc.enable()
         if self.handles.tip_force is not None:
             fe = self.handles.tip_force.Eval(self.handles.tip_force.get_system().GetMyContextFromRoot(self.context))
             force = ForceTorque()
