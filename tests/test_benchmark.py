@@ -120,8 +120,12 @@ def test_without_example_robot_data_the_panda_rows_are_skipped_with_one_note(tmp
                                capture_output=True, text=True, timeout=300, env=env)
     assert completed.returncode == 0, completed.stderr[-3000:]
     lines = completed.stderr.splitlines()
-    assert len(lines) == 1 and lines[0].startswith("note: example-robot-data is not installed"), completed.stderr
-    assert lines[0].endswith("panda_full, floor_panda_contact, controller_tick")
+    # one note for the skipped rows; the only other lines allowed are the LMI solver's notes (systems.notes)
+    skipped = [line for line in lines if line.startswith("note: example-robot-data is not installed")]
+    assert len(skipped) == 1, completed.stderr
+    assert skipped[0].endswith("panda_full, floor_panda_contact, controller_tick")
+    assert all(line in skipped or line.startswith("note: the vertex-form LMI design: the LMI solver reported")
+               for line in lines), completed.stderr
     data = json.loads((tmp_path / "benchmark.json").read_text())
     assert data["cartesian"]["simulated_s"] == 0.1 and data["cartesian"]["wall_s"]["median"] > 0
     assert data["skipped_rows"] == ["panda_full", "floor_panda_contact", "controller_tick"]

@@ -37,7 +37,8 @@ def test_without_example_robot_data_the_panda_tests_skip_with_the_reason():
     process = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-rs", "-k", NOT_PANDA,
                               *map(str, modules)], cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
     output = process.stdout + process.stderr
-    assert process.returncode == 0, output[-4000:]
+    failures = [line for line in output.splitlines() if line.startswith(("FAILED", "ERROR", "E "))]
+    assert process.returncode == 0, "\n".join(failures[:40]) or output[-4000:]
     skipped = [line for line in output.splitlines() if line.startswith("SKIPPED")]
     count = sum(int(re.match(r"SKIPPED \[(\d+)\]", line).group(1)) for line in skipped)
     assert count >= 40, output[-4000:]                        # every Panda test of those modules
