@@ -268,8 +268,23 @@ def _check_design(d: "DobDesign", tol: float = 0.0) -> tuple[Certificate, list[s
     return certificate, failures
 
 
+class BoundForms:
+    """What both certificate forms (``DobDesign``, ``systems.lmi_sector.SectorDesign``) say of their bounds,
+    from their ``wbar``, ``Cz`` and ``Q1``."""
+
+    @property
+    def bound_form(self) -> str:
+        """``"scalar"`` (2-norm bounds) or ``"per_joint"`` (one bound per component of w)."""
+        return form_of(self.wbar)
+
+    @property
+    def bound_per_joint(self) -> np.ndarray:
+        """``b_i = sqrt(Cz_i Q1 Cz_i')``: the largest ``|(Cz xi)_i|`` on E, per row of Cz [rad]."""
+        return joint_bounds(self.Cz, self.Q1)
+
+
 @dataclass(frozen=True, eq=False)
-class DobDesign(DobGains):
+class DobDesign(BoundForms, DobGains):
     """Gains of the bounded DOB controller with their invariant-ellipsoid certificate.
 
     All matrices in original units (rad, rad/s, N m; ``w`` in the units of the disturbance model).
@@ -308,16 +323,6 @@ class DobDesign(DobGains):
     @property
     def n_vertices(self) -> int:
         return 2 ** self.Gamma.shape[1]
-
-    @property
-    def bound_form(self) -> str:
-        """``"scalar"`` (2-norm bounds) or ``"per_joint"`` (one bound per component of w)."""
-        return form_of(self.wbar)
-
-    @property
-    def bound_per_joint(self) -> np.ndarray:
-        """``b_i = sqrt(Cz_i Q1 Cz_i')``: the largest ``|(Cz xi)_i|`` on E, per row of Cz [rad]."""
-        return joint_bounds(self.Cz, self.Q1)
 
     def verify(self) -> Certificate:
         """Recompute the certificate with numpy; raise :class:`CertificateError` naming what failed."""

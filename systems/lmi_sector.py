@@ -43,7 +43,7 @@ import numpy as np
 from systems.dob import DobGains
 from systems.linalg import spectral_radius
 from systems.lmi_bounds import as_bound, budget_use, describe, form_of, reach as bound_reach, weight
-from systems.lmi_certificate import (BOUND_RTOL, BUDGET_ATOL, CertificateError, DobDesign, LmiInfeasibleError,
+from systems.lmi_certificate import (BOUND_RTOL, BoundForms, BUDGET_ATOL, CertificateError, DobDesign, LmiInfeasibleError,
                                      bound_fields, joint_bounds, performance_bound)
 from systems.lmi_program import Layout, block, block_diag, lmi_program, refined_lam, selection_weights, sym, transpose
 from systems.lmi_solve import noting_solver, solve_accurately
@@ -95,7 +95,7 @@ class SectorCertificate:
 
 
 @dataclass(frozen=True, eq=False)
-class SectorDesign(DobGains):
+class SectorDesign(BoundForms, DobGains):
     """Gains of the bounded DOB with a sector certificate; the attributes ``DobController.from_design``
     reads (K1, K2, K3, Wf, Uf, tau_max) plus everything needed to re-check it. ``V1 = K1 - G``."""
 
@@ -156,16 +156,6 @@ class SectorDesign(DobGains):
         certificate = SectorCertificate(lmi_min, float(budget), tuple(margins), closed, observer,
                                         float(np.min(self.Ssec)), bound, not failures)
         return certificate, failures
-
-    @property
-    def bound_form(self) -> str:
-        """``"scalar"`` (2-norm bounds) or ``"per_joint"`` (one bound per component of w)."""
-        return form_of(self.wbar)
-
-    @property
-    def bound_per_joint(self) -> np.ndarray:
-        """``b_i = sqrt(Cz_i Q1 Cz_i')``: the largest ``|(Cz xi)_i|`` on E, per row of Cz [rad]."""
-        return joint_bounds(self.Cz, self.Q1)
 
     def verify(self) -> SectorCertificate:
         """The numpy re-check; raises ``systems.lmi.CertificateError`` naming what failed."""
