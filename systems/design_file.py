@@ -21,7 +21,9 @@ from systems.lmi_sector import SectorDesign
 MODEL_RTOL = 1e-9   # Phi, Gamma of the file against the model's: the same computation, written with repr
 
 _MATRICES = ("Phi", "Gamma", "Wf", "Uf", "K1", "K2", "K3", "V1", "V2", "P1", "P2", "Cz", "tau_max")
-_NUMBERS = ("lam", "mu_w", "mu_d", "wbar", "dbar", "bound")
+_NUMBERS = ("lam", "bound")
+_BOUNDS = ("mu_w", "mu_d", "wbar", "dbar")      # a number (2-norm bounds) or a list, one per component (per joint)
+_UNMATCHED = ("ebar", "mu_e", "rbar", "mu_r")   # the unmatched inputs of either form (absent: 0, not modelled)
 
 
 class DesignFileError(ValueError):
@@ -51,6 +53,16 @@ def _number(data: dict, key: str, default: float | None = None) -> float:
     return float(value)
 
 
+def _bound(data: dict, key: str) -> float | np.ndarray:
+    """A bound or multiplier of either form: a finite number, or a list of finite numbers (per joint)."""
+    if isinstance(data.get(key), list):
+        value = _matrix(data, key)
+        if value.ndim != 1:
+            raise DesignFileError(key, f"expected a number or a list of numbers (one per joint), got shape {value.shape}")
+        return value
+    return _number(data, key)
+
+
 def design_from_json_dict(data: dict) -> DobDesign | SectorDesign:
     """The design object of an exported dict (not yet checked: :func:`load_design` checks it)."""
     if not isinstance(data, dict):
@@ -60,6 +72,8 @@ def design_from_json_dict(data: dict) -> DobDesign | SectorDesign:
         raise DesignFileError("certificate", f"expected 'vertex' or 'sector' (a certified design), got {kind!r}")
     m = {key: _matrix(data, key) for key in _MATRICES}
     x = {key: _number(data, key) for key in _NUMBERS}
+    x.update({key: _bound(data, key) for key in _BOUNDS})
+    x.update({key: _number(data, key, 0.0) for key in _UNMATCHED})
     common = dict(K1=m["K1"], K2=m["K2"], K3=m["K3"], V1=m["V1"], V2=m["V2"], Wf=m["Wf"], Uf=m["Uf"], Phi=m["Phi"],
                   Gamma=m["Gamma"], P1=m["P1"], P2=m["P2"], tau_max=m["tau_max"], Cz=m["Cz"], **x,
                   solver=str(data.get("solver", "")), solve_time_s=_number(data, "solve_time_s", 0.0),
@@ -70,8 +84,7 @@ def design_from_json_dict(data: dict) -> DobDesign | SectorDesign:
         raise DesignFileError("P1", "expected an invertible matrix") from None
     if kind == "sector":
         return SectorDesign(Q1=Q1, G=_matrix(data, "G"), Ssec=np.diag(_matrix(data, "Ssec")), **common)
-    return DobDesign(Q1=Q1, ebar=_number(data, "ebar", 0.0), mu_e=_number(data, "mu_e", 0.0),
-                     k3_mode=str(data.get("k3_mode", "pole")), **common)
+    return DobDesign(Q1=Q1, k3_mode=str(data.get("k3_mode", "pole")), **common)
 
 
 def load_design(data: dict, Phi: np.ndarray, Gamma: np.ndarray) -> DobDesign | SectorDesign:

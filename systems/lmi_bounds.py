@@ -23,7 +23,7 @@ import numpy as np
 from systems.validation import require_finite
 
 __all__ = ["BOUND_FORMS", "form_of", "as_bound", "weight", "budget_use", "reach", "measured_max", "exceeded",
-           "describe", "scale_of", "unmatched_basis"]
+           "describe", "scale_of", "unmatched_basis", "unmatched_columns"]
 
 BOUND_FORMS = ("scalar", "per_joint")
 
@@ -94,6 +94,16 @@ def unmatched_basis(Gamma: np.ndarray) -> np.ndarray:
     U, singular, _ = np.linalg.svd(np.asarray(Gamma, dtype=float), full_matrices=True)
     rank = int(np.sum(singular > singular[0] * max(Gamma.shape) * np.finfo(float).eps))
     return U[:, rank:]
+
+
+def unmatched_columns(Gamma: np.ndarray, row_scale: np.ndarray, ebar: float, rbar: float) -> tuple:
+    """The xi(k+1) columns of the unmatched inputs in a program's coordinates ``xi_s = diag(row_scale) xi``,
+    ``e = ebar e_s``, ``r = rbar Pi rho_s`` (:func:`unmatched_basis`): ``(ebar diag(row_scale) (N, N),
+    rbar diag(row_scale) Pi (N, N - n))``, each None when its bound is 0 (the input not modelled)."""
+    row_scale = np.asarray(row_scale, dtype=float)
+    E = ebar * np.diag(row_scale) if ebar > 0 else None
+    R = rbar * row_scale[:, None] * unmatched_basis(Gamma) if rbar > 0 else None
+    return E, R
 
 
 def describe(bound, digits: int = 4) -> str:

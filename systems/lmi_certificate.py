@@ -36,7 +36,7 @@ LEVEL_ATOL = 1e-9     # V(xi0, w~0) <= 1 + LEVEL_ATOL for each stated initial er
 
 __all__ = [
     "LmiInfeasibleError", "CertificateError", "Certificate", "DobDesign", "performance_bound", "saturation_vertices",
-    "vertex_lmi", "joint_bounds", "bound_fields",
+    "vertex_lmi", "joint_bounds", "bound_fields", "unmatched_inputs", "unmatched_budget",
 ]
 
 
@@ -70,6 +70,30 @@ def vertex_lmi(columns: list[tuple[np.ndarray, np.ndarray, np.ndarray]], Q1: np.
     L = block_diag(*[column[0] for column in columns])
     C = block([[column[1] for column in columns], [column[2] for column in columns]])
     return block([[L, transpose(C)], [C, block_diag(Q1, P2)]])
+
+
+def unmatched_inputs(Gamma: np.ndarray, K3: np.ndarray, ebar: float, mu_e: float, rbar: float, mu_r: float
+                     ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """The unmatched inputs of a certificate (both forms), original units, as ``(weight, xi(k+1) entry,
+    w~(k+1) entry)``: the plant's e (``|e| <= ebar``, weight ``mu_e I_N``): ``xi += e``, ``w~ -= K3 e``;
+    the reference's ``r = Pi rho`` (``|rho| = |r| <= rbar``, weight ``mu_r I``, ``Pi`` =
+    :func:`systems.lmi_bounds.unmatched_basis`): ``xi += Pi rho`` only (the observer predicts it). An
+    input whose bound is 0 is not modelled and absent."""
+    N = Gamma.shape[0]
+    r = K3.shape[0]
+    inputs = []
+    if ebar > 0.0:
+        inputs.append((mu_e * np.eye(N), np.eye(N), -K3))
+    if rbar > 0.0:
+        Pi = unmatched_basis(Gamma)
+        inputs.append((mu_r * np.eye(Pi.shape[1]), Pi, np.zeros((r, Pi.shape[1]))))
+    return inputs
+
+
+def unmatched_budget(design) -> float:
+    """``ebar^2 mu_e + rbar^2 mu_r`` of a design (either form): what the unmatched inputs may add to
+    V(k+1) at their bounds (0 for an input not modelled)."""
+    return sum(bound ** 2 * mu for bound, mu in ((design.ebar, design.mu_e), (design.rbar, design.mu_r)) if bound > 0.0)
 
 
 def performance_bound(Cz: np.ndarray, Q1: np.ndarray) -> float:
@@ -162,11 +186,7 @@ def _vertex_conditions(d: "DobDesign", Q1: np.ndarray) -> tuple[list[float], lis
     inputs = [(weight(d.mu_w, r), None, np.zeros((r, r)))]
     if np.any(np.asarray(d.dbar) > 0.0):
         inputs.append((weight(d.mu_d, r), np.zeros((N, r)), -np.eye(r)))
-    if d.ebar > 0.0:
-        inputs.append((d.mu_e * np.eye(N), np.eye(N), -d.K3))
-    if d.rbar > 0.0:                     # the reference's unmatched part r = Pi rho: xi += Pi rho only
-        Pi = unmatched_basis(d.Gamma)
-        inputs.append((d.mu_r * np.eye(Pi.shape[1]), Pi, np.zeros((r, Pi.shape[1]))))
+    inputs += unmatched_inputs(d.Gamma, d.K3, d.ebar, d.mu_e, d.rbar, d.mu_r)
     D = block_diag(lam * P1, lam * P2, *[diagonal for diagonal, _, _ in inputs])
     D_evals, D_vecs = np.linalg.eigh(sym(D))
     D_inv_sqrt = D_vecs @ np.diag(1.0 / np.sqrt(np.maximum(D_evals, 1e-300))) @ D_vecs.T
@@ -223,8 +243,7 @@ def _check_design(d: "DobDesign", tol: float = 0.0) -> tuple[Certificate, list[s
     observer_radius = spectral_radius(observer)
     if not observer_radius < 1.0:
         failures.append(f"observer Wf + K3 Uf has spectral radius {observer_radius:.4f} >= 1")
-    budget = (1.0 - lam - budget_use(d.wbar, mu_w) - (budget_use(d.dbar, mu_d) if with_delta else 0.0)
-              - (d.ebar**2 * mu_e if with_e else 0.0) - (d.rbar**2 * d.mu_r if with_r else 0.0))
+    budget = 1.0 - lam - budget_use(d.wbar, mu_w) - (budget_use(d.dbar, mu_d) if with_delta else 0.0) - unmatched_budget(d)
     if budget < -BUDGET_ATOL:
         failures.append(f"budget wbar^2 mu_w + dbar^2 mu_d + ebar^2 mu_e + rbar^2 mu_r <= 1 - lam violated by {-budget:.3e}")
     V2Uf = d.V2 @ d.Uf

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from systems.linalg import spectral_radius
-from systems.lmi_bounds import as_bound, reach as bound_reach, scale_of, unmatched_basis
+from systems.lmi_bounds import as_bound, reach as bound_reach, scale_of, unmatched_columns
 from systems.lmi_certificate import LmiInfeasibleError, saturation_vertices
 from systems.validation import (
     require_choice,
@@ -276,6 +276,7 @@ def _scaled(problem: _Problem, scale: np.ndarray, gamma_ref: float = 1.0) -> _Sc
     else:
         Y3s = [(Y2 + Uf_s) * (wbar_r / ws)[None, :] for Y2 in Y2s]
     initial = p.initial
+    unmatched = unmatched_columns(p.Gamma, 1.0 / scale, p.ebar, p.rbar)
     return _Scaled(
         Phi=S_inv @ p.Phi @ S, Gamma=Gamma_s, Uf=Uf_s, Wf=p.Wf, Cz=p.Cz @ S / math.sqrt(gamma_ref),
         Y2=Y2s, Y3=Y3s,
@@ -284,7 +285,7 @@ def _scaled(problem: _Problem, scale: np.ndarray, gamma_ref: float = 1.0) -> _Sc
         per_joint=np.ndim(p.wbar) == 1,
         K3_obs=None if p.K3_fixed is None else p.Wf + p.K3_fixed @ p.Uf,
         initial=np.hstack([initial[:, :N] / scale, initial[:, N:] / ws]) if len(initial) else initial,
-        E=p.ebar * S_inv if p.ebar > 0 else None, R=p.rbar * S_inv @ unmatched_basis(p.Gamma) if p.rbar > 0 else None,
+        E=unmatched[0], R=unmatched[1],
         K3_s=None if p.K3_fixed is None else p.K3_fixed @ S / ws, gamma_ref=float(gamma_ref),
         K1_s=None if p.K1_fixed is None else p.K1_fixed @ S,
     )

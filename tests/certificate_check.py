@@ -4,9 +4,10 @@ from the exported matrices (no production LMI builder is called), the region con
 the budget, the bound.
 
 ``d`` is any object with the design's fields (a ``DobDesign`` / ``SectorDesign`` or :func:`from_json`
-of the exported ``dob_design.json``). Vertex form: the unmatched input e (bound ``ebar``, weight
-``mu_e``) enters as xi(k+1) += e, w~(k+1) -= K3 e; without it (``ebar`` = 0) its row and column are
-absent. :func:`recheck_exported` re-checks an exported dict of either form completely and returns
+of the exported ``dob_design.json``). Both forms: the unmatched input e (bound ``ebar``, weight
+``mu_e``) enters as xi(k+1) += e, w~(k+1) -= K3 e, the reference's r = Pi rho (bound ``rbar``, weight
+``mu_r``, Pi SciPy's null space of Gamma') as xi(k+1) += Pi rho; without them (bound 0) their rows
+and columns are absent. :func:`recheck_exported` re-checks an exported dict of either form completely and returns
 the list of failed conditions (empty: certified).
 
 Tolerances (the named constants below; tests/test_stated_tolerances.py checks that this paragraph
@@ -151,9 +152,11 @@ def jacobi_min_eig(matrix: np.ndarray) -> float:
 
 
 def sector_check(d) -> dict:
-    """The sector certificate of docs/theory.md §11 rebuilt with numpy: with z = [xi; w~; w; delta; psi],
-    M = [[Phi + Gamma K1, Y2, Y2 + Uf, 0, -Gamma], [0, Wf + K3 Uf, 0, -I, 0]], Y2 = Gamma K2 Uf,
-    W = blkdiag(lam P1, lam P2, mu_w I, mu_d I, 2 S), W(psi, xi) = -S G; W - M' blkdiag(P1, P2) M > 0."""
+    """The sector certificate of docs/theory.md §11 rebuilt with numpy: with z = [xi; w~; w; delta; e; rho; psi],
+    M = [[Phi + Gamma K1, Y2, Y2 + Uf, 0, I, Pi, -Gamma], [0, Wf + K3 Uf, 0, -I, -K3, 0, 0]], Y2 = Gamma K2 Uf,
+    W = blkdiag(lam P1, lam P2, mu_w I, mu_d I, mu_e I, mu_r I, 2 S), W(psi, xi) = -S G; W - M' blkdiag(P1, P2) M > 0.
+    The plant's unmatched e (xi += e, w~ -= K3 e) is present when ebar > 0, the reference's r = Pi rho
+    (xi += Pi rho only, Pi SciPy's null space of Gamma') when rbar > 0, as in :func:`independent_check`."""
     Phi, Gamma, Wf, Uf = (np.asarray(a, dtype=float) for a in (d.Phi, d.Gamma, d.Wf, d.Uf))
     K1, K2, K3, G = (np.asarray(a, dtype=float) for a in (d.K1, d.K2, d.K3, d.G))
     P1, P2 = np.asarray(d.P1, dtype=float), np.asarray(d.P2, dtype=float)
@@ -161,16 +164,23 @@ def sector_check(d) -> dict:
     S = np.diag(S) if S.ndim == 1 else S
     N, n = Gamma.shape
     r = Uf.shape[1]
+    ebar, mu_e = float(getattr(d, "ebar", 0.0)), float(getattr(d, "mu_e", 0.0))
+    rbar, mu_r = float(getattr(d, "rbar", 0.0)), float(getattr(d, "mu_r", 0.0))
+    ne = N if ebar > 0 else 0
+    Pi = unmatched_directions(Gamma) if rbar > 0 else np.zeros((N, 0))
+    nr = Pi.shape[1]
     Z = np.zeros
     Y2 = Gamma @ K2 @ Uf
-    M = np.block([[Phi + Gamma @ K1, Y2, Y2 + Uf, Z((N, r)), -Gamma],
-                  [Z((r, N)), Wf + K3 @ Uf, Z((r, r)), -np.eye(r), Z((r, n))]])
+    M = np.block([[Phi + Gamma @ K1, Y2, Y2 + Uf, Z((N, r)), np.eye(N)[:, :ne], Pi, -Gamma],
+                  [Z((r, N)), Wf + K3 @ Uf, Z((r, r)), -np.eye(r), -K3[:, :ne], Z((r, nr)), Z((r, n))]])
+    u = ne + nr                               # the unmatched inputs' block
     W = np.block([
-        [d.lam * P1, Z((N, r)), Z((N, r)), Z((N, r)), -(S @ G).T],
-        [Z((r, N)), d.lam * P2, Z((r, r)), Z((r, r)), Z((r, n))],
-        [Z((r, N)), Z((r, r)), weight(d.mu_w, r), Z((r, r)), Z((r, n))],
-        [Z((r, N)), Z((r, r)), Z((r, r)), weight(d.mu_d, r), Z((r, n))],
-        [-(S @ G), Z((n, r)), Z((n, r)), Z((n, r)), 2.0 * S],
+        [d.lam * P1, Z((N, r)), Z((N, r)), Z((N, r)), Z((N, u)), -(S @ G).T],
+        [Z((r, N)), d.lam * P2, Z((r, r)), Z((r, r)), Z((r, u)), Z((r, n))],
+        [Z((r, N)), Z((r, r)), weight(d.mu_w, r), Z((r, r)), Z((r, u)), Z((r, n))],
+        [Z((r, N)), Z((r, r)), Z((r, r)), weight(d.mu_d, r), Z((r, u)), Z((r, n))],
+        [Z((u, N)), Z((u, r)), Z((u, r)), Z((u, r)), np.diag([mu_e] * ne + [mu_r] * nr), Z((u, n))],
+        [-(S @ G), Z((n, r)), Z((n, r)), Z((n, r)), Z((n, u)), 2.0 * S],
     ])
     Pbar = np.block([[P1, Z((N, r))], [Z((r, N)), P2]])
     Q1 = np.linalg.inv(P1)
@@ -179,9 +189,11 @@ def sector_check(d) -> dict:
     reach = w_reach(c, d.wbar)
     return {
         "lmi_min": jacobi_min_eig(W - M.T @ Pbar @ M),
+        # the paper's sign convention: M' Pbar M - W < 0, its largest eigenvalue (unscaled, original units)
+        "negated_lmi_max": float(np.linalg.eigvalsh(0.5 * ((M.T @ Pbar @ M - W) + (M.T @ Pbar @ M - W).T)).max()),
         "closed_rho": rho(Phi + Gamma @ K1),
         "observer_rho": rho(Wf + K3 @ Uf),
-        "budget": 1.0 - d.lam - supply(d.wbar, d.mu_w) - supply(d.dbar, d.mu_d),
+        "budget": 1.0 - d.lam - supply(d.wbar, d.mu_w) - supply(d.dbar, d.mu_d) - ebar**2 * mu_e - rbar**2 * mu_r,
         "linear_margin": [float(d.tau_max[i] - reach[i]
                                 - math.sqrt(V1[i] @ Q1 @ V1[i] + c[i] @ np.linalg.inv(P2) @ c[i])) for i in range(n)],
         "bound": math.sqrt(np.linalg.eigvalsh(d.Cz @ Q1 @ np.asarray(d.Cz).T).max()),
@@ -199,6 +211,9 @@ def _common_failures(d, c: dict) -> list[str]:
             failures.append(f"{name} not positive definite")
     if not (np.min(d.mu_w) > 0 and np.min(d.mu_d) > 0):
         failures.append(f"mu_w = {d.mu_w}, mu_d = {d.mu_d} not positive")
+    for bound, mu in (("ebar", "mu_e"), ("rbar", "mu_r")):
+        if float(getattr(d, bound, 0.0)) > 0 and not float(getattr(d, mu, 0.0)) > 0:
+            failures.append(f"{mu} = {getattr(d, mu, 0.0)} not positive with {bound} > 0")
     if np.ndim(d.wbar) != np.ndim(d.dbar) or np.ndim(d.mu_w) != np.ndim(d.wbar) or np.ndim(d.mu_d) != np.ndim(d.dbar):
         failures.append("wbar, dbar, mu_w, mu_d not all numbers (2-norm bounds) or all vectors (per joint)")
     if not c["budget"] >= 0.0:     # the designs impose it strictly (eps), no allowance

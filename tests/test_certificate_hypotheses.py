@@ -245,6 +245,28 @@ def test_the_reference_unmatched_part_fails_b_unless_the_design_bounds_it():
     assert covered["reasons"] == [] and covered["unmatched_check"].startswith("design inputs")
 
 
+def test_the_unmatched_parts_are_needed_within_their_bounds_from_the_entry_sample_on():
+    """(b) like (c): the statement needs |r| <= rbar from the entry sample on. An 8 Hz reference for the
+    first second (max |r| 5.3e-3 per sample), then at rest: claimed from 1.5 s, a design with rbar
+    1e-4 covers the run although the whole-run max |r| is 50 x rbar; claimed from 0 it does not."""
+    t = np.arange(N_SAMPLES) * T
+    omega = 2 * np.pi * 8.0
+    moving = t < 1.0
+    reference = np.stack([0.5 * np.sin(omega * t) * moving, 0.5 * omega * np.cos(omega * t) * moving], axis=1)
+    log, reference, t, s = synthetic_run(xi0=(0.001, 0.0), reference=reference)
+    r_norm = np.linalg.norm(s.r, axis=1)
+    design = make_design(rbar=1e-4)
+    record = check_run(log, reference, t, MODEL, design, start_time=1.5)
+    entry = record["entry_sample"]
+    assert entry is not None and entry >= 150 and np.max(r_norm[entry:]) <= 1e-4 < 0.02 * np.max(r_norm)  # premise
+    assert record["reasons"] == [] and record["unmatched_check"].startswith("design inputs")
+    assert record["reference_unmatched_max"] == pytest.approx(np.max(r_norm), rel=1e-9)       # whole run, reported
+    assert record["reference_unmatched_max_after_entry"] == pytest.approx(np.max(r_norm[entry:]), abs=1e-15)
+    from_start = check_run(log, reference, t, MODEL, design)
+    assert from_start["entry_sample"] == 0 and "(b)" in letters(from_start)
+    assert from_start["reference_unmatched_max_after_entry"] == pytest.approx(np.max(r_norm), rel=1e-9)
+
+
 def test_a_run_that_leaves_the_ellipsoid_after_entry_fails_d():
     """(d) a torque kick at sample 200 (not a disturbance: F, w, delta, e unchanged) throws the state
     out of E and beyond the bound after it had entered at sample 0."""
@@ -266,10 +288,11 @@ def test_a_run_that_leaves_the_ellipsoid_after_entry_fails_d():
 CALIBRATION = ScenarioConfig(duration=4.0, dob=DobConfig(margin=1.25, wbar_floor=0.0, dbar_floor=0.0))
 
 
-def fake_target(runs: dict, feasible_up_to: float) -> tuple[CalibrationTarget, list]:
+def fake_target(runs: dict, feasible_up_to: float, inputs: tuple = ("e", "r")) -> tuple[CalibrationTarget, list]:
     """A :class:`CalibrationTarget` whose episodes are ``synthetic_run(**runs[kind])`` (kind "pd",
     "dob_0", "dob_1", ..., "certified", in call order) and whose design is :func:`make_design` at the
-    requested bounds, infeasible (``LmiInfeasibleError``) when wbar > ``feasible_up_to``. Returns the
+    requested bounds, infeasible (``LmiInfeasibleError``) when wbar > ``feasible_up_to``; ``inputs``:
+    the unmatched parts the design takes (``CalibrationTarget.unmatched_inputs``). Returns the
     target and the list of the designs it made."""
     made, dob_calls = [], []
 
@@ -286,13 +309,13 @@ def fake_target(runs: dict, feasible_up_to: float) -> tuple[CalibrationTarget, l
         return FullResult(config=config, cartesian=SimpleNamespace(t=t), reference=reference, loops={name: log},
                           design=design, model=MODEL, wall_s=0.0)
 
-    def design(wbar, dbar, ebar):
+    def design(wbar, dbar, ebar, rbar: float = 0.0):
         if wbar > feasible_up_to:
             raise LmiInfeasibleError(f"wbar: infeasible above {feasible_up_to} (fake)")
-        made.append(make_design(ebar=ebar, wbar=wbar, dbar=dbar))
+        made.append(make_design(ebar=ebar, wbar=wbar, dbar=dbar, rbar=rbar))
         return made[-1]
 
-    return CalibrationTarget(MODEL, run_once, design), made
+    return CalibrationTarget(MODEL, run_once, design, unmatched_inputs=inputs), made
 
 
 QUIET = dict(xi0=(0.001, 0.0))
@@ -360,3 +383,24 @@ def test_a_start_up_before_the_declared_claim_start_is_left_out_of_the_claim():
     # the calibration measures over the same samples: from the claim start on
     measured = measured_bounds(log, MODEL, design.Wf, start=60)
     assert measured["dbar_measured"] == pytest.approx(np.max(np.abs(s.delta[60:])), rel=1e-6)
+
+
+def test_a_target_that_takes_r_alone_is_designed_with_rbar_from_the_calibration_and_no_ebar():
+    """An n-joint arm's target (``unmatched_inputs`` ("r",), diagrams.run.robot_run): the design gets
+    rbar = dob.margin x the PD run's max |r| (a 2 Hz reference) and ebar 0 (e is checked on the run);
+    the certified run's (b) covers r by the design input and e by the fraction of the slack."""
+    t = np.arange(N_SAMPLES) * T
+    omega = 2 * np.pi * 2.0
+    reference = np.stack([0.02 * np.sin(omega * t), 0.02 * omega * np.cos(omega * t)], axis=1)
+    runs = {kind: dict(reference=reference, w0=0.3, **QUIET) for kind in ("pd", "dob_0", "certified")}
+    target, made = fake_target(runs, feasible_up_to=10.0, inputs=("r",))
+    result = run_calibrated(CALIBRATION, target, include_lqr=False)
+    r_max = float(np.max(np.linalg.norm(synthetic_run(**runs["pd"])[3].r, axis=1)))
+    assert len(made) == 1 and [step["run"] for step in result.calibration["iterations"]] == [
+        "pd_calibration", "dob_calibration_0"]
+    assert r_max > 0 and made[0].rbar == pytest.approx(1.25 * r_max, rel=1e-9) and made[0].ebar == 0.0
+    record = result.metrics["certificate"]
+    assert record["rbar_design"] == made[0].rbar and record["ebar_design"] == 0.0
+    assert result.metrics["certified"] is True, result.metrics.get("certificate_reasons")
+    assert record["unmatched_check"].startswith("below the stated fraction")   # e left, r covered
+    assert result.calibration["rbar"] == made[0].rbar and result.calibration["ebar"] == 0.0

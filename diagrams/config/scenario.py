@@ -101,8 +101,8 @@ class DobConfig:
     the feed-forward cannot cancel (docs/certificate.md, hypothesis (b)); ``None`` (default) =
     measured on the calibration episode with the other bounds and inflated by ``margin``; with
     ``wbar`` and ``dbar`` given and ``rbar`` not, the design does not model it and (b) checks it on
-    the run. The two-link arm's design takes it as an input (as ``ebar``); the sector design of an
-    n-joint arm does not, (b) checks it.
+    the run. The design takes it as an input (as ``ebar`` on the two-link arm), on every arm (the
+    sector design of an n-joint arm too, with its multiplier ``mu_r``).
     ``certify_from_s`` [s]: the certificate is claimed from the first sample at or after this time
     at which the state is in the ellipsoid (docs/certificate.md, hypothesis (a)); the calibration
     measures the bounds over the same part of its runs. 0 (default): from the first entry. A start-up

@@ -20,8 +20,10 @@ e = F - Gamma pinv(Gamma) F, is not in the model. :func:`check_run` records
 
 (a) V(k) along the run and the first sample ``entry`` with V <= 1 at or after ``start_time`` (the
     bound is claimed from there; ``start_time`` is ``dob.certify_from_s``, fixed before the run);
-(b) the unmatched part, max_k |e(k)| over the whole run. It holds when one of these holds:
-    - the design includes e as its own bounded input (``design.ebar`` > 0) and max |e| <= ebar;
+(b) the unmatched parts, the plant's e and the reference's r, from the entry sample on (the samples
+    the statement needs; whole-run maxima reported). It holds when one of these holds:
+    - the design includes each as its own bounded input (``design.ebar``, ``design.rbar`` > 0) and
+      max |e| <= ebar, max |r| <= rbar after entry;
     - else, with e, the state after one step moves by (e, -K3 e) (the observer sees e through xi),
       so V(k+1)^1/2 <= (lam V(k) + mu_w |w(k)|^2 + mu_d |delta(k)|^2)^1/2 + |(e, -K3 e)|_Pbar:
       either ``max_k |(e(k), -K3 e(k))|_Pbar`` is below ``UNMATCHED_FRACTION`` of the slack the
@@ -154,8 +156,13 @@ def _unmatched(record: dict, design, e: np.ndarray, r: np.ndarray, supplied: np.
     tolerance left at the bounds, or at every sample after entry sqrt(lam + supply(k)) + |x(k)|_Pbar <= 1.
     Records how it holds; returns the reason when it does not."""
     ebar, rbar = float(getattr(design, "ebar", 0.0)), float(getattr(design, "rbar", 0.0))
-    covered_e = ebar > 0.0 and record["unmatched_F_max"] <= ebar
-    covered_r = rbar > 0.0 and record["reference_unmatched_max"] <= rbar
+    # the statement needs the inputs within their bounds from the entry sample on, as w and delta in (c)
+    # (whole-run maxima reported beside); without an entry, (a) fails and the whole run is used
+    window = after if entered else slice(0, len(e))
+    e_max, r_max = (float(np.max(np.linalg.norm(x[window], axis=1))) if len(x[window]) else 0.0 for x in (e, r))
+    record.update(unmatched_F_max_after_entry=e_max, reference_unmatched_max_after_entry=r_max)
+    covered_e = ebar > 0.0 and e_max <= ebar
+    covered_r = rbar > 0.0 and r_max <= rbar
     ex = e * (0.0 if covered_e else 1.0) + r * (0.0 if covered_r else 1.0)   # what enters xi(k+1) beyond the inputs
     ew = -e @ design.K3.T * (0.0 if covered_e else 1.0)                         # and w~(k+1)
     level = np.sqrt(_quadratic(ex, design.P1) + _quadratic(ew, design.P2))
@@ -167,9 +174,9 @@ def _unmatched(record: dict, design, e: np.ndarray, r: np.ndarray, supplied: np.
     tolerance = 1.0 - np.sqrt(max(0.0, used))
     step_slack = 1.0 - np.sqrt(design.lam + supplied) - level
     by_inputs = not np.any(level > 0.0)
-    by_fraction = float(np.max(level)) <= UNMATCHED_FRACTION * tolerance
+    by_fraction = float(np.max(level[window], initial=0.0)) <= UNMATCHED_FRACTION * tolerance
     by_step = bool(np.all(step_slack[after] >= 0.0)) if entered else False
-    record.update(ebar_design=ebar, rbar_design=rbar, unmatched_level_max=float(np.max(level)),
+    record.update(ebar_design=ebar, rbar_design=rbar, unmatched_level_max=float(np.max(level[window], initial=0.0)),
                   unmatched_tolerance=float(tolerance))
     record["unmatched_check"] = ("design inputs: max |e| <= ebar, max |r| <= rbar" if by_inputs else
                                  "below the stated fraction of the design's tolerance" if by_fraction else
@@ -177,8 +184,8 @@ def _unmatched(record: dict, design, e: np.ndarray, r: np.ndarray, supplied: np.
     record["min_step_slack"] = float(np.min(step_slack[after])) if entered and len(step_slack[after]) else None
     if by_inputs or by_fraction or by_step:
         return None
-    return (f"(b) the unmatched parts (the plant's max |e| = {record['unmatched_F_max']:.3g}, design ebar {ebar:.3g}; "
-            f"the reference's max |r| = {record['reference_unmatched_max']:.3g}, design rbar {rbar:.3g}; Pbar-level "
+    return (f"(b) the unmatched parts after entry (the plant's max |e| = {e_max:.3g}, design ebar {ebar:.3g}; "
+            f"the reference's max |r| = {r_max:.3g}, design rbar {rbar:.3g}; Pbar-level "
             f"{record['unmatched_level_max']:.3g} vs {UNMATCHED_FRACTION:g} x tolerance {tolerance:.3g}) are not "
             f"covered and the per-step condition fails (min slack {record['min_step_slack']})")
 

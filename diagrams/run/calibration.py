@@ -74,9 +74,11 @@ class CalibrationTarget:
     ``run_once(config, design, controllers, include_lqr, quiet, duration, label)``: one simulated
     episode of ``config`` (``design`` None for the PD run) returning a :class:`FullResult`;
     ``design(wbar, dbar, ebar)``: the certified LMI design for those bounds (raises
-    ``systems.lmi.LmiInfeasibleError``); ``unmatched_input``: whether that design takes the
-    unmatched part of F as its own bounded input ``ebar`` (else it is checked by (b) of
-    ``diagrams.results.certificate`` on the run and ``ebar`` stays 0); ``record(config, duration, quiet)``:
+    ``systems.lmi.LmiInfeasibleError``); ``unmatched_inputs``: the unmatched parts that design takes as
+    its own bounded inputs, ``"e"`` (the plant's, ``ebar``) and / or ``"r"`` (the reference's, ``rbar``,
+    passed as ``design(..., rbar=...)`` when the calibration's reference has one); a part it does not
+    take is checked by (b) of ``diagrams.results.certificate`` on the run and its bound stays 0;
+    ``record(config, duration, quiet)``:
     when the target's Cartesian side does not depend on its joint loops, one simulation of it
     (a ``diagrams.run.replay.CartesianRecording``) that ``run_once(..., recording=...)`` replays instead
     of simulating it again (None: every run is live); ``certify(design, wbar, dbar, ebar)``: the
@@ -87,7 +89,7 @@ class CalibrationTarget:
     model: object
     run_once: Callable
     design: Callable
-    unmatched_input: bool = True
+    unmatched_inputs: tuple[str, ...] = ("e", "r")
     record: Callable | None = None
     certify: Callable | None = None
 
@@ -183,14 +185,14 @@ def _initial_bounds(config, target: CalibrationTarget, episode: CalibrationEpiso
     dob = config.dob
     wbar, dbar = given_bounds(dob, target.model.Gamma.shape[1])
     if wbar is not None and dbar is not None:
-        rbar = float(dob.rbar) if dob.rbar is not None and target.unmatched_input else 0.0
+        rbar = float(dob.rbar) if dob.rbar is not None and "r" in target.unmatched_inputs else 0.0
         return GainBounds(float(np.linalg.norm(np.atleast_1d(wbar))), float(np.linalg.norm(np.atleast_1d(dbar))),
                           0.0, "config", rbar=rbar)
     duration = episode.duration
     pd_run = episode.run(None, ("pd",), "PD")
     measured = measured_bounds(pd_run.loops["pd"], target.model, start=claim_start(config), reference=pd_run.reference)
     bounds = GainBounds(0.0, 0.0, 0.0, "calibration")
-    bounds.inflate(dob, measured, floors=True, unmatched_input=target.unmatched_input)
+    bounds.inflate(dob, measured, floors=True, inputs=target.unmatched_inputs)
     bounds.iterations.append({"run": "pd_calibration", "duration_s": duration, **measured,
                               "wbar_design": bounds.wbar, "dbar_design": bounds.dbar, "ebar_design": bounds.ebar,
                               "rbar_design": bounds.rbar})
@@ -254,14 +256,14 @@ def _calibrated_design(config, target: CalibrationTarget, bounds: GainBounds, ep
         why = "first design" if attempt == 0 else f"redesign {attempt}"
         run = episode.run(design, ("dob",), f"DOB, {why}")
         measured = after_entry_bounds(run, target.model, design)
-        ok = bounds.covers(measured, target.unmatched_input)
+        ok = bounds.covers(measured, target.unmatched_inputs)
         bounds.iterations.append({"run": f"dob_calibration_{attempt}", **measured, "wbar_design": bounds.wbar,
                                   "dbar_design": bounds.dbar, "ebar_design": bounds.ebar, "rbar_design": bounds.rbar,
                                   "measured_within_design": ok})
         if ok:
             return design, None
         if attempt < max_redesigns:
-            bounds.inflate(config.dob, measured, floors=False, unmatched_input=target.unmatched_input)
+            bounds.inflate(config.dob, measured, floors=False, inputs=target.unmatched_inputs)
     return design, "the calibration episode still exceeded the design bounds after the last redesign"
 
 

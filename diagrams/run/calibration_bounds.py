@@ -71,23 +71,26 @@ class GainBounds:
     iterations: list = field(default_factory=list)
     rbar: float = 0.0                             # the reference's unmatched part (state units), a design input like ebar
 
-    def inflate(self, dob, measured: dict, floors: bool, unmatched_input: bool = True) -> None:
+    def inflate(self, dob, measured: dict, floors: bool, inputs: tuple[str, ...] = ("e", "r")) -> None:
         """``margin`` x the measured maxima (never below the current bounds; floors on the first);
-        ``ebar`` only when the design takes it (``CalibrationTarget.unmatched_input``)."""
+        ``ebar`` and ``rbar`` only for the unmatched parts the design takes (``inputs``:
+        ``CalibrationTarget.unmatched_inputs``, ``"e"`` and / or ``"r"``; ``dob.rbar`` when given)."""
         wbar, dbar = dob.margin * measured["wbar_measured"], dob.margin * measured["dbar_measured"]
         if floors:
             wbar, dbar = max(wbar, dob.wbar_floor), max(dbar, dob.dbar_floor)
         self.wbar = _norm(dob.wbar) if dob.wbar is not None else max(self.wbar, wbar)
         self.dbar = _norm(dob.dbar) if dob.dbar is not None else max(self.dbar, dbar)
-        if unmatched_input:
+        if "e" in inputs:
             self.ebar = max(self.ebar, dob.margin * measured["ebar_measured"])
+        if "r" in inputs:
             measured_r = dob.margin * measured.get("rbar_measured", 0.0)
             self.rbar = float(dob.rbar) if dob.rbar is not None else max(self.rbar, measured_r)
 
-    def covers(self, measured: dict, unmatched_input: bool = True) -> bool:
+    def covers(self, measured: dict, inputs: tuple[str, ...] = ("e", "r")) -> bool:
+        """Whether a run's measurement is within the bounds (ebar, rbar: for the ``inputs`` the design takes)."""
         return (measured["wbar_measured"] <= self.wbar and measured["dbar_measured"] <= self.dbar
-                and (not unmatched_input or (measured["ebar_measured"] <= self.ebar
-                                             and (self.rbar == 0.0 or measured.get("rbar_measured", 0.0) <= self.rbar))))
+                and ("e" not in inputs or measured["ebar_measured"] <= self.ebar)
+                and ("r" not in inputs or self.rbar == 0.0 or measured.get("rbar_measured", 0.0) <= self.rbar))
 
     def unmatched(self) -> dict:
         """The keyword arguments of ``CalibrationTarget.design`` beyond ``ebar``: ``rbar`` when it is modelled."""

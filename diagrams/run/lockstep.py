@@ -45,7 +45,7 @@ from diagrams.run.calibration import CalibrationTarget
 from diagrams.run.monitor import Progress, Run, advance
 from diagrams.run.status_gate import StatusFaults, StatusGate
 from diagrams.wiring.robot import pd_gains as robot_pd_gains
-from diagrams.run.robot_run import design_robot_controller
+from diagrams.run.robot_run import ROBOT_UNMATCHED_INPUTS, design_robot_controller
 from diagrams.run.simulate import collect_cartesian, configure_integrator, held_rows, run_config
 from systems.nominal_model import NominalModel
 from systems.panda_stops import BAD_STATUS, FORCE_SIGN, JOINT_LIMIT, STALE_STATUS, SafetyStop, stop_error
@@ -343,13 +343,13 @@ def lcm_target(config: ScenarioConfig, robot: RobotModel, model: NominalModel,
         return run_lcm_once(episode, robot, design, model, CONTROLLERS if controllers is None else tuple(controllers),
                             include_lqr, quiet, duration, label, certified_faults(config, episode), episodes)
 
-    def design(wbar: float, dbar: float, ebar: float):
-        return design_robot_controller(config, robot, model, wbar, dbar)
+    def design(wbar: float, dbar: float, ebar: float, rbar: float = 0.0):
+        return design_robot_controller(config, robot, model, wbar, dbar, rbar=rbar)
 
-    def certify(gains, wbar, dbar, ebar: float):
-        return design_robot_controller(config, robot, model, wbar, dbar, K1=gains.K1)
+    def certify(gains, wbar, dbar, ebar: float, rbar: float = 0.0):
+        return design_robot_controller(config, robot, model, wbar, dbar, K1=gains.K1, rbar=rbar)
 
-    return CalibrationTarget(model, run_once, design, unmatched_input=False, certify=certify)
+    return CalibrationTarget(model, run_once, design, unmatched_inputs=ROBOT_UNMATCHED_INPUTS, certify=certify)
 
 
 def stop_metrics(error: SafetyStop) -> dict:

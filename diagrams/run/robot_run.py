@@ -32,6 +32,9 @@ __all__ = ["robot_scenario", "design_robot_controller", "run_robot_once", "recor
            "replay_robot_once", "robot_target"]
 
 VERTEX_FORM_MAX_JOINTS = 4
+# The unmatched parts a URDF arm's design takes as inputs (``CalibrationTarget.unmatched_inputs``): the
+# reference's r (docs/decisions.md); the plant's e is checked on the run by hypothesis (b).
+ROBOT_UNMATCHED_INPUTS = ("r",)
 # Cut-off of the reference smoother on a robot [Hz] (docs/decisions.md): the exploration dither
 # through the 2 Hz smoother of the two-link arm asks the Panda's joints for ~1 rad/s^2 per sample;
 # through the inertia error of the true arm that torque rate is the rate delta of the lumped
@@ -51,9 +54,11 @@ def robot_scenario(preset: str = "panda", duration: float = 130.0, seed: int = 0
     return config_from_dict(ScenarioConfig, overrides, base=config) if overrides else config
 
 
-def design_robot_controller(config: ScenarioConfig, robot: RobotModel, model: NominalModel, wbar, dbar, K1=None):
+def design_robot_controller(config: ScenarioConfig, robot: RobotModel, model: NominalModel, wbar, dbar, K1=None,
+                            rbar: float = 0.0):
     """Certified DOB design: vertex LMI for n <= 4 joints, sector LMI above (``robot.lmi_form``); bounds
-    wbar, dbar [N m] as numbers (2-norms) or (n,) arrays (per joint); ``K1``: the certificate of given gains."""
+    wbar, dbar [N m] as numbers (2-norms) or (n,) arrays (per joint); ``K1``: the certificate of given gains;
+    ``rbar`` [state units]: the bound on the reference's unmatched part r, an input of either form (0: not modelled)."""
     Wf, Uf, K2, V2, K3 = default_disturbance_model(model.Gamma, config.dob.observer_pole)
     tau_max = design_tau_max(config, robot)
     form = robot.config.lmi_form
@@ -61,9 +66,9 @@ def design_robot_controller(config: ScenarioConfig, robot: RobotModel, model: No
         form = "vertex" if robot.n <= VERTEX_FORM_MAX_JOINTS else "sector"
     if form == "vertex":
         return design_dob_gains(model.Phi, model.Gamma, Wf, Uf, K2, V2, tau_max=tau_max, wbar=wbar, dbar=dbar,
-                                solver=config.dob.solver, K3=K3, K1=K1)
+                                solver=config.dob.solver, K3=K3, K1=K1, rbar=rbar)
     return design_dob_gains_sector(model.Phi, model.Gamma, Wf, Uf, K2, V2, K3, tau_max, wbar, dbar,
-                                   solver=config.dob.solver, K1=K1)
+                                   solver=config.dob.solver, K1=K1, rbar=rbar)
 
 
 def run_robot_once(config: ScenarioConfig, robot: RobotModel, design, model: NominalModel,
@@ -118,8 +123,9 @@ def robot_target(config: ScenarioConfig, robot: RobotModel, model: NominalModel)
     """The :class:`diagrams.run.calibration.CalibrationTarget` of ``robot``: episodes through
     :func:`run_robot_once` (or :func:`replay_robot_once` on a recording: the calibration episode's
     Cartesian side is simulated once, :func:`record_robot_cartesian`), designs through
-    :func:`design_robot_controller` (the sector design has no unmatched input: hypothesis (b) is
-    checked on the run, docs/certificate.md)."""
+    :func:`design_robot_controller` with the reference's unmatched part r as an input (``rbar``, calibrated
+    like the two-link arm's); the plant's e is not an input: hypothesis (b) checks it on the run,
+    docs/certificate.md)."""
     def run_once(episode, design, controllers, include_lqr, quiet, duration=None, label="robot", recording=None):
         controllers = CONTROLLERS if controllers is None else tuple(controllers)
         if recording is not None:
@@ -128,14 +134,15 @@ def robot_target(config: ScenarioConfig, robot: RobotModel, model: NominalModel)
         return run_robot_once(episode, robot, design, model, controllers, include_lqr, quiet, duration=duration,
                               label=label)
 
-    def design(wbar: float, dbar: float, ebar: float):
-        return design_robot_controller(config, robot, model, wbar, dbar)
+    def design(wbar: float, dbar: float, ebar: float, rbar: float = 0.0):
+        return design_robot_controller(config, robot, model, wbar, dbar, rbar=rbar)
 
     def record(episode, duration, quiet):
         return record_robot_cartesian(episode, duration, include_lqr=False, quiet=quiet,
                                       label="calibration episode (Cartesian, recorded)", robot=robot)
 
-    def certify(gains, wbar, dbar, ebar: float):
-        return design_robot_controller(config, robot, model, wbar, dbar, K1=gains.K1)
+    def certify(gains, wbar, dbar, ebar: float, rbar: float = 0.0):
+        return design_robot_controller(config, robot, model, wbar, dbar, K1=gains.K1, rbar=rbar)
 
-    return CalibrationTarget(model, run_once, design, unmatched_input=False, record=record, certify=certify)
+    return CalibrationTarget(model, run_once, design, unmatched_inputs=ROBOT_UNMATCHED_INPUTS, record=record,
+                             certify=certify)
