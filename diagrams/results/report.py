@@ -97,6 +97,7 @@ def lmi_section(design, applies_to_run: bool) -> dict:
     return {"status": "certified", "certificate": form, "lam": float(design.lam), "bound": float(design.bound),
             "solve_time_s": float(design.solve_time_s), "n_solves": int(design.n_solves),
             "wbar": as_json(design.wbar), "dbar": as_json(design.dbar), "tau_max": [float(v) for v in design.tau_max],
+            **{name: float(getattr(design, name)) for name in ("ebar", "mu_e", "rbar", "mu_r")},
             "bound_form": design.bound_form, "bound_per_joint": design.bound_per_joint.tolist(),
             "observer_spectral_radius": float(certificate.observer_spectral_radius),
             "linear_region_margins_Nm": [float(v) for v in certificate.linear_region_margins],
