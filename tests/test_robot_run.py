@@ -73,6 +73,7 @@ def test_short_panda_run_writes_seven_joints_three_axes_and_a_sector_certificate
         assert column in header
     design = json.loads((tmp_path / "dob_design.json").read_text())
     assert design["certificate"] == "sector"
+    assert design["rbar"] == 0.0 and design["ebar"] == 0.0     # a-priori bounds without dob.rbar: no r column
     assert _sector_certificate_min_eig(design) > 0
     assert 1.0 - design["lam"] - design["wbar"] ** 2 * design["mu_w"] - design["dbar"] ** 2 * design["mu_d"] >= -1e-9
     np.testing.assert_allclose(np.array(design["V1"]), np.array(design["K1"]) - np.array(design["G"]))
@@ -93,6 +94,27 @@ def test_short_panda_run_writes_seven_joints_three_axes_and_a_sector_certificate
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["robot"]["n_joints"] == 7 and metrics["lmi"]["certificate"] == "sector"
     assert set(metrics["cartesian"]) == {"x", "y", "z"}
+
+
+@needs_panda
+def test_the_panda_target_designs_with_rbar_and_its_sector_certificate_counts_it():
+    """The URDF arm's calibration target passes rbar (the reference's unmatched part, here 2.65e-4: 1.25 x
+    the 130 s run's calibration, 2.12e-4) to the 7-joint sector design and takes no ebar; the exported
+    certificate with the r column re-checks with numpy (tests/certificate_check.py), a 3 x rbar fails it."""
+    from certificate_check import recheck_exported
+    from diagrams.run.robot_run import robot_scenario, robot_target
+    from systems.nominal_model import nominal_model_from_robot
+    from systems.robot import load_robot
+
+    config = robot_scenario("panda", duration=6.0)
+    robot = load_robot(config.robot)
+    target = robot_target(config, robot, nominal_model_from_robot(robot, config.T))
+    assert target.unmatched_inputs == ("r",)
+    design = target.design(PANDA_BOUNDS["wbar"], PANDA_BOUNDS["dbar"], 0.0, rbar=2.65e-4)
+    data = json.loads(json.dumps(design.to_json_dict()))
+    assert data["certificate"] == "sector" and data["rbar"] == 2.65e-4 and data["mu_r"] > 0 and data["ebar"] == 0.0
+    assert recheck_exported(data) == []
+    assert any("budget" in failure for failure in recheck_exported(dict(data, rbar=3 * data["rbar"])))
 
 
 @needs_panda
