@@ -42,7 +42,8 @@ VERTEX_LMI_KEYS = {"applies_to_run", "bound", "budget_margin", "certificate", "d
                    "tau_max", "wbar", "bound_form", "bound_per_joint"}
 SECTOR_LMI_KEYS = {"applies_to_run", "bound", "budget_margin", "certificate", "closed_loop_spectral_radius", "dbar",
                    "lam", "linear_region_margins_Nm", "lmi_min_eigenvalue", "n_solves", "observer_spectral_radius",
-                   "solve_time_s", "status", "tau_max", "wbar", "bound_form", "bound_per_joint"}
+                   "solve_time_s", "status", "tau_max", "wbar", "bound_form", "bound_per_joint",
+                   "ebar", "mu_e", "rbar", "mu_r"}   # the unmatched inputs the sector design takes (decision 126)
 CASCADE_AXIS_KEYS = {"cost_ratio_vs_lqr", "evaluation_window_samples", "force_rms_N", "gain_rel_error_final",
                      "gain_rel_error_max", "gain_rel_error_median", "max_reference_step_all_m",
                      "max_reference_step_m", "steps_to_1pct", "x_final_m", "baselines"}
