@@ -28,6 +28,7 @@ from diagrams.errors import SimulationDiverged
 from diagrams.run.simulate import read_joint_loop, run_scenario_diagram
 from systems.contact_learning import ContactConfig, contact_oracle_gain
 from systems.lmi import CertificateError, LmiInfeasibleError
+from systems.lmi_bounds import describe
 from systems.robot import RobotModel
 
 # ----------------------------------------------------------------------------------------------
@@ -183,23 +184,28 @@ def conclude_contact(config: ScenarioConfig, contact: ContactConfig, calibrated:
 
 def _calibration_coverage(calibration: dict, config: ScenarioConfig, record: dict) -> str:
     """Why (c) failed after a calibration: what the calibration measured over how much of the run,
-    against what the certified run reached (``record``: :func:`diagrams.results.certificate.check_run`)."""
+    against what the certified run reached (``record``: :func:`diagrams.results.certificate.check_run`;
+    its bounds are numbers (2-norms) or lists (per joint), as the certificate's form)."""
     last = [step for step in calibration["iterations"] if step["run"].startswith(("dob_calibration", "pd_calibration"))]
     step = last[-1]
     return (f"(c) the calibration episode covered {config.dob.calibration_duration:g} s of the {config.duration:g} s run "
             f"(contact.calibration_duration or dob.calibration_duration) and measured max |w| = "
-            f"{step['wbar_measured']:.4g}, max |delta| = {step['dbar_measured']:.4g} N m ({step['run']}); the certified "
-            f"run reached {record['wbar_after_entry']:.4g} and {record['dbar_after_entry']:.4g} N m")
+            f"{describe(step['wbar_measured'])}, max |delta| = {describe(step['dbar_measured'])} N m ({step['run']}); "
+            f"the certified run reached {describe(record['wbar_after_entry'])} and "
+            f"{describe(record['dbar_after_entry'])} N m")
 
 
 def _covering_design(target: CalibrationTarget, record: dict, config: ScenarioConfig) -> str:
-    """Whether a design covers the certified run: the LMI at ``dob.margin`` x the run's own bounds."""
+    """Whether a design covers the certified run: the LMI at ``dob.margin`` x the run's own bounds (2-norms or
+    per joint, as the run's certificate), its unmatched parts after entry included."""
     margin = config.dob.margin
-    wbar, dbar = margin * record["wbar_after_entry"], margin * record["dbar_after_entry"]
-    ebar = margin * record["unmatched_F_max"]
-    bounds = f"wbar = {wbar:.4g}, dbar = {dbar:.4g} N m, ebar = {ebar:.3g} (dob.margin x the run's)"
+    wbar, dbar = (margin * np.asarray(record[key], dtype=float) for key in ("wbar_after_entry", "dbar_after_entry"))
+    ebar = margin * record.get("unmatched_F_max_after_entry", record["unmatched_F_max"])
+    rbar = margin * record.get("reference_unmatched_max_after_entry", 0.0)
+    bounds = (f"wbar = {describe(wbar)}, dbar = {describe(dbar)} N m, ebar = {ebar:.3g}, rbar = {rbar:.3g} "
+              f"(dob.margin x the run's)")
     try:
-        design = target.design(wbar, dbar, ebar)
+        design = target.design(wbar if wbar.ndim else float(wbar), dbar if dbar.ndim else float(dbar), ebar, rbar=rbar)
     except (LmiInfeasibleError, CertificateError):
         return f"(c) no design for this run: the LMI is infeasible at the arm's torque limits for {bounds}"
     return (f"(c) the LMI is feasible for {bounds} (bound {design.bound:.4g} rad): a calibration as long as the run "
