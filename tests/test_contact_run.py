@@ -2,6 +2,7 @@
 import csv
 import dataclasses
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -170,7 +171,12 @@ def test_calibrated_contact_run_measures_the_bounds_on_another_episode(tmp_path)
     assert reasons[0].startswith("(c)") and record["dbar_after_entry"] > record["dbar_design"]
     assert record["wbar_after_entry"] <= record["wbar_design"]
     assert "the calibration episode covered 3 s of the 3 s run" in reasons[1]
-    assert reasons[2].startswith("(c) the LMI is feasible for")
+    # the covering design at dob.margin x the run's own bounds takes the run's unmatched parts too (e and r,
+    # the two-link design's inputs; decision 129): with the run's r (several mrad per sample) it is infeasible at 5 N m
+    # (without r, before decision 129, it read "feasible": a design that could not have covered (b))
+    assert reasons[2].startswith("(c) no design for this run: the LMI is infeasible"), reasons[2]
+    rbar = float(re.search(r"rbar = ([0-9.e+-]+)", reasons[2]).group(1))
+    assert rbar == pytest.approx(config.dob.margin * record["reference_unmatched_max_after_entry"], rel=1e-3)
     # the calibrated design takes e and the reference's r as its own inputs: (b) by max |e| <= ebar, |r| <= rbar
     assert record["unmatched_check"] == "design inputs: max |e| <= ebar, max |r| <= rbar"
     assert 0.0 < record["unmatched_F_max"] <= record["ebar_design"]
