@@ -310,3 +310,15 @@ def learned_position_policy(exosystem: ExosystemConfig, contact: ContactConfig, 
     if learner.method == "fixed":
         return FixedPositionPolicy(exosystem, contact, T, learner, x0)
     return PositionLearner(exosystem, contact, T, learner.gamma, learner.S, learner.R, x0)
+
+
+def position_policy(loop: str, exosystem: ExosystemConfig, contact: ContactConfig, T: float, learner: LearnerConfig,
+                    x0=None) -> PositionLearner | FixedPositionPolicy | OraclePositionPolicy:
+    """The policy block of one contact loop: ``loop`` "learned" -> :func:`learned_position_policy`, "oracle" ->
+    :class:`OraclePositionPolicy` (the oracle twin, cost weights gamma, S, R of ``learner``). Every contact
+    wiring (single diagram, robot, sampled model, LCM controller) builds its policies here."""
+    if loop == "learned":
+        return learned_position_policy(exosystem, contact, T, learner, x0)
+    if loop == "oracle":
+        return OraclePositionPolicy(exosystem, contact, T, learner.gamma, learner.S, learner.R, x0)
+    raise ValueError(f"loop must be 'learned' or 'oracle', got {loop!r}")

@@ -30,7 +30,7 @@ from systems.arm import add_arm_to_builder, build_arm_plant
 from systems.contact_environment import ContactEnvironment
 from systems.contact_learning import ContactConfig
 from systems.dob import DobController, PdGravityController
-from systems.position_learner import FixedPositionPolicy, OraclePositionPolicy, PositionLearner, learned_position_policy
+from systems.position_learner import FixedPositionPolicy, OraclePositionPolicy, PositionLearner, position_policy
 from systems.force_filter import force_feedforward_filter
 from systems.reference import InteractionTorque, JointReference, ReferenceSmoother
 from systems.sensors import AveragingForceSensor
@@ -111,12 +111,8 @@ def _add_loop(builder: DiagramBuilder, config: ScenarioConfig, contact: ContactC
     sensor = builder.AddNamedSystem(f"force_sensor_{name}", AveragingForceSensor(
         2, T, faults.force_noise_std, contact.force_bias_N, faults.force_dropout_probability, faults.seed))
     learner = config.learner
-    if name == "learned":      # the block of learner.method (a constant policy for "fixed")
-        block = learned_position_policy(config.exosystem, contact, T, learner, config.environment.x0)
-    else:
-        block = OraclePositionPolicy(config.exosystem, contact, T, learner.gamma, learner.S, learner.R,
-                                     config.environment.x0)
-    policy = builder.AddNamedSystem(f"policy_{name}", block)
+    policy = builder.AddNamedSystem(f"policy_{name}", position_policy(name, config.exosystem, contact, T, learner,
+                                                                       config.environment.x0))
     reference = builder.AddNamedSystem(f"joint_reference_{name}", JointReference(
         p_rest, config.nominal_arm.lengths, config.nominal_arm.q0, T))
     controller = builder.AddNamedSystem(f"controller_{name}", controller)

@@ -32,7 +32,7 @@ from systems.exosystem import ReferenceExosystem
 from systems.force_sign_check import ForceSignCheck
 from systems.nominal_model import NominalModel
 from systems.panda_lcm import ExternalTorqueForce
-from systems.position_learner import FixedPositionPolicy, OraclePositionPolicy, PositionLearner, learned_position_policy
+from systems.position_learner import FixedPositionPolicy, OraclePositionPolicy, PositionLearner, position_policy
 from systems.robot import RobotModel
 from systems.robot_conventions import conventions_for
 from systems.task_space import DifferentialIkReference, PlantInteractionTorque
@@ -82,12 +82,9 @@ def _add_policy(builder: DiagramBuilder, config: ScenarioConfig, n_axes: int, ex
     ``FixedPositionPolicy``), or with ``exploration`` the oracle twin's ``OraclePositionPolicy`` ((Ce, Ke) of
     the medium's profile, the learner's e(k) replayed)."""
     contact, learner, T = config.contact, config.learner, config.T
-    if exploration is None:
-        policy = builder.AddNamedSystem("policy_learned", learned_position_policy(exo_config, contact, T, learner,
-                                                                                  np.zeros(n_axes)))
-    else:
-        policy = builder.AddNamedSystem("policy_oracle", OraclePositionPolicy(
-            exo_config, contact, T, learner.gamma, learner.S, learner.R, np.zeros(n_axes)))
+    loop = "learned" if exploration is None else "oracle"
+    policy = builder.AddNamedSystem(f"policy_{loop}", position_policy(loop, exo_config, contact, T, learner,
+                                                                      np.zeros(n_axes)))
     if exploration is None:
         builder.Connect(force.GetOutputPort("axis_force"), policy.GetInputPort("measured_force"))
     else:

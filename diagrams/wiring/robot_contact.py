@@ -34,7 +34,7 @@ from systems.contact_medium import ContactMedium, axis_indices, frame_by_name
 from systems.dob import DobController
 from systems.exosystem import ExosystemConfig, ReferenceExosystem
 from systems.force_estimate import JointTorqueForceEstimate
-from systems.position_learner import FixedPositionPolicy, OraclePositionPolicy, PositionLearner, learned_position_policy
+from systems.position_learner import FixedPositionPolicy, OraclePositionPolicy, PositionLearner, position_policy
 from systems.robot import RobotModel, build_robot_plant
 from systems.sensors import AveragingForceSensor
 from systems.task_space import DifferentialIkReference, PlantInteractionTorque
@@ -144,11 +144,8 @@ def _add_loop(builder, config: ScenarioConfig, robot: RobotModel, name: str, con
     controller = builder.AddNamedSystem(f"controller_{name}", controller)
     block, axis_reading, world_reading, truth = _add_force_source(builder, config, robot, name, source, plant, medium,
                                                                   controller, frame, axes)
-    if name == "learned":      # the block of learner.method (a constant policy for "fixed")
-        block = learned_position_policy(exo_config, contact, T, learner, np.zeros(n_a))
-    else:
-        block = OraclePositionPolicy(exo_config, contact, T, learner.gamma, learner.S, learner.R, np.zeros(n_a))
-    policy = builder.AddNamedSystem(f"policy_{name}", block)
+    policy = builder.AddNamedSystem(f"policy_{name}", position_policy(name, exo_config, contact, T, learner,
+                                                                       np.zeros(n_a)))
     selection = builder.AddNamedSystem(f"reference_world_{name}", MatrixGain(np.eye(3)[:, axis_indices(axes)]))
     reference = builder.AddNamedSystem(f"joint_reference_{name}", DifferentialIkReference(
         robot.nominal_plant, frame, robot.q0, p_rest, T))

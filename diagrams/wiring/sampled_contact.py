@@ -14,7 +14,7 @@ from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 from diagrams.config import ScenarioConfig
 from diagrams.wiring.cartesian import add_exosystem
 from systems.environment import Profile
-from systems.position_learner import OraclePositionPolicy, learned_position_policy
+from systems.position_learner import position_policy
 from systems.sampled_contact_medium import SampledContactMedium
 
 
@@ -49,11 +49,7 @@ def build_sampled_contact_diagram(config: ScenarioConfig, profile: Profile | Non
     handles = SampledContactHandles(sigma_log)
     for name in ("learned", "oracle"):
         medium = builder.AddNamedSystem(f"medium_{name}", SampledContactMedium(profile, T, x0))
-        if name == "learned":
-            block = learned_position_policy(config.exosystem, contact, T, learner, x0)
-        else:
-            block = OraclePositionPolicy(config.exosystem, contact, T, learner.gamma, learner.S, learner.R, x0)
-        policy = builder.AddNamedSystem(f"policy_{name}", block)
+        policy = builder.AddNamedSystem(f"policy_{name}", position_policy(name, config.exosystem, contact, T, learner, x0))
         builder.Connect(medium.GetOutputPort("position"), policy.GetInputPort("position"))
         builder.Connect(exosystem.GetOutputPort("sigma"), policy.GetInputPort("sigma"))
         builder.Connect(policy.GetOutputPort("next_reference"), medium.GetInputPort("next_reference"))
