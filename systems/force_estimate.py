@@ -15,7 +15,19 @@ an unmodelled payload and the joint disturbance d(t) appear as a pose-dependent 
 the real robot (franka_ros issue 404: 1-2 N with no load).
 
 Per sample (as :class:`systems.sensors.AveragingForceSensor`) the block reports the average of f_hat
-over [(k-1)T, kT] (a continuous state integrates it at every integrator stage), plus the joint-torque
+over [(k-1)T, kT]: Drake's ``InverseDynamics`` of the nominal plant and an ``Integrator`` give the
+exact mean of tau_ext over the sample (C++ at every integrator stage, no Python), and the block maps it
+at kT with the mean of pinv(J^T) at the sample's two ends::
+
+    f_avg(k) = 1/2 (P0 + P1) tau_mean
+
+with P0, P1 = pinv(J^T) at (k-1)T and kT and tau_mean = (1/T) integral tau_ext dt over the sample
+(exact: integrated as a continuous state). It differs from the mean of f_hat = P tau_ext by
+(1/T) integral (P - P_mean)(tau_ext - tau_mean) dt plus P's curvature, second order in the sample's
+motion (P moves by ~1e-3 of itself in a sample of the Panda's contact run; measured on its default
+run against the mean of f_hat integrated at every stage: <= 6.8e-4 N in the first 0.1 s of
+approach, <= 1.9e-4 N after 1 s, median 3e-5 N, on forces up to 15 N; docs/performance.md),
+plus the joint-torque
 noise ``noise_std`` n(k) [N m] (per joint, mapped by pinv(J^T) at kT; n(k) from the sequence of
 the context, ``systems.sampling.ContextSeed``: the constructor's seed in a default context), through the
 first-order low-pass a Panda driver applies (libfranka's ``lowpassFilter``, 100 Hz cut-off by
@@ -26,8 +38,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.multibody.tree import JointIndex
-from pydrake.systems.framework import BasicVector, Context, Diagram, DiscreteValues, LeafSystem
+from pydrake.systems.controllers import InverseDynamics
+from pydrake.systems.framework import BasicVector, Context, Diagram, DiscreteValues, LeafSystem, ValueProducer
+from pydrake.systems.primitives import Adder, Gain, Integrator
 
 from systems.arm import PlantScratch
 from systems.contact_learning import AXIS_NAMES
@@ -87,10 +102,18 @@ class NominalInverseDynamics:
                 - plant.CalcGravityGeneralizedForces(context) + self.damping * np.asarray(v, dtype=float))
 
 
+def joint_torque_pinv(kinematics: FrameKinematics, state) -> np.ndarray:
+    """``pinv(J(q)^T)`` (3, n_v): the map of a joint torque to the frame force (:func:`frame_force`)."""
+    _, J = kinematics.evaluate(state)
+    return np.linalg.pinv(np.asarray(J, dtype=float).T)
+
+
 class _JointTorqueEstimateCore(LeafSystem):
-    """The leaf block of :class:`JointTorqueForceEstimate` (its arguments), with the input
-    ``seed_draw`` (1) of its seed source (``systems.sampling.ContextSeed``) and the discrete state
-    group of the seed latch after the block's own."""
+    """The per-sample block of :class:`JointTorqueForceEstimate` (its arguments): inputs ``state``,
+    ``integral`` I(t) = integral of tau_model - tau_J [N m s] (the estimate's Drake chain, evaluated at
+    the integrator's stages in C++), ``seed_draw`` (1); discrete state [I((k-1)T) (n_v), pinv(J^T) at
+    (k-1)T (3 n_v), filtered reading (3)], then the seed latch. No continuous state and no callback at
+    the integrator's stages."""
 
     def __init__(self, nominal_plant, frame_name: str, T: float, noise_std: float, seed: int, cutoff_hz: float,
                  axes, draw: float):
@@ -103,16 +126,17 @@ class _JointTorqueEstimateCore(LeafSystem):
         self.index = axis_indices(axes)
         nq, nv = self.kinematics.nq, self.kinematics.nv
         self._state = self.DeclareVectorInputPort("state", nq + nv)
-        self._acceleration = self.DeclareVectorInputPort("acceleration", nv)
-        self._torque = self.DeclareVectorInputPort("joint_torque", nv)
-        self.DeclareContinuousState(3)
-        self._memory = self.DeclareDiscreteState(6)
+        self._integral = self.DeclareVectorInputPort("integral", nv)
+        self._memory = self.DeclareDiscreteState(np.zeros(nv + 3 * nv + 3))
         self._seed = ContextSeed(self, seed, draw)
         self.DeclarePeriodicDiscreteUpdateEvent(self.T, 0.0, self._update)
-        tickets = {self.xc_ticket(), self.xd_ticket(), self.time_ticket(), self._state.ticket(), *self._seed.tickets()}
+        self._pinv = self.DeclareCacheEntry(
+            "pinv", ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros((3, nv))), calc=self._calc_pinv),
+            prerequisites_of_calc={self._state.ticket()})
+        average = {self._integral.ticket(), self.xd_ticket(), self.time_ticket(), self._pinv.ticket()}
+        tickets = average | set(self._seed.tickets())
         self._average = self.DeclareVectorOutputPort("average_force", 3, self._calc_average,
-                                                     prerequisites_of_calc={self.xc_ticket(), self.xd_ticket(),
-                                                                            self.time_ticket()})
+                                                     prerequisites_of_calc=average)
         self._measured = self.DeclareVectorOutputPort("measured_force", 3, self._calc_measured,
                                                       prerequisites_of_calc=tickets)
         self.DeclareVectorOutputPort("axis_force", len(self.index),
@@ -124,33 +148,58 @@ class _JointTorqueEstimateCore(LeafSystem):
         nq = self.kinematics.nq
         return frame_force(self.kinematics, state, self.model(state[:nq], state[nq:], vdot) - np.asarray(tau_J, float))
 
-    def DoCalcTimeDerivatives(self, context: Context, derivatives) -> None:
-        f = self.instantaneous(self._state.Eval(context), self._acceleration.Eval(context),
-                               self._torque.Eval(context))
-        derivatives.get_mutable_vector().SetFromVector(f)
+    def _calc_pinv(self, context: Context, value: AbstractValue) -> None:
+        value.set_value(joint_torque_pinv(self.kinematics, self._state.Eval(context)))
 
     def _calc_average(self, context: Context, output: BasicVector) -> None:
+        """Eq. of the module docstring at kT: the mean of pinv(J^T) at the sample's two ends times the
+        sample's mean of tau_model - tau_J (exact: integrated)."""
         if sample_index(context.get_time(), self.T) == 0:
             output.SetFromVector(np.zeros(3))
             return
-        integral = context.get_continuous_state_vector().CopyToVector()
-        output.SetFromVector((integral - context.get_discrete_state(self._memory).value()[:3]) / self.T)
+        nv = self.kinematics.nv
+        memory = context.get_discrete_state(self._memory).value()
+        mean_pinv = 0.5 * (memory[nv:4 * nv].reshape(3, nv) + self._pinv.Eval(context))
+        output.SetFromVector(mean_pinv @ ((self._integral.Eval(context) - memory[:nv]) / self.T))
 
     def _calc_measured(self, context: Context, output: BasicVector) -> None:
         k = sample_index(context.get_time(), self.T)
-        previous = context.get_discrete_state(self._memory).value()[3:]
+        previous = context.get_discrete_state(self._memory).value()[-3:]
         if k == 0:
             output.SetFromVector(previous)
             return
         reading = self._average.Eval(context)
         if self.noise_std > 0:
             noise, _ = sensor_draw(self._seed.key(context), self.kinematics.nv, k - 1)   # the averaged sample's draw
-            reading = reading + frame_force(self.kinematics, self._state.Eval(context), self.noise_std * noise)
+            reading = reading + self._pinv.Eval(context) @ (self.noise_std * noise)
         output.SetFromVector(previous + self.a * (reading - previous))
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        integral = context.get_continuous_state_vector().CopyToVector()
-        discrete_state.set_value(self._memory, np.concatenate([integral, self._measured.Eval(context)]))
+        discrete_state.set_value(self._memory, np.concatenate([self._integral.Eval(context),
+                                                               self._pinv.Eval(context).reshape(-1),
+                                                               self._measured.Eval(context)]))
+
+
+def _estimate_chain(nominal_plant):
+    """``wire`` of :func:`systems.sampling.build_seeded`: tau_model(q, v, vdot) by Drake's
+    ``InverseDynamics`` of the nominal plant (C++; M vdot + c - tau_g + B v, the same terms as
+    :class:`NominalInverseDynamics`), minus tau_J, integrated by an ``Integrator`` into the core's
+    ``integral``: the estimate's work at the integrator's stages, without Python."""
+    def wire(builder, core) -> dict:
+        nv = core.kinematics.nv
+        model = builder.AddNamedSystem("inverse_dynamics", InverseDynamics(
+            nominal_plant, InverseDynamics.InverseDynamicsMode.kInverseDynamics))
+        difference = builder.AddNamedSystem("external_torque", Adder(2, nv))
+        negate = builder.AddNamedSystem("negate_joint_torque", Gain(-1.0, nv))
+        integral = builder.AddNamedSystem("integral", Integrator(nv))
+        builder.Connect(model.get_output_port(), difference.get_input_port(0))
+        builder.Connect(negate.get_output_port(), difference.get_input_port(1))
+        builder.Connect(difference.get_output_port(), integral.get_input_port())
+        builder.Connect(integral.get_output_port(), core.GetInputPort("integral"))
+        return {"state": [core.GetInputPort("state"), model.get_input_port_estimated_state()],
+                "acceleration": [model.get_input_port_desired_acceleration()],
+                "joint_torque": [negate.get_input_port()]}
+    return wire
 
 
 class JointTorqueForceEstimate(Diagram):
@@ -168,9 +217,10 @@ class JointTorqueForceEstimate(Diagram):
     Inputs ``state`` [q; v] and ``acceleration`` vdot (the true arm's), ``joint_torque`` tau_J (n).
     Outputs at kT for the interval [(k-1)T, kT]: ``measured_force`` (3) [N] world, ``axis_force``
     (n_a), ``average_force`` (3) (the noise-free average of f_hat, before the filter).
-    A Diagram of the leaf block ``estimate`` (:attr:`core`; continuous state: the integral of f_hat
-    (3); discrete state [integral at kT (3), filtered reading (3)], then the seed latch) and its seed
-    source (``systems.sampling.build_seeded``): the noise n(k) is that of the sequence key of the
+    A Diagram of Drake's ``InverseDynamics`` (nominal plant), an ``Adder`` and an ``Integrator``
+    (continuous state: the integral of tau_model - tau_J (n_v)), the leaf block ``estimate``
+    (:attr:`core`; discrete state [integral at (k-1)T (n_v), pinv(J^T) at (k-1)T (3 n_v), filtered
+    reading (3)], then the seed latch) and its seed source (``systems.sampling.build_seeded``): the noise n(k) is that of the sequence key of the
     context (``systems.sensors.sensor_draw``), the constructor's ``seed`` in a default context,
     another one per ``SetRandomContext(context, RandomGenerator(s))``, as the force sensors.
     """
@@ -181,7 +231,8 @@ class JointTorqueForceEstimate(Diagram):
         core = build_seeded(self, lambda draw: _JointTorqueEstimateCore(nominal_plant, frame_name, T, noise_std, seed,
                                                                          cutoff_hz, axes, draw),
                             ("state", "acceleration", "joint_torque"), ("measured_force", "axis_force", "average_force"),
-                            "estimate")
+                            "estimate", wire=_estimate_chain(nominal_plant))
+        self._nominal_plant = nominal_plant        # Drake's InverseDynamics keeps a C++ reference only
         self.core = core
         self.T, self.noise_std, self.a, self.kinematics, self.model, self.index = (
             core.T, core.noise_std, core.a, core.kinematics, core.model, core.index)

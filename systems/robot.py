@@ -292,11 +292,12 @@ def _frame(plant, name: str):
 
 
 def build_robot_plant(config: RobotConfig, true_plant: bool, gravity: bool = True, plant=None,
-                      drop_collisions: bool = False):
+                      drop_collisions: bool = False, before_finalize=None):
     """A finalized plant (or ``plant``, then finalized) of the resolved ``config``.
 
     ``true_plant``: with the model error; ``gravity=False``: gravity off (for the linearisation of
-    the nominal model, docs/theory.md §6).
+    the nominal model, docs/theory.md §6); ``before_finalize(plant)``: called just before
+    ``Finalize`` (e.g. to add force elements).
     """
     from pydrake.multibody.plant import MultibodyPlant
 
@@ -317,6 +318,8 @@ def build_robot_plant(config: RobotConfig, true_plant: bool, gravity: bool = Tru
         _add_actuators_and_payload(plant, instance, efforts, config.end_effector_frame,
                                    config.payload_mass if true_plant else 0.0)
         plant.mutable_gravity_field().set_gravity_vector(np.asarray(config.gravity) if gravity else np.zeros(3))
+    if before_finalize is not None:
+        before_finalize(plant)
     plant.Finalize()
     return plant, efforts
 

@@ -126,18 +126,26 @@ class ContextSeed:
 
 
 def build_seeded(diagram: Diagram, make_core, inputs: tuple[str, ...], outputs: tuple[str, ...],
-                 name: str = "core") -> LeafSystem:
+                 name: str = "core", wire=None) -> LeafSystem:
     """Build ``diagram`` as a seeded block and its seed source: ``make_core(default_draw)`` makes the
     leaf block ``name`` (with a :class:`ContextSeed`, for that source's default draw), whose input
     ``seed_draw`` the source's output feeds; the block's ``inputs`` and ``outputs`` are exported under
     their own names. Returns the leaf block (every noisy block of ``systems/`` is built so: the force
-    sensors, ``systems.force_estimate.JointTorqueForceEstimate``)."""
+    sensors, ``systems.force_estimate.JointTorqueForceEstimate``).
+
+    ``wire(builder, core)``, when given, adds the block's Drake-side systems (e.g. an ``Integrator``
+    feeding the core) and returns {exported input name: [input ports]}: those names are exported to
+    the listed ports (fanned out) instead of the core's port of that name."""
     builder = DiagramBuilder()
     source = builder.AddNamedSystem("seed_draw", seed_source())
     core = builder.AddNamedSystem(name, make_core(default_draw(source)))
     builder.Connect(source.get_output_port(0), core.GetInputPort("seed_draw"))
+    targets = wire(builder, core) if wire is not None else {}
     for name in inputs:
-        builder.ExportInput(core.GetInputPort(name), name)
+        ports = targets.get(name) or [core.GetInputPort(name)]
+        index = builder.ExportInput(ports[0], name)
+        for port in ports[1:]:
+            builder.ConnectInput(index, port)
     for name in outputs:
         builder.ExportOutput(core.GetOutputPort(name), name)
     builder.BuildInto(diagram)

@@ -23,6 +23,7 @@ import functools
 
 import numpy as np
 from pydrake.systems.framework import BasicVector, Context, Diagram, DiscreteValues, LeafSystem
+from pydrake.systems.primitives import Integrator
 
 from systems.environment import sample_index
 from systems.sampling import ContextSeed, build_seeded
@@ -105,8 +106,10 @@ class ForceSensor(Diagram):
 
 
 class _AveragingSensorCore(LeafSystem):
-    """The measuring block of :class:`AveragingForceSensor`: inputs ``force`` (n_axes) [N],
-    ``seed_draw`` (1); continuous state I; discrete state [I(kT); measured(k-1)] and the seed latch."""
+    """The measuring block of :class:`AveragingForceSensor`: inputs ``integral`` I (n_axes) [N s] (the
+    sensor's ``Integrator`` of the force), ``seed_draw`` (1); discrete state [I(kT); measured(k-1)] and
+    the seed latch. No continuous state and no callback at the integrator's stages: it reads I at
+    the sample instants only."""
 
     def __init__(self, n_axes: int, T: float, noise_std: float, bias, dropout_probability: float, seed: int,
                  draw: float):
@@ -117,26 +120,21 @@ class _AveragingSensorCore(LeafSystem):
         if not np.all(np.isfinite(bias)):
             raise ValueError(f"contact.force_bias_N must be finite, got {bias.tolist()}")
         self.bias = bias
-        self._force = self.DeclareVectorInputPort("force", n)
+        self._integral = self.DeclareVectorInputPort("integral", n)
         self._seed = ContextSeed(self, seed, draw)
-        self.DeclareContinuousState(n)
         self._memory = self.DeclareDiscreteState(np.concatenate([np.zeros(n), bias]))
         self.DeclarePeriodicDiscreteUpdateEvent(self.T, 0.0, self._update)
-        tickets = {self.xc_ticket(), self.xd_ticket(), self.time_ticket()}
+        tickets = {self._integral.ticket(), self.xd_ticket(), self.time_ticket()}
         self._average = self.DeclareVectorOutputPort("average_force", n, self._calc_average,
                                                      prerequisites_of_calc=tickets)
         self._measured = self.DeclareVectorOutputPort("measured_force", n, self._calc_measured,
                                                       prerequisites_of_calc=tickets | self._seed.tickets())
 
-    def DoCalcTimeDerivatives(self, context: Context, derivatives) -> None:
-        derivatives.get_mutable_vector().SetFromVector(self._force.Eval(context))
-
     def _average_now(self, context: Context) -> np.ndarray:
         if sample_index(context.get_time(), self.T) == 0:
             return np.zeros(self.n_axes)
-        integral = context.get_continuous_state_vector().CopyToVector()
         previous = context.get_discrete_state(self._memory).value()[:self.n_axes]
-        return (integral - previous) / self.T
+        return (self._integral.Eval(context) - previous) / self.T
 
     def _calc_average(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(self._average_now(context))
@@ -154,8 +152,16 @@ class _AveragingSensorCore(LeafSystem):
         output.SetFromVector(self._average.Eval(context) + self.bias + self.noise_std * noise)
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        integral = context.get_continuous_state_vector().CopyToVector()
-        discrete_state.set_value(self._memory, np.concatenate([integral, self._measured.Eval(context)]))
+        discrete_state.set_value(self._memory, np.concatenate([self._integral.Eval(context),
+                                                               self._measured.Eval(context)]))
+
+
+def _force_integrator(builder, core) -> dict:
+    """The sensor's Drake ``Integrator`` I(t) = integral of ``force`` (C++, evaluated with the plant at
+    every integrator stage), feeding the core's ``integral``: {``"force"``: its input}."""
+    integrator = builder.AddNamedSystem("integral", Integrator(core.n_axes))
+    builder.Connect(integrator.get_output_port(), core.GetInputPort("integral"))
+    return {"force": [integrator.get_input_port()]}
 
 
 class AveragingForceSensor(Diagram):
@@ -168,15 +174,17 @@ class AveragingForceSensor(Diagram):
         measured(k)   = f_avg(k) + bias + noise_std n(k) n(k) ~ N(0, 1) per axis, seeded (sequence key, k)
         measured(k)   = measured(k-1)                      with probability dropout_probability
 
-    I is the block's continuous state (integrated with the plant by the error-controlled
-    integrator, so the average is exact to the integrator's accuracy). Both outputs are available at
+    I is the continuous state of the block's Drake ``Integrator`` (integrated with the plant by the
+    error-controlled integrator, so the average is exact to the integrator's accuracy; no Python
+    runs at the integrator's stages). Both outputs are available at
     the sample instant (k+1)T, when the interval is complete: ``measured_force`` and ``average_force``
     (f_avg without noise, bias or dropout; for evaluation) at time t = (k+1)T show sample k. Before
     the first interval is complete (t = 0) they show ``bias`` and 0. Read them at sample instants
     only (between samples they show a partial average).
 
-    Input ``force`` (n_axes) [N]. A Diagram of :class:`_AveragingSensorCore` (continuous state I,
-    discrete state [I(kT) (n_axes); measured(k-1) (n_axes)]) and its seed source (module docstring).
+    Input ``force`` (n_axes) [N]. A Diagram of the ``Integrator`` (continuous state I),
+    :class:`_AveragingSensorCore` (discrete state [I(kT) (n_axes); measured(k-1) (n_axes)]) and its seed
+    source (module docstring).
     """
 
     def __init__(self, n_axes: int, T: float, noise_std: float = 0.0, bias=0.0, dropout_probability: float = 0.0,
@@ -184,7 +192,7 @@ class AveragingForceSensor(Diagram):
         super().__init__()
         core = build_seeded(self, lambda draw: _AveragingSensorCore(n_axes, T, noise_std, bias, dropout_probability,
                                                                      seed, draw), ("force",),
-                            ("average_force", "measured_force"), "sensor")
+                            ("average_force", "measured_force"), "sensor", wire=_force_integrator)
         self.core = core
         self.T, self.noise_std, self.dropout_probability, self.n_axes, self.bias = (
             core.T, core.noise_std, core.dropout_probability, core.n_axes, core.bias)

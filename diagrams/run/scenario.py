@@ -27,6 +27,7 @@ target's ``run_once`` simulates that diagram (contact mode: returns a ``ContactE
 from __future__ import annotations
 
 import dataclasses
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from types import SimpleNamespace
@@ -44,6 +45,8 @@ from diagrams.run.contact_run import (calibration_config, conclude_contact, cont
 from diagrams.run.replay import record_cartesian
 from diagrams.run.robot_run import record_robot_cartesian, robot_target
 from diagrams.run.simulate import run_cartesian
+from systems.kernels import default_backend
+from systems.learner_kernels import warm_up
 from systems.nominal_model import nominal_model_from_robot
 from systems.robot import RobotModel, load_robot
 
@@ -219,6 +222,15 @@ def _certified_episode(side: ScenarioSide, config: ScenarioConfig, quiet: bool, 
                           parallel_recorder=side.recorder if parallel else None)
 
 
+def warm_up_kernels(quiet: bool) -> float:
+    """:func:`systems.learner_kernels.warm_up` (the learners' compiled updates compiled, or loaded from
+    numba's cache) with one progress line; its wall seconds (metrics.json ``timing.kernels_compile_s``)."""
+    seconds = warm_up()
+    if not quiet:
+        print(f"[kernels] learner updates ({default_backend()}): ready in {seconds:.2f} s", file=sys.stderr, flush=True)
+    return seconds
+
+
 def run_scenario(config: ScenarioConfig, mode: str = "paper", part: str = "all", quiet: bool = True,
                  parallel: bool = False, transport: str = "diagram") -> ScenarioResult:
     """Run ``config`` in ``mode`` (``"paper"`` / ``"contact"``) on its robot (``config.robot``):
@@ -233,15 +245,16 @@ def run_scenario(config: ScenarioConfig, mode: str = "paper", part: str = "all",
     ``systems.panda_safety.StaleStatusError``) as they come."""
     check_scenario(config, mode, part, transport)
     name = robot_name(config)
+    kernels = {"kernels_compile_s": warm_up_kernels(quiet)}     # numba's compile (or cache load), apart
     if part == "cartesian":
         cartesian = run_cartesian(config, include_lqr=True, quiet=quiet)
-        return ScenarioResult(config, mode, name, cartesian, timing={"cartesian_wall_s": cartesian.wall_s})
+        return ScenarioResult(config, mode, name, cartesian, timing={"cartesian_wall_s": cartesian.wall_s, **kernels})
     robot = load_robot(config.robot) if robot_kind(config) == "urdf" else None
     episodes = LcmEpisodes()
     side = scenario_side(config, mode, robot) if transport == "diagram" else LCM_SIDES[mode](config, robot, episodes)
     episode = _certified_episode(side, config, quiet, parallel, f"{name} {mode}")
     cartesian, joint = side.result(episode)
-    result = ScenarioResult(config, mode, name, cartesian, joint, robot, timing={side.timing: joint.wall_s})
+    result = ScenarioResult(config, mode, name, cartesian, joint, robot, timing={side.timing: joint.wall_s, **kernels})
     if transport == "lcm":
         result.transport = transport_metrics(episodes.last)
         result.station = episodes.last["dob"].station_log()

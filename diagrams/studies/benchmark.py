@@ -36,7 +36,8 @@ from diagrams.run.lockstep import lcm_episode   # controller_tick
 from diagrams.run.robot_run import design_robot_controller, robot_scenario
 from diagrams.wiring.robot_contact import robot_contact_scenario
 from diagrams.run.simulate import configure_integrator
-from diagrams.studies.benchmark_floors import build_floor_diagram, build_panda_diagram, count_python_blocks
+from diagrams.studies.benchmark_floors import (build_floor_diagram, build_panda_diagram, count_python_blocks,
+                                               floor_contact_force)
 from systems.nominal_model import nominal_model_from_robot
 from systems.robot import RobotLoadError, example_robot_data_root, load_robot
 from systems.qlearning import exogenous_lqr_gain
@@ -286,6 +287,10 @@ def panda_rows(wanted: list[str], durations: dict, repeats: int, log) -> dict:
         results.update(measure(factories, config, durations[mode], repeats, warmup=min(1.0, durations[mode]), log=log))
         for name in rows:
             results[name]["python_blocks"] = count_python_blocks(factories[name][0]())
+        if "floor_panda_contact" in rows:   # the floor's arm is in the medium: its force, from one more run
+            force = floor_contact_force(setup, durations[mode])
+            results["floor_panda_contact"]["mean_abs_force_N"] = force["mean_abs_force_N"]
+            results["floor_panda_contact"]["mean_abs_force_per_axis_N"] = force["mean_abs_force_per_axis_N"]
     return results
 
 

@@ -18,8 +18,10 @@ from unittest import mock
 
 import numpy as np
 from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import ExternallyAppliedSpatialForce
+from pydrake.multibody.tree import FixedOffsetFrame, LinearBushingRollPitchYaw
 from pydrake.systems.framework import Diagram, DiagramBuilder, PortDataType
 from pydrake.trajectories import PiecewisePolynomial
 from pydrake.systems.primitives import (AffineSystem, ConstantValueSource, ConstantVectorSource, Demultiplexer, LogVectorOutput,
@@ -31,8 +33,10 @@ import diagrams.wiring.robot as robot_build
 import diagrams.wiring.robot_contact as robot_contact_build
 from diagrams.wiring.robot import pd_gains
 from diagrams.wiring.scenario import build_scenario_diagram
+from systems.contact_medium import FrameKinematics, axis_indices
 from systems.dob import DobController, PdGravityController
 from systems.arm import build_arm_plant
+from systems.robot import build_robot_plant
 from systems.reference import TipSpatialForce
 
 
@@ -325,32 +329,128 @@ class _FloorBuilder(DiagramBuilder):
 PANDA_BUILDER_MODULES = (robot_build, robot_contact_build)   # where the Panda diagrams create their builder
 
 
-def build_panda_diagram(setup: tuple, mode: str, floor: bool = False):
-    """The certified run's diagram of the Panda in ``mode`` (paper: ``dob``, ``no_dob``, ``pd`` and the
-    LQR twin; contact: the learned loop and its oracle twin), or with ``floor`` the same diagram built
-    again with every Python block replaced by :func:`_stand_in` (same plants, Drake sources,
-    holds, loggers and integrator; the controllers a PD law around q0 with the nominal gravity at q0).
-    ``setup``: (config, robot, nominal model, design) of :func:`diagrams.studies.benchmark.panda_setup`."""
+def contact_floor_medium(config, robot) -> tuple:
+    """The contact floor's medium and set point: ((Ce, Ke) per world axis (3,), zeros off the learned
+    axes, from the profile's sample 0), the joint target q_t (n,) whose contact frame sits at the
+    set point p_rest + sigma0 (the learned axes 6 mm deep at the defaults; nominal model, Newton
+    steps on pinv(J)) and the torque at q_t that balances the true arm's gravity and the medium's
+    force there (the floor is no controller: it holds the arm where the live run keeps it)."""
+    contact = config.contact
+    frame = contact.frame or robot.end_effector_frame
+    index = axis_indices(contact.axes)
+    Ce, Ke = np.zeros(3), np.zeros(3)
+    Ce[index], Ke[index] = (np.asarray(v, float) for v in config.environment.profile()(0, len(index)))
+    depth = np.zeros(3)
+    depth[index] = np.atleast_2d(np.asarray(config.exosystem.sigma0, float))[index, 0]
+    kinematics = FrameKinematics(robot.nominal_plant, frame)
+    state = np.concatenate([robot.q0, np.zeros(robot.n)])
+    p_rest = kinematics.evaluate(state)[0]
+    for _ in range(20):
+        p, J = kinematics.evaluate(state)
+        state[:robot.n] += np.linalg.pinv(J) @ (p_rest + depth - p)
+    q_t = state[:robot.n].copy()
+    _, J = kinematics.evaluate(state)
+    plant = robot.true_plant                       # the true arm's gravity: the floor holds the set point
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, q_t)
+    torque = -np.asarray(plant.CalcGravityGeneralizedForces(context), float) + J.T @ (Ke * depth)
+    return (Ce, Ke), p_rest, q_t, torque
+
+
+def _bushing_plant(coefficients, R_W_frame):
+    """``contact_plant`` of the floor: the true plant with the medium as Drake's
+    ``LinearBushingRollPitchYaw`` (force stiffness Ke, damping Ce per world axis at the sample-0
+    values, no torque) between a world frame at p_rest and a frame at the contact frame's origin that
+    is world-aligned at q0: the medium in C++, inside the plant's own dynamics."""
+    Ce, Ke = coefficients
+
+    def build(robot, frame, p_rest, profile, axes):
+        def add_medium(plant):
+            rest = plant.AddFrame(FixedOffsetFrame("medium_rest", plant.world_frame(), RigidTransform(p_rest)))
+            tool = plant.AddFrame(FixedOffsetFrame("medium_tool", plant.GetFrameByName(frame),
+                                                   RigidTransform(RotationMatrix(R_W_frame.T), np.zeros(3))))
+            plant.AddForceElement(LinearBushingRollPitchYaw(rest, tool, np.zeros(3), np.zeros(3), Ke, Ce))
+        return build_robot_plant(robot.config, true_plant=True, before_finalize=add_medium)[0]
+    return build
+
+
+def _panda_builds(setup: tuple, mode: str, floor: bool):
+    """(build() -> (diagram, handles), the patches of a floor build) of :func:`build_panda_diagram`."""
     config, robot, model, design = setup
     controllers = CONTROLLERS if mode == "paper" else ("dob",)
 
     def build():
-        return build_scenario_diagram(config, design, model, controllers, mode, None, robot)[0]
+        return build_scenario_diagram(config, design, model, controllers, mode, None, robot)
 
     if not floor:
-        return build()
-    live = build()
+        return build, []
+    live = build()[0]
     context = live.CreateDefaultContext()
     values = {system.get_name(): _output_values(system, system.GetMyContextFromRoot(context))
               for system in live.GetSystems() if _python_defined(system)}
     Kp, Kd = pd_gains(robot, model)
     pd = (Kp, Kd, np.asarray(model.gravity_torque(robot.q0), float), np.asarray(robot.q0, float))
+    patches = []
+    if mode == "contact":      # the arm pushed into the medium (a Drake force element), held at the set point
+        coefficients, p_rest, q_t, torque = contact_floor_medium(config, robot)
+        frame = config.contact.frame or robot.end_effector_frame
+        R = robot.nominal_plant.GetFrameByName(frame).CalcPoseInWorld(_positions(robot)).rotation().matrix()
+        pd = (Kp, Kd, torque, q_t)
+        patches.append(mock.patch.object(robot_contact_build, "contact_plant", _bushing_plant(coefficients, R)))
+    patches += [mock.patch.object(module, "DiagramBuilder", lambda: _FloorBuilder(values, config.T, pd))
+                for module in PANDA_BUILDER_MODULES]
+    return build, patches
+
+
+def _positions(robot):
+    context = robot.nominal_plant.CreateDefaultContext()
+    robot.nominal_plant.SetPositions(context, robot.q0)
+    return context
+
+
+def build_panda_diagram(setup: tuple, mode: str, floor: bool = False, with_handles: bool = False):
+    """The certified run's diagram of the Panda in ``mode`` (paper: ``dob``, ``no_dob``, ``pd`` and the
+    LQR twin; contact: the learned loop and its oracle twin), or with ``floor`` the same diagram built
+    again with every Python block replaced by :func:`_stand_in` (same plants, Drake sources,
+    holds, loggers and integrator; the controllers a PD law around q0 with the nominal gravity at q0).
+    The contact floor keeps the arm in the medium: the medium is a Drake force element of each plant
+    (:func:`_bushing_plant`) and the PD law holds the set point 6 mm deep (:func:`contact_floor_medium`).
+    ``setup``: (config, robot, nominal model, design) of :func:`diagrams.studies.benchmark.panda_setup`.
+    With ``with_handles``: (diagram, handles)."""
+    build, patches = _panda_builds(setup, mode, floor)
     with contextlib.ExitStack() as stack:   # the builders' own DiagramBuilder, for this build only
-        for module in PANDA_BUILDER_MODULES:
-            stack.enter_context(mock.patch.object(module, "DiagramBuilder", lambda: _FloorBuilder(values, config.T, pd)))
-        diagram = build()
-    diagram.set_name(f"floor_panda_{mode}")
-    return diagram
+        for patch in patches:
+            stack.enter_context(patch)
+        diagram, handles = build()
+    if floor:
+        diagram.set_name(f"floor_panda_{mode}")
+    return (diagram, handles) if with_handles else diagram
+
+
+def floor_contact_force(setup: tuple, duration: float) -> dict:
+    """The contact floor's force: one run of its diagram for ``duration`` [s]; the medium's force
+    -(Ke x + Ce xdot) per learned axis at every sample from the logged plant state (true plant
+    kinematics), its mean |fe| [N] over samples and axes (``mean_abs_force_N``) and per axis."""
+    from pydrake.systems.analysis import Simulator
+    from diagrams.run.simulate import configure_integrator
+
+    config, robot = setup[0], setup[1]
+    diagram, handles = build_panda_diagram(setup, "contact", floor=True, with_handles=True)
+    simulator = Simulator(diagram)
+    configure_integrator(simulator, config)
+    simulator.AdvanceTo(duration)
+    loop = handles.loops["learned"]
+    states = loop.joint.state_log.FindLog(simulator.get_context()).data().T
+    (Ce, Ke), p_rest, _, _ = contact_floor_medium(config, robot)
+    index = axis_indices(config.contact.axes)
+    kinematics = FrameKinematics(loop.joint.plant, config.contact.frame or robot.end_effector_frame)
+    forces = []
+    for state in states:
+        p, J = kinematics.evaluate(state)
+        forces.append(-(Ke * (p - p_rest) + Ce * (J @ state[robot.n:]))[index])
+    forces = np.abs(np.asarray(forces))
+    return {"mean_abs_force_N": float(forces.mean()), "mean_abs_force_per_axis_N": forces.mean(axis=0).tolist(),
+            "samples": int(len(forces))}
 
 
 def count_python_blocks(diagram) -> int:

@@ -131,13 +131,20 @@ def _add_force_source(builder, config: ScenarioConfig, robot: RobotModel, name: 
         "average_force")
 
 
+def contact_plant(robot: RobotModel, frame: str, p_rest: np.ndarray, profile, axes: tuple):
+    """The true plant of one loop (finalized). The medium is not part of it (the block
+    :class:`systems.contact_medium.ContactMedium` applies J^T f); the benchmark's floor builds the
+    plant with a Drake force element in its place (``diagrams.studies.benchmark_floors``)."""
+    return build_robot_plant(robot.config, true_plant=True)[0]
+
+
 def _add_loop(builder, config: ScenarioConfig, robot: RobotModel, name: str, controller, exosystem, exo_config,
               disturbance, frame: str, p_rest: np.ndarray, axes: tuple, source: str) -> RobotContactLoop:
     T, n, n_a = config.T, robot.n, len(axes)
     contact, learner = config.contact, config.learner
-    plant = builder.AddNamedSystem(f"plant_{name}", build_robot_plant(robot.config, true_plant=True)[0])
-    plant.SetDefaultPositions(robot.q0)
     profile = config.environment.profile()
+    plant = builder.AddNamedSystem(f"plant_{name}", contact_plant(robot, frame, p_rest, profile, axes))
+    plant.SetDefaultPositions(robot.q0)
     medium = builder.AddNamedSystem(f"medium_{name}", ContactMedium(plant, frame, p_rest, profile, T, axes))
     measurement = builder.AddNamedSystem(f"tip_measurement_{name}",
                                          ContactMedium(robot.nominal_plant, frame, p_rest, profile, T, axes))
@@ -233,4 +240,4 @@ def _positions_context(robot: RobotModel):
 
 
 __all__ = ["DEFAULT_FORCE_SOURCE", "POLICIES", "RobotContactHandles", "RobotContactLoop", "axis_exosystem",
-           "build_robot_contact_diagram", "robot_contact_scenario", "with_period_calibration"]
+           "build_robot_contact_diagram", "contact_plant", "robot_contact_scenario", "with_period_calibration"]

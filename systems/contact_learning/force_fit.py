@@ -36,6 +36,15 @@ class ForceFit:
         self._b = slice(3 + d * d, self.size)
         self._current = np.arange(p) * 3          # entries of w0 (the fit at tau = 0) in theta
 
+    @property
+    def current(self) -> np.ndarray:
+        """Indices (p,) of w0 (the fit at the current sample) in theta."""
+        return self._current.copy()
+
+    def shift_matrix(self) -> np.ndarray:
+        """The map (3p x 3p) of the statistics when a new sample shifts tau by -1/trend_scale (a copy)."""
+        return self._shift.copy()
+
     def initial_state(self) -> np.ndarray:
         state = np.zeros(self.size)
         state[0] = self.memory_min

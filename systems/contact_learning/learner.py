@@ -8,10 +8,12 @@ import math
 
 import numpy as np
 
+from systems import kernels
 from systems.contact_learning.config import ContactConfig
 from systems.contact_learning.force_fit import ForceFit
 from systems.qlearning.lqr import exosystem_matrices
 from systems.qlearning.qfunction import PolicyMap, QuadraticBasis, greedy_gain
+from systems.kernels import check_backend
 from systems.validation import require_in_interval, require_nonnegative, require_positive
 
 
@@ -29,8 +31,9 @@ class ContactAxisLearner:
     """
 
     def __init__(self, config: ContactConfig | None = None, gamma: float = 0.99, S: float = 1.0, R: float = 0.2,
-                 Wd=1.0, Ud=1.0):
+                 Wd=1.0, Ud=1.0, backend: str | None = None):
         self.config = config if config is not None else ContactConfig()
+        self.backend = check_backend(backend)       # "numba": :meth:`update` compiled (systems.kernels)
         self.gamma = require_in_interval("learner.gamma", gamma, 0.0, 1.0)
         self.S = float(require_nonnegative("learner.S", S))
         self.R = float(require_positive("learner.R", R))
@@ -63,6 +66,29 @@ class ContactAxisLearner:
         self._FIT = slice(self._STATS.stop, self._STATS.stop + self.fit.size)
         self.state_size = self._FIT.stop
         self._selector = np.concatenate([[1.0], -self.Ud[0]])
+        self._kernel = self._kernel_arguments() if self.backend == "numba" else None
+
+    def _kernel_arguments(self) -> tuple | None:
+        """The constant arguments of :func:`systems.kernels.contact_update` (m = 1), else None (the
+        numpy code of :meth:`update` runs)."""
+        if self.m != 1:
+            return None
+        config, fit = self.config, self.fit
+        starts = {"K": self._K.start, "THETA": self._THETA.start, "STATS": self._STATS.start, "FIT": self._FIT.start,
+                  "fitted": config.force_model == "fitted", "offset": fit.offset}
+        values = {"max_state": config.max_state, "x_scale": self.x_scale, "f_scale": self.f_scale, "S_n": self._S_n,
+                  "R_n": self._R_n, "alpha": config.alpha, "gamma": self.gamma, "ridge": config.ridge,
+                  "warmup_steps": config.warmup_steps, "max_gain_K1": config.max_gain_K1,
+                  "memory_min": fit.memory_min, "memory_max": fit.memory_max, "target": fit.target}
+        arrays = [np.array([int(starts[name]) for name in kernels.CONTACT_LAYOUT], dtype=np.int64),
+                  np.array([float(values[name]) for name in kernels.CONTACT_SETTINGS])]
+        arrays += [np.ascontiguousarray(i, dtype=np.int64) for i in (self.basis.rows, self.basis.cols,
+                                                                     self.eta_basis.rows, self.eta_basis.cols)]
+        arrays += [np.ascontiguousarray(self._selector, dtype=float), fit.shift_matrix(),
+                   np.ascontiguousarray(fit.current, dtype=np.int64)]
+        for array in arrays:
+            array.setflags(write=False)
+        return tuple(arrays)
 
     def initial_state(self) -> np.ndarray:
         state = np.zeros(self.state_size)
@@ -115,6 +141,9 @@ class ContactAxisLearner:
 
     def update(self, state: np.ndarray, eta, a: float, fm: float, eta_next) -> np.ndarray:
         """One relabelled transition (eta [m] (1+m,), a [m], fm [N], eta_next [m]) -> new state."""
+        if self._kernel is not None:             # the same update, compiled (systems.kernels.contact_update)
+            return kernels.contact_update(np.asarray(state, dtype=float), np.asarray(eta, dtype=float), float(a),
+                                          float(fm), np.asarray(eta_next, dtype=float), *self._kernel)
         config = self.config
         new = np.array(state, dtype=float)
         if not abs(float(np.asarray(eta_next, dtype=float)[0])) <= config.max_state:

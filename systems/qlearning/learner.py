@@ -8,6 +8,8 @@ import math
 
 import numpy as np
 
+from systems import kernels
+from systems.kernels import check_backend
 from systems.qlearning.config import LearnerConfig
 from systems.qlearning.lqr import augmented_weights, exosystem_matrices, stage_cost
 from systems.qlearning.qfunction import PolicyMap, QuadraticBasis, greedy_gain
@@ -38,8 +40,10 @@ class AxisLearner:
     3 closed loop unstable (|x| > max_state; sticky).
     """
 
-    def __init__(self, config: LearnerConfig | None = None, Wd: object = 1.0, Ud: object = 1.0) -> None:
+    def __init__(self, config: LearnerConfig | None = None, Wd: object = 1.0, Ud: object = 1.0,
+                 backend: str | None = None) -> None:
         self.config = config if config is not None else LearnerConfig()
+        self.backend = check_backend(backend)       # "numba": :meth:`update` compiled (systems.kernels)
         self.Wd, self.Ud = exosystem_matrices(Wd, Ud)
         self.m = self.Wd.shape[0]
         self.n_eta = 1 + self.m
@@ -86,6 +90,7 @@ class AxisLearner:
         self._ridge_scale = 1.0 / (self.n * self.config.covariance_cap)
         self._rows_list = self.basis.rows.tolist()
         self._cols_list = self.basis.cols.tolist()
+        self._kernel = self._kernel_arguments() if self.backend == "numba" else None
 
     # -- state -----------------------------------------------------------------------------------
     def initial_state(self) -> np.ndarray:
@@ -164,7 +169,35 @@ class AxisLearner:
         return None
 
     # -- update ----------------------------------------------------------------------------------
+    def _kernel_arguments(self) -> tuple | None:
+        """The constant arguments of :func:`systems.kernels.axis_update` (lstdq, m = 1), else None
+        (the numpy code below runs)."""
+        config = self.config
+        if config.method != "lstdq" or self.m != 1:
+            return None
+        starts = {"L": self._L.start, "LG": self._LG.start, "THETA": self._THETA.start, "STATS": self._STATS.start,
+                  "FAST": self._FAST.start, "SLOW": self._SLOW.start, "ALPHA": self._ALPHA, "SOFT": self._SOFT,
+                  "SPREAD": self._SPREAD, "TREND": self._TREND.start, "evaluate_greedy": config.evaluate == "greedy",
+                  "adaptive": config.memory == "adaptive"}
+        values = {"S": config.S, "R": self.R, "gamma": config.gamma, "max_state": config.max_state,
+                  "ridge_scale": self._ridge_scale, "alpha_min": config.alpha_min, "alpha_max": config.alpha_max,
+                  "soft_min": config.soft_min, "soft_max": config.soft_max, "fast_window": config.drift_windows[0],
+                  "slow_window": config.drift_windows[1], "lag_target": config.lag_target,
+                  "warmup_steps": config.warmup_steps, "trend_start": self._trend_start,
+                  "trend_gain": config.trend_gain, "step_clip": config.step_clip,
+                  "spread_window": config.spread_window}
+        layout = np.array([int(starts[name]) for name in kernels.AXIS_LAYOUT], dtype=np.int64)
+        settings = np.array([float(values[name]) for name in kernels.AXIS_SETTINGS])
+        index = [np.ascontiguousarray(i, dtype=np.int64) for i in (self.basis.rows, self.basis.cols,
+                                                                   self.eta_basis.rows, self.eta_basis.cols)]
+        for array in (layout, settings, *index):
+            array.setflags(write=False)
+        return (layout, settings, *index, np.ascontiguousarray(self._selector))
+
     def update(self, state: np.ndarray, eta: np.ndarray, fe: float, eta_next: np.ndarray) -> np.ndarray:
+        if self._kernel is not None:             # the same update, compiled (systems.kernels.axis_update)
+            return kernels.axis_update(np.asarray(state, dtype=float), np.asarray(eta, dtype=float), float(fe),
+                                       np.asarray(eta_next, dtype=float), *self._kernel)
         new = np.array(state, dtype=float)       # copy: update is a pure function of its inputs
         fe = float(fe)
         z = np.empty(self.p)                     # per call: the learner is shared by every context
