@@ -8,9 +8,12 @@ A solver's status only steers a design (which solves count); the certificate is 
 from __future__ import annotations
 
 import contextlib
-import logging
+import functools
 
-__all__ = ["SOLVERS", "STEP_FRACTIONS", "CLARABEL_TOL", "clarabel_options", "solve_accurately"]
+from systems.notes import collected_drake_log, note_once
+
+__all__ = ["SOLVERS", "STEP_FRACTIONS", "CLARABEL_TOL", "clarabel_options", "solve_accurately", "solver_notes",
+           "noting_solver"]
 
 
 SOLVERS = ("clarabel", "csdp", "scs")
@@ -91,16 +94,28 @@ def _certified_infeasible(result) -> bool:
 
 
 @contextlib.contextmanager
-def _solver_log_quiet():
-    """Hold drake's Python logger at WARNING while solving.
+def solver_notes(what: str):
+    """Collect drake's log messages during the solves of one design and print each distinct one once
+    per process as a ``note:`` line on stderr, with how often it came; none reaches the output raw
+    (``systems.notes``: the one home of the project's notes).
 
-    Clarabel reports ``NumericalError`` (at INFO) on some solves of the line search -- typically a
-    decay rate ``lam`` where the LMI is (nearly) infeasible; those solves only steer the search and
-    are counted in :attr:`DobDesign.solver_statuses`; the certificate is the numpy check."""
-    logger = logging.getLogger("drake")
-    level = logger.level
-    logger.setLevel(max(level, logging.WARNING))
-    try:
+    Clarabel reports ``NumericalError`` / ``InsufficientProgress`` (at INFO, through drake's Python
+    logger) on some solves of a search -- typically a decay rate ``lam`` where the LMI is (nearly)
+    infeasible; those solves only steer the search and are counted in the design's
+    ``solver_statuses``; the certificate is the numpy check. ``what``: the design, for the note."""
+    with collected_drake_log() as collector:
         yield
-    finally:
-        logger.setLevel(level)
+    for message, count in collector.found.items():
+        note_once(f"solver: {message}", f"{what}: the LMI solver reported \"{message}\" ({count} time"
+                  f"{'s' if count > 1 else ''}; such solves only steer the search, the certificate is the numpy check)")
+
+
+def noting_solver(what: str):
+    """Decorator: every call of the design function runs inside :func:`solver_notes` (``what``)."""
+    def wrap(function):
+        @functools.wraps(function)
+        def noted(*args, **kwargs):
+            with solver_notes(what):
+                return function(*args, **kwargs)
+        return noted
+    return wrap

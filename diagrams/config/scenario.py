@@ -18,7 +18,7 @@ import numpy as np
 
 from systems.arm import ArmParameters, forward_kinematics
 from systems.contact_learning import ContactConfig
-from systems.environment import ConstantProfile, Profile, SinusoidProfile, StepProfile
+from systems.environment import AlternatingProfile, ConstantProfile, Profile, SinusoidProfile, StepProfile
 from systems.exosystem import ExosystemConfig
 from systems.qlearning import ExplorationConfig, LearnerConfig
 from systems.robot import RobotConfig
@@ -33,8 +33,9 @@ class EnvironmentConfig:
     """Environment profile (eq. 1, 69) and frame.
 
     ``kind``: ``"sinusoid"`` (eq. 69: Ce(k) = Ce_offset + Ce_amplitude sin(Ce_rate k), Ce_rate in rad
-    per sample), ``"constant"`` (Ce = Ce_offset) or ``"step"`` (Ce_offset, Ke -> Ce_after, Ke_after
-    at sample ``step_k``). ``p_rest``: the environment's rest point in world x-y [m]; ``None`` means
+    per sample), ``"constant"`` (Ce = Ce_offset), ``"step"`` (Ce_offset, Ke -> Ce_after, Ke_after
+    at sample ``step_k``) or ``"alternating"`` (a tool moving between two materials: Ce_offset, Ke and
+    Ce_after, Ke_after in turn, ``step_k`` samples each; docs/adaptation_study.md). ``p_rest``: the environment's rest point in world x-y [m]; ``None`` means
     the arm's tip at q(0) (docs/theory.md §1-2). ``x0``: initial environment coordinate [m].
     """
 
@@ -50,7 +51,7 @@ class EnvironmentConfig:
     x0: tuple = (0.0, 0.0)
 
     def __post_init__(self) -> None:
-        require_choice("environment.kind", self.kind, ("sinusoid", "constant", "step"))
+        require_choice("environment.kind", self.kind, ("sinusoid", "constant", "step", "alternating"))
         require_finite("environment.x0", self.x0)
         if self.p_rest is not None:
             p = require_finite("environment.p_rest", self.p_rest)
@@ -63,6 +64,8 @@ class EnvironmentConfig:
             return SinusoidProfile(self.Ce_offset, self.Ce_amplitude, self.Ce_rate, self.Ke)
         if self.kind == "constant":
             return ConstantProfile(self.Ce_offset, self.Ke)
+        if self.kind == "alternating":
+            return AlternatingProfile(self.step_k, self.Ce_offset, self.Ke, self.Ce_after, self.Ke_after)
         return StepProfile(self.step_k, self.Ce_offset, self.Ke, self.Ce_after, self.Ke_after)
 
 
@@ -86,6 +89,20 @@ class DobConfig:
     run then measures a much larger w (0.95 N m per sample instead of 0.03 in Monte-Carlo seed 5)
     and the redesign is infeasible. The floors are the magnitudes measured on the default
     scenario (docs/robustness.md); bounds given explicitly (``wbar``, ``dbar``) are not floored.
+    ``bound_form``: the bounds of the certificate (docs/certificate.md, "Per-joint bounds"):
+    ``"per_joint"`` (|w_i| <= wbar_i, |delta_i| <= dbar_i for every joint, ``margin`` x the last DOB
+    calibration run's, and the certificate of the gains over that box), ``"scalar"`` (one bound on
+    the 2-norm of w and of delta: the gains' own design, the form before per-joint bounds) or
+    ``"auto"`` (default: of those two certificates the one with the smaller bound, chosen before the
+    certified run). Either way the gains are designed for the 2-norm bounds (and the floors). Bounds
+    given as ``wbar``, ``dbar`` keep the form they are written in: numbers bound the 2-norms, lists
+    (one entry per joint) every joint.
+    ``rbar`` [rad, rad/s]: bound on |r|, the part of the reference term outside range(Gamma_hat) that
+    the feed-forward cannot cancel (docs/certificate.md, hypothesis (b)); ``None`` (default) =
+    measured on the calibration episode with the other bounds and inflated by ``margin``; with
+    ``wbar`` and ``dbar`` given and ``rbar`` not, the design does not model it and (b) checks it on
+    the run. The two-link arm's design takes it as an input (as ``ebar``); the sector design of an
+    n-joint arm does not, (b) checks it.
     ``certify_from_s`` [s]: the certificate is claimed from the first sample at or after this time
     at which the state is in the ellipsoid (docs/certificate.md, hypothesis (a)); the calibration
     measures the bounds over the same part of its runs. 0 (default): from the first entry. A start-up
@@ -95,8 +112,9 @@ class DobConfig:
 
     preset: str = "arm"
     tau_max: float | tuple = 5.0
-    wbar: float | None = None
-    dbar: float | None = None
+    wbar: float | tuple | None = None
+    dbar: float | tuple | None = None
+    rbar: float | None = None
     margin: float = 1.25
     observer_pole: float = 0.5
     solver: str = "clarabel"
@@ -104,9 +122,14 @@ class DobConfig:
     wbar_floor: float = 0.25
     dbar_floor: float = 0.1
     certify_from_s: float = 0.0
+    bound_form: str = "auto"
 
     def __post_init__(self) -> None:
         require_choice("dob.preset", self.preset, DOB_PRESETS)
+        require_choice("dob.bound_form", self.bound_form, ("scalar", "per_joint", "auto"))
+        if self.wbar is not None and self.dbar is not None and np.ndim(self.wbar) != np.ndim(self.dbar):
+            raise ValueError(f"dob.dbar: expected the form of dob.wbar (a number each: 2-norm bounds, or a list each: "
+                             f"one bound per joint), got {self.wbar!r} and {self.dbar!r}")
         require_nonnegative("dob.certify_from_s", self.certify_from_s)
         require_nonnegative("dob.wbar_floor", self.wbar_floor)
         require_nonnegative("dob.dbar_floor", self.dbar_floor)
@@ -115,6 +138,8 @@ class DobConfig:
             require_positive("dob.wbar", self.wbar)
         if self.dbar is not None:
             require_nonnegative("dob.dbar", self.dbar)
+        if self.rbar is not None:
+            require_nonnegative("dob.rbar", self.rbar)
         if not float(self.margin) >= 1.0:
             raise ValueError(f"dob.margin must be >= 1 (it inflates measured bounds), got {self.margin}")
         if not 0.0 <= float(self.observer_pole) < 1.0:
@@ -170,6 +195,8 @@ class FaultConfig:
     payload_time: float | None = None
     seed: int = 0
     status_stop_at: float | None = None   # [s] the LCM station stops publishing its status (docs/hardware.md)
+    status_nan_at: float | None = None    # [s] from then on the station's status has NaN in joint_position
+    status_wrong_joints_at: float | None = None   # [s] from then on the status has 6 joints (docs/hardware.md)
     # robot contact mode (diagrams.wiring.robot_contact, docs/contact.md "Physical scale"): noise [N m] of
     # each joint's torque reading per sample in the joint-torque force estimate (contact.force_source
     # "joint_torque"); the robot default is PHYSICAL_CONTACT_DEFAULTS'
@@ -178,8 +205,9 @@ class FaultConfig:
     def __post_init__(self) -> None:
         require_nonnegative("faults.force_noise_std", self.force_noise_std)
         require_nonnegative("faults.joint_torque_noise_std", self.joint_torque_noise_std)
-        if self.status_stop_at is not None:
-            require_nonnegative("faults.status_stop_at", self.status_stop_at)
+        for name in ("status_stop_at", "status_nan_at", "status_wrong_joints_at"):
+            if getattr(self, name) is not None:
+                require_nonnegative(f"faults.{name}", getattr(self, name))
         p = float(require_finite("faults.force_dropout_probability", self.force_dropout_probability))
         if not 0.0 <= p < 1.0:
             raise ValueError(f"faults.force_dropout_probability must be in [0, 1), got {p:g}")
@@ -196,19 +224,44 @@ class FaultConfig:
 
 @dataclass(frozen=True)
 class HardwareConfig:
-    """The Panda boundary over LCM (docs/hardware.md): ``status_timeout_s`` [s] a status older than
-    this stops the controller; ``q0_tolerance_rad`` [rad] the largest |q - q0| the real-time
-    controller accepts at start; ``first_status_timeout_s`` [s] its wait for the first status;
-    ``expire_s`` [s] the driver's ``--expire_sec`` (the station drops older commands)."""
+    """The Panda boundary over LCM (docs/hardware.md).
+
+    ``status_timeout_s`` [s] a status older than this stops the controller; ``q0_tolerance_rad`` [rad]
+    the largest |q - q0| the real-time controller accepts at start; ``first_status_timeout_s`` [s] its
+    wait for the first status; ``expire_s`` [s] the driver's ``--expire_sec`` (the station drops older
+    commands). ``stop_hold_s`` [s]: after any stop the controller sends the driver's own hold (gravity at
+    the last measured q plus joint damping) for this long, then stops publishing so that the driver's
+    expiry hold takes over. ``external_torque_sign`` (+1 / -1, ``None``: the robot's entry of
+    ``systems.robot_conventions.CONVENTIONS``): the sign of ``joint_torque_external`` in the LCM status
+    against Drake's convention, as the controller reads it. Joint limits (the URDF's, checked on every
+    status): a stop when q comes within ``position_limit_margin_rad`` [rad] of a position limit or |v|
+    exceeds ``velocity_limit_fraction`` of the velocity limit. Contact mode's start-up sign check:
+    over the first ``force_sign_check_s`` [s] the force read from the status must oppose the penetration
+    (the slope of force on penetration negative on every axis that moved at least
+    ``force_sign_min_travel_m`` [m])."""
 
     status_timeout_s: float = 0.05
     q0_tolerance_rad: float = 0.05
-    first_status_timeout_s: float = 5.0
+    first_status_timeout_s: float = 30.0
     expire_s: float = 0.05
+    stop_hold_s: float = 0.03
+    external_torque_sign: int | None = None
+    position_limit_margin_rad: float = 0.05
+    velocity_limit_fraction: float = 0.9
+    force_sign_check_s: float = 1.0
+    force_sign_min_travel_m: float = 1e-3
 
     def __post_init__(self) -> None:
-        for name in ("status_timeout_s", "q0_tolerance_rad", "first_status_timeout_s", "expire_s"):
+        for name in ("status_timeout_s", "q0_tolerance_rad", "first_status_timeout_s", "expire_s", "stop_hold_s",
+                     "force_sign_check_s", "force_sign_min_travel_m"):
             require_positive(f"hardware.{name}", getattr(self, name))
+        require_nonnegative("hardware.position_limit_margin_rad", self.position_limit_margin_rad)
+        fraction = float(require_finite("hardware.velocity_limit_fraction", self.velocity_limit_fraction))
+        if not 0.0 < fraction <= 1.0:
+            raise ValueError(f"hardware.velocity_limit_fraction must be in (0, 1], got {fraction:g}")
+        if self.external_torque_sign not in (None, 1, -1) or isinstance(self.external_torque_sign, bool):
+            raise ValueError(f"hardware.external_torque_sign must be 1, -1 or null (the robot's convention), "
+                             f"got {self.external_torque_sign!r}")
 
 
 # Robot contact mode at physical scale (docs/contact.md "Physical scale"): the defaults a robot in
@@ -300,6 +353,9 @@ class ScenarioConfig:
         if self.learner.initial_gain is not None and len(self.learner.initial_gain) != 1 + self.exosystem.m:
             raise ValueError(f"learner.initial_gain must have 1 + m = {1 + self.exosystem.m} entries "
                              f"(x and the exosystem state), got {len(self.learner.initial_gain)}")
+        if self.learner.fixed_gain is not None and len(self.learner.fixed_gain) != 1 + self.exosystem.m:
+            raise ValueError(f"learner.fixed_gain must have 1 + m = {1 + self.exosystem.m} entries "
+                             f"(x and the exosystem state), got {len(self.learner.fixed_gain)}")
         tau_max = np.asarray(self.dob.tau_max, float)
         if tau_max.ndim > 1 or (tau_max.ndim == 1 and tau_max.shape != (self.arm.n_joints,)):
             raise ValueError(f"dob.tau_max must be a scalar or have one entry per joint ({self.arm.n_joints}), "

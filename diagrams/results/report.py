@@ -31,10 +31,12 @@ from types import SimpleNamespace
 import numpy as np
 
 from diagrams.wiring.full import CONTROLLERS
-from diagrams.wiring.robot import pd_gains
+from diagrams.wiring.robot import design_tau_max, robot_pd_gains
 from diagrams.wiring.scenario import build_scenario_diagram
 from diagrams.config import config_to_dict
 from diagrams.results.animation import new_meshcat, record_animation, record_robot_animation
+from diagrams.results.baselines import cascade_baselines
+from diagrams.results.certificate import as_json
 from diagrams.results.contact_figures import fig_contact_force, fig_contact_policy
 from diagrams.results.contact_metrics import ContactResult, contact_metrics
 from diagrams.results.diagram_picture import write_diagram_picture
@@ -56,12 +58,15 @@ GRAPHVIZ_WARNING = "Graphviz 'dot' not found"
 # the Cartesian part: one writer per result type
 # ----------------------------------------------------------------------------------------------
 def _cascade_part(cartesian: CartesianResult, out: Path) -> tuple[str, dict]:
-    """The cascade's files; returns ``("cartesian", its metrics)``."""
+    """The cascade's files; returns ``("cartesian", its metrics)`` with each axis' ``baselines``
+    (:func:`diagrams.results.baselines.cascade_baselines`, computed here: for the run reported only)."""
     for draw, name in zip((fig3_impedance_gain, fig4_interaction_force, fig5_cost_to_go, gain_error_figure),
                           CASCADE_FIGURES):
         draw(cartesian, out / name)
     write_cartesian_csv(cartesian, out / "cartesian.csv")
-    return "cartesian", cartesian.metrics
+    baselines = cascade_baselines(cartesian)
+    return "cartesian", {axis: {**entry, "baselines": baselines[axis]} if axis in baselines else entry
+                         for axis, entry in cartesian.metrics.items()}
 
 
 def _contact_part(cartesian: ContactResult, out: Path) -> tuple[str, dict]:
@@ -91,7 +96,8 @@ def lmi_section(design, applies_to_run: bool) -> dict:
     certificate = design.verify()
     return {"status": "certified", "certificate": form, "lam": float(design.lam), "bound": float(design.bound),
             "solve_time_s": float(design.solve_time_s), "n_solves": int(design.n_solves),
-            "wbar": float(design.wbar), "dbar": float(design.dbar), "tau_max": [float(v) for v in design.tau_max],
+            "wbar": as_json(design.wbar), "dbar": as_json(design.dbar), "tau_max": [float(v) for v in design.tau_max],
+            "bound_form": design.bound_form, "bound_per_joint": design.bound_per_joint.tolist(),
             "observer_spectral_radius": float(certificate.observer_spectral_radius),
             "linear_region_margins_Nm": [float(v) for v in certificate.linear_region_margins],
             "lmi_min_eigenvalue": float(certificate.lmi_min_eigenvalue),
@@ -110,10 +116,11 @@ def saturation_after(joint, seconds: float = 1.0) -> dict:
 def robot_section(result: ScenarioResult) -> dict:
     """The ``"robot"`` section of a URDF arm: joints, end effector, q0, limits, the PD baseline's gains."""
     robot = result.robot
-    Kp, Kd = pd_gains(robot, result.model)
     return {"preset": result.config.robot.preset, "n_joints": robot.n, "joint_names": list(robot.joint_names),
             "end_effector_frame": robot.end_effector_frame, "q0": robot.q0.tolist(),
-            "tau_limits_Nm": robot.tau_limits.tolist(), "pd_Kp": Kp.tolist(), "pd_Kd": Kd.tolist()}
+            "tau_limits_Nm": robot.tau_limits.tolist(), "tau_limits_source": robot.tau_limits_source,
+            "design_tau_max_Nm": design_tau_max(result.config, robot).tolist(),
+            **robot_pd_gains(robot, result.model).summary()}
 
 
 def joint_sections(result: ScenarioResult) -> dict:
@@ -145,8 +152,11 @@ def _write_joint_files(result: ScenarioResult, out: Path, meshcat: bool) -> None
     fig6_joint_positions(joint, out / JOINT_FIGURES[0])
     fig7_joint_errors(joint, out / JOINT_FIGURES[1])
     write_joint_csv(joint, out / "joint.csv")
+    exported = joint.design.to_json_dict()
+    if "statement" in joint.metrics.get("peak", {}):       # the peak statement (docs/certificate.md)
+        exported["peak"] = joint.metrics["peak"]["statement"]
     with open(out / "dob_design.json", "w", encoding="utf-8") as handle:
-        json.dump(joint.design.to_json_dict(), handle, indent=2)
+        json.dump(exported, handle, indent=2)
     if meshcat:
         write_animation(result, out / "animation.html")
 
@@ -248,14 +258,33 @@ def _entry(key: str, value) -> str:
     return f"{key}={number(value)}"
 
 
+def baselines_line(label: str, axis: str, baselines: dict) -> str:
+    """``[label] baselines x (samples a-b, criterion / realized cost over the oracle's): learned loop (lstdq)
+    1.001 / 1.020; best_constant 1.018 / 1.000; mean_environment unstable (radius 1.042); ...``."""
+    start, stop = baselines["evaluation_window_samples"]
+    parts = []
+    for key, row in baselines.items():
+        if not isinstance(row, dict):
+            continue
+        name = f"learned loop ({row['method']})" if key == "learned_loop" else key
+        if row["stable"]:
+            parts.append(f"{name} {number(row['oracle_criterion_ratio'])} / {number(row['realized_cost_ratio'])}")
+        else:
+            parts.append(f"{name} unstable (radius {number(row['max_spectral_radius'])})")
+    return (f"{label} baselines {axis} (samples {start}-{stop}, oracle criterion / realized cost over the oracle's): "
+            + "; ".join(parts))
+
+
 def summary_lines(result: ScenarioResult, sections: dict) -> list[str]:
     """The summary of a run: one line per Cartesian axis (``[<robot> <mode>] <section> <axis>: ...``)
     and one for the joint loops (rms error after 5 s per loop [rad], the verdict, the bound [rad])."""
     label = f"[{result.label}]"
     name = "contact" if "contact" in sections else "cartesian"
     section = sections[name]
-    lines = [f"{label} {name} {axis}: " + ", ".join(_entry(k, v) for k, v in entry.items())
+    lines = [f"{label} {name} {axis}: " + ", ".join(_entry(k, v) for k, v in entry.items() if not isinstance(v, dict))
              for axis, entry in section.items() if isinstance(entry, dict)]
+    lines += [baselines_line(label, axis, entry["baselines"]) for axis, entry in section.items()
+              if isinstance(entry, dict) and isinstance(entry.get("baselines"), dict)]
     common = {key: value for key, value in section.items() if not isinstance(value, dict)}
     if common:
         lines.append(f"{label} {name}: " + ", ".join(_entry(k, v) for k, v in common.items()))

@@ -20,6 +20,7 @@ from diagrams.config import CartesianConfig
 from diagrams.errors import SimulationDiverged
 from diagrams.results.metrics import CartesianResult, FullResult, JointLog, LoopLog, cartesian_metrics, joint_metrics
 from diagrams.run.monitor import Progress, Run, simulate
+from systems.payload import add_point_mass
 
 
 def _log(sink, context) -> tuple[np.ndarray, np.ndarray]:
@@ -38,11 +39,12 @@ def read_loop(loop: CartesianLoop, context, n_axes: int, eta_size: int, n: int) 
                    cost_to_go=V.T[:n], Ce=params.T[:n, :n_axes], Ke=params.T[:n, n_axes:])
 
 
-def run_cartesian(config: CartesianConfig | None = None, include_lqr: bool = True, quiet: bool = True
-                  ) -> CartesianResult:
-    """Build and simulate the Cartesian diagram for ``config.duration``; return logs and metrics."""
+def run_cartesian(config: CartesianConfig | None = None, include_lqr: bool = True, quiet: bool = True,
+                  profile=None) -> CartesianResult:
+    """Build and simulate the Cartesian diagram for ``config.duration``; return logs and metrics.
+    ``profile``: the environment's (a :class:`systems.environment.Profile`; default the config's)."""
     config = config if config is not None else CartesianConfig()
-    diagram, handles = build_cartesian_diagram(config, include_lqr)
+    diagram, handles = build_cartesian_diagram(config, include_lqr, profile)
     simulator, wall = simulate(diagram, config.duration, Progress(config.duration, "cartesian", quiet),
                                monitor=config)
     result = collect_cartesian(config, handles, simulator.get_context(), wall)
@@ -182,18 +184,9 @@ def _require_finite_result(result) -> None:
                                      when, block, signal)
 
 
-def add_tip_payload(plants, root_context, mass: float) -> None:
-    """Add a point mass [kg] at the tip of each (true) arm plant, in the running context (the
-    controllers are not told: a payload change mid-run)."""
-    from pydrake.multibody.tree import SpatialInertia
-
+def add_tip_payload(plants, root_context, mass: float, frame_name: str = "tip") -> None:
+    """Add a point mass [kg] at the origin of ``frame_name`` (the two-link arm's tip; a URDF arm's end
+    effector) of each (true) arm plant, in the running context (the controllers are not told: a payload
+    change mid-run; ``systems.payload.add_point_mass``)."""
     for plant in plants:
-        context = plant.GetMyMutableContextFromRoot(root_context)
-        tip = plant.GetFrameByName("tip")
-        body = tip.body()
-        p_tip = tip.GetFixedPoseInBodyFrame().translation()
-        inertia = body.CalcSpatialInertiaInBodyFrame(context)
-        point = SpatialInertia.SolidSphereWithMass(mass, 1e-3).Shift(-p_tip)   # about the body origin
-        inertia += point
-        body.SetSpatialInertiaInBodyFrame(context, inertia)
-
+        add_point_mass(plant, plant.GetMyMutableContextFromRoot(root_context), frame_name, mass)

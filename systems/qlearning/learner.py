@@ -43,6 +43,9 @@ class AxisLearner:
     def __init__(self, config: LearnerConfig | None = None, Wd: object = 1.0, Ud: object = 1.0,
                  backend: str | None = None) -> None:
         self.config = config if config is not None else LearnerConfig()
+        if self.config.method == "fixed":
+            raise ValueError("method 'fixed' learns nothing: its block is systems.impedance.FixedImpedance "
+                             "(contact mode: systems.position_learner.FixedPositionPolicy)")
         self.backend = check_backend(backend)       # "numba": :meth:`update` compiled (systems.kernels)
         self.Wd, self.Ud = exosystem_matrices(Wd, Ud)
         self.m = self.Wd.shape[0]
