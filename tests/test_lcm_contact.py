@@ -85,12 +85,15 @@ def _published_status(station, context, lcm) -> lcmt_panda_status:
 def test_station_publishes_the_robots_estimate_of_the_external_torque(panda):
     """On a fixed state (q off q0, moving, sample k = 3, no command: the driver's gravity + damping):
 
-    1. the estimate's integrand f_hat = pinv(J^T)(J_true^T f + d(t) + the model error's share), with
-       f = -(Ce(k) xdot + Ke x) (eq. 69), d(t) = offset + amplitude sin(2 pi 0.2 t) and the share
-       (M_hat - M) vdot + (c_hat - c) - (g_hat - g) + (B_hat - B) v of the true and nominal models;
+    1. the estimate's integrand (its Drake ``Integrator``'s derivative) tau_ext = J_true^T f + d(t) + the
+       model error's share, with f = -(Ce(k) xdot + Ke x) (eq. 69), d(t) = offset + amplitude
+       sin(2 pi 0.2 t) and the share (M_hat - M) vdot + (c_hat - c) - (g_hat - g) + (B_hat - B) v of
+       the true and nominal models;
     2. the status on the wire carries -J_hat(q)^T y (drake-franka-driver's sign: Drake's manipulation/README,
        "Panda ... negated"), y = y_prev + a (average - y_prev) (a = 1 - exp(-2 pi 100 T)), J_hat by finite
-       differences of the nominal model's FK;
+       differences of the nominal model's FK; the sample's mean torque J_hat^T average and pinv(J_hat^T)
+       at both ends of the sample set in the estimate's state, so its average (the mean of pinv(J^T)
+       at the ends times the mean torque) is ``average``;
     3. the controller's reading (its sign conversion, then ``ExternalTorqueForce``) recovers y from it.
     Tolerance 1e-7 (N m and N): round-off of the Jacobians by central differences (~1e-9) and of
     M vdot after the plant's forward dynamics (~1e-10 on torques of ~50 N m)."""
@@ -108,9 +111,13 @@ def test_station_publishes_the_robots_estimate_of_the_external_torque(panda):
     station.plant.SetVelocities(plant_context, v)
     estimate = station.contact.estimate.core                         # the leaf block (its seed source aside)
     estimate_context = estimate.GetMyMutableContextFromRoot(context)
+    integral = station.contact.estimate.GetSubsystemByName("integral")   # Drake Integrator of tau_ext
+    integral_context = integral.GetMyMutableContextFromRoot(context)
     average, y_prev = np.array([1.5, -2.0, 3.0]), np.array([0.5, 0.25, -1.0])
-    estimate_context.SetContinuousState(T * average)                 # the integral over [(k-1)T, kT]
-    estimate_context.SetDiscreteState(0, np.concatenate([np.zeros(3), y_prev]))   # group 0: [I(kT); y(k-1)]
+    J_hat = _fd_jacobian(robot.nominal_plant, q)
+    integral_context.SetContinuousState(T * (J_hat.T @ average))    # the integral over [(k-1)T, kT]
+    # group 0: [I((k-1)T) (7); pinv(J^T) at (k-1)T (3 x 7); y(k-1)]
+    estimate_context.SetDiscreteState(0, np.concatenate([np.zeros(7), np.linalg.pinv(J_hat.T).reshape(-1), y_prev]))
 
     # 1. the integrand against the closed forms
     environment = config.environment
@@ -126,10 +133,11 @@ def test_station_publishes_the_robots_estimate_of_the_external_torque(panda):
     vdot = station.plant.get_generalized_acceleration_output_port().Eval(plant_context)
     share = _dynamics_terms(robot.nominal_plant, q, v, vdot) - _dynamics_terms(robot.true_plant, q, v, vdot)
     tau_ext = J_true.T @ f + d + share
-    J_hat = _fd_jacobian(robot.nominal_plant, q)
-    integrand = estimate.EvalTimeDerivatives(estimate_context).CopyToVector()
+    integrand = integral.EvalTimeDerivatives(integral_context).CopyToVector()
     assert np.linalg.norm(share) > 0.1 and np.linalg.norm(f) > 1.0   # the model error and the medium both act
-    np.testing.assert_allclose(integrand, np.linalg.pinv(J_hat.T) @ tau_ext, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(integrand, tau_ext, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(estimate.GetOutputPort("average_force").Eval(estimate_context), average, rtol=0,
+                               atol=1e-7)
 
     # 2. the published joint torque
     a = 1.0 - math.exp(-2.0 * math.pi * 100.0 * T)
