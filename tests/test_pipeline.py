@@ -80,14 +80,14 @@ COMBINATIONS = {
     "two_link_paper": (("--meshcat",), "two_link paper", CASCADE_FILES | JOINT_FILES | PICTURES | {"animation.html"},
                        {"cartesian.csv": _cascade_csv("xy"), "joint.csv": _joint_csv(2)},
                        {"cartesian": {"x", "y"}, "joint": JOINT_KEYS | {"saturation_fraction", "recording"}, "lmi": VERTEX_LMI_KEYS,
-                        "timing": {"full_wall_s"}, "diagram_picture": {"dot", "svg", "png"}}, set()),
+                        "timing": {"full_wall_s", "kernels_compile_s"}, "diagram_picture": {"dot", "svg", "png"}}, set()),
     "two_link_contact": (("--mode", "contact", "--meshcat"), "two_link contact",
                          CONTACT_FILES | JOINT_FILES | PICTURES | {"animation.html"},
                          {"contact.csv": CONTACT_CSV, "joint.csv": _joint_csv(2, ())},
                          {"contact": {"evaluation_window_samples", "x", "y"},
                           "joint": JOINT_KEYS | {"inside_bound_after_5s", "lumped_disturbance", "max_torque_after_1s_Nm",
                                                  "saturation_after_1s", "saturation_fraction_after_1s"},
-                          "lmi": VERTEX_LMI_KEYS, "timing": {"contact_wall_s"},
+                          "lmi": VERTEX_LMI_KEYS, "timing": {"contact_wall_s", "kernels_compile_s"},
                           "diagram_picture": {"dot", "svg", "png"}}, {"R", "S", "mode"}),
     "panda_paper": (("--robot", "panda"), "panda paper", CASCADE_FILES | JOINT_FILES | PICTURES,
                     {"cartesian.csv": _cascade_csv("xyz"), "joint.csv": _joint_csv(7)},
@@ -98,7 +98,7 @@ COMBINATIONS = {
                                "tau_limits_Nm", "tau_limits_source", "design_tau_max_Nm", "pd_bandwidth_rad_s",
                                "pd_spectral_radius", "pd_margin_spectral_radius", "pd_gain_margin",
                                "pd_bandwidths_refused"},
-                     "timing": {"full_wall_s"}, "diagram_picture": {"dot", "svg", "png"}}, set()),
+                     "timing": {"full_wall_s", "kernels_compile_s"}, "diagram_picture": {"dot", "svg", "png"}}, set()),
 }
 
 
