@@ -54,14 +54,20 @@ def run_contact_once(config: ScenarioConfig, contact: ContactConfig, design, mod
     context, wall = run_scenario_diagram(diagram, config, duration, label, quiet)
     result = collect_contact(config, contact, handles, context, int(round(duration / config.T)),
                              design, model, wall)
+    check_finite_contact(result, config.T)
+    return result
+
+
+def check_finite_contact(result: ContactResult, T: float) -> None:
+    """Raise :class:`SimulationDiverged` naming the loop, signal and sample of the first non-finite
+    value of ``result``'s logs (``T`` [s] the sample period)."""
     for name, log in result.loops.items():
         for signal in ("x", "xr", "fe", "fe_measured", "gain"):
             values = getattr(log, signal)
             if not np.all(np.isfinite(values)):
                 k = int(np.flatnonzero(~np.isfinite(values.reshape(len(values), -1)).all(axis=1))[0])
                 raise SimulationDiverged(f"non-finite {signal} of the {name} contact loop at sample {k}",
-                                         k * config.T, f"policy_{name}", signal)
-    return result
+                                         k * T, f"policy_{name}", signal)
 
 
 def _rows(sink, context, start: int, n: int) -> np.ndarray:
@@ -70,6 +76,18 @@ def _rows(sink, context, start: int, n: int) -> np.ndarray:
     if len(rows) < n:                     # the run ended at the last sample: repeat it
         rows = np.vstack([rows, np.repeat(rows[-1:], n - len(rows), axis=0)])
     return rows
+
+
+def contact_log(loop, context, n: int, m: int) -> ContactLog:
+    """The :class:`ContactLog` of one contact ``loop`` (its loggers in ``context``): ``n`` samples, an
+    exosystem of ``m`` states (module docstring: the sensor's reading of sample k is the row logged at (k+1)T)."""
+    n_a = loop.penetration_log.get_input_port().size()
+    return ContactLog(
+        x=_rows(loop.penetration_log, context, 0, n), xr=_rows(loop.next_reference_log, context, 0, n),
+        fe=_rows(loop.average_force_log, context, 1, n), fe_measured=_rows(loop.measured_force_log, context, 1, n),
+        gain=_rows(loop.gain_log, context, 0, n).reshape(n, n_a, 1 + m),
+        exploration=_rows(loop.exploration_log, context, 0, n),
+        joint=read_joint_loop(loop.joint, context, n), q_reference=_rows(loop.joint_reference_log, context, 0, n))
 
 
 def collect_contact(config, contact, handles: ContactHandles, context, n: int, design, model, wall: float
@@ -81,14 +99,7 @@ def collect_contact(config, contact, handles: ContactHandles, context, n: int, d
     m = config.exosystem.m
     n_a = handles.loops["learned"].penetration_log.get_input_port().size()
     sigma = _rows(handles.sigma_log, context, 0, n).reshape(n, n_a, m)
-    loops = {}
-    for name, loop in handles.loops.items():
-        loops[name] = ContactLog(
-            x=_rows(loop.penetration_log, context, 0, n), xr=_rows(loop.next_reference_log, context, 0, n),
-            fe=_rows(loop.average_force_log, context, 1, n), fe_measured=_rows(loop.measured_force_log, context, 1, n),
-            gain=_rows(loop.gain_log, context, 0, n).reshape(n, n_a, 1 + m),
-            exploration=_rows(loop.exploration_log, context, 0, n),
-            joint=read_joint_loop(loop.joint, context, n), q_reference=_rows(loop.joint_reference_log, context, 0, n))
+    loops = {name: contact_log(loop, context, n, m) for name, loop in handles.loops.items()}
     parameters = _rows(handles.loops["learned"].parameters_log, context, 0, n)
     Ce, Ke = parameters[:, :n_a], parameters[:, n_a:]
     learner = config.learner

@@ -27,7 +27,6 @@ Contact mode (the force depends on the arm) and the URDF robots stay on their li
 from __future__ import annotations
 
 import dataclasses
-import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,10 +40,10 @@ from diagrams.results.metrics import CartesianResult, FullResult, cartesian_metr
 from diagrams.errors import SimulationDiverged
 from diagrams.run.simulate import collect_cartesian, full_result, held_rows, labelled, payload_events, run_config, run_scenario_diagram, start_scenario_run
 from diagrams.run.monitor import Progress
+from diagrams.run.worker import RESULT_TIMEOUT_S, WORKER_POLL_S, ParallelWorker  # noqa: F401 - WORKER_POLL_S: its docstring
 from systems.arm import UnreachableError
 from systems.impedance import LearnerDivergedError
 from systems.sampling import GuardedHold
-from systems.notes import silence_notes
 
 #: the signals a replay plays, in the order of the replay source's outputs
 REPLAYED_OUTPUTS = ("reference", "next_reference", "interaction_force")
@@ -279,28 +278,7 @@ def _raise_end(context) -> None:
     raise _RecordingEnds()
 
 
-RESULT_TIMEOUT_S = 600.0   # [s] the longest wait in ParallelRecording.result for a worker alive but silent
-WORKER_POLL_S = 0.1        # [s] how often ParallelRecording.result checks that its worker is alive
-
-
-def _record_into(connection, recorder, arguments: tuple) -> None:
-    """The worker process of :class:`ParallelRecording`: sends ``("ok", recorder(*arguments))``, or
-    ``("error", exception)`` when it raised or its recording does not pickle. It prints no note (the
-    same files and models as the main process: its notes would be printed twice, ``systems.notes``)."""
-    silence_notes()
-    try:
-        message = ("ok", recorder(*arguments))
-    except Exception as error:   # noqa: BLE001 - any failure goes back to the caller, who runs live and says why
-        message = ("error", error)
-    try:
-        connection.send(message)
-    except Exception as error:   # noqa: BLE001 - pickling failed before anything was written
-        connection.send(("error", RuntimeError(f"its result does not pickle: {type(error).__name__}: {error}")))
-    finally:
-        connection.close()
-
-
-class ParallelRecording:
+class ParallelRecording(ParallelWorker):
     """:func:`record_cartesian` of ``config`` (with the LQR twin) in a second process, started now
     and collected by :meth:`result`: on a machine with a free core, the certified run's Cartesian
     side is simulated while this process runs the calibration loop (whose episode is another one).
@@ -313,91 +291,20 @@ class ParallelRecording:
     The caller then runs the scenario live. Such a fallback is never silent: :meth:`result` prints
     one ``note:`` line on stderr naming the cause, and :meth:`summary` (``metrics["recording"]`` of
     the run) says where the run's Cartesian side came from and why. :meth:`close` stops a worker
-    whose recording is no longer wanted (the calibration stopped with an error). The worker prints
-    no progress (its lines would interleave with this process's); the replay that follows prints its own.
+    whose recording is no longer wanted (the calibration stopped with an error). The machinery is
+    :class:`diagrams.run.worker.ParallelWorker`'s.
     """
 
     def __init__(self, config, include_lqr: bool = True, recorder=None, timeout_s: float = RESULT_TIMEOUT_S):
         """``recorder(config, duration, include_lqr, quiet)``: a module-level recording function
         (default :func:`record_cartesian`; ``diagrams.run.robot_run.record_robot_cartesian`` for a URDF
         arm). ``timeout_s`` [s]: see the class docstring."""
-        import multiprocessing
-
-        self.failure: str | None = None          # why the recording was not delivered (None: not failed)
-        self.timeout_s = float(timeout_s)
-        self._delivered = False
-        self._process = self._connection = None
-        try:
-            spawn = multiprocessing.get_context("spawn")
-            self._connection, sending = spawn.Pipe(duplex=False)
-            self._process = spawn.Process(target=_record_into, daemon=True,
-                                          args=(sending, recorder or record_cartesian, (config, None, include_lqr, True)))
-            self._process.start()
-            sending.close()                      # this process keeps the receiving end only: EOF when the worker ends
-        except (OSError, RuntimeError) as error:
-            self.close()
-            self._fail("could not start", error)
-
-    def _fail(self, what: str, error: BaseException | None = None) -> None:
-        cause = "" if error is None else f": {type(error).__name__}: {error}"
-        self.failure = f"the parallel recording worker {what}{cause}"
-
-    def result(self) -> CartesianRecording | None:
-        """The worker's recording, or None (with a ``note:`` line on stderr and :attr:`failure` set)."""
-        try:
-            if self._process is None:
-                if self.failure is None:
-                    self.failure = "the parallel recording worker was not started"
-                return self._note()
-            message = self._receive()
-            if message is None:
-                return self._note()
-            status, value = message
-            if status != "ok":
-                self._fail("failed", value)
-                return self._note()
-            self._delivered = True
-            return value
-        finally:
-            self.close()
-
-    def _receive(self):
-        """The worker's message, or None (:attr:`failure` set) when it died or stayed silent too long."""
-        import time
-
-        deadline = time.monotonic() + self.timeout_s
-        while not self._connection.poll(WORKER_POLL_S):
-            if not self._process.is_alive() and not self._connection.poll(0):
-                self._fail(f"died without delivering its recording (exit code {self._process.exitcode})")
-                return None
-            if time.monotonic() > deadline:
-                self._fail(f"delivered nothing within {self.timeout_s:g} s (timeout_s)")
-                return None
-        try:
-            return self._connection.recv()
-        except (EOFError, OSError):             # the worker ended mid-message or without one
-            self._process.join(WORKER_POLL_S)
-            self._fail(f"died without delivering its recording (exit code {self._process.exitcode})")
-            return None
-
-    def _note(self) -> None:
-        print(f"note: {self.failure}; the run simulates its Cartesian side live", file=sys.stderr, flush=True)
-        return None
+        super().__init__(recorder or record_cartesian, (config, None, include_lqr, True), "parallel recording worker",
+                         "recording", "the run simulates its Cartesian side live", timeout_s)
 
     def summary(self) -> dict:
         """Where the run's Cartesian side came from: ``{"source": "parallel", ...}`` (replayed from the
         worker's recording) or ``{"source": "live", "reason": ...}`` (the worker failed)."""
-        if self._delivered:
+        if self.delivered:
             return {"source": "parallel", "detail": "recorded by the worker process and replayed"}
         return {"source": "live", "reason": self.failure or "the recording was not collected"}
-
-    def close(self) -> None:
-        """Stop the worker (at once, whether or not it finished)."""
-        if self._process is not None:
-            if self._process.is_alive():
-                self._process.terminate()
-            self._process.join()
-            self._process = None
-        if self._connection is not None:
-            self._connection.close()
-            self._connection = None

@@ -43,6 +43,7 @@ from diagrams.wiring.station import check_contact_force_source
 from diagrams.run.lockstep import LcmEpisodes, lcm_target, transport_metrics
 from diagrams.run.lockstep_contact import lcm_contact_target
 from diagrams.run.contact_run import (calibration_config, conclude_contact, contact_target, paper_preset_contact)
+from diagrams.run.contact_twin import run_contact_with_twin, spare_core
 from diagrams.run.replay import record_cartesian
 from diagrams.run.robot_run import record_robot_cartesian, robot_target
 from diagrams.run.simulate import run_cartesian
@@ -86,14 +87,14 @@ def _cascade_result(episode: FullResult) -> tuple:
     return episode.cartesian, episode
 
 
-def _two_link_paper(config: ScenarioConfig, robot: None) -> ScenarioSide:
+def _two_link_paper(config: ScenarioConfig, robot: None, parallel: bool = False) -> ScenarioSide:
     """The paper's cascade on the two-link arm: its Cartesian side is recorded and replayed."""
     return ScenarioSide(two_link_target(config), config,
                         lambda quiet, label: run_full(config, quiet=quiet), _cascade_result,
                         "full_wall_s")
 
 
-def _urdf_paper(config: ScenarioConfig, robot: RobotModel) -> ScenarioSide:
+def _urdf_paper(config: ScenarioConfig, robot: RobotModel, parallel: bool = False) -> ScenarioSide:
     """The cascade on a URDF arm (n joints, 3 axes; the calibration episode recorded once and replayed,
     the certified run's Cartesian side recorded in a second process with ``parallel``); no printed gains for it."""
     def preset(quiet, label):
@@ -129,7 +130,7 @@ def _contact_joint(result) -> FullResult:
                       calibration=result.calibration, metrics=joint)
 
 
-def _two_link_contact(config: ScenarioConfig, robot: None) -> ScenarioSide:
+def _two_link_contact(config: ScenarioConfig, robot: None, parallel: bool = False) -> ScenarioSide:
     """Contact mode on the two-link arm (live runs; the calibration over ``contact.calibration_duration``)."""
     contact = config.contact
     calibrated = calibration_config(config, contact)
@@ -144,15 +145,18 @@ def _two_link_contact(config: ScenarioConfig, robot: None) -> ScenarioSide:
                         result, "contact_wall_s")
 
 
-def _urdf_contact(config: ScenarioConfig, robot: RobotModel) -> ScenarioSide:
+def _urdf_contact(config: ScenarioConfig, robot: RobotModel, parallel: bool = False) -> ScenarioSide:
     """Contact mode on a URDF arm (live runs): the contact target of the arm's own target (its nominal
     model, the sector / vertex design of ``design_robot_controller``) with episodes of the robot
     contact diagram; the calibration over ``contact.calibration_duration`` (the robot scenario's
-    default: one period of the medium's damping, ``robot_contact_scenario``). No printed gains."""
+    default: one period of the medium's damping, ``robot_contact_scenario``). No printed gains.
+    ``parallel`` (and a spare core, ``diagrams.run.contact_twin.spare_core``): the certified run's
+    oracle twin in a second process (``diagrams.run.contact_twin.run_contact_with_twin``)."""
     contact = config.contact
     calibrated = calibration_config(config, contact)
     base = robot_target(calibrated, robot, nominal_model_from_robot(robot, config.T))
-    target = contact_target(calibrated, contact, base=base, robot=robot)
+    run = run_contact_with_twin if parallel and spare_core() else None
+    target = contact_target(calibrated, contact, base=base, robot=robot, run=run)
 
     def preset(quiet, label):
         raise ValueError(f"dob.preset: the paper's printed gains are for the two-link arm, got robot.preset "
@@ -175,10 +179,12 @@ SIDES: dict[tuple[str, str], Callable] = {
 LCM_SIDES: dict[str, Callable] = {"paper": _urdf_paper_lcm, "contact": _urdf_contact_lcm}
 
 
-def scenario_side(config: ScenarioConfig, mode: str, robot: RobotModel | None) -> ScenarioSide:
-    """The :class:`ScenarioSide` of ``config``'s robot in ``mode`` (``robot``: the loaded URDF arm)."""
+def scenario_side(config: ScenarioConfig, mode: str, robot: RobotModel | None, parallel: bool = False
+                  ) -> ScenarioSide:
+    """The :class:`ScenarioSide` of ``config``'s robot in ``mode`` (``robot``: the loaded URDF arm;
+    ``parallel``: the side may use a second process, :func:`run_scenario`)."""
     check_mode(mode)
-    return SIDES[(robot_kind(config), mode)](config, robot)
+    return SIDES[(robot_kind(config), mode)](config, robot, parallel)
 
 
 def _named(target: CalibrationTarget, name: str) -> CalibrationTarget:
@@ -241,8 +247,10 @@ def run_scenario(config: ScenarioConfig, mode: str = "paper", part: str = "all",
     """Run ``config`` in ``mode`` (``"paper"`` / ``"contact"``) on its robot (``config.robot``):
     ``part = "cartesian"``: the cascade's Cartesian loop alone (two-link arm); ``"all"``: calibrate,
     design, run the certified episode and check the certificate (module docstring). ``parallel``:
-    record the certified run's Cartesian side in a second process during the calibration (needs a
-    spare core and the caller's ``if __name__ == "__main__":`` guard; the logs do not change).
+    record the certified run's Cartesian side in a second process during the calibration, or (contact
+    mode on a URDF arm, with a spare core) simulate the certified run's oracle twin in a second process
+    (needs the caller's ``if __name__ == "__main__":`` guard; the logs do not change beyond the
+    integrator's accuracy, tests/test_contact_twin.py).
     ``transport``: ``"diagram"`` (one diagram holds the true plant) or ``"lcm"`` (every episode is a
     controller diagram and a simulated Panda over one in-process ``memq://`` bus, in lock-step; the
     result carries the transport metrics and the certified run's station log).
@@ -256,7 +264,7 @@ def run_scenario(config: ScenarioConfig, mode: str = "paper", part: str = "all",
         return ScenarioResult(config, mode, name, cartesian, timing={"cartesian_wall_s": cartesian.wall_s, **kernels})
     robot = load_robot(config.robot) if robot_kind(config) == "urdf" else None
     episodes = LcmEpisodes()
-    side = scenario_side(config, mode, robot) if transport == "diagram" else LCM_SIDES[mode](config, robot, episodes)
+    side = scenario_side(config, mode, robot, parallel) if transport == "diagram" else LCM_SIDES[mode](config, robot, episodes)
     episode = _certified_episode(side, config, quiet, parallel, f"{name} {mode}")
     cartesian, joint = side.result(episode)
     result = ScenarioResult(config, mode, name, cartesian, joint, robot, timing={side.timing: joint.wall_s, **kernels})

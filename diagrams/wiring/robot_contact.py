@@ -36,6 +36,7 @@ from systems.exosystem import ExosystemConfig, ReferenceExosystem
 from systems.force_estimate import JointTorqueForceEstimate
 from systems.position_learner import FixedPositionPolicy, OraclePositionPolicy, PositionLearner, position_policy
 from systems.robot import RobotModel, build_robot_plant
+from systems.sample_stream import StreamedSamples
 from systems.sensors import AveragingForceSensor
 from systems.task_space import DifferentialIkReference, PlantInteractionTorque
 
@@ -95,6 +96,7 @@ class RobotContactHandles:
     p_rest: np.ndarray
     sigma_log: VectorLogSink
     loops: dict[str, RobotContactLoop] = field(default_factory=dict)
+    exploration_stream: StreamedSamples | None = None   # the twin alone: the learned loop's e(k), streamed in
 
 
 def axis_exosystem(config: ScenarioConfig, index: np.ndarray) -> ExosystemConfig:
@@ -192,7 +194,7 @@ def _add_loop(builder, config: ScenarioConfig, robot: RobotModel, name: str, con
 
 
 def build_robot_contact_diagram(config: ScenarioConfig, robot: RobotModel, design, model,
-                                include_oracle: bool | None = None, controller_factory=None
+                                include_oracle: bool | None = None, controller_factory=None, twin_alone: bool = False
                                 ) -> tuple[Diagram, RobotContactHandles]:
     """The robot contact diagram: the learned loop (+ the oracle twin when ``include_oracle``,
     default ``contact.include_oracle``), each on its own true plant, sharing the exosystem and d(t).
@@ -202,6 +204,10 @@ def build_robot_contact_diagram(config: ScenarioConfig, robot: RobotModel, desig
     (default the robot's end effector), ``contact.axes``, ``contact.force_source`` (default
     ``"joint_torque"``) select the medium and the reading; the medium's rest point is the frame's
     position at q0 (nominal model).
+
+    ``twin_alone``: the oracle twin without the learned loop, its exploration input played by a
+    :class:`systems.sample_stream.StreamedSamples` (``handles.exploration_stream``) that the caller
+    feeds with the learned loop's e(k) (``diagrams.run.contact_twin``: the twin in its own process).
     """
     contact = config.contact
     contact.check_sample_period(config.T)
@@ -211,6 +217,7 @@ def build_robot_contact_diagram(config: ScenarioConfig, robot: RobotModel, desig
     axes, index = contact.axes, axis_indices(contact.axes)
     source = contact.force_source or DEFAULT_FORCE_SOURCE
     include_oracle = contact.include_oracle if include_oracle is None else bool(include_oracle)
+    names = POLICIES[1:] if twin_alone else POLICIES if include_oracle else POLICIES[:1]
     exo_config = axis_exosystem(config, index)
     p_rest = np.asarray(robot.nominal_plant.GetFrameByName(frame).CalcPoseInWorld(
         _positions_context(robot)).translation(), dtype=float)
@@ -219,16 +226,20 @@ def build_robot_contact_diagram(config: ScenarioConfig, robot: RobotModel, desig
     handles = RobotContactHandles(axes=axes, frame=frame, p_rest=p_rest,
                                   sigma_log=LogVectorOutput(exosystem.GetOutputPort("sigma"), builder, config.T))
     disturbance = add_robot_disturbance(builder, robot)
-    for name in POLICIES if include_oracle else POLICIES[:1]:
+    for name in names:
         block = controller_factory() if controller_factory is not None else DobController.from_design(
             design, model, T=config.T)
         handles.loops[name] = _add_loop(builder, config, robot, name, block, exosystem, exo_config, disturbance,
                                         frame, p_rest, axes, source)
-    if include_oracle:
-        builder.Connect(handles.loops["learned"].policy.GetOutputPort("exploration"),
-                        handles.loops["oracle"].policy.GetInputPort("exploration"))
+    if twin_alone:
+        handles.exploration_stream = builder.AddNamedSystem("learned_exploration", StreamedSamples(len(axes), config.T))
+        exploration = handles.exploration_stream.get_output_port()
+    else:
+        exploration = handles.loops["learned"].policy.GetOutputPort("exploration")
+    if "oracle" in names:
+        builder.Connect(exploration, handles.loops["oracle"].policy.GetInputPort("exploration"))
     diagram = builder.Build()
-    diagram.set_name(f"contact_mode_{robot.config.preset}")
+    diagram.set_name(f"contact_mode_{robot.config.preset}" + ("_oracle_twin" if twin_alone else ""))
     return diagram, handles
 
 
