@@ -38,6 +38,7 @@ from diagrams.wiring.robot_contact import robot_contact_scenario
 from diagrams.run.simulate import configure_integrator
 from diagrams.studies.benchmark_floors import (build_floor_diagram, build_panda_diagram, count_python_blocks,
                                                floor_contact_force)
+from diagrams.studies.benchmark_null import build_null_panda, build_null_two_link, structure_bounds
 from systems.nominal_model import nominal_model_from_robot
 from systems.robot import RobotLoadError, example_robot_data_root, load_robot
 from systems.qlearning import exogenous_lqr_gain
@@ -48,13 +49,17 @@ PANDA_BOUNDS = (8.53, 0.395)     # wbar, dbar [N m] of the default 130 s Panda r
 # ----------------------------------------------------------------------------------------------
 # timing
 # ----------------------------------------------------------------------------------------------
-def time_run(diagram, config, duration: float, monitor: bool) -> tuple[float, dict | None]:
+def time_run(diagram, config, duration: float, monitor: bool, max_step: float | None = None
+             ) -> tuple[float, dict | None]:
     """Wall seconds of Initialize + AdvanceTo(duration) on a fresh simulator (build excluded), and
-    the integrator's counts (None without continuous state)."""
+    the integrator's counts (None without continuous state). ``max_step`` [s]: the integrator's
+    maximum step instead of T (the floor at the live run's step count)."""
     simulator = Simulator(diagram)
     continuous = diagram.CreateDefaultContext().num_continuous_states() > 0
     if continuous:
         configure_integrator(simulator, config)
+        if max_step is not None:
+            simulator.get_mutable_integrator().set_maximum_step_size(float(max_step))
     if monitor:
         simulator.set_monitor(DivergenceMonitor(diagram))
     start = time.perf_counter()
@@ -97,11 +102,11 @@ def measure(rows: dict, config, duration: float, repeats: int, warmup: float, lo
     ``log(text)`` receives one progress line per timed run."""
     walls: dict = {name: [] for name in rows}
     counts: dict = {}
-    for name, (factory, monitor) in rows.items():
-        time_run(factory(), config, warmup, monitor)         # warm-up: imports, caches, JIT of numpy paths
+    for name, (factory, monitor, *max_step) in rows.items():
+        time_run(factory(), config, warmup, monitor, *max_step)         # warm-up: imports, caches, JIT of numpy paths
     for round_index in range(repeats):
-        for name, (factory, monitor) in rows.items():
-            wall, counts[name] = time_run(factory(), config, duration, monitor)
+        for name, (factory, monitor, *max_step) in rows.items():
+            wall, counts[name] = time_run(factory(), config, duration, monitor, *max_step)
             walls[name].append(wall)
             log(f"  round {round_index + 1}/{repeats} {name:16s} {wall:8.3f} s")
     n_ticks = int(round(duration / config.T))
@@ -245,11 +250,15 @@ def controller_tick(duration: float, wbar: float = 8.53, dbar: float = 0.395) ->
 
 
 ROWS = ("full", "dob_only", "cartesian", "floor", "floor_dob_only", "floor_cartesian", "floor_trajectory",
-        "floor_trajectory_dob_only", "controller_tick", "panda_full", "floor_panda_full", "panda_contact",
-        "floor_panda_contact")
-#: the Panda rows: name -> (mode, floor)
-PANDA_ROWS = {"panda_full": ("paper", False), "floor_panda_full": ("paper", True),
-              "panda_contact": ("contact", False), "floor_panda_contact": ("contact", True)}
+        "floor_trajectory_dob_only", "null_full", "null_dob_only", "null_cartesian", "controller_tick", "panda_full",
+        "floor_panda_full", "null_panda_full", "panda_contact", "floor_panda_contact", "null_panda_contact",
+        "floor_panda_contact_live_steps")
+#: the Panda rows: name -> (mode, kind): "live" (the certified run's diagram), "floor" (Drake stand-ins),
+#: "null" (:mod:`diagrams.studies.benchmark_null`), "live_steps" (the floor at the live row's step count)
+PANDA_ROWS = {"panda_full": ("paper", "live"), "floor_panda_full": ("paper", "floor"),
+              "null_panda_full": ("paper", "null"), "panda_contact": ("contact", "live"),
+              "floor_panda_contact": ("contact", "floor"), "null_panda_contact": ("contact", "null"),
+              "floor_panda_contact_live_steps": ("contact", "live_steps")}
 
 
 #: the rows that load the Panda (the ``[robots]`` extra, example-robot-data)
@@ -274,24 +283,50 @@ def rows_without_robots(wanted: list[str]) -> tuple[list[str], list[str]]:
 
 def panda_rows(wanted: list[str], durations: dict, repeats: int, log) -> dict:
     """The Panda rows among ``wanted`` (:data:`PANDA_ROWS`), measured like the others (interleaved
-    rounds, medians; monitor on for the live diagrams, off for the floors), each mode over its own
-    ``durations[mode]`` [s]. One sector design serves both modes when their DOB inputs agree."""
+    rounds, medians; monitor on for the live diagrams, off for the floors and null rows), each mode over
+    its own ``durations[mode]`` [s]. One sector design serves both modes when their DOB inputs agree.
+    ``floor_panda_contact_live_steps`` is measured after the others: the contact floor with the
+    integrator's maximum step T x (ticks / steps of the live run of ``panda_contact``, from a run of
+    its own when that row is not wanted), i.e. Drake's own cost at the live run's step count."""
     results, designs = {}, {}
     for mode in ("paper", "contact"):
         rows = [name for name in wanted if name in PANDA_ROWS and PANDA_ROWS[name][0] == mode]
         if not rows:
             continue
         config, robot, model, _ = setup = panda_setup(mode, durations[mode], designs)
-        factories = {name: ((lambda floor=PANDA_ROWS[name][1]: build_panda_diagram(setup, mode, floor)),
-                            not PANDA_ROWS[name][1]) for name in rows}
+        factories = {name: panda_factory(setup, mode, PANDA_ROWS[name][1]) for name in rows
+                     if PANDA_ROWS[name][1] != "live_steps"}
         results.update(measure(factories, config, durations[mode], repeats, warmup=min(1.0, durations[mode]), log=log))
-        for name in rows:
+        for name in factories:
             results[name]["python_blocks"] = count_python_blocks(factories[name][0]())
+        if "floor_panda_contact_live_steps" in rows:
+            results.update(_floor_at_live_steps(setup, results.get("panda_contact"), durations[mode], repeats, log))
         if "floor_panda_contact" in rows:   # the floor's arm is in the medium: its force, from one more run
             force = floor_contact_force(setup, durations[mode])
             results["floor_panda_contact"]["mean_abs_force_N"] = force["mean_abs_force_N"]
             results["floor_panda_contact"]["mean_abs_force_per_axis_N"] = force["mean_abs_force_per_axis_N"]
     return results
+
+
+def panda_factory(setup: tuple, mode: str, kind: str) -> tuple:
+    """(diagram factory, monitor on) of the Panda row of ``mode`` and ``kind`` (:data:`PANDA_ROWS`)."""
+    if kind == "null":
+        return (lambda: build_null_panda(setup, mode)), False
+    return (lambda: build_panda_diagram(setup, mode, kind != "live")), kind == "live"
+
+
+def _floor_at_live_steps(setup: tuple, live: dict | None, duration: float, repeats: int, log) -> dict:
+    """``floor_panda_contact_live_steps`` (:func:`panda_rows`), with ``live_steps`` (the live run's
+    integrator steps) and ``max_step_s``."""
+    config = setup[0]
+    if live is None:
+        live = {"integrator": time_run(build_panda_diagram(setup, "contact"), config, duration, True)[1]}
+    steps = live["integrator"]["steps"]
+    max_step = config.T * (duration / config.T) / steps
+    row = {"floor_panda_contact_live_steps": (lambda: build_panda_diagram(setup, "contact", True), False, max_step)}
+    result = measure(row, config, duration, repeats, warmup=min(1.0, duration), log=log)
+    result["floor_panda_contact_live_steps"].update(live_steps=int(steps), max_step_s=float(max_step))
+    return result
 
 
 def panda_durations(args: argparse.Namespace, duration: float) -> dict:
@@ -335,6 +370,8 @@ def two_link_factories(config, design, model, torques: dict | None) -> dict:
         "floor_trajectory": (lambda: build_floor_diagram(config, torques=torques), False),
         "floor_trajectory_dob_only": (
             lambda: build_floor_diagram(config, ("dob",), include_lqr=False, torques=torques), False),
+        **{f"null_{row}": ((lambda row=row: build_null_two_link(config, design, model, row)), False)
+           for row in ("full", "dob_only", "cartesian")},
     }
 
 
@@ -342,7 +379,10 @@ def two_link_factories(config, design, model, torques: dict | None) -> dict:
 FLOOR_PAIRS = (("full", "floor", "over_floor"), ("dob_only", "floor_dob_only", "over_floor"),
                ("cartesian", "floor_cartesian", "over_floor"), ("full", "floor_trajectory", "over_trajectory_floor"),
                ("dob_only", "floor_trajectory_dob_only", "over_trajectory_floor"),
-               ("panda_full", "floor_panda_full", "over_floor"), ("panda_contact", "floor_panda_contact", "over_floor"))
+               ("panda_full", "floor_panda_full", "over_floor"), ("panda_contact", "floor_panda_contact", "over_floor"),
+               ("null_full", "floor", "over_floor"), ("null_dob_only", "floor_dob_only", "over_floor"),
+               ("null_cartesian", "floor_cartesian", "over_floor"), ("null_panda_full", "floor_panda_full", "over_floor"),
+               ("null_panda_contact", "floor_panda_contact", "over_floor"))
 
 
 def collect(args: argparse.Namespace, config, repeats: int, progress, robustness_script: Path) -> dict:
@@ -382,6 +422,7 @@ def collect(args: argparse.Namespace, config, repeats: int, progress, robustness
     for name, floor, suffix in FLOOR_PAIRS:
         if name in results and floor in results:
             data[f"{name}_{suffix}"] = results[name]["wall_s"]["median"] / results[floor]["wall_s"]["median"]
+    data.update(structure_bounds(results))
     data["integrator_full_live_run"] = live_counts
     if "controller_tick" in wanted:   # the LCM controller of the Panda alone (needs example-robot-data)
         data["controller_tick_us"] = controller_tick(min(duration, 20.0))
@@ -401,6 +442,10 @@ def print_table(data: dict) -> None:
               f"{row['real_time_factor']:.1f}x | {row['us_per_control_step']:.0f} |")
     for key in [key for key in data if key.endswith("over_floor") or key.endswith("over_trajectory_floor")]:
         print(f"{key}: {data[key]:.2f}")
+    for key, value in data.get("measured", {}).items():
+        print(f"{key}: {value:.2f}")
+    for key, value in data.get("lower_bounds", {}).items():
+        print(f"lower bound of {key} (the block structure's, docs/performance.md): {value:.2f}")
     blocks = data["blocks_us_per_call"]
     print("per-block cost [us per tick]: " + ", ".join(f"{k} {v:.1f}" for k, v in blocks.items()))
     monte_carlo = data["monte_carlo"]
