@@ -34,12 +34,20 @@ Rows (every one simulated for ``--duration`` s, default 251.4 s = two environmen
   (``build_panda_diagram(..., floor=True)``), the controllers a PD law around q0. The Panda rows and
   ``controller_tick`` need example-robot-data (``pip install -e ".[robots]"``); without it they are
   skipped with one ``note:`` line and ``benchmark.json`` lists them under ``skipped_rows``.
+- ``null_full``, ``null_dob_only``, ``null_cartesian``, ``null_panda_full``, ``null_panda_contact``: the
+  row's diagram with every Python block replaced by a Python block of the same ports, state groups and
+  period that does no math (``diagrams/studies/benchmark_null.py``), with the floor's physics (plants at
+  rest; the contact floor's arm in a Drake bushing medium): the cost of the block structure itself.
+  ``floor_panda_contact_live_steps``: the contact floor with the integrator's maximum step chosen so
+  that it takes the live ``panda_contact`` run's steps (Drake's own cost at the live motion's step count).
+  From them ``benchmark.json["lower_bounds"]``: the lowest ratio each target can reach with the rows'
+  block structure (docs/performance.md, "What the block structure allows").
 
 Per-block costs are microseconds per tick of one block on a context taken from a simulated state
 (inputs fixed, time advanced by T before each call so nothing is served from the cache).
 
 The rows, their timing and ``benchmark.json`` are ``diagrams/studies/benchmark.py``; the floors
-``diagrams/studies/benchmark_floors.py``.
+``diagrams/studies/benchmark_floors.py``, the null rows ``diagrams/studies/benchmark_null.py``.
 """
 from __future__ import annotations
 
