@@ -19,8 +19,10 @@ from tests.robots import REASON
 TESTS = Path(__file__).resolve().parent
 ROOT = TESTS.parent
 # tests of those modules that never load an arm of the package and take most of the time (85 of 125 s
-# measured): the two-link arm's pipeline runs and the contact learner on sampled data; deselected here
-NOT_PANDA = "not two_link and not learner_with_an_offset_term"
+# measured): the two-link arm's pipeline runs and the contact learner on sampled data; and test_cli.py's
+# input checks of the two-link CLI (its one mention of the Panda is an expected error line; ~100 of the
+# remaining 172 s, measured under load: a subprocess each), all but its tests that name a robot
+NOT_PANDA = "not two_link and not learner_with_an_offset_term and not (test_cli and not robot)"
 
 
 def panda_modules() -> list[Path]:
