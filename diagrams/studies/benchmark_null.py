@@ -6,8 +6,8 @@ and the cost of running a block in Python at all (pybind11 dispatch of every cal
 ``SetFromVector``, the context and cache bookkeeping around them). The floor replaces each Python
 block by Drake primitives of the same ports (``diagrams.studies.benchmark_floors``); the null row
 replaces it instead by :class:`NullBlock`, a ``LeafSystem`` with the same ports, discrete state
-groups and period whose callbacks only read their vector inputs and write constants (the controllers
-the floor's PD law around q0, computed in Python). The null row's plants, integrator, sources and
+groups and period whose callbacks read only the inputs their outputs have direct feedthrough from and
+write constants (the controllers the floor's PD law around q0, computed in Python). The null row's plants, integrator, sources and
 loggers are the floor's, and so is its physics (plants at rest; the contact floor's arm held in a
 Drake bushing medium), so its integrator takes the floor's steps.
 
@@ -41,11 +41,15 @@ class NullBlock(LeafSystem):
     """A Python block with ``system``'s ports (names, order, sizes, types), its discrete state groups
     (sizes) and one periodic update of period ``T`` [s] when it has discrete state, doing no math:
 
-    - the update reads every vector input (``Eval``) and rewrites its groups with their values;
-    - a vector output with direct feedthrough reads every vector input and writes its value in the live
+    - the update rewrites its groups with their values and reads no input (a controller: its ``state``);
+    - a vector output with direct feedthrough reads (``Eval``) the vector inputs it has feedthrough from
+      (``system.HasDirectFeedthrough``), as any implementation of it must, and writes its value in the live
       diagram's initial context (``values``; zeros when it had none); a held output is a state output of
       a group of its own; an output of a stateless block without feedthrough is that constant;
     - abstract outputs return that value.
+
+    So the null block makes the callbacks the live block's consumers and events require and nothing
+    more: a lower bound of any implementation's dispatch cost.
 
     ``pd`` = (Kp (n,), Kd (n,), tau0 (n,), q0 (n,)): a controller, whose held ``torque`` is updated to
     ``tau0 + Kp (q0 - q) - Kd v`` from its ``state`` input (the floor's PD law, here in Python)."""
@@ -55,7 +59,6 @@ class NullBlock(LeafSystem):
         self.set_name(f"null_{system.get_name()}")
         self._original = system             # the wiring's own queries (e.g. ``TipSpatialForce.matches``)
         self._inputs = [self._declare_input(system.get_input_port(i)) for i in range(system.num_input_ports())]
-        self._vectors = [port for port in self._inputs if port.get_data_type() == PortDataType.kVectorValued]
         self._pd = pd
         context = system.CreateDefaultContext()
         self._groups = [self.DeclareDiscreteState(context.get_discrete_state(g).size())
@@ -85,26 +88,24 @@ class NullBlock(LeafSystem):
             self.DeclareAbstractOutputPort(name, lambda: model.Clone(), lambda c, out: out.SetFrom(model))
             return
         y0 = np.zeros(port.size()) if value is None else np.asarray(value, float).copy()
+        sources = [self._inputs[i] for i in range(system.num_input_ports()) if system.HasDirectFeedthrough(i, j)
+                   and self._inputs[i].get_data_type() == PortDataType.kVectorValued]
         feedthrough = any(system.HasDirectFeedthrough(i, j) for i in range(system.num_input_ports()))
         if (feedthrough and not (self._pd is not None and name == "torque")) or not has_state:
-            self.DeclareVectorOutputPort(name, port.size(), lambda c, out, y0=y0, read=feedthrough:
-                                         self._constant(c, out, y0, read))
+            self.DeclareVectorOutputPort(name, port.size(), lambda c, out, y0=y0, sources=sources:
+                                         self._constant(c, out, y0, sources))
             return
         group = self.DeclareDiscreteState(y0)
         self._held[group] = name
         self.DeclareStateOutputPort(name, group)
 
-    def _read(self, context) -> None:
-        for port in self._vectors:
+    @staticmethod
+    def _constant(context, output, y0: np.ndarray, sources: list) -> None:
+        for port in sources:
             port.Eval(context)
-
-    def _constant(self, context, output, y0: np.ndarray, read: bool) -> None:
-        if read:
-            self._read(context)
         output.SetFromVector(y0)
 
     def _update(self, context, discrete_state) -> None:
-        self._read(context)
         for group in self._groups:
             discrete_state.set_value(group, context.get_discrete_state(group).value())
         for group, name in self._held.items():
