@@ -132,21 +132,32 @@ class _LamSearch:
         self.scale, self.sc = np.asarray(scale, dtype=float), _scaled(self.problem, scale, gamma_ref)
         self.cache: dict[float, tuple] = {}
 
-    def solve(self, lam: float, select_gamma: float | None = None, row_scales: dict | None = None):
+    def solve(self, lam: float, select_gamma: float | None = None, row_scales: dict | None = None,
+              value_only: bool = False):
         """One solve (uncached); returns (solution dict in the current coordinates or None, status)."""
-        sol, status = _solve_once(self.sc, lam, self.eps, self.p2_floor, self.solver, select_gamma, row_scales)
+        sol, status = _solve_once(self.sc, lam, self.eps, self.p2_floor, self.solver, select_gamma, row_scales,
+                                  value_only)
         self.statuses.append(str(status))
         return sol, status
 
-    def gamma(self, lam: float) -> float:
-        """Optimal gamma_z at ``lam`` in original units (inf when infeasible), cached per coordinates."""
-        if lam in self.cache:
+    def gamma(self, lam: float, value_only: bool = False) -> float:
+        """Optimal gamma_z at ``lam`` in original units (inf when infeasible), cached per coordinates.
+        ``value_only``: a value of the decay-rate search (no retry of an ``AlmostSolved`` first try,
+        :func:`systems.lmi_solve.solve_accurately`); an entry so cached is solved again, accurately,
+        when a caller wants the point (``value_only`` False)."""
+        if lam in self.cache and (value_only or not self.cache[lam][3]):
             return self.cache[lam][0]
-        sol, status = self.solve(lam)
+        again = lam in self.cache
+        sol, status = self.solve(lam, value_only=value_only)
         gamma = sol["gamma"] * self.sc.gamma_ref if sol is not None and sol["gamma"] > 0 else math.inf
-        self.cache[lam] = (gamma, sol, status)
-        self.history.append((lam, math.sqrt(gamma) if math.isfinite(gamma) else math.inf))
+        self.cache[lam] = (gamma, sol, status, value_only)
+        if not again:
+            self.history.append((lam, math.sqrt(gamma) if math.isfinite(gamma) else math.inf))
         return gamma
+
+    def value(self, lam: float) -> float:
+        """:meth:`gamma` for the decay-rate search, which reads only the value (``value_only``)."""
+        return self.gamma(lam, value_only=True)
 
 
 REFERENCE_EPS = 1e-9   # strictness of the reference solve, in the unscaled coordinates (Q1 ~ bound^2)
@@ -155,13 +166,13 @@ REFERENCE_EPS = 1e-9   # strictness of the reference solve, in the unscaled coor
 def _reference_gamma(problem: _Problem, search: _LamSearch, lam, lam_grid, solver_name: str) -> float:
     """Optimal gamma_z of one stage-1 solve (the fixed ``lam``, else the grid point nearest 0.8 that
     is feasible) at strictness :data:`REFERENCE_EPS`: a value of the program, unique, used only to
-    scale the coordinates of the next solves."""
+    scale the coordinates of the next solves (a value: :meth:`_LamSearch.value`)."""
     trials = [lam] if lam is not None else sorted({float(v) for v in lam_grid}, key=lambda v: abs(v - 0.8))
     trials += [v for v in (0.05, 0.99) if v not in trials]
     eps, search.eps = search.eps, REFERENCE_EPS
     try:
         for trial in trials:
-            gamma = search.gamma(trial)
+            gamma = search.value(trial)
             if math.isfinite(gamma):
                 return gamma
     finally:
@@ -180,9 +191,9 @@ def _choose_lam(search: _LamSearch, lam, lam_grid, lam_tolerance: float) -> floa
     with 0.05 and 0.99 added when no grid point is feasible)."""
     if lam is not None:
         return lam
-    best = refined_lam(search.gamma, lam_grid, lam_tolerance)
+    best = refined_lam(search.value, lam_grid, lam_tolerance)
     if best is None:
-        best = refined_lam(search.gamma, sorted(set(lam_grid) | {0.05, 0.99}), lam_tolerance)
+        best = refined_lam(search.value, sorted(set(lam_grid) | {0.05, 0.99}), lam_tolerance)
     return best
 
 

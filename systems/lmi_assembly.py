@@ -143,10 +143,11 @@ def _entry_size(layout: Layout, name: str) -> int:
 
 
 def _solve_once(sc: _Scaled, lam: float, eps: float, p2_floor: float, solver, select_gamma: float | None = None,
-                row_scales: dict | None = None):
-    """One solve of :func:`_build_program`; (unpacked solution or None, solver status)."""
+                row_scales: dict | None = None, value_only: bool = False):
+    """One solve of :func:`_build_program`; (unpacked solution or None, solver status). ``value_only``:
+    see :func:`systems.lmi_solve.solve_accurately` (the caller keeps only the optimal value)."""
     prog, x, layout = _build_program(sc, lam, eps, p2_floor, select_gamma, row_scales)
-    result = solve_accurately(solver, prog)
+    result = solve_accurately(solver, prog, value_only=value_only)
     status = result.get_solution_result()
     if not result.is_success():
         return None, status

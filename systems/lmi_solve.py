@@ -66,7 +66,7 @@ def _fully_solved(result) -> bool:
     return not isinstance(status, str) or status == "Solved"
 
 
-def solve_accurately(solver, prog, extra: dict | None = None):
+def solve_accurately(solver, prog, extra: dict | None = None, value_only: bool = False):
     """Solve ``prog`` with Clarabel's step fraction 0.95, else 0.9, else 0.8 (:data:`STEP_FRACTIONS`)
     until Clarabel reports ``Solved``: at its default 0.99 the selection program of docs/theory.md §7
     ends ``AlmostSolved`` for some data, and its point then reproduces only to ~1e-3. Returns the
@@ -75,17 +75,32 @@ def solve_accurately(solver, prog, extra: dict | None = None):
     A first try that ends with Clarabel's ``PrimalInfeasible`` (a certificate of infeasibility met to
     its full tolerances, not ``AlmostPrimalInfeasible``) is returned at once: a shorter step does not
     make the program feasible (Monte-Carlo seeds 0-2: 21 such first tries, none of whose retries at
-    0.9 and 0.8 succeeded; the retries were ~5 % of a row's CPU)."""
+    0.9 and 0.8 succeeded; the retries were ~5 % of a row's CPU).
+
+    ``value_only``: the caller reads only the optimal value (the decay-rate search's values, which
+    only steer the choice of ``lam``; no point of such a solve becomes a design): the first try is
+    first try that is a success (``Solved`` or ``AlmostSolved``, whose objective is met to Clarabel's
+    reduced gap tolerance 5e-5 relative; measured: the three tries' values agree to 5e-7) or an
+    infeasibility certificate (``PrimalInfeasible``, or ``AlmostPrimalInfeasible`` at reduced accuracy;
+    Monte-Carlo seeds 0, 2, 3: none of the latter's retries succeeded) is final; a ``NumericalError`` /
+    ``InsufficientProgress`` try is retried as above."""
     best = None
     for fraction in STEP_FRACTIONS:
         result = solver.Solve(prog, None, clarabel_options(solver, fraction, extra))
-        if _fully_solved(result):
+        if _fully_solved(result) or value_only and _value_final(result):
             return result
         if result.is_success() or best is None:
             best = result
         if fraction == STEP_FRACTIONS[0] and _certified_infeasible(result):
             return result
     return best
+
+
+def _value_final(result) -> bool:
+    """A try whose value a search may keep (``value_only``): a success, or Clarabel's ``PrimalInfeasible``
+    / ``AlmostPrimalInfeasible`` (an infeasibility certificate at full or reduced accuracy)."""
+    status = getattr(result.get_solver_details(), "status", None)
+    return result.is_success() or status in ("PrimalInfeasible", "AlmostPrimalInfeasible")
 
 
 def _certified_infeasible(result) -> bool:

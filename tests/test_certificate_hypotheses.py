@@ -404,3 +404,29 @@ def test_a_target_that_takes_r_alone_is_designed_with_rbar_from_the_calibration_
     assert result.metrics["certified"] is True, result.metrics.get("certificate_reasons")
     assert record["unmatched_check"].startswith("below the stated fraction")   # e left, r covered
     assert result.calibration["rbar"] == made[0].rbar and result.calibration["ebar"] == 0.0
+
+
+def test_the_lumped_disturbances_gravity_rows_are_spongs_and_follow_the_logged_q():
+    """``nominal_gravity`` (G_hat(q(k)) of a log, computed once per (model, q) and reused by the
+    calibration's measurements, the hypotheses and the peak statement): every row equals the
+    closed form (tests/reference_dynamics.py, Spong) to round-off (1e-12 N m); a second call returns
+    the same numbers; another q (same shape, even the same array changed in place) gets its own
+    rows, never the cached ones; the returned array is the caller's own (writing to it changes
+    nothing cached)."""
+    import reference_dynamics as ref
+    from diagrams.results.certificate import nominal_gravity
+    from systems.arm import ArmParameters
+    from systems.nominal_model import nominal_model_from_arm
+
+    params = ArmParameters()
+    model = nominal_model_from_arm(params, 0.01)
+    q = np.random.default_rng(3).uniform(-np.pi, np.pi, (50, 2))
+    expected = np.array([ref.gravity_vector_2link(row, params) for row in q])
+    first = nominal_gravity(model, q)
+    assert np.max(np.abs(first - expected)) < 1e-12 and np.max(np.abs(expected)) > 1.0
+    first[:] = 0.0
+    assert np.max(np.abs(nominal_gravity(model, q) - expected)) < 1e-12
+    q[7] += 0.3
+    moved = nominal_gravity(model, q)
+    assert np.max(np.abs(moved[7] - ref.gravity_vector_2link(q[7], params))) < 1e-12
+    assert np.max(np.abs(moved[7] - expected[7])) > 1e-3

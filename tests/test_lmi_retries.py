@@ -118,3 +118,107 @@ def test_the_solvers_log_lines_become_notes_once_each_and_never_raw(capfd):
     assert err.splitlines() == [f'note: the test design: the LMI solver reported "{message}" (3 times; such solves '
                                 "only steer the search, the certificate is the numpy check)"]
     assert logging.getLogger().handlers == root_handlers
+
+
+def test_a_value_only_solve_keeps_its_first_success_or_reduced_accuracy_infeasibility():
+    """``value_only`` (the decay-rate search's values): an ``AlmostSolved`` or ``AlmostPrimalInfeasible``
+    try (the first or a retry) is final; ``NumericalError`` / ``InsufficientProgress`` tries are retried as before;
+    without ``value_only`` the same scripts are retried (the first test)."""
+    cases = [(("AlmostSolved", "Solved"), 1, "AlmostSolved"),
+             (("AlmostPrimalInfeasible", "Solved"), 1, "AlmostPrimalInfeasible"),
+             (("PrimalInfeasible",), 1, "PrimalInfeasible"),
+             (("Solved",), 1, "Solved"),
+             (("NumericalError", "AlmostSolved", "Solved"), 2, "AlmostSolved"),
+             (("NumericalError", "AlmostPrimalInfeasible", "Solved"), 2, "AlmostPrimalInfeasible"),
+             (("InsufficientProgress", "NumericalError", "NumericalError"), 3, "InsufficientProgress")]
+    for script, calls, returned in cases:
+        solver = ScriptedSolver(script)
+        result = solve_accurately(solver, MathematicalProgram(), value_only=True)
+        assert solver.fractions == list(STEP_FRACTIONS[:calls]), script
+        assert result.status == returned, script
+    solver = ScriptedSolver(("AlmostSolved", "Solved"))
+    assert solve_accurately(solver, MathematicalProgram()).status == "Solved" and len(solver.fractions) == 2
+
+
+def _counting_clarabel(monkeypatch):
+    """Count the Clarabel solves of the vertex design (systems.lmi_assembly's solve_accurately)."""
+    import systems.lmi_assembly as assembly
+
+    calls = []
+    original = assembly.solve_accurately
+
+    def counted(solver, prog, extra=None, value_only=False):
+        class Counting:
+            def solver_id(self):
+                return solver.solver_id()
+
+            def Solve(self, *args):
+                calls.append(value_only)
+                return solver.Solve(*args)
+
+        return original(Counting(), prog, extra, value_only)
+
+    monkeypatch.setattr(assembly, "solve_accurately", counted)
+    return calls
+
+
+def test_the_value_only_search_gives_the_accurate_searchs_design_with_fewer_solves(monkeypatch):
+    """The Monte-Carlo seed 0's first design (nominal arm, its calibrated wbar, dbar, ebar, rbar): the
+    search with value-only solves against the same search with every value solved until ``Solved``
+    (``_LamSearch.value`` = ``gamma``). Tolerances: tests/test_lmi_continuity.py's for a 1e-10 change of
+    the data (gains 1e-3, bound 1e-6 relative: the solver's accuracy on the selected point); the
+    decay rate within 1e-4 (the three tries' values agree to ~5e-7 relative; the parabolic rule's
+    vertex moves by about that over its curvature: measured 1e-8). Both designs pass the test-side
+    numpy re-check (tests/certificate_check.py); the value-only one takes fewer Clarabel solves, and
+    every solve whose point becomes the design (the selected lam's stage 1, the selection) is an
+    accurate one."""
+    import systems.lmi as lmi
+    from certificate_check import assert_certified
+    from systems.arm import ArmParameters
+    from systems.nominal_model import nominal_model_from_arm
+
+    model = nominal_model_from_arm(ArmParameters(), 0.01)
+    Wf, Uf, K2, V2, K3 = lmi.default_disturbance_model(model.Gamma, 0.5)
+    inputs = dict(Phi=model.Phi, Gamma=model.Gamma, Wf=Wf, Uf=Uf, K2=K2, V2=V2, K3=K3, tau_max=5.0, wbar=0.3337,
+                  dbar=0.1, ebar=4.07e-6, rbar=5.21e-4)
+    calls = _counting_clarabel(monkeypatch)
+    quick = lmi.design_dob_gains(**inputs)
+    quick_calls = list(calls)
+    calls.clear()
+    monkeypatch.setattr(lmi._LamSearch, "value", lambda self, lam: self.gamma(lam))
+    accurate = lmi.design_dob_gains(**inputs)
+    for name in ("K1", "V1", "P1", "P2"):
+        a, b = getattr(quick, name), getattr(accurate, name)
+        assert np.linalg.norm(a - b) <= 1e-3 * np.linalg.norm(b), name
+    assert abs(quick.bound - accurate.bound) <= 1e-6 * accurate.bound
+    assert abs(quick.lam - accurate.lam) <= 1e-4
+    assert_certified(quick)
+    assert_certified(accurate)
+    assert not any(calls)                       # the accurate search asked for no value-only solve
+    assert len(quick_calls) < len(calls), (len(quick_calls), len(calls))
+    assert quick_calls[-1] is False and quick_calls[-2] is False   # the selected lam's stage 1, the selection
+
+
+def test_a_value_cached_lam_is_solved_again_accurately_when_its_point_is_wanted(monkeypatch):
+    """``_LamSearch.gamma(lam)`` after ``value(lam)``: one more solve, accurate (its point may become
+    the design); ``value`` after ``gamma`` reuses the accurate entry; the history lists lam once."""
+    import systems.lmi as lmi
+    from systems.arm import ArmParameters
+    from systems.nominal_model import nominal_model_from_arm
+
+    model = nominal_model_from_arm(ArmParameters(), 0.01)
+    Wf, Uf, K2, V2, K3 = lmi.default_disturbance_model(model.Gamma, 0.5)
+    problem = lmi._problem(model.Phi, model.Gamma, Wf, Uf, K2, V2, 5.0, 0.385, 0.125, None, K3, 0.5, None, 0.0)
+    from systems.lmi_solve import _make_solver
+
+    calls = _counting_clarabel(monkeypatch)
+    search = lmi._LamSearch(problem, lmi._state_scale(model.Gamma, "auto"), 1e-6, 1e-6, _make_solver("clarabel"))
+    value = search.value(0.8)
+    assert calls == [True] * len(calls) and len(calls) >= 1
+    calls.clear()
+    gamma = search.gamma(0.8)
+    assert calls and not any(calls)
+    assert math.isfinite(value) and abs(value - gamma) <= 1e-4 * gamma
+    calls.clear()
+    assert search.value(0.8) == gamma and search.gamma(0.8) == gamma and calls == []
+    assert [lam for lam, _ in search.history] == [0.8]

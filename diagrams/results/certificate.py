@@ -38,6 +38,8 @@ e = F - Gamma pinv(Gamma) F, is not in the model. :func:`check_run` records
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from systems.lmi_bounds import budget_use, describe, exceeded, form_of, measured_max
@@ -55,12 +57,33 @@ def lumped_disturbance(log, model) -> tuple[np.ndarray, np.ndarray]:
     period; that variation is part of F too).
     """
     q_bar = np.hstack([log.q, log.v])
-    G_hat = np.array([model.gravity_torque(q) for q in log.q])
-    u = log.torque - G_hat
+    u = log.torque - nominal_gravity(model, log.q)
     # the last row's torque is a repeat (see diagrams.run.simulate.held_rows), so the last transition is left out
     F = q_bar[1:-1] - q_bar[:-2] @ model.Phi.T - (u[:-2] + log.interaction[:-2]) @ model.Gamma.T
     w = F @ np.linalg.pinv(model.Gamma).T
     return F, w
+
+
+def nominal_gravity(model, q: np.ndarray) -> np.ndarray:
+    """G_hat(q(k)) (K, n) [N m] of ``model`` for the rows of ``q`` (K, n). A run's log is measured
+    several times (the calibration's bounds, the hypotheses, the peak statement): the rows are
+    computed once per (model, q) and reused (:func:`_gravity_rows`: the same bits)."""
+    q = np.ascontiguousarray(q, dtype=float)
+    try:
+        hash(model)
+    except TypeError:                         # a model object that cannot be a key: computed each time
+        return _gravity_rows.__wrapped__(model, q.tobytes(), q.shape).copy()
+    return _gravity_rows(model, q.tobytes(), q.shape).copy()
+
+
+@functools.lru_cache(maxsize=8)
+def _gravity_rows(model, q_bytes: bytes, shape: tuple) -> np.ndarray:
+    """G_hat of each row of the (K, n) array in ``q_bytes``; keyed by the model object itself (kept
+    alive by the cache, so its identity cannot be reused) and the exact bytes of q. Thread-safe."""
+    q = np.frombuffer(q_bytes, dtype=float).reshape(shape)
+    rows = np.array([model.gravity_torque(row) for row in q]).reshape(shape[0], -1)
+    rows.flags.writeable = False
+    return rows
 
 
 def unmatched_part(F: np.ndarray, Gamma: np.ndarray) -> np.ndarray:
