@@ -81,14 +81,17 @@ def test_the_null_diagram_has_the_floor_physics_its_plants_follow_the_floor_plan
 def test_structure_bounds_are_motion_plus_python_dispatch_over_the_floor():
     """Hand-computed: full 10 s/10 s floor 2, trajectory floor 5, null 4 -> 5/2 + 4/2 - 1 = 3.5; the Cartesian
     bound is null/floor = 6/2 = 3; the Panda contact per second against panda_full: (live-steps floor
-    0.4 s/s + null 0.12 - floor 0.1) / panda_full 0.14 s/s = 3.0; measured 0.5/0.14."""
+    0.4 s/s (8.8 s for 11 000 steps, scaled to the live run's 10 000) + null 0.12 - floor 0.1) / panda_full
+    0.14 s/s = 3.0; measured 0.5/0.14."""
     def row(wall, simulated):
         return {"wall_s": {"median": wall}, "simulated_s": simulated}
 
     results = {"floor": row(2.0, 10), "floor_trajectory": row(5.0, 10), "null_full": row(4.0, 10),
                "floor_cartesian": row(2.0, 10), "null_cartesian": row(6.0, 10), "panda_full": row(14.0, 100),
                "panda_contact": row(10.0, 20), "floor_panda_contact": row(2.0, 20),
-               "null_panda_contact": row(2.4, 20), "floor_panda_contact_live_steps": row(8.0, 20)}
+               "null_panda_contact": row(2.4, 20), "floor_panda_contact_live_steps": row(8.8, 20)}
+    # the floor at the live step count took 11 000 steps for the live run's 10 000: scaled to 8.0 s
+    results["floor_panda_contact_live_steps"].update(live_steps=10000, integrator={"steps": 11000})
     data = structure_bounds(results)
     bounds = data["lower_bounds"]
     assert bounds["full_over_floor"] == pytest.approx(3.5, rel=1e-12)

@@ -194,7 +194,12 @@ def _panda_pd(setup: tuple, mode: str) -> tuple:
 
 
 def _per_second(results: dict, name: str) -> float:
-    return results[name]["wall_s"]["median"] / results[name]["simulated_s"]
+    """Median wall seconds per simulated second of row ``name``; the floor at the live step count is
+    scaled to the live run's steps (its maximum step makes it take a few more: cost per step held)."""
+    row = results[name]
+    steps = row.get("integrator", {}) or {}
+    scale = row["live_steps"] / steps["steps"] if "live_steps" in row and steps.get("steps") else 1.0
+    return scale * row["wall_s"]["median"] / row["simulated_s"]
 
 
 def structure_bounds(results: dict) -> dict:
