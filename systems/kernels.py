@@ -67,6 +67,12 @@ def _jit(function):
     return numba.njit(cache=True)(function) if numba is not None else function
 
 
+def python_function(kernel):
+    """The plain-Python function of a kernel (numba's ``py_func``; the function itself without numba):
+    the numpy path runs the same statements, so each test has one home."""
+    return getattr(kernel, "py_func", kernel)
+
+
 @_jit
 def policy_map(L, rows, cols, psi_rows, psi_cols):
     """C(L) (n_phi, n_psi) of :class:`systems.qlearning.qfunction.PolicyMap`:
@@ -174,6 +180,9 @@ def _greedy_m1(theta, out):
         return False
     out[0], out[1] = l0, l1
     return True
+
+
+greedy_m1 = _greedy_m1   # public: the numpy path runs its Python function (systems.qlearning.learner)
 
 
 @_jit

@@ -9,11 +9,13 @@ import math
 import numpy as np
 
 from systems import kernels
-from systems.kernels import check_backend
+from systems.kernels import check_backend, python_function
 from systems.qlearning.config import LearnerConfig
 from systems.qlearning.lqr import augmented_weights, exosystem_matrices, stage_cost
 from systems.qlearning.qfunction import PolicyMap, QuadraticBasis, greedy_gain
 from systems.validation import require_shape
+
+_GREEDY_M1 = python_function(kernels.greedy_m1)   # L for m = 1 from the six parameters, or refused
 
 
 def _norm(vector: np.ndarray) -> float:
@@ -260,18 +262,9 @@ class AxisLearner:
         Accepted only if H_uu > 0, everything is finite and the minimised Q-function
         ``eta' (H_ee - H_eu H_uu^-1 H_ue) eta`` (a cost-to-go, so >= 0) is positive semidefinite.
         """
-        if self.n_eta == 2:
-            t00, t01, t02, t11, t12, t22 = theta.tolist()
-            if not t22 > 0.0:
-                return None
-            l0, l1 = 0.5 * t02 / t22, 0.5 * t12 / t22
-            v00 = t00 - 0.5 * t02 * l0
-            v11 = t11 - 0.5 * t12 * l1
-            v01 = 0.5 * t01 - 0.5 * t02 * l1
-            trace = v00 + v11
-            if not (math.isfinite(trace) and trace >= 0.0 and v00 * v11 - v01 * v01 >= -1e-12 * trace * trace):
-                return None
-            return np.array((l0, l1))
+        if self.n_eta == 2:       # the compiled kernel's own statements, run by Python (one home)
+            gain = np.empty(2)
+            return gain if _GREEDY_M1(np.asarray(theta, dtype=float), gain) else None
         return greedy_gain(self.basis.to_matrix(theta), 1e-12)
 
     def _update_statistics(self, new: np.ndarray, phi: np.ndarray, r: float, eta_next: np.ndarray) -> None:
