@@ -322,7 +322,7 @@ def _floor_at_live_steps(setup: tuple, live: dict | None, duration: float, repea
     if live is None:
         live = {"integrator": time_run(build_panda_diagram(setup, "contact"), config, duration, True)[1]}
     steps = live["integrator"]["steps"]
-    max_step = config.T * (duration / config.T) / steps
+    max_step = duration / steps
     row = {"floor_panda_contact_live_steps": (lambda: build_panda_diagram(setup, "contact", True), False, max_step)}
     result = measure(row, config, duration, repeats, warmup=min(1.0, duration), log=log)
     result["floor_panda_contact_live_steps"].update(live_steps=int(steps), max_step_s=float(max_step))

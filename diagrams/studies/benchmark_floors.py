@@ -317,7 +317,13 @@ class _FloorBuilder(DiagramBuilder):
         if not _python_defined(system):
             return system
         controller = isinstance(system, (DobController, PdGravityController))
-        return _stand_in(system, self.values.get(name, {}), self.T, self.pd if controller else None)
+        return self.stand_in(system, self.values.get(name, {}), self.T, self.pd if controller else None)
+
+    @staticmethod
+    def stand_in(system, values: dict, T: float, pd: tuple | None):
+        """What replaces the Python-defined ``system`` (:func:`_stand_in`; the null rows' builder a
+        ``diagrams.studies.benchmark_null.NullBlock``)."""
+        return _stand_in(system, values, T, pd)
 
     def AddNamedSystem(self, name, system):
         return super().AddNamedSystem(name, self._swap(system, name))
@@ -374,8 +380,26 @@ def _bushing_plant(coefficients, R_W_frame):
     return build
 
 
-def _panda_builds(setup: tuple, mode: str, floor: bool):
-    """(build() -> (diagram, handles), the patches of a floor build) of :func:`build_panda_diagram`."""
+def live_values(diagram) -> dict:
+    """{Python-defined subsystem name: its output values in ``diagram``'s default context} (the values
+    the stand-ins of a floor or null build hold)."""
+    context = diagram.CreateDefaultContext()
+    return {system.get_name(): _output_values(system, system.GetMyContextFromRoot(context))
+            for system in diagram.GetSystems() if _python_defined(system)}
+
+
+def patched_build(patches, build):
+    """``build()`` with every ``mock.patch`` of ``patches`` active (the builders' own DiagramBuilder and
+    the contact floor's plant, for this build only)."""
+    with contextlib.ExitStack() as stack:
+        for patch in patches:
+            stack.enter_context(patch)
+        return build()
+
+
+def _panda_builds(setup: tuple, mode: str, floor: bool, builder=_FloorBuilder):
+    """(build() -> (diagram, handles), the patches of a floor build) of :func:`build_panda_diagram`;
+    ``builder``: the ``_FloorBuilder`` class whose ``stand_in`` replaces the Python blocks."""
     config, robot, model, design = setup
     controllers = CONTROLLERS if mode == "paper" else ("dob",)
 
@@ -384,10 +408,7 @@ def _panda_builds(setup: tuple, mode: str, floor: bool):
 
     if not floor:
         return build, []
-    live = build()[0]
-    context = live.CreateDefaultContext()
-    values = {system.get_name(): _output_values(system, system.GetMyContextFromRoot(context))
-              for system in live.GetSystems() if _python_defined(system)}
+    values = live_values(build()[0])
     Kp, Kd = pd_gains(robot, model)
     pd = (Kp, Kd, np.asarray(model.gravity_torque(robot.q0), float), np.asarray(robot.q0, float))
     patches = []
@@ -397,7 +418,7 @@ def _panda_builds(setup: tuple, mode: str, floor: bool):
         R = robot.nominal_plant.GetFrameByName(frame).CalcPoseInWorld(_positions(robot)).rotation().matrix()
         pd = (Kp, Kd, torque, q_t)
         patches.append(mock.patch.object(robot_contact_build, "contact_plant", _bushing_plant(coefficients, R)))
-    patches += [mock.patch.object(module, "DiagramBuilder", lambda: _FloorBuilder(values, config.T, pd))
+    patches += [mock.patch.object(module, "DiagramBuilder", lambda: builder(values, config.T, pd))
                 for module in PANDA_BUILDER_MODULES]
     return build, patches
 
@@ -418,10 +439,7 @@ def build_panda_diagram(setup: tuple, mode: str, floor: bool = False, with_handl
     ``setup``: (config, robot, nominal model, design) of :func:`diagrams.studies.benchmark.panda_setup`.
     With ``with_handles``: (diagram, handles)."""
     build, patches = _panda_builds(setup, mode, floor)
-    with contextlib.ExitStack() as stack:   # the builders' own DiagramBuilder, for this build only
-        for patch in patches:
-            stack.enter_context(patch)
-        diagram, handles = build()
+    diagram, handles = patched_build(patches, build)
     if floor:
         diagram.set_name(f"floor_panda_{mode}")
     return (diagram, handles) if with_handles else diagram

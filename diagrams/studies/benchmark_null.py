@@ -18,20 +18,16 @@ faster arithmetic inside the blocks (docs/performance.md).
 """
 from __future__ import annotations
 
-import contextlib
 from unittest import mock
 
 import numpy as np
-from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem, PortDataType
 
 import diagrams.wiring.cartesian as cartesian_build
 import diagrams.wiring.full as full_build
-from diagrams.studies.benchmark_floors import (PANDA_BUILDER_MODULES, _FloorBuilder, _output_values, _panda_builds,
-                                               _python_defined)
+from diagrams.studies.benchmark_floors import _FloorBuilder, _panda_builds, live_values, patched_build
 from diagrams.wiring.cartesian import build_cartesian_diagram
 from diagrams.wiring.full import build_full_diagram
-from systems.dob import DobController, PdGravityController
 
 #: where the two-link diagrams of the benchmark create their builders
 TWO_LINK_BUILDER_MODULES = (full_build, cartesian_build)
@@ -122,28 +118,9 @@ class NullBlock(LeafSystem):
 
 class _NullBuilder(_FloorBuilder):
     """:class:`benchmark_floors._FloorBuilder` adding a :class:`NullBlock` in place of every Python-defined
-    system (a Python-defined diagram: each of its Python leaves, the Drake ones kept, is not split: the
-    whole diagram becomes one null block, as the floor makes it one stand-in)."""
+    system (a Python-defined diagram becomes one null block, as the floor makes it one stand-in)."""
 
-    def _swap(self, system, name: str):
-        if not _python_defined(system):
-            return system
-        controller = isinstance(system, (DobController, PdGravityController))
-        return NullBlock(system, self.values.get(name, {}), self.T, self.pd if controller else None)
-
-
-def _live_values(diagram) -> dict:
-    context = diagram.CreateDefaultContext()
-    return {system.get_name(): _output_values(system, system.GetMyContextFromRoot(context))
-            for system in diagram.GetSystems() if _python_defined(system)}
-
-
-def _null_build(build, modules, values: dict, T: float, pd: tuple, extra_patches=()):
-    with contextlib.ExitStack() as stack:
-        for patch in [*extra_patches, *(mock.patch.object(module, "DiagramBuilder", lambda: _NullBuilder(values, T, pd))
-                                        for module in modules)]:
-            stack.enter_context(patch)
-        return build()
+    stand_in = NullBlock
 
 
 def build_null_two_link(config, design, model, row: str):
@@ -157,7 +134,9 @@ def build_null_two_link(config, design, model, row: str):
     q0 = np.asarray(config.nominal_arm.q0, float)
     pd = (np.asarray(config.pd.Kp, float), np.asarray(config.pd.Kd, float),
           np.asarray(full_build.nominal_model(config).gravity_torque(q0), float), q0)
-    diagram = _null_build(build, TWO_LINK_BUILDER_MODULES, _live_values(build()), config.T, pd)
+    values = live_values(build())
+    diagram = patched_build([mock.patch.object(module, "DiagramBuilder", lambda: _NullBuilder(values, config.T, pd))
+                             for module in TWO_LINK_BUILDER_MODULES], build)
     diagram.set_name(f"null_{row}")
     return diagram
 
@@ -166,31 +145,10 @@ def build_null_panda(setup: tuple, mode: str):
     """The null-Python diagram of the Panda row of ``mode``: the floor's build (:func:`_panda_builds`:
     plants, the contact floor's bushing medium and set point, the PD law) with :class:`NullBlock`s in
     place of the floor's Drake stand-ins."""
-    build, patches = _panda_builds(setup, mode, True)
-    extra = [p for p in patches if p.attribute != "DiagramBuilder"]     # the contact floor's bushing plant
-    values = _live_values(_with(extra, build)[0])
-    diagram = _null_build(lambda: build()[0], PANDA_BUILDER_MODULES, values, setup[0].T, _panda_pd(setup, mode),
-                          extra)
+    build, patches = _panda_builds(setup, mode, True, builder=_NullBuilder)
+    diagram = patched_build(patches, build)[0]
     diagram.set_name(f"null_panda_{mode}")
     return diagram
-
-
-def _with(patches, build):
-    with contextlib.ExitStack() as stack:
-        for patch in patches:
-            stack.enter_context(patch)
-        return build()
-
-
-def _panda_pd(setup: tuple, mode: str) -> tuple:
-    from diagrams.studies.benchmark_floors import contact_floor_medium
-    from diagrams.wiring.robot import pd_gains
-    config, robot, model, _ = setup
-    Kp, Kd = pd_gains(robot, model)
-    if mode == "contact":
-        _, _, q_t, torque = contact_floor_medium(config, robot)
-        return Kp, Kd, torque, q_t
-    return Kp, Kd, np.asarray(model.gravity_torque(robot.q0), float), np.asarray(robot.q0, float)
 
 
 def _per_second(results: dict, name: str) -> float:
