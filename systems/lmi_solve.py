@@ -78,8 +78,8 @@ def solve_accurately(solver, prog, extra: dict | None = None, value_only: bool =
     0.9 and 0.8 succeeded; the retries were ~5 % of a row's CPU).
 
     ``value_only``: the caller reads only the optimal value (the decay-rate search's values, which
-    only steer the choice of ``lam``; no point of such a solve becomes a design): the first try is
-    first try that is a success (``Solved`` or ``AlmostSolved``, whose objective is met to Clarabel's
+    only steer the choice of ``lam``; no point of such a solve becomes a design): the first try that
+    is a success (``Solved`` or ``AlmostSolved``, whose objective is met to Clarabel's
     reduced gap tolerance 5e-5 relative; measured: the three tries' values agree to 5e-7) or an
     infeasibility certificate (``PrimalInfeasible``, or ``AlmostPrimalInfeasible`` at reduced accuracy;
     Monte-Carlo seeds 0, 2, 3: none of the latter's retries succeeded) is final; a ``NumericalError`` /

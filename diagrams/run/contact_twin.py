@@ -97,8 +97,11 @@ def simulate_twin(scenario: ScenarioConfig, design, model_key: tuple, duration: 
             if not started:              # Initialize publishes the loggers at t = 0: e(0) is needed
                 run.initialize()
                 started = True
-            known = (count - 1) * T
-            target = duration if end is not None and end >= duration - 1e-9 else min(known, known if end is None else end)
+            known = (count - 1) * T        # the last sample whose e(k) has arrived
+            if end is not None and end >= duration - 1e-9:
+                target = duration              # the learned loop ran to the end: so does the twin
+            else:
+                target = known if end is None else min(known, end)
             if target > context.get_time() + 1e-12:
                 run.advance(target)
     except RECORDED_STOPS as error:
